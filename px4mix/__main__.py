@@ -1,0 +1,3 @@
+from px4mix.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,246 @@
+"""Mixer model artifact: the contract between fitting, export, the simulator's mixer slot and MAVLink serving.
+
+A directory with ``model.json`` (metadata) and ``weights.npz`` (arrays, loaded with ``allow_pickle=False``).
+No pickle anywhere. ``forward`` is the float64 numpy reference of every model kind; torch training code and
+the fixed-point exporter must agree with it.
+
+Inputs (per sample):
+  u: desired wrench [F_z, M_x, M_y, M_z]: F_z the collective thrust along -z of FRD (up), N; M body FRD moments, N m.
+  x: feature vector, names in ``meta["features"]`` (units in ``meta["feature_units"]``); empty for the baseline.
+Math, with u_n = (u - wrench_mean) / wrench_std and x_n = (x - feature_mean) / feature_std:
+  baseline             raw = k0 + sqrt(relu(k1 + A u_n))                        (paper eq. 10)
+  baseline_subset      raw = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))          (eq. 12, phi quadratic)
+  baseline_features    raw = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))          (eq. 14, phi per feature_map)
+  nn                   o = A u_n + b; raw_i = f([o_i, x_n]) for each motor i     (eq. 15-16), f an MLP shared
+                       by all motors: h = relu(W1 z + b1) ... raw = W_L h + b_L
+  output               w = output_offset + output_scale * raw, motor command in ``meta["output"]["range"]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import ConfigError, InputFileError, LogFormatError
+from px4mix.io import atomic_output_dir
+
+FORMAT = "px4mix-mixer"
+FORMAT_VERSION = 1
+KINDS = ("baseline", "baseline_subset", "baseline_features", "nn")
+FEATURE_MAPS = ("none", "linear", "quadratic")
+WRENCH_INPUTS = ("F_z", "M_x", "M_y", "M_z")
+WRENCH_UNITS = ("N", "N m", "N m", "N m")
+
+
+@dataclass
+class MixerArtifact:
+    meta: dict
+    weights: dict[str, np.ndarray]
+
+    @property
+    def kind(self) -> str:
+        return self.meta["kind"]
+
+    @property
+    def n_motors(self) -> int:
+        return int(self.meta["n_motors"])
+
+    @property
+    def features(self) -> list[str]:
+        return list(self.meta.get("features", []))
+
+    @property
+    def n_layers(self) -> int:
+        return sum(1 for k in self.weights if k.startswith("W") and k[1:].isdigit())
+
+    def weights_sha256(self) -> str:
+        h = hashlib.sha256()
+        for k in sorted(self.weights):
+            a = np.ascontiguousarray(self.weights[k], dtype=np.float64)
+            h.update(k.encode())
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
+
+
+def quadratic_features(x_n: np.ndarray) -> np.ndarray:
+    """phi(x) = [x_1..x_d, x_i x_j for i <= j] (paper eq. 12: all second-order products and squares)."""
+    d = x_n.shape[-1]
+    iu, ju = np.triu_indices(d)
+    return np.concatenate([x_n, x_n[..., iu] * x_n[..., ju]], axis=-1)
+
+
+def feature_map(x_n: np.ndarray, kind: str) -> np.ndarray:
+    if kind == "none":
+        return x_n[..., :0]
+    if kind == "linear":
+        return x_n
+    if kind == "quadratic":
+        return quadratic_features(x_n)
+    raise ConfigError(f"unknown feature_map '{kind}' (one of {FEATURE_MAPS})")
+
+
+def n_phi(n_features: int, kind: str) -> int:
+    return {"none": 0, "linear": n_features, "quadratic": n_features + n_features * (n_features + 1) // 2}[kind]
+
+
+def normalise_inputs(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    nm = art.meta["normalisation"]
+    u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+    u_n = (u - np.asarray(nm["wrench_mean"])) / np.asarray(nm["wrench_std"])
+    nx = len(art.features)
+    if nx:
+        if x is None:
+            raise ConfigError(f"model needs {nx} features ({', '.join(art.features)}), none given")
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        x_n = (x - np.asarray(nm["feature_mean"])) / np.asarray(nm["feature_std"])
+    else:
+        x_n = np.zeros((u.shape[0], 0))
+    return u_n, x_n
+
+
+def mlp_layers(art: MixerArtifact) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(art.weights[f"W{i}"], art.weights[f"b{i}"]) for i in range(1, art.n_layers + 1)]
+
+
+def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, clip: bool = False) -> np.ndarray:
+    """Float64 reference: motor commands (N, n_motors) for wrenches u (N, 4) and features x (N, n_features)."""
+    u_n, x_n = normalise_inputs(art, u, x)
+    w = art.weights
+    if art.kind == "nn":
+        o = u_n @ w["A"].T + w["b"]  # (N, n)
+        N, n = o.shape
+        z = np.concatenate([o.reshape(N * n, 1), np.repeat(x_n, n, axis=0)], axis=1)
+        layers = mlp_layers(art)
+        for i, (W, b) in enumerate(layers):
+            z = z @ W.T + b
+            if i < len(layers) - 1:
+                z = np.maximum(z, 0.0)
+        raw = z.reshape(N, n)
+    else:
+        s = w["k1"] + u_n @ w["A"].T
+        fm = art.meta.get("feature_map", "none")
+        if fm != "none":
+            s = s + feature_map(x_n, fm) @ w["Wf"].T
+        raw = w["k0"] + np.sqrt(np.maximum(s, 0.0))
+    out = art.meta["output"]
+    cmd = out.get("offset", 0.0) + out.get("scale", 1.0) * raw
+    if clip:
+        lo, hi = out.get("range", [0.0, 1.0])
+        cmd = np.clip(cmd, lo, hi)
+    return cmd
+
+
+# --- validation, save, load ------------------------------------------------------------------------------------
+
+def expected_shapes(meta: dict, weights: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
+    n = int(meta["n_motors"])
+    nx = len(meta.get("features", []))
+    kind = meta["kind"]
+    shapes: dict[str, tuple[int, ...]] = {"A": (n, 4)}
+    if kind == "nn":
+        shapes["b"] = (n,)
+        fan_in = 1 + nx
+        i = 1
+        while f"W{i}" in weights:
+            W = weights[f"W{i}"]
+            last = f"W{i + 1}" not in weights
+            rows = 1 if last else W.shape[0]
+            shapes[f"W{i}"] = (rows, fan_in)
+            shapes[f"b{i}"] = (rows,)
+            fan_in = rows
+            i += 1
+        if i < 3:
+            shapes["W2"] = (1, fan_in)  # at least one hidden layer: reported missing below
+    else:
+        shapes.update({"k0": (n,), "k1": (n,)})
+        fm = meta.get("feature_map", "none")
+        if fm != "none":
+            shapes["Wf"] = (n, n_phi(nx, fm))
+    return shapes
+
+
+def validate(art: MixerArtifact, where: str = "model") -> None:
+    m = art.meta
+    if m.get("format") != FORMAT:
+        raise LogFormatError(f"{where}: not a px4mix mixer artifact (format={m.get('format')!r})")
+    if int(m.get("format_version", -1)) > FORMAT_VERSION:
+        raise LogFormatError(
+            f"{where}: artifact format_version {m.get('format_version')} is newer than this px4mix "
+            f"understands ({FORMAT_VERSION}); upgrade px4mix"
+        )
+    if m.get("kind") not in KINDS:
+        raise LogFormatError(f"{where}: unknown model kind {m.get('kind')!r} (one of {KINDS})")
+    for key in ("n_motors", "normalisation", "output"):
+        if key not in m:
+            raise LogFormatError(f"{where}: model.json lacks '{key}'")
+    if m.get("feature_map", "none") not in FEATURE_MAPS:
+        raise LogFormatError(f"{where}: unknown feature_map {m.get('feature_map')!r}")
+    nx = len(m.get("features", []))
+    nm = m["normalisation"]
+    for key, size in (("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)):
+        arr = np.asarray(nm.get(key, []), dtype=float)
+        if arr.shape != (size,):
+            raise LogFormatError(f"{where}: normalisation.{key} has shape {arr.shape}, expected ({size},)")
+        if key.endswith("std") and np.any(arr <= 0):
+            raise LogFormatError(f"{where}: normalisation.{key} must be > 0")
+    for key, shape in expected_shapes(m, art.weights).items():
+        if key not in art.weights:
+            raise LogFormatError(f"{where}: weights lack '{key}' (kind {m['kind']})")
+        if art.weights[key].shape != shape:
+            raise LogFormatError(f"{where}: weight '{key}' has shape {art.weights[key].shape}, expected {shape}")
+    for key, arr in art.weights.items():
+        if not np.all(np.isfinite(arr)):
+            raise LogFormatError(f"{where}: weight '{key}' contains NaN or Inf")
+    if "weights_sha256" in m and m["weights_sha256"] != art.weights_sha256():
+        raise LogFormatError(f"{where}: weights.npz does not match the hash in model.json (file changed or mixed up)")
+
+
+def save_artifact(directory: str | Path, art: MixerArtifact) -> Path:
+    """Write model.json + weights.npz atomically (the directory appears complete or not at all)."""
+    art.meta.setdefault("format", FORMAT)
+    art.meta.setdefault("format_version", FORMAT_VERSION)
+    art.meta["weights_sha256"] = art.weights_sha256()
+    validate(art, str(directory))
+    directory = Path(directory)
+    with atomic_output_dir(directory) as tmp:
+        buf = io.BytesIO()
+        np.savez(buf, **{k: np.asarray(v, dtype=np.float64) for k, v in art.weights.items()})
+        (tmp / "weights.npz").write_bytes(buf.getvalue())
+        (tmp / "model.json").write_text(json.dumps(art.meta, indent=2, sort_keys=True, default=_json_default) + "\n")
+    return directory
+
+
+def load_artifact(directory: str | Path) -> MixerArtifact:
+    directory = Path(directory)
+    meta_path, weights_path = directory / "model.json", directory / "weights.npz"
+    if not directory.is_dir():
+        raise InputFileError(f"{directory}: not a model directory")
+    for p in (meta_path, weights_path):
+        if not p.exists():
+            raise InputFileError(f"{directory}: missing {p.name}")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LogFormatError(f"{meta_path}: invalid JSON: {e}") from None
+    try:
+        with np.load(weights_path, allow_pickle=False) as npz:
+            weights = {k: np.asarray(npz[k], dtype=np.float64) for k in npz.files}
+    except (ValueError, OSError, EOFError) as e:
+        raise LogFormatError(f"{weights_path}: unreadable weights: {e}") from None
+    art = MixerArtifact(meta, weights)
+    validate(art, str(directory))
+    return art
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
