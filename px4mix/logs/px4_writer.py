@@ -1,0 +1,482 @@
+"""FlightLog -> PX4 >= 1.14 ULog: canonical signals mapped onto PX4 topics (the inverse of px4mix.logs.ulog).
+
+Mapping (each topic at its primary signal's own sample times, optionally decimated by ``rates_hz``):
+
+  position/velocity/acceleration_ned -> vehicle_local_position (x..az, heading = yaw of attitude_q) and
+                                        vehicle_global_position (PX4 map projection about the home point)
+  attitude_q                         -> vehicle_attitude.q
+  angular_velocity (+ acceleration)  -> vehicle_angular_velocity.xyz / xyz_derivative
+  specific_force                     -> vehicle_acceleration.xyz, sensor_combined (with angular_velocity)
+  thrust_setpoint / torque_setpoint  -> vehicle_thrust_setpoint.xyz / vehicle_torque_setpoint.xyz
+  motor_demand                       -> actuator_motors.control (unused entries NaN, as PX4 writes them)
+  motor_output                       -> actuator_outputs.output in PWM us = pwm_min + (pwm_max - pwm_min) * cmd,
+                                        with PWM_MAIN_FUNCn/MINn/MAXn added to the parameters when absent
+  battery_voltage/current/scale      -> battery_status
+  esc_rpm/voltage/current            -> esc_status.esc[i]
+  landed / in_air                    -> vehicle_land_detected
+  armed                              -> vehicle_status.arming_state (STANDBY 1 / ARMED 2)
+
+Secondary signals of a topic are interpolated onto its primary's times (linear; quaternions by normalised lerp;
+states by previous sample; NaN outside their span). Times: ``timestamp = start_timestamp_us + round(t_s * 1e6)``;
+the ULog header carries ``start_timestamp_us``. Non-finite or decreasing times are refused (ConfigError naming the
+topic), never sorted: FlightLog signals are sorted at construction, so a decreasing clock is a producer bug.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from px4mix import __version__
+from px4mix.errors import ConfigError
+from px4mix.flightlog import SIGNAL_SPECS, FlightLog, LogMessage, Signal, SignalName as S, interpolate_signal
+from px4mix.frames import euler_from_quat, local_ned_to_geodetic
+from px4mix.logs.px4_formats import (
+    ACTUATOR_FUNCTION_MOTOR1, DIST_BOTTOM_SENSOR_RANGE, ESC_MAX, MAV_TYPE_BY_ROTORS, MOTORS_MAX, OUTPUTS_MAX,
+    PX4_FORMATS, PX4_TOPIC_FORMATS, PX4_VER_SW_RELEASE, VEHICLE_TYPE_ROTARY_WING, ArmingState, NavState,
+)
+from px4mix.logs.ulog_writer import ULogWriter
+from px4mix.vehicle import PX4_DEFAULTS
+
+__all__ = ["PX4_TOPIC_FORMATS", "write_px4_ulog", "px4_param_value", "DEFAULT_HOME_LLA"]
+
+_logger = logging.getLogger(__name__)
+
+DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # deg, deg, m AMSL: PX4 SITL default home (PX4_HOME_LAT/LON/ALT)
+DEFAULT_START_US = 1_000_000  # boot time of t_s = 0; PX4 treats timestamp 0 as "never published"
+WINDOW_S = 20.0  # data are written in time windows so the file is globally time-ordered with bounded memory
+STATE_TOPICS = ("vehicle_land_detected", "vehicle_status")  # decimation keeps every change of state
+
+# PX4 parameters of type int32 (bitmasks, counts, enums, booleans); every other float stays float
+_INT_PARAM_RE = re.compile(
+    r"^(CA_AIRFRAME|CA_METHOD|CA_ROTOR_COUNT|CA_R_REV|MC_AIRMODE|BAT\d?_N_CELLS|BAT\d_SOURCE|SYS_AUTOSTART|SYS_HITL"
+    r"|SDLOG_PROFILE|SDLOG_MODE|MAV_SYS_ID|MAV_COMP_ID|MAV_TYPE|SIH_VEHICLE_T|PWM_(MAIN|AUX)_(FUNC|MIN|MAX|DIS|FAIL)\d+"
+    r"|PWM_(MAIN|AUX)_REV|.*_EN)$"
+)
+_INFO_TYPES = {"ver_sw_release": "uint32_t", "sys_os_ver_release": "uint32_t", "ver_data_format": "uint32_t",
+               "time_ref_utc": "int32_t"}
+
+
+def px4_param_value(name: str, value) -> int | float:
+    """The typed value PX4 would log: int32 for integer parameters (by Python type or PX4 name), else float."""
+    if isinstance(value, (bool, np.bool_, int, np.integer)):
+        return int(value)
+    v = float(value)
+    if _INT_PARAM_RE.match(name):
+        if not v.is_integer():
+            raise ConfigError(f"parameter {name}: PX4 stores it as int32 but the value is {value}")
+        return int(v)
+    return v
+
+
+def write_px4_ulog(
+    path: str | Path,
+    log: FlightLog,
+    params: Mapping[str, float],
+    *,
+    rates_hz: Mapping[str, float] | None = None,
+    messages: Iterable[LogMessage | tuple] = (),
+    pwm_min: int = 1000,
+    pwm_max: int = 2000,
+    info: Mapping[str, object] | None = None,
+    home_lla: tuple[float, float, float] = DEFAULT_HOME_LLA,
+    nav_state: NavState = NavState.POSCTL,
+    start_timestamp_us: int = DEFAULT_START_US,
+) -> Path:
+    """Write ``log`` as a PX4 ULog at ``path`` (atomically). ``rates_hz`` caps a topic's rate (0 omits it).
+
+    ``messages`` (LogMessage or (t_s, level, text)) are logged after ``log.meta.messages``; ``log.meta.dropouts``
+    become dropout messages. Returns the path.
+    """
+    rates = dict(rates_hz or {})
+    for topic, rate in rates.items():
+        if topic not in PX4_TOPIC_FORMATS:
+            raise ConfigError(f"rates_hz: unknown topic '{topic}' (one of {', '.join(PX4_TOPIC_FORMATS)})")
+        if not (np.isfinite(rate) and rate >= 0):
+            raise ConfigError(f"rates_hz[{topic}]: rate must be >= 0 Hz, got {rate}")
+    if not (isinstance(pwm_min, (int, np.integer)) and isinstance(pwm_max, (int, np.integer)) and pwm_min < pwm_max):
+        raise ConfigError(f"pwm_min/pwm_max must be integers with pwm_min < pwm_max, got {pwm_min}, {pwm_max}")
+    builder = _TopicBuilder(log, params, int(pwm_min), int(pwm_max), home_lla, NavState(nav_state), start_timestamp_us)
+    topics = builder.build()
+    all_params = {k: px4_param_value(k, v) for k, v in params.items()}
+    all_params.update(builder.extra_params)
+    text = _messages(log, messages, start_timestamp_us)
+
+    with ULogWriter(path, start_timestamp_us=start_timestamp_us, formats=PX4_FORMATS.values()) as w:
+        for key, value in _info(log, info).items():
+            w.add_info(key, value, _INFO_TYPES.get(key))
+        for name in sorted(all_params):
+            w.add_parameter(name, all_params[name])
+        ids, tables = {}, {}
+        for topic, multi_id, cols in topics:
+            rate = rates.get(topic)
+            if rate == 0:
+                continue
+            t = cols["timestamp"]
+            if rate is not None:
+                keep = _decimate(t, rate, [cols[k] for k in _state_fields(topic)] if topic in STATE_TOPICS else ())
+                cols = {k: (v[keep] if np.ndim(v) else v) for k, v in cols.items()}
+            ids[(topic, multi_id)] = w.add_subscription(topic, multi_id)
+            tables[(topic, multi_id)] = cols
+        ends = [int(c["timestamp"][-1]) for c in tables.values() if len(c["timestamp"])] + [t for t, _, _ in text]
+        end_us = max(ends + [start_timestamp_us])
+        window_us = int(WINDOW_S * 1e6)
+        for a in range(start_timestamp_us, end_us + 1, window_us):
+            b = a + window_us
+            last = b > end_us
+            for key, cols in tables.items():
+                t = cols["timestamp"]
+                i0, i1 = np.searchsorted(t, [a, b])
+                if a == start_timestamp_us:
+                    i0 = 0  # anything before the start (negative t_s) goes with the first window
+                if last:
+                    i1 = t.size
+                if i1 > i0:
+                    w.write_data(ids[key], {k: (v[i0:i1] if np.ndim(v) else v) for k, v in cols.items()})
+            for t_us, level, msg in text:
+                if (a <= t_us < b) or (a == start_timestamp_us and t_us < a) or (last and t_us >= b):
+                    w.add_logged_string(level, msg, t_us)
+            for d in log.meta.dropouts:
+                t_us = _to_us(d.t_s, start_timestamp_us)
+                if (a <= t_us < b) or (a == start_timestamp_us and t_us < a) or (last and t_us >= b):
+                    w.add_dropout(min(int(round(d.duration_s * 1e3)), 0xFFFF), t_us)
+            w.flush()
+    _logger.debug("wrote %s: %d topics", path, len(tables))
+    return Path(path)
+
+
+def _to_us(t_s: float, start_us: int) -> int:
+    if not np.isfinite(t_s):
+        raise ConfigError(f"non-finite time {t_s}")
+    return int(start_us + round(float(t_s) * 1e6))
+
+
+def _messages(log: FlightLog, extra: Iterable, start_us: int) -> list[tuple[int, str, str]]:
+    out = []
+    for m in list(log.meta.messages) + list(extra):
+        t_s, level, text = (m.t_s, m.level, m.text) if isinstance(m, LogMessage) else m
+        if not np.isfinite(t_s):
+            raise ConfigError(f"logged message '{str(text)[:40]}': non-finite time {t_s}")
+        out.append((_to_us(t_s, start_us), _LEVEL_ALIASES.get(str(level).upper(), level), str(text)))
+    return out
+
+
+_LEVEL_ALIASES = {"WARN": "WARNING", "ERR": "ERROR", "CRIT": "CRITICAL", "EMERG": "EMERGENCY"}
+
+
+def _info(log: FlightLog, info: Mapping | None) -> dict:
+    out = {
+        "sys_name": "PX4",
+        "ver_sw": f"px4mix-{__version__}",
+        "ver_sw_release": PX4_VER_SW_RELEASE,
+        "ver_hw": log.meta.hardware or "PX4MIX_SIM",
+        "sys_toolchain": "px4mix",
+        "sys_uuid": "px4mix-sim",
+        "time_ref_utc": 0,
+    }
+    out.update(info or {})
+    return out
+
+
+def _decimate(t_us: np.ndarray, rate_hz: float, state_cols: Iterable[np.ndarray] = ()) -> np.ndarray:
+    """Keep the first sample in each 1/rate slot (and every sample where a state column changes)."""
+    if t_us.size == 0:
+        return np.zeros(0, dtype=bool)
+    slot = np.floor((t_us - t_us[0]).astype(np.float64) * (rate_hz / 1e6) + 1e-9)
+    keep = np.r_[True, slot[1:] != slot[:-1]]
+    for c in state_cols:
+        c = np.asarray(c)
+        if c.ndim:
+            keep[1:] |= c[1:] != c[:-1]
+    return keep
+
+
+def _state_fields(topic: str) -> tuple[str, ...]:
+    return ("landed",) if topic == "vehicle_land_detected" else ("arming_state",)
+
+
+class _TopicBuilder:
+    """Turns a FlightLog into (topic, multi_id, columns) tables; columns are numpy arrays or scalars."""
+
+    def __init__(self, log, params, pwm_min, pwm_max, home_lla, nav_state, start_us):
+        self.log, self.params, self.pwm_min, self.pwm_max = log, params, pwm_min, pwm_max
+        self.home_lla, self.nav_state, self.start_us = home_lla, nav_state, int(start_us)
+        self.extra_params: dict[str, int] = {}
+        self._checked: dict[S, Signal] = {}
+
+    def sig(self, name: S, topic: str) -> Signal | None:
+        """The signal if present, validated (finite non-decreasing time, expected width)."""
+        if name in self._checked:
+            return self._checked[name]
+        if not self.log.has(name):
+            return None
+        s = self.log[name]
+        t = np.asarray(s.t_s, dtype=np.float64)
+        v = np.asarray(s.values, dtype=np.float64)
+        if v.ndim != 2 or v.shape[0] != t.shape[0]:
+            raise ConfigError(f"{topic}: signal {name.value} has {t.shape[0]} times but values of shape {v.shape}")
+        bad = np.flatnonzero(~np.isfinite(t))
+        if bad.size:
+            raise ConfigError(f"{topic}.timestamp: signal {name.value} has a non-finite time at sample {bad[0]}")
+        back = np.flatnonzero(np.diff(t) < 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise ConfigError(f"{topic}.timestamp: signal {name.value} time goes backwards at sample {i} "
+                              f"({t[i - 1]:.6f} -> {t[i]:.6f} s); refusing to reorder")
+        cols = SIGNAL_SPECS[name].columns
+        if cols is not None and v.shape[1] != len(cols):
+            raise ConfigError(f"{topic}: signal {name.value} has {v.shape[1]} columns, expected {len(cols)} {cols}")
+        self._checked[name] = s
+        return s
+
+    def us(self, t_s: np.ndarray) -> np.ndarray:
+        return (self.start_us + np.rint(np.asarray(t_s) * 1e6)).astype(np.int64)
+
+    @staticmethod
+    def at(s: Signal | None, t_s: np.ndarray, width: int) -> np.ndarray:
+        """Signal values at times t_s (exact when the times match); NaN where the signal is absent."""
+        if s is None:
+            return np.full((t_s.shape[0], width), np.nan)
+        if s.t_s.shape == t_s.shape and np.array_equal(s.t_s, t_s):
+            return np.asarray(s.values, dtype=np.float64)
+        kind = SIGNAL_SPECS[s.name].kind
+        method = "previous" if kind == "state" else "linear"
+        v, _ = interpolate_signal(s.t_s, np.asarray(s.values, float), t_s, method, np.inf, kind == "quaternion")
+        return v
+
+    def primary(self, topic: str, *names: S) -> tuple[Signal | None, list[Signal | None]]:
+        sigs = [self.sig(n, topic) for n in names]
+        first = next((s for s in sigs if s is not None and len(s)), None)
+        return first, sigs
+
+    def build(self) -> list[tuple[str, int, dict]]:
+        out = []
+        for make in (self.local_position, self.global_position, self.attitude, self.angular_velocity,
+                     self.acceleration, self.sensor_combined, self.setpoints, self.actuator_motors,
+                     self.actuator_outputs, self.battery, self.esc, self.land_detected, self.status):
+            for item in make() or ():
+                out.append(item)
+        return out
+
+    def local_position(self):
+        topic = "vehicle_local_position"
+        p, (pos, vel, acc) = self.primary(topic, S.POSITION_NED, S.VELOCITY_NED, S.ACCELERATION_NED)
+        if p is None:
+            return None
+        t = p.t_s
+        ts = self.us(t)
+        xyz, v, a = self.at(pos, t, 3), self.at(vel, t, 3), self.at(acc, t, 3)
+        att = self.sig(S.ATTITUDE_Q, topic)
+        heading = euler_from_quat(self.at(att, t, 4))[:, 2] if att is not None else np.full(t.shape, np.nan)
+        dist = self.sig(S.DISTANCE_TO_GROUND, topic)
+        lat0, lon0, alt0 = self.home_lla
+        cols = {
+            "timestamp": ts, "timestamp_sample": ts, "ref_timestamp": ts[0],
+            "ref_lat": lat0, "ref_lon": lon0, "ref_alt": alt0,
+            "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
+            "z_deriv": v[:, 2], "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": heading,
+            "dist_bottom": self.at(dist, t, 1)[:, 0] if dist is not None else -xyz[:, 2],
+            "dist_bottom_valid": dist is not None,
+            "dist_bottom_sensor_bitfield": DIST_BOTTOM_SENSOR_RANGE if dist is not None else 0,
+            "vxy_max": np.inf, "vz_max": np.inf, "hagl_min": np.inf, "hagl_max": np.inf,
+            "xy_valid": pos is not None, "z_valid": pos is not None, "xy_global": pos is not None,
+            "z_global": pos is not None, "v_xy_valid": vel is not None, "v_z_valid": vel is not None,
+            "heading_good_for_control": att is not None,
+        }
+        return [(topic, 0, cols)]
+
+    def global_position(self):
+        topic = "vehicle_global_position"
+        pos = self.sig(S.POSITION_NED, topic)
+        if pos is None or not len(pos):
+            return None
+        lat0, lon0, alt0 = self.home_lla
+        lat, lon, alt = local_ned_to_geodetic(np.asarray(pos.values, float), lat0, lon0, alt0)
+        ts = self.us(pos.t_s)
+        return [(topic, 0, {"timestamp": ts, "timestamp_sample": ts, "lat": lat, "lon": lon, "alt": alt,
+                            "alt_ellipsoid": alt, "terrain_alt": alt0, "terrain_alt_valid": True})]
+
+    def attitude(self):
+        s = self.sig(S.ATTITUDE_Q, "vehicle_attitude")
+        if s is None or not len(s):
+            return None
+        ts = self.us(s.t_s)
+        return [("vehicle_attitude", 0, {"timestamp": ts, "timestamp_sample": ts, "q": s.values})]
+
+    def angular_velocity(self):
+        topic = "vehicle_angular_velocity"
+        w = self.sig(S.ANGULAR_VELOCITY, topic)
+        if w is None or not len(w):
+            return None
+        ts = self.us(w.t_s)
+        return [(topic, 0, {"timestamp": ts, "timestamp_sample": ts, "xyz": w.values,
+                            "xyz_derivative": self.at(self.sig(S.ANGULAR_ACCELERATION, topic), w.t_s, 3)})]
+
+    def acceleration(self):
+        f = self.sig(S.SPECIFIC_FORCE, "vehicle_acceleration")
+        if f is None or not len(f):
+            return None
+        ts = self.us(f.t_s)
+        return [("vehicle_acceleration", 0, {"timestamp": ts, "timestamp_sample": ts, "xyz": f.values})]
+
+    def sensor_combined(self):
+        topic = "sensor_combined"
+        w, f = self.sig(S.ANGULAR_VELOCITY, topic), self.sig(S.SPECIFIC_FORCE, topic)
+        if w is None or f is None or not len(w):
+            return None
+        ts = self.us(w.t_s)
+        dt_us = int(np.median(np.diff(ts))) if ts.size > 1 else 0
+        return [(topic, 0, {"timestamp": ts, "gyro_rad": w.values, "gyro_integral_dt": dt_us,
+                            "accelerometer_m_s2": self.at(f, w.t_s, 3), "accelerometer_integral_dt": dt_us})]
+
+    def setpoints(self):
+        out = []
+        for name, topic in ((S.THRUST_SETPOINT, "vehicle_thrust_setpoint"), (S.TORQUE_SETPOINT, "vehicle_torque_setpoint")):
+            s = self.sig(name, topic)
+            if s is not None and len(s):
+                ts = self.us(s.t_s)
+                out.append((topic, 0, {"timestamp": ts, "timestamp_sample": ts, "xyz": s.values}))
+        return out
+
+    def actuator_motors(self):
+        topic = "actuator_motors"
+        s = self.sig(S.MOTOR_DEMAND, topic)
+        if s is None or not len(s):
+            return None
+        n = s.values.shape[1]
+        if n > MOTORS_MAX:
+            raise ConfigError(f"{topic}.control: {n} motors, PX4 logs at most {MOTORS_MAX}")
+        control = np.full((len(s), MOTORS_MAX), np.nan)
+        control[:, :n] = s.values
+        ts = self.us(s.t_s)
+        return [(topic, 0, {"timestamp": ts, "timestamp_sample": ts, "control": control})]
+
+    def actuator_outputs(self):
+        topic = "actuator_outputs"
+        s = self.sig(S.MOTOR_OUTPUT, topic)
+        if s is None or not len(s):
+            return None
+        n = s.values.shape[1]
+        if n > OUTPUTS_MAX:
+            raise ConfigError(f"{topic}.output: {n} outputs, PX4 logs at most {OUTPUTS_MAX}")
+        for i in range(n):
+            for name, want in ((f"PWM_MAIN_FUNC{i + 1}", ACTUATOR_FUNCTION_MOTOR1 + i),
+                               (f"PWM_MAIN_MIN{i + 1}", self.pwm_min), (f"PWM_MAIN_MAX{i + 1}", self.pwm_max)):
+                if name in self.params and float(self.params[name]) != want:
+                    raise ConfigError(f"parameter {name}={self.params[name]} contradicts the recorder's {want} "
+                                      f"(output {i + 1} carries motor {i + 1}, pwm {self.pwm_min}-{self.pwm_max} us)")
+                if name not in self.params:
+                    self.extra_params[name] = int(want)
+        output = np.zeros((len(s), OUTPUTS_MAX))
+        output[:, :n] = self.pwm_min + (self.pwm_max - self.pwm_min) * np.asarray(s.values, float)
+        return [(topic, 0, {"timestamp": self.us(s.t_s), "noutputs": n, "output": output})]
+
+    def battery(self):
+        topic = "battery_status"
+        p, (volt, cur, scale) = self.primary(topic, S.BATTERY_VOLTAGE, S.BATTERY_CURRENT, S.BATTERY_SCALE)
+        if p is None:
+            return None
+        t = p.t_s
+        v, i = self.at(volt, t, 1)[:, 0], self.at(cur, t, 1)[:, 0]
+        # discharged charge: trapezoidal integral of current, A s -> mAh
+        i0 = np.nan_to_num(i)
+        mah = np.r_[0.0, np.cumsum(0.5 * (i0[1:] + i0[:-1]) * np.diff(t))] * (1000.0 / 3600.0)
+        n_cells = int(self._param("BAT1_N_CELLS"))
+        v_empty, v_full = self._param("BAT1_V_EMPTY"), self._param("BAT1_V_CHARGED")
+        r_cell = self._param("BAT1_R_INTERNAL")
+        r_cell = r_cell if r_cell > 0 else PX4_DEFAULTS["BAT1_R_INTERNAL"]
+        # PX4 src/lib/battery/battery.cpp: load-compensated cell voltage, linear between V_EMPTY and V_CHARGED
+        v_cell = v / n_cells + r_cell * np.nan_to_num(i)
+        remaining = np.clip((v_cell - v_empty) / (v_full - v_empty), 0.0, 1.0)
+        cols = {
+            "timestamp": self.us(t), "voltage_v": v, "voltage_filtered_v": v, "current_a": i,
+            "current_filtered_a": i, "current_average_a": i, "discharged_mah": mah, "remaining": remaining,
+            "scale": self.at(scale, t, 1)[:, 0] if scale is not None else -1.0,  # -1: unknown (BatteryStatus.msg)
+            "time_remaining_s": np.nan, "temperature": np.nan, "connected": True, "cell_count": n_cells, "id": 1,
+        }
+        return [(topic, 0, cols)]
+
+    def _param(self, name: str) -> float:
+        return float(self.params.get(name, PX4_DEFAULTS[name]))
+
+    def esc(self):
+        topic = "esc_status"
+        p, (rpm, volt, cur) = self.primary(topic, S.ESC_RPM, S.ESC_VOLTAGE, S.ESC_CURRENT)
+        if p is None:
+            return None
+        n = p.values.shape[1]
+        for s in (rpm, volt, cur):
+            if s is not None and s.values.shape[1] != n:
+                raise ConfigError(f"{topic}.esc: {s.name.value} has {s.values.shape[1]} ESCs, {p.name.value} has {n}")
+        if n > ESC_MAX:
+            raise ConfigError(f"{topic}.esc: {n} ESCs, PX4 logs at most {ESC_MAX}")
+        t = p.t_s
+        ts = self.us(t)
+        r = self.at(rpm, t, n)
+        online = np.isfinite(r) if rpm is not None else np.ones(r.shape, dtype=bool)
+        flags = (online.astype(np.int64) << np.arange(n)).sum(axis=1)
+        armed = self.sig(S.ARMED, topic)
+        armed_flags = flags if armed is None else np.where(np.nan_to_num(self.at(armed, t, 1)[:, 0]) > 0.5, flags, 0)
+        cols = {"timestamp": ts, "counter": np.arange(t.size) % 65536, "esc_count": n,
+                "esc_online_flags": flags, "esc_armed_flags": armed_flags}
+        rv, cv = self.at(volt, t, n), self.at(cur, t, n)
+        for k in range(n):
+            cols[f"esc[{k}].timestamp"] = ts
+            cols[f"esc[{k}].esc_rpm"] = np.where(online[:, k], np.nan_to_num(r[:, k]), 0.0)
+            cols[f"esc[{k}].esc_voltage"] = rv[:, k]
+            cols[f"esc[{k}].esc_current"] = cv[:, k]
+            cols[f"esc[{k}].esc_address"] = k
+            cols[f"esc[{k}].actuator_function"] = ACTUATOR_FUNCTION_MOTOR1 + k
+        return [(topic, 0, cols)]
+
+    def land_detected(self):
+        topic = "vehicle_land_detected"
+        p, (landed, in_air) = self.primary(topic, S.LANDED, S.IN_AIR)
+        if p is None:
+            return None
+        t = p.t_s
+        if landed is not None:
+            lnd = np.nan_to_num(self.at(landed, t, 1)[:, 0], nan=1.0) > 0.5
+        else:
+            lnd = ~(np.nan_to_num(self.at(in_air, t, 1)[:, 0]) > 0.5)
+        return [(topic, 0, {"timestamp": self.us(t), "landed": lnd, "maybe_landed": lnd, "ground_contact": lnd,
+                            "at_rest": lnd, "has_low_throttle": lnd, "close_to_ground_or_skipped_check": lnd})]
+
+    def status(self):
+        topic = "vehicle_status"
+        armed = self.sig(S.ARMED, topic)
+        if armed is None or not len(armed):
+            return None
+        t = armed.t_s
+        ts = self.us(t)
+        is_armed = np.nan_to_num(armed.values[:, 0]) > 0.5
+        state = np.where(is_armed, ArmingState.ARMED, ArmingState.STANDBY)
+        rise = np.flatnonzero(np.r_[is_armed[0], is_armed[1:] & ~is_armed[:-1]])
+        armed_time = _latest_event(ts, ts[rise])
+        takeoff_time = np.zeros(t.shape, dtype=np.int64)
+        _, (landed, in_air) = self.primary(topic, S.LANDED, S.IN_AIR)
+        src = landed if landed is not None and len(landed) else in_air
+        if src is not None and len(src):
+            air = np.nan_to_num(src.values[:, 0]) > 0.5
+            air = ~air if src is landed else air
+            ups = np.flatnonzero(np.r_[air[0], air[1:] & ~air[:-1]])
+            takeoff_time = _latest_event(ts, self.us(src.t_s)[ups])
+        n_rotors = self.log.meta.rotor_count or int(self.params.get("CA_ROTOR_COUNT", 4))
+        cols = {"timestamp": ts, "armed_time": armed_time, "takeoff_time": takeoff_time, "nav_state_timestamp": ts[0],
+                "arming_state": state, "nav_state": int(self.nav_state), "nav_state_user_intention": int(self.nav_state),
+                "vehicle_type": VEHICLE_TYPE_ROTARY_WING, "system_type": MAV_TYPE_BY_ROTORS.get(n_rotors, 2),
+                "system_id": 1, "component_id": 1, "safety_off": True, "power_input_valid": True,
+                "pre_flight_checks_pass": True}
+        return [(topic, 0, cols)]
+
+
+def _latest_event(t_us: np.ndarray, events_us: np.ndarray) -> np.ndarray:
+    """For each time, the latest event at or before it (0 if none yet), as PX4's armed_time/takeoff_time."""
+    if events_us.size == 0:
+        return np.zeros(t_us.shape, dtype=np.int64)
+    k = np.searchsorted(events_us, t_us, side="right") - 1
+    return np.where(k >= 0, events_us[np.clip(k, 0, None)], 0)
