@@ -1,0 +1,248 @@
+"""Fitting data from flight logs: desired wrench u, features x and per-motor targets y, aligned and in-air only.
+
+Alignment: the dynamics (derivatives, wrench, state) are computed on a uniform grid at the kinematic rate
+(px4mix.dynamics), then sampled at the target's own timestamps, so no target sample is invented by interpolation.
+Only samples inside the in-air intervals (minus a settling margin) are kept; samples with a motor at either end of
+its range are flagged (a saturated command says nothing about the thrust the vehicle needed) and left out of the fit.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from px4mix.dynamics import Smoother, build_dynamics
+from px4mix.errors import ConfigError, InsufficientDataError
+from px4mix.features import FEATURE_SETS, compute_features
+from px4mix.flightlog import FlightLog, SignalName
+from px4mix.vehicle import VehicleDescription
+
+log = logging.getLogger(__name__)
+
+
+class Target(str, enum.Enum):
+    MOTOR_OUTPUT = "motor_output"  # the ESC command: what the physical thrust curve acts on
+    MOTOR_DEMAND = "motor_demand"  # actuator_motors: thrust-linear, before THR_MDL_FAC
+
+
+class WrenchSource(str, enum.Enum):
+    KINEMATIC = "kinematic"  # eq. 5 / eq. 3 from differentiated kinematics
+    ACCELEROMETER = "accelerometer"  # F_z from specific force, moments from eq. 3
+    SETPOINT = "setpoint"  # logged normalised setpoints scaled to SI by the PX4 allocation
+
+
+class SplitKind(str, enum.Enum):
+    RANDOM = "random"
+    FLIGHT = "flight"  # whole flights if there are >= 3, else contiguous time segments
+
+
+ALL_FEATURES = FEATURE_SETS["x2_battery"] + tuple(n for n in FEATURE_SETS["x1"] if n not in FEATURE_SETS["x2"])
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    target: Target = Target.MOTOR_OUTPUT
+    wrench_source: WrenchSource = WrenchSource.KINEMATIC
+    features: tuple[str, ...] = ALL_FEATURES
+    smoother: Smoother = Smoother()
+    min_samples: int = 100  # in-air, unsaturated, finite samples needed over all logs
+    min_target_rate_hz: float = 5.0
+    settle_s: float = 0.5  # dropped after each takeoff and before each landing
+    saturation_margin: float = 0.005  # command within this of 0 or 1 counts as saturated
+
+    def __post_init__(self):
+        object.__setattr__(self, "target", Target(self.target))
+        object.__setattr__(self, "wrench_source", WrenchSource(self.wrench_source))
+
+
+@dataclass
+class MixerDataset:
+    u: np.ndarray  # (N, 4) [F_z N, M_x, M_y, M_z N m]
+    x: np.ndarray  # (N, F) features, names in feature_names
+    y: np.ndarray  # (N, n) targets, normalised command
+    t_s: np.ndarray  # (N,)
+    flight: np.ndarray  # (N,) index into flights
+    saturated: np.ndarray  # (N,) bool, any motor at a range end
+    feature_names: tuple[str, ...]
+    flights: list[str]
+    config: DatasetConfig
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.u.shape[0]
+
+    @property
+    def n_motors(self) -> int:
+        return self.y.shape[1]
+
+    def features(self, names) -> np.ndarray:
+        missing = [n for n in names if n not in self.feature_names]
+        if missing:
+            raise InsufficientDataError(f"dataset lacks features {missing} (have: {', '.join(self.feature_names)})")
+        idx = [self.feature_names.index(n) for n in names]
+        return self.x[:, idx]
+
+    def subset(self, idx: np.ndarray) -> "MixerDataset":
+        return replace(self, u=self.u[idx], x=self.x[idx], y=self.y[idx], t_s=self.t_s[idx], flight=self.flight[idx],
+                       saturated=self.saturated[idx])
+
+    def fingerprint(self) -> str:
+        h = hashlib.sha256()
+        for a in (self.u, self.x, self.y, self.t_s):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        return h.hexdigest()[:16]
+
+
+def _in_air_mask(flight_log: FlightLog, t_s: np.ndarray, settle_s: float) -> np.ndarray:
+    seg = flight_log.segments
+    if not seg.in_air:
+        raise InsufficientDataError(f"{flight_log.meta.path}: no in-air interval (segments: {seg.in_air_source})")
+    mask = np.zeros(t_s.shape, dtype=bool)
+    for a, b in seg.in_air:
+        mask |= (t_s >= a + settle_s) & (t_s <= b - settle_s)
+    return mask
+
+
+def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: DatasetConfig) -> dict:
+    """Aligned arrays of one log (all rows in air; NaN rows not yet removed)."""
+    path = flight_log.meta.path
+    target = SignalName(cfg.target.value)
+    if not flight_log.has(target):
+        other = Target.MOTOR_DEMAND if cfg.target is Target.MOTOR_OUTPUT else Target.MOTOR_OUTPUT
+        hint = f"; the log has {other.value} (use target={other.value})" if flight_log.has(SignalName(other.value)) else ""
+        raise InsufficientDataError(f"{path}: no {target.value} signal to fit{hint}")
+    sig = flight_log[target]
+    if sig.values.shape[1] != vehicle.rotor_count:
+        raise InsufficientDataError(
+            f"{path}: {target.value} has {sig.values.shape[1]} channels but vehicle '{vehicle.name}' has "
+            f"{vehicle.rotor_count} rotors")
+    if sig.rate_hz < cfg.min_target_rate_hz:
+        raise InsufficientDataError(
+            f"{path}: {target.value} logged at {sig.rate_hz:.1f} Hz, too sparse to fit (need >= "
+            f"{cfg.min_target_rate_hz:g} Hz; log with SDLOG_PROFILE high-rate or system identification)")
+    if cfg.wrench_source is WrenchSource.SETPOINT:
+        missing = [s.value for s in (SignalName.THRUST_SETPOINT, SignalName.TORQUE_SETPOINT) if not flight_log.has(s)]
+        if missing:
+            raise InsufficientDataError(f"{path}: wrench_source=setpoint needs {', '.join(missing)}")
+    if cfg.wrench_source is WrenchSource.ACCELEROMETER and not flight_log.has(SignalName.SPECIFIC_FORCE):
+        raise InsufficientDataError(f"{path}: wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value}")
+    grid = build_dynamics(flight_log, vehicle, cfg.smoother)
+    t = sig.t_s
+    keep = _in_air_mask(flight_log, t, cfg.settle_s) & (t >= grid.t_s[0]) & (t <= grid.t_s[-1])
+    t, y = t[keep], sig.values[keep]
+    state, wrench = grid.at(t, max_gap_s=2.5 / grid.rate_hz)
+    names = list(cfg.features)
+    if "battery_v" in names and not np.isfinite(state["battery_voltage_v"]).any():
+        names.remove("battery_v")
+    x = compute_features(names, state)
+    return {"t_s": t, "u": wrench[cfg.wrench_source.value], "x": x, "y": y, "features": tuple(names),
+            "notes": grid.notes, "rate_hz": sig.rate_hz, "grid_rate_hz": grid.rate_hz}
+
+
+def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: DatasetConfig = DatasetConfig()) -> MixerDataset:
+    """Samples of all logs (one flight index per log); refuses with InsufficientDataError naming what is missing."""
+    if not logs:
+        raise InsufficientDataError("no logs given")
+    parts = [log_samples(fl, vehicle, cfg) for fl in logs]
+    names = tuple(n for n in parts[0]["features"] if all(n in p["features"] for p in parts))
+    us, xs, ys, ts, fl, info_logs = [], [], [], [], [], []
+    for i, (flight_log, p) in enumerate(zip(logs, parts)):
+        x = p["x"][:, [p["features"].index(n) for n in names]]
+        ok = np.all(np.isfinite(p["u"]), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(p["y"]), 1)
+        bad_feat = [n for j, n in enumerate(names) if not np.isfinite(x[:, j]).any()]
+        if bad_feat:
+            raise InsufficientDataError(f"{flight_log.meta.path}: features {bad_feat} cannot be computed (signals missing)")
+        us.append(p["u"][ok]); xs.append(x[ok]); ys.append(p["y"][ok]); ts.append(p["t_s"][ok])
+        fl.append(np.full(int(ok.sum()), i))
+        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(ok)), "valid": int(ok.sum()),
+                          "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
+                          "notes": p["notes"]})
+    u, x, y, t = (np.concatenate(a) for a in (us, xs, ys, ts))
+    flight = np.concatenate(fl)
+    m = cfg.saturation_margin
+    saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
+    n_ok = int((~saturated).sum())
+    if n_ok < cfg.min_samples:
+        raise InsufficientDataError(
+            f"only {n_ok} usable in-air samples ({len(u)} in air, {int(saturated.sum())} saturated) in "
+            f"{len(logs)} log(s); need >= {cfg.min_samples}")
+    info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
+            "dropped_features": sorted(set(cfg.features) - set(names))}
+    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info)
+    return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
+
+
+# --- splits ------------------------------------------------------------------------------------------------------
+
+def _assign(units: list[np.ndarray], fractions, rng) -> list[int]:
+    """Greedy: shuffle units, fill test then val to their fractions of samples, the rest is train."""
+    order = rng.permutation(len(units))
+    total = sum(len(u) for u in units)
+    label = [0] * len(units)
+    goals = [(2, fractions[2]), (1, fractions[1])]
+    k = 0
+    for split, frac in goals:
+        got = 0
+        while k < len(order) - 1 and (got == 0 or got < frac * total):
+            if got and got + len(units[order[k]]) > 1.5 * frac * total:
+                break
+            label[order[k]] = split
+            got += len(units[order[k]])
+            k += 1
+    return label
+
+
+def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fractions=(0.6, 0.2, 0.2),
+                  block_s: float | None = None, guard_s: float = 1.0) -> tuple[dict[str, np.ndarray], dict]:
+    """Indices for train/val/test. Random: the paper's 60/20/20. Flight: whole flights when there are at least
+    three, else contiguous ``block_s`` segments with ``guard_s`` removed at every boundary between splits (the
+    smoothing window and the vehicle's own dynamics make neighbouring samples nearly identical)."""
+    kind = SplitKind(kind)
+    rng = np.random.default_rng(seed)
+    n = len(ds)
+    if kind is SplitKind.RANDOM:
+        perm = rng.permutation(n)
+        a, b = int(fractions[0] * n), int((fractions[0] + fractions[1]) * n)
+        idx = {"train": np.sort(perm[:a]), "val": np.sort(perm[a:b]), "test": np.sort(perm[b:])}
+        return idx, {"kind": "random", "unit": "sample", "fractions": list(fractions)}
+    flights = np.unique(ds.flight)
+    if len(flights) >= 3:
+        units = [np.flatnonzero(ds.flight == f) for f in flights]
+        unit = "flight"
+    else:
+        units = []
+        if block_s is None:  # about ten blocks, 2..10 s each
+            span = sum(float(np.ptp(ds.t_s[ds.flight == f])) for f in flights)
+            block_s = float(np.clip(span / 10.0, 2.0, 10.0))
+        for f in flights:
+            sel = np.flatnonzero(ds.flight == f)
+            t = ds.t_s[sel]
+            block = np.floor((t - t[0]) / block_s).astype(int)
+            units += [sel[block == b] for b in np.unique(block)]
+        unit = "segment"
+        if len(units) < 3:
+            raise InsufficientDataError(f"cannot make a blocked split: {len(units)} segment(s) of {block_s:g} s")
+    label = _assign(units, fractions, rng)
+    which = np.empty(n, dtype=int)
+    for lab, u in zip(label, units):
+        which[u] = lab
+    keep = np.ones(n, dtype=bool)
+    if unit == "segment":
+        for f in flights:
+            sel = np.flatnonzero(ds.flight == f)
+            change = np.flatnonzero(np.diff(which[sel]) != 0)
+            for c in change:
+                tb = 0.5 * (ds.t_s[sel[c]] + ds.t_s[sel[c + 1]])
+                keep[sel[np.abs(ds.t_s[sel] - tb) < guard_s]] = False
+    names = ("train", "val", "test")
+    idx = {nm: np.flatnonzero((which == i) & keep) for i, nm in enumerate(names)}
+    for nm in names:
+        if idx[nm].size == 0:
+            raise InsufficientDataError(f"blocked split left '{nm}' empty ({len(units)} {unit}s)")
+    meta = {"kind": "flight", "unit": unit, "n_units": len(units), "guard_s": guard_s if unit == "segment" else 0.0,
+            "units_per_split": {nm: int(sum(1 for lab in label if lab == i)) for i, nm in enumerate(names)}}
+    return idx, meta

@@ -1,0 +1,174 @@
+"""Torch mixer models, K ensemble members evaluated in one batched pass (weights carry a leading K axis).
+
+Same math as ``px4mix.models.artifact.forward`` (the float64 reference), with inputs already normalised:
+  A = diag(g) P diag(m): P (n, 4) the vehicle's allocation (per-rotor thrust per unit wrench, any rotor count)
+  scaled by the wrench std, m four column scales (thrust, roll, pitch, yaw), g per-rotor gains (a weak rotor).
+  baseline*: w = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))            eq. 10 / 12 / 14
+  nn:        o = A u_n + b; w_i = f([o_i, x_n]) shared MLP per motor   eq. 15-16
+The first NN layer is split into its o column and its x columns so the state term is computed once per sample
+for all motors (same result, n_motors times less work).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from px4mix.errors import ConfigError
+from px4mix.features import FEATURE_SETS
+from px4mix.models.artifact import MixerArtifact, n_phi
+
+SQRT_EPS = 1e-12  # below this the sqrt argument counts as 0 (|error| <= 1e-6 against sqrt(relu(s)))
+
+
+class ModelKind(str, enum.Enum):
+    BASELINE = "baseline"
+    BASELINE_SUBSET = "baseline_subset"
+    BASELINE_FEATURES = "baseline_features"
+    NN = "nn"
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    kind: ModelKind
+    features: tuple[str, ...] = ()
+    feature_map: str = "none"
+    hidden: tuple[int, ...] = (10,)
+
+    def __post_init__(self):
+        object.__setattr__(self, "kind", ModelKind(self.kind))
+        if self.kind is ModelKind.BASELINE and (self.features or self.feature_map != "none"):
+            raise ConfigError("the baseline takes no features")
+        if self.kind is ModelKind.NN and not self.hidden:
+            raise ConfigError("nn needs at least one hidden layer")
+        if self.kind in (ModelKind.BASELINE_SUBSET, ModelKind.BASELINE_FEATURES) and self.feature_map == "none":
+            raise ConfigError(f"{self.kind.value} needs feature_map 'linear' or 'quadratic'")
+
+
+def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int, ...] = (10,),
+                 features: tuple[str, ...] | None = None, feature_map: str | None = None) -> ModelSpec:
+    """Paper defaults. baseline_features uses x2 with a *linear* map: the quadratic map of x2's 24 features has
+    324 terms per motor, many products of near-collinear inputs (pos_d and z, Euler and body rates), which is
+    ill-conditioned and overfits the few flights a real user has; x1's quadratic map (27 terms) stays the
+    eq.-12 variant. Battery voltage joins x2 when the data has it (``battery``)."""
+    kind = ModelKind(kind)
+    x2 = FEATURE_SETS["x2_battery"] if battery else FEATURE_SETS["x2"]
+    if kind is ModelKind.BASELINE:
+        return ModelSpec(kind)
+    if kind is ModelKind.BASELINE_SUBSET:
+        return ModelSpec(kind, tuple(features or FEATURE_SETS["x1"]), feature_map or "quadratic")
+    if kind is ModelKind.BASELINE_FEATURES:
+        return ModelSpec(kind, tuple(features or x2), feature_map or "linear")
+    return ModelSpec(kind, tuple(features or x2), "none", tuple(hidden))
+
+
+def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
+    if kind == "linear":
+        return x_n
+    d = x_n.shape[-1]
+    iu, ju = torch.triu_indices(d, d)
+    return torch.cat([x_n, x_n[:, iu] * x_n[:, ju]], dim=1)
+
+
+def safe_sqrt(s: torch.Tensor) -> torch.Tensor:
+    pos = s > SQRT_EPS
+    return torch.where(pos, torch.sqrt(torch.where(pos, s, torch.ones_like(s))), torch.zeros_like(s))
+
+
+class EnsembleMixer(nn.Module):
+    """K models of one spec; ``forward(u_n, x_n)`` returns ESC commands (K, B, n)."""
+
+    def __init__(self, spec: ModelSpec, K: int, P_n: np.ndarray, init: dict[str, np.ndarray],
+                 output_offset: float = 0.0, output_scale: float = 1.0, seed: int = 0):
+        super().__init__()
+        self.spec, self.K = spec, K
+        n = P_n.shape[0]
+        self.n = n
+        self.output_offset, self.output_scale = float(output_offset), float(output_scale)
+        self.register_buffer("P", torch.as_tensor(P_n, dtype=torch.float32))
+        gen = torch.Generator().manual_seed(seed)
+
+        def par(name, shape, fill=None):
+            v = init.get(name)
+            t = torch.as_tensor(np.broadcast_to(v, shape).copy() if v is not None else (fill if fill is not None else np.zeros(shape)),
+                                dtype=torch.float32)
+            setattr(self, name, nn.Parameter(t))
+
+        par("m", (K, 4))
+        par("g", (K, n), np.ones((K, n)))
+        nx = len(spec.features)
+        if spec.kind is ModelKind.NN:
+            par("b", (K, n))
+            fan_in = 1 + nx
+            sizes = list(spec.hidden) + [1]
+            self.n_layers = len(sizes)
+            for i, out in enumerate(sizes, 1):
+                bound = 1.0 / np.sqrt(fan_in)
+                W = (torch.rand((K, out, fan_in), generator=gen) * 2 - 1) * bound
+                bb = (torch.rand((K, out), generator=gen) * 2 - 1) * bound
+                setattr(self, f"W{i}", nn.Parameter(W))
+                setattr(self, f"b{i}", nn.Parameter(bb))
+                fan_in = out
+        else:
+            par("k0", (K, n))
+            par("k1", (K, n))
+            if spec.feature_map != "none":
+                self.Wf = nn.Parameter(torch.zeros((K, n, n_phi(nx, spec.feature_map))))
+
+    def A(self) -> torch.Tensor:
+        return self.g[:, :, None] * self.P[None] * self.m[:, None, :]
+
+    def forward(self, u_n: torch.Tensor, x_n: torch.Tensor) -> torch.Tensor:
+        s = torch.einsum("knj,bj->kbn", self.A(), u_n)
+        if self.spec.kind is ModelKind.NN:
+            o = s + self.b[:, None, :]
+            W1 = self.W1
+            hx = torch.einsum("khf,bf->kbh", W1[:, :, 1:], x_n) + self.b1[:, None, :]  # once per sample
+            z = o[..., None] * W1[:, None, None, :, 0] + hx[:, :, None, :]  # (K, B, n, H)
+            for i in range(2, self.n_layers + 1):
+                z = torch.relu(z)
+                z = torch.einsum("kbnh,koh->kbno", z, getattr(self, f"W{i}")) + getattr(self, f"b{i}")[:, None, None, :]
+            raw = z[..., 0]
+        else:
+            s = s + self.k1[:, None, :]
+            if self.spec.feature_map != "none":
+                s = s + torch.einsum("knp,bp->kbn", self.Wf, phi_torch(x_n, self.spec.feature_map))
+            raw = self.k0[:, None, :] + safe_sqrt(s)
+        return self.output_offset + self.output_scale * raw
+
+    def member_weights(self, k: int) -> dict[str, np.ndarray]:
+        """Member k's weights in artifact names (float64)."""
+        g = lambda t: t[k].detach().cpu().double().numpy().copy()  # noqa: E731
+        w = {"A": g(self.A())}
+        if self.spec.kind is ModelKind.NN:
+            w["b"] = g(self.b)
+            for i in range(1, self.n_layers + 1):
+                w[f"W{i}"], w[f"b{i}"] = g(getattr(self, f"W{i}")), g(getattr(self, f"b{i}"))
+        else:
+            w["k0"], w["k1"] = g(self.k0), g(self.k1)
+            if self.spec.feature_map != "none":
+                w["Wf"] = g(self.Wf)
+        return w
+
+    def to_artifact(self, k: int, normalisation: dict, meta_extra: dict | None = None) -> MixerArtifact:
+        from px4mix.features import feature_units
+
+        meta = {
+            "kind": self.spec.kind.value,
+            "n_motors": self.n,
+            "features": list(self.spec.features),
+            "feature_units": feature_units(self.spec.features),
+            "feature_map": self.spec.feature_map,
+            "normalisation": normalisation,
+            "output": {"offset": self.output_offset, "scale": self.output_scale, "range": [0.0, 1.0],
+                       "meaning": "ESC command, normalised"},
+            "wrench_inputs": ["F_z", "M_x", "M_y", "M_z"],
+            "wrench_units": ["N", "N m", "N m", "N m"],
+            "hidden": list(self.spec.hidden) if self.spec.kind is ModelKind.NN else [],
+        }
+        meta.update(meta_extra or {})
+        return MixerArtifact(meta, self.member_weights(k))

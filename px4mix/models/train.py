@@ -1,0 +1,225 @@
+"""Training: physics-informed initialisation, mini-batch SGD with per-epoch decay (baselines) or Adam with a
+cosine schedule (network), K ensemble members in one batched pass, each member's best-by-validation weights kept.
+Deterministic for a given seed (torch generator for init and shuffling; single-process data path)."""
+
+from __future__ import annotations
+
+import enum
+import logging
+import sys
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from px4mix import __version__
+from px4mix.errors import ConfigError
+from px4mix.models.artifact import MixerArtifact
+from px4mix.models.dataset import MixerDataset
+from px4mix.models.px4_params import ThrustCurveFit
+from px4mix.models.torch_models import EnsembleMixer, ModelKind, ModelSpec
+from px4mix.vehicle import VehicleDescription
+
+log = logging.getLogger(__name__)
+
+
+class Optimiser(str, enum.Enum):
+    SGD = "sgd"
+    ADAM = "adam"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    optimiser: Optimiser = Optimiser.SGD
+    epochs: int = 30
+    lr: float = 0.01
+    lr_decay: float = 0.9  # SGD: multiply the learning rate by this after every epoch
+    lr_final_ratio: float = 0.01  # Adam: cosine schedule from lr to lr * this
+    momentum: float = 0.9
+    batch_size: int = 256
+    max_steps_per_epoch: int = 200  # the batch grows on big data so an epoch stays ~this many steps
+    ensemble: int = 4
+    seed: int = 0
+    init_spread: float = 0.05  # relative spread of the physics initialisation across members
+    weight_decay: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "optimiser", Optimiser(self.optimiser))
+        if self.epochs < 1 or self.ensemble < 1 or self.batch_size < 1:
+            raise ConfigError(f"epochs, ensemble and batch_size must be >= 1, got {self.epochs}, {self.ensemble}, "
+                              f"{self.batch_size}")
+        if not (self.lr > 0):
+            raise ConfigError(f"learning rate must be > 0, got {self.lr}")
+
+
+def default_train_config(kind: ModelKind | str, **overrides) -> TrainConfig:
+    if ModelKind(kind) is ModelKind.NN:
+        base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=3e-3, weight_decay=0.0)
+    else:
+        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.01, lr_decay=0.9)
+    return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+@dataclass
+class FittedModel:
+    name: str
+    spec: ModelSpec
+    artifact: MixerArtifact
+    best_member: int
+    member_val_loss: list[float]
+    history: list[dict] = field(default_factory=list)
+
+
+def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) -> dict:
+    def ms(a):
+        mean = a.mean(axis=0)
+        std = a.std(axis=0)
+        return mean, np.where(std > 1e-9, std, 1.0)  # a constant input gets std 1 (it then carries no signal)
+
+    wm, ws = ms(ds.u[idx])
+    fm, fs = ms(ds.features(features)[idx]) if features else (np.zeros(0), np.zeros(0))
+    return {"wrench_mean": wm.tolist(), "wrench_std": ws.tolist(), "feature_mean": fm.tolist(),
+            "feature_std": fs.tolist()}
+
+
+def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dict, u_n_train: np.ndarray,
+                 y_train: np.ndarray, curve: ThrustCurveFit | None, spread: float, seed: int) -> tuple[dict, float, float]:
+    """Initial weights (K leading axis) from the thrust curve x = k0 + sqrt(k0^2 + T / (f T_max)):
+    k0 = -(1-f)/(2f), A = c P, c = 1 / (f T_max). Returns (init, output_offset, output_scale)."""
+    n = vehicle.rotor_count
+    rng = np.random.default_rng(seed)
+    if curve is not None and 0.02 <= curve.thr_mdl_fac.value <= 1.0:
+        f0 = float(curve.thr_mdl_fac.value)
+        tmax0 = np.array([e.value for e in curve.t_max_n])
+        if not np.all(tmax0 > 0):
+            tmax0 = np.array([r.ct for r in vehicle.rotors])
+    else:
+        f0 = float(np.clip(vehicle.thr_mdl_fac if vehicle.thr_mdl_fac >= 0.02 else 0.5, 0.02, 1.0))
+        tmax0 = np.array([r.ct for r in vehicle.rotors])
+    P = vehicle.allocation_matrix()
+    mean = np.asarray(norm["wrench_mean"])
+    f = np.clip(f0 * np.exp(spread * rng.standard_normal(K)), 0.02, 1.0)
+    f[0] = f0
+    tmax = tmax0[None, :] * np.exp(spread * rng.standard_normal((K, n)))
+    tmax[0] = tmax0
+    c = 1.0 / (f[:, None] * tmax)  # (K, n)
+    k0 = np.repeat((-(1 - f) / (2 * f))[:, None], n, axis=1)
+    k1 = k0**2 + c * (P @ mean)[None, :]
+    c_ref = c.mean(axis=1, keepdims=True)
+    init = {"m": np.repeat(c_ref, 4, axis=1), "g": c / c_ref, "k0": k0, "k1": k1}
+    if spec.kind is not ModelKind.NN:
+        return init, 0.0, 1.0
+    # network: o = A u_n + b standardised over the training data, the sqrt argument as its starting point
+    P_n = P * np.asarray(norm["wrench_std"])[None, :]
+    s = k1[0][None, :] + u_n_train @ (c[0][:, None] * P_n).T
+    mu, sd = float(s.mean()), float(s.std() or 1.0)
+    init = {"m": init["m"] / sd, "g": init["g"], "b": (k1 - mu) / sd}
+    return init, float(y_train.mean()), float(y_train.std() or 1.0)
+
+
+def _tensors(ds: MixerDataset, idx, norm, features):
+    u_n = (ds.u[idx] - np.asarray(norm["wrench_mean"])) / np.asarray(norm["wrench_std"])
+    if features:
+        x_n = (ds.features(features)[idx] - np.asarray(norm["feature_mean"])) / np.asarray(norm["feature_std"])
+    else:
+        x_n = np.zeros((len(idx), 0))
+    f32 = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
+    return f32(u_n), f32(x_n), f32(ds.y[idx])
+
+
+@torch.no_grad()
+def member_losses(model: EnsembleMixer, u, x, y, y_scale: float, chunk: int = 65536) -> torch.Tensor:
+    tot = torch.zeros(model.K, dtype=torch.float64)
+    for a in range(0, u.shape[0], chunk):
+        pred = model(u[a:a + chunk], x[a:a + chunk])
+        tot += (((pred - y[a:a + chunk][None]) / y_scale) ** 2).sum(dim=(1, 2)).double()
+    return tot / (u.shape[0] * y.shape[1])
+
+
+def train_ensemble(model: EnsembleMixer, train, val, cfg: TrainConfig, y_scale: float, desc: str = "",
+                   progress: bool | None = None) -> list[dict]:
+    """Train all K members at once; afterwards every member holds its best-by-validation weights."""
+    gen = torch.Generator().manual_seed(cfg.seed)
+    params = [p for p in model.parameters()]
+    if cfg.optimiser is Optimiser.SGD:
+        opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=cfg.lr_decay)
+    else:
+        opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * cfg.lr_final_ratio)
+    u, x, y = train
+    N = u.shape[0]
+    batch = max(cfg.batch_size, -(-N // cfg.max_steps_per_epoch))
+    best = member_losses(model, *val, y_scale)
+    best_state = {name: p.detach().clone() for name, p in model.named_parameters()}
+    best_epoch = torch.zeros(model.K, dtype=torch.long)
+    history = [{"epoch": 0, "val": best.tolist()}]
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(range(1, cfg.epochs + 1), desc=desc or model.spec.kind.value, disable=not show, file=sys.stderr,
+               leave=False)
+    for epoch in bar:
+        perm = torch.randperm(N, generator=gen)
+        run = torch.zeros(model.K, dtype=torch.float64)
+        steps = 0
+        for a in range(0, N, batch):
+            b = perm[a:a + batch]
+            pred = model(u[b], x[b])
+            loss_k = (((pred - y[b][None]) / y_scale) ** 2).mean(dim=(1, 2))
+            opt.zero_grad(set_to_none=True)
+            loss_k.sum().backward()
+            opt.step()
+            run += loss_k.detach().double()
+            steps += 1
+        sched.step()
+        vl = member_losses(model, *val, y_scale)
+        better = vl < best
+        if better.any():
+            for name, p in model.named_parameters():
+                best_state[name][better] = p.detach()[better]
+            best = torch.where(better, vl, best)
+            best_epoch[better] = epoch
+        history.append({"epoch": epoch, "train": (run / max(steps, 1)).tolist(), "val": vl.tolist(),
+                        "lr": opt.param_groups[0]["lr"]})
+        bar.set_postfix(val=f"{float(torch.nan_to_num(best, nan=np.inf).min()):.4g}")
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            p.copy_(best_state[name])
+    history.append({"best_val": best.tolist(), "best_epoch": best_epoch.tolist()})
+    return history
+
+
+def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, vehicle: VehicleDescription,
+              cfg: TrainConfig, curve: ThrustCurveFit | None = None, name: str | None = None,
+              progress: bool | None = None, meta_extra: dict | None = None) -> FittedModel:
+    """Train an ensemble of ``spec`` on split['train'], pick the member with the lowest validation loss."""
+    torch.manual_seed(cfg.seed)
+    name = name or spec.kind.value
+    norm = normalisation(ds, split["train"], spec.features)
+    train = _tensors(ds, split["train"], norm, spec.features)
+    val = _tensors(ds, split["val"], norm, spec.features)
+    init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
+                                    ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
+    P_n = vehicle.allocation_matrix() * np.asarray(norm["wrench_std"])[None, :]
+    model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed)
+    y_scale = float(ds.y[split["train"]].std() or 1.0)
+    history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
+    vl = history[-1]["best_val"]
+    best = int(np.nanargmin(np.where(np.isfinite(vl), vl, np.inf)))
+    meta = {
+        "name": name,
+        "vehicle": {"name": vehicle.name, "rotor_count": vehicle.rotor_count, "mass_kg": vehicle.mass_kg,
+                    "inertia_kgm2": list(vehicle.inertia_kgm2), "rotor_positions_frd_m": vehicle.rotor_positions_frd_m.tolist(),
+                    "rotor_axes_frd": vehicle.rotor_axes_frd.tolist(), "km_m": vehicle.km_m.tolist()},
+        "allocation_matrix": vehicle.allocation_matrix().tolist(),
+        "training": {"optimiser": cfg.optimiser.value, "epochs": cfg.epochs, "lr": cfg.lr, "lr_decay": cfg.lr_decay,
+                     "ensemble": cfg.ensemble, "seed": cfg.seed, "best_member": best,
+                     "best_epoch": history[-1]["best_epoch"][best], "member_val_loss": vl},
+        "data": {"fingerprint": ds.fingerprint(), "n_train": int(len(split["train"])), "n_val": int(len(split["val"])),
+                 "target": ds.config.target.value, "wrench_source": ds.config.wrench_source.value,
+                 "flights": ds.flights},
+        "versions": {"px4mix": __version__, "torch": torch.__version__, "numpy": np.__version__},
+    }
+    meta.update(meta_extra or {})
+    art = model.to_artifact(best, norm, meta)
+    return FittedModel(name, spec, art, best, [float(v) for v in vl], history)
