@@ -82,9 +82,10 @@ _TELEMETRY = USED_TYPES - {"HEARTBEAT", "PARAM_VALUE", "STATUSTEXT", "AUTOPILOT_
 
 
 def read_tlog(path: str | Path, *, sysid: int | None = None, compid: int | None = None,
-              dialect: str = "ardupilotmega", dropout_s: float = 1.0) -> FlightLog:
+              dialect: str = "ardupilotmega", dropout_s: float = 1.0, ignore_messages=()) -> FlightLog:
     """Read a MAVLink .tlog; ``sysid``/``compid`` force the vehicle sender, ``dropout_s`` is the silence that
-    counts as a dropout in the vehicle's stream."""
+    counts as a dropout in the vehicle's stream, ``ignore_messages`` names message types not to map (e.g.
+    ``("LOCAL_POSITION_NED",)`` to take position from GLOBAL_POSITION_INT)."""
     path = check_input_file(path)
     data = path.read_bytes()
     meta = LogMetadata(path=str(path), source_format="tlog")
@@ -104,7 +105,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, compid: int | None 
         seqs[key].append(msg.get_seq())
         mtype = msg.get_type()
         by_sender[key]["_all"].append((ts_us - t0_us) * 1e-6)
-        if mtype in USED_TYPES:
+        if mtype in USED_TYPES and mtype not in ignore_messages:
             by_sender[key][mtype].append(((ts_us - t0_us) * 1e-6, msg))
     if report.n_packets == 0:
         raise LogFormatError(f"{path}: no MAVLink packets found (not a .tlog, or damaged throughout)")
