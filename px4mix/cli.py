@@ -17,6 +17,7 @@ from px4mix.errors import Px4mixError
 # Each module defines register(subparsers); its parsers set `func` to a callable taking the parsed args
 # and returning an exit code.
 COMMAND_MODULES = [
+    "px4mix.commands.fit",
     "px4mix.commands.logs",
     "px4mix.commands.demo",
 ]

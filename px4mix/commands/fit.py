@@ -1,0 +1,105 @@
+"""`px4mix fit` and `px4mix evaluate`: thin wrappers over px4mix.models.pipeline."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from px4mix.dynamics import Smoother
+from px4mix.errors import ConfigError
+from px4mix.features import FEATURE_SETS, FEATURES
+from px4mix.models.dataset import DatasetConfig, SplitKind, Target, WrenchSource
+from px4mix.models.pipeline import COMPLEXITY, FitConfig, evaluate_model, fit_logs
+
+
+def register(sub) -> None:
+    p = sub.add_parser("fit", help="fit motor mixers (sqrt baseline, feature variants, neural mixer) from flight logs")
+    p.add_argument("inputs", nargs="+", metavar="LOG_OR_DIR")
+    p.add_argument("--model", default="all", choices=list(COMPLEXITY) + ["all"])
+    p.add_argument("--split", default="flight", choices=[s.value for s in SplitKind],
+                   help="random: the paper's 60/20/20; flight: held-out flights (or time segments if < 3 flights)")
+    p.add_argument("--out", required=True, help="output directory (models/, fit.json, report.html, px4_params.params)")
+    p.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
+    p.add_argument("--features", default=None,
+                   help=f"feature set ({', '.join(FEATURE_SETS)}) or comma-separated names for baseline_features/nn")
+    p.add_argument("--no-battery", action="store_true", help="do not add battery voltage to the feature models")
+    p.add_argument("--ensemble", type=int, default=None, help="models trained at once per kind (default 4)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hidden", default="10", help="NN hidden layer sizes, comma separated (default 10)")
+    p.add_argument("--vehicle", default=None, help="vehicle preset or .params/.toml/.ulg (default: the log's params)")
+    p.add_argument("--target", default="motor_output", choices=[t.value for t in Target])
+    p.add_argument("--wrench", default="kinematic", choices=[w.value for w in WrenchSource])
+    p.add_argument("--smoother", default="loess", choices=["loess", "savgol"])
+    p.add_argument("--window", type=float, default=0.2, help="smoothing window, s (default 0.2)")
+    p.set_defaults(func=run_fit)
+    e = sub.add_parser("evaluate", help="metrics of a saved mixer model on logs")
+    e.add_argument("model", metavar="MODEL")
+    e.add_argument("inputs", nargs="+", metavar="LOG")
+    e.add_argument("--vehicle", default=None)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=run_evaluate)
+
+
+def _features(spec: str | None):
+    if spec is None:
+        return None
+    if spec in FEATURE_SETS:
+        return tuple(FEATURE_SETS[spec])
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    unknown = [n for n in names if n not in FEATURES]
+    if unknown:
+        raise ConfigError(f"--features: unknown {unknown} (sets: {', '.join(FEATURE_SETS)})")
+    return names
+
+
+def _vehicle(spec):
+    if spec is None:
+        return None
+    from px4mix.vehicle import load_vehicle
+
+    return load_vehicle(spec)
+
+
+def run_fit(args) -> int:
+    try:
+        hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+    except ValueError:
+        raise ConfigError(f"--hidden: expected comma-separated integers, got '{args.hidden}'") from None
+    cfg = FitConfig(
+        models=COMPLEXITY if args.model == "all" else (args.model,),
+        split=args.split,
+        dataset=DatasetConfig(target=args.target, wrench_source=args.wrench,
+                              smoother=Smoother(args.smoother, args.window)),
+        ensemble=args.ensemble, epochs=args.epochs, seed=args.seed, battery=not args.no_battery,
+        features=_features(args.features), hidden=hidden,
+    )
+    summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        print(f"{'model':<18} {'train':>10} {'val':>10} {'test':>10} {'fit %':>7}")
+        for n, m in summary["models"].items():
+            print(f"{n:<18} {m['mse']['train']:>10.3g} {m['mse']['val']:>10.3g} {m['mse']['test']:>10.3g} "
+                  f"{m['fit_percent']:>7.1f}")
+        p = summary["px4_params"]
+        fit = p["fit"]
+        print(f"THR_MDL_FAC {p['THR_MDL_FAC']} (95% CI {fit['thr_mdl_fac']['ci95'][0]:.3f}..{fit['thr_mdl_fac']['ci95'][1]:.3f}), "
+              f"MPC_THR_HOVER {p['MPC_THR_HOVER']}")
+        print(f"recommended: {summary['recommended']}  ({summary['split']} split, {summary['n_samples']['total']} samples)")
+        for note in summary["notes"]:
+            print(f"note: {note}")
+        print(f"wrote {args.out}/ (models/, fit.json, report.html, px4_params.params)")
+    return 0
+
+
+def run_evaluate(args) -> int:
+    res = evaluate_model(args.model, args.inputs, vehicle=_vehicle(args.vehicle))
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+    else:
+        print(f"{res['kind']} on {res['n_samples']} samples: MSE {res['mse']['test']:.4g}, fit {res['fit_percent']:.1f} %")
+        for i, pm in enumerate(res["per_motor"]):
+            print(f"  motor {i}: error mean {pm['mean']:+.4f} std {pm['std']:.4f}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,208 @@
+"""Fit mixers from flight logs end to end: logs -> dataset -> thrust-curve parameters -> models -> metrics -> files.
+
+``fit_logs`` is what ``px4mix fit`` calls; ``evaluate_model`` is ``px4mix evaluate``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import ConfigError, InputFileError, InsufficientDataError
+from px4mix.flightlog import FlightLog
+from px4mix.io import atomic_write_text
+from px4mix.models.artifact import load_artifact, save_artifact
+from px4mix.models.dataset import DatasetConfig, MixerDataset, SplitKind, build_dataset, split_indices
+from px4mix.models.metrics import evaluate, predict
+from px4mix.models.px4_params import fit_thrust_curve, param_values, write_params_snippet
+from px4mix.models.torch_models import ModelKind, default_spec
+from px4mix.models.train import default_train_config, fit_model
+from px4mix.vehicle import VehicleDescription, preset, vehicle_from_params
+
+log = logging.getLogger(__name__)
+LOG_SUFFIXES = (".ulg", ".bin", ".tlog", ".csv", ".log")
+COMPLEXITY = ("baseline", "baseline_subset", "baseline_features", "nn")
+SIMPLER_WINS_WITHIN = 0.05  # a simpler model is recommended unless a richer one is > 5 % better on held-out data
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    models: tuple[str, ...] = COMPLEXITY
+    split: SplitKind = SplitKind.FLIGHT
+    dataset: DatasetConfig = DatasetConfig()
+    ensemble: int | None = None
+    epochs: int | None = None
+    seed: int = 0
+    battery: bool = True  # add battery voltage to the NN / baseline_features inputs when the logs have it
+    features: tuple[str, ...] | None = None  # override the feature set of the feature models
+    hidden: tuple[int, ...] = (10,)
+    progress: bool | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "split", SplitKind(self.split))
+        bad = [m for m in self.models if m not in COMPLEXITY]
+        if bad:
+            raise ConfigError(f"unknown model(s) {bad} (one of {', '.join(COMPLEXITY)}, or 'all')")
+
+
+def expand_inputs(paths) -> list[Path]:
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in LOG_SUFFIXES)
+            if not found:
+                raise InputFileError(f"{p}: directory holds no logs ({', '.join(LOG_SUFFIXES)})")
+            out += found
+        elif not p.exists():
+            raise InputFileError(f"{p}: no such file")
+        else:
+            out.append(p)
+    return out
+
+
+def load_logs(inputs) -> list[FlightLog]:
+    from px4mix.logs import read_log
+
+    return [x if isinstance(x, FlightLog) else read_log(x) for x in
+            ([i for i in inputs if isinstance(i, FlightLog)] + expand_inputs([i for i in inputs if not isinstance(i, FlightLog)]))]
+
+
+def vehicle_for(logs: list[FlightLog], vehicle: VehicleDescription | None) -> tuple[VehicleDescription, str]:
+    if vehicle is not None:
+        return vehicle, f"given ({vehicle.name})"
+    params = logs[0].meta.params
+    if params:
+        return vehicle_from_params(params, name=Path(logs[0].meta.path).stem, origin=logs[0].meta.path), "log parameters"
+    log.warning("no vehicle description and no parameters in the log: assuming preset sih_quadx")
+    return preset("sih_quadx"), "assumed preset sih_quadx"
+
+
+def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str, list[str]]:
+    notes = []
+    test = {n: m["mse"].get("test", np.inf) for n, m in models.items()}
+    best = min(test, key=test.get)
+    choice = best
+    for n in [c for c in COMPLEXITY if c in test]:
+        if test[n] <= test[best] * (1 + SIMPLER_WINS_WITHIN):
+            choice = n
+            break
+    if split_meta.get("kind") == "random":
+        notes.append("random split: neighbouring samples leak across train/val/test, so it flatters the richer models; "
+                     "use --split flight for a recommendation")
+    elif split_meta.get("unit") == "segment":
+        notes.append("blocked split on time segments of too few flights: held-out segments share the flight's "
+                     "battery state and conditions; trust a network only once it wins on held-out flights")
+    if choice == "nn" and n_flights_train < 3:
+        notes.append(f"the network was trained on {n_flights_train} flight(s): too little data to trust it on a new flight")
+    if "baseline" in test and choice != "baseline":
+        gain = 100 * (1 - test[choice] / test["baseline"])
+        notes.append(f"{choice} is {gain:.0f} % below the baseline's held-out MSE")
+    return choice, notes
+
+
+def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription | None = None,
+             out_dir: str | Path | None = None) -> dict:
+    """Fit every requested model; returns the JSON summary (and writes artifacts + report when out_dir is given)."""
+    logs = load_logs(inputs)
+    if not logs:
+        raise InsufficientDataError("no logs given")
+    vehicle, vehicle_src = vehicle_for(logs, vehicle)
+    ds = build_dataset(logs, vehicle, cfg.dataset)
+    split, split_meta = split_indices(ds, cfg.split, seed=cfg.seed)
+    curve_all = fit_thrust_curve(ds, vehicle, seed=cfg.seed)
+    curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0)
+    autopilot = logs[0].meta.autopilot
+    battery = cfg.battery and "battery_v" in ds.feature_names
+    results, fitted = {}, {}
+    for name in cfg.models:
+        spec = default_spec(name, battery=battery, hidden=cfg.hidden,
+                            features=cfg.features if name in ("baseline_features", "nn") else None)
+        tc = default_train_config(name, ensemble=cfg.ensemble, epochs=cfg.epochs, seed=cfg.seed)
+        fm = fit_model(ds, split, spec, vehicle, tc, curve_train, progress=cfg.progress,
+                       meta_extra={"split": split_meta})
+        metrics = evaluate(fm.artifact, ds, split)
+        fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
+        results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,
+                         "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs}
+        fitted[name] = fm
+    n_train_flights = len(np.unique(ds.flight[split["train"]]))
+    choice, notes = recommend(results, split_meta, n_train_flights)
+    logged = {k: logs[0].meta.params.get(k) for k in ("THR_MDL_FAC", "MPC_THR_HOVER", "MOT_THST_EXPO")
+              if k in logs[0].meta.params}
+    px4_params = {**param_values(curve_all, "px4"), "fit": curve_all.to_json(), "logged": logged}
+    if autopilot == "ardupilot":
+        px4_params.update(param_values(curve_all, "ardupilot"))
+    if "THR_MDL_FAC" in logged and abs(logged["THR_MDL_FAC"] - curve_all.thr_mdl_fac.value) > 0.05 \
+            and ds.config.target.value == "motor_output":
+        notes.append(f"logged THR_MDL_FAC={logged['THR_MDL_FAC']:g} but the flight data says "
+                     f"{curve_all.thr_mdl_fac.value:.3f} (95% CI {curve_all.thr_mdl_fac.ci95[0]:.3f}.."
+                     f"{curve_all.thr_mdl_fac.ci95[1]:.3f})")
+    if ds.config.target.value == "motor_demand":
+        notes.append("target motor_demand (actuator_motors) is thrust-linear: the fit re-learns the autopilot's "
+                     "allocation, not the thrust curve (use target motor_output)")
+    summary = {
+        "models": results,
+        "split": cfg.split.value,
+        "split_info": split_meta,
+        "px4_params": px4_params,
+        "n_samples": {"total": len(ds), **{k: int(len(v)) for k, v in split.items()},
+                      "in_air": ds.info["n_in_air"], "saturated_dropped": ds.info["n_saturated"],
+                      "flights": len(ds.flights)},
+        "recommended": choice,
+        "notes": notes,
+        "vehicle": {"name": vehicle.name, "source": vehicle_src, "rotor_count": vehicle.rotor_count},
+        "dataset": {"target": ds.config.target.value, "wrench_source": ds.config.wrench_source.value,
+                    "features": list(ds.feature_names), "logs": ds.info["logs"], "fingerprint": ds.fingerprint()},
+    }
+    if out_dir is not None:
+        write_outputs(Path(out_dir), summary, fitted, ds, split, curve_all, autopilot)
+    return summary
+
+
+def write_outputs(out: Path, summary: dict, fitted: dict, ds: MixerDataset, split: dict, curve, autopilot: str) -> None:
+    from px4mix.models.report import write_html, write_plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name, fm in fitted.items():
+        save_artifact(out / "models" / name, fm.artifact)
+    write_params_snippet(out / "px4_params.params", curve, "px4", source=", ".join(ds.flights))
+    if autopilot == "ardupilot":
+        write_params_snippet(out / "ardupilot_params.params", curve, "ardupilot", source=", ".join(ds.flights))
+    test = split["test"][np.argsort(ds.t_s[split["test"]], kind="stable")]
+    test = test[ds.flight[test] == ds.flight[test[0]]][:2000]
+    series = {"t_s": ds.t_s[test], "target": ds.y[test, 0],
+              "pred": {n: predict(fm.artifact, ds, test)[:, 0] for n, fm in fitted.items()}}
+    plots = write_plots(out, summary, series)
+    write_html(out, summary, plots)
+    atomic_write_text(out / "fit.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+def evaluate_model(model_dir, inputs, vehicle: VehicleDescription | None = None,
+                   dataset: DatasetConfig | None = None) -> dict:
+    """Metrics of a saved model on other logs (every sample is 'test')."""
+    art = load_artifact(model_dir)
+    logs = load_logs(inputs)
+    vehicle, _ = vehicle_for(logs, vehicle)
+    if vehicle.rotor_count != art.n_motors:
+        raise ConfigError(f"{model_dir}: model drives {art.n_motors} motors, the log's vehicle has {vehicle.rotor_count}")
+    cfg = dataset or DatasetConfig()
+    data = art.meta.get("data", {})
+    cfg = replace(cfg, target=data.get("target", cfg.target.value), wrench_source=data.get("wrench_source", cfg.wrench_source.value))
+    ds = build_dataset(logs, vehicle, cfg)
+    idx = {"test": np.arange(len(ds))}
+    m = evaluate(art, ds, idx)
+    return {"model": str(model_dir), "kind": art.kind, "n_samples": len(ds), **m}
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
