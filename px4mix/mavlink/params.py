@@ -1,0 +1,167 @@
+"""The parameter set the vehicle serves over the MAVLink parameter protocol.
+
+PX4 sends INT32 parameters bytewise inside PARAM_VALUE's float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+and lists them sorted by name; both are reproduced here. Values are held as Python floats/ints; only the wire
+encoding differs by type.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass
+from typing import Callable, Iterable, Mapping
+
+from px4mix.errors import ConfigError
+
+PARAM_ID_LEN = 16  # PARAM_VALUE.param_id: char[16], not NUL-terminated when 16 long
+
+
+class ParamType(enum.IntEnum):
+    """MAV_PARAM_TYPE values PX4 uses."""
+
+    INT32 = 6
+    REAL32 = 9
+
+
+# Commander / navigator parameters the vehicle's flight logic reads, with PX4's defaults
+# (src/modules/commander/commander_params.c, navigator/mission_params.c, mc_pos_control/*_params.c).
+FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
+    "MIS_TAKEOFF_ALT": 2.5,  # m above home
+    "MPC_TKO_SPEED": 1.5,  # m/s takeoff climb rate
+    "MPC_LAND_SPEED": 0.7,  # m/s descent rate in land mode
+    "MPC_XY_CRUISE": 5.0,  # m/s
+    "COM_OF_LOSS_T": 1.0,  # s without offboard setpoints before failsafe
+    "COM_OBL_RC_ACT": 0,  # failsafe after offboard loss: 0..2,5 hold here (no RC in SITL), 4 land
+    "COM_DISARM_LAND": 2.0,  # s on the ground before auto-disarm after landing
+    "COM_DISARM_PRFLT": 10.0,  # s armed on the ground without takeoff before auto-disarm (< 0 off)
+    "MAV_SYS_ID": 1,
+    "MAV_COMP_ID": 1,
+    "MAV_TYPE": 2,  # MAV_TYPE_QUADROTOR
+    "SYS_AUTOSTART": 1100,  # SIH quad X airframe
+    "PWM_MAIN_MIN1": 1000,  # us, repeated per motor below
+    "PWM_MAIN_MAX1": 2000,
+    "PWM_MAIN_DIS1": 900,
+}
+
+INT_PARAM_NAMES = frozenset(
+    {"CA_AIRFRAME", "CA_ROTOR_COUNT", "CA_METHOD", "MC_AIRMODE", "MC_BAT_SCALE_EN", "BAT1_N_CELLS", "MAV_TYPE",
+     "MAV_SYS_ID", "MAV_COMP_ID", "SYS_AUTOSTART", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "NAV_DLL_ACT",
+     "NAV_RCL_ACT", "SYS_HITL", "PXM_MIXER_KIND"}
+)
+INT_PARAM_PREFIXES = ("PWM_MAIN_", "PWM_AUX_")
+
+
+def default_param_type(name: str, value: float) -> ParamType:
+    if name in INT_PARAM_NAMES or name.endswith("_EN") or name.startswith(INT_PARAM_PREFIXES):
+        return ParamType.INT32
+    return ParamType.REAL32
+
+
+def encode_wire_value(value: float, ptype: ParamType) -> float:
+    """The float PARAM_VALUE carries: the value itself, or an int32's bytes reinterpreted (PX4 bytewise)."""
+    if ptype == ParamType.INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_wire_value(wire: float, ptype: int) -> float:
+    """Inverse of encode_wire_value; every integer type arrives bytewise as PX4 sends it (REAL32/64 as floats)."""
+    if ptype in (9, 10):
+        return float(wire)
+    return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+
+
+def wire_name(name: str) -> bytes:
+    return name.encode("ascii")[:PARAM_ID_LEN]
+
+
+@dataclass
+class ParamEntry:
+    name: str
+    value: float
+    ptype: ParamType
+    read_only: bool = False
+
+
+def range_validator(lo: float, hi: float, lo_open: bool = False) -> "Validator":
+    def check(name: str, value: float) -> float:
+        if value < lo or value > hi or (lo_open and value == lo):
+            raise ConfigError(f"parameter {name}: {value} outside {'(' if lo_open else '['}{lo}, {hi}]")
+        return value
+    return check
+
+
+# Validator: raises ConfigError for an unacceptable value; returns the value to store (may be rounded).
+Validator = Callable[[str, float], float]
+
+
+class ParameterStore:
+    """Named PX4-style parameters with stable indices (sorted by name, as PX4 lists them)."""
+
+    def __init__(self, values: Mapping[str, float], types: Mapping[str, ParamType] | None = None,
+                 read_only: Iterable[str] = ()):
+        types = dict(types or {})
+        ro = set(read_only)
+        bad = [k for k in values if not k or len(k) > PARAM_ID_LEN or not k.isascii()]
+        if bad:
+            raise ConfigError(f"parameter names must be 1..16 ASCII characters: {bad[:5]}")
+        self._entries: dict[str, ParamEntry] = {}
+        for name in sorted(values):
+            v = float(values[name])
+            pt = types.get(name, default_param_type(name, v))
+            if pt == ParamType.INT32:
+                v = float(int(round(v)))
+            self._entries[name] = ParamEntry(name, v, pt, name in ro)
+        self._order = list(self._entries)
+        self._index = {n: i for i, n in enumerate(self._order)}
+        self.validators: dict[str, Validator] = {}
+        self.listeners: list[Callable[[str, float], None]] = []
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._entries
+
+    def __getitem__(self, name: str) -> float:
+        return self._entries[name].value
+
+    def get(self, name: str, default: float = math.nan) -> float:
+        e = self._entries.get(name)
+        return e.value if e is not None else default
+
+    def entry(self, name: str) -> ParamEntry | None:
+        return self._entries.get(name)
+
+    def index_of(self, name: str) -> int:
+        return self._index[name]
+
+    def by_index(self, index: int) -> ParamEntry | None:
+        if 0 <= index < len(self._order):
+            return self._entries[self._order[index]]
+        return None
+
+    def names(self) -> list[str]:
+        return list(self._order)
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: e.value for n, e in self._entries.items()}
+
+    def set(self, name: str, value: float) -> ParamEntry:
+        """Set a parameter; raises KeyError (unknown) or ConfigError (read-only, not finite, refused)."""
+        e = self._entries[name]
+        if e.read_only:
+            raise ConfigError(f"parameter {name} is read-only")
+        if not math.isfinite(value):
+            raise ConfigError(f"parameter {name}: value {value} is not finite")
+        if e.ptype == ParamType.INT32:
+            value = float(int(round(value)))
+        validator = self.validators.get(name)
+        if validator is not None:
+            value = float(validator(name, value))
+        for listener in self.listeners:  # a listener may refuse with ConfigError before the value is committed
+            listener(name, value)
+        e.value = value
+        return e

@@ -1,0 +1,213 @@
+"""MAVLink messages built from the backend state: what PX4 streams, in PX4's units and conventions."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from px4mix.frames import GRAVITY_MPS2, euler_from_quat, local_ned_to_geodetic, rotate_ned_to_frd
+from px4mix.mavlink.backend import BackendState
+from px4mix.mavlink.commander import Commander
+from px4mix.mavlink.modes import FlightMode
+from px4mix.mavlink.params import ParameterStore
+from px4mix.vehicle import VehicleDescription
+
+# PX4 SITL default home (PX4_HOME_LAT/LON/ALT in ROMFS/px4fmu_common/init.d-posix/rcS): Zurich Irchel park.
+HOME_LAT_DEG = 47.397742
+HOME_LON_DEG = 8.545594
+HOME_ALT_AMSL_M = 488.0
+# Earth magnetic field at the SITL home, NED, gauss (WMM 2020 for 47.4 N 8.5 E: 0.216 N, 0.018 E, 0.424 D).
+MAG_NED_GAUSS = np.array([0.216, 0.018, 0.424])
+# ISA troposphere: p = 101325 (1 - 2.25577e-5 h)^5.25588 Pa, h in m (ICAO standard atmosphere).
+ISA_P0_PA = 101325.0
+PX4_FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reported as PX4 v1.15.0 release
+PWM_DISARMED_US = 900  # PWM_MAIN_DISn default
+PWM_MIN_US, PWM_MAX_US = 1000, 2000  # PWM_MAIN_MINn / MAXn defaults: output = 1000 + 1000 * command
+
+SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_GPS
+           | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+
+CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+_MAV_TYPE_BY_ROTORS = {3: mav.MAV_TYPE_TRICOPTER, 4: mav.MAV_TYPE_QUADROTOR, 6: mav.MAV_TYPE_HEXAROTOR,
+                       8: mav.MAV_TYPE_OCTOROTOR}
+
+
+def pressure_pa_at(alt_amsl_m: float) -> float:
+    return ISA_P0_PA * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
+
+
+@dataclass
+class TelemetryContext:
+    vehicle: VehicleDescription
+    commander: Commander
+    params: ParameterStore
+    sysid: int = 1
+    uid: int = 0x50584D495800_0001  # "PXMIX" + instance; AUTOPILOT_VERSION.uid
+
+
+class TelemetryBuilder:
+    """Turns (state, commander) into MAVLink messages; one method per message id."""
+
+    def __init__(self, ctx: TelemetryContext):
+        self.ctx = ctx
+        self.mav_type = _MAV_TYPE_BY_ROTORS.get(ctx.vehicle.rotor_count, mav.MAV_TYPE_QUADROTOR)
+        self.builders = {
+            mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            mav.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
+            mav.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
+            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self.attitude_quaternion,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position_ned,
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
+            mav.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
+            mav.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
+            mav.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status,
+            mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
+            mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
+            mav.MAVLINK_MSG_ID_ALTITUDE: self.altitude,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT: self.gps_raw_int,
+            mav.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
+            mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+        }
+
+    def build(self, msg_id: int, s: BackendState):
+        fn = self.builders.get(msg_id)
+        return fn(s) if fn is not None else None
+
+    # --- helpers -------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _boot_ms(s: BackendState) -> int:
+        return int(s.t_s * 1000.0) & 0xFFFFFFFF
+
+    @staticmethod
+    def _usec(s: BackendState) -> int:
+        return int(s.t_s * 1e6)
+
+    def _geo(self, ned_m) -> tuple[float, float, float]:
+        lat, lon, alt = local_ned_to_geodetic(np.asarray(ned_m, dtype=float), HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_AMSL_M)
+        return float(lat), float(lon), float(alt)
+
+    def _pwm(self, s: BackendState) -> list[float]:
+        cmds = np.clip(np.nan_to_num(np.asarray(s.motor_commands, dtype=float)), 0.0, 1.0)
+        if not s.armed:
+            return [float(PWM_DISARMED_US)] * len(cmds)
+        return list(PWM_MIN_US + (PWM_MAX_US - PWM_MIN_US) * cmds)
+
+    # --- messages ------------------------------------------------------------------------------------------
+
+    def heartbeat(self, s: BackendState):
+        c = self.ctx.commander
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if c.mode in (FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.LAND):
+            base |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        elif c.mode == FlightMode.OFFBOARD:
+            base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if c.armed:
+            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mav.MAV_STATE_ACTIVE if c.armed else mav.MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(self.mav_type, mav.MAV_AUTOPILOT_PX4, base, c.mode.custom_mode, status, 3)
+
+    def sys_status(self, s: BackendState):
+        return mav.MAVLink_sys_status_message(
+            SENSORS, SENSORS, SENSORS, 100, int(round(s.battery_voltage_v * 1000)) & 0xFFFF,
+            int(np.clip(round(s.battery_current_a * 100), -1, 32767)), int(np.clip(round(s.battery_remaining * 100), 0, 100)),
+            0, 0, 0, 0, 0, 0)
+
+    def extended_sys_state(self, s: BackendState):
+        return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, int(self.ctx.commander.landed_state))
+
+    def attitude(self, s: BackendState):
+        r, p, y = euler_from_quat(s.q_wxyz)
+        w = s.angular_velocity_frd_radps
+        return mav.MAVLink_attitude_message(self._boot_ms(s), r, p, y, w[0], w[1], w[2])
+
+    def attitude_quaternion(self, s: BackendState):
+        q, w = s.q_wxyz, s.angular_velocity_frd_radps
+        return mav.MAVLink_attitude_quaternion_message(self._boot_ms(s), q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
+
+    def local_position_ned(self, s: BackendState):
+        p, v = s.position_ned_m, s.velocity_ned_mps
+        return mav.MAVLink_local_position_ned_message(self._boot_ms(s), p[0], p[1], p[2], v[0], v[1], v[2])
+
+    def global_position_int(self, s: BackendState):
+        lat, lon, alt = self._geo(s.position_ned_m)
+        home_alt = self._geo(self.ctx.commander.home_ned_m)[2]
+        v = s.velocity_ned_mps
+        yaw = float(euler_from_quat(s.q_wxyz)[2])
+        hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
+        return mav.MAVLink_global_position_int_message(
+            self._boot_ms(s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            int(round((alt - home_alt) * 1000)), *(int(np.clip(round(x * 100), -32768, 32767)) for x in v), hdg)
+
+    def home_position(self, s: BackendState):
+        h = self.ctx.commander.home_ned_m
+        lat, lon, alt = self._geo(h)
+        return mav.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                                 h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._usec(s))
+
+    def highres_imu(self, s: BackendState):
+        a, w = s.specific_force_frd_mps2, s.angular_velocity_frd_radps
+        m = rotate_ned_to_frd(s.q_wxyz, MAG_NED_GAUSS)
+        alt = self._geo(s.position_ned_m)[2]
+        return mav.MAVLink_highres_imu_message(self._usec(s), a[0], a[1], a[2], w[0], w[1], w[2], m[0], m[1], m[2],
+                                               pressure_pa_at(alt) / 100.0, 0.0, alt, 25.0, 0x1FFF, 0)
+
+    def battery_status(self, s: BackendState):
+        n = self.ctx.vehicle.battery.n_cells
+        cell_mv = int(round(s.battery_voltage_v / n * 1000))
+        cells = [cell_mv] * min(n, 10) + [0xFFFF] * (10 - min(n, 10))
+        ext = [cell_mv] * min(max(n - 10, 0), 4) + [0] * (4 - min(max(n - 10, 0), 4))
+        used_mah = (1.0 - s.battery_remaining) * self.ctx.vehicle.battery.capacity_mah
+        return mav.MAVLink_battery_status_message(
+            0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 0x7FFF, cells,
+            int(np.clip(round(s.battery_current_a * 100), -1, 32767)), int(round(used_mah)), -1,
+            int(np.clip(round(s.battery_remaining * 100), 0, 100)), 0, 0, ext)
+
+    def actuator_output_status(self, s: BackendState):
+        pwm = self._pwm(s)[:32]
+        return mav.MAVLink_actuator_output_status_message(self._usec(s), (1 << len(pwm)) - 1, pwm + [0.0] * (32 - len(pwm)))
+
+    def servo_output_raw(self, s: BackendState):
+        pwm = [int(round(x)) for x in self._pwm(s)[:16]]
+        pwm += [0] * (16 - len(pwm))
+        return mav.MAVLink_servo_output_raw_message(self._usec(s) & 0xFFFFFFFF, 0, *pwm)
+
+    def altitude(self, s: BackendState):
+        alt = self._geo(s.position_ned_m)[2]
+        z = float(s.position_ned_m[2])
+        rel = float(self.ctx.commander.home_ned_m[2] - z)
+        return mav.MAVLink_altitude_message(self._usec(s), alt, alt, -z, rel, float("nan"), max(0.0, -z))
+
+    def gps_raw_int(self, s: BackendState):
+        lat, lon, alt = self._geo(s.position_ned_m)
+        v = s.velocity_ned_mps
+        gs = math.hypot(v[0], v[1])
+        cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100)) % 36000 if gs > 0.2 else 0xFFFF
+        return mav.MAVLink_gps_raw_int_message(self._usec(s), mav.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+                                               int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
+                                               int(round(gs * 100)), cog, 12)
+
+    def system_time(self, s: BackendState):
+        return mav.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms(s))
+
+    def autopilot_version(self, s: BackendState):
+        return mav.MAVLink_autopilot_version_message(
+            CAPABILITIES, PX4_FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.ctx.uid)
+
+
+__all__ = ["TelemetryBuilder", "TelemetryContext", "HOME_LAT_DEG", "HOME_LON_DEG", "HOME_ALT_AMSL_M",
+           "GRAVITY_MPS2", "pressure_pa_at"]

@@ -1,0 +1,449 @@
+"""The MAVLink side of the vehicle: parse what arrives on each link, answer like PX4, stream telemetry.
+
+``MavlinkVehicle`` owns no sockets and never blocks: it is driven by ``tick(t_s, dt_s)`` (receive, control,
+transmit) from px4mix.mavlink.server or a test. Every datagram is parsed on its own (UDP frames do not span
+datagrams), with pymavlink's robust parser; anything malformed, unknown, addressed to another system or
+failing the signing policy is counted in ``stats`` and dropped. At most ``rx_budget`` datagrams are taken
+per link per tick, so a flood cannot starve the control loop or telemetry.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from px4mix.mavlink.backend import AttitudeSetpoint, MotorSetpoint, PositionSetpoint, RatesSetpoint, VehicleBackend
+from px4mix.mavlink.commander import ACCEPTED, Commander, CommandOutcome, FORCE_DISARM_MAGIC
+from px4mix.mavlink.modes import FlightMode, OffboardControl
+from px4mix.mavlink.params import (FLIGHT_PARAM_DEFAULTS, ParameterStore, decode_wire_value, encode_wire_value,
+                                   range_validator, wire_name)
+from px4mix.mavlink.signing import MessageSigner
+from px4mix.mavlink.streams import DEFAULT_RATES_HZ, StreamTable
+from px4mix.mavlink.telemetry import TelemetryBuilder, TelemetryContext
+from px4mix.mavlink.transport import Link, Peer
+from px4mix.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+# Values outside these ranges are refused (PX4's parameter metadata min/max for the same names).
+PARAM_RANGES = {
+    "THR_MDL_FAC": (0.0, 1.0, False), "MPC_THR_HOVER": (0.0, 1.0, True), "MIS_TAKEOFF_ALT": (0.0, 500.0, True),
+    "MPC_TKO_SPEED": (0.0, 5.0, True), "MPC_LAND_SPEED": (0.0, 3.0, True), "COM_OF_LOSS_T": (0.0, 60.0, True),
+    "COM_OBL_RC_ACT": (0, 6, False), "MC_AIRMODE": (0, 2, False), "SIH_MASS": (0.0, 1e3, True),
+}
+PARAM_BURST_PER_TICK = 25  # PARAM_VALUEs sent per tick while answering PARAM_REQUEST_LIST
+RX_BUDGET_PER_TICK = 64
+Recorder = Callable[[float, str, object], None]  # (t_s, "rx" | "tx", pymavlink message)
+
+
+@dataclass
+class VehicleStats:
+    datagrams: int = 0
+    messages: int = 0
+    bad_data: int = 0  # bad CRC, bad prefix, truncated, wrong length
+    unknown_ids: int = 0
+    other_target: int = 0  # addressed to another system or component
+    signing_rejected: int = 0
+    internal_errors: int = 0  # a handler raised on odd field values; counted, never propagated
+    rx_deferred_ticks: int = 0  # ticks where the receive budget left datagrams queued
+    unsupported_commands: int = 0
+    handled: collections.Counter = field(default_factory=collections.Counter)
+    command_results: collections.Counter = field(default_factory=collections.Counter)
+    sent: collections.Counter = field(default_factory=collections.Counter)
+
+
+class _Sink:
+    """File-like target for a pymavlink encoder: keeps the last packed frame."""
+
+    def __init__(self) -> None:
+        self.last = b""
+
+    def write(self, data: bytes) -> None:
+        self.last = bytes(data)
+
+
+@dataclass
+class _LinkState:
+    link: Link
+    encoder: mav.MAVLink
+    sink: _Sink
+    decoder: mav.MAVLink
+    streams: StreamTable
+    param_queues: dict = field(default_factory=dict)  # peer -> deque of parameter indices
+
+
+def build_parameter_store(backend: VehicleBackend, extra: dict[str, float] | None = None) -> ParameterStore:
+    values: dict[str, float] = dict(FLIGHT_PARAM_DEFAULTS)
+    for i in range(1, backend.vehicle.rotor_count + 1):
+        values[f"PWM_MAIN_MIN{i}"] = 1000
+        values[f"PWM_MAIN_MAX{i}"] = 2000
+        values[f"PWM_MAIN_DIS{i}"] = 900
+    values.update({k: float(v) for k, v in backend.vehicle.params.items() if len(k) <= 16})
+    values.update(backend.params())
+    values.update(extra or {})
+    store = ParameterStore(values, read_only=("MAV_SYS_ID", "MAV_COMP_ID", "PXM_MIXER_KIND", "CA_ROTOR_COUNT"))
+    for name, (lo, hi, lo_open) in PARAM_RANGES.items():
+        if name in store:
+            store.validators[name] = range_validator(lo, hi, lo_open)
+    return store
+
+
+class MavlinkVehicle:
+    def __init__(self, backend: VehicleBackend, links: Sequence[Link], *, sysid: int = 1, compid: int = 1,
+                 signer: MessageSigner | None = None, recorder: Recorder | None = None,
+                 extra_params: dict[str, float] | None = None, rx_budget: int = RX_BUDGET_PER_TICK):
+        if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
+            raise ConfigError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
+        self.backend = backend
+        self.sysid, self.compid = sysid, compid
+        self.signer = signer
+        self.recorder = recorder
+        self.rx_budget = rx_budget
+        self.stats = VehicleStats()
+        self.params = build_parameter_store(backend, extra_params)
+        self.params.listeners.append(self._on_param_changed)
+        self.commander = Commander(self.params)
+        self.telemetry = TelemetryBuilder(TelemetryContext(backend.vehicle, self.commander, self.params, sysid))
+        self._links = [self._make_link_state(link) for link in links]
+        self._state = backend.state()
+        self._t_s = 0.0
+        self._handlers = {
+            "HEARTBEAT": lambda ls, peer, m: None,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_SET": self._on_param_set,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target,
+            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
+            "SET_ACTUATOR_CONTROL_TARGET": self._on_set_actuator_control_target,
+            "TIMESYNC": self._on_timesync,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+        }
+        self._commands = {
+            mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mav.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mav.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mav.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mav.MAV_CMD_DO_SET_MODE: self._cmd_do_set_mode,
+            mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mav.MAV_CMD_NAV_LAND: self._cmd_land,
+        }
+
+    # --- links -------------------------------------------------------------------------------------------------
+
+    def _make_link_state(self, link: Link) -> _LinkState:
+        sink = _Sink()
+        enc = mav.MAVLink(sink, srcSystem=self.sysid, srcComponent=self.compid)
+        if self.signer is not None:
+            self.signer.configure_encoder(enc)
+        dec = mav.MAVLink(None)
+        dec.robust_parsing = True
+        return _LinkState(link, enc, sink, dec, StreamTable())
+
+    @property
+    def links(self) -> list[Link]:
+        return [ls.link for ls in self._links]
+
+    def stream_table(self, link_index: int = 0) -> StreamTable:
+        return self._links[link_index].streams
+
+    # --- the tick ------------------------------------------------------------------------------------------------
+
+    def tick(self, t_s: float, dt_s: float) -> None:
+        self.receive(t_s)
+        self.control(t_s, dt_s)
+        self.transmit(t_s)
+
+    def receive(self, t_s: float) -> None:
+        self._t_s = t_s
+        before = (self.commander.mode, self.commander.armed)
+        for ls in self._links:
+            packets = ls.link.recv(self.rx_budget)
+            if len(packets) >= self.rx_budget:
+                self.stats.rx_deferred_ticks += 1
+            for data, peer in packets:
+                self._handle_datagram(ls, data, peer)
+        if (self.commander.mode, self.commander.armed) != before:
+            self._broadcast(mav.MAVLINK_MSG_ID_HEARTBEAT)  # show mode/arming changes at once
+
+    def control(self, t_s: float, dt_s: float) -> None:
+        before = (self.commander.mode, self.commander.armed)
+        sp = self.commander.update(self._state, t_s, dt_s)
+        self.backend.set_armed(self.commander.armed)
+        if sp is not None:
+            self.backend.set_setpoint(sp)
+        self.backend.step(dt_s)
+        self._state = self.backend.state()
+        self._state.armed = self.commander.armed
+        if (self.commander.mode, self.commander.armed) != before:
+            self._broadcast(mav.MAVLINK_MSG_ID_HEARTBEAT)
+
+    def transmit(self, t_s: float) -> None:
+        for ls in self._links:
+            for msg_id in ls.streams.due(t_s):
+                self._send_built(ls, msg_id, None)
+            for peer, queue in list(ls.param_queues.items()):
+                for _ in range(min(PARAM_BURST_PER_TICK, len(queue))):
+                    self._send_param(ls, peer, self.params.by_index(queue.popleft()))
+                if not queue:
+                    del ls.param_queues[peer]
+
+    @property
+    def state(self):
+        return self._state
+
+    # --- send ------------------------------------------------------------------------------------------------
+
+    def _send(self, ls: _LinkState, msg, peer: Peer | None) -> None:
+        try:
+            ls.encoder.send(msg)
+        except Exception as e:  # a value out of a field's range: a bug, but never worth stopping the loop
+            self.stats.internal_errors += 1
+            log.warning("cannot pack %s: %s", msg.get_type(), e)
+            return
+        ls.link.send(ls.sink.last, peer)
+        self.stats.sent[msg.get_type()] += 1
+        if self.recorder is not None:
+            self.recorder(self._t_s, "tx", msg)
+
+    def _send_built(self, ls: _LinkState, msg_id: int, peer: Peer | None) -> bool:
+        msg = self.telemetry.build(msg_id, self._state)
+        if msg is None:
+            return False
+        self._send(ls, msg, peer)
+        return True
+
+    def _broadcast(self, msg_id: int) -> None:
+        for ls in self._links:
+            self._send_built(ls, msg_id, None)
+
+    def _send_param(self, ls: _LinkState, peer: Peer, entry) -> None:
+        if entry is None:
+            return
+        msg = mav.MAVLink_param_value_message(wire_name(entry.name), encode_wire_value(entry.value, entry.ptype),
+                                             int(entry.ptype), len(self.params), self.params.index_of(entry.name))
+        self._send(ls, msg, peer)
+
+    # --- receive --------------------------------------------------------------------------------------------------
+
+    def _handle_datagram(self, ls: _LinkState, data: bytes, peer: Peer) -> None:
+        self.stats.datagrams += 1
+        dec = ls.decoder
+        try:
+            msgs = dec.parse_buffer(data) or []
+        except Exception:  # pymavlink raised despite robust parsing: count and drop the datagram
+            self.stats.bad_data += 1
+            msgs = []
+        # a truncated frame must not merge with the next datagram
+        dec.buf = bytearray()
+        dec.buf_index = 0
+        dec.expected_length = mav.HEADER_LEN_V1 + 2
+        for m in msgs:
+            self._handle_message(ls, m, peer)
+
+    def _handle_message(self, ls: _LinkState, m, peer: Peer) -> None:
+        name = m.get_type()
+        if name == "BAD_DATA":
+            self.stats.bad_data += 1
+            return
+        if name == "UNKNOWN" or isinstance(m, mav.MAVLink_unknown):
+            self.stats.unknown_ids += 1
+            return
+        if self.signer is not None:
+            verdict = self.signer.verify(bytes(m.get_msgbuf()), m.get_msgId(), m.get_srcSystem(), m.get_srcComponent())
+            if not verdict.accepted:
+                self.stats.signing_rejected += 1
+                return
+        self.stats.messages += 1
+        if self.recorder is not None:
+            self.recorder(self._t_s, "rx", m)
+        handler = self._handlers.get(name)
+        if handler is None:
+            return
+        ts = getattr(m, "target_system", None)
+        if ts is not None and ts not in (0, self.sysid):
+            self.stats.other_target += 1
+            return
+        tc = getattr(m, "target_component", None)
+        if tc is not None and name.startswith(("COMMAND_", "PARAM_")) and tc not in (0, self.compid):
+            self.stats.other_target += 1
+            return
+        self.stats.handled[name] += 1
+        try:
+            handler(ls, peer, m)
+        except Exception as e:  # odd values (NaN indices, huge ints) must not take the vehicle down
+            self.stats.internal_errors += 1
+            log.warning("handling %s from %s failed: %s: %s", name, peer, type(e).__name__, e)
+
+    # --- commands --------------------------------------------------------------------------------------------
+
+    def _on_command_long(self, ls, peer, m) -> None:
+        params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+        self._run_command(ls, peer, m, m.command, params)
+
+    def _on_command_int(self, ls, peer, m) -> None:
+        params = (m.param1, m.param2, m.param3, m.param4, m.x * 1e-7, m.y * 1e-7, m.z)
+        self._run_command(ls, peer, m, m.command, params)
+
+    def _run_command(self, ls, peer, m, command: int, params: tuple) -> None:
+        fn = self._commands.get(command)
+        followups: list = []
+        if fn is None:
+            self.stats.unsupported_commands += 1
+            outcome = CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, "unsupported command")
+        else:
+            outcome = fn(params, ls, followups)
+        self.stats.command_results[(command, outcome.result)] += 1
+        if outcome.reason and not outcome.accepted:
+            log.info("command %d from %d/%d: result %d (%s)", command, m.get_srcSystem(), m.get_srcComponent(),
+                     outcome.result, outcome.reason)
+        ack = mav.MAVLink_command_ack_message(command, outcome.result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        self._send(ls, ack, peer)
+        for item in followups:  # a message id to build now, or a ready message
+            if isinstance(item, int):
+                self._send_built(ls, item, peer)
+            else:
+                self._send(ls, item, peer)
+
+    def _cmd_request_message(self, p, ls, followups) -> CommandOutcome:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        if msg_id not in self.telemetry.builders:
+            return CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, f"message {msg_id} not available")
+        followups.append(msg_id)
+        return ACCEPTED
+
+    def _cmd_request_capabilities(self, p, ls, followups) -> CommandOutcome:
+        followups.append(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return ACCEPTED
+
+    def _cmd_set_message_interval(self, p, ls, followups) -> CommandOutcome:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        changed = ls.streams.set_interval_us(msg_id, p[1])  # per link, as PX4 does
+        return ACCEPTED if changed else CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, f"message {msg_id} not streamable")
+
+    def _cmd_get_message_interval(self, p, ls, followups) -> CommandOutcome:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        followups.append(mav.MAVLink_message_interval_message(max(msg_id, 0) & 0xFFFF, ls.streams.interval_us(msg_id)))
+        return ACCEPTED
+
+    def _cmd_arm_disarm(self, p, ls, followups) -> CommandOutcome:
+        if p[0] == 1.0:
+            return self.commander.arm(self._state, self._t_s)
+        if p[0] == 0.0:
+            return self.commander.disarm(self._state, self._t_s, force=int(p[1]) == FORCE_DISARM_MAGIC)
+        return CommandOutcome(mav.MAV_RESULT_DENIED, f"param1 {p[0]} is neither 0 nor 1")
+
+    def _cmd_do_set_mode(self, p, ls, followups) -> CommandOutcome:
+        base = int(p[0]) if math.isfinite(p[0]) else 0
+        if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, "only PX4 custom modes")
+        main = int(p[1]) if math.isfinite(p[1]) else 0
+        sub = int(p[2]) if math.isfinite(p[2]) else 0
+        mode = FlightMode.from_main_sub(main, sub)
+        if mode is None:
+            return CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, f"mode main={main} sub={sub} not flown here")
+        return self.commander.set_mode(mode, self._state, self._t_s)
+
+    def _cmd_takeoff(self, p, ls, followups) -> CommandOutcome:
+        alt_amsl = p[6]
+        rel = math.nan
+        if math.isfinite(alt_amsl):  # PX4: param7 is AMSL altitude
+            home_amsl = self.telemetry._geo(self.commander.home_ned_m)[2]
+            rel = alt_amsl - home_amsl
+        return self.commander.takeoff(self._state, self._t_s, rel)
+
+    def _cmd_land(self, p, ls, followups) -> CommandOutcome:
+        return self.commander.land(self._state, self._t_s)
+
+    # --- parameters --------------------------------------------------------------------------------------------
+
+    def _on_param_request_read(self, ls, peer, m) -> None:
+        name = m.param_id.decode("ascii", "replace") if isinstance(m.param_id, bytes) else str(m.param_id)
+        entry = self.params.entry(name) if m.param_index < 0 else self.params.by_index(m.param_index)
+        if entry is not None:
+            self._send_param(ls, peer, entry)
+
+    def _on_param_request_list(self, ls, peer, m) -> None:
+        ls.param_queues[peer] = collections.deque(range(len(self.params)))
+
+    def _on_param_set(self, ls, peer, m) -> None:
+        name = m.param_id.decode("ascii", "replace") if isinstance(m.param_id, bytes) else str(m.param_id)
+        entry = self.params.entry(name)
+        if entry is None:
+            log.info("PARAM_SET %s: no such parameter", name)
+            return
+        value = decode_wire_value(m.param_value, m.param_type)
+        try:
+            self.params.set(name, value)
+        except ConfigError as e:
+            log.info("PARAM_SET %s=%s refused: %s", name, value, e)
+        self._send_param(ls, peer, entry)  # the current value: a refused set answers with the old one
+
+    def _on_param_changed(self, name: str, value: float) -> None:
+        applied = self.backend.set_param(name, value)  # may raise ConfigError: the set is refused
+        log.debug("param %s=%s %s", name, value, "applied to the simulation" if applied else "stored")
+
+    # --- offboard -------------------------------------------------------------------------------------------
+
+    def _on_set_position_target(self, ls, peer, m) -> None:
+        if m.coordinate_frame not in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED):
+            return
+        mask = m.type_mask
+        pos = [m.x, m.y, m.z] if not mask & 0b111 else [math.nan] * 3
+        vel = [m.vx, m.vy, m.vz] if not mask & 0b111000 else [math.nan] * 3
+        if all(math.isnan(v) for v in pos + vel) or not all(math.isfinite(v) or math.isnan(v) for v in pos + vel):
+            return
+        if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:  # velocity in a yaw-aligned frame
+            yaw = float(np.arctan2(*self._heading_sin_cos()))
+            c, s = math.cos(yaw), math.sin(yaw)
+            vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
+        yaw = m.yaw if not mask & (1 << 10) and math.isfinite(m.yaw) else math.nan
+        control = OffboardControl.POSITION if not mask & 0b111 else OffboardControl.VELOCITY
+        if control == OffboardControl.POSITION and mask & 0b111000:
+            vel = [0.0, 0.0, 0.0]
+        self.commander.offboard_setpoint(PositionSetpoint(tuple(pos), tuple(vel), yaw), control, self._t_s)
+
+    def _heading_sin_cos(self) -> tuple[float, float]:
+        q = self._state.q_wxyz
+        w, x, y, z = q
+        return 2 * (w * z + x * y), 1 - 2 * (y * y + z * z)
+
+    def _on_set_attitude_target(self, ls, peer, m) -> None:
+        mask = m.type_mask
+        thrust = float(np.clip(m.thrust, 0.0, 1.0)) if math.isfinite(m.thrust) else 0.0
+        if not mask & 128:
+            q = np.asarray(m.q, dtype=float)
+            n = float(np.linalg.norm(q))
+            if not np.all(np.isfinite(q)) or n < 0.5:
+                return
+            self.commander.offboard_setpoint(AttitudeSetpoint(tuple(q / n), thrust), OffboardControl.ATTITUDE, self._t_s)
+        else:
+            rates = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+            if not all(math.isfinite(r) for r in rates):
+                return
+            self.commander.offboard_setpoint(RatesSetpoint(rates, thrust), OffboardControl.BODY_RATES, self._t_s)
+
+    def _on_set_actuator_control_target(self, ls, peer, m) -> None:
+        if m.group_mlx != 0:
+            return
+        n = self.backend.vehicle.rotor_count
+        cmds = tuple(float(np.clip(c, 0.0, 1.0)) if math.isfinite(c) else 0.0 for c in m.controls[:n])
+        self.commander.offboard_setpoint(MotorSetpoint(cmds), OffboardControl.ACTUATORS, self._t_s)
+
+    # --- misc --------------------------------------------------------------------------------------------------
+
+    def _on_timesync(self, ls, peer, m) -> None:
+        if m.tc1 == 0:
+            self._send(ls, mav.MAVLink_timesync_message(int(self._t_s * 1e9), m.ts1), peer)
+
+    def _on_mission_request_list(self, ls, peer, m) -> None:
+        self._send(ls, mav.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                         getattr(m, "mission_type", 0)), peer)

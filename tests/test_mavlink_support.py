@@ -1,0 +1,131 @@
+"""Test helpers for the MAVLink vehicle: a pymavlink client on a link, and a kinematic test double backend.
+
+The kinematic backend is only for protocol-level unit tests (commands, parameters, streams, failsafes);
+everything that claims the vehicle flies uses px4mix.mavlink.sim_backend on the real simulator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from px4mix.frames import quat_from_euler
+from px4mix.mavlink.backend import (AttitudeSetpoint, BackendState, IdleSetpoint, MotorSetpoint, PositionSetpoint,
+                                    RatesSetpoint)
+from px4mix.vehicle import preset
+
+
+class KinematicBackend:
+    """First-order position follower (tau 0.3 s, speed-limited); ground at down = 0."""
+
+    def __init__(self, vehicle=None):
+        self.vehicle = vehicle or preset("sih_quadx")
+        self.applied: dict[str, float] = {}
+        self.reset()
+
+    @property
+    def mixer_name(self) -> str:
+        return "kinematic-test-double"
+
+    def reset(self) -> None:
+        self.s = BackendState(motor_commands=np.zeros(self.vehicle.rotor_count))
+        self.sp = IdleSetpoint()
+        self.armed = False
+
+    def set_armed(self, armed: bool) -> None:
+        self.armed = armed
+
+    def set_setpoint(self, sp) -> None:
+        self.sp = sp
+
+    def params(self):
+        return {"PXM_MIXER_KIND": 0}
+
+    def set_param(self, name, value) -> bool:
+        self.applied[name] = value
+        return name == "THR_MDL_FAC"
+
+    def step(self, dt: float) -> None:
+        s = self.s
+        s.t_s += dt
+        sp = self.sp
+        vel = np.zeros(3)
+        if self.armed and isinstance(sp, PositionSetpoint):
+            p_sp = np.array(sp.position_ned_m, dtype=float)
+            v_ff = np.nan_to_num(np.array(sp.velocity_ned_mps, dtype=float))
+            vel = np.where(np.isnan(p_sp), v_ff, (np.nan_to_num(p_sp) - s.position_ned_m) / 0.3 + v_ff)
+            vel = np.clip(vel, -5.0, 5.0)
+            if math.isfinite(sp.yaw_rad):
+                s.q_wxyz = quat_from_euler(np.array([0.0, 0.0, sp.yaw_rad]))
+        elif self.armed and isinstance(sp, (AttitudeSetpoint, RatesSetpoint)):
+            vel = np.array([0.0, 0.0, -(sp.thrust - 0.5) * 4.0])
+            if isinstance(sp, AttitudeSetpoint):
+                s.q_wxyz = np.array(sp.q_wxyz)
+        s.position_ned_m = s.position_ned_m + vel * dt
+        if s.position_ned_m[2] >= 0.0:
+            s.position_ned_m[2] = 0.0
+            vel[2] = min(vel[2], 0.0)
+        s.velocity_ned_mps = vel
+        s.on_ground = s.position_ned_m[2] >= -1e-3
+        if isinstance(sp, MotorSetpoint):
+            s.motor_commands = np.array(sp.commands)
+        else:
+            s.motor_commands = np.full(self.vehicle.rotor_count, 0.5 if self.armed else 0.0)
+
+    def state(self) -> BackendState:
+        return self.s
+
+
+class Client:
+    """A pymavlink-speaking client on one end of a link (sysid 255, compid 190 like a GCS)."""
+
+    def __init__(self, link, sysid: int = 255, compid: int = 190):
+        self.link = link
+        self.out = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.out.file = self
+        self.inp = mav.MAVLink(None)
+        self.inp.robust_parsing = True
+        self.received: list = []
+        self._last = b""
+
+    def write(self, data: bytes) -> None:  # pymavlink "file"
+        self._last = bytes(data)
+
+    def pack(self, msg) -> bytes:
+        self.out.send(msg)
+        return self._last
+
+    def send(self, msg) -> None:
+        self.link.send(self.pack(msg))
+
+    def poll(self) -> list:
+        new = []
+        for data, _ in self.link.recv(100000):
+            for m in self.inp.parse_buffer(data) or []:
+                if m.get_type() != "BAD_DATA":
+                    new.append(m)
+        self.received.extend(new)
+        return new
+
+    def of_type(self, name: str) -> list:
+        return [m for m in self.received if m.get_type() == name]
+
+    def command(self, cmd: int, *params: float, target_system: int = 1, target_component: int = 1) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mav.MAVLink_command_long_message(target_system, target_component, cmd, 0, *p))
+
+    def acks(self, cmd: int) -> list[int]:
+        return [m.result for m in self.of_type("COMMAND_ACK") if m.command == cmd]
+
+
+def run(vehicle, seconds: float, client: Client | None = None, dt: float = 0.004, t0=None) -> None:
+    """Tick the vehicle for ``seconds`` of sim time (continuing its own clock), polling the client each tick."""
+    t = getattr(vehicle, "_test_clock_s", 0.0)
+    for _ in range(int(round(seconds / dt))):
+        vehicle.tick(t, dt)
+        t += dt
+        if client is not None:
+            client.poll()
+    vehicle._test_clock_s = t
