@@ -153,3 +153,19 @@ def write_params_snippet(path, fit: ThrustCurveFit, autopilot: str = "px4", sour
     ]
     write_qgc_params(path, values, comments)
     return values
+
+
+def curve_from_baseline(art, vehicle: VehicleDescription) -> tuple[float, np.ndarray, np.ndarray]:
+    """THR_MDL_FAC and per-rotor T_max implied by a fitted sqrt model w = k0 + sqrt(k1 + A u_n) (eq. 10).
+
+    With x = k0 + sqrt(k0^2 + c T), k0 = -(1-f)/(2f) and c = 1/(f T_max): f_i = 1/(1 - 2 k0_i) and
+    T_max_i = 1/(f_i c_i), c_i the projection of row A_i on the allocation row P_i scaled by the wrench std.
+    Returns (mean f, per-rotor f, per-rotor T_max in N).
+    """
+    if art.kind == "nn":
+        raise InsufficientDataError("curve_from_baseline needs a sqrt-baseline model, got an nn")
+    P_n = vehicle.allocation_matrix() * np.asarray(art.meta["normalisation"]["wrench_std"])[None, :]
+    A = art.weights["A"]
+    c = np.einsum("ij,ij->i", A, P_n) / np.einsum("ij,ij->i", P_n, P_n)
+    f_i = 1.0 / (1.0 - 2.0 * art.weights["k0"])
+    return float(f_i.mean()), f_i, 1.0 / (f_i * c)
