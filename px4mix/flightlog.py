@@ -176,6 +176,7 @@ class FlightSegments:
     armed: list[Interval] = field(default_factory=list)
     in_air: list[Interval] = field(default_factory=list)
     in_air_source: str = "none"  # "land_detector", "inferred", "none"
+    fixed_wing: list[Interval] = field(default_factory=list)  # VTOL flying as a fixed wing (not multicopter data)
 
     @property
     def takeoffs_s(self) -> list[float]:

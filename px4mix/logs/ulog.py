@@ -1,0 +1,313 @@
+"""PX4 ULog reader: pyulog parses, px4mix.logs.px4_topics gives the PX4 meaning, the result is a FlightLog.
+
+Reading steps
+1. The whole file is read once and its message framing walked (``scan_frames``): every message header
+   (uint16 size, uint8 type) must chain to the next one; data messages must name a subscribed msg_id with a
+   constant size. The first message that breaks these rules is the damage offset; a file that ends inside a
+   message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
+   offset); damage inside the definitions section is a LogFormatError. Appended-data sections (FLAG_BITS
+   appended offsets) are walked as pyulog reads them.
+2. pyulog parses only the topics in px4_topics.TOPICS (its console output is captured, never printed).
+3. Time base: ``t_s = (timestamp_us - t0_us) * 1e-6`` where ``t0_us`` is the first timestamp, over the mapped
+   topics, at or after the header's start timestamp (the earliest one if none is). Samples published before
+   the logger started (latched states such as the land detector) keep their true, negative times. Rows with
+   timestamp 0 (never published) are dropped. The header's own span (start to the last data message of any
+   topic) is reported as ``header_duration_s``; when it disagrees with the data, the data span is used and a
+   warning says so.
+4. Timestamps that go backwards: up to 1 % of a topic's steps are sorted with a warning; more is a
+   LogFormatError (the topic has no usable time base).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import re
+import struct
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import LogFormatError
+from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata
+from px4mix.logs import ULOG_MAGIC, check_input_file
+from px4mix.logs.px4_topics import TOPICS, Topic, Topics, map_px4
+
+log = logging.getLogger(__name__)
+
+HEADER_SIZE = 16  # bytes: 7 magic, 1 version, 8 start timestamp (ULog file format spec)
+MAX_BACKWARDS_FRACTION = 0.01  # share of backward time steps in a topic that is still sorted, not refused
+HEADER_MISMATCH_MIN_S = 2.0  # header span may exceed the data span by this much (plus 50 %) before a warning
+_KNOWN_TYPES = np.frombuffer(b"BFIMPQARDLCSO", dtype=np.uint8)  # ULog message types
+_DATA_SECTION_TYPES = np.frombuffer(b"ARDLCSO", dtype=np.uint8)
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+class ULogDamageWarning(UserWarning):
+    """A ULog is damaged (truncated or garbled); it was read up to the damage."""
+
+
+@dataclass(frozen=True)
+class FrameScan:
+    size_bytes: int
+    positions: np.ndarray  # offsets of the valid messages, in file order
+    damage_offset: int | None  # first byte that is not part of a valid message chain
+    damage_reason: str | None
+    data_start: int | None  # offset of the first data-section message
+    last_timestamp_us: int | None  # largest data timestamp of any topic (first 8 payload bytes)
+    appended_offsets: tuple[int, ...]
+
+
+def _walk(buf: bytes, start: int, end: int, positions: list[int]) -> int:
+    pos = start
+    append = positions.append
+    while pos + 3 <= end:
+        append(pos)
+        pos += (buf[pos] | (buf[pos + 1] << 8)) + 3
+    return pos
+
+
+def _appended_offsets(buf: bytes) -> tuple[int, ...]:
+    # FLAG_BITS ('B', first message): 8 compat + 8 incompat flag bytes, then 3 uint64 appended offsets
+    if len(buf) >= HEADER_SIZE + 3 + 40 and buf[HEADER_SIZE + 2] == ord("B"):
+        offs = np.frombuffer(buf, dtype="<u8", count=3, offset=HEADER_SIZE + 3 + 16)
+        return tuple(int(o) for o in offs if 0 < o < len(buf))
+    return ()
+
+
+def scan_frames(buf: bytes) -> FrameScan:
+    """Walk the message framing of a ULog held in ``buf``; see the module docstring for the rules."""
+    n = len(buf)
+    appended = _appended_offsets(buf)
+    bounds = [HEADER_SIZE, *appended, n]
+    positions: list[int] = []
+    damage, reason = None, None
+    for seg_start, seg_end in zip(bounds[:-1], bounds[1:]):
+        pos = _walk(buf, seg_start, seg_end, positions)
+        if seg_end == n:
+            if pos > n:
+                damage = positions.pop()
+                need = (buf[damage] | (buf[damage + 1] << 8)) + 3
+                reason = f"truncated: the message at byte {damage} needs {need} bytes, the file ends after {n - damage}"
+            elif pos < n:
+                damage, reason = pos, f"truncated: {n - pos} stray bytes at the end"
+        elif pos > seg_end and positions:
+            positions.pop()  # straddles an appended offset: pyulog drops it as well
+    P = np.asarray(positions, dtype=np.int64)
+    arr = np.frombuffer(buf, dtype=np.uint8)
+    bad = np.zeros(P.shape, dtype=bool)
+    data_start = None
+    last_ts = None
+    if P.size:
+        size = arr[P].astype(np.int64) | (arr[P + 1].astype(np.int64) << 8)
+        typ = arr[P + 2]
+        bad |= ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
+        is_a, is_d = typ == ord("A"), typ == ord("D")
+        declared = arr[P[is_a] + 4].astype(np.int64) | (arr[P[is_a] + 5].astype(np.int64) << 8)
+        d_idx = np.flatnonzero(is_d & (size >= 10))
+        bad[is_d & (size < 10)] = True
+        d_pos = P[d_idx]
+        msg_id = arr[d_pos + 3].astype(np.int64) | (arr[d_pos + 4].astype(np.int64) << 8)
+        bad[d_idx[~np.isin(msg_id, declared)]] = True
+        if d_idx.size:
+            _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
+            bad[d_idx[size[d_idx] != size[d_idx][first][inverse]]] = True
+        k = np.flatnonzero(bad)
+        if k.size and (damage is None or P[k[0]] < damage):
+            t = chr(typ[k[0]]) if 32 <= typ[k[0]] < 127 else f"0x{typ[k[0]]:02x}"
+            damage, reason = int(P[k[0]]), f"garbled: invalid message (type {t}, size {size[k[0]]}) at byte {P[k[0]]}"
+            keep = P < damage
+            P, typ, size = P[keep], typ[keep], size[keep]
+            d_pos = d_pos[d_pos < damage]
+        ds = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
+        data_start = int(P[ds[0]]) if ds.size else None
+        if d_pos.size:
+            idx = d_pos[:, None] + 5 + np.arange(8)
+            ts = arr[idx].copy().view("<u8")[:, 0]
+            ts = ts[ts < (1 << 62)]
+            last_ts = int(ts.max()) if ts.size else None
+    return FrameScan(n, P, damage, reason, data_start, last_ts, appended)
+
+
+def _read_bytes(path: Path) -> bytes:
+    data = path.read_bytes()
+    if not data.startswith(ULOG_MAGIC):
+        raise LogFormatError(f"{path}: not a ULog file (bad magic bytes)")
+    if len(data) < HEADER_SIZE:
+        raise LogFormatError(f"{path}: ULog header truncated ({len(data)} of {HEADER_SIZE} bytes)")
+    return data
+
+
+def _parse(path: Path, data: bytes, topics, header_only: bool = False):
+    from pyulog import ULog
+    from pyulog.core import ULogException
+
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            u = ULog(io.BytesIO(data), message_name_filter_list=list(topics) if topics is not None else None,
+                     parse_header_only=header_only)
+    except ULogException as e:
+        raise LogFormatError(f"{path}: pyulog cannot parse the file: {e}") from None
+    except (struct.error, ValueError, IndexError, KeyError, UnicodeDecodeError) as e:
+        raise LogFormatError(f"{path}: corrupt ULog definitions ({type(e).__name__}: {e})") from None
+    for line in out.getvalue().splitlines():
+        if line.strip():
+            log.debug("pyulog: %s", line.strip())
+    return u
+
+
+def read_ulog_params(path: str | Path) -> dict[str, float]:
+    """Initial parameters of a ULog (the definitions section only; fast)."""
+    path = check_input_file(path)
+    u = _parse(path, _read_bytes(path), [], header_only=True)
+    return {k: float(v) for k, v in u.initial_parameters.items()}
+
+
+def _time_base(u, header_start_us: int) -> int:
+    firsts, firsts_after = [], []
+    for d in u.data_list:
+        t = d.data["timestamp"]
+        t = t[t > 0]
+        if t.size:
+            firsts.append(int(t.min()))
+            after = t[t >= header_start_us]
+            if after.size:
+                firsts_after.append(int(after.min()))
+    if firsts_after:
+        return min(firsts_after)
+    if firsts:
+        return min(firsts)
+    return header_start_us
+
+
+def _topics(path: Path, u, t0_us: int, meta: LogMetadata) -> Topics:
+    topics: Topics = {}
+    for d in u.data_list:
+        raw_t = d.data["timestamp"].astype(np.int64)
+        keep = raw_t > 0
+        label = f"{d.name}[{d.multi_id}]"
+        if not keep.any():
+            continue
+        fields = {k: v[keep] for k, v in d.data.items()} if not keep.all() else dict(d.data)
+        raw_t = raw_t[keep]
+        steps = np.diff(raw_t)
+        back = int(np.sum(steps < 0))
+        if back:
+            first = int(np.flatnonzero(steps < 0)[0]) + 1
+            where = f"first at sample {first}, t={(raw_t[first] - t0_us) * 1e-6:.3f} s"
+            if back > MAX_BACKWARDS_FRACTION * steps.size:
+                raise LogFormatError(f"{path}: {label}: timestamps go backwards {back} times in {raw_t.size} "
+                                     f"samples ({where}): no usable time base")
+            text = f"{label}: timestamps go backwards {back} times ({where}); samples sorted by time"
+            meta.warnings.append(text)
+            warnings.warn(f"{path}: {text}", UserWarning, stacklevel=4)
+            order = np.argsort(raw_t, kind="stable")
+            raw_t = raw_t[order]
+            fields = {k: v[order] for k, v in fields.items()}
+        t_s = (raw_t - t0_us) * 1e-6
+        ts = fields.get("timestamp_sample")
+        t_sample = None
+        if ts is not None:
+            ts = ts.astype(np.int64)
+            if np.all(ts > 0):
+                t_sample = (ts - t0_us) * 1e-6
+        topics.setdefault(d.name, []).append(Topic(d.name, d.multi_id, t_s, t_sample, fields))
+    return topics
+
+
+def _version(u) -> str | None:
+    sw = u.msg_info_dict.get("ver_sw")
+    rel = u.msg_info_dict.get("ver_sw_release")
+    text = None
+    if isinstance(rel, int) and rel > 0:
+        major, minor, patch, kind = (rel >> 24) & 0xFF, (rel >> 16) & 0xFF, (rel >> 8) & 0xFF, rel & 0xFF
+        suffix = "" if kind == 255 else " rc" if kind >= 192 else " beta" if kind >= 128 else " alpha" if kind >= 64 else " dev"
+        text = f"v{major}.{minor}.{patch}{suffix}"
+    if isinstance(sw, str) and sw:
+        text = f"{text} ({sw[:8]})" if text else f"git {sw[:8]}"
+    return text
+
+
+def _messages(u, t0_us: int) -> list[LogMessage]:
+    msgs = [(m.timestamp, m.log_level_str(), m.message) for m in u.logged_messages]
+    for tagged in u.logged_messages_tagged.values():
+        msgs.extend((m.timestamp, m.log_level_str(), m.message) for m in tagged)
+    msgs.sort(key=lambda m: m[0])
+    return [LogMessage(round((t - t0_us) * 1e-6, 6), lvl.lower(), _ANSI.sub("", txt).strip()) for t, lvl, txt in msgs]
+
+
+def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
+    """Read a PX4 ULog into a FlightLog (see the module docstring for damage handling and the time base)."""
+    path = check_input_file(path)
+    data = _read_bytes(path)
+    scan = scan_frames(data)
+    meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
+    if scan.damage_offset is not None:
+        if scan.data_start is None or scan.damage_offset <= scan.data_start:
+            raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
+                                 f"({scan.damage_reason}): no data can be read")
+        pct = 100.0 * scan.damage_offset / scan.size_bytes
+        text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
+        meta.corruption.append(text)
+        warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
+        data = data[: scan.damage_offset]
+    u = _parse(path, data, TOPICS)
+    if u.file_corruption and scan.damage_offset is None:
+        meta.corruption.append("pyulog reported corruption that the framing check did not locate")
+    header_start = int(u.start_timestamp)
+    t0_us = _time_base(u, header_start)
+    topics = _topics(path, u, t0_us, meta)
+    params = {k: float(v) for k, v in u.initial_parameters.items()}
+    t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
+    mapped = map_px4(topics, params, t_end)
+
+    meta.autopilot_version = _version(u)
+    hw = u.msg_info_dict.get("ver_hw")
+    sub = u.msg_info_dict.get("ver_hw_subtype")
+    meta.hardware = f"{hw} ({sub})" if hw and sub else hw
+    meta.vehicle_type = mapped.vehicle_type
+    meta.rotor_count = mapped.rotor_count
+    meta.params = params
+    meta.messages = _messages(u, t0_us)
+    meta.dropouts = [Dropout(round((d.timestamp - t0_us) * 1e-6, 6), d.duration * 1e-3) for d in u.dropouts]
+    meta.assumptions.extend(mapped.assumptions)
+    meta.warnings.extend(mapped.warnings)
+    meta.extra.update(mapped.extra)
+    meta.extra["t0_us"] = t0_us
+    meta.extra["header_start_us"] = header_start
+    meta.extra["file_size_bytes"] = scan.size_bytes
+    if scan.appended_offsets:
+        meta.extra["appended_offsets"] = list(scan.appended_offsets)
+        meta.assumptions.append(f"log has {len(scan.appended_offsets)} appended data section(s) at bytes "
+                                f"{', '.join(map(str, scan.appended_offsets))}; read in file order")
+    if u.changed_parameters:
+        meta.extra["changed_params"] = [
+            {"t_s": round((t - t0_us) * 1e-6, 6), "name": k, "value": float(v)} for t, k, v in u.changed_parameters
+        ]
+    if scan.last_timestamp_us is not None:
+        meta.header_duration_s = round((scan.last_timestamp_us - header_start) * 1e-6, 6)
+    flight = FlightLog({s.name: s for s in mapped.signals}, meta)
+    _check_spans(flight)
+    if segment:
+        from px4mix.logs.segmentation import segment_flight
+
+        flight.segments = segment_flight(flight)
+    return flight
+
+
+def _check_spans(flight: FlightLog) -> None:
+    meta = flight.meta
+    starts = [float(s.t_s[0]) for s in flight.signals.values() if len(s)]
+    if not starts:
+        meta.warnings.append("no mapped PX4 topic has data")
+        return
+    span = flight.duration_s - max(0.0, min(starts))
+    meta.extra["data_span_s"] = round(span, 6)
+    hd = meta.header_duration_s
+    if hd is not None and hd > span * 1.5 + HEADER_MISMATCH_MIN_S:
+        meta.warnings.append(f"header/data duration mismatch: the log's timestamps span {hd:.1f} s from the header "
+                             f"start but the flight data cover {span:.1f} s; using the data span")
