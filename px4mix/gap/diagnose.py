@@ -1,0 +1,162 @@
+"""diagnose_gap: the whole issue-7 pipeline on one FlightLog, returning the JSON-ready result."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import InsufficientDataError
+from px4mix.flightlog import FlightLog
+from px4mix.gap.effects import EffectName, build_candidates
+from px4mix.gap.nominal import identify_missing, missing_parameters, nominal_from_vehicle
+from px4mix.gap.regimes import where as where_gap
+from px4mix.gap.residuals import GapData, prepare
+from px4mix.gap.select import VerdictRule, decide, prepare_stats, residual_checks, score_effects
+from px4mix.gap.shrink import shrink as shrink_gap
+from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params
+
+log = logging.getLogger(__name__)
+
+
+def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str]:
+    if isinstance(vehicle, VehicleDescription):
+        return vehicle, f"vehicle description '{vehicle.name}'"
+    if vehicle is not None:
+        return load_vehicle(vehicle), f"vehicle file {vehicle}"
+    return (vehicle_from_params(flog.meta.params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}"),
+            "the log's own PX4 parameters")
+
+
+def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: float | None = None, seed: int = 0,
+                 window_s: float = 1.0, rule: VerdictRule = VerdictRule(), keep: dict | None = None) -> dict:
+    """Diagnose the sim-to-real gap of one log. ``vehicle``: a VehicleDescription, preset name or file; default
+    the log's own parameters. ``keep``: if a dict, intermediate objects (data, model, prep, scores) are put in it
+    for plotting."""
+    t_start = time.perf_counter()
+    veh, source = resolve_vehicle(flog, vehicle)
+    model = nominal_from_vehicle(veh, source)
+    missing = missing_parameters(veh)
+    base = {"log": {"path": flog.meta.path, "duration_s": flog.duration_s}}
+    try:
+        data = prepare(flog, model, rate_hz=rate_hz)
+        if missing:
+            model = identify_missing(model, data.u, data.dt_s, data.lowpass(data.meas), data.vel_ned_mps,
+                                     data.R_frd2ned, data.w_frd_radps, data.ok, missing)
+            data = prepare(flog, model, rate_hz=rate_hz)
+    except InsufficientDataError as e:
+        return sanitize({**base, **unsupported(str(e), model)})
+    exclude = {}
+    if "thrust_to_weight" in missing:
+        exclude[EffectName.THRUST_SCALE] = "absorbed by the identified thrust-to-weight ratio (no SIH_MASS/SIH_T_MAX)"
+    cands, unavailable = build_candidates(data, model, exclude)
+    prep = prepare_stats(data, cands)
+    scores, info = score_effects(prep, n_boot=n_boot, seed=seed)
+    verdict = decide(scores, info, rule)
+    verdict["supported"] = True
+    lead = verdict.get("leading", verdict["effect"])
+    winner = next((s for s in scores if s.name.value == lead), None)
+    checks, shrink_d = None, None
+    if winner is not None:
+        checks = residual_checks(prep, winner, [s for s in scores if s is not winner])
+        shrink_d = shrink_gap(prep, model, winner, window_s=window_s)
+    else:
+        n = len(prep.rows) * prep.y.shape[1]
+        rms = float(np.sqrt(prep.s0.sum() / n))
+        shrink_d = {"metric": "heldout_residual_rms", "before": rms, "after": rms, "fraction": 0.0,
+                    "note": "no effect added (verdict none)"}
+    where_d = where_gap(data, model)
+    effects = [{
+        "name": s.name.value,
+        "heldout_reduction": s.heldout_reduction,
+        "ci": list(s.ci),
+        "bic_weight": s.bic_weight,
+        "selection_freq": s.selection_freq,
+        "bic": s.bic,
+        "n_params": s.n_params,
+        "params": s.params,
+        "param_intervals": s.param_ci,
+        "summary": describe_params(s.name, s.params, s.param_ci),
+    } for s in scores]
+    effects += [{"name": n.value, "testable": False, "reason": why} for n, why in unavailable.items()]
+    out = {
+        **base,
+        "verdict": verdict,
+        "effects": effects,
+        "where": where_d["regimes"],
+        "where_detail": {k: v for k, v in where_d.items() if k != "regimes"},
+        "shrink": shrink_d,
+        "nominal": {**model.summary(), "missing_in_description": missing, "notes": data.notes},
+        "residual_checks": checks,
+        "selection": info,
+        "data": {"grid_rate_hz": 1.0 / data.dt_s, "motor_rate_hz": data.motor_rate_hz, "lowpass_hz": data.fc_hz,
+                 "seconds_used": float(len(prep.rows) * data.dt_s), "blocks": prep.n_blocks},
+        "runtime_s": time.perf_counter() - t_start,
+    }
+    if keep is not None:
+        keep.update({"data": data, "model": model, "prep": prep, "scores": scores})
+    return sanitize(out)
+
+
+def unsupported(reason: str, model) -> dict:
+    return {
+        "verdict": {"effect": "none", "motor": None, "confidence": 0.0, "ambiguous_with": [], "supported": False,
+                    "kind": "unsupported", "reason": f"this log cannot support a verdict: {reason}"},
+        "effects": [],
+        "where": [],
+        "shrink": {"metric": None, "before": None, "after": None, "fraction": None},
+        "nominal": model.summary(),
+    }
+
+
+def describe_params(name: EffectName, params: dict, ci: dict) -> str:
+    def pm(k, scale=1.0, unit="", fmt=".3g"):
+        v = params.get(k)
+        if v is None:
+            return ""
+        s = ci.get(k, {}).get("std")
+        tail = f" +- {scale * s:{fmt}}" if s is not None else ""
+        return f"{scale * v:{fmt}}{tail}{unit}"
+
+    if name == EffectName.MOTOR_WEAK:
+        return f"motor {int(params['motor'])} (0-based) efficiency {pm('efficiency', fmt='.3f')}"
+    if name == EffectName.THRUST_SCALE:
+        return f"thrust scale {pm('thrust_scale', fmt='.3f')}"
+    if name == EffectName.BATTERY_SAG:
+        return f"thrust ~ (V/V_ref)^{pm('voltage_exponent', fmt='.2f')}, scale at V_ref {pm('thrust_scale_at_v_ref', fmt='.3f')}"
+    if name == EffectName.MOTOR_LAG:
+        return f"motor time constant {pm('tau_s', 1000, ' ms', '.0f')}"
+    if name == EffectName.ACTUATOR_DELAY:
+        return f"actuator delay {pm('delay_s', 1000, ' ms', '.0f')}"
+    if name == EffectName.COM_OFFSET:
+        return f"centre of mass x {pm('com_x_m', 1000, ' mm', '.1f')}, y {pm('com_y_m', 1000, ' mm', '.1f')}"
+    if name == EffectName.GROUND_EFFECT:
+        return (f"thrust +{pm('thrust_increase_at_1R', 100, ' %', '.1f')} at z=R, "
+                f"+{pm('thrust_increase_at_2R', 100, ' %', '.1f')} at 2R, +{pm('thrust_increase_at_5R', 100, ' %', '.1f')} at 5R")
+    if name == EffectName.WIND:
+        return (f"horizontal force N {pm('force_north_mps2', unit=' m/s^2')}, E {pm('force_east_mps2', unit=' m/s^2')}"
+                f" (towards {params.get('force_heading_deg', float('nan')):.0f} deg)")
+    if name == EffectName.ROTOR_DRAG:
+        return f"H-force coefficient {pm('c_h_n_per_mps_per_rotor_at_max_speed')}, quadratic {pm('c_quad_n_per_mps2')}"
+    return ""
+
+
+def sanitize(x):
+    """JSON-safe: numpy scalars/arrays to Python, NaN/inf to None."""
+    if isinstance(x, dict):
+        return {str(k): sanitize(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [sanitize(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return sanitize(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x

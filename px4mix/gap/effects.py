@@ -1,0 +1,236 @@
+"""Library of unmodelled effects as physically signed regressors on the one-step residual.
+
+Each effect yields candidates: residual_model = offset + X @ theta, with X (N, 6, k) in residual units (channels
+of px4mix.gap.residuals.CHANNELS), sign constraints per column, and grid parameters fixed per candidate (motor
+index, time constant, delay). Formulas follow REFERENCE.md section 6; where a formula family is uncertain
+(ground-effect law, drag law) the regressors span the family instead of committing to one member, so the
+diagnoser is not tuned to its own simulator's exact formula.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from px4mix.gap.nominal import NominalModel
+from px4mix.gap.residuals import GapData
+
+
+class EffectName(str, enum.Enum):
+    GROUND_EFFECT = "ground_effect"
+    ROTOR_DRAG = "rotor_drag"
+    WIND = "wind"
+    BATTERY_SAG = "battery_sag"
+    MOTOR_WEAK = "motor_weak"
+    COM_OFFSET = "com_offset"
+    MOTOR_LAG = "motor_lag"
+    ACTUATOR_DELAY = "actuator_delay"
+    THRUST_SCALE = "thrust_scale"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass
+class Candidate:
+    effect: EffectName
+    X: np.ndarray  # (N, 6, k) raw (unfiltered) regressors
+    names: tuple[str, ...]  # linear parameter names
+    sign: tuple[int, ...]  # +1: theta >= 0, -1: theta <= 0, 0: free
+    n_params: int  # linear + grid parameters, counted in BIC
+    fixed: dict = field(default_factory=dict)  # grid parameters of this candidate
+    offset: np.ndarray | None = None  # (N, 6) raw fixed part (grid effects)
+    physical: Callable[[np.ndarray], dict] | None = None  # theta -> physical parameters
+
+    def predict(self, theta: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.X.shape[:2]) if self.offset is None else self.offset.copy()
+        if self.X.shape[2]:
+            out += np.einsum("nck,k->nc", self.X, theta)
+        return out
+
+
+def _per_motor_terms(data: GapData, J: np.ndarray, thrust: np.ndarray | None = None) -> np.ndarray:
+    """(N, 6, n): residual-channel contribution of each rotor's thrust."""
+    T = data.thrust_nom_n if thrust is None else thrust
+    return T[:, None, :] * J[None, :, :]
+
+
+def _body(data: GapData, v_ned: np.ndarray) -> np.ndarray:
+    return np.einsum("nji,nj->ni", data.R_frd2ned, v_ned)
+
+
+def thrust_scale(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    J = model.thrust_jacobian
+    X = (data.thrust_nom_n @ J.T)[:, :, None]
+    phys = lambda th: {"thrust_scale": 1.0 + th[0], "equivalent_mass_kg": model.mass_kg / (1.0 + th[0])}  # noqa: E731
+    return [Candidate(EffectName.THRUST_SCALE, X, ("eps",), (0,), 1, physical=phys)], None
+
+
+def battery_sag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    v = data.battery_v
+    good = data.ok & np.isfinite(v)
+    if good.mean() < 0.8 * data.ok.mean():
+        return [], "battery voltage not logged"
+    v_ref = model.vehicle.battery.v_full_v  # n * BAT1_V_CHARGED: PX4's compensation reference
+    span = np.nanpercentile(v[good], 95) - np.nanpercentile(v[good], 5)
+    if span < 0.01 * v_ref:
+        return [], f"battery voltage spans only {span:.2f} V (< 1 % of {v_ref:.1f} V): sag not observable"
+    vf = np.where(np.isfinite(v), v, np.nanmedian(v[good]))
+    Jt = data.thrust_nom_n @ model.thrust_jacobian.T
+    # thrust at fixed command ~ V / V_ref (REFERENCE.md s6): T = T_nom (1 + b (V/V_ref - 1) + c)
+    X = np.stack([Jt * (vf / v_ref - 1.0)[:, None], Jt], axis=2)
+    phys = lambda th: {"voltage_exponent": th[0], "thrust_scale_at_v_ref": 1.0 + th[1], "v_ref_v": v_ref}  # noqa: E731
+    return [Candidate(EffectName.BATTERY_SAG, X, ("b", "c"), (1, 0), 2, physical=phys)], None
+
+
+def ground_effect(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    R = model.rotor_radius_m
+    h = data.height_m
+    good = data.ok & np.isfinite(h)
+    if good.mean() < 0.5 * data.ok.mean():
+        return [], "height above ground unknown"
+    low = np.sum(good & (h < 4 * R)) * data.dt_s
+    if low < 3.0:
+        return [], f"only {low:.1f} s below 4 rotor radii ({4 * R:.2f} m): ground effect not observable"
+    hz = np.maximum(np.where(np.isfinite(h), h, 1e3), 0.5 * R) / R
+    Jt = data.thrust_nom_n @ model.thrust_jacobian.T
+    # nonnegative decaying family spanning Cheeseman-Bennett (fast, ~(R/4z)^2) to Sanchez-Cuevas (slow, +3 % at 5R)
+    scales = (1.0, 2.0, 4.0)
+    basis = np.stack([np.exp(-(hz - 0.5) / s) for s in scales], axis=1)
+    X = Jt[:, :, None] * basis[:, None, :]
+
+    def phys(th):
+        out = {}
+        for zr in (1.0, 2.0, 5.0):
+            b = np.exp(-(zr - 0.5) / np.array(scales))
+            out[f"thrust_increase_at_{zr:g}R"] = float(b @ th)
+        return out
+
+    return [Candidate(EffectName.GROUND_EFFECT, X, tuple(f"k_{s:g}R" for s in scales), (1, 1, 1), 3,
+                      physical=phys)], None
+
+
+def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    v_b = _body(data, data.vel_ned_mps)
+    v_perp = v_b.copy()
+    v_perp[:, 2] = 0.0
+    if np.percentile(np.linalg.norm(v_perp[data.ok], axis=1), 90) < 1.0:
+        return [], "horizontal speed below 1 m/s: drag not observable"
+    rel = np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None)
+    speed_sum = np.sqrt(rel).sum(axis=1)  # sum of rotor speeds / max rotor speed (T ~ omega^2)
+    X = np.zeros((data.n, 6, 2))
+    X[:, :3, 0] = -speed_sum[:, None] * v_perp / model.mass_kg  # H-force, F_i = -omega_i c v_perp
+    X[:, :3, 1] = -np.linalg.norm(v_perp, axis=1)[:, None] * v_perp / model.mass_kg  # quadratic drag law
+    phys = lambda th: {"c_h_n_per_mps_per_rotor_at_max_speed": th[0], "c_quad_n_per_mps2": th[1]}  # noqa: E731
+    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h", "c_q"), (1, 1), 2, physical=phys)], None
+
+
+def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """A world-frame horizontal force constant over the flight (drag on the air-relative velocity with a steady
+    wind), plus the quadratic drag the wind acts through, which also acts on ground speed."""
+    X = np.zeros((data.n, 6, 3))
+    X[:, :3, 0] = data.R_frd2ned[:, 0, :]  # R^T e_N: north unit specific force in body axes
+    X[:, :3, 1] = data.R_frd2ned[:, 1, :]
+    v_b = _body(data, data.vel_ned_mps)
+    X[:, :3, 2] = -np.linalg.norm(data.vel_ned_mps, axis=1)[:, None] * v_b / model.mass_kg
+
+    def phys(th):
+        f = np.hypot(th[0], th[1])
+        out = {"force_north_mps2": th[0], "force_east_mps2": th[1],
+               "force_heading_deg": float(np.degrees(np.arctan2(th[1], th[0])) % 360)}
+        c_lin = model.drag_linear_n_per_mps
+        if c_lin > 0:
+            out["wind_speed_through_sih_kdv_mps"] = f * model.mass_kg / c_lin
+        out["c_quad_n_per_mps2"] = th[2]
+        return out
+
+    return [Candidate(EffectName.WIND, X, ("a_n", "a_e", "c_q"), (0, 0, 1), 3, physical=phys)], None
+
+
+def motor_weak(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    P = _per_motor_terms(data, model.thrust_jacobian)
+    cands = []
+    for i in range(model.n_motors):
+        phys = (lambda i: lambda th: {"motor": i, "efficiency": 1.0 + th[0]})(i)
+        cands.append(Candidate(EffectName.MOTOR_WEAK, P[:, :, i:i + 1], ("eta_minus_1",), (-1,), 2,
+                               fixed={"motor": i}, physical=phys))
+    return cands, None
+
+
+def com_offset(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Centre of mass at offset r from the geometric centre: extra moment -r x F_thrust (px4mix.sim convention)."""
+    F = data.thrust_nom_n @ model.vehicle.rotor_axes_frd  # (N, 3) total rotor force, body FRD
+    Iinv = np.linalg.inv(model.inertia_kgm2) * model.moment_gain[:, None]
+    X = np.zeros((data.n, 6, 2))
+    for k, e in enumerate(np.eye(3)[:2]):
+        moment = -np.cross(e[None, :], F)
+        X[:, 3:, k] = moment @ Iinv.T
+    phys = lambda th: {"com_x_m": th[0], "com_y_m": th[1]}  # noqa: E731
+    return [Candidate(EffectName.COM_OFFSET, X, ("x_m", "y_m"), (0, 0), 2, physical=phys)], None
+
+
+def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float) -> np.ndarray:
+    return model.rotor_thrust_n(u, dt, tau) @ model.thrust_jacobian.T
+
+
+LAG_GRID_S = (0.01, 0.015, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
+DELAY_GRID_S = (0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.13)
+
+
+def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    base = data.thrust_nom_n @ model.thrust_jacobian.T
+    cands = []
+    for tau in LAG_GRID_S:
+        if abs(tau - model.motor_tau_s) < 0.15 * max(model.motor_tau_s, 0.005):
+            continue
+        off = _thrust_terms(model, data.u, data.dt_s, tau) - base
+        cands.append(Candidate(EffectName.MOTOR_LAG, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"tau_s": tau},
+                               offset=off, physical=(lambda tau: lambda th: {"tau_s": tau})(tau)))
+    return cands, None
+
+
+def actuator_delay(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    base = data.thrust_nom_n @ model.thrust_jacobian.T
+    idx = np.arange(data.n, dtype=float)
+    cands = []
+    for d in DELAY_GRID_S:
+        if d < 0.5 * data.dt_s:
+            continue
+        shifted = np.empty_like(data.u)
+        for j in range(data.u.shape[1]):
+            shifted[:, j] = np.interp(idx - d / data.dt_s, idx, data.u[:, j])
+        off = _thrust_terms(model, shifted, data.dt_s, model.motor_tau_s) - base
+        cands.append(Candidate(EffectName.ACTUATOR_DELAY, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"delay_s": d},
+                               offset=off, physical=(lambda d: lambda th: {"delay_s": d})(d)))
+    return cands, None
+
+
+LIBRARY: dict[EffectName, Callable] = {
+    EffectName.GROUND_EFFECT: ground_effect,
+    EffectName.ROTOR_DRAG: rotor_drag,
+    EffectName.WIND: wind,
+    EffectName.BATTERY_SAG: battery_sag,
+    EffectName.MOTOR_WEAK: motor_weak,
+    EffectName.COM_OFFSET: com_offset,
+    EffectName.MOTOR_LAG: motor_lag,
+    EffectName.ACTUATOR_DELAY: actuator_delay,
+    EffectName.THRUST_SCALE: thrust_scale,
+}
+
+
+def build_candidates(data: GapData, model: NominalModel, exclude: dict[EffectName, str] | None = None
+                     ) -> tuple[dict[EffectName, list[Candidate]], dict[EffectName, str]]:
+    """Candidates for every effect the log can test, and the reason for each one it cannot."""
+    cands, unavailable = {}, dict(exclude or {})
+    for name, fn in LIBRARY.items():
+        if name in unavailable:
+            continue
+        c, why = fn(data, model)
+        if why:
+            unavailable[name] = why
+        elif c:
+            cands[name] = c
+    return cands, unavailable

@@ -1,0 +1,277 @@
+"""Residuals of the nominal model: one-step (measured minus predicted specific force and angular acceleration)
+and open-loop replay (the rigid body driven by the logged ESC commands over short re-initialised windows).
+
+Channels, in this order everywhere in px4mix.gap: specific force FRD x, y, z (m/s^2), angular acceleration
+FRD x, y, z (rad/s^2).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, filtfilt
+
+from px4mix.errors import InsufficientDataError
+from px4mix.flightlog import FlightLog, SignalName
+from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat, quat_multiply, quat_normalize
+from px4mix.gap.nominal import NominalModel
+
+log = logging.getLogger(__name__)
+
+CHANNELS = ("f_x", "f_y", "f_z", "wdot_x", "wdot_y", "wdot_z")
+CHANNEL_UNITS = ("m/s^2",) * 3 + ("rad/s^2",) * 3
+REQUIRED = (SignalName.MOTOR_OUTPUT, SignalName.SPECIFIC_FORCE, SignalName.ANGULAR_VELOCITY, SignalName.ATTITUDE_Q,
+            SignalName.VELOCITY_NED)
+MIN_MOTOR_RATE_HZ = 20.0  # below this the motor lag (tau ~ 0.03-0.07 s, REFERENCE.md s6) is not resolved
+MAX_GRID_RATE_HZ = 250.0
+MIN_IN_AIR_S = 20.0
+EDGE_GUARD_S = 1.0  # takeoff/landing transients (ground contact) excluded on each side of an in-air interval
+BLOCK_S = 2.0  # residual blocks for blocked CV and bootstrap: longer than the residual autocorrelation
+
+
+@dataclass
+class GapData:
+    """The log on one uniform grid, with nominal predictions and residuals. ``ok`` marks usable rows."""
+
+    t_s: np.ndarray
+    dt_s: float
+    u: np.ndarray  # (N, n) ESC commands [0, 1]
+    thrust_nom_n: np.ndarray  # (N, n) nominal rotor thrust
+    q_wxyz: np.ndarray
+    R_frd2ned: np.ndarray  # (N, 3, 3)
+    w_frd_radps: np.ndarray
+    vel_ned_mps: np.ndarray
+    pos_ned_m: np.ndarray
+    height_m: np.ndarray  # above ground, NaN if unknown
+    battery_v: np.ndarray  # NaN if unknown
+    meas: np.ndarray  # (N, 6) measured specific force and angular acceleration
+    pred: np.ndarray  # (N, 6) nominal prediction
+    ok: np.ndarray  # (N,) bool
+    block: np.ndarray  # (N,) int block id, -1 where not ok
+    t_flight_s: np.ndarray  # time since the first takeoff
+    fc_hz: float  # zero-phase low-pass applied to residuals and regressors alike
+    motor_rate_hz: float
+    noise_sigma: np.ndarray  # (6,) per-channel noise scale used to weight channels
+    notes: list
+
+    @property
+    def n(self) -> int:
+        return self.t_s.shape[0]
+
+    @property
+    def resid_raw(self) -> np.ndarray:
+        return self.meas - self.pred
+
+    def lowpass(self, x: np.ndarray) -> np.ndarray:
+        return lowpass(x, self.fc_hz, 1.0 / self.dt_s)
+
+    @property
+    def resid(self) -> np.ndarray:
+        """Low-passed one-step residual (N, 6)."""
+        if not hasattr(self, "_resid"):
+            self._resid = self.lowpass(self.resid_raw)
+        return self._resid
+
+
+def lowpass(x: np.ndarray, fc_hz: float, fs_hz: float) -> np.ndarray:
+    """Zero-phase 2nd-order Butterworth along axis 0 (phase-free, so delays stay where they are)."""
+    x = np.asarray(x, dtype=float)
+    if fc_hz >= 0.45 * fs_hz or x.shape[0] < 16:
+        return x.copy()
+    b, a = butter(2, fc_hz / (0.5 * fs_hz))
+    return filtfilt(b, a, x, axis=0, padlen=min(3 * max(len(a), len(b)), x.shape[0] - 1))
+
+
+def _fill_nan(x: np.ndarray) -> np.ndarray:
+    """Linear fill of NaN rows (column-wise) so filters can run; callers keep those rows out of fits."""
+    x = np.array(x, dtype=float)
+    idx = np.arange(x.shape[0])
+    for j in range(x.shape[1]):
+        bad = ~np.isfinite(x[:, j])
+        if bad.all():
+            x[:, j] = 0.0
+        elif bad.any():
+            x[bad, j] = np.interp(idx[bad], idx[~bad], x[~bad, j])
+    return x
+
+
+def in_air_intervals(flog: FlightLog) -> list[tuple[float, float]]:
+    if flog.segments.in_air:
+        return list(flog.segments.in_air)
+    # no land detector: in air where the mean ESC command is well above idle
+    s = flog[SignalName.MOTOR_OUTPUT]
+    busy = np.nanmean(s.values, axis=1) > 0.15
+    out, start = [], None
+    for t, b in zip(s.t_s, busy):
+        if b and start is None:
+            start = t
+        elif not b and start is not None:
+            out.append((start, t))
+            start = None
+    if start is not None:
+        out.append((start, float(s.t_s[-1])))
+    return out
+
+
+def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = None, fc_hz: float = 15.0) -> GapData:
+    """Resample the log, predict with the nominal model, compute one-step residuals."""
+    missing = [n.value for n in REQUIRED if not flog.has(n)]
+    if missing:
+        raise InsufficientDataError(f"{flog.meta.path}: gap diagnosis needs signals {', '.join(missing)}")
+    motor = flog[SignalName.MOTOR_OUTPUT]
+    if motor.values.shape[1] != model.n_motors:
+        raise InsufficientDataError(
+            f"{flog.meta.path}: motor_output has {motor.values.shape[1]} motors, vehicle has {model.n_motors}")
+    motor_rate = motor.rate_hz
+    if motor_rate < MIN_MOTOR_RATE_HZ:
+        raise InsufficientDataError(
+            f"{flog.meta.path}: motor_output logged at {motor_rate:.1f} Hz; one-step residuals need >= "
+            f"{MIN_MOTOR_RATE_HZ:.0f} Hz (use the high-rate or system-identification logger profile, SDLOG_PROFILE)")
+    intervals = [(a + EDGE_GUARD_S, b - EDGE_GUARD_S) for a, b in in_air_intervals(flog) if b - a > 2 * EDGE_GUARD_S + 1]
+    total = sum(b - a for a, b in intervals)
+    if total < MIN_IN_AIR_S:
+        raise InsufficientDataError(
+            f"{flog.meta.path}: only {total:.1f} s in the air away from takeoff/landing; need >= {MIN_IN_AIR_S:.0f} s")
+    rate = float(rate_hz or min(max(motor_rate, 50.0), MAX_GRID_RATE_HZ))
+    t0, t1 = intervals[0][0], intervals[-1][1]
+    t = t0 + np.arange(int((t1 - t0) * rate) + 1) / rate
+    names = list(REQUIRED)
+    optional = [SignalName.POSITION_NED, SignalName.BATTERY_VOLTAGE, SignalName.DISTANCE_TO_GROUND,
+                SignalName.ANGULAR_ACCELERATION]
+    names += [n for n in optional if flog.has(n)]
+    rs = flog.resample(names, t_s=t, max_gap_s=max(0.25, 3.0 / motor_rate))
+    ok = np.zeros(t.shape, dtype=bool)
+    for a, b in intervals:
+        ok |= (t >= a) & (t <= b)
+    ok &= rs.valid_rows(REQUIRED)
+    notes = []
+    u = _fill_nan(rs.data[SignalName.MOTOR_OUTPUT])
+    q = quat_normalize(_fill_nan(rs.data[SignalName.ATTITUDE_Q]))
+    R = R_frd2ned_from_quat(q)
+    w = _fill_nan(rs.data[SignalName.ANGULAR_VELOCITY])
+    vel = _fill_nan(rs.data[SignalName.VELOCITY_NED])
+    f_meas = _fill_nan(rs.data[SignalName.SPECIFIC_FORCE])
+    if SignalName.ANGULAR_ACCELERATION in rs.data and rs.valid_rows([SignalName.ANGULAR_ACCELERATION])[ok].mean() > 0.9:
+        wdot = _fill_nan(rs.data[SignalName.ANGULAR_ACCELERATION])
+        notes.append("angular acceleration: logged signal")
+    else:
+        wdot = np.gradient(w, 1.0 / rate, axis=0)
+        notes.append("angular acceleration: central difference of the body rates")
+    pos = _fill_nan(rs.data[SignalName.POSITION_NED]) if SignalName.POSITION_NED in rs.data else np.full((len(t), 3), np.nan)
+    if SignalName.DISTANCE_TO_GROUND in rs.data:
+        height = rs.data[SignalName.DISTANCE_TO_GROUND][:, 0]
+        notes.append("height: distance_to_ground")
+    elif SignalName.POSITION_NED in rs.data:
+        ground_d = _ground_down_m(flog)
+        height = ground_d - pos[:, 2]
+        notes.append("height: local position relative to the takeoff point (flat ground assumed)")
+    else:
+        height = np.full(len(t), np.nan)
+        notes.append("height unknown: ground effect cannot be tested")
+    vb = rs.data[SignalName.BATTERY_VOLTAGE][:, 0] if SignalName.BATTERY_VOLTAGE in rs.data else np.full(len(t), np.nan)
+    thrust = model.rotor_thrust_n(u, 1.0 / rate)
+    meas = np.hstack([f_meas, wdot])
+    pred = model.predict(thrust, vel, R, w)
+    noise = noise_scale(meas - pred, ok)
+    block = make_blocks(t, ok, BLOCK_S)
+    takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
+    return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
+                   min(fc_hz, 0.4 * rate / 2), motor_rate, noise, notes)
+
+
+def _ground_down_m(flog: FlightLog) -> float:
+    pos = flog[SignalName.POSITION_NED]
+    if flog.segments.in_air:
+        t_to = flog.segments.in_air[0][0]
+        before = pos.t_s <= t_to
+        if before.any():
+            return float(np.median(pos.values[before, 2][-50:]))
+    return float(np.nanmax(pos.values[:, 2]))
+
+
+def noise_scale(resid: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Per-channel noise scale: white-noise level from first differences (robust), floored at 5 % of the
+    channel's residual spread so a noise-free simulated channel cannot dominate the weighted fit."""
+    r = resid[ok]
+    d = np.diff(r, axis=0)
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0) / 0.6745 / np.sqrt(2.0)
+    spread = np.std(r, axis=0)
+    floor = np.maximum(0.05 * spread, 1e-6)
+    return np.maximum(mad, floor)
+
+
+def make_blocks(t_s: np.ndarray, ok: np.ndarray, block_s: float) -> np.ndarray:
+    """Contiguous blocks of about block_s seconds inside runs of usable rows; -1 elsewhere."""
+    block = np.full(t_s.shape, -1, dtype=int)
+    bid = 0
+    i, n = 0, len(t_s)
+    while i < n:
+        if not ok[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and ok[j]:
+            j += 1
+        run = np.arange(i, j)
+        nb = max(1, int(round((t_s[j - 1] - t_s[i]) / block_s)))
+        for chunk in np.array_split(run, nb):
+            block[chunk] = bid
+            bid += 1
+        i = j
+    return block
+
+
+# --- open-loop replay -------------------------------------------------------------------------------------------
+
+def replay_error(data: GapData, model: NominalModel, correction: np.ndarray | None = None, *, window_s: float = 1.0,
+                 rows: np.ndarray | None = None) -> dict:
+    """Drive the rigid body open loop with the logged ESC commands over windows of ``window_s``, each
+    re-initialised from the logged velocity, attitude and rates; return velocity and rate RMSE at window end.
+
+    ``correction`` (N, 6) is an effect's extra specific force / angular acceleration evaluated on the logged
+    state (the effect added to the model). ``rows`` limits the windows to those starting in these rows.
+    """
+    n_win = max(2, int(round(window_s / data.dt_s)))
+    dt = data.dt_s
+    starts = []
+    i = 0
+    usable = data.ok if rows is None else (data.ok & rows)
+    while i + n_win < data.n:
+        seg = slice(i, i + n_win + 1)
+        if usable[i] and data.ok[seg].all() and (data.block[i] == data.block[i + n_win]):
+            starts.append(i)
+            i += n_win
+        else:
+            i += 1
+    if not starts:
+        return {"windows": 0, "vel_rmse_mps": float("nan"), "rate_rmse_radps": float("nan"), "window_s": window_s}
+    starts = np.array(starts)
+    v = data.vel_ned_mps[starts].copy()
+    q = data.q_wxyz[starts].copy()
+    w = data.w_frd_radps[starts].copy()
+    g = np.array([0.0, 0.0, GRAVITY_MPS2])
+    for k in range(n_win):
+        idx = starts + k
+        R = R_frd2ned_from_quat(q)
+        acc = model.predict(data.thrust_nom_n[idx], v, R, w)
+        if correction is not None:
+            acc = acc + correction[idx]
+        v = v + dt * (np.einsum("nij,nj->ni", R, acc[:, :3]) + g)
+        w_new = w + dt * acc[:, 3:]
+        wm = 0.5 * (w + w_new)
+        ang = np.linalg.norm(wm, axis=1) * dt
+        axis = np.divide(wm, np.linalg.norm(wm, axis=1, keepdims=True) + 1e-300)
+        dq = np.column_stack([np.cos(ang / 2), axis * np.sin(ang / 2)[:, None]])
+        q = quat_normalize(quat_multiply(q, dq))
+        w = w_new
+    end = starts + n_win
+    ev = v - data.vel_ned_mps[end]
+    ew = w - data.w_frd_radps[end]
+    return {
+        "windows": int(len(starts)),
+        "window_s": window_s,
+        "vel_rmse_mps": float(np.sqrt(np.mean(np.sum(ev ** 2, axis=1)))),
+        "rate_rmse_radps": float(np.sqrt(np.mean(np.sum(ew ** 2, axis=1)))),
+    }
