@@ -1,0 +1,132 @@
+"""The whole float mixer as ONNX: input normalisation, o = A u + b, network (or sqrt baseline), output scaling, clamp.
+
+Inputs ``u`` (N, 4) desired wrench [F_z N, M_x, M_y, M_z N m] and ``x`` (N, n_features) physical features (absent
+when the model has none); output ``cmd`` (N, n_motors) in the command range. Checked with onnxruntime against the
+float64 reference ``px4mix.models.artifact.forward`` (clip=True).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+from px4mix import __version__
+from px4mix.errors import ExportError
+from px4mix.io import atomic_write_bytes
+from px4mix.models.artifact import MixerArtifact, forward, mlp_layers
+
+OPSET = 17
+MAX_REL_ERR = 1e-5
+REL_FLOOR_FRACTION = 0.01  # relative error denominator floor: 1 % of the command range (commands near 0)
+
+
+class _G:
+    def __init__(self):
+        self.nodes, self.inits, self.k = [], [], 0
+
+    def const(self, name: str, arr) -> str:
+        a = np.asarray(arr)
+        a = a.astype(np.int64) if a.dtype.kind in "iu" else a.astype(np.float32)
+        self.inits.append(numpy_helper.from_array(a, name))
+        return name
+
+    def op(self, op: str, inputs: list[str], **attrs) -> str:
+        self.k += 1
+        out = f"{op.lower()}_{self.k}"
+        self.nodes.append(helper.make_node(op, inputs, [out], name=out, **attrs))
+        return out
+
+
+def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
+    nm, w, out = art.meta["normalisation"], art.weights, art.meta["output"]
+    n, nx = art.n_motors, len(art.features)
+    g = _G()
+    u_n = g.op("Div", [g.op("Sub", ["u", g.const("wrench_mean", nm["wrench_mean"])]),
+                       g.const("wrench_std", nm["wrench_std"])])
+    x_n = None
+    if nx:
+        x_n = g.op("Div", [g.op("Sub", ["x", g.const("feature_mean", nm["feature_mean"])]),
+                           g.const("feature_std", nm["feature_std"])])
+    if art.kind == "nn":
+        if art.meta.get("activation", "relu") != "relu":
+            raise ExportError(f"activation {art.meta.get('activation')!r} not supported (relu only)")
+        o = g.op("Add", [g.op("MatMul", [u_n, g.const("A_T", w["A"].T)]), g.const("b", w["b"])])
+        z = g.op("Reshape", [o, g.const("shape_col", [-1, 1])])
+        if nx:
+            xr = g.op("Expand", [g.op("Unsqueeze", [x_n, g.const("ax1", [1])]), g.const("shape_rep", [1, n, 1])])
+            xr = g.op("Reshape", [xr, g.const("shape_feat", [-1, nx])])
+            z = g.op("Concat", [z, xr], axis=1)
+        layers = mlp_layers(art)
+        for i, (W, b) in enumerate(layers):
+            z = g.op("Gemm", [z, g.const(f"W{i + 1}", W), g.const(f"b{i + 1}", b)], transB=1)
+            if i < len(layers) - 1:
+                z = g.op("Relu", [z])
+        raw = g.op("Reshape", [z, g.const("shape_out", [-1, n])])
+    elif art.kind in ("baseline", "baseline_subset", "baseline_features"):
+        s = g.op("Add", [g.op("MatMul", [u_n, g.const("A_T", w["A"].T)]), g.const("k1", w["k1"])])
+        fm = art.meta.get("feature_map", "none")
+        if fm != "none":
+            phi = x_n
+            if fm == "quadratic":
+                iu, ju = np.triu_indices(nx)
+                prod = g.op("Mul", [g.op("Gather", [x_n, g.const("iu", iu)], axis=1),
+                                    g.op("Gather", [x_n, g.const("ju", ju)], axis=1)])
+                phi = g.op("Concat", [x_n, prod], axis=1)
+            s = g.op("Add", [s, g.op("MatMul", [phi, g.const("Wf_T", w["Wf"].T)])])
+        raw = g.op("Add", [g.op("Sqrt", [g.op("Relu", [s])]), g.const("k0", w["k0"])])
+    else:
+        raise ExportError(f"model kind {art.kind!r} cannot be exported to ONNX")
+    cmd = g.op("Add", [g.op("Mul", [raw, g.const("out_scale", [out.get("scale", 1.0)])]),
+                       g.const("out_offset", [out.get("offset", 0.0)])])
+    lo, hi = out.get("range", [0.0, 1.0])
+    g.nodes.append(helper.make_node("Clip", [cmd, g.const("cmd_lo", np.float32(lo)), g.const("cmd_hi", np.float32(hi))],
+                                    ["cmd"], name="clip_cmd"))
+    inputs = [helper.make_tensor_value_info("u", TensorProto.FLOAT, ["N", 4])]
+    if nx:
+        inputs.append(helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", nx]))
+    graph = helper.make_graph(g.nodes, "px4mix_mixer", inputs,
+                              [helper.make_tensor_value_info("cmd", TensorProto.FLOAT, ["N", n])], g.inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="px4mix",
+                              producer_version=__version__)
+    model.ir_version = min(model.ir_version, 9)
+    helper.set_model_props(model, {"model_weights_sha256": art.weights_sha256(), "kind": art.kind,
+                                   "features": ",".join(art.features), "units_u": "N,N m,N m,N m"})
+    onnx.checker.check_model(model)
+    return model
+
+
+def run_onnx(model_bytes: bytes, u: np.ndarray, x: np.ndarray | None) -> np.ndarray:
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
+    feeds = {"u": np.asarray(u, dtype=np.float32)}
+    if any(i.name == "x" for i in sess.get_inputs()):
+        feeds["x"] = np.asarray(x, dtype=np.float32)
+    return sess.run(["cmd"], feeds)[0]
+
+
+def compare(art: MixerArtifact, model_bytes: bytes, u: np.ndarray, x: np.ndarray | None) -> dict:
+    """Max relative error of onnxruntime vs the float64 reference (denominator floored at 1 % of the range)."""
+    ref = forward(art, u, x, clip=True)
+    got = run_onnx(model_bytes, u, x).astype(np.float64)
+    lo, hi = art.meta["output"].get("range", [0.0, 1.0])
+    err = np.abs(got - ref)
+    rel = err / np.maximum(np.abs(ref), REL_FLOOR_FRACTION * (hi - lo))
+    return {"n": int(len(u)), "max_abs_err": float(err.max(initial=0.0)), "max_rel_err": float(rel.max(initial=0.0)),
+            "rel_floor": REL_FLOOR_FRACTION * (hi - lo), "limit": MAX_REL_ERR}
+
+
+def export_onnx(art: MixerArtifact, path: str | Path, check_inputs: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+    """Write ``path`` atomically; with check inputs, fail (ExportError) above MAX_REL_ERR."""
+    data = build_onnx(art).SerializeToString()
+    info = {"file": Path(path).name, "opset": OPSET}
+    if check_inputs is not None and len(check_inputs[0]):
+        info["check"] = compare(art, data, *check_inputs)
+        if info["check"]["max_rel_err"] > MAX_REL_ERR:
+            raise ExportError(f"ONNX check failed: max relative error {info['check']['max_rel_err']:.3g} > "
+                              f"{MAX_REL_ERR:g} against the float reference")
+    atomic_write_bytes(path, data)
+    return info

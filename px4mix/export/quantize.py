@@ -1,0 +1,347 @@
+"""Fixed-point plan for a mixer artifact: calibrated input ranges, power-of-two Q formats, int32 headroom proof.
+
+Number format: a value v is stored as an integer q with v = q * 2**-frac (``frac`` fractional bits, may be < 0).
+Inputs enter as int16 offset-and-scaled physical values, q_j = sat(round_half_up((v_j - offset_j) * 2**frac_j)),
+saturated at the calibrated range [lo_j, hi_j]. Normalisation (mean, std) is folded into the first layer, so the
+kernel never divides.
+
+Every dense row is ``acc = bias + sum_j W[j] * in[j]`` with int16 weights and inputs in an int32 accumulator; the
+row's accumulator exponent ``frac_acc`` is chosen per row: as large as the int16 weights allow, then lowered one
+bit at a time until ``|bias| + sum_j |W[j]| * max|in[j]|`` over the layer's whole integer input box fits int32
+(a bound on every partial sum, so it holds in any summation order, SMLAD included). The rounding half of the
+requantising shift is folded into the bias, so the kernel requantises with a floor shift: out = acc >> shift.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from px4mix.errors import ConfigError, ExportError
+from px4mix.models.artifact import WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, mlp_layers, normalise_inputs
+
+INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
+INT32_MAX = (1 << 31) - 1
+MIN_WEIGHT_BITS = 8  # below this many bits for a row's largest weight the exporter refuses (precision gone)
+MAX_FRAC_ACC = 30  # keeps every shift < 31 and 2**frac representable
+
+
+class Activation(str, enum.Enum):
+    RELU = "relu"  # saturating ReLU to [0, 32767] (USAT #15)
+    SAT16 = "sat16"  # signed saturation to int16 (SSAT #16)
+    CLAMP = "clamp"  # clamp to the command range
+    NONE = "none"  # accumulator kept (baseline sqrt argument)
+
+
+@dataclass(frozen=True)
+class QDense:
+    """One integer dense layer: acc = b + W @ in (int32, per-row frac_acc); out = act(acc >> shift)."""
+
+    name: str
+    W: np.ndarray  # (rows, cols) int64 holding int16 values
+    b: np.ndarray  # (rows,) int64 holding int32 values, rounding half included
+    frac_acc: np.ndarray  # (rows,) int
+    frac_out: np.ndarray  # (rows,) int
+    act: Activation
+
+    @property
+    def shift(self) -> np.ndarray:
+        return self.frac_acc - self.frac_out
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "W": self.W.tolist(), "b": self.b.tolist(), "frac_acc": self.frac_acc.tolist(),
+                "frac_out": self.frac_out.tolist(), "act": self.act.value}
+
+    @staticmethod
+    def from_json(d: dict) -> "QDense":
+        return QDense(d["name"], np.asarray(d["W"], dtype=np.int64).reshape(len(d["b"]), -1),
+                      np.asarray(d["b"], dtype=np.int64), np.asarray(d["frac_acc"], dtype=np.int64),
+                      np.asarray(d["frac_out"], dtype=np.int64), Activation(d["act"]))
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """How one physical input becomes an int16: q = sat(round_half_up((v - offset) * 2**frac), q_lo, q_hi)."""
+
+    name: str
+    units: str
+    offset: float
+    frac: int
+    lo: float  # calibrated range incl. margin, physical units
+    hi: float
+
+    @property
+    def q_lo(self) -> int:
+        return max(INT16_MIN, math.ceil((self.lo - self.offset) * 2.0**self.frac))
+
+    @property
+    def q_hi(self) -> int:
+        return min(INT16_MAX, math.floor((self.hi - self.offset) * 2.0**self.frac))
+
+
+@dataclass(frozen=True)
+class QuantPlan:
+    """Everything the C generator, the integer reference, CMixer and verify need (serialised as export.json)."""
+
+    kind: str  # "nn" or "baseline"
+    n_motors: int
+    inputs_u: tuple[InputSpec, ...]
+    inputs_x: tuple[InputSpec, ...]
+    alloc: QDense  # u -> o (nn: SAT16 to frac_o) or the sqrt argument (baseline: NONE)
+    layers: tuple[QDense, ...]  # nn: first layer over [x..., o] (state cols first, motor col last), hidden, output
+    sqrt_pre_shift: np.ndarray  # baseline: v = s << pre_shift (uint32) so frac_acc + pre_shift is even
+    out_frac: int
+    out_lo: float
+    out_hi: float
+    model_sha256: str
+
+    @property
+    def out_q_lo(self) -> int:
+        return math.ceil(self.out_lo * 2.0**self.out_frac)
+
+    @property
+    def out_q_hi(self) -> int:
+        return math.floor(self.out_hi * 2.0**self.out_frac)
+
+    @property
+    def n_x(self) -> int:
+        return len(self.inputs_x)
+
+    def to_json(self) -> dict:
+        spec = lambda s: {"name": s.name, "units": s.units, "offset": s.offset, "frac": s.frac, "lo": s.lo, "hi": s.hi}
+        return {"kind": self.kind, "n_motors": self.n_motors, "inputs_u": [spec(s) for s in self.inputs_u],
+                "inputs_x": [spec(s) for s in self.inputs_x], "alloc": self.alloc.to_json(),
+                "layers": [l.to_json() for l in self.layers], "sqrt_pre_shift": self.sqrt_pre_shift.tolist(),
+                "out_frac": self.out_frac, "out_lo": self.out_lo, "out_hi": self.out_hi,
+                "model_sha256": self.model_sha256}
+
+    @staticmethod
+    def from_json(d: dict) -> "QuantPlan":
+        spec = lambda s: InputSpec(s["name"], s["units"], float(s["offset"]), int(s["frac"]), float(s["lo"]),
+                                   float(s["hi"]))
+        return QuantPlan(d["kind"], int(d["n_motors"]), tuple(spec(s) for s in d["inputs_u"]),
+                         tuple(spec(s) for s in d["inputs_x"]), QDense.from_json(d["alloc"]),
+                         tuple(QDense.from_json(l) for l in d["layers"]),
+                         np.asarray(d["sqrt_pre_shift"], dtype=np.int64), int(d["out_frac"]), float(d["out_lo"]),
+                         float(d["out_hi"]), d["model_sha256"])
+
+
+# --- calibration -----------------------------------------------------------------------------------------------
+
+def calibrated_range(values: np.ndarray, std: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column [min - margin*span, max + margin*span]; a constant column gets the normalisation std as span."""
+    lo, hi = values.min(axis=0), values.max(axis=0)
+    span = np.where(hi - lo > 1e-9 * np.maximum(1.0, np.abs(hi)), hi - lo, np.asarray(std, dtype=float))
+    return lo - margin * span, hi + margin * span
+
+
+def frac_for_abs_max(abs_max: float, limit: int = INT16_MAX) -> int:
+    """Largest frac with abs_max * 2**frac <= limit."""
+    if not np.isfinite(abs_max) or abs_max <= 0:
+        return 14
+    return int(math.floor(math.log2(limit / abs_max)))
+
+
+def input_specs(names, units, lo, hi) -> tuple[InputSpec, ...]:
+    specs = []
+    for n, un, a, b in zip(names, units, lo, hi):
+        offset = 0.5 * (a + b)
+        specs.append(InputSpec(n, un, float(offset), frac_for_abs_max(0.5 * (b - a)), float(a), float(b)))
+    return tuple(specs)
+
+
+def quantize_input_values(specs: tuple[InputSpec, ...], v: np.ndarray) -> np.ndarray:
+    """Physical values (N, k) -> int16 codes exactly as the C-side quantiser does (round half up, saturate)."""
+    v = np.asarray(v, dtype=np.float64).reshape(-1, len(specs))
+    off = np.array([s.offset for s in specs])
+    scale = np.array([2.0**s.frac for s in specs])
+    q = np.floor((v - off) * scale + 0.5)
+    q = np.clip(q, [s.q_lo for s in specs], [s.q_hi for s in specs])
+    return q.astype(np.int64)
+
+
+def input_box(specs: tuple[InputSpec, ...]) -> np.ndarray:
+    """Worst-case |q| per input over the kernel's integer domain: any int16 (the kernel accepts any int16)."""
+    return np.full(len(specs), 1 << 15, dtype=np.int64)
+
+
+# --- one row: exponent, quantisation, headroom proof -----------------------------------------------------------
+
+def quantize_row(w: np.ndarray, in_frac: np.ndarray, box_abs: np.ndarray, bias: float, frac_out: int,
+                 where: str) -> tuple[np.ndarray, int, int, int]:
+    """(W_q, b_q incl. rounding half, frac_acc, frac_out) for one row, with the int32 headroom proven.
+
+    ``frac_out`` is lowered when the accumulator cannot hold at least one bit more than the output.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    nz = np.abs(w) > 0
+    if nz.any():
+        fa = int(np.min(in_frac[nz] + np.floor(np.log2(INT16_MAX / np.abs(w[nz])))))
+    else:
+        fa = MAX_FRAC_ACC
+    fa = min(fa, MAX_FRAC_ACC)
+    while True:
+        wq = np.round(w * 2.0 ** (fa - in_frac)).astype(np.int64)
+        fo = min(frac_out, fa - 1)
+        half = 1 << (fa - fo - 1)
+        bq_f = round(bias * 2.0**fa) + half
+        if abs(bq_f) <= INT32_MAX:
+            bound = abs(bq_f) + int(np.sum(np.abs(wq) * box_abs))
+            if bound <= INT32_MAX:
+                break
+        fa -= 1
+        if nz.any() and np.max(np.abs(w[nz]) * 2.0 ** (fa - in_frac[nz])) < 2 ** (MIN_WEIGHT_BITS - 1):
+            raise ExportError(
+                f"{where}: cannot prove int32 headroom without dropping the largest weight below "
+                f"{MIN_WEIGHT_BITS} bits (weights or bias too large for the input ranges)")
+        if fa < -60:
+            raise ExportError(f"{where}: cannot prove int32 headroom (bias {bias:g} too large)")
+    if np.any(np.abs(wq) > INT16_MAX):
+        raise ExportError(f"{where}: weight does not fit int16")
+    return wq, int(bq_f), fa, fo
+
+
+def dense(name: str, W: np.ndarray, b: np.ndarray, in_frac: np.ndarray, box_abs: np.ndarray,
+          frac_out: np.ndarray, act: Activation) -> QDense:
+    rows = [quantize_row(W[k], in_frac, box_abs, float(b[k]), int(frac_out[k]), f"{name} row {k}")
+            for k in range(W.shape[0])]
+    return QDense(name, np.stack([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=np.int64),
+                  np.array([r[2] for r in rows], dtype=np.int64), np.array([r[3] for r in rows], dtype=np.int64),
+                  act)
+
+
+# --- whole model -----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class QuantOptions:
+    margin: float = 0.25  # calibrated range widened by this fraction of its span on each side
+    hidden_margin: float = 0.25  # hidden activation headroom above the calibrated maximum (fraction)
+
+
+def default_calibration(art: MixerArtifact, n: int = 4096, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """No data given: sample mean +- 3 std of the artifact's normalisation (a weaker calibration; warns)."""
+    warnings.warn("no calibration data: ranges from the model's normalisation (mean +- 3 std); pass real data",
+                  stacklevel=2)
+    nm = art.meta["normalisation"]
+    rng = np.random.default_rng(seed)
+    u = np.asarray(nm["wrench_mean"]) + np.asarray(nm["wrench_std"]) * rng.uniform(-3, 3, (n, 4))
+    nx = len(art.features)
+    x = np.asarray(nm["feature_mean"]) + np.asarray(nm["feature_std"]) * rng.uniform(-3, 3, (n, nx))
+    return u, x.reshape(n, nx)
+
+
+def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
+               opts: QuantOptions = QuantOptions()) -> QuantPlan:
+    """Quantise ``art`` with ranges calibrated on (u_cal, x_cal)."""
+    if art.kind not in ("nn", "baseline"):
+        raise ExportError(f"model kind '{art.kind}' is not exportable to fixed point yet (supported: nn, baseline)")
+    act = art.meta.get("activation", "relu")
+    if art.kind == "nn" and act != "relu":
+        raise ExportError(f"activation '{act}' is not supported (only relu)")
+    u_cal = np.asarray(u_cal, dtype=np.float64)
+    if u_cal.ndim != 2 or u_cal.shape[1] != 4 or len(u_cal) < 2:
+        raise ConfigError(f"calibration wrench must have shape (N>=2, 4), got {u_cal.shape}")
+    nx = len(art.features)
+    x_cal = np.zeros((len(u_cal), 0)) if x_cal is None else np.asarray(x_cal, dtype=np.float64).reshape(len(u_cal), -1)
+    if x_cal.shape[1] != nx:
+        raise ConfigError(f"calibration features have {x_cal.shape[1]} columns, model needs {nx}")
+    for label, a in (("wrench", u_cal), ("features", x_cal)):
+        if not np.all(np.isfinite(a)):
+            raise ConfigError(f"calibration {label} contain NaN or Inf (row {int(np.argmax(~np.isfinite(a).all(1)))})")
+    nm = art.meta["normalisation"]
+    mu_u, sd_u = np.asarray(nm["wrench_mean"], float), np.asarray(nm["wrench_std"], float)
+    lo_u, hi_u = calibrated_range(u_cal, sd_u, opts.margin)
+    inputs_u = input_specs(WRENCH_INPUTS, WRENCH_UNITS, lo_u, hi_u)
+    if nx:
+        mu_x, sd_x = np.asarray(nm["feature_mean"], float), np.asarray(nm["feature_std"], float)
+        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin)
+        units = art.meta.get("feature_units") or ["?"] * nx
+        inputs_x = input_specs(art.features, units, lo_x, hi_x)
+    else:
+        mu_x = sd_x = np.zeros(0)
+        inputs_x = ()
+    frac_u = np.array([s.frac for s in inputs_u])
+    off_u = np.array([s.offset for s in inputs_u])
+    w = art.weights
+    out = art.meta["output"]
+    out_lo, out_hi = (float(v) for v in out.get("range", [0.0, 1.0]))
+    scale, offset = float(out.get("scale", 1.0)), float(out.get("offset", 0.0))
+    out_frac = frac_for_abs_max(max(abs(out_lo), abs(out_hi)))
+    # allocation rows in terms of raw (offset) inputs: A u_n = (A / sd) (u - off) + (A / sd) (off - mu)
+    A_raw = w["A"] / sd_u
+    bias_extra = A_raw @ (off_u - mu_u)
+    n = art.n_motors
+    if art.kind == "baseline":
+        alloc = dense("alloc", A_raw, w["k1"] + bias_extra, frac_u, input_box(inputs_u),
+                      np.full(n, MAX_FRAC_ACC), Activation.NONE)
+        # the sqrt argument is not requantised: drop the rounding half quantize_row folded into the bias
+        alloc = QDense(alloc.name, alloc.W, np.array([round(float(bk) * 2.0**int(fa)) for bk, fa in
+                                                      zip(w["k1"] + bias_extra, alloc.frac_acc)], dtype=np.int64),
+                       alloc.frac_acc, alloc.frac_acc, Activation.NONE)
+        pre = (alloc.frac_acc & 1).astype(np.int64)
+        frac_r = (alloc.frac_acc + pre) // 2
+        # cmd = offset + scale * k0 + scale * r, r = isqrt(v) in [0, 65535] with frac_r
+        rows = [quantize_row(np.array([scale]), np.array([frac_r[i]]), np.array([65535]),
+                             offset + scale * float(w["k0"][i]), out_frac, f"output row {i}") for i in range(n)]
+        outl = QDense("out", np.stack([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=np.int64),
+                      np.array([r[2] for r in rows], dtype=np.int64), np.array([r[3] for r in rows], dtype=np.int64),
+                      Activation.CLAMP)
+        _check_out_frac(outl, out_frac)
+        return QuantPlan("baseline", n, inputs_u, inputs_x, alloc, (outl,), pre, out_frac, out_lo, out_hi,
+                         art.weights_sha256())
+    # --- nn ---
+    u_n, x_n = normalise_inputs(art, u_cal, x_cal)
+    o_cal = u_n @ w["A"].T + w["b"]
+    frac_o = frac_for_abs_max(float(np.max(np.abs(o_cal))) * (1 + opts.margin))
+    alloc = dense("alloc", A_raw, w["b"] + bias_extra, frac_u, input_box(inputs_u), np.full(n, frac_o),
+                  Activation.SAT16)
+    frac_o = int(alloc.frac_out.min())
+    if np.any(alloc.frac_out != frac_o):
+        alloc = dense("alloc", A_raw, w["b"] + bias_extra, frac_u, input_box(inputs_u), np.full(n, frac_o),
+                      Activation.SAT16)
+    layers_f = mlp_layers(art)
+    # calibration activations, all motors stacked
+    N = len(u_cal)
+    z = np.concatenate([np.repeat(x_n, n, axis=0), o_cal.reshape(N * n, 1)], axis=1)  # state cols first
+    qlayers: list[QDense] = []
+    in_frac = np.concatenate([[s.frac for s in inputs_x], [frac_o]]).astype(np.int64)
+    box = np.full(nx + 1, 1 << 15, dtype=np.int64)
+    for li, (W, b) in enumerate(layers_f):
+        last = li == len(layers_f) - 1
+        if li == 0:
+            W_raw = np.concatenate([W[:, 1:] / sd_x, W[:, :1]], axis=1) if nx else W[:, :1].copy()
+            b_raw = b + (W[:, 1:] / sd_x) @ (np.array([s.offset for s in inputs_x]) - mu_x) if nx else b.copy()
+            off_x = np.array([s.offset for s in inputs_x])
+            z_f = np.concatenate([z[:, :nx] * sd_x + mu_x - off_x, z[:, nx:]], axis=1) if nx else z
+            pre = z_f @ W_raw.T + b_raw
+            pre_chk = z @ np.concatenate([W[:, 1:], W[:, :1]], axis=1).T + b
+            assert np.allclose(pre, pre_chk, atol=1e-6 * (1 + np.abs(pre_chk).max()))
+            W_use, b_use = W_raw, b_raw
+        else:
+            W_use, b_use = W, b
+            pre = z @ W.T + b
+        if last:
+            W_use, b_use = W_use * scale, b_use * scale + offset
+            ql = dense(f"layer{li + 1}", W_use, b_use, in_frac, box, np.full(W.shape[0], out_frac), Activation.CLAMP)
+            _check_out_frac(ql, out_frac)
+        else:
+            h = np.maximum(pre, 0.0)
+            hmax = h.max(axis=0) * (1 + opts.hidden_margin)
+            fr = np.array([frac_for_abs_max(v) if v > 0 else 14 for v in hmax], dtype=np.int64)
+            ql = dense(f"layer{li + 1}", W_use, b_use, in_frac, box, fr, Activation.RELU)
+            in_frac = ql.frac_out.copy()
+            box = np.full(W.shape[0], INT16_MAX, dtype=np.int64)
+            z = h
+        qlayers.append(ql)
+    return QuantPlan("nn", n, inputs_u, inputs_x, alloc, tuple(qlayers), np.zeros(0, dtype=np.int64), out_frac,
+                     out_lo, out_hi, art.weights_sha256())
+
+
+def _check_out_frac(layer: QDense, out_frac: int) -> None:
+    if np.any(layer.frac_out != out_frac):
+        raise ExportError(f"{layer.name}: accumulator too small for the output format Q{out_frac} "
+                          f"(output weights or offset too large to prove int32 headroom)")

@@ -1,0 +1,195 @@
+"""`px4mix verify EXPORT_DIR`: host bit-exactness (strict + sanitizer builds), accuracy vs the float model, and
+Cortex-M4/M7 runs under unicorn (``px4mix.export.target``). Returns a JSON-able report; ``ok`` is False when any
+check fails."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import VerificationError
+from px4mix.export import build
+from px4mix.export.exporter import ExportDir, load_export
+from px4mix.export.intref import dequantize_outputs, int_forward, motor_term, quantize_inputs, state_term
+from px4mix.export.quantize import INT16_MAX, INT16_MIN, QuantPlan
+from px4mix.models.artifact import forward
+
+log = logging.getLogger(__name__)
+DEFAULT_VECTORS = 1_000_000
+DEFAULT_BUDGET_FRACTION = 0.001  # 0.1 % of the command range
+SANITIZER_VECTORS = 200_000
+CHUNK = 250_000
+
+
+@dataclass(frozen=True)
+class VerifyOptions:
+    n_vectors: int = DEFAULT_VECTORS
+    seed: int = 0
+    budget_fraction: float = DEFAULT_BUDGET_FRACTION
+    rate_hz: float = 1000.0
+    cpu_mhz: float = 168.0
+    max_cpu_percent: float | None = None
+    targets: tuple[str, ...] = ("cortex-m4", "cortex-m7")
+    target_vectors: int = 300
+    sanitizer_vectors: int = SANITIZER_VECTORS
+
+
+# --- test vectors ----------------------------------------------------------------------------------------------
+
+def _codes_box(plan: QuantPlan) -> tuple[np.ndarray, np.ndarray]:
+    specs = plan.inputs_u + plan.inputs_x
+    return np.array([s.q_lo for s in specs]), np.array([s.q_hi for s in specs])
+
+
+def corner_vectors(plan: QuantPlan, n_random: int = 2000, seed: int = 1) -> np.ndarray:
+    """Zeros; all inputs at their calibrated limits and at the int16 limits; each input alone at each limit;
+    random corners of both boxes. Rows of 4 + n_x codes."""
+    lo, hi = _codes_box(plan)
+    k = len(lo)
+    rng = np.random.default_rng(seed)
+    rows = [np.zeros(k), lo, hi, np.full(k, INT16_MIN), np.full(k, INT16_MAX)]
+    for j in range(k):
+        for v in (lo[j], hi[j], INT16_MIN, INT16_MAX):
+            r = np.zeros(k)
+            r[j] = v
+            rows.append(r)
+    rows += list(np.where(rng.random((n_random, k)) < 0.5, lo, hi))
+    rows += list(np.where(rng.random((n_random, k)) < 0.5, INT16_MIN, INT16_MAX))
+    return np.array(rows, dtype=np.int64)
+
+
+def random_vectors(plan: QuantPlan, n: int, seed: int) -> np.ndarray:
+    """Half uniform over the full int16 box (the kernel's domain), half uniform over the calibrated code box."""
+    lo, hi = _codes_box(plan)
+    rng = np.random.default_rng(seed)
+    k = len(lo)
+    a = rng.integers(INT16_MIN, INT16_MAX + 1, size=(n // 2, k))
+    b = rng.integers(lo, hi + 1, size=(n - n // 2, k))
+    return np.concatenate([a, b]).astype(np.int64)
+
+
+def _split(plan: QuantPlan, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return v[:, :4], v[:, 4:]
+
+
+# --- host ------------------------------------------------------------------------------------------------------
+
+def check_batch(lib: build.KernelLib, plan: QuantPlan, v: np.ndarray) -> int:
+    """Number of mismatching vectors between the C build and the integer reference."""
+    bad = 0
+    for i in range(0, len(v), CHUNK):
+        u_q, x_q = _split(plan, v[i:i + CHUNK])
+        got = lib.mix(u_q, x_q).astype(np.int64)
+        bad += int(np.any(got != int_forward(plan, u_q, x_q), axis=1).sum())
+    return bad
+
+
+def motor_sweep_states(plan: QuantPlan, seed: int) -> np.ndarray:
+    lo, hi = _codes_box(plan)
+    rng = np.random.default_rng(seed)
+    rows = [np.zeros(len(lo)), lo, hi] + list(rng.integers(lo, hi + 1, size=(3, len(lo))))
+    return np.array(rows, dtype=np.int64)
+
+
+def exhaustive_motor_sweep(lib: build.KernelLib, plan: QuantPlan, seed: int) -> tuple[int, int]:
+    """Every int16 motor-input code for a few states: (n evaluated, n mismatching).
+    nn: the per-motor net input o_q; baseline: the thrust code F_z with the moments fixed."""
+    codes = np.arange(INT16_MIN, INT16_MAX + 1, dtype=np.int64)
+    n = bad = 0
+    for st in motor_sweep_states(plan, seed):
+        if plan.kind == "nn":
+            x_q = st[4:]
+            got = lib.motor_sweep(x_q, codes).astype(np.int64)
+            s = state_term(plan, np.repeat(x_q[None, :], len(codes), axis=0))
+            ref = motor_term(plan, s, codes)
+            bad += int((got != ref).sum())
+        else:
+            v = np.repeat(st[None, :], len(codes), axis=0)
+            v[:, 0] = codes
+            u_q, x_q = _split(plan, v)
+            got = lib.mix(u_q, x_q).astype(np.int64)
+            bad += int(np.any(got != int_forward(plan, u_q, x_q), axis=1).sum())
+        n += len(codes)
+    return n, bad
+
+
+def verify_host(exp: ExportDir, opts: VerifyOptions) -> dict:
+    plan = exp.plan
+    work = Path(tempfile.mkdtemp(prefix="px4mix-verify-"))
+    res: dict = {"compiler": build.CC, "strict_flags": " ".join(build.STRICT_FLAGS)}
+    try:
+        build.strict_compile(exp, work)
+        build.strict_compile(exp, work, [f"-D{exp.prefix.upper()}_EMULATE_DSP"])
+        res["strict_compile"] = True
+        corners = corner_vectors(plan)
+        rand = random_vectors(plan, opts.n_vectors, opts.seed)
+        mism = {}
+        for label, emulate in (("portable", False), ("dsp_emulated", True)):
+            lib = build.KernelLib(build.shared_library(exp, emulate_dsp=emulate), exp)
+            bad_rand = check_batch(lib, plan, rand)
+            bad_corner = check_batch(lib, plan, corners)
+            n_sweep, bad_sweep = exhaustive_motor_sweep(lib, plan, opts.seed)
+            mism[label] = {"random": bad_rand, "corners": bad_corner, "motor_sweep": bad_sweep}
+        res["mismatches"] = mism
+        res["n_vectors"] = int(len(rand))
+        res["n_corner_vectors"] = int(len(corners))
+        res["n_motor_sweep"] = int(n_sweep)
+        exe = build.sanitizer_binary(exp, work)
+        san_v = np.concatenate([corners, rand[: opts.sanitizer_vectors]])
+        got, err = build.run_sanitized(exe, san_v[:, :4], san_v[:, 4:], plan.n_motors)
+        san_bad = -1 if err else int(np.any(got.astype(np.int64) != int_forward(plan, *_split(plan, san_v)),
+                                            axis=1).sum())
+        res["sanitizers_clean"] = not err
+        res["sanitizer_error"] = err or None
+        res["n_sanitized"] = int(len(san_v))
+        res["bit_exact"] = all(v == 0 for m in mism.values() for v in m.values()) and san_bad == 0
+    except VerificationError as e:
+        res.update({"bit_exact": False, "sanitizers_clean": False, "error": str(e), "n_vectors": 0})
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return res
+
+
+def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRACTION) -> dict:
+    """Fixed point (integer reference == C) vs the float model on held-out inputs, in command units."""
+    plan = exp.plan
+    art = exp.artifact()
+    u, x = exp.heldout()
+    ref = forward(art, u, x if plan.n_x else None, clip=True)
+    got = dequantize_outputs(plan, int_forward(plan, *quantize_inputs(plan, u, x)))
+    err = got - ref
+    span = plan.out_hi - plan.out_lo
+    max_err = float(np.abs(err).max(initial=0.0))
+    return {"n_samples": int(len(u)), "max_err": max_err, "rms_err": float(np.sqrt(np.mean(err**2))) if len(u) else 0.0,
+            "max_err_percent_of_range": 100 * max_err / span, "budget": budget_fraction * span,
+            "units": exp.meta.get("output", {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
+
+
+def verify(export_dir: str | Path, opts: VerifyOptions = VerifyOptions(), progress=None) -> dict:
+    exp = load_export(export_dir)
+    step = progress or (lambda msg: None)
+    step("host build and bit-exactness")
+    host = verify_host(exp, opts)
+    step("accuracy vs float model")
+    acc = verify_accuracy(exp, opts.budget_fraction)
+    report = {"export_dir": str(export_dir), "prefix": exp.prefix, "kind": exp.plan.kind, "host": host,
+              "accuracy": acc, "targets": {}}
+    from px4mix.export import target
+
+    for name in opts.targets:
+        step(f"{name} build under unicorn")
+        report["targets"][name] = target.verify_target(exp, name, opts)
+    checks = [host.get("bit_exact", False), host.get("sanitizers_clean", False), acc["ok"]]
+    for t in report["targets"].values():
+        if t.get("available", False):
+            checks.append(t.get("bit_exact", False))
+            if opts.max_cpu_percent is not None:
+                t["within_cpu_budget"] = t.get("cpu_percent", float("inf")) <= opts.max_cpu_percent
+                checks.append(t["within_cpu_budget"])
+    report["ok"] = all(checks)
+    return report
