@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "px4mix.commands.fit",
     "px4mix.commands.logs",
     "px4mix.commands.demo",
+    "px4mix.commands.gap",
 ]
 
 log = logging.getLogger("px4mix")

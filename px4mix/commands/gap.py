@@ -1,0 +1,53 @@
+"""`px4mix gap LOG`: diagnose the sim-to-real gap of a log (issue 7)."""
+
+from __future__ import annotations
+
+import json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks")
+    p.add_argument("log", help="flight log (ULog, tlog, DataFlash, CSV)")
+    p.add_argument("--vehicle", help="vehicle description: .params, .toml, .ulg or preset (default: the log's params)")
+    p.add_argument("--json", dest="json_out", help="write the full result JSON here")
+    p.add_argument("--report", help="write an HTML report with plots into this directory")
+    p.add_argument("--boot", type=int, default=200, help="bootstrap resamples (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from px4mix.errors import ConfigError
+    from px4mix.gap.diagnose import diagnose_gap
+    from px4mix.gap.report import write_report
+    from px4mix.io import atomic_write_text
+    from px4mix.logs import read_log
+
+    if args.boot < 10:
+        raise ConfigError(f"--boot must be >= 10, got {args.boot}")
+    flog = read_log(args.log)
+    keep = {} if args.report else None
+    result = diagnose_gap(flog, args.vehicle, n_boot=args.boot, seed=args.seed, keep=keep)
+    if args.json_out:
+        atomic_write_text(args.json_out, json.dumps(result, indent=2))
+    if args.report:
+        write_report(result, args.report, keep)
+    v = result["verdict"]
+    print(f"verdict: {v['effect']}" + (f" (motor {v['motor']})" if v.get("motor") is not None else "")
+          + f"  confidence {v['confidence']:.2f}")
+    print(f"  {v.get('reason', '')}")
+    if v.get("separating_manoeuvre"):
+        print(f"  separate them with: {v['separating_manoeuvre']}")
+    for e in result["effects"]:
+        if e.get("heldout_reduction") is None:
+            print(f"  {e['name']:<15} not testable: {e['reason']}")
+        else:
+            print(f"  {e['name']:<15} held-out {100 * e['heldout_reduction']:6.1f} %  sel {e['selection_freq']:.2f}"
+                  f"  BIC w {e['bic_weight']:.2f}  {e['summary']}")
+    s = result["shrink"]
+    if s.get("before") is not None:
+        print(f"shrink ({s['metric']}): {s['before']:.3g} -> {s['after']:.3g}  fraction {s['fraction']:.2f}")
+    conc = (result.get("where_detail") or {}).get("concentrated", [])
+    if conc:
+        print("gap concentrates in: " + "; ".join(conc[:5]))
+    return 0
