@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "px4mix.commands.logs",
     "px4mix.commands.demo",
     "px4mix.commands.gap",
+    "px4mix.commands.export",
 ]
 
 log = logging.getLogger("px4mix")

@@ -155,12 +155,12 @@ def input_specs(names, units, lo, hi) -> tuple[InputSpec, ...]:
 
 
 def quantize_input_values(specs: tuple[InputSpec, ...], v: np.ndarray) -> np.ndarray:
-    """Physical values (N, k) -> int16 codes exactly as the C-side quantiser does (round half up, saturate)."""
+    """Physical values (N, k) -> int16 codes as ``<prefix>_quant.h`` does (round half up, saturate, NaN -> 0)."""
     v = np.asarray(v, dtype=np.float64).reshape(-1, len(specs))
     off = np.array([s.offset for s in specs])
     scale = np.array([2.0**s.frac for s in specs])
     q = np.floor((v - off) * scale + 0.5)
-    q = np.clip(q, [s.q_lo for s in specs], [s.q_hi for s in specs])
+    q = np.clip(np.where(np.isnan(q), 0.0, q), [s.q_lo for s in specs], [s.q_hi for s in specs])  # NaN: centre
     return q.astype(np.int64)
 
 
