@@ -1,0 +1,308 @@
+"""ArduPilot DataFlash (.bin) logs -> FlightLog, parsed with pymavlink's DFReader.
+
+Time base: ``TimeUS`` (or ``TimeMS`` in ArduPilot < 3.4 logs) as seconds from the first timed message. Messages
+without a time field (PARM, MSG, EV in old logs) take the time of the last timed message before them.
+
+Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
+  IMU (instance 0: ``I == 0`` or the un-numbered IMU of old logs)  AccX.. -> specific_force_frd, GyrX.. -> angular_velocity_frd
+  ATT             Roll/Pitch/Yaw (deg) -> euler (wrapped to [-pi, pi)) and attitude_q
+  XKF1 > NKF1 > EKF1 (core 0)  PN/PE/PD, VN/VE/VD -> position_ned / velocity_ned (EKF origin)
+  POS             Lat/Lng/Alt about the first fix -> position_ned, only without any EKF message
+  RCOU            C1.. (Ch1.. in old logs) -> motor_output with MOT_PWM_MIN/MAX, else RC3_MIN/MAX, else
+                  1000-2000 us (multicopters only: on planes and rovers RCOU drives servos)
+  CTUN            ThO (or ThrOut/1000 in old copter logs) -> thrust_setpoint z = -ThO (assumption recorded);
+                  Alt, DAlt, BarAlt, CRt ... -> meta.extra["CTUN"]
+  RATE            all columns -> meta.extra["RATE"] (deg/s desired/actual, controller outputs)
+  CURR / BAT      Volt, Curr (centi-units when logged as integers: old CURR) -> battery_voltage / battery_current
+  ESC             RPM, Volt, Curr per instance -> esc_rpm / esc_voltage / esc_current
+  PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
+  ARM (ArmState) or EV 10/11 (ARMED/DISARMED) -> armed; EV 18/28 (LAND_COMPLETE/NOT_LANDED) -> landed, in_air
+Damage: pymavlink's indexer resynchronises on the next message header; the gaps between consecutive messages
+and a final message cut short are reported with byte offsets, and everything around them is read.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import LogFormatError
+from px4mix.flightlog import FlightLog, LogMessage, LogMetadata, Signal, SignalName
+from px4mix.frames import geodetic_to_local_ned, quat_from_euler, wrap_pi
+from px4mix.logs import DATAFLASH_MAGIC, check_input_file
+from px4mix.logs.readers_common import attach_segments, motor_channels, normalise_pwm, report_damage
+
+WANTED = ["PARM", "MSG", "MODE", "EV", "ARM", "RCOU", "IMU", "ATT", "RATE", "CTUN", "CURR", "BAT", "POS", "EKF1",
+          "NKF1", "XKF1", "ESC"]
+EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28  # ArduPilot LogEvent ids
+FRAME_CLASS_ROTORS = {1: 4, 2: 6, 3: 8, 4: 8, 5: 6, 7: 3, 12: 12, 14: 10}  # ArduCopter FRAME_CLASS -> motors
+FRAME_TEXT_ROTORS = {"QUAD": 4, "HEXA": 6, "OCTA": 8, "OCTA_QUAD": 8, "Y6": 6, "TRI": 3, "DODECAHEXA": 12, "DECA": 10}
+_INT_FORMATS = set("bBhHiIqQ")  # DataFlash format chars stored as raw integers (no multiplier applied)
+
+
+@contextlib.contextmanager
+def _quiet_fd2():
+    """pymavlink's C indexer prints one line per bad byte to fd 2; damage is reported here instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0) -> FlightLog:
+    """Read an ArduPilot DataFlash .bin log; ``imu_instance`` and ``ekf_core`` choose among redundant sensors."""
+    path = check_input_file(path)
+    with path.open("rb") as f:
+        if f.read(2) != DATAFLASH_MAGIC:
+            raise LogFormatError(f"{path}: not an ArduPilot DataFlash log (no 0xA3 0x95 message header at byte 0)")
+    from pymavlink import DFReader
+
+    meta = LogMetadata(path=str(path), source_format="dataflash", autopilot="ardupilot")
+    with _quiet_fd2(), contextlib.redirect_stdout(None), contextlib.redirect_stderr(None):
+        try:
+            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        except Exception as e:  # pymavlink raises bare errors on broken FMT records
+            raise LogFormatError(f"{path}: DataFlash log unreadable: {type(e).__name__}: {e}") from None
+        try:
+            tables, texts, events = _collect(reader)
+        finally:
+            reader.close()
+    _report_gaps(reader, meta)
+    if not any(tables.values()):
+        raise LogFormatError(f"{path}: no timed DataFlash messages found")
+    meta.params.update({n: v for _, n, v in texts["PARM"]})
+    for t, text in texts["MSG"]:
+        meta.messages.append(LogMessage(t, "info", text))
+    _vehicle_meta(meta)
+    flog = FlightLog({}, meta)
+    for sig in _signals(tables, meta, imu_instance, ekf_core):
+        flog.add(sig)
+    for sig in _states(tables, events, meta):
+        flog.add(sig)
+    return attach_segments(flog)
+
+
+def _report_gaps(reader, meta: LogMetadata) -> None:
+    starts, lens, types = [], [], []
+    for k, offs in enumerate(reader.offsets):
+        if len(offs) and k in reader.formats:
+            starts.append(np.asarray(offs, dtype=np.int64))
+            lens.append(np.full(len(offs), reader.formats[k].len, dtype=np.int64))
+            types.append(np.full(len(offs), k, dtype=np.int64))
+    if not starts:
+        raise LogFormatError(f"{meta.path}: no DataFlash messages found")
+    s = np.concatenate(starts)
+    order = np.argsort(s, kind="stable")
+    s, ln, ty = s[order], np.concatenate(lens)[order], np.concatenate(types)[order]
+    e = s + ln
+    if s[0] > 0:
+        report_damage(meta, f"corrupt data: {s[0]} bytes before the first message header at byte offset 0")
+    for j in np.flatnonzero(s[1:] > e[:-1]):
+        report_damage(meta, f"corrupt data: skipped {s[j + 1] - e[j]} bytes at byte offset {e[j]}")
+    size = reader.data_len
+    if e[-1] > size:
+        name = reader.formats[int(ty[-1])].name
+        report_damage(meta, f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
+                            f"{size - s[-1]} present; read up to byte offset {s[-1]}")
+    elif e[-1] < size:
+        report_damage(meta, f"trailing garbage: {size - e[-1]} bytes from byte offset {e[-1]} are not a message")
+
+
+def _collect(reader):
+    """Per message type, a dict column -> list (plus 't_s'); text messages and events as lists."""
+    fmts = {f.name: f for f in reader.formats.values()}
+    tables: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    texts: dict[str, list] = defaultdict(list)
+    events: list[tuple[float, int]] = []
+    t0, last = None, None
+    numeric = {n: [c for c, ch in zip(f.columns, f.format) if ch not in "nNZaM"] for n, f in fmts.items()}
+    while True:
+        m = reader.recv_match(type=WANTED)
+        if m is None:
+            break
+        name = m.get_type()
+        raw = getattr(m, "TimeUS", None)
+        t_us = raw if raw is not None else (m.TimeMS * 1000 if hasattr(m, "TimeMS") else None)
+        if t_us is not None:
+            t0 = t_us if t0 is None else t0
+            last = (t_us - t0) * 1e-6
+        t = last if last is not None else 0.0
+        if name == "PARM":
+            texts["PARM"].append((t, m.Name, float(m.Value)))
+        elif name == "MSG":
+            texts["MSG"].append((t, m.Message))
+        elif name == "EV":
+            events.append((t, int(m.Id)))
+        else:
+            if t_us is None:
+                continue
+            tab = tables[name]
+            tab["t_s"].append(t)
+            for c in numeric[name]:
+                if c not in ("TimeUS", "TimeMS"):
+                    tab[c].append(getattr(m, c))
+    for name, tab in tables.items():
+        tab["_int"] = {c for c, ch in zip(fmts[name].columns, fmts[name].format) if ch in _INT_FORMATS}
+    return tables, texts, events
+
+
+def _vehicle_meta(meta: LogMetadata) -> None:
+    text = " ".join(m.text for m in meta.messages)
+    if re.search(r"Copter|ArduCopter|Heli", text):
+        meta.vehicle_type = "multicopter"
+    elif re.search(r"Plane", text):
+        meta.vehicle_type = "vtol" if meta.params.get("Q_ENABLE", 0) > 0 else "fixed_wing"
+    elif re.search(r"Rover|Boat", text):
+        meta.vehicle_type = "ground"
+    if (v := re.search(r"V(\d+\.\d+(?:\.\d+)?(?:-dev)?)", text)) is not None:
+        meta.autopilot_version = v.group(1)
+    for m in meta.messages:
+        if re.match(r"(PX4v\d|Pixhawk|fmuv|CubeOrange|CubeBlack|ChibiOS)", m.text):
+            meta.hardware = m.text
+            break
+    frame = re.search(r"Frame: (\w+)", text)
+    if meta.vehicle_type == "multicopter":
+        fc = int(meta.params.get("FRAME_CLASS", 0))
+        if fc in FRAME_CLASS_ROTORS:
+            meta.rotor_count = FRAME_CLASS_ROTORS[fc]
+        elif frame and frame.group(1) in FRAME_TEXT_ROTORS:
+            meta.rotor_count = FRAME_TEXT_ROTORS[frame.group(1)]
+
+
+def _arr(tab: dict, cols: list[str]) -> np.ndarray:
+    return np.column_stack([np.asarray(tab[c], dtype=np.float64) for c in cols])
+
+
+def _instance(tab: dict, field: str, want: int) -> np.ndarray:
+    n = len(tab["t_s"])
+    if field not in tab:
+        return np.ones(n, dtype=bool)
+    inst = np.asarray(tab[field])
+    return inst == (want if (inst == want).any() else inst.min())
+
+
+def _sig(name, tab, sel, values, source):
+    return Signal.make(name, np.asarray(tab["t_s"])[sel], values[sel], source)
+
+
+def _signals(tables: dict, meta: LogMetadata, imu_instance: int, ekf_core: int):
+    if "IMU" in tables:
+        tab = tables["IMU"]
+        sel = _instance(tab, "I", imu_instance)
+        which = f"IMU I={imu_instance}" if "I" in tab else "IMU (first IMU; IMU2/IMU3 are the others)"
+        yield _sig(SignalName.SPECIFIC_FORCE, tab, sel, _arr(tab, ["AccX", "AccY", "AccZ"]), f"{which} AccX..")
+        yield _sig(SignalName.ANGULAR_VELOCITY, tab, sel, _arr(tab, ["GyrX", "GyrY", "GyrZ"]), f"{which} GyrX..")
+    if "ATT" in tables:
+        tab = tables["ATT"]
+        rpy = wrap_pi(np.radians(_arr(tab, ["Roll", "Pitch", "Yaw"])))  # Yaw is logged 0..360, Roll can pass 180
+        sel = np.ones(len(rpy), dtype=bool)
+        yield _sig(SignalName.EULER, tab, sel, rpy, "ATT Roll/Pitch/Yaw (deg)")
+        yield _sig(SignalName.ATTITUDE_Q, tab, sel, quat_from_euler(rpy), "ATT Roll/Pitch/Yaw -> q")
+    ekf = next((n for n in ("XKF1", "NKF1", "EKF1") if n in tables), None)
+    if ekf:
+        tab = tables[ekf]
+        sel = _instance(tab, "C", ekf_core)
+        yield _sig(SignalName.POSITION_NED, tab, sel, _arr(tab, ["PN", "PE", "PD"]), f"{ekf} PN/PE/PD")
+        yield _sig(SignalName.VELOCITY_NED, tab, sel, _arr(tab, ["VN", "VE", "VD"]), f"{ekf} VN/VE/VD")
+    elif "POS" in tables:
+        tab = tables["POS"]
+        lla = _arr(tab, ["Lat", "Lng", "Alt"])
+        sel = (lla[:, 0] != 0) | (lla[:, 1] != 0)
+        if sel.any():
+            o = lla[sel][0]
+            meta.extra["geodetic_origin"] = {"lat_deg": o[0], "lon_deg": o[1], "alt_m": o[2]}
+            meta.assumptions.append("no EKF position: position_ned is POS Lat/Lng/Alt projected about the first fix")
+            yield _sig(SignalName.POSITION_NED, tab, sel, geodetic_to_local_ned(*lla.T, *o), "POS Lat/Lng/Alt")
+    yield from _outputs(tables, meta)
+    yield from _power(tables)
+
+
+def _outputs(tables: dict, meta: LogMetadata):
+    if "RCOU" in tables:
+        tab = tables["RCOU"]
+        chans = [c for c in tab if re.fullmatch(r"(C|Ch)\d+", c)]
+        chans.sort(key=lambda c: int(re.sub(r"\D", "", c)))
+        pwm = _arr(tab, chans)
+        if meta.vehicle_type != "multicopter":
+            meta.warnings.append(f"{meta.vehicle_type} log: RCOU drives servos and throttle, not multicopter motors; "
+                                 "no motor_output (raw PWM in meta.extra['RCOU'])")
+            meta.extra["RCOU"] = {"t_s": np.asarray(tab["t_s"]), "pwm_us": pwm, "channels": chans}
+        else:
+            ch, how = motor_channels(meta.params, len(chans), meta.rotor_count or len(chans))
+            p = dict(meta.params)
+            if p.get("MOT_PWM_MIN", 0) <= 0 or p.get("MOT_PWM_MAX", 0) <= 0:
+                p.pop("MOT_PWM_MIN", None), p.pop("MOT_PWM_MAX", None)  # 0 = use the RC3 (throttle) range
+            u, assumption = normalise_pwm(pwm, ch, p)
+            meta.assumptions.append(f"motor_output from RCOU {[chans[c] for c in ch]}: {how}; {assumption}")
+            yield Signal.make(SignalName.MOTOR_OUTPUT, tab["t_s"], u, "RCOU")
+    if "CTUN" in tables:
+        tab = tables["CTUN"]
+        meta.extra["CTUN"] = {c: np.asarray(v, dtype=float) for c, v in tab.items() if c != "_int"}
+        col = "ThO" if "ThO" in tab else "ThrOut" if "ThrOut" in tab else None
+        if col and meta.vehicle_type == "multicopter":
+            thr = np.asarray(tab[col], dtype=float)
+            scale = 1e-3 if col in tab["_int"] else 1.0  # ArduCopter < 3.4 logs throttle as 0..1000
+            z = np.zeros((thr.size, 3))
+            z[:, 2] = -thr * scale
+            meta.assumptions.append(f"thrust_setpoint.z = -CTUN.{col}{' / 1000' if scale != 1 else ''}: ArduCopter's "
+                                    "throttle output (before MOT_THST_EXPO linearisation) as a normalised collective")
+            yield Signal.make(SignalName.THRUST_SETPOINT, tab["t_s"], z, f"CTUN {col}")
+    if "RATE" in tables:
+        meta.extra["RATE"] = {c: np.asarray(v, dtype=float) for c, v in tables["RATE"].items() if c != "_int"}
+
+
+def _power(tables: dict):
+    name = "BAT" if "BAT" in tables else "CURR" if "CURR" in tables else None
+    if name:
+        tab = tables[name]
+        sel = _instance(tab, "Inst" if "Inst" in tab else "Instance", 0)
+        for col, sig in (("Volt", SignalName.BATTERY_VOLTAGE), ("Curr", SignalName.BATTERY_CURRENT)):
+            if col in tab:
+                scale = 0.01 if col in tab["_int"] else 1.0  # old CURR: centivolts / centiamps as int16
+                yield _sig(sig, tab, sel, np.asarray(tab[col], dtype=float) * scale,
+                           f"{name}.{col}{' / 100' if scale != 1 else ''}")
+    if "ESC" in tables:
+        tab = tables["ESC"]
+        inst = np.asarray(tab["Instance"], dtype=int)
+        t = np.asarray(tab["t_s"])
+        ids = np.unique(inst)
+        grid = np.unique(t)
+        for col, sig in (("RPM", SignalName.ESC_RPM), ("Volt", SignalName.ESC_VOLTAGE), ("Curr", SignalName.ESC_CURRENT)):
+            if col not in tab:
+                continue
+            v = np.asarray(tab[col], dtype=float)
+            out = np.full((grid.size, ids.size), np.nan)
+            for j, k in enumerate(ids):
+                s = inst == k
+                out[:, j] = np.interp(grid, t[s], v[s], left=np.nan, right=np.nan)
+            yield Signal.make(sig, grid, out, f"ESC.{col} instances {ids.tolist()} (on a common time base)")
+
+
+def _states(tables: dict, events: list, meta: LogMetadata):
+    if "ARM" in tables:
+        tab = tables["ARM"]
+        yield Signal.make(SignalName.ARMED, tab["t_s"], np.asarray(tab["ArmState"], dtype=float) > 0, "ARM ArmState")
+    else:
+        arm = [(t, 1.0 if e == EV_ARMED else 0.0) for t, e in events if e in (EV_ARMED, EV_DISARMED)]
+        if arm:
+            t, v = zip(*([(0.0, 1.0 - arm[0][1])] + arm))
+            meta.assumptions.append("armed from EV 10/11 events; before the first event the opposite state is assumed")
+            yield Signal.make(SignalName.ARMED, t, v, "EV ARMED/DISARMED")
+    land = [(t, 1.0 if e == EV_LAND_COMPLETE else 0.0) for t, e in events if e in (EV_LAND_COMPLETE, EV_NOT_LANDED)]
+    if land:
+        t, v = zip(*([(0.0, 1.0 - land[0][1])] + land))
+        yield Signal.make(SignalName.LANDED, t, v, "EV LAND_COMPLETE/NOT_LANDED")
+        yield Signal.make(SignalName.IN_AIR, t, 1.0 - np.asarray(v), "EV LAND_COMPLETE/NOT_LANDED")
+    if "MODE" in tables:
+        meta.extra["modes"] = list(zip(tables["MODE"]["t_s"], map(int, tables["MODE"]["ModeNum"])))
