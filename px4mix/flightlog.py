@@ -41,6 +41,8 @@ class SignalName(str, enum.Enum):
     LANDED = "landed"
     IN_AIR = "in_air"
     DISTANCE_TO_GROUND = "distance_to_ground"
+    WRENCH_SETPOINT = "wrench_setpoint_frd"
+    MOTOR_THRUST_SETPOINT = "motor_thrust_setpoint"
 
     def __str__(self) -> str:  # so f-strings and JSON show the plain name
         return self.value
@@ -78,6 +80,9 @@ SIGNAL_SPECS: dict[SignalName, SignalSpec] = {
     SignalName.LANDED: SignalSpec("bool", ("landed",), "land detector: landed", "state"),
     SignalName.IN_AIR: SignalSpec("bool", ("in_air",), "in air (land detector or inferred)", "state"),
     SignalName.DISTANCE_TO_GROUND: SignalSpec("m", ("dist",), "distance to ground"),
+    SignalName.WRENCH_SETPOINT: SignalSpec(
+        "N, N m", ("fz", "mx", "my", "mz"), "commanded body force along z and moments in SI, FRD (fz < 0 is up)"),
+    SignalName.MOTOR_THRUST_SETPOINT: SignalSpec("N", None, "per-motor commanded thrust in N"),
 }
 
 
