@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 
-from px4mix.logs.ulog_writer import ULogFormat
+from px4mix.logs.ulog_format import ULogFormat
 
 PX4_VER_SW_RELEASE = 0x010F0000  # (major << 24) | (minor << 16) | (patch << 8) | type; the layout's source build
 
@@ -137,6 +137,7 @@ class NavState(enum.IntEnum):
 VEHICLE_TYPE_ROTARY_WING = 1  # vehicle_status.vehicle_type
 MAV_TYPE_BY_ROTORS = {4: 2, 6: 13, 8: 14}  # MAV_TYPE_QUADROTOR, HEXAROTOR, OCTOROTOR (MAVLink common.xml)
 ACTUATOR_FUNCTION_MOTOR1 = 101  # PWM_MAIN_FUNCn / esc_report.actuator_function value of Motor 1
+RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF  # sensor_combined.accelerometer_timestamp_relative: no new sample
 DIST_BOTTOM_SENSOR_RANGE = 1  # vehicle_local_position.dist_bottom_sensor_bitfield
 ESC_MAX = 8  # esc_status.esc[8]
 MOTORS_MAX = 12  # actuator_motors.control[12]

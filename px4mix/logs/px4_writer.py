@@ -9,8 +9,12 @@ Mapping (each topic at its primary signal's own sample times, optionally decimat
   specific_force                     -> vehicle_acceleration.xyz, sensor_combined (with angular_velocity)
   thrust_setpoint / torque_setpoint  -> vehicle_thrust_setpoint.xyz / vehicle_torque_setpoint.xyz
   motor_demand                       -> actuator_motors.control (unused entries NaN, as PX4 writes them)
-  motor_output                       -> actuator_outputs.output in PWM us = pwm_min + (pwm_max - pwm_min) * cmd,
-                                        with PWM_MAIN_FUNCn/MINn/MAXn added to the parameters when absent
+  motor_output                       -> actuator_outputs.output in PWM us = pwm_min + (pwm_max - pwm_min) * cmd
+                                        on the channels PWM_MAIN_FUNCn give the motors (else motor i on output
+                                        i), with the range PWM_MAIN_MINn/MAXn set (else pwm_min/pwm_max, default
+                                        1000-2000 us); missing FUNCn/MINn/MAXn are added (px4mix.logs.px4_params)
+  distance_to_ground                 -> vehicle_local_position.dist_bottom (valid only where sampled; without
+                                        it dist_bottom = -z, invalid)
   battery_voltage/current/scale      -> battery_status
   esc_rpm/voltage/current            -> esc_status.esc[i]
   landed / in_air                    -> vehicle_land_detected
@@ -18,14 +22,15 @@ Mapping (each topic at its primary signal's own sample times, optionally decimat
 
 Secondary signals of a topic are interpolated onto its primary's times (linear; quaternions by normalised lerp;
 states by previous sample; NaN outside their span). Times: ``timestamp = start_timestamp_us + round(t_s * 1e6)``;
-the ULog header carries ``start_timestamp_us``. Non-finite or decreasing times are refused (ConfigError naming the
+the ULog header carries ``start_timestamp_us`` (default 1 s, or later so that samples at t_s < 0 keep positive
+timestamps; px4mix's reader puts t_s = 0 at the first sample at or after the header time, so a log whose signals
+start at t_s = 0 reads back with identical times, otherwise shifted by its first sample time). Non-finite or decreasing times are refused (ConfigError naming the
 topic), never sorted: FlightLog signals are sorted at construction, so a decreasing clock is a producer bug.
 """
 
 from __future__ import annotations
 
 import logging
-import re
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -37,8 +42,9 @@ from px4mix.flightlog import SIGNAL_SPECS, FlightLog, LogMessage, Signal, Signal
 from px4mix.frames import euler_from_quat, local_ned_to_geodetic
 from px4mix.logs.px4_formats import (
     ACTUATOR_FUNCTION_MOTOR1, DIST_BOTTOM_SENSOR_RANGE, ESC_MAX, MAV_TYPE_BY_ROTORS, MOTORS_MAX, OUTPUTS_MAX,
-    PX4_FORMATS, PX4_TOPIC_FORMATS, PX4_VER_SW_RELEASE, VEHICLE_TYPE_ROTARY_WING, ArmingState, NavState,
+    RELATIVE_TIMESTAMP_INVALID, PX4_FORMATS, PX4_TOPIC_FORMATS, PX4_VER_SW_RELEASE, VEHICLE_TYPE_ROTARY_WING, ArmingState, NavState,
 )
+from px4mix.logs.px4_params import motor_outputs, px4_param_value
 from px4mix.logs.ulog_writer import ULogWriter
 from px4mix.vehicle import PX4_DEFAULTS
 
@@ -51,26 +57,20 @@ DEFAULT_START_US = 1_000_000  # boot time of t_s = 0; PX4 treats timestamp 0 as 
 WINDOW_S = 20.0  # data are written in time windows so the file is globally time-ordered with bounded memory
 STATE_TOPICS = ("vehicle_land_detected", "vehicle_status")  # decimation keeps every change of state
 
-# PX4 parameters of type int32 (bitmasks, counts, enums, booleans); every other float stays float
-_INT_PARAM_RE = re.compile(
-    r"^(CA_AIRFRAME|CA_METHOD|CA_ROTOR_COUNT|CA_R_REV|MC_AIRMODE|BAT\d?_N_CELLS|BAT\d_SOURCE|SYS_AUTOSTART|SYS_HITL"
-    r"|SDLOG_PROFILE|SDLOG_MODE|MAV_SYS_ID|MAV_COMP_ID|MAV_TYPE|SIH_VEHICLE_T|PWM_(MAIN|AUX)_(FUNC|MIN|MAX|DIS|FAIL)\d+"
-    r"|PWM_(MAIN|AUX)_REV|.*_EN)$"
-)
+SIGNAL_TOPIC = {
+    S.POSITION_NED: "vehicle_local_position", S.VELOCITY_NED: "vehicle_local_position",
+    S.ACCELERATION_NED: "vehicle_local_position", S.DISTANCE_TO_GROUND: "vehicle_local_position",
+    S.ATTITUDE_Q: "vehicle_attitude", S.ANGULAR_VELOCITY: "vehicle_angular_velocity",
+    S.ANGULAR_ACCELERATION: "vehicle_angular_velocity", S.SPECIFIC_FORCE: "vehicle_acceleration",
+    S.THRUST_SETPOINT: "vehicle_thrust_setpoint", S.TORQUE_SETPOINT: "vehicle_torque_setpoint",
+    S.MOTOR_DEMAND: "actuator_motors", S.MOTOR_OUTPUT: "actuator_outputs", S.BATTERY_VOLTAGE: "battery_status",
+    S.BATTERY_CURRENT: "battery_status", S.BATTERY_SCALE: "battery_status", S.ESC_RPM: "esc_status",
+    S.ESC_VOLTAGE: "esc_status", S.ESC_CURRENT: "esc_status", S.LANDED: "vehicle_land_detected",
+    S.IN_AIR: "vehicle_land_detected", S.ARMED: "vehicle_status",
+}  # the topic each canonical signal primarily becomes (EULER is derived from attitude_q and not written)
+
 _INFO_TYPES = {"ver_sw_release": "uint32_t", "sys_os_ver_release": "uint32_t", "ver_data_format": "uint32_t",
                "time_ref_utc": "int32_t"}
-
-
-def px4_param_value(name: str, value) -> int | float:
-    """The typed value PX4 would log: int32 for integer parameters (by Python type or PX4 name), else float."""
-    if isinstance(value, (bool, np.bool_, int, np.integer)):
-        return int(value)
-    v = float(value)
-    if _INT_PARAM_RE.match(name):
-        if not v.is_integer():
-            raise ConfigError(f"parameter {name}: PX4 stores it as int32 but the value is {value}")
-        return int(v)
-    return v
 
 
 def write_px4_ulog(
@@ -80,12 +80,12 @@ def write_px4_ulog(
     *,
     rates_hz: Mapping[str, float] | None = None,
     messages: Iterable[LogMessage | tuple] = (),
-    pwm_min: int = 1000,
-    pwm_max: int = 2000,
+    pwm_min: int | None = None,
+    pwm_max: int | None = None,
     info: Mapping[str, object] | None = None,
     home_lla: tuple[float, float, float] = DEFAULT_HOME_LLA,
     nav_state: NavState = NavState.POSCTL,
-    start_timestamp_us: int = DEFAULT_START_US,
+    start_timestamp_us: int | None = None,
 ) -> Path:
     """Write ``log`` as a PX4 ULog at ``path`` (atomically). ``rates_hz`` caps a topic's rate (0 omits it).
 
@@ -98,9 +98,15 @@ def write_px4_ulog(
             raise ConfigError(f"rates_hz: unknown topic '{topic}' (one of {', '.join(PX4_TOPIC_FORMATS)})")
         if not (np.isfinite(rate) and rate >= 0):
             raise ConfigError(f"rates_hz[{topic}]: rate must be >= 0 Hz, got {rate}")
-    if not (isinstance(pwm_min, (int, np.integer)) and isinstance(pwm_max, (int, np.integer)) and pwm_min < pwm_max):
-        raise ConfigError(f"pwm_min/pwm_max must be integers with pwm_min < pwm_max, got {pwm_min}, {pwm_max}")
-    builder = _TopicBuilder(log, params, int(pwm_min), int(pwm_max), home_lla, NavState(nav_state), start_timestamp_us)
+    messages = list(messages)
+    t_min_us = _earliest_us(log, messages)
+    if start_timestamp_us is None:
+        # t_s = 0 at DEFAULT_START_US, later if samples before t_s = 0 (latched states) need room above timestamp 0
+        start_timestamp_us = max(DEFAULT_START_US, 1 - t_min_us)
+    elif start_timestamp_us + t_min_us < 1:
+        raise ConfigError(f"start_timestamp_us={start_timestamp_us}: the earliest sample ({t_min_us * 1e-6:.6f} s) "
+                          f"would get a timestamp <= 0")
+    builder = _TopicBuilder(log, params, pwm_min, pwm_max, home_lla, NavState(nav_state), start_timestamp_us)
     topics = builder.build()
     all_params = {k: px4_param_value(k, v) for k, v in params.items()}
     all_params.update(builder.extra_params)
@@ -147,6 +153,15 @@ def write_px4_ulog(
             w.flush()
     _logger.debug("wrote %s: %d topics", path, len(tables))
     return Path(path)
+
+
+def _earliest_us(log: FlightLog, messages: list) -> int:
+    """Earliest time (us from t_s = 0) of any sample, message or dropout; 0 if none is earlier."""
+    firsts = [np.nanmin(s.t_s) for s in log.signals.values() if len(s) and np.isfinite(s.t_s).any()]
+    firsts += [m.t_s if isinstance(m, LogMessage) else m[0] for m in list(log.meta.messages) + messages]
+    firsts += [d.t_s for d in log.meta.dropouts]
+    firsts = [t for t in firsts if np.isfinite(t)]
+    return min(0, int(round(min(firsts, default=0.0) * 1e6)))
 
 
 def _to_us(t_s: float, start_us: int) -> int:
@@ -209,11 +224,13 @@ class _TopicBuilder:
         self._checked: dict[S, Signal] = {}
 
     def sig(self, name: S, topic: str) -> Signal | None:
-        """The signal if present, validated (finite non-decreasing time, expected width)."""
+        """The signal if present, validated (finite non-decreasing time, expected width); errors name the topic
+        the signal primarily maps to."""
         if name in self._checked:
             return self._checked[name]
         if not self.log.has(name):
             return None
+        topic = SIGNAL_TOPIC.get(name, topic)
         s = self.log[name]
         t = np.asarray(s.t_s, dtype=np.float64)
         v = np.asarray(s.values, dtype=np.float64)
@@ -273,15 +290,25 @@ class _TopicBuilder:
         att = self.sig(S.ATTITUDE_Q, topic)
         heading = euler_from_quat(self.at(att, t, 4))[:, 2] if att is not None else np.full(t.shape, np.nan)
         dist = self.sig(S.DISTANCE_TO_GROUND, topic)
+        dist_m, dist_ok = -xyz[:, 2], np.zeros(t.shape, dtype=bool)  # without a measurement: flat ground at z = 0
+        if dist is not None and len(dist):
+            # a distance sampled on a subset of these times (e.g. only while valid) stays valid only there
+            k = np.searchsorted(dist.t_s, t)
+            hit = (k < len(dist)) & (dist.t_s[np.clip(k, 0, len(dist) - 1)] == t)
+            if np.all(np.isin(dist.t_s, t)):
+                dist_m = np.where(hit, dist.values[np.clip(k, 0, len(dist) - 1), 0], dist_m)
+                dist_ok = hit
+            else:
+                dist_m = self.at(dist, t, 1)[:, 0]
+                dist_ok = np.isfinite(dist_m)
         lat0, lon0, alt0 = self.home_lla
         cols = {
             "timestamp": ts, "timestamp_sample": ts, "ref_timestamp": ts[0],
             "ref_lat": lat0, "ref_lon": lon0, "ref_alt": alt0,
             "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2],
             "z_deriv": v[:, 2], "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2], "heading": heading,
-            "dist_bottom": self.at(dist, t, 1)[:, 0] if dist is not None else -xyz[:, 2],
-            "dist_bottom_valid": dist is not None,
-            "dist_bottom_sensor_bitfield": DIST_BOTTOM_SENSOR_RANGE if dist is not None else 0,
+            "dist_bottom": dist_m, "dist_bottom_valid": dist_ok,
+            "dist_bottom_sensor_bitfield": np.where(dist_ok, DIST_BOTTOM_SENSOR_RANGE, 0),
             "vxy_max": np.inf, "vz_max": np.inf, "hagl_min": np.inf, "hagl_max": np.inf,
             "xy_valid": pos is not None, "z_valid": pos is not None, "xy_global": pos is not None,
             "z_global": pos is not None, "v_xy_valid": vel is not None, "v_z_valid": vel is not None,
@@ -324,14 +351,24 @@ class _TopicBuilder:
         return [("vehicle_acceleration", 0, {"timestamp": ts, "timestamp_sample": ts, "xyz": f.values})]
 
     def sensor_combined(self):
+        """At gyro times; each accelerometer sample once, on the first gyro row at or after it, dated by
+        accelerometer_timestamp_relative (other rows INVALID), as PX4's sensors module publishes it."""
         topic = "sensor_combined"
         w, f = self.sig(S.ANGULAR_VELOCITY, topic), self.sig(S.SPECIFIC_FORCE, topic)
-        if w is None or f is None or not len(w):
+        if w is None or f is None or not len(w) or not len(f):
             return None
-        ts = self.us(w.t_s)
+        ts, ta = self.us(w.t_s), self.us(f.t_s)
         dt_us = int(np.median(np.diff(ts))) if ts.size > 1 else 0
+        # latest accel sample at or before each gyro row; keep only its first row
+        k = np.searchsorted(ta, ts, side="right") - 1
+        new = (k >= 0) & np.r_[True, k[1:] != k[:-1]]
+        kk = np.clip(k, 0, None)
+        rel = np.where(new, ta[kk] - ts, RELATIVE_TIMESTAMP_INVALID)
+        if np.any(rel < -(2**31)):
+            rel = np.where(rel < -(2**31), RELATIVE_TIMESTAMP_INVALID, rel)
         return [(topic, 0, {"timestamp": ts, "gyro_rad": w.values, "gyro_integral_dt": dt_us,
-                            "accelerometer_m_s2": self.at(f, w.t_s, 3), "accelerometer_integral_dt": dt_us})]
+                            "accelerometer_m_s2": np.asarray(f.values, float)[kk],
+                            "accelerometer_timestamp_relative": rel, "accelerometer_integral_dt": dt_us})]
 
     def setpoints(self):
         out = []
@@ -360,20 +397,12 @@ class _TopicBuilder:
         s = self.sig(S.MOTOR_OUTPUT, topic)
         if s is None or not len(s):
             return None
-        n = s.values.shape[1]
-        if n > OUTPUTS_MAX:
-            raise ConfigError(f"{topic}.output: {n} outputs, PX4 logs at most {OUTPUTS_MAX}")
-        for i in range(n):
-            for name, want in ((f"PWM_MAIN_FUNC{i + 1}", ACTUATOR_FUNCTION_MOTOR1 + i),
-                               (f"PWM_MAIN_MIN{i + 1}", self.pwm_min), (f"PWM_MAIN_MAX{i + 1}", self.pwm_max)):
-                if name in self.params and float(self.params[name]) != want:
-                    raise ConfigError(f"parameter {name}={self.params[name]} contradicts the recorder's {want} "
-                                      f"(output {i + 1} carries motor {i + 1}, pwm {self.pwm_min}-{self.pwm_max} us)")
-                if name not in self.params:
-                    self.extra_params[name] = int(want)
+        mo = motor_outputs(self.params, s.values.shape[1], self.pwm_min, self.pwm_max)
+        self.extra_params.update(mo.added_params)
+        lo, hi = np.array(mo.pwm_min_us, float), np.array(mo.pwm_max_us, float)
         output = np.zeros((len(s), OUTPUTS_MAX))
-        output[:, :n] = self.pwm_min + (self.pwm_max - self.pwm_min) * np.asarray(s.values, float)
-        return [(topic, 0, {"timestamp": self.us(s.t_s), "noutputs": n, "output": output})]
+        output[:, list(mo.channels)] = lo + (hi - lo) * np.asarray(s.values, float)
+        return [(topic, 0, {"timestamp": self.us(s.t_s), "noutputs": max(mo.channels) + 1, "output": output})]
 
     def battery(self):
         topic = "battery_status"
@@ -381,16 +410,18 @@ class _TopicBuilder:
         if p is None:
             return None
         t = p.t_s
-        v, i = self.at(volt, t, 1)[:, 0], self.at(cur, t, 1)[:, 0]
+        v = self.at(volt, t, 1)[:, 0]
+        # PX4 writes current_a = -1 when no current sensor is configured (BatteryStatus.msg)
+        i = self.at(cur, t, 1)[:, 0] if cur is not None else np.full(t.shape, -1.0)
         # discharged charge: trapezoidal integral of current, A s -> mAh
-        i0 = np.nan_to_num(i)
+        i0 = np.nan_to_num(i) if cur is not None else np.zeros(t.shape)
         mah = np.r_[0.0, np.cumsum(0.5 * (i0[1:] + i0[:-1]) * np.diff(t))] * (1000.0 / 3600.0)
         n_cells = int(self._param("BAT1_N_CELLS"))
         v_empty, v_full = self._param("BAT1_V_EMPTY"), self._param("BAT1_V_CHARGED")
         r_cell = self._param("BAT1_R_INTERNAL")
         r_cell = r_cell if r_cell > 0 else PX4_DEFAULTS["BAT1_R_INTERNAL"]
         # PX4 src/lib/battery/battery.cpp: load-compensated cell voltage, linear between V_EMPTY and V_CHARGED
-        v_cell = v / n_cells + r_cell * np.nan_to_num(i)
+        v_cell = v / n_cells + r_cell * i0
         remaining = np.clip((v_cell - v_empty) / (v_full - v_empty), 0.0, 1.0)
         cols = {
             "timestamp": self.us(t), "voltage_v": v, "voltage_filtered_v": v, "current_a": i,
@@ -423,7 +454,9 @@ class _TopicBuilder:
         armed_flags = flags if armed is None else np.where(np.nan_to_num(self.at(armed, t, 1)[:, 0]) > 0.5, flags, 0)
         cols = {"timestamp": ts, "counter": np.arange(t.size) % 65536, "esc_count": n,
                 "esc_online_flags": flags, "esc_armed_flags": armed_flags}
-        rv, cv = self.at(volt, t, n), self.at(cur, t, n)
+        # quantities an ESC does not report are 0 in PX4's esc_report
+        rv = self.at(volt, t, n) if volt is not None else np.zeros((t.size, n))
+        cv = self.at(cur, t, n) if cur is not None else np.zeros((t.size, n))
         for k in range(n):
             cols[f"esc[{k}].timestamp"] = ts
             cols[f"esc[{k}].esc_rpm"] = np.where(online[:, k], np.nan_to_num(r[:, k]), 0.0)
