@@ -271,6 +271,9 @@ class _TopicBuilder:
         return first, sigs
 
     def build(self) -> list[tuple[str, int, dict]]:
+        skipped = [n.value for n in self.log.signals if n not in SIGNAL_TOPIC and n != S.EULER]
+        if skipped:
+            _logger.warning("%s: no PX4 topic for %s; not written", self.log.meta.path, ", ".join(skipped))
         out = []
         for make in (self.local_position, self.global_position, self.attitude, self.angular_velocity,
                      self.acceleration, self.sensor_combined, self.setpoints, self.actuator_motors,
