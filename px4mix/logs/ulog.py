@@ -3,7 +3,9 @@
 Reading steps
 1. The whole file is read once and its message framing walked (``scan_frames``): every message header
    (uint16 size, uint8 type) must chain to the next one; data messages must name a subscribed msg_id with a
-   constant size. The first message that breaks these rules is the damage offset; a file that ends inside a
+   constant size; other types must have their fixed sizes and valid level/key bytes. Reading stops two
+   messages before the first message that breaks these rules (random bytes occasionally frame as one valid
+   message, and the message ahead of them holds the start of the damage); a file that ends inside a
    message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
    offset); damage inside the definitions section is a LogFormatError. Appended-data sections (FLAG_BITS
    appended offsets) are walked as pyulog reads them.
@@ -40,6 +42,7 @@ log = logging.getLogger(__name__)
 
 HEADER_SIZE = 16  # bytes: 7 magic, 1 version, 8 start timestamp (ULog file format spec)
 MAX_BACKWARDS_FRACTION = 0.01  # share of backward time steps in a topic that is still sorted, not refused
+SUSPECT_BEFORE_DAMAGE = 2  # messages before the first invalid one that are dropped too (garbage can frame once)
 HEADER_MISMATCH_MIN_S = 2.0  # header span may exceed the data span by this much (plus 50 %) before a warning
 _KNOWN_TYPES = np.frombuffer(b"BFIMPQARDLCSO", dtype=np.uint8)  # ULog message types
 _DATA_SECTION_TYPES = np.frombuffer(b"ARDLCSO", dtype=np.uint8)
@@ -78,57 +81,86 @@ def _appended_offsets(buf: bytes) -> tuple[int, ...]:
     return ()
 
 
+_SIZE_CAPS = {ord("A"): 256, ord("P"): 256, ord("Q"): 256, ord("L"): 1024, ord("C"): 1024, ord("I"): 8192}
+
+
+def _invalid(arr: np.ndarray, P: np.ndarray, size: np.ndarray, typ: np.ndarray) -> np.ndarray:
+    """Per message: True if it cannot be a real ULog message at this place (see module docstring)."""
+    bad = ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
+    for t, cap in _SIZE_CAPS.items():
+        bad |= (typ == t) & (size > cap)
+    first_data = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
+    if first_data.size:
+        bad[first_data[0]:] |= np.isin(typ[first_data[0]:], np.frombuffer(b"BF", dtype=np.uint8))
+    byte3 = arr[np.minimum(P + 3, arr.size - 1)]
+    bad |= (typ == ord("L")) & ((size < 9) | (byte3 < ord("0")) | (byte3 > ord("7")))
+    bad |= (typ == ord("C")) & ((size < 11) | (byte3 < ord("0")) | (byte3 > ord("7")))
+    bad |= np.isin(typ, np.frombuffer(b"OR", dtype=np.uint8)) & (size != 2)
+    bad |= (typ == ord("S")) & (size != 8)
+    bad |= (typ == ord("A")) & (size < 4)
+    bad |= np.isin(typ, np.frombuffer(b"IMPQ", dtype=np.uint8)) & (byte3.astype(np.int64) >= size)
+    is_a, is_d = typ == ord("A"), typ == ord("D")
+    pa = np.minimum(P[is_a] + 5, arr.size - 1)
+    declared = arr[pa - 1].astype(np.int64) | (arr[pa].astype(np.int64) << 8)
+    bad |= is_d & (size < 10)
+    d_idx = np.flatnonzero(is_d & (size >= 10))
+    d_pos = np.minimum(P[d_idx] + 4, arr.size - 1)
+    msg_id = arr[d_pos - 1].astype(np.int64) | (arr[d_pos].astype(np.int64) << 8)
+    bad[d_idx[~np.isin(msg_id, declared)]] = True
+    if d_idx.size:
+        _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
+        bad[d_idx[size[d_idx] != size[d_idx][first][inverse]]] = True
+    return bad
+
+
 def scan_frames(buf: bytes) -> FrameScan:
     """Walk the message framing of a ULog held in ``buf``; see the module docstring for the rules."""
     n = len(buf)
     appended = _appended_offsets(buf)
     bounds = [HEADER_SIZE, *appended, n]
     positions: list[int] = []
-    damage, reason = None, None
+    tail = None  # (offset, reason) of an incomplete last message or stray bytes
     for seg_start, seg_end in zip(bounds[:-1], bounds[1:]):
         pos = _walk(buf, seg_start, seg_end, positions)
         if seg_end == n:
             if pos > n:
-                damage = positions.pop()
-                need = (buf[damage] | (buf[damage + 1] << 8)) + 3
-                reason = f"truncated: the message at byte {damage} needs {need} bytes, the file ends after {n - damage}"
+                last = positions[-1]
+                need = (buf[last] | (buf[last + 1] << 8)) + 3
+                tail = last, f"truncated: the message at byte {last} needs {need} bytes, the file ends after {n - last}"
             elif pos < n:
-                damage, reason = pos, f"truncated: {n - pos} stray bytes at the end"
+                tail = pos, f"truncated: {n - pos} stray bytes at the end"
         elif pos > seg_end and positions:
             positions.pop()  # straddles an appended offset: pyulog drops it as well
     P = np.asarray(positions, dtype=np.int64)
     arr = np.frombuffer(buf, dtype=np.uint8)
-    bad = np.zeros(P.shape, dtype=bool)
-    data_start = None
+    if P.size == 0:
+        return FrameScan(n, P, HEADER_SIZE if n > HEADER_SIZE else None, "no messages", None, None, appended)
+    size = arr[P].astype(np.int64) | (arr[np.minimum(P + 1, n - 1)].astype(np.int64) << 8)
+    typ = arr[np.minimum(P + 2, n - 1)]
+    bad = _invalid(arr, P, size, typ)
+    ds = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
+    data_start = int(P[ds[0]]) if ds.size else None
+    damage, reason, keep_n = None, None, P.size
+    k = np.flatnonzero(bad)
+    if k.size:
+        k0 = int(k[0])
+        t = chr(typ[k0]) if 32 <= typ[k0] < 127 else f"0x{typ[k0]:02x}"
+        reason = f"garbled: invalid message (type {t}, size {size[k0]}) at byte {P[k0]}"
+        keep_n = k0
+        if ds.size and k0 - SUSPECT_BEFORE_DAMAGE > ds[0]:
+            keep_n = k0 - SUSPECT_BEFORE_DAMAGE  # messages just before the first invalid one may hold the damage
+            reason += f"; read up to byte {P[keep_n]}, {SUSPECT_BEFORE_DAMAGE} messages earlier"
+        damage = int(P[keep_n])
+    elif tail is not None:
+        damage, reason = tail
+        keep_n = int(np.searchsorted(P, damage))
+    P, typ, size = P[:keep_n], typ[:keep_n], size[:keep_n]
+    d_pos = P[typ == ord("D")]
     last_ts = None
-    if P.size:
-        size = arr[P].astype(np.int64) | (arr[P + 1].astype(np.int64) << 8)
-        typ = arr[P + 2]
-        bad |= ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
-        is_a, is_d = typ == ord("A"), typ == ord("D")
-        declared = arr[P[is_a] + 4].astype(np.int64) | (arr[P[is_a] + 5].astype(np.int64) << 8)
-        d_idx = np.flatnonzero(is_d & (size >= 10))
-        bad[is_d & (size < 10)] = True
-        d_pos = P[d_idx]
-        msg_id = arr[d_pos + 3].astype(np.int64) | (arr[d_pos + 4].astype(np.int64) << 8)
-        bad[d_idx[~np.isin(msg_id, declared)]] = True
-        if d_idx.size:
-            _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
-            bad[d_idx[size[d_idx] != size[d_idx][first][inverse]]] = True
-        k = np.flatnonzero(bad)
-        if k.size and (damage is None or P[k[0]] < damage):
-            t = chr(typ[k[0]]) if 32 <= typ[k[0]] < 127 else f"0x{typ[k[0]]:02x}"
-            damage, reason = int(P[k[0]]), f"garbled: invalid message (type {t}, size {size[k[0]]}) at byte {P[k[0]]}"
-            keep = P < damage
-            P, typ, size = P[keep], typ[keep], size[keep]
-            d_pos = d_pos[d_pos < damage]
-        ds = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
-        data_start = int(P[ds[0]]) if ds.size else None
-        if d_pos.size:
-            idx = d_pos[:, None] + 5 + np.arange(8)
-            ts = arr[idx].copy().view("<u8")[:, 0]
-            ts = ts[ts < (1 << 62)]
-            last_ts = int(ts.max()) if ts.size else None
+    if d_pos.size:
+        ts = arr[d_pos[:, None] + 5 + np.arange(8)].copy().view("<u8")[:, 0]
+        ts = ts[ts < (1 << 62)]
+        last_ts = int(ts.max()) if ts.size else None
     return FrameScan(n, P, damage, reason, data_start, last_ts, appended)
 
 
