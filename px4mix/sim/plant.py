@@ -1,0 +1,283 @@
+"""The simulated vehicle: motors, effects, battery and rigid body for B vehicles, one physics step at a time.
+
+Effect parameters live in per-vehicle arrays that are rebuilt only when a schedule boundary passes, so a step
+costs a fixed handful of numpy calls and effects that are off everywhere cost nothing. Per step:
+  1. ESC command (after the actuator-delay buffer) -> available thrust T_max rel(x) (V/V_ref)^k, first-order lag
+     exp(-dt/tau) (SIH_T_TAU or motor_lag) -> rotor speed omega = omega_max sqrt(T/T_max);
+  2. per-rotor thrust x eta (motor_weak) x (1+eps) (thrust_scale) x ground-effect ratio at the rotor's height,
+     + translational lift; moments from the vehicle's wrench matrix (p x a - km a), + CoM-offset moment;
+  3. rotor drag (body) and frame drag (world) on the air-relative velocity (wind = mean + Dryden gusts);
+  4. RK4 with these held over the step, ground contact, battery (SOC, terminal voltage, current).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from px4mix.sim import battery as bat
+from px4mix.sim.effects import (Effect, EffectName, GroundEffectModel, frame_drag_force,
+                                ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
+                                rotor_geometry_for_ground_effect)
+from px4mix.sim.environment import gust_coefficients, mean_wind_ned
+from px4mix.sim.motors import electrical_power_w, thrust_curve
+from px4mix.sim.rigid_body import RigidBody, ground_contact, rotation_flat
+from px4mix.sim.scenario import PhysicsConfig
+from px4mix.vehicle import VehicleDescription
+
+DEFAULT_BATTERY_EFFICIENCY = 0.5  # used for the current when battery_sag is off (voltage then stays nominal)
+
+
+class Plant:
+    def __init__(self, vehicle: VehicleDescription, effects_per_vehicle: list[list[Effect]], physics: PhysicsConfig,
+                 rng: np.random.Generator, yaw0_rad: np.ndarray, north_east0_m: np.ndarray):
+        self.v = vehicle
+        self.B = B = len(effects_per_vehicle)
+        self.n = n = vehicle.rotor_count
+        self.dt = 1.0 / physics.rate_hz
+        self.phys = physics
+        self.rng = rng
+        self.effects = effects_per_vehicle
+        self.body = RigidBody(vehicle.inertia_matrix)
+        self.Bw = vehicle.wrench_matrix()  # (4, n) per-N thrust -> [F_up, M]
+        self.Bw_T = self.Bw.T.copy()
+        self.axes = vehicle.rotor_axes_frd  # (n, 3)
+        self.mean_axis = self.axes.mean(axis=0) / np.linalg.norm(self.axes.mean(axis=0))
+        self.P_T = vehicle.rotor_positions_frd_m.T.copy()  # (3, n)
+        self.t_max = vehicle.max_thrust_n
+        self.t_hover = vehicle.hover_thrust_per_rotor_n()
+        self.f = vehicle.thr_mdl_fac
+        self.R = vehicle.rotor_radius_m
+        self.ge_d, self.ge_b = rotor_geometry_for_ground_effect(vehicle.rotor_positions_frd_m)
+        self.v_ref = vehicle.battery.v_full_v
+        self.ground_down = np.full(B, -physics.gear_height_m)
+        # state
+        self.pos = np.zeros((B, 3))
+        self.pos[:, :2] = north_east0_m
+        self.pos[:, 2] = self.ground_down
+        self.vel = np.zeros((B, 3))
+        self.q = np.stack([np.cos(yaw0_rad / 2), 0 * yaw0_rad, 0 * yaw0_rad, np.sin(yaw0_rad / 2)], axis=1)
+        self.omega = np.zeros((B, 3))
+        self.thrust_avail = np.zeros((B, n))  # lagged T_max rel(x) (V/V_ref)^k, N
+        self.thrust = np.zeros((B, n))  # produced, N
+        self.rotor_speed = np.zeros((B, n))
+        self.gust = np.zeros((B, 3))
+        self.acc_ned = np.zeros((B, 3))
+        self.specific_force_frd = np.tile([0.0, 0.0, -9.80665], (B, 1))
+        self.omega_dot = np.zeros((B, 3))
+        self.contact = np.ones(B, dtype=bool)
+        self._R_flat = None
+        self._vel_prev, self._omega_prev = self.vel, self.omega
+        self._gravity = np.array([0.0, 0.0, 9.80665])
+        self._zero3 = np.zeros((B, 3))
+        self.voltage = np.full(B, self.v_ref)
+        self.current = np.zeros(B)
+        self.soc = np.ones(B)
+        self.ge_ratio = np.ones((B, n))
+        self.wind = np.zeros((B, 3))
+        self.k = 0
+        self.t = 0.0
+        self._events = sorted({b for effs in effects_per_vehicle for e in effs
+                               for b in (e.schedule.start_s, e.schedule.end_s, getattr(e.params, "drop_s", math.inf))
+                               if math.isfinite(b) and b > 0})
+        self._delay_buf = None
+        self._configure(0.0, initial=True)
+
+    # --- effect configuration (runs only at schedule boundaries) ---------------------------------------------
+
+    def _configure(self, t: float, initial: bool = False) -> None:
+        B, n, v = self.B, self.n, self.v
+        ge_model = np.zeros(B, dtype=int)
+        ge_kb, ge_zmin = np.full(B, 2.0), np.full(B, 0.5)
+        rd_c, fd_c, lift = np.zeros(B), np.zeros(B), np.zeros(B)
+        wind_mean, g_sig, g_len = np.zeros((B, 3)), np.zeros(B), np.full(B, 20.0)
+        wind_on = np.zeros(B, dtype=bool)
+        bat_on = np.zeros(B, dtype=bool)
+        bat_r = np.full(B, v.battery.r_internal_ohm)
+        bat_cap = np.full(B, v.battery.capacity_mah * 3.6)  # A s
+        bat_eff, bat_exp = np.full(B, DEFAULT_BATTERY_EFFICIENCY), np.ones(B)
+        tau = np.full(B, v.motor_tau_s)
+        eta = np.ones((B, n))
+        com = np.zeros((B, 3))
+        tscale = np.ones(B)
+        delay = np.zeros(B, dtype=int)
+        mass = np.full(B, v.mass_kg)
+        soc0 = np.ones(B)
+        for b, effs in enumerate(self.effects):
+            wind_drag = 0.0
+            for e in effs:
+                p = e.params
+                if e.name == EffectName.BATTERY_SAG:  # SOC starts from soc0 even before the schedule starts
+                    soc0[b] = p.soc0
+                if not e.schedule.active(t):
+                    continue
+                if e.name == EffectName.GROUND_EFFECT:
+                    ge_model[b] = 1 if p.model == GroundEffectModel.CHEESEMAN_BENNETT else 2
+                    ge_kb[b], ge_zmin[b] = p.k_b, p.z_min_over_r
+                elif e.name == EffectName.ROTOR_DRAG:
+                    rd_c[b] = p.c
+                elif e.name == EffectName.FRAME_DRAG:
+                    fd_c[b] = p.c
+                elif e.name == EffectName.TRANSLATIONAL_LIFT:
+                    lift[b] = p.k_h
+                elif e.name == EffectName.WIND:
+                    wind_on[b] = True
+                    wind_mean[b] = mean_wind_ned(p.speed, p.heading_deg, p.down)
+                    g_sig[b], g_len[b] = p.gust_sigma, p.gust_length
+                    wind_drag = p.drag_c
+                elif e.name == EffectName.BATTERY_SAG:
+                    bat_on[b] = True
+                    if p.r_cell_ohm >= 0:
+                        bat_r[b] = p.r_cell_ohm * v.battery.n_cells
+                    if p.capacity_mah > 0:
+                        bat_cap[b] = p.capacity_mah * 3.6
+                    bat_eff[b], bat_exp[b] = p.efficiency, p.exponent
+                elif e.name == EffectName.MOTOR_LAG:
+                    tau[b] = p.tau_s
+                elif e.name == EffectName.MOTOR_WEAK:
+                    if p.motor < n:
+                        eta[b, p.motor] *= p.eta
+                elif e.name == EffectName.COM_OFFSET:
+                    com[b] = (p.x, p.y, p.z)
+                elif e.name == EffectName.THRUST_SCALE:
+                    tscale[b] = 1.0 + p.eps
+                elif e.name == EffectName.ACTUATOR_DELAY:
+                    delay[b] = int(round(p.delay_s / self.dt))
+                elif e.name == EffectName.PAYLOAD_DROP:
+                    if t < p.drop_s:
+                        mass[b] += p.mass_kg
+            if wind_on[b] and fd_c[b] == 0.0:
+                fd_c[b] = wind_drag
+        self.ge_model, self.ge_kb, self.ge_zmin = ge_model, ge_kb, ge_zmin
+        self.any_ge = bool(ge_model.any())
+        self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
+        self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
+        self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
+        speed = np.linalg.norm(wind_mean, axis=1)
+        self.gust_a, self.gust_b = gust_coefficients(speed, g_len, np.where(wind_on, g_sig, 0.0), self.dt)
+        self.gust_a, self.gust_b = self.gust_a[:, None], self.gust_b[:, None]
+        if not self.any_wind:
+            self.gust[:] = 0.0
+        self.bat_on, self.any_bat = bat_on, bool(bat_on.any())
+        self.bat_r, self.bat_cap, self.bat_eff, self.bat_exp = bat_r, bat_cap, bat_eff, bat_exp
+        self.alpha = np.exp(-self.dt / np.maximum(tau, 1e-6))[:, None]
+        self.eta_total = eta * tscale[:, None]
+        self.com, self.any_com = com, bool(com.any())
+        self.delay, self.any_delay = delay, bool(delay.any())
+        if self.any_delay and (self._delay_buf is None or self._delay_buf.shape[0] <= delay.max()):
+            self._delay_buf = np.zeros((int(delay.max()) + 1, self.B, self.n))
+        self.mass = mass
+        self.inv_mass = (1.0 / mass)[:, None]
+        if initial:
+            self.soc = soc0.copy()
+            self.voltage = np.where(bat_on, self.bat_ocv(), self.v_ref)
+
+    def bat_ocv(self) -> np.ndarray:
+        return self.v.battery.n_cells * bat.ocv_cell_v(self.soc)
+
+    # --- one physics step ------------------------------------------------------------------------------------
+
+    def step(self, esc_cmd: np.ndarray, gust_noise: np.ndarray | None = None) -> None:
+        """Advance by dt with ESC commands (B, n) in [0, 1]; ``gust_noise`` (B, 3) standard normal draws."""
+        while self._events and self.t >= self._events[0] - 1e-12:
+            self._events.pop(0)
+            self._configure(self.t)
+        dt = self.dt
+        x = esc_cmd
+        if self.any_delay:
+            buf = self._delay_buf
+            D = buf.shape[0]
+            buf[self.k % D] = esc_cmd
+            x = buf[(self.k - self.delay) % D, np.arange(self.B)]
+        # motors: available thrust (battery scaling) and first-order lag
+        t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x)
+        if self.any_bat:
+            vs = np.where(self.bat_on, (self.voltage / self.v_ref) ** self.bat_exp, 1.0)
+            t_cmd = t_cmd * vs[:, None]
+        self.thrust_avail = t_cmd + (self.thrust_avail - t_cmd) * self.alpha
+        ta = self.thrust_avail
+        self.rotor_speed = self.phys.max_rotor_speed_radps * np.sqrt(np.maximum(ta, 0.0) * (1.0 / self.t_max))
+        thrust = ta * self.eta_total
+        R_flat = self.R_flat
+        if self.any_ge:
+            h = -self.pos[:, 2:3] - R_flat[:, 6:9] @ self.P_T  # rotor heights above ground (B, n)
+            ratio = np.ones_like(h)
+            for model, fn in ((1, None), (2, None)):
+                sel = self.ge_model == model
+                if not sel.any():
+                    continue
+                zmin = self.ge_zmin[sel][:, None]
+                if model == 1:
+                    ratio[sel] = ground_effect_cheeseman_bennett(h[sel], self.R, zmin)
+                else:
+                    ratio[sel] = ground_effect_sanchez_cuevas(h[sel], self.R, self.ge_d, self.ge_b,
+                                                              self.ge_kb[sel][:, None], zmin)
+            self.ge_ratio = ratio
+            thrust = thrust * ratio
+        need_air = self.any_rd or self.any_fd or self.any_lift
+        force_ned = None
+        force_frd = None
+        moment_extra = None
+        if need_air:
+            if self.any_wind:
+                if gust_noise is not None:
+                    self.gust = self.gust * self.gust_a + self.gust_b * gust_noise
+                self.wind = self.wind_mean + self.gust
+                v_air = self.vel - self.wind
+            else:
+                v_air = self.vel
+            R3 = R_flat.reshape(-1, 3, 3)
+            v_air_b = (v_air[:, None, :] @ R3)[:, 0, :]  # R^T v
+            v_perp = v_air_b - (v_air_b @ self.mean_axis)[:, None] * self.mean_axis
+            if self.any_lift:
+                s = np.minimum(ta * (1.0 / self.t_hover), 1.0)  # no lift from stopped rotors
+                thrust = thrust + self.lift_k * np.sum(v_perp * v_perp, axis=1, keepdims=True) * s
+            if self.any_rd:
+                w_sum = self.rotor_speed.sum(axis=1, keepdims=True)
+                force_frd = -self.rd_c * w_sum * v_perp
+                lever = self.rotor_speed @ self.P_T.T  # sum omega_i p_i (B, 3)
+                moment_extra = -np.cross(self.rd_c * lever, v_perp)
+            if self.any_fd:
+                force_ned = frame_drag_force(v_air, 1.0) * self.fd_c
+        self.thrust = thrust
+        wrench = thrust @ self.Bw_T  # (B, 4): F_up, M
+        fb = thrust @ self.axes  # body force from rotors (B, 3)
+        if force_frd is not None:
+            fb = fb + force_frd
+        moment = wrench[:, 1:]
+        if moment_extra is not None:
+            moment = moment + moment_extra
+        if self.any_com:
+            moment = moment - np.cross(self.com, fb)
+        fw = self._zero3 if force_ned is None else force_ned
+        self.pos, self.vel, self.q, self.omega = self.body.step(
+            self.pos, self.vel, self.q, self.omega, fb, fw, moment, self.inv_mass, dt)
+        self.contact = ground_contact(self.pos, self.vel, self.q, self.omega, self.ground_down)
+        self._R_flat = None
+        self.k += 1
+        self.t = self.k * dt
+
+    @property
+    def R_flat(self) -> np.ndarray:
+        if self._R_flat is None:
+            self._R_flat = rotation_flat(self.q)
+        return self._R_flat
+
+    def end_period(self, period_s: float) -> None:
+        """Once per controller period: kinematic acceleration, specific force, angular acceleration (averaged over
+        the period), and the battery (electrical power, terminal voltage, current, state of charge)."""
+        inv = 1.0 / period_s
+        self.acc_ned = (self.vel - self._vel_prev) * inv
+        self.omega_dot = (self.omega - self._omega_prev) * inv
+        self._vel_prev, self._omega_prev = self.vel, self.omega
+        f_ned = self.acc_ned - self._gravity
+        self.specific_force_frd = (f_ned[:, None, :] @ self.R_flat.reshape(-1, 3, 3))[:, 0, :]
+        eff = np.where(self.bat_on, self.bat_eff, DEFAULT_BATTERY_EFFICIENCY) if self.any_bat else DEFAULT_BATTERY_EFFICIENCY
+        power = electrical_power_w(self.thrust_avail, self.R, 1.0).sum(axis=1) / eff
+        if self.any_bat:
+            v_on = bat.terminal_voltage_v(self.bat_ocv(), self.bat_r, power)
+            self.voltage = np.where(self.bat_on, v_on, self.v_ref)
+        self.current = power / self.voltage
+        if self.any_bat:
+            self.soc = np.where(self.bat_on, np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0), self.soc)

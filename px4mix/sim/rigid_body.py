@@ -1,0 +1,185 @@
+"""Batched 6-DOF rigid body: RK4 on position, velocity, attitude quaternion and body rates; ground contact.
+
+State arrays are batch-first: pos_ned_m (B, 3), vel_ned_mps (B, 3), q_wxyz (B, 4) FRD->NED, omega_frd_radps (B, 3).
+Forces and moments are held over one step (zero-order hold at the physics rate, as PX4 SIH does); RK4 integrates
+the rigid-body kinematics and Euler's equation within it. The bilinear maps (q q^T -> R, q x omega -> q_dot,
+omega x I omega) are precomputed tensors so each RK stage is a handful of numpy calls: at B = 1 the cost is call
+overhead, so fewer calls is what makes the simulator fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from px4mix.frames import GRAVITY_MPS2
+
+
+def _rotation_tensor() -> np.ndarray:
+    """C (16, 9): R_flat = (q q^T)_flat @ C for a unit quaternion (row-major R, FRD -> NED)."""
+    C = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+
+    def add(i, j, terms):
+        for coef, a, b in terms:
+            C[a, b, i, j] += coef
+
+    add(0, 0, [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)])
+    add(0, 1, [(2, x, y), (-2, w, z)])
+    add(0, 2, [(2, x, z), (2, w, y)])
+    add(1, 0, [(2, x, y), (2, w, z)])
+    add(1, 1, [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)])
+    add(1, 2, [(2, y, z), (-2, w, x)])
+    add(2, 0, [(2, x, z), (-2, w, y)])
+    add(2, 1, [(2, y, z), (2, w, x)])
+    add(2, 2, [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)])
+    return C.reshape(16, 9)
+
+
+def _quat_rate_tensor() -> np.ndarray:
+    """H (12, 4): q_dot = (q omega^T)_flat @ H = 0.5 q (x) [0, omega] (body rates)."""
+    H = np.zeros((4, 3, 4))
+    # q (x) [0, w]: w-comp -qx wx - qy wy - qz wz; x: qw wx + qy wz - qz wy; y: qw wy - qx wz + qz wx; z: qw wz + qx wy - qy wx
+    H[1, 0, 0] = H[2, 1, 0] = H[3, 2, 0] = -0.5
+    H[0, 0, 1] = 0.5; H[2, 2, 1] = 0.5; H[3, 1, 1] = -0.5
+    H[0, 1, 2] = 0.5; H[1, 2, 2] = -0.5; H[3, 0, 2] = 0.5
+    H[0, 2, 3] = 0.5; H[1, 1, 3] = 0.5; H[2, 0, 3] = -0.5
+    return H.reshape(12, 4)
+
+
+def _cross_tensor() -> np.ndarray:
+    """X (9, 3): a x b = (a b^T)_flat @ X."""
+    X = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        X[j, k, i] = 1.0
+        X[k, j, i] = -1.0
+    return X.reshape(9, 3)
+
+
+R_TENSOR = _rotation_tensor()
+QDOT_TENSOR = _quat_rate_tensor()
+CROSS_TENSOR = _cross_tensor()
+GRAVITY_NED = np.array([0.0, 0.0, GRAVITY_MPS2])
+SMALL_BATCH = 8  # up to this many vehicles the per-vehicle tensor path is faster
+
+
+def rotation_flat(q_wxyz: np.ndarray) -> np.ndarray:
+    """(B, 9) row-major R_frd2ned for unit quaternions (B, 4)."""
+    B = q_wxyz.shape[0]
+    return (q_wxyz[:, :, None] * q_wxyz[:, None, :]).reshape(B, 16) @ R_TENSOR
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    B = a.shape[0]
+    return (a[:, :, None] * b[:, None, :]).reshape(B, 9) @ CROSS_TENSOR
+
+
+class RigidBody:
+    """Equations of motion for B vehicles sharing one inertia (body FRD about the centre of mass).
+
+    With u = [q, omega] (7), every nonlinear term of the derivative is linear in u u^T (49): R(q) f_b in q q^T,
+    q_dot = 0.5 q (x) [0, omega] in q omega^T, I^-1 (omega x I omega) in omega omega^T. One (49, 10) tensor per
+    vehicle and step (f_b enters linearly) turns an RK stage into one outer product and one matmul.
+    """
+
+    def __init__(self, inertia_kgm2: np.ndarray):
+        self.I = np.asarray(inertia_kgm2, dtype=float)
+        self.I_inv = np.linalg.inv(self.I)
+        K0 = np.zeros((7, 7, 10))  # [acc(3), q_dot(4), omega_dot(3)] from u_i u_j
+        K0[0:4, 4:7, 3:7] = QDOT_TENSOR.reshape(4, 3, 4)
+        # omega x (I omega) = sum_jl w_j w_l (e_j x I e_l)
+        gyro = np.zeros((3, 3, 3))
+        for j in range(3):
+            for l in range(3):
+                gyro[j, l] = np.cross(np.eye(3)[j], self.I[:, l])
+        K0[4:7, 4:7, 7:10] = -gyro @ self.I_inv.T
+        self.K0 = K0.reshape(49, 10)
+        KF = np.zeros((3, 7, 7, 10))  # R(q) f_b: d acc / d f_b
+        RT = R_TENSOR.reshape(4, 4, 3, 3)
+        for c in range(3):
+            KF[c, 0:4, 0:4, 0:3] = RT[:, :, :, c]
+        self.KF = KF.reshape(3, 490)
+        Kb = np.zeros((7, 7, 19))  # large batches: [acc slot, q_dot, omega_dot, R_flat] by one GEMM
+        Kb[:, :, 3:10] = K0[:, :, 3:10]
+        Kb[0:4, 0:4, 10:19] = R_TENSOR.reshape(4, 4, 9)
+        self.Kb = Kb.reshape(49, 19)
+
+    def step(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s: float):
+        """One RK4 step; forces exclude gravity; ``inv_mass_kg`` (B, 1). Returns new (pos, vel, q, omega).
+
+        Small batches use a per-vehicle (49, 10) tensor (fewest numpy calls); large batches one shared GEMM per
+        stage plus an element-wise R f_b (best throughput). Both compute the same RK4 step (tested)."""
+        B = q.shape[0]
+        if B > SMALL_BATCH:
+            return self._step_gemm(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
+        K = ((force_frd_n * inv_mass_kg) @ self.KF).reshape(B, 49, 10) + self.K0
+        c = np.concatenate([force_ned_n * inv_mass_kg + GRAVITY_NED, np.zeros((B, 4)),
+                            moment_frd_nm @ self.I_inv.T], axis=1)[:, None, :]
+        y1 = np.concatenate([vel, q, omega], axis=1)[:, None, :]  # (B, 1, 10): [vel, q, omega]
+
+        def deriv(y):
+            u = y[:, :, 3:10]
+            return (u.transpose(0, 2, 1) * u).reshape(B, 1, 49) @ K + c
+
+        h = dt_s
+        k1 = deriv(y1)
+        y2 = y1 + (0.5 * h) * k1
+        k2 = deriv(y2)
+        y3 = y1 + (0.5 * h) * k2
+        k3 = deriv(y3)
+        y4 = y1 + h * k3
+        k4 = deriv(y4)
+        y = (y1 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4))[:, 0, :]
+        v_mean = (y1 + 2.0 * (y2 + y3) + y4)[:, 0, 0:3]
+        pos_new = pos + (h / 6.0) * v_mean
+        qn = y[:, 3:7]
+        qn /= np.sqrt((qn * qn).sum(axis=1, keepdims=True))
+        return pos_new, y[:, 0:3], qn, y[:, 7:10]
+
+
+    def _step_gemm(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, h):
+        B = q.shape[0]
+        f3 = (force_frd_n * inv_mass_kg)[:, None, :]
+        c = np.concatenate([force_ned_n * inv_mass_kg + GRAVITY_NED, np.zeros((B, 4)),
+                            moment_frd_nm @ self.I_inv.T], axis=1)
+        Kb = self.Kb
+
+        def deriv(y):
+            u = y[:, 3:10]
+            d = (u[:, :, None] * u[:, None, :]).reshape(B, 49) @ Kb
+            d[:, 0:3] = (d[:, 10:19].reshape(B, 3, 3) * f3).sum(axis=2)
+            return d[:, :10] + c
+
+        y1 = np.concatenate([vel, q, omega], axis=1)
+        k1 = deriv(y1)
+        y2 = y1 + (0.5 * h) * k1
+        k2 = deriv(y2)
+        y3 = y1 + (0.5 * h) * k2
+        k3 = deriv(y3)
+        y4 = y1 + h * k3
+        k4 = deriv(y4)
+        y = y1 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        pos_new = pos + (h / 6.0) * (y1 + 2.0 * (y2 + y3) + y4)[:, 0:3]
+        qn = y[:, 3:7]
+        qn /= np.sqrt((qn * qn).sum(axis=1, keepdims=True))
+        return pos_new, y[:, 0:3], qn, y[:, 7:10]
+
+
+def ground_contact(pos, vel, q, omega, ground_down_m: np.ndarray, friction: float = 0.5):
+    """Resolve contact with flat ground at NED down = ``ground_down_m`` (B,) for the centre of mass (landing gear
+    height included in it). Vehicles below it are put back on it, lose downward velocity (no tunnelling), and
+    while resting are levelled with yaw kept and horizontal velocity damped by ``friction`` per step.
+    Returns the in-contact mask (B,). Arrays are modified in place."""
+    contact = pos[:, 2] >= ground_down_m - 1e-9
+    if not contact.any():
+        return contact
+    idx = np.flatnonzero(contact)
+    pos[idx, 2] = ground_down_m[idx]
+    vel[idx, 2] = np.minimum(vel[idx, 2], 0.0)
+    vel[idx, :2] *= 1.0 - friction
+    # level the vehicle, keeping yaw: q = [cos(psi/2), 0, 0, sin(psi/2)]
+    qi = q[idx]
+    yaw = np.arctan2(2 * (qi[:, 0] * qi[:, 3] + qi[:, 1] * qi[:, 2]), 1 - 2 * (qi[:, 2] ** 2 + qi[:, 3] ** 2))
+    q[idx] = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], axis=1)
+    omega[idx, :2] = 0.0
+    omega[idx, 2] *= 1.0 - friction
+    return contact

@@ -1,0 +1,357 @@
+"""Scenarios as TOML: vehicle, initial state, mission segments, effect schedules, sensor noise, logging rates, seed.
+
+A mission compiles to setpoint arrays at the controller rate (``MissionTrack``), so the simulation loop only
+indexes arrays. Heights are of the centre of mass above flat ground (m, up positive); positions NED (m).
+Segment types and their keys (defaults in brackets):
+  takeoff   height_m, duration_s [4]
+  hover     duration_s, height_m [current], north_m / east_m [current]
+  waypoints points = [[n, e, height], ...], speed_mps [3], pause_s [1]  (min-jerk legs; peak speed = speed_mps)
+  figure8   size_m [6], speed_mps [4], laps [2], height_m [current]   (Gerono lemniscate around the current point)
+  yaw_turn  angle_deg, rate_dps [45], pause_s [1]
+  doublet   axis (roll, pitch, yaw, thrust), amplitude (rad/s, or fraction of max thrust), period_s [0.6],
+            repeats [2], pause_s [1.5]
+  chirp     axis, amplitude, f0_hz [0.3], f1_hz [4], duration_s [10]
+  land      speed_mps [0.7]
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from px4mix.errors import ConfigError, InputFileError
+from px4mix.sim.effects import Effect, check_effect_list, make_effect
+from px4mix.vehicle import VehicleDescription, load_vehicle
+
+AXES = {"roll": 0, "pitch": 1, "yaw": 2, "thrust": 3}
+SEGMENT_KEYS = {
+    "takeoff": {"height_m", "duration_s"},
+    "hover": {"duration_s", "height_m", "north_m", "east_m"},
+    "waypoints": {"points", "speed_mps", "pause_s"},
+    "figure8": {"size_m", "speed_mps", "laps", "height_m"},
+    "yaw_turn": {"angle_deg", "rate_dps", "pause_s"},
+    "doublet": {"axis", "amplitude", "period_s", "repeats", "pause_s"},
+    "chirp": {"axis", "amplitude", "f0_hz", "f1_hz", "duration_s"},
+    "land": {"speed_mps"},
+}
+DEFAULT_LOG_RATES_HZ = {  # close to PX4's high-rate logger profile, so logs are fit for mixer fitting
+    "vehicle_local_position": 50.0,
+    "vehicle_attitude": 125.0,
+    "vehicle_angular_velocity": 250.0,
+    "vehicle_acceleration": 250.0,
+    "sensor_combined": 250.0,
+    "vehicle_thrust_setpoint": 250.0,
+    "vehicle_torque_setpoint": 250.0,
+    "actuator_motors": 250.0,
+    "actuator_outputs": 250.0,
+    "battery_status": 10.0,
+    "esc_status": 50.0,
+    "vehicle_land_detected": 10.0,
+    "vehicle_status": 5.0,
+}
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    gyro_radps: float = 0.003  # rad/s, 1 sigma white noise on logged body rates
+    accel_mps2: float = 0.05  # m/s^2, on logged specific force
+    position_m: float = 0.02
+    velocity_mps: float = 0.02
+    attitude_rad: float = 0.002  # small-angle noise on the logged attitude
+    voltage_v: float = 0.02
+    current_a: float = 0.1
+    rpm: float = 20.0
+
+    def scaled(self, k: float) -> "SensorNoise":
+        return SensorNoise(*(getattr(self, f) * k for f in self.__dataclass_fields__))
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    rate_hz: float = 500.0  # rigid-body RK4 rate
+    controller_rate_hz: float = 250.0  # PX4's rate loop runs at the gyro rate; 250 Hz is its SIH default
+    gear_height_m: float = 0.08  # m, centre-of-mass height when resting on the ground
+    max_rotor_speed_radps: float = 1000.0  # rad/s at SIH_T_MAX (PX4 Gazebo x500 maxRotVelocity)
+    idle_s: float = 1.0  # s on the ground, armed at zero command, before the mission starts
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    vehicle: VehicleDescription
+    mission: tuple[dict, ...]
+    effects: tuple[Effect, ...] = ()
+    seed: int = 0
+    duration_s: float | None = None  # None: the mission's own length
+    initial_north_east_m: tuple[float, float] = (0.0, 0.0)
+    initial_yaw_rad: float = 0.0
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    log_rates_hz: dict = field(default_factory=lambda: dict(DEFAULT_LOG_RATES_HZ))
+    description: str = ""
+    source: str = "inline"
+
+    def with_duration(self, duration_s: float) -> "Scenario":
+        return replace(self, duration_s=float(duration_s))
+
+
+def bundled_scenarios() -> list[str]:
+    d = resources.files("px4mix.data") / "scenarios"
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """A bundled scenario name (``hover``, ``fit_and_diagnose``, ...) or a path to a TOML file."""
+    path = Path(spec)
+    if not path.suffix and not path.exists():
+        if str(spec) not in bundled_scenarios():
+            raise ConfigError(f"unknown scenario '{spec}' (bundled: {', '.join(bundled_scenarios())}; or a .toml path)")
+        path = Path(str(resources.files("px4mix.data") / "scenarios" / f"{spec}.toml"))
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputFileError(f"{path}: is a directory, expected a scenario .toml")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    return scenario_from_dict(doc, source=str(path), base_dir=path.parent)
+
+
+def _table(doc: dict, key: str, cls, where: str):
+    sub = doc.get(key, {})
+    if not isinstance(sub, dict):
+        raise ConfigError(f"{where}: [{key}] must be a table")
+    known = set(cls.__dataclass_fields__)
+    bad = set(sub) - known
+    if bad:
+        raise ConfigError(f"{where}: [{key}] unknown keys {sorted(bad)} (known: {', '.join(sorted(known))})")
+    try:
+        return cls(**{k: float(v) for k, v in sub.items()})
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: [{key}]: {e}") from None
+
+
+def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir: Path | None = None) -> Scenario:
+    where = source
+    allowed = {"name", "description", "vehicle", "seed", "duration_s", "initial", "physics", "noise", "logging",
+               "mission", "effects"}
+    bad = set(doc) - allowed
+    if bad:
+        raise ConfigError(f"{where}: unknown keys {sorted(bad)} (known: {', '.join(sorted(allowed))})")
+    vspec = doc.get("vehicle", "sih_quadx")
+    if isinstance(vspec, str) and base_dir is not None and (base_dir / vspec).exists():
+        vspec = str(base_dir / vspec)
+    vehicle = load_vehicle(vspec)
+    mission = doc.get("mission", [])
+    if not isinstance(mission, list) or not mission:
+        raise ConfigError(f"{where}: needs at least one [[mission]] segment")
+    for i, seg in enumerate(mission):
+        t = seg.get("type")
+        if t not in SEGMENT_KEYS:
+            raise ConfigError(f"{where}: mission[{i}]: unknown type {t!r} (known: {', '.join(SEGMENT_KEYS)})")
+        extra = set(seg) - SEGMENT_KEYS[t] - {"type"}
+        if extra:
+            raise ConfigError(f"{where}: mission[{i}] ({t}): unknown keys {sorted(extra)} (known: {', '.join(sorted(SEGMENT_KEYS[t]))})")
+        if t in ("doublet", "chirp") and seg.get("axis") not in AXES:
+            raise ConfigError(f"{where}: mission[{i}] ({t}): axis must be one of {', '.join(AXES)}")
+    effects = []
+    for i, e in enumerate(doc.get("effects", [])):
+        e = dict(e)
+        if "name" not in e:
+            raise ConfigError(f"{where}: effects[{i}] needs a name")
+        effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
+    check_effect_list(effects, where)
+    init = doc.get("initial", {})
+    rates = dict(DEFAULT_LOG_RATES_HZ)
+    for k, v in doc.get("logging", {}).items():
+        if k not in rates:
+            raise ConfigError(f"{where}: [logging] unknown topic '{k}' (known: {', '.join(rates)})")
+        if not (isinstance(v, (int, float)) and v > 0):
+            raise ConfigError(f"{where}: [logging] {k} must be a rate > 0 Hz, got {v!r}")
+        rates[k] = float(v)
+    physics = _table(doc, "physics", PhysicsConfig, where)
+    if physics.rate_hz < 100 or physics.controller_rate_hz > physics.rate_hz:
+        raise ConfigError(f"{where}: [physics] needs rate_hz >= 100 and controller_rate_hz <= rate_hz")
+    if abs(physics.rate_hz / physics.controller_rate_hz - round(physics.rate_hz / physics.controller_rate_hz)) > 1e-9:
+        raise ConfigError(f"{where}: [physics] rate_hz must be an integer multiple of controller_rate_hz")
+    dur = doc.get("duration_s")
+    if dur is not None and not (isinstance(dur, (int, float)) and dur > 0):
+        raise ConfigError(f"{where}: duration_s must be > 0, got {dur!r}")
+    ne = init.get("north_east_m", [0.0, 0.0])
+    return Scenario(
+        name=str(doc.get("name", Path(source).stem)), vehicle=vehicle, mission=tuple(dict(s) for s in mission),
+        effects=tuple(effects), seed=int(doc.get("seed", 0)), duration_s=None if dur is None else float(dur),
+        initial_north_east_m=(float(ne[0]), float(ne[1])), initial_yaw_rad=math.radians(float(init.get("yaw_deg", 0.0))),
+        physics=physics, noise=_table(doc, "noise", SensorNoise, where), log_rates_hz=rates,
+        description=str(doc.get("description", "")), source=source,
+    )
+
+
+# --- mission compilation ----------------------------------------------------------------------------------------
+
+@dataclass
+class MissionTrack:
+    """Setpoints at the controller rate; index k is time k * dt_s."""
+
+    dt_s: float
+    pos_ned_m: np.ndarray  # (N, 3)
+    vel_ned_mps: np.ndarray  # (N, 3) feed-forward
+    acc_ned_mps2: np.ndarray  # (N, 3) feed-forward
+    yaw_rad: np.ndarray  # (N,)
+    rate_exc_radps: np.ndarray  # (N, 3) excitation added to the rate setpoint
+    thrust_exc: np.ndarray  # (N,) excitation added to the collective, fraction of max thrust
+    landing: np.ndarray  # (N,) bool: in a land segment (disarm allowed once landed)
+    segments: list[tuple[str, float, float]]  # (type, t0, t1)
+
+    @property
+    def duration_s(self) -> float:
+        return self.pos_ned_m.shape[0] * self.dt_s
+
+
+def _minjerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s ** 3 * (10 - 15 * s + 6 * s * s)
+
+
+def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
+    phys = sc.physics
+    n0, e0 = sc.initial_north_east_m
+    cur = np.array([n0, e0, -phys.gear_height_m])
+    yaw = sc.initial_yaw_rad
+    P, Y, X, T, L, segs = [], [], [], [], [], []
+    t_now = 0.0
+
+    def emit(pos, yaw_arr, exc=None, thr=None, landing=False, kind="idle"):
+        nonlocal t_now
+        n = pos.shape[0]
+        P.append(pos)
+        Y.append(yaw_arr)
+        X.append(np.zeros((n, 3)) if exc is None else exc)
+        T.append(np.zeros(n) if thr is None else thr)
+        L.append(np.full(n, landing))
+        segs.append((kind, t_now, t_now + n * dt_s))
+        t_now += n * dt_s
+
+    def steps(duration):
+        return max(int(round(duration / dt_s)), 1)
+
+    def hold(duration, kind="hold"):
+        n = steps(duration)
+        emit(np.repeat(cur[None], n, 0), np.full(n, yaw), kind=kind)
+
+    def move_to(target, duration, kind):
+        nonlocal cur
+        n = steps(duration)
+        s = _minjerk(np.arange(1, n + 1) / n)[:, None]
+        emit(cur + (target - cur) * s, np.full(n, yaw), kind=kind)
+        cur = target.copy()
+
+    hold(phys.idle_s, "idle")
+    for i, seg in enumerate(sc.mission):
+        t = seg["type"]
+        where = f"{sc.source}: mission[{i}] ({t})"
+        try:
+            if t == "takeoff":
+                target = np.array([cur[0], cur[1], -float(seg.get("height_m", 2.0))])
+                move_to(target, float(seg.get("duration_s", 4.0)), t)
+            elif t == "hover":
+                target = np.array([float(seg.get("north_m", cur[0])), float(seg.get("east_m", cur[1])),
+                                   -float(seg.get("height_m", -cur[2]))])
+                dist = float(np.linalg.norm(target - cur))
+                if dist > 1e-6:
+                    move_to(target, max(1.875 * dist / 1.0, 1.0), "move")
+                hold(float(seg["duration_s"]), t)
+            elif t == "waypoints":
+                speed = float(seg.get("speed_mps", 3.0))
+                for pt in seg["points"]:
+                    target = np.array([float(pt[0]), float(pt[1]), -float(pt[2])])
+                    dist = float(np.linalg.norm(target - cur))
+                    move_to(target, max(1.875 * dist / speed, 0.5), t)
+                    hold(float(seg.get("pause_s", 1.0)), t)
+            elif t == "figure8":
+                a = float(seg.get("size_m", 6.0)) / 2.0
+                speed = float(seg.get("speed_mps", 4.0))
+                laps = float(seg.get("laps", 2.0))
+                if "height_m" in seg:
+                    move_to(np.array([cur[0], cur[1], -float(seg["height_m"])]), 3.0, "move")
+                # Gerono lemniscate x = a sin(th), y = (a/2) sin(2 th); mean path speed ~ 1.2 a th_dot
+                th_rate = speed / (1.2 * a)
+                ramp = 2.0
+                total = laps * 2 * np.pi / th_rate + ramp
+                tt = np.arange(1, steps(total) + 1) * dt_s
+                rate = th_rate * np.clip(np.minimum(tt, total - tt) / ramp, 0.0, 1.0)
+                th = np.cumsum(rate) * dt_s
+                pos = cur + np.stack([a * np.sin(th), 0.5 * a * np.sin(2 * th), 0 * th], axis=1)
+                emit(pos, np.full(len(tt), yaw), kind=t)
+                cur = pos[-1].copy()
+                hold(1.0, t)
+            elif t == "yaw_turn":
+                ang = math.radians(float(seg["angle_deg"]))
+                dur = max(abs(ang) / math.radians(float(seg.get("rate_dps", 45.0))) * 1.875, 0.5)
+                n = steps(dur)
+                emit(np.repeat(cur[None], n, 0), yaw + ang * _minjerk(np.arange(1, n + 1) / n), kind=t)
+                yaw = yaw + ang
+                hold(float(seg.get("pause_s", 1.0)), t)
+            elif t in ("doublet", "chirp"):
+                ax = AXES[seg["axis"]]
+                amp = float(seg["amplitude"])
+                if t == "doublet":
+                    per = float(seg.get("period_s", 0.6))
+                    reps = int(seg.get("repeats", 2))
+                    pause = float(seg.get("pause_s", 1.5))
+                    one = np.concatenate([np.full(steps(per / 2), amp), np.full(steps(per / 2), -amp),
+                                          np.zeros(steps(pause))])
+                    sig = np.tile(one, reps)
+                else:
+                    dur = float(seg.get("duration_s", 10.0))
+                    f0, f1 = float(seg.get("f0_hz", 0.3)), float(seg.get("f1_hz", 4.0))
+                    tt = np.arange(steps(dur)) * dt_s
+                    sig = amp * np.sin(2 * np.pi * (f0 * tt + 0.5 * (f1 - f0) * tt * tt / dur))
+                    sig *= np.clip(np.minimum(tt, dur - tt) / 0.5, 0, 1)  # soft start and end
+                n = sig.shape[0]
+                exc = np.zeros((n, 3))
+                thr = np.zeros(n)
+                if ax == 3:
+                    thr = sig
+                else:
+                    exc[:, ax] = sig
+                emit(np.repeat(cur[None], n, 0), np.full(n, yaw), exc, thr, kind=t)
+            elif t == "land":
+                speed = float(seg.get("speed_mps", 0.7))
+                height = -cur[2]
+                dur = (height + 1.0) / speed
+                n = steps(dur)
+                pos = np.repeat(cur[None], n, 0)
+                pos[:, 2] = cur[2] + speed * np.arange(1, n + 1) * dt_s
+                emit(pos, np.full(n, yaw), landing=True, kind=t)
+                cur = pos[-1].copy()
+                n = steps(3.0)
+                emit(np.repeat(cur[None], n, 0), np.full(n, yaw), landing=True, kind=t)
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise ConfigError(f"{where}: bad or missing value: {e}") from None
+    if sc.mission[-1]["type"] != "land":
+        hold(1.0, "hold")
+    pos = np.concatenate(P)
+    if sc.duration_s is not None:
+        n = steps(sc.duration_s)
+        if n > pos.shape[0]:
+            pos = np.concatenate([pos, np.repeat(pos[-1:], n - pos.shape[0], 0)])
+            Y.append(np.full(n - sum(len(y) for y in Y), Y[-1][-1]))
+            X.append(np.zeros((n - sum(len(x) for x in X), 3)))
+            T.append(np.zeros(n - sum(len(x) for x in T)))
+            L.append(np.full(n - sum(len(x) for x in L), L[-1][-1]))
+        pos = pos[:n]
+    n = pos.shape[0]
+    vel = np.gradient(pos, dt_s, axis=0)
+    acc = np.gradient(vel, dt_s, axis=0)
+    return MissionTrack(dt_s, pos, vel, acc, np.concatenate(Y)[:n], np.concatenate(X)[:n], np.concatenate(T)[:n],
+                        np.concatenate(L)[:n], segs)
