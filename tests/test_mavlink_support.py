@@ -129,3 +129,54 @@ def run(vehicle, seconds: float, client: Client | None = None, dt: float = 0.004
         if client is not None:
             client.poll()
     vehicle._test_clock_s = t
+
+
+# --- a real vehicle (simulator backend) served over UDP on 127.0.0.1 in a background thread -------------------
+
+import contextlib  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@contextlib.contextmanager
+def served_vehicle(speed: float | None = 2.0, vehicle_name: str = "sih_quadx", realtime: bool = False,
+                   signer=None, max_wall_s: float = 120.0, **backend_kwargs):
+    """Yield (client_port, holder) with holder['vehicle'] the MavlinkVehicle once it starts; the vehicle sends to
+    127.0.0.1:client_port (the client listens there, as MAVSDK's udpin does)."""
+    from px4mix.mavlink.server import make_clock, serve
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.mavlink.transport import UdpLink
+
+    port = free_udp_port()
+    link = UdpLink("api", "127.0.0.1", 0, ("127.0.0.1", port)).open()
+    backend = SimBackend(preset(vehicle_name), **backend_kwargs)
+    stop = threading.Event()
+    holder: dict = {"link": link, "backend": backend, "port": port}
+    started = threading.Event()
+
+    def on_start(v):
+        holder["vehicle"] = v
+        started.set()
+
+    def target():
+        holder["report"] = serve(backend, [link], clock=make_clock(realtime, speed), stop=stop, signer=signer,
+                                 on_start=on_start)
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    started.wait(10)
+    try:
+        yield port, holder
+    finally:
+        stop.set()
+        th.join(10)
+        link.close()
+        assert not th.is_alive(), "vehicle loop did not stop"

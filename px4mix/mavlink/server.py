@@ -118,3 +118,69 @@ def serve(backend: VehicleBackend, links: Sequence[Link], *, clock=None, duratio
         for link in opened:
             link.close()
     return ServeReport(clock.stats(), veh.stats, {ln.name: ln.stats for ln in links})
+
+
+# --- a whole session from user-level options (what `px4mix serve` calls) ---------------------------------------
+
+def make_mixer(kind: str, path: str | None, vehicle):
+    """(mixer or None for PX4's allocation, MixerKind) from ``--mixer px4 | model DIR | c EXPORT_DIR``."""
+    from px4mix.mavlink.modes import MixerKind
+
+    try:
+        mk = MixerKind(kind)
+    except ValueError:
+        raise ConfigError(f"--mixer must be px4, model DIR or c EXPORT_DIR, got '{kind}'") from None
+    if mk == MixerKind.PX4:
+        if path:
+            raise ConfigError("--mixer px4 takes no directory")
+        return None, mk
+    if not path:
+        raise ConfigError(f"--mixer {kind} needs a directory")
+    if mk == MixerKind.MODEL:
+        from px4mix.models.mixer import ModelMixer
+
+        return ModelMixer(path), mk
+    try:
+        from px4mix.export.ctypes_mixer import CMixer
+    except ImportError as e:
+        raise ConfigError(f"--mixer c needs px4mix.export.ctypes_mixer.CMixer, which is not available: {e}") from None
+    return CMixer(path), mk
+
+
+@dataclass
+class SessionRecorder:
+    """Writes every received and sent message to a .tlog (px4mix.logs.tlog_writer.TlogWriter), atomically."""
+
+    path: object
+    _ctx: object = None
+    _writer: object = None
+
+    def __enter__(self) -> "SessionRecorder":
+        from px4mix.logs.tlog_writer import TlogWriter
+
+        self._ctx = TlogWriter.create(self.path, dialect="common")
+        self._writer = self._ctx.__enter__()
+        return self
+
+    def __call__(self, t_s: float, direction: str, msg) -> None:
+        if direction == "rx":
+            self._writer.write_packet(bytes(msg.get_msgbuf()), t_s, mtype=msg.get_type())
+        else:
+            self._writer.write(msg, t_s)
+
+    def __exit__(self, *exc) -> None:
+        self._ctx.__exit__(*exc)
+
+
+def write_session_ulog(path, backend, params: dict) -> bool:
+    """The session as a PX4 ULog through the simulator's recorder; False if that recorder is not available."""
+    try:
+        from px4mix.sim.recorder import flightlog_from_trace
+    except ImportError:
+        log.warning("px4mix.sim.recorder.flightlog_from_trace not available: no ULog written")
+        return False
+    from px4mix.logs.px4_writer import write_px4_ulog
+
+    flog = flightlog_from_trace(backend.trace_arrays(), backend.vehicle, name="mavlink-session")
+    write_px4_ulog(path, flog, params)
+    return True

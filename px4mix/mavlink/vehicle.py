@@ -112,6 +112,7 @@ class MavlinkVehicle:
         self.telemetry = TelemetryBuilder(TelemetryContext(backend.vehicle, self.commander, self.params, sysid))
         self._links = [self._make_link_state(link) for link in links]
         self._state = backend.state()
+        self.commander.home_ned_m = np.array(self._state.position_ned_m, dtype=float)  # until arming sets it
         self._t_s = 0.0
         self._handlers = {
             "HEARTBEAT": lambda ls, peer, m: None,
@@ -300,7 +301,12 @@ class MavlinkVehicle:
             self.stats.unsupported_commands += 1
             outcome = CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, "unsupported command")
         else:
-            outcome = fn(params, ls, followups)
+            try:
+                outcome = fn(params, ls, followups)
+            except Exception as e:  # odd parameter values: answer FAILED rather than stay silent
+                self.stats.internal_errors += 1
+                log.warning("command %d failed: %s: %s", command, type(e).__name__, e)
+                outcome, followups = CommandOutcome(mav.MAV_RESULT_FAILED, str(e)), []
         self.stats.command_results[(command, outcome.result)] += 1
         if outcome.reason and not outcome.accepted:
             log.info("command %d from %d/%d: result %d (%s)", command, m.get_srcSystem(), m.get_srcComponent(),
@@ -338,7 +344,7 @@ class MavlinkVehicle:
         if p[0] == 1.0:
             return self.commander.arm(self._state, self._t_s)
         if p[0] == 0.0:
-            return self.commander.disarm(self._state, self._t_s, force=int(p[1]) == FORCE_DISARM_MAGIC)
+            return self.commander.disarm(self._state, self._t_s, force=p[1] == FORCE_DISARM_MAGIC)
         return CommandOutcome(mav.MAV_RESULT_DENIED, f"param1 {p[0]} is neither 0 nor 1")
 
     def _cmd_do_set_mode(self, p, ls, followups) -> CommandOutcome:

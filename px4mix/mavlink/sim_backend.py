@@ -1,0 +1,248 @@
+"""The simulator as a step-wise VehicleBackend: px4mix.sim's own Plant, CascadeController and mixer slot.
+
+px4mix.sim.simulate flies a precompiled mission; the MAVLink vehicle needs one control step at a time with
+setpoints that change between steps, so this adapter composes the same classes in the same order as
+px4mix.sim.simulator.simulate_batch does (controller at 250 Hz, mixer, idle on the ground, plant sub-steps
+at physics.rate_hz). No physics or control law is re-implemented here; offboard attitude and rate setpoints are
+expressed through the cascade's own inputs:
+
+* position / velocity: ``pos_sp`` and ``vel_ff`` (a NaN position axis is velocity-controlled: pos_sp = pos);
+* attitude q_sp + collective T: with pos_sp = pos and vel_ff = vel the outer loops contribute only their
+  integrator, so acc_ff is chosen to make the cascade's thrust vector point along q_sp's body z with magnitude
+  T f_max, and yaw_sp is chosen so the cascade's bodyz-to-attitude reconstruction returns R(q_sp) exactly
+  (tilt is still limited by MPC_TILTMAX_AIR, 40 deg);
+* body rates: the same with the current attitude as the attitude setpoint (zero attitude error) and the
+  requested rates through the cascade's rate-excitation input;
+* motors: ESC commands straight to the plant, controller and mixer bypassed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from px4mix.errors import ConfigError
+from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat
+from px4mix.mavlink.backend import (AttitudeSetpoint, BackendState, IdleSetpoint, MotorSetpoint, PositionSetpoint,
+                                    RatesSetpoint, Setpoint)
+from px4mix.mavlink.modes import MixerKind
+from px4mix.mixing import Mixer
+from px4mix.sim.controller import CascadeController, ControllerGains
+from px4mix.sim.effects import Effect, check_effect_list
+from px4mix.sim.mixer_px4 import Px4Mixer
+from px4mix.sim.plant import Plant
+from px4mix.sim.scenario import PhysicsConfig
+from px4mix.sim.simulator import TRACE_FIELDS, _mixer_states
+from px4mix.vehicle import VehicleDescription
+
+# PX4 parameter -> ControllerGains field (and a unit conversion) that PARAM_SET applies to the running cascade
+GAIN_PARAMS = {
+    "MPC_XY_P": ("pos_p_xy", 1.0), "MPC_Z_P": ("pos_p_z", 1.0), "MPC_XY_VEL_MAX": ("vel_max_xy", 1.0),
+    "MPC_Z_VEL_MAX_UP": ("vel_max_up", 1.0), "MPC_Z_VEL_MAX_DN": ("vel_max_down", 1.0),
+    "MPC_TILTMAX_AIR": ("tilt_max_rad", math.pi / 180.0),
+}
+ATT_GAIN_PARAMS = {"MC_ROLL_P": 0, "MC_PITCH_P": 1, "MC_YAW_P": 2}
+MIXER_KIND_CODE = {MixerKind.PX4: 0, MixerKind.MODEL: 1, MixerKind.C: 2}
+
+
+class SimBackend:
+    """One simulated vehicle stepped by the MAVLink loop. ``record=True`` keeps a simulator-format trace."""
+
+    def __init__(self, vehicle: VehicleDescription, *, mixer: Mixer | None = None, effects: Sequence[Effect] = (),
+                 physics: PhysicsConfig | None = None, gains: ControllerGains | None = None, seed: int = 0,
+                 mixer_kind: MixerKind | None = None, record: bool = False):
+        self.vehicle = vehicle
+        self.physics = physics or PhysicsConfig()
+        self.effects = list(effects)
+        check_effect_list(self.effects)
+        self.gains = gains or ControllerGains()
+        self.seed = int(seed)
+        self.px4_mixer = Px4Mixer(vehicle)
+        self.mixer = mixer if mixer is not None else self.px4_mixer
+        if self.mixer.n_motors != vehicle.rotor_count:
+            raise ConfigError(f"mixer '{self.mixer.name}' drives {self.mixer.n_motors} motors, "
+                              f"vehicle '{vehicle.name}' has {vehicle.rotor_count}")
+        self.mixer_kind = mixer_kind or (MixerKind.PX4 if self.mixer is self.px4_mixer else MixerKind.MODEL)
+        self.sub = int(round(self.physics.rate_hz / self.physics.controller_rate_hz))
+        self.dt_control_s = 1.0 / self.physics.controller_rate_hz
+        self.record = record
+        self.reset()
+
+    # --- VehicleBackend --------------------------------------------------------------------------------------
+
+    @property
+    def mixer_name(self) -> str:
+        return self.mixer.name
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng([self.seed, 0])
+        self.plant = Plant(self.vehicle, [self.effects], self.physics, self.rng, np.zeros(1), np.zeros((1, 2)))
+        self.ctrl = CascadeController(self.vehicle, 1, self.dt_control_s, self.gains)
+        self.f_max = self.ctrl.f_max
+        self.mixer.reset()
+        self.px4_mixer.reset()
+        self.armed = False
+        self.setpoint: Setpoint = IdleSetpoint()
+        self.t_s = 0.0
+        self.esc_cmd = np.zeros((1, self.vehicle.rotor_count))
+        self.wrench_sp = np.zeros((1, 4))
+        self.pos_sp = self.plant.pos.copy()
+        self.yaw_sp = 0.0
+        self.trace: dict[str, list] = {k: [] for k in TRACE_FIELDS} | {"t_s": []}
+
+    def set_armed(self, armed: bool) -> None:
+        self.armed = bool(armed)
+
+    def set_setpoint(self, setpoint: Setpoint) -> None:
+        self.setpoint = setpoint
+
+    def params(self) -> Mapping[str, float]:
+        g = self.gains
+        out = {"PXM_MIXER_KIND": MIXER_KIND_CODE[self.mixer_kind]}
+        for name, (fld, k) in GAIN_PARAMS.items():
+            out[name] = getattr(g, fld) / k
+        for name, i in ATT_GAIN_PARAMS.items():
+            out[name] = g.att_p[i]
+        return out
+
+    def set_param(self, name: str, value: float) -> bool:
+        """THR_MDL_FAC and MC_AIRMODE reconfigure PX4's output linearisation / allocator (as in PX4, the motors'
+        true thrust curve is a property of the vehicle and does not change); MPC_* and MC_*_P retune the cascade."""
+        if name == "THR_MDL_FAC":
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"THR_MDL_FAC must be in [0, 1], got {value}")
+            self.px4_mixer.thr_mdl_fac = float(value)
+            return self.mixer is self.px4_mixer
+        if name == "MC_AIRMODE":
+            if int(value) not in (0, 1, 2):
+                raise ConfigError(f"MC_AIRMODE must be 0, 1 or 2, got {value}")
+            self.px4_mixer.airmode = int(value)
+            return self.mixer is self.px4_mixer
+        if name in GAIN_PARAMS or name in ATT_GAIN_PARAMS:
+            if not value > 0:
+                raise ConfigError(f"{name} must be > 0, got {value}")
+            if name in GAIN_PARAMS:
+                fld, k = GAIN_PARAMS[name]
+                self.gains = dataclasses.replace(self.gains, **{fld: float(value) * k})
+            else:
+                att = list(self.gains.att_p)
+                att[ATT_GAIN_PARAMS[name]] = float(value)
+                self.gains = dataclasses.replace(self.gains, att_p=tuple(att))
+            self._rebuild_controller()
+            return True
+        return False
+
+    def _rebuild_controller(self) -> None:
+        old = self.ctrl
+        self.ctrl = CascadeController(self.vehicle, 1, self.dt_control_s, self.gains)
+        self.ctrl.vel_int, self.ctrl.rate_int = old.vel_int, old.rate_int
+        self.ctrl.omega_prev, self.ctrl.saturated = old.omega_prev, old.saturated
+
+    def step(self, dt_s: float) -> None:
+        n_ctrl = max(1, int(round(dt_s / self.dt_control_s)))
+        for _ in range(n_ctrl):
+            self._control_step()
+
+    def state(self) -> BackendState:
+        p = self.plant
+        return BackendState(
+            t_s=self.t_s, position_ned_m=p.pos[0].copy(), velocity_ned_mps=p.vel[0].copy(),
+            acceleration_ned_mps2=p.acc_ned[0].copy(), q_wxyz=p.q[0].copy(), angular_velocity_frd_radps=p.omega[0].copy(),
+            specific_force_frd_mps2=p.specific_force_frd[0].copy(), motor_commands=self.esc_cmd[0].copy(),
+            battery_voltage_v=float(p.voltage[0]), battery_current_a=float(p.current[0]),
+            battery_remaining=float(p.soc[0]), on_ground=bool(p.contact[0]), armed=self.armed)
+
+    # --- one controller step -----------------------------------------------------------------------------------
+
+    def _cascade_inputs(self, sp: Setpoint):
+        """(pos_sp, vel_ff, acc_ff, yaw_sp, rate_exc) for the cascade, all (1, k) arrays."""
+        p, c = self.plant, self.ctrl
+        pos, vel = p.pos, p.vel
+        zero3 = np.zeros((1, 3))
+        if isinstance(sp, PositionSetpoint):
+            pos_sp = np.array([sp.position_ned_m], dtype=float)
+            vel_ff = np.nan_to_num(np.array([sp.velocity_ned_mps], dtype=float))
+            free = np.isnan(pos_sp)
+            pos_sp = np.where(free, pos, pos_sp)
+            yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.yaw_sp
+            return pos_sp, vel_ff, zero3, yaw, zero3
+        if isinstance(sp, AttitudeSetpoint):
+            R_sp = R_frd2ned_from_quat(np.asarray(sp.q_wxyz, dtype=float))
+            thrust = float(np.clip(sp.thrust, 0.0, 1.0))
+            rate_exc = zero3
+        else:  # RatesSetpoint: hold the current attitude, add the requested rates
+            R_sp = p.R_flat[0].reshape(3, 3)
+            thrust = float(np.clip(sp.thrust, 0.0, 1.0))
+            rate_exc = np.array([sp.rates_frd_radps], dtype=float)
+        b3 = R_sp[:, 2]
+        cos_tilt_err = float(np.dot(b3, p.R_flat[0].reshape(3, 3)[:, 2]))
+        f_ned = -b3 * thrust * self.f_max / max(cos_tilt_err, 0.5)  # the cascade projects on the current body z
+        acc = f_ned / c.mass + np.array([0.0, 0.0, GRAVITY_MPS2])
+        acc_ff = acc[None, :] - c.ki_vel * c.vel_int
+        c1 = np.cross(R_sp[:, 1], b3)  # horizontal heading vector whose bodyz reconstruction gives R_sp
+        yaw = math.atan2(c1[1], c1[0]) if np.hypot(c1[0], c1[1]) > 1e-9 else self.yaw_sp
+        return pos.copy(), vel.copy(), acc_ff, yaw, rate_exc
+
+    def _control_step(self) -> None:
+        p, c = self.plant, self.ctrl
+        sp = self.setpoint
+        n = self.vehicle.rotor_count
+        contact = p.contact
+        if not self.armed or isinstance(sp, IdleSetpoint):
+            x = np.zeros((1, n))
+            c.vel_int[:] = 0.0
+            c.rate_int[:] = 0.0
+            self.wrench_sp = np.zeros((1, 4))
+            self.pos_sp = p.pos.copy()
+            self.yaw_sp = float(np.arctan2(2 * (p.q[0, 0] * p.q[0, 3] + p.q[0, 1] * p.q[0, 2]),
+                                           1 - 2 * (p.q[0, 2] ** 2 + p.q[0, 3] ** 2)))
+        elif isinstance(sp, MotorSetpoint):
+            x = np.clip(np.nan_to_num(np.array([sp.commands[:n]], dtype=float)), 0.0, 1.0)
+            self.wrench_sp = np.full((1, 4), np.nan)
+        else:
+            pos_sp, vel_ff, acc_ff, yaw, rate_exc = self._cascade_inputs(sp)
+            self.pos_sp, self.yaw_sp = pos_sp, yaw
+            W = c.update(p.pos, p.vel, p.R_flat, p.omega, pos_sp, vel_ff, acc_ff, np.array([yaw]), rate_exc,
+                         np.zeros(1), contact)
+            self.wrench_sp = W
+            if self.mixer is self.px4_mixer:
+                x = self.px4_mixer.mix_batch(W)
+            else:
+                state = _mixer_states(self.t_s, p)[0]
+                x = np.asarray(self.mixer.mix(W[0], state), dtype=float)[None, :]
+            x = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0)
+            c.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
+        noise = self.rng.standard_normal((self.sub, 1, 3)) if p.any_wind else None
+        for s in range(self.sub):
+            p.step(x, None if noise is None else noise[s])
+        self.esc_cmd = x
+        self.t_s += self.dt_control_s
+        if self.record:
+            self._record(x)
+
+    def _record(self, x: np.ndarray) -> None:
+        p, tr = self.plant, self.trace
+        tr["t_s"].append(self.t_s)
+        for key, val in (("pos_ned_m", p.pos), ("vel_ned_mps", p.vel), ("acc_ned_mps2", p.acc_ned), ("q_wxyz", p.q),
+                         ("omega_frd_radps", p.omega), ("omega_dot_frd_radps2", p.omega_dot),
+                         ("specific_force_frd_mps2", p.specific_force_frd), ("wrench_sp", self.wrench_sp),
+                         ("esc_cmd", x), ("thrust_n", p.thrust), ("rotor_speed_radps", p.rotor_speed),
+                         ("ge_ratio", p.ge_ratio), ("wind_ned_mps", p.wind), ("pos_sp_ned_m", self.pos_sp)):
+            tr[key].append(np.array(val[0], dtype=float))
+        for key, val in (("voltage_v", p.voltage[0]), ("current_a", p.current[0]), ("soc", p.soc[0]),
+                         ("contact", p.contact[0]), ("landed", p.contact[0]), ("armed", self.armed),
+                         ("yaw_sp_rad", self.yaw_sp), ("mass_kg", p.mass[0])):
+            tr[key].append(float(val))
+
+    def trace_arrays(self) -> dict[str, np.ndarray]:
+        """The recorded trace in px4mix.sim's format (t_s (N,), others (N, k)); setpoint_norm/motor_demand derived."""
+        from px4mix.sim.motors import thrust_curve
+
+        out = {k: np.asarray(v, dtype=float) for k, v in self.trace.items() if v}
+        if "wrench_sp" in out:
+            out["setpoint_norm"] = self.px4_mixer.normalise(np.nan_to_num(out["wrench_sp"]))
+            out["motor_demand"] = thrust_curve(out["esc_cmd"], self.vehicle.thr_mdl_fac)
+        return out
