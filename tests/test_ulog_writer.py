@@ -339,3 +339,15 @@ def test_pyulog_command_line_tools_read_the_file(every_topic):
     assert lines["CA_ROTOR_COUNT"] == "4" and lines["MC_AIRMODE"] == "2"
     initial, changed = lines["THR_MDL_FAC"].split(",")
     assert float(initial) == np.float32(0.3) and float(changed) == 0.5
+
+
+def test_record_merge_fast_path_equals_plain_concatenation():
+    from px4mix.logs.ulog_writer import _permute_records
+
+    rng = np.random.default_rng(3)
+    lengths = rng.choice([5, 28, 49, 336], size=5000).astype(np.int64)
+    blob = rng.integers(0, 256, size=int(lengths.sum()), dtype=np.uint8)
+    starts = np.cumsum(lengths) - lengths
+    order = rng.permutation(lengths.size)
+    reference = b"".join(blob[starts[i]:starts[i] + lengths[i]].tobytes() for i in order)
+    assert _permute_records(blob, lengths, order).tobytes() == reference

@@ -304,7 +304,7 @@ class ULogWriter:
         if self._pending_bytes >= self.buffer_limit_bytes:
             self.flush()
 
-    def flush(self, block_records: int = 1 << 17) -> None:
+    def flush(self) -> None:
         """Write buffered data-section messages sorted by (timestamp, data before dropouts, call order)."""
         self._require_open()
         if not self._pending:
@@ -315,7 +315,6 @@ class ULogWriter:
         blob = np.concatenate([p[3] for p in self._pending])
         self._pending.clear()
         self._pending_bytes = 0
-        starts = np.cumsum(lengths) - lengths
         order = np.lexsort((np.arange(t.size), rank, t))
         if t[order[0]] < self._last_flushed_t:
             log.debug("%s: flushed data starts at %d us, before the previous flush ended", self.path, t[order[0]])
@@ -323,12 +322,7 @@ class ULogWriter:
         if np.all(order[1:] > order[:-1]):
             self._file.write(blob.tobytes())
             return
-        for a in range(0, order.size, block_records):
-            sel = order[a:a + block_records]
-            lens = lengths[sel]
-            out_start = np.cumsum(lens) - lens
-            idx = np.repeat(starts[sel] - out_start, lens) + np.arange(int(lens.sum()))
-            self._file.write(blob[idx].tobytes())
+        self._file.write(_permute_records(blob, lengths, order).tobytes())
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
     def close(self) -> Path:
@@ -362,6 +356,28 @@ class ULogWriter:
             self.abort(exc)
         else:
             self.close()
+
+
+def _permute_records(blob: np.ndarray, lengths: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Concatenate the variable-length records of ``blob`` (back to back, ``lengths`` bytes each) in ``order``.
+
+    Per distinct record length L (one per topic, a handful in all), records are moved as rows of L bytes through
+    overlapping strided views of the input and output, so the cost is one row gather and one row scatter per
+    record instead of a per-byte index.
+    """
+    starts = np.cumsum(lengths) - lengths
+    lens = lengths[order]
+    src_start = starts[order]
+    out_start = np.cumsum(lens) - lens
+    out = np.empty(blob.size, dtype=np.uint8)
+    for size in np.unique(lens):
+        size = int(size)
+        sel = np.flatnonzero(lens == size)
+        rows_in = np.lib.stride_tricks.as_strided(blob, shape=(blob.size - size + 1, size), strides=(1, 1),
+                                                  writeable=False)
+        rows_out = np.lib.stride_tricks.as_strided(out, shape=(out.size - size + 1, size), strides=(1, 1))
+        rows_out[out_start[sel]] = rows_in[src_start[sel]]  # target rows never overlap: records are disjoint
+    return out
 
 
 def _param_payload(name: str, value) -> bytes:
