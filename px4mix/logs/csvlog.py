@@ -1,0 +1,304 @@
+"""CSV and other text logs -> FlightLog: px4mix's canonical CSV, or any table through a TOML mapping file.
+
+Canonical CSV (what ``px4mix convert --to csv`` writes; px4mix.logs.convert documents it):
+  header ``t_s,<signal>.<column>,...`` with ``<signal>`` a SignalName value and ``<column>`` its SIGNAL_SPECS
+  column (per-motor signals ``m0, m1, ...``); SI units; an empty cell means "no sample of that signal here".
+  A row is a sample of a signal when any of that signal's cells is non-empty. Values read back bit-identical.
+
+Mapping file (TOML) for foreign CSV/text logs; ``mapping=`` takes a path or a bundled name (``"acsl"``):
+  [format]
+  delimiter = ","              # any string; "whitespace" for runs of spaces/tabs
+  comment = "#"                # optional: lines starting with it are skipped
+  line_prefix = '^(\\[[^]]*\\] ){5}'   # optional regex removed from every line first (e.g. logger prefixes)
+  header_row = 0               # index of the header among the remaining lines; or instead:
+  columns = ["t", "x", ...]    # explicit names when the file has no header
+  skip_rows = 0                # lines to drop before the header/data
+  [time]
+  column = "time"              # required; its values * scale are seconds
+  scale = 1.0                  # e.g. 1e-6 for microseconds
+  zero = "first"               # "first": t_s from the first row; "none": keep the values
+  sort = false                 # true: sort rows by time with a warning; false: a decreasing time is an error
+  start_utc_column = "..."     # optional: Unix time of the log start, * start_utc_scale seconds
+  [signals.<signal>]           # one table per canonical signal (SignalName value)
+  columns = ["a", "b", "c"]    # source columns, in the signal's column order (per-motor: one per motor)
+  scale = 1.0                  # number or one per column; value = raw * scale + offset
+  offset = 0.0                 # number or one per column
+  units = "deg"                # optional source units, converted to the canonical ones (deg, deg/s, mm, cm, mV, mA, cA)
+  frame = "ned"                # "ned"/"frd" (as is), "enu_to_ned", "flu_to_frd", "nwu_to_ned";
+                               # quaternions: "ned_frd" (as is), "enu_flu_to_ned_frd"
+  order = "wxyz"               # quaternions only: "wxyz" or "xyzw"
+  [extra]
+  columns = ["..."]            # copied to meta.extra["csv"] (with "t_s") for later stages
+  [meta]
+  source = "..."; autopilot = "..."; vehicle_type = "..."; rotor_count = 8; assumptions = ["..."]
+
+Bad data: a missing time column or mapped column, a non-numeric cell, or an empty/NaN time is an error naming
+the file, column and line. NaN in a mapped data column drops those samples of that signal (counted in
+meta.warnings). Time must be non-decreasing unless ``sort = true``: a step back usually means two logs or a
+clock reset, and silently sorting would interleave them.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from px4mix.errors import ConfigError, InputFileError, LogFormatError
+from px4mix.flightlog import SIGNAL_SPECS, FlightLog, LogMetadata, Signal, SignalName
+from px4mix.frames import R_frd2ned_from_quat, enu_to_ned, flu_to_frd, quat_from_R_frd2ned
+from px4mix.logs import check_input_file
+from px4mix.logs.readers_common import attach_segments
+
+# pandas >= 3 parses floats round-trip exactly by default and deprecates the option
+_ROUND_TRIP = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+MAPPINGS_DIR = Path(__file__).resolve().parents[1] / "data" / "mappings"
+UNIT_SCALE = {  # (source units, canonical units) -> factor
+    ("deg", "rad"): np.pi / 180, ("deg/s", "rad/s"): np.pi / 180, ("mm", "m"): 1e-3, ("cm", "m"): 1e-2,
+    ("mV", "V"): 1e-3, ("mA", "A"): 1e-3, ("cA", "A"): 1e-2,
+}
+_VECTOR_FRAMES = {"ned": None, "frd": None, "enu_to_ned": enu_to_ned, "flu_to_frd": flu_to_frd,
+                  "nwu_to_ned": lambda v: np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)}
+_P_ENU2NED = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])
+_P_FRD2FLU = np.diag([1.0, -1, -1])
+
+
+def read_csv_log(path: str | Path, *, mapping: str | Path | dict | None = None) -> FlightLog:
+    """Read a canonical px4mix CSV (``mapping=None``) or a foreign text log described by a mapping file."""
+    path = check_input_file(path)
+    if mapping is None:
+        return _read_canonical(path)
+    spec, where = load_mapping(mapping)
+    return _read_mapped(path, spec, where)
+
+
+def load_mapping(mapping: str | Path | dict) -> tuple[dict, str]:
+    """The mapping as a dict and a name for messages; ``mapping`` is a dict, a TOML path or a bundled name."""
+    if isinstance(mapping, dict):
+        return mapping, "mapping"
+    p = Path(mapping)
+    if not p.exists() and (MAPPINGS_DIR / f"{mapping}.toml").exists():
+        p = MAPPINGS_DIR / f"{mapping}.toml"
+    if not p.is_file():
+        bundled = ", ".join(sorted(q.stem for q in MAPPINGS_DIR.glob("*.toml"))) or "none"
+        raise InputFileError(f"{mapping}: no such mapping file (bundled mappings: {bundled})")
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8")), str(p)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: not a valid TOML mapping: {e}") from None
+
+
+def _read_canonical(path: Path) -> FlightLog:
+    try:
+        frame = pd.read_csv(path, skipinitialspace=True, **_ROUND_TRIP)
+    except (pd.errors.ParserError, UnicodeDecodeError) as e:
+        raise LogFormatError(f"{path}: not a readable CSV: {str(e).splitlines()[0]}") from None
+    except pd.errors.EmptyDataError:
+        raise LogFormatError(f"{path}: no CSV header") from None
+    if frame.columns.size == 0 or frame.columns[0] != "t_s":
+        raise LogFormatError(f"{path}: not a canonical px4mix CSV (first column must be 't_s', found "
+                             f"'{frame.columns[0] if frame.columns.size else ''}'); pass a mapping file for other CSV logs")
+    meta = LogMetadata(path=str(path), source_format="csv")
+    t = _time(path, frame, "t_s", 1.0, meta, sort=False)
+    groups: dict[str, list[str]] = {}
+    for col in frame.columns[1:]:
+        sig, _, sub = col.partition(".")
+        groups.setdefault(sig, []).append(sub)
+    flog = FlightLog({}, meta)
+    for sig, subs in groups.items():
+        try:
+            name = SignalName(sig)
+        except ValueError:
+            meta.warnings.append(f"column(s) {', '.join(f'{sig}.{s}' for s in subs)}: not a canonical signal, ignored")
+            continue
+        want = SIGNAL_SPECS[name].columns
+        if want is None:
+            want = tuple(f"m{i}" for i in range(len(subs)))
+        if tuple(subs) != tuple(want):
+            raise LogFormatError(f"{path}: signal '{sig}' needs columns {', '.join(f'{sig}.{c}' for c in want)} "
+                                 f"in that order, found {', '.join(f'{sig}.{c}' for c in subs)}")
+        cols = [f"{sig}.{c}" for c in subs]
+        values = _numeric(path, frame, cols)
+        rows = np.isfinite(values).any(axis=1)
+        if rows.any():
+            flog.add(Signal.make(name, t[rows], values[rows], f"csv {sig}.*"))
+    if not flog.signals:
+        raise LogFormatError(f"{path}: no canonical signal columns (t_s,<signal>.<column>,...)")
+    return attach_segments(flog)
+
+
+def _numeric(path: Path, frame: pd.DataFrame, cols: list[str], lines: np.ndarray | None = None) -> np.ndarray:
+    """Float matrix of ``cols``; a non-numeric cell is an error naming its column and file line (``lines``)."""
+    lines = np.arange(len(frame)) + 2 if lines is None else lines
+    out = np.empty((len(frame), len(cols)))
+    for j, c in enumerate(cols):
+        col = frame[c]
+        if col.dtype.kind not in "fiub":
+            num = pd.to_numeric(col, errors="coerce")
+            bad = np.flatnonzero(num.isna().to_numpy() & col.notna().to_numpy() & (col.astype(str).str.strip() != ""))
+            if bad.size:
+                raise LogFormatError(f"{path}: column '{c}' line {lines[bad[0]]}: '{col.iloc[bad[0]]}' is not a number")
+            col = num
+        out[:, j] = col.to_numpy(dtype=np.float64)
+    return out
+
+
+def _time(path: Path, frame: pd.DataFrame, col: str, scale: float, meta: LogMetadata, *, sort: bool,
+          lines: np.ndarray | None = None) -> np.ndarray:
+    lines = np.arange(len(frame)) + 2 if lines is None else lines
+    if col not in frame.columns:
+        raise LogFormatError(f"{path}: no time column '{col}' (columns: {', '.join(map(str, frame.columns[:8]))}"
+                             f"{', ...' if frame.columns.size > 8 else ''})")
+    t = _numeric(path, frame, [col], lines)[:, 0] * scale
+    if t.size == 0:
+        raise LogFormatError(f"{path}: no data rows")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise LogFormatError(f"{path}: column '{col}' line {lines[bad[0]]}: time is empty or not finite "
+                             f"({bad.size} such rows)")
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        msg = (f"column '{col}' line {lines[back[0] + 1]}: time goes backwards "
+               f"({t[back[0]]:.6g} -> {t[back[0] + 1]:.6g} s; {back.size} such steps)")
+        if not sort:
+            raise LogFormatError(f"{path}: {msg}; set [time] sort = true in the mapping to sort instead")
+        meta.warnings.append(msg + "; rows sorted by time")
+    return t
+
+
+def _per_column(value, n: int, what: str, where: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size == 1:
+        return np.full(n, arr[0])
+    if arr.size != n:
+        raise ConfigError(f"{where}: {what} has {arr.size} entries for {n} columns")
+    return arr
+
+
+def _read_mapped(path: Path, spec: dict, where: str) -> FlightLog:
+    fmt, tspec = spec.get("format", {}), spec.get("time")
+    if not isinstance(tspec, dict) or "column" not in tspec:
+        raise ConfigError(f"{where}: [time] column = \"...\" is required")
+    frame, lines = _load_table(path, fmt, where)
+    info = spec.get("meta", {})
+    meta = LogMetadata(path=str(path), source_format="csv")
+    meta.autopilot = info.get("autopilot", meta.autopilot)
+    meta.vehicle_type = info.get("vehicle_type", meta.vehicle_type)
+    meta.rotor_count = info.get("rotor_count")
+    meta.assumptions += [f"csv mapping {Path(where).name}"] + list(info.get("assumptions", []))
+    if "source" in info:
+        meta.extra["source"] = info["source"]
+    t = _time(path, frame, tspec["column"], float(tspec.get("scale", 1.0)), meta,
+              sort=bool(tspec.get("sort", False)), lines=lines)
+    order = np.argsort(t, kind="stable")
+    frame, t, lines = frame.iloc[order].reset_index(drop=True), t[order], lines[order]
+    if "start_utc_column" in tspec:
+        col = tspec["start_utc_column"]
+        if col not in frame.columns:
+            raise ConfigError(f"{where}: [time] start_utc_column '{col}' is not a column of {path}")
+        meta.start_time_utc_s = float(_numeric(path, frame, [col], lines)[0, 0]) * float(tspec.get("start_utc_scale", 1.0))
+    zero = tspec.get("zero", "first")
+    if zero not in ("first", "none"):
+        raise ConfigError(f"{where}: [time] zero must be 'first' or 'none', got '{zero}'")
+    if zero == "first":
+        meta.extra["csv_time_origin_s"] = float(t[0])
+        t = t - t[0]
+    flog = FlightLog({}, meta)
+    for sig, sspec in spec.get("signals", {}).items():
+        flog.add(_mapped_signal(path, frame, t, sig, sspec, where, meta, lines))
+    extra = spec.get("extra", {}).get("columns", [])
+    if extra:
+        missing = [c for c in extra if c not in frame.columns]
+        if missing:
+            raise ConfigError(f"{where}: [extra] column '{missing[0]}' is not a column of {path}")
+        meta.extra["csv"] = {"t_s": t, **{c: _numeric(path, frame, [c], lines)[:, 0] for c in extra}}
+    if not flog.signals:
+        raise ConfigError(f"{where}: maps no signals ([signals.<name>] tables)")
+    return attach_segments(flog)
+
+
+def _load_table(path: Path, fmt: dict, where: str) -> tuple[pd.DataFrame, np.ndarray]:
+    """Parse the text into a DataFrame; also returns each row's line number in the file."""
+    try:
+        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
+    except UnicodeDecodeError as e:
+        raise LogFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+    numbered = list(enumerate(lines, start=1))[int(fmt.get("skip_rows", 0)):]
+    if "comment" in fmt:
+        numbered = [(n, s) for n, s in numbered if not s.lstrip().startswith(fmt["comment"])]
+    if "line_prefix" in fmt:
+        rx = re.compile(fmt["line_prefix"])
+        numbered = [(n, rx.sub("", s, count=1)) for n, s in numbered]
+    numbered = [(n, s) for n, s in numbered if s.strip()]
+    if "columns" in fmt:
+        names, body = list(fmt["columns"]), numbered
+    else:
+        h = int(fmt.get("header_row", 0))
+        if len(numbered) <= h:
+            raise LogFormatError(f"{path}: no header row {h} (file has {len(numbered)} non-empty lines)")
+        delim = fmt.get("delimiter", ",")
+        header = numbered[h][1]
+        parts = header.split() if delim == "whitespace" else header.split(delim)
+        names, body = [p.strip() for p in parts], numbered[h + 1:]
+    if not body:
+        raise LogFormatError(f"{path}: no data rows after the header")
+    delim = fmt.get("delimiter", ",")
+    text = "\n".join(s for _, s in body)
+    sep = r"\s+" if delim == "whitespace" else re.escape(delim)
+    keep = [i for i, n in enumerate(names) if n]  # a trailing delimiter leaves an unnamed empty column
+    try:
+        frame = pd.read_csv(io.StringIO(text), sep=sep, header=None, engine="python" if len(delim) > 1 else "c",
+                            skipinitialspace=True, usecols=keep, **_ROUND_TRIP,
+                            names=[names[i] if i < len(names) else f"_unnamed{i}" for i in range(len(names))])
+    except (pd.errors.ParserError, ValueError) as e:
+        raise LogFormatError(f"{path}: rows do not match the {len(names)} header columns: {str(e).splitlines()[0]}") from None
+    return frame, np.array([n for n, _ in body])
+
+
+def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:
+    try:
+        name = SignalName(sig)
+    except ValueError:
+        raise ConfigError(f"{where}: [signals.{sig}] is not a canonical signal "
+                          f"({', '.join(s.value for s in SignalName)})") from None
+    cols = list(sspec.get("columns", []))
+    canon = SIGNAL_SPECS[name]
+    if not cols or (canon.columns is not None and len(cols) != len(canon.columns)):
+        raise ConfigError(f"{where}: [signals.{sig}] columns needs {len(canon.columns) if canon.columns else '>= 1'} "
+                          f"source columns, got {len(cols)}")
+    for c in cols:
+        if c not in frame.columns:
+            raise ConfigError(f"{where}: [signals.{sig}] column '{c}' is not a column of {path.name}")
+    v = _numeric(path, frame, cols, lines)
+    src_units = sspec.get("units")
+    if src_units is not None and src_units != canon.units:
+        if (src_units, canon.units) not in UNIT_SCALE:
+            raise ConfigError(f"{where}: [signals.{sig}] units '{src_units}' cannot be converted to '{canon.units}'")
+        v = v * UNIT_SCALE[(src_units, canon.units)]
+    v = v * _per_column(sspec.get("scale", 1.0), len(cols), "scale", where) \
+        + _per_column(sspec.get("offset", 0.0), len(cols), "offset", where)
+    frame_name = sspec.get("frame")
+    if canon.kind == "quaternion":
+        if sspec.get("order", "wxyz") == "xyzw":
+            v = v[:, [3, 0, 1, 2]]
+        if frame_name == "enu_flu_to_ned_frd":
+            R = _P_ENU2NED @ R_frd2ned_from_quat(v) @ _P_FRD2FLU
+            v = quat_from_R_frd2ned(R)
+        elif frame_name not in (None, "ned_frd"):
+            raise ConfigError(f"{where}: [signals.{sig}] quaternion frame '{frame_name}' not one of ned_frd, enu_flu_to_ned_frd")
+    elif frame_name is not None:
+        if frame_name not in _VECTOR_FRAMES or v.shape[1] != 3:
+            raise ConfigError(f"{where}: [signals.{sig}] frame '{frame_name}' not one of {', '.join(_VECTOR_FRAMES)} "
+                              "(3-column signals only)")
+        if _VECTOR_FRAMES[frame_name] is not None:
+            v = _VECTOR_FRAMES[frame_name](v)
+    ok = np.isfinite(v).all(axis=1)
+    if not ok.all():
+        meta.warnings.append(f"{sig}: {int((~ok).sum())} rows with empty/NaN cells dropped")
+    if not ok.any():
+        raise LogFormatError(f"{path}: signal '{sig}' has no complete row in columns {', '.join(cols)}")
+    return Signal.make(name, t[ok], v[ok], f"csv {', '.join(cols[:2])}{', ...' if len(cols) > 2 else ''}")
