@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import mmap
+from array import array
 import logging
 import re
 import struct
@@ -64,7 +66,7 @@ class FrameScan:
     appended_offsets: tuple[int, ...]
 
 
-def _walk(buf: bytes, start: int, end: int, positions: list[int]) -> int:
+def _walk(buf, start: int, end: int, positions: array) -> int:
     pos = start
     append = positions.append
     while pos + 3 <= end:
@@ -113,12 +115,12 @@ def _invalid(arr: np.ndarray, P: np.ndarray, size: np.ndarray, typ: np.ndarray) 
     return bad
 
 
-def scan_frames(buf: bytes) -> FrameScan:
-    """Walk the message framing of a ULog held in ``buf``; see the module docstring for the rules."""
+def scan_frames(buf) -> FrameScan:
+    """Walk the message framing of a ULog held in ``buf`` (bytes or mmap); see the module docstring."""
     n = len(buf)
     appended = _appended_offsets(buf)
     bounds = [HEADER_SIZE, *appended, n]
-    positions: list[int] = []
+    positions = array("q")
     tail = None  # (offset, reason) of an incomplete last message or stray bytes
     for seg_start, seg_end in zip(bounds[:-1], bounds[1:]):
         pos = _walk(buf, seg_start, seg_end, positions)
@@ -131,7 +133,8 @@ def scan_frames(buf: bytes) -> FrameScan:
                 tail = pos, f"truncated: {n - pos} stray bytes at the end"
         elif pos > seg_end and positions:
             positions.pop()  # straddles an appended offset: pyulog drops it as well
-    P = np.asarray(positions, dtype=np.int64)
+    P = np.frombuffer(positions, dtype=np.int64).copy()
+    del positions
     arr = np.frombuffer(buf, dtype=np.uint8)
     if P.size == 0:
         return FrameScan(n, P, HEADER_SIZE if n > HEADER_SIZE else None, "no messages", None, None, appended)
@@ -155,32 +158,48 @@ def scan_frames(buf: bytes) -> FrameScan:
         damage, reason = tail
         keep_n = int(np.searchsorted(P, damage))
     P, typ, size = P[:keep_n], typ[:keep_n], size[:keep_n]
-    d_pos = P[typ == ord("D")]
-    last_ts = None
-    if d_pos.size:
-        ts = arr[d_pos[:, None] + 5 + np.arange(8)].copy().view("<u8")[:, 0]
-        ts = ts[ts < (1 << 62)]
-        last_ts = int(ts.max()) if ts.size else None
+    last_ts = _last_timestamp(arr, P, typ)
+    del arr
     return FrameScan(n, P, damage, reason, data_start, last_ts, appended)
 
 
-def _read_bytes(path: Path) -> bytes:
-    data = path.read_bytes()
-    if not data.startswith(ULOG_MAGIC):
-        raise LogFormatError(f"{path}: not a ULog file (bad magic bytes)")
-    if len(data) < HEADER_SIZE:
-        raise LogFormatError(f"{path}: ULog header truncated ({len(data)} of {HEADER_SIZE} bytes)")
-    return data
+def _last_timestamp(arr: np.ndarray, P: np.ndarray, typ: np.ndarray) -> int | None:
+    """Largest timestamp among the last data message of each msg_id (PX4 topics start with uint64 timestamp)."""
+    d_pos = P[typ == ord("D")]
+    if not d_pos.size:
+        return None
+    msg_id = arr[d_pos + 3].astype(np.int64) | (arr[d_pos + 4].astype(np.int64) << 8)
+    _, last = np.unique(msg_id[::-1], return_index=True)
+    ends = d_pos[::-1][last]
+    ts = arr[ends[:, None] + 5 + np.arange(8)].copy().view("<u8")[:, 0]
+    ts = ts[ts < (1 << 62)]
+    return int(ts.max()) if ts.size else None
 
 
-def _parse(path: Path, data: bytes, topics, header_only: bool = False):
+@contextlib.contextmanager
+def _mapped(path: Path):
+    """The file memory-mapped read-only (no copy in memory), after checking the ULog header."""
+    with path.open("rb") as f:
+        head = f.read(HEADER_SIZE)
+        if not head.startswith(ULOG_MAGIC):
+            raise LogFormatError(f"{path}: not a ULog file (bad magic bytes)")
+        if len(head) < HEADER_SIZE:
+            raise LogFormatError(f"{path}: ULog header truncated ({len(head)} of {HEADER_SIZE} bytes)")
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    try:
+        yield mm
+    finally:
+        mm.close()
+
+
+def _parse(path: Path, source, topics, header_only: bool = False):
     from pyulog import ULog
     from pyulog.core import ULogException
 
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out):
-            u = ULog(io.BytesIO(data), message_name_filter_list=list(topics) if topics is not None else None,
+            u = ULog(source, message_name_filter_list=list(topics) if topics is not None else None,
                      parse_header_only=header_only)
     except ULogException as e:
         raise LogFormatError(f"{path}: pyulog cannot parse the file: {e}") from None
@@ -195,7 +214,10 @@ def _parse(path: Path, data: bytes, topics, header_only: bool = False):
 def read_ulog_params(path: str | Path) -> dict[str, float]:
     """Initial parameters of a ULog (the definitions section only; fast)."""
     path = check_input_file(path)
-    u = _parse(path, _read_bytes(path), [], header_only=True)
+    with _mapped(path):
+        pass
+    with path.open("rb") as f:
+        u = _parse(path, f, [], header_only=True)
     return {k: float(v) for k, v in u.initial_parameters.items()}
 
 
@@ -275,8 +297,9 @@ def _messages(u, t0_us: int) -> list[LogMessage]:
 def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     """Read a PX4 ULog into a FlightLog (see the module docstring for damage handling and the time base)."""
     path = check_input_file(path)
-    data = _read_bytes(path)
-    scan = scan_frames(data)
+    with _mapped(path) as mm:
+        scan = scan_frames(mm)
+        damaged = mm[: scan.damage_offset] if scan.damage_offset is not None else None
     meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
     if scan.damage_offset is not None:
         if scan.data_start is None or scan.damage_offset <= scan.data_start:
@@ -286,8 +309,10 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
         text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
-        data = data[: scan.damage_offset]
-    u = _parse(path, data, TOPICS)
+        u = _parse(path, io.BytesIO(damaged), TOPICS)
+    else:
+        with path.open("rb") as f:
+            u = _parse(path, f, TOPICS)
     if u.file_corruption and scan.damage_offset is None:
         meta.corruption.append("pyulog reported corruption that the framing check did not locate")
     header_start = int(u.start_timestamp)
