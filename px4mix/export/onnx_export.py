@@ -1,7 +1,8 @@
 """The whole float mixer as ONNX: input normalisation, o = A u + b, network (or sqrt baseline), output scaling, clamp.
 
 Inputs ``u`` (N, 4) desired wrench [F_z N, M_x, M_y, M_z N m] and ``x`` (N, n_features) physical features (absent
-when the model has none); output ``cmd`` (N, n_motors) in the command range. Checked with onnxruntime against the
+when the model has none); output ``cmd`` (N, n_motors) in the command range. The network is float32; the sqrt
+models are float64 (see build_onnx). Checked with onnxruntime against the
 float64 reference ``px4mix.models.artifact.forward`` (clip=True).
 """
 
@@ -24,12 +25,12 @@ REL_FLOOR_FRACTION = 0.01  # relative error denominator floor: 1 % of the comman
 
 
 class _G:
-    def __init__(self):
-        self.nodes, self.inits, self.k = [], [], 0
+    def __init__(self, float_dtype=np.float32):
+        self.nodes, self.inits, self.k, self.fdt = [], [], 0, float_dtype
 
     def const(self, name: str, arr) -> str:
         a = np.asarray(arr)
-        a = a.astype(np.int64) if a.dtype.kind in "iu" else a.astype(np.float32)
+        a = a.astype(np.int64) if a.dtype.kind in "iu" else a.astype(self.fdt)
         self.inits.append(numpy_helper.from_array(a, name))
         return name
 
@@ -43,12 +44,16 @@ class _G:
 def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
     nm, w, out = art.meta["normalisation"], art.weights, art.meta["output"]
     n, nx = art.n_motors, len(art.features)
-    g = _G()
-    u_n = g.op("Div", [g.op("Sub", ["u", g.const("wrench_mean", nm["wrench_mean"])]),
+    # sqrt models are float64 end to end (inputs too): d sqrt(s) = ds / (2 sqrt(s)) amplifies even the float32
+    # rounding of the inputs past the 1e-5 check near a zero argument (idle motors); the network is float32.
+    wide = art.kind != "nn"
+    g = _G(np.float64 if wide else np.float32)
+    u_in, x_in = "u", "x"
+    u_n = g.op("Div", [g.op("Sub", [u_in, g.const("wrench_mean", nm["wrench_mean"])]),
                        g.const("wrench_std", nm["wrench_std"])])
     x_n = None
     if nx:
-        x_n = g.op("Div", [g.op("Sub", ["x", g.const("feature_mean", nm["feature_mean"])]),
+        x_n = g.op("Div", [g.op("Sub", [x_in, g.const("feature_mean", nm["feature_mean"])]),
                            g.const("feature_std", nm["feature_std"])])
     if art.kind == "nn":
         if art.meta.get("activation", "relu") != "relu":
@@ -82,13 +87,14 @@ def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
     cmd = g.op("Add", [g.op("Mul", [raw, g.const("out_scale", [out.get("scale", 1.0)])]),
                        g.const("out_offset", [out.get("offset", 0.0)])])
     lo, hi = out.get("range", [0.0, 1.0])
-    g.nodes.append(helper.make_node("Clip", [cmd, g.const("cmd_lo", np.float32(lo)), g.const("cmd_hi", np.float32(hi))],
+    g.nodes.append(helper.make_node("Clip", [cmd, g.const("cmd_lo", np.asarray(lo)), g.const("cmd_hi", np.asarray(hi))],
                                     ["cmd"], name="clip_cmd"))
-    inputs = [helper.make_tensor_value_info("u", TensorProto.FLOAT, ["N", 4])]
+    io = TensorProto.DOUBLE if wide else TensorProto.FLOAT
+    inputs = [helper.make_tensor_value_info("u", io, ["N", 4])]
     if nx:
-        inputs.append(helper.make_tensor_value_info("x", TensorProto.FLOAT, ["N", nx]))
-    graph = helper.make_graph(g.nodes, "px4mix_mixer", inputs,
-                              [helper.make_tensor_value_info("cmd", TensorProto.FLOAT, ["N", n])], g.inits)
+        inputs.append(helper.make_tensor_value_info("x", io, ["N", nx]))
+    graph = helper.make_graph(g.nodes, "px4mix_mixer", inputs, [helper.make_tensor_value_info("cmd", io, ["N", n])],
+                              g.inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="px4mix",
                               producer_version=__version__)
     model.ir_version = min(model.ir_version, 9)
@@ -102,9 +108,10 @@ def run_onnx(model_bytes: bytes, u: np.ndarray, x: np.ndarray | None) -> np.ndar
     import onnxruntime as ort
 
     sess = ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
-    feeds = {"u": np.asarray(u, dtype=np.float32)}
-    if any(i.name == "x" for i in sess.get_inputs()):
-        feeds["x"] = np.asarray(x, dtype=np.float32)
+    dt = {i.name: (np.float64 if i.type == "tensor(double)" else np.float32) for i in sess.get_inputs()}
+    feeds = {"u": np.asarray(u, dtype=dt["u"])}
+    if "x" in dt:
+        feeds["x"] = np.asarray(x, dtype=dt["x"])
     return sess.run(["cmd"], feeds)[0]
 
 

@@ -1,0 +1,75 @@
+"""`px4mix export` / `px4mix verify` end to end, JSON report shape, exit codes, and a trained model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from px4mix.cli import main
+from px4mix.export.examples import paper_nn_artifact, sample_inputs
+from px4mix.models.artifact import save_artifact
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    save_artifact(d / "m", paper_nn_artifact())
+    u, x = sample_inputs(6000, 1)
+    np.savez(d / "cal.npz", u=u, x=x)
+    return d
+
+
+@pytest.mark.slow
+def test_export_then_verify_json(model, capsys):
+    assert main(["export", str(model / "m"), "--out", str(model / "e"), "--target", "cortex-m4",
+                 "--calibration", str(model / "cal.npz")]) == 0
+    capsys.readouterr()
+    rc = main(["verify", str(model / "e"), "--json", "--vectors", "20000", "--max-cpu", "5"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and rep["ok"]
+    assert rep["host"]["bit_exact"] and rep["host"]["n_vectors"] == 20000 and rep["host"]["sanitizers_clean"]
+    assert {"max_err", "rms_err", "budget", "units"} <= set(rep["accuracy"])
+    m4 = rep["targets"]["cortex-m4"]
+    if m4["available"]:
+        assert {"bit_exact", "instructions_per_cycle", "cycles_est", "flash_bytes", "ram_bytes", "cpu_percent"} <= set(m4)
+        assert len(m4["cycles_est"]) == 2 and m4["within_cpu_budget"]
+        # over a CPU budget: the command fails with the verification exit code
+        assert main(["verify", str(model / "e"), "--vectors", "2000", "--max-cpu", "0.001", "--targets",
+                     "cortex-m4"]) == 7
+        assert "FAIL" in capsys.readouterr().out
+
+
+def test_bad_input_one_line_errors(model, capsys):
+    assert main(["export", str(model / "m"), "--out", str(model / "x"), "--prefix", "3d"]) == 8
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a valid C identifier" in err[0]
+    assert main(["verify", str(model / "nope")]) == 3
+    assert main(["export", str(model / "m"), "--out", str(model / "x"), "--calibration", str(model / "m" / "model.json")]) == 6
+    assert not (model / "x").exists()
+
+
+@pytest.mark.slow
+def test_trained_model_exports_and_verifies(tmp_path):
+    """A model from the real trainer (px4mix.models) on synthetic flights: export + verify end to end."""
+    from px4mix.export import export_model
+    from px4mix.export.verify import VerifyOptions, verify
+    from px4mix.models.artifact import load_artifact
+    from px4mix.models.dataset import build_dataset
+    from px4mix.models.pipeline import FitConfig, fit_logs
+    from px4mix.models.synthetic import synthetic_flight
+    from px4mix.vehicle import preset
+
+    veh = preset("sih_quadx")
+    logs = [synthetic_flight(veh, seed=s, duration_s=20).log for s in range(3)]
+    fit_logs(logs, FitConfig(models=("nn",), split="flight", ensemble=2, epochs=10, progress=False), vehicle=veh,
+             out_dir=tmp_path / "fit")
+    art = load_artifact(tmp_path / "fit" / "models" / "nn")
+    ds = build_dataset(logs, veh)
+    export_model(tmp_path / "fit" / "models" / "nn", tmp_path / "e", calibration=(ds.u, ds.features(art.features)))
+    r = verify(tmp_path / "e", VerifyOptions(n_vectors=20000, sanitizer_vectors=5000, targets=("cortex-m4",)))
+    assert r["host"]["bit_exact"] and r["accuracy"]["ok"]
+    assert r["accuracy"]["max_err_percent_of_range"] <= 0.05
+    if r["targets"]["cortex-m4"]["available"]:
+        assert r["targets"]["cortex-m4"]["bit_exact"] and r["targets"]["cortex-m4"]["instructions_per_cycle"] <= 1000

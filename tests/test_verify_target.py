@@ -1,0 +1,76 @@
+"""Cortex-M4/M7 under unicorn: bit-exactness, instruction counts (IT-block correction), size and CPU report."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from px4mix.export import export_model, load_export
+from px4mix.export.examples import baseline_artifact, paper_nn_artifact, sample_inputs
+from px4mix.export.target import Emulator, build_arm, toolchain_available, verify_target
+from px4mix.export.verify import VerifyOptions
+from px4mix.models.artifact import save_artifact
+
+ok, why = toolchain_available()
+pytestmark = pytest.mark.skipif(not ok, reason=why)
+
+
+@pytest.fixture(scope="module")
+def nn_export(tmp_path_factory):
+    d = tmp_path_factory.mktemp("vt")
+    save_artifact(d / "m", paper_nn_artifact())
+    return load_export(export_model(d / "m", d / "e", calibration=sample_inputs(6000, 1), onnx=False).directory)
+
+
+@pytest.mark.parametrize("cpu", ["cortex-m4", "cortex-m7"])
+def test_paper_net_on_target(nn_export, cpu):
+    r = verify_target(nn_export, cpu, VerifyOptions(target_vectors=150, rate_hz=1000, cpu_mhz=168))
+    assert r["bit_exact"] and r["mismatches"] == 0
+    assert 300 <= r["instructions_per_cycle"] <= 1000  # issue target (arithmetic floor ~300)
+    lo, hi = r["cycles_est"]
+    assert 0 < lo <= hi
+    assert r["cpu_percent"] == pytest.approx(100 * hi / 168_000)
+    assert 1000 < r["flash_bytes"] < 16384 and 0 < r["ram_bytes"] < 1024
+
+
+def test_baseline_on_m4(tmp_path):
+    save_artifact(tmp_path / "m", baseline_artifact())
+    u, _ = sample_inputs(4000, 1, ())
+    exp = load_export(export_model(tmp_path / "m", tmp_path / "e", calibration=(u, np.zeros((4000, 0))),
+                                   onnx=False).directory)
+    r = verify_target(exp, "cortex-m4", VerifyOptions(target_vectors=100))
+    assert r["bit_exact"]
+    assert 4 * 60 < r["instructions_per_cycle"] < 4 * 250  # four bit-by-bit square roots dominate
+
+
+IT_ASM = """
+    .syntax unified
+    .thumb
+    .text
+    .global pick
+    .type pick, %function
+    .thumb_func
+pick:
+    cmp r0, #0
+    ite eq
+    moveq r0, #1
+    movne r0, #2
+    bx lr
+"""
+
+
+@pytest.mark.parametrize("arg,expect", [(0, 1), (5, 2)])
+def test_it_block_skipped_instruction_counted(tmp_path, arg, expect):
+    src = tmp_path / "pick.s"
+    src.write_text(IT_ASM)
+    b = build_arm([src], tmp_path, "cortex-m4", "pick", tmp_path)
+    emu = Emulator(b, "cortex-m4")
+    c = emu.counted_call("pick", [arg])
+    from unicorn.arm_const import UC_ARM_REG_R0
+
+    assert emu.uc.reg_read(UC_ARM_REG_R0) == expect
+    assert c["executed"] + c["it_skipped"] == 5  # cmp, ite, moveq, movne, bx all issue
+    assert c["executed"] in (4, 5)
+    assert c["cycles_lo"] >= 5 and c["cycles_hi"] >= c["cycles_lo"]
