@@ -287,6 +287,9 @@ def test_format_errors(tmp_path):
         ULogFormat.parse("d", "float x-y;")
     with pytest.raises(ConfigError, match="'x' defined twice"):
         ULogFormat.parse("e", "uint64_t timestamp;float x;float x;")
+    with pytest.raises(ConfigError, match="format 'f' defined twice with different fields"):
+        ULogWriter(tmp_path / "f.ulg", formats=[ULogFormat.parse("f", "uint64_t timestamp;"),
+                                                 ULogFormat.parse("f", "uint64_t timestamp;float y;")])
     assert os.listdir(tmp_path) == []
 
 

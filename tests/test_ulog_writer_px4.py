@@ -353,3 +353,35 @@ def test_real_px4_log_survives_read_write_read(shared_logs, tmp_path):
     assert second.segments.armed == first.segments.armed and second.segments.in_air == first.segments.in_air
     assert [m.text for m in second.meta.messages] == [m.text for m in first.meta.messages]
     assert second.meta.params["CA_ROTOR0_CT"] == first.meta.params["CA_ROTOR0_CT"] == pytest.approx(6.5)
+
+
+def test_long_flight_is_time_ordered_across_write_windows(tmp_path):
+    """45 s spans three 20 s write windows: data, strings and dropouts still come out in one time order."""
+    import struct
+
+    t = np.arange(0, 45.0, 0.1)
+    sigs = {S.ATTITUDE_Q: Signal.make(S.ATTITUDE_Q, t, quat_from_euler(np.c_[0 * t, 0 * t, 0.01 * t]), "x"),
+            S.BATTERY_VOLTAGE: Signal.make(S.BATTERY_VOLTAGE, t[::5] + 0.05, 16 - 0.01 * t[::5], "x")}
+    meta = LogMetadata(path="long", source_format="sim", messages=[LogMessage(s, "INFO", f"at {s}") for s in (5.0, 25.0, 44.0)],
+                       dropouts=[Dropout(30.0, 70.0)])
+    path = tmp_path / "long.ulg"
+    write_px4_ulog(path, FlightLog(sigs, meta), PARAMS)
+    data = path.read_bytes()
+    i, t_prev, seen = 16, 0, []
+    while i < len(data):
+        size, typ = struct.unpack_from("<HB", data, i)
+        if typ == ord("D"):
+            t_now = struct.unpack_from("<Q", data, i + 5)[0]
+            assert t_now >= t_prev
+            t_prev = t_now
+        elif typ == ord("L"):
+            t_now = struct.unpack_from("<Q", data, i + 4)[0]
+            assert t_now >= t_prev
+            seen.append(("L", t_now))
+        elif typ == ord("O"):
+            seen.append(("O", struct.unpack_from("<H", data, i + 3)[0]))
+        i += 3 + size
+    assert seen == [("L", us(5.0)), ("L", us(25.0)), ("O", 65535), ("O", 70000 - 65535), ("L", us(44.0))]
+    u = ULog(str(path))
+    assert topic(u, "vehicle_attitude")["timestamp"].size == t.size
+    assert sum(d.duration for d in u.dropouts) == 70000

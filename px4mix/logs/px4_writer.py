@@ -128,28 +128,30 @@ def write_px4_ulog(
                 cols = {k: (v[keep] if np.ndim(v) else v) for k, v in cols.items()}
             ids[(topic, multi_id)] = w.add_subscription(topic, multi_id)
             tables[(topic, multi_id)] = cols
+        # time windows [start + k W, start + (k+1) W): earlier samples join the first, later ones the last
         ends = [int(c["timestamp"][-1]) for c in tables.values() if len(c["timestamp"])] + [t for t, _, _ in text]
-        end_us = max(ends + [start_timestamp_us])
         window_us = int(WINDOW_S * 1e6)
-        for a in range(start_timestamp_us, end_us + 1, window_us):
-            b = a + window_us
-            last = b > end_us
+        n_windows = max(max(ends, default=start_timestamp_us) - start_timestamp_us, 0) // window_us + 1
+        edges = start_timestamp_us + window_us * np.arange(1, n_windows, dtype=np.int64)
+        splits = {key: np.r_[0, np.searchsorted(c["timestamp"], edges), len(c["timestamp"])] for key, c in tables.items()}
+        text_window = np.searchsorted(edges, [t for t, _, _ in text], side="right")
+        drops = [(_to_us(d.t_s, start_timestamp_us), d.duration_s) for d in log.meta.dropouts]
+        drop_window = np.searchsorted(edges, [t for t, _ in drops], side="right")
+        for k in range(n_windows):
             for key, cols in tables.items():
-                t = cols["timestamp"]
-                i0, i1 = np.searchsorted(t, [a, b])
-                if a == start_timestamp_us:
-                    i0 = 0  # anything before the start (negative t_s) goes with the first window
-                if last:
-                    i1 = t.size
+                i0, i1 = splits[key][k], splits[key][k + 1]
                 if i1 > i0:
-                    w.write_data(ids[key], {k: (v[i0:i1] if np.ndim(v) else v) for k, v in cols.items()})
-            for t_us, level, msg in text:
-                if (a <= t_us < b) or (a == start_timestamp_us and t_us < a) or (last and t_us >= b):
+                    w.write_data(ids[key], {f: (v[i0:i1] if np.ndim(v) else v) for f, v in cols.items()})
+            for (t_us, level, msg), kw in zip(text, text_window):
+                if kw == k:
                     w.add_logged_string(level, msg, t_us)
-            for d in log.meta.dropouts:
-                t_us = _to_us(d.t_s, start_timestamp_us)
-                if (a <= t_us < b) or (a == start_timestamp_us and t_us < a) or (last and t_us >= b):
-                    w.add_dropout(min(int(round(d.duration_s * 1e3)), 0xFFFF), t_us)
+            for (t_us, duration_s), kw in zip(drops, drop_window):
+                if kw == k:
+                    ms = int(round(duration_s * 1e3))
+                    while ms > 0xFFFF:  # a dropout message holds at most 65535 ms
+                        w.add_dropout(0xFFFF, t_us)
+                        ms -= 0xFFFF
+                    w.add_dropout(ms, t_us)
             w.flush()
     _logger.debug("wrote %s: %d topics", path, len(tables))
     return Path(path)

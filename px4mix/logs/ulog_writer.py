@@ -142,8 +142,12 @@ class ULogWriter:
         self._closed = False
         self._stack = contextlib.ExitStack()
         self._file, _ = self._stack.enter_context(atomic_output_file(self.path, "wb"))
-        for fmt in formats:
-            self.add_format(fmt)
+        try:
+            for fmt in formats:
+                self.add_format(fmt)
+        except BaseException as e:
+            self.abort(e)
+            raise
 
     # -- definitions section ------------------------------------------------------------------------------------
     def _require_definitions(self, what: str) -> None:
