@@ -148,3 +148,84 @@ def test_bad_dataflash_inputs(tmp_path):
     header_only.write_bytes(b"\xa3\x95\x80" + bytes(20))
     with pytest.raises(LogFormatError, match=r"header\.bin: no"):
         read_dataflash(header_only)
+
+
+# --- a modern (ArduCopter 4.x layout) DataFlash file written here, for the paths log171 does not exercise -------
+
+_STRUCT = {"Q": "Q", "f": "f", "B": "B", "H": "H", "I": "I", "h": "h", "i": "i", "N": "16s", "Z": "64s", "n": "4s"}
+
+
+class _DF:
+    def __init__(self):
+        self.buf, self.types = bytearray(), {}
+
+    def fmt(self, name, fmt, cols):
+        import struct
+
+        tid = 129 + len(self.types)
+        length = 3 + struct.calcsize("<" + "".join(_STRUCT[c] for c in fmt))
+        self.types[name] = (tid, fmt)
+        self.buf += b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", tid, length, name.encode(), fmt.encode(), cols.encode())
+
+    def msg(self, name, *vals):
+        import struct
+
+        tid, fmt = self.types[name]
+        vals = [v.encode() if isinstance(v, str) else v for v in vals]
+        self.buf += bytes([0xA3, 0x95, tid]) + struct.pack("<" + "".join(_STRUCT[c] for c in fmt), *vals)
+
+
+def _modern_log(path):
+    d = _DF()
+    d.fmt("PARM", "QNf", "TimeUS,Name,Value")
+    d.fmt("MSG", "QZ", "TimeUS,Message")
+    d.fmt("IMU", "QBffffff", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ")
+    d.fmt("XKF1", "QBffffff", "TimeUS,C,VN,VE,VD,PN,PE,PD")
+    d.fmt("RCOU", "Q" + "H" * 14, "TimeUS," + ",".join(f"C{k}" for k in range(1, 15)))
+    d.fmt("CTUN", "Qff", "TimeUS,ThO,Alt")
+    d.fmt("BAT", "QBff", "TimeUS,Inst,Volt,Curr")
+    d.fmt("ARM", "QBH", "TimeUS,ArmState,ArmChecks")
+    d.fmt("ESC", "QBiff", "TimeUS,Instance,RPM,Volt,Curr")
+    d.fmt("EV", "QB", "TimeUS,Id")
+    t0 = 5_000_000
+    d.msg("MSG", t0, "ArduCopter V4.5.1 (abcdef12)")
+    d.msg("MSG", t0, "CubeOrange 00000000")
+    for name, v in [("MOT_PWM_MIN", 1100), ("MOT_PWM_MAX", 1900), ("FRAME_CLASS", 2)] + [
+            (f"SERVO{k}_FUNCTION", 32 + k) for k in range(1, 7)]:
+        d.msg("PARM", t0, name, float(v))
+    for k in range(100):
+        t = t0 + 10_000 * k
+        for inst, g in ((0, 1.0), (1, -1.0)):
+            d.msg("IMU", t, inst, 0.01 * k * g, 0.0, 0.0, 0.0, 0.0, -9.80665 * g)
+            d.msg("XKF1", t, inst, 1.0 * g, 0.0, 0.0, 0.01 * k * g, 0.0, -2.0)
+            d.msg("BAT", t, inst, 25.2 - 0.01 * k - inst, 30.0 + inst)
+            d.msg("ESC", t, inst, 5000 + 10 * k + 1000 * inst, 24.0, 5.0)
+        d.msg("RCOU", t, *([1500] * 6 + [1100 + 8 * k] + [0] * 7))
+        d.msg("CTUN", t, 0.4 + 0.001 * k, 2.0)
+        if k == 10:
+            d.msg("ARM", t, 1, 0)
+        if k == 90:
+            d.msg("ARM", t, 0, 0)
+            d.msg("EV", t, 18)
+    path.write_bytes(bytes(d.buf))
+    return path
+
+
+def test_modern_dataflash_layout(tmp_path):
+    log = read_dataflash(_modern_log(tmp_path / "modern.bin"))
+    m = log.meta
+    assert m.vehicle_type == "multicopter" and m.rotor_count == 6 and m.autopilot_version == "4.5.1"
+    assert m.hardware.startswith("CubeOrange") and m.corruption == []
+    assert log.duration_s == pytest.approx(0.99)
+    u = log[S.MOTOR_OUTPUT].values
+    assert u.shape == (100, 6) and np.all(u == 0.5)  # 1500 us in MOT_PWM_MIN/MAX 1100-1900
+    assert any("SERVOn_FUNCTION" in a and "MOT_PWM_MIN/MOT_PWM_MAX (1100-1900 us)" in a for a in m.assumptions)
+    assert np.allclose(log[S.SPECIFIC_FORCE].values[:, 2], -9.80665) and log[S.ANGULAR_VELOCITY].values[-1, 0] == pytest.approx(0.99)
+    assert np.allclose(read_dataflash(tmp_path / "modern.bin", imu_instance=1)[S.SPECIFIC_FORCE].values[:, 2], 9.80665)
+    assert np.all(log[S.VELOCITY_NED].values[:, 0] == 1.0) and log[S.POSITION_NED].values[-1, 0] == pytest.approx(0.99)
+    assert log[S.BATTERY_VOLTAGE].values[0, 0] == pytest.approx(25.2) and np.allclose(log[S.BATTERY_CURRENT].values, 30.0)
+    assert log[S.THRUST_SETPOINT].values[-1, 2] == pytest.approx(-0.499)  # float ThO: no /1000
+    assert log[S.ARMED].values[:, 0].tolist() == [1.0, 0.0] and log[S.ARMED].t_s.tolist() == pytest.approx([0.1, 0.9])
+    assert log[S.LANDED].values[:, 0].tolist() == [0.0, 1.0]
+    rpm = log[S.ESC_RPM]
+    assert rpm.values.shape == (100, 2) and rpm.values[-1].tolist() == [5990.0, 6990.0]

@@ -214,3 +214,20 @@ def test_highres_imu_sys_status_and_extended_state(tmp_path):
     assert np.allclose(log[S.BATTERY_CURRENT].values[:, 0], 12.34)
     assert log[S.LANDED].values[:, 0].tolist() == [1, 1, 0, 0, 0] and log[S.IN_AIR].values[:, 0].tolist() == [0, 0, 1, 1, 1]
     assert log.meta.extra["mavlink_versions"] == {"v1": 16, "v2": 0}
+
+
+def test_px4_actuator_output_status_pwm_and_backwards_timestamps(tmp_path):
+    """PX4 streams actuator_outputs (PWM us, active = count) in ACTUATOR_OUTPUT_STATUS; no SERVO_OUTPUT_RAW."""
+    buf = io.BytesIO()
+    w = TlogWriter(buf)
+    w.write(hb(mav_type=2), 0.0)
+    for k in range(10):
+        act = [1000.0 + 100 * k + i for i in range(4)] + [900.0] * 4 + [0.0] * 24
+        w.write(M.MAVLink_actuator_output_status_message(k, 8, act), 0.1 + 0.1 * k if k != 5 else 0.35)
+    log, _ = read_bytes(tmp_path, buf.getvalue())
+    u = log[S.MOTOR_OUTPUT]
+    assert u.values.shape == (10, 4)  # rotor count 4 from MAV_TYPE_QUADROTOR, not the 8 active outputs
+    assert np.allclose(u.values[-1], [0.9, 0.901, 0.902, 0.903])
+    assert np.all(np.diff(u.t_s) >= 0) and u.t_s[3] == pytest.approx(0.35)  # sorted
+    assert any("timestamp earlier than the record before" in x for x in log.meta.warnings)
+    assert any("ACTUATOR_OUTPUT_STATUS (PX4 actuator_outputs, PWM-like)" in a for a in log.meta.assumptions)
