@@ -123,20 +123,25 @@ class EnsembleMixer(nn.Module):
         return self.g[:, :, None] * self.P[None] * self.m[:, None, :]
 
     def forward(self, u_n: torch.Tensor, x_n: torch.Tensor) -> torch.Tensor:
-        s = torch.einsum("knj,bj->kbn", self.A(), u_n)
+        K, B = self.K, u_n.shape[0]
+        s = torch.matmul(u_n, self.A().transpose(1, 2))  # (K, B, n)
         if self.spec.kind is ModelKind.NN:
             o = s + self.b[:, None, :]
             W1 = self.W1
-            hx = torch.einsum("khf,bf->kbh", W1[:, :, 1:], x_n) + self.b1[:, None, :]  # once per sample
+            # the state term, once per sample for all motors: (K, B, H)
+            hx = torch.baddbmm(self.b1[:, None, :], x_n.expand(K, B, x_n.shape[1]), W1[:, :, 1:].transpose(1, 2))
             z = o[..., None] * W1[:, None, None, :, 0] + hx[:, :, None, :]  # (K, B, n, H)
             for i in range(2, self.n_layers + 1):
                 z = torch.relu(z)
-                z = torch.einsum("kbnh,koh->kbno", z, getattr(self, f"W{i}")) + getattr(self, f"b{i}")[:, None, None, :]
+                W, b = getattr(self, f"W{i}"), getattr(self, f"b{i}")
+                z = torch.baddbmm(b[:, None, :], z.reshape(K, -1, z.shape[-1]), W.transpose(1, 2))
+                z = z.reshape(K, B, self.n, -1)  # (K, B, n, out)
             raw = z[..., 0]
         else:
             s = s + self.k1[:, None, :]
             if self.spec.feature_map != "none":
-                s = s + torch.einsum("knp,bp->kbn", self.Wf, phi_torch(x_n, self.spec.feature_map))
+                phi = phi_torch(x_n, self.spec.feature_map)
+                s = s + torch.matmul(phi, self.Wf.transpose(1, 2))
             raw = self.k0[:, None, :] + safe_sqrt(s)
         return self.output_offset + self.output_scale * raw
 

@@ -43,6 +43,7 @@ class TrainConfig:
     seed: int = 0
     init_spread: float = 0.05  # relative spread of the physics initialisation across members
     weight_decay: float = 0.0
+    threads: int | None = None  # torch threads; None: 1 for small batches (thread hand-off costs more than it gains)
 
     def __post_init__(self):
         object.__setattr__(self, "optimiser", Optimiser(self.optimiser))
@@ -55,7 +56,7 @@ class TrainConfig:
 
 def default_train_config(kind: ModelKind | str, **overrides) -> TrainConfig:
     if ModelKind(kind) is ModelKind.NN:
-        base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=3e-3, weight_decay=0.0)
+        base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=1e-2, weight_decay=0.0)
     else:
         base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.01, lr_decay=0.9)
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})
@@ -140,6 +141,18 @@ def member_losses(model: EnsembleMixer, u, x, y, y_scale: float, chunk: int = 65
 def train_ensemble(model: EnsembleMixer, train, val, cfg: TrainConfig, y_scale: float, desc: str = "",
                    progress: bool | None = None) -> list[dict]:
     """Train all K members at once; afterwards every member holds its best-by-validation weights."""
+    batch = max(cfg.batch_size, -(-train[0].shape[0] // cfg.max_steps_per_epoch))
+    width = max(model.spec.hidden) if model.spec.kind is ModelKind.NN else 1
+    threads = cfg.threads or (1 if batch * model.K * model.n * width < 2_000_000 else torch.get_num_threads())
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _train(model, train, val, cfg, y_scale, desc, progress, batch)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]:
     gen = torch.Generator().manual_seed(cfg.seed)
     params = [p for p in model.parameters()]
     if cfg.optimiser is Optimiser.SGD:
@@ -150,7 +163,6 @@ def train_ensemble(model: EnsembleMixer, train, val, cfg: TrainConfig, y_scale: 
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * cfg.lr_final_ratio)
     u, x, y = train
     N = u.shape[0]
-    batch = max(cfg.batch_size, -(-N // cfg.max_steps_per_epoch))
     best = member_losses(model, *val, y_scale)
     best_state = {name: p.detach().clone() for name, p in model.named_parameters()}
     best_epoch = torch.zeros(model.K, dtype=torch.long)
