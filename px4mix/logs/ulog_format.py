@@ -33,8 +33,7 @@ BASIC_TYPES: dict[str, str] = {
 
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_FIELD_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
-_KEY_PART_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+_FIELD_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")  # "float[4]" in formats, "q[2]" in paths
 
 
 class Field(NamedTuple):
@@ -120,7 +119,7 @@ def written_size(fmt: ULogFormat, dtype: np.dtype) -> int:
 def _parse_key(topic: str, key: str) -> list[tuple[str, int | None]]:
     parts = []
     for piece in key.split("."):
-        m = _KEY_PART_RE.match(piece)
+        m = _FIELD_RE.match(piece)
         if not m:
             raise ConfigError(f"{topic}: bad field name '{key}'")
         parts.append((m.group(1), int(m.group(2)) if m.group(2) is not None else None))
@@ -198,9 +197,10 @@ def records_from_columns(topic: str, dtype: np.dtype, columns: Mapping[str, obje
                 raise ConfigError(f"{topic}: unknown field '{key}' (fields: {known})")
             view = view[name]
             if index is not None:
-                n_elem = view.shape[-1] if view.ndim > 1 else 0
-                if index >= n_elem:
-                    raise ConfigError(f"{topic}.{key}: index {index} out of range (array of {n_elem})")
+                if view.ndim < 2:
+                    raise ConfigError(f"{topic}.{key}: field '{name}' is not an array")
+                if index >= view.shape[-1]:
+                    raise ConfigError(f"{topic}.{key}: index {index} out of range (array of {view.shape[-1]})")
                 view = view[..., index]
         if key == "timestamp":
             view[...] = t

@@ -32,7 +32,7 @@ import numpy as np
 from px4mix.errors import ConfigError
 from px4mix.io import atomic_output_file
 from px4mix.logs.ulog_format import (  # noqa: F401  (re-exported: the writer's public vocabulary)
-    NAME_RE, BASIC_TYPES, Field, ULogFormat, check_timestamps, written_size, build_dtype, records_from_columns,
+    BASIC_TYPES, NAME_RE, Field, ULogFormat, build_dtype, check_timestamps, records_from_columns, written_size,
 )
 
 log = logging.getLogger(__name__)
@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 ULOG_FILE_VERSION = 1
 SYNC_MAGIC = bytes([0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12])
+
 
 class LogLevel(enum.IntEnum):
     """Logged-string levels (ULog 'L' message; Linux kernel levels, stored as the ASCII digit '0'..'7')."""
@@ -135,7 +136,7 @@ class ULogWriter:
         self._subs: dict[int, _Subscription] = {}
         self._sub_by_key: dict[tuple[str, int], int] = {}
         self._last_t: dict[int, int] = {}
-        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []  # (t, rank, lengths, blob)
+        self._pending: list[tuple[np.ndarray, ...]] = []  # (t_us, rank, record lengths, message bytes)
         self._pending_bytes = 0
         self._last_flushed_t = 0
         self._in_data = False
