@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "px4mix.commands.demo",
     "px4mix.commands.gap",
     "px4mix.commands.export",
+    "px4mix.commands.sim",
 ]
 
 log = logging.getLogger("px4mix")

@@ -6,7 +6,7 @@ Segment types and their keys (defaults in brackets):
   takeoff   height_m, duration_s [4]
   hover     duration_s, height_m [current], north_m / east_m [current]
   waypoints points = [[n, e, height], ...], speed_mps [3], pause_s [1]  (min-jerk legs; peak speed = speed_mps)
-  figure8   size_m [6], speed_mps [4], laps [2], height_m [current]   (Gerono lemniscate around the current point)
+  figure8   size_m [6], speed_mps [4] (peak), laps [2], height_m [current]   (Gerono lemniscate about the current point)
   yaw_turn  angle_deg, rate_dps [45], pause_s [1]
   doublet   axis (roll, pitch, yaw, thrust), amplitude (rad/s, or fraction of max thrust), period_s [0.6],
             repeats [2], pause_s [1.5]
@@ -283,8 +283,8 @@ def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
                 laps = float(seg.get("laps", 2.0))
                 if "height_m" in seg:
                     move_to(np.array([cur[0], cur[1], -float(seg["height_m"])]), 3.0, "move")
-                # Gerono lemniscate x = a sin(th), y = (a/2) sin(2 th); mean path speed ~ 1.2 a th_dot
-                th_rate = speed / (1.2 * a)
+                # Gerono lemniscate x = a sin(th), y = (a/2) sin(2 th): peak speed sqrt(2) a th_dot at the crossing
+                th_rate = speed / (math.sqrt(2.0) * a)
                 ramp = 2.0
                 total = laps * 2 * np.pi / th_rate + ramp
                 tt = np.arange(1, steps(total) + 1) * dt_s
@@ -328,14 +328,12 @@ def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
             elif t == "land":
                 speed = float(seg.get("speed_mps", 0.7))
                 height = -cur[2]
-                dur = (height + 1.0) / speed
-                n = steps(dur)
+                n = steps(height / speed + 4.0)  # descend at speed (1 s smooth start) until touchdown and disarm
+                v_down = speed * _minjerk(np.arange(1, n + 1) * dt_s / 1.0)
                 pos = np.repeat(cur[None], n, 0)
-                pos[:, 2] = cur[2] + speed * np.arange(1, n + 1) * dt_s
+                pos[:, 2] = cur[2] + np.cumsum(v_down) * dt_s
                 emit(pos, np.full(n, yaw), landing=True, kind=t)
                 cur = pos[-1].copy()
-                n = steps(3.0)
-                emit(np.repeat(cur[None], n, 0), np.full(n, yaw), landing=True, kind=t)
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise ConfigError(f"{where}: bad or missing value: {e}") from None
     if sc.mission[-1]["type"] != "land":

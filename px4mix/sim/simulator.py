@@ -115,7 +115,8 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
                    trace_every: int = 1, progress: Callable[[float], None] | None = None) -> SimResult:
     """Fly B = len(seeds) vehicles of ``scenario`` at once; vehicle b has ``effects_per_vehicle[b]``.
 
-    ``mixer`` must offer ``mix_batch`` for B > 1 unless it is stateless; the default is PX4's allocation.
+    ``mixer`` is any px4mix.mixing.Mixer (default PX4's allocation, vectorised); a stateful foreign mixer is
+    shared by the B vehicles, so batch those only with B = 1.
     ``trace_every`` records every k-th controller step (memory for large batches)."""
     import time
 
@@ -134,7 +135,9 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
     if mixer.n_motors != v.rotor_count:
         raise ConfigError(f"mixer '{mixer.name}' drives {mixer.n_motors} motors, vehicle '{v.name}' has {v.rotor_count}")
     mixer.reset()
-    batch_mix = getattr(mixer, "mix_batch", None)
+    # only PX4's allocation is used vectorised: other mixers' mix_batch signatures differ (e.g. features, not
+    # states), so they get the Mixer protocol call with a MixerState per vehicle
+    batch_mix = mixer.mix_batch if isinstance(mixer, Px4Mixer) else None
     gens = [np.random.default_rng([int(s), 0]) for s in seeds]
     ne0 = np.tile(sc.initial_north_east_m, (B, 1))
     plant = Plant(v, [list(e) for e in effects_per_vehicle], phys, gens[0], np.full(B, sc.initial_yaw_rad), ne0)
