@@ -385,3 +385,25 @@ def test_long_flight_is_time_ordered_across_write_windows(tmp_path):
     u = ULog(str(path))
     assert topic(u, "vehicle_attitude")["timestamp"].size == t.size
     assert sum(d.duration for d in u.dropouts) == 70000
+
+
+def test_sensor_combined_dates_slower_accelerometer_samples_by_relative_timestamp(tmp_path):
+    """Gyro at 250 Hz, accelerometer at 100 Hz (offset 1 ms): each accel sample appears once, on the first gyro
+    row at or after it, and timestamp + accelerometer_timestamp_relative recovers its time exactly."""
+    t_g = np.arange(0, 2.0, 0.004)
+    t_a = np.arange(0, 2.0, 0.01) + 0.001
+    rng = np.random.default_rng(5)
+    acc = rng.normal(size=(t_a.size, 3))
+    sigs = {S.ANGULAR_VELOCITY: Signal.make(S.ANGULAR_VELOCITY, t_g, rng.normal(size=(t_g.size, 3)), "x"),
+            S.SPECIFIC_FORCE: Signal.make(S.SPECIFIC_FORCE, t_a, acc, "x")}
+    path = tmp_path / "sc.ulg"
+    write_px4_ulog(path, FlightLog(sigs, LogMetadata(path="sc", source_format="sim")), PARAMS)
+    sc = topic(ULog(str(path)), "sensor_combined")
+    assert sc["timestamp"].size == t_g.size
+    rel = sc["accelerometer_timestamp_relative"].astype(np.int64)
+    valid = rel != 0x7FFFFFFF
+    assert valid.sum() == t_a.size
+    t_acc_us = sc["timestamp"][valid].astype(np.int64) + rel[valid]
+    np.testing.assert_array_equal(t_acc_us, us(t_a).astype(np.int64))
+    assert np.all((rel[valid] <= 0) & (rel[valid] > -4000))  # within one gyro period before its row
+    np.testing.assert_array_equal(cols(sc, "accelerometer_m_s2", 3)[valid], F32(acc))
