@@ -2,15 +2,31 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
+import warnings
 from pathlib import Path
+
+
+@contextlib.contextmanager
+def _one_line_warnings(command: str):
+    """Library warnings (damaged files, sorted time stamps) as one stderr line each, after the command ran."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                print(f"px4mix {command}: warning: {w.message}", file=sys.stderr)
 
 
 def _inspect(args) -> int:
     from px4mix.logs import read_log
     from px4mix.logs.inspect import format_inspect, inspect_log
 
-    report = inspect_log(read_log(args.log, fmt=args.format, mapping=args.mapping))
+    with _one_line_warnings("inspect"):
+        report = inspect_log(read_log(args.log, fmt=args.format, mapping=args.mapping))
     print(json.dumps(report, indent=2) if args.json else format_inspect(report))
     return 0
 
@@ -19,7 +35,8 @@ def _convert(args) -> int:
     from px4mix.logs import read_log
     from px4mix.logs.convert import convert_log
 
-    log = read_log(args.log, fmt=args.format, mapping=args.mapping)
+    with _one_line_warnings("convert"):
+        log = read_log(args.log, fmt=args.format, mapping=args.mapping)
     out = Path(args.out) if args.out else Path.cwd() / f"{Path(args.log).stem}.{args.to}"
     res = convert_log(log, out, to=args.to, rate_hz=args.rate, max_gap_s=args.max_gap)
     gaps = f", {res.gaps} gaps left empty" if args.rate else ""

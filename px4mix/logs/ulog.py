@@ -152,7 +152,7 @@ def scan_frames(buf) -> FrameScan:
         keep_n = k0
         if ds.size and k0 - SUSPECT_BEFORE_DAMAGE > ds[0]:
             keep_n = k0 - SUSPECT_BEFORE_DAMAGE  # messages just before the first invalid one may hold the damage
-            reason += f"; read up to byte {P[keep_n]}, {SUSPECT_BEFORE_DAMAGE} messages earlier"
+            reason += f" (the {SUSPECT_BEFORE_DAMAGE} messages before it are dropped too)"
         damage = int(P[keep_n])
     elif tail is not None:
         damage, reason = tail
@@ -301,6 +301,8 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
         scan = scan_frames(mm)
         damaged = mm[: scan.damage_offset] if scan.damage_offset is not None else None
     meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
+    if scan.positions.size == 0:
+        raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
     if scan.damage_offset is not None:
         if scan.data_start is None or scan.damage_offset <= scan.data_start:
             raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
