@@ -354,3 +354,42 @@ def test_record_merge_fast_path_equals_plain_concatenation():
     order = rng.permutation(lengths.size)
     reference = b"".join(blob[starts[i]:starts[i] + lengths[i]].tobytes() for i in order)
     assert _permute_records(blob, lengths, order).tobytes() == reference
+
+
+_TYPES = ["int8_t", "uint8_t", "int16_t", "uint16_t", "int32_t", "uint32_t", "int64_t", "uint64_t", "float",
+          "double", "bool"]
+
+
+def test_random_formats_with_nesting_round_trip_through_pyulog(tmp_path):
+    """Property test: random formats (every basic type, arrays, a nested struct, trailing padding) with random
+    records read back by pyulog bit for bit."""
+    from hypothesis import given, settings, strategies as st, HealthCheck
+
+    field = st.tuples(st.sampled_from(_TYPES), st.integers(0, 3))
+
+    @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(inner=st.lists(field, min_size=1, max_size=4), outer=st.lists(field, min_size=0, max_size=6),
+           nested_len=st.integers(0, 3), pad=st.integers(0, 7), n=st.integers(1, 40), seed=st.integers(0, 2**31))
+    def check(inner, outer, nested_len, pad, n, seed):
+        fields_in = "".join(f"{t}{f'[{a}]' if a else ''} i{k};" for k, (t, a) in enumerate(inner))
+        spec = "uint64_t timestamp;" + "".join(f"{t}{f'[{a}]' if a else ''} f{k};" for k, (t, a) in enumerate(outer))
+        spec += f"inner_t{f'[{nested_len}]' if nested_len else ''} nested;" + (f"uint8_t[{pad}] _padding0;" if pad else "")
+        fmts = [ULogFormat.parse("inner_t", fields_in), ULogFormat.parse("outer_t", spec)]
+        path = tmp_path / f"p{seed}.ulg"
+        with ULogWriter(path, formats=fmts) as w:
+            mid = w.add_subscription("outer_t")
+            t = np.cumsum(np.random.default_rng(seed).integers(0, 1000, n)).astype(np.uint64) + 1
+            arr = random_records(w.dtype_of("outer_t"), t, np.random.default_rng(seed))
+            w.write_data(mid, arr)
+        data = ULog(str(path)).data_list[0].data
+        expected = {k: v for k, v in flatten(arr).items() if not k.startswith("_padding")}
+        assert set(data) == set(expected)
+        for k, v in expected.items():
+            got = data[k]
+            if v.dtype.kind == "b":
+                np.testing.assert_array_equal(got.astype(bool), v)
+            else:
+                np.testing.assert_array_equal(got.view(f"u{got.dtype.itemsize}"), v.view(f"u{v.dtype.itemsize}"))
+        path.unlink()
+
+    check()
