@@ -118,7 +118,7 @@ def describe_params(name: EffectName, params: dict, ci: dict) -> str:
         if v is None:
             return ""
         s = ci.get(k, {}).get("std")
-        tail = f" +- {scale * s:{fmt}}" if s is not None else ""
+        tail = f" +- {scale * s:.2g}" if s is not None else ""
         return f"{scale * v:{fmt}}{tail}{unit}"
 
     if name == EffectName.MOTOR_WEAK:

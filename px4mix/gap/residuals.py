@@ -28,6 +28,7 @@ MIN_MOTOR_RATE_HZ = 20.0  # below this the motor lag (tau ~ 0.03-0.07 s, REFEREN
 MAX_GRID_RATE_HZ = 250.0
 MIN_IN_AIR_S = 20.0
 EDGE_GUARD_S = 1.0  # takeoff/landing transients (ground contact) excluded on each side of an in-air interval
+GROUND_CLEARANCE_M = 0.03  # rows closer than this to the resting height may be in ground contact
 BLOCK_S = 2.0  # residual blocks for blocked CV and bootstrap: longer than the residual autocorrelation
 
 
@@ -170,6 +171,15 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     else:
         height = np.full(len(t), np.nan)
         notes.append("height unknown: ground effect cannot be tested")
+    rest = _rest_height_m(flog, height_source="dist" if SignalName.DISTANCE_TO_GROUND in rs.data else "pos")
+    if np.isfinite(rest):
+        touch = np.isfinite(height) & (height < rest + GROUND_CLEARANCE_M)
+        if touch.any():  # brief ground contacts the land detector does not flag (ground reaction, not aerodynamics)
+            k = max(1, int(round(0.3 * rate)))
+            touch = np.convolve(touch.astype(float), np.ones(2 * k + 1), mode="same") > 0
+            notes.append(f"{touch[ok].sum() / rate:.1f} s near ground contact (< {GROUND_CLEARANCE_M * 100:.0f} cm above "
+                         f"the resting height) excluded")
+            ok &= ~touch
     vb = rs.data[SignalName.BATTERY_VOLTAGE][:, 0] if SignalName.BATTERY_VOLTAGE in rs.data else np.full(len(t), np.nan)
     thrust = model.rotor_thrust_n(u, 1.0 / rate)
     meas = np.hstack([f_meas, wdot])
@@ -179,6 +189,23 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
     return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
                    min(fc_hz, 0.4 * rate / 2), motor_rate, noise, notes)
+
+
+def _rest_height_m(flog: FlightLog, height_source: str) -> float:
+    """Height of the body origin while resting on the ground (landing gear), from samples outside the in-air
+    intervals; NaN if the log has none."""
+    if height_source == "dist":
+        s = flog[SignalName.DISTANCE_TO_GROUND]
+        h = s.values[:, 0]
+    else:
+        s = flog[SignalName.POSITION_NED]
+        h = _ground_down_m(flog) - s.values[:, 2]
+    if not flog.segments.in_air:
+        return float("nan")
+    air = flog.segments.in_air_mask(s.t_s)
+    if (~air).sum() < 5:
+        return float("nan")
+    return float(np.nanmedian(h[~air]))
 
 
 def _ground_down_m(flog: FlightLog) -> float:
