@@ -2,7 +2,9 @@
 
 Field names, types, order and padding are copied from the formats PX4 v1.15-dev (ver_sw_release 0x010F0000)
 logged in pyulog's test/sample_px4_events.ulg (msg/*.msg compiled by PX4's uorb generator, which sorts fields by
-size and appends ``_padding`` to 8-byte alignment). The topics px4mix maps are identical in PX4 1.14.
+size and appends ``_padding`` to 8-byte alignment). PX4 1.14 has the same names for every field px4mix maps;
+a few fields px4mix leaves at zero differ between releases, which readers tolerate because ULog is self-describing
+(pyulog and px4mix's reader address fields by name).
 """
 
 from __future__ import annotations
