@@ -275,9 +275,8 @@ class Plant:
         self.specific_force_frd = (f_ned[:, None, :] @ self.R_flat.reshape(-1, 3, 3))[:, 0, :]
         eff = np.where(self.bat_on, self.bat_eff, DEFAULT_BATTERY_EFFICIENCY) if self.any_bat else DEFAULT_BATTERY_EFFICIENCY
         power = electrical_power_w(self.thrust_avail, self.R, 1.0).sum(axis=1) / eff
-        if self.any_bat:
+        if self.any_bat:  # charge drawn over the period at the previous current, then V and I at the new SOC
+            self.soc = np.where(self.bat_on, np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0), self.soc)
             v_on = bat.terminal_voltage_v(self.bat_ocv(), self.bat_r, power)
             self.voltage = np.where(self.bat_on, v_on, self.v_ref)
         self.current = power / self.voltage
-        if self.any_bat:
-            self.soc = np.where(self.bat_on, np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0), self.soc)
