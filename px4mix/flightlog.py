@@ -354,7 +354,7 @@ def interpolate_signal(
     li = np.clip(left, 0, n - 1)
     ri = np.clip(right, 0, n - 1)
     span = t_src[ri] - t_src[li]
-    ok = inside & (span <= max_gap_s)
+    ok = inside & ((span <= max_gap_s) | (t_dst == t_src[li]))  # a source time is exact even beside a gap
     if method == "nearest":
         pick = np.where(np.abs(t_dst - t_src[li]) <= np.abs(t_src[ri] - t_dst), li, ri)
         out[ok] = v_src[pick[ok]]
