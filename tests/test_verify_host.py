@@ -81,3 +81,17 @@ def test_accuracy_report_and_budget(export_dir):
     a = verify_accuracy(exp, 0.001)
     assert a["ok"] and 0 < a["max_err"] <= 0.0005 and a["rms_err"] <= a["max_err"] and a["budget"] == 0.001
     assert not verify_accuracy(exp, 1e-7)["ok"]  # an impossible budget fails
+
+
+@pytest.mark.parametrize("features,hidden", [((), 7), (("z_m", "v_axial_mps", "v_trans_mps"), 9)])
+def test_odd_shapes_bit_exact_both_paths(tmp_path, features, hidden):
+    """No features / an odd feature count (SMLABB tail) / odd hidden width (unpaired last unit)."""
+    art = paper_nn_artifact(n_samples=4000, hidden=hidden, features=features)
+    save_artifact(tmp_path / "m", art)
+    exp = load_export(export_model(tmp_path / "m", tmp_path / "e", calibration=sample_inputs(4000, 1, features),
+                                   onnx=False).directory)
+    r = verify_host(exp, VerifyOptions(n_vectors=5000, sanitizer_vectors=2000))
+    assert r["bit_exact"] and r["sanitizers_clean"], r
+    from px4mix.export.target import toolchain_available, verify_target
+    if toolchain_available()[0]:
+        assert verify_target(exp, "cortex-m4", VerifyOptions(target_vectors=60))["bit_exact"]

@@ -15,7 +15,8 @@ import numpy as np
 
 from px4mix import __version__
 from px4mix.errors import ExportError
-from px4mix.export.quantize import QDense, QuantPlan
+from px4mix.export.cgen_dsp import dsp_motor, dsp_motor_inputs, dsp_state_term, dsp_tables
+from px4mix.export.quantize import QuantPlan
 
 C_KEYWORDS = set(
     "auto break case char const continue default do double else enum extern float for goto if inline int long "
@@ -46,10 +47,6 @@ def _arr(values, per_line: int = 16) -> str:
 
 def _i32(v: int) -> str:
     return f"(-{-v - 1} - 1)" if v == -(1 << 31) else str(int(v))
-
-
-def _pad_cols(W: np.ndarray) -> np.ndarray:
-    return np.pad(W, ((0, 0), (0, W.shape[1] % 2))) if W.shape[1] % 2 else W
 
 
 def _fmt_f(v: float) -> str:
@@ -135,7 +132,7 @@ def _helpers(P: str, p: str, plan: QuantPlan) -> str:
 #define {P}_SMLAD(a, b, acc) __smlad((a), (b), (acc))
 #define {P}_SMLABB(a, b, acc) __smlabb((int32_t)(a), (int32_t)(b), (acc))
 #define {P}_SMLATB(a, b, acc) __smlatb((int32_t)(a), (int32_t)(b), (acc))
-#define {P}_USAT15(v) ((int16_t)__usat((v), 15))
+#define {P}_USAT15U(v) ((uint32_t)__usat((v), 15))
 #define {P}_SSAT16(v) ((int16_t)__ssat((v), 16))
 #elif defined({P}_EMULATE_DSP)
 #define {P}_DSP 1
@@ -146,7 +143,7 @@ static inline int32_t {p}_hi16(uint32_t v) {{ return (int32_t)(int16_t)(uint16_t
 #define {P}_SMLATB(a, b, acc) ((acc) + {p}_hi16(a) * {p}_lo16(b))
 static inline int16_t {p}_usat15(int32_t v) {{ return (int16_t)(v < 0 ? 0 : v > 32767 ? 32767 : v); }}
 static inline int16_t {p}_ssat16(int32_t v) {{ return (int16_t)(v < -32768 ? -32768 : v > 32767 ? 32767 : v); }}
-#define {P}_USAT15(v) {p}_usat15(v)
+#define {P}_USAT15U(v) ((uint32_t){p}_usat15(v))
 #define {P}_SSAT16(v) {p}_ssat16(v)
 #else
 #define {P}_DSP 0
@@ -160,9 +157,10 @@ typedef char {p}_arithmetic_shift_check[((-1 >> 1) == -1) ? 1 : -1];
 #else
 #define {P}_ALIGN4
 #endif
+/* hide a table pointer's value so weights are loaded (LDR/LDRD) rather than synthesised as constants */
+#define {P}_OPAQUE(ptr) __asm__("" : "+r"(ptr))
 /* two adjacent int16 as one little-endian word (LDR; unaligned LDR is fine on ARMv7-M) */
 static inline uint32_t {p}_ld2(const int16_t *q) {{ uint32_t v; __builtin_memcpy(&v, q, 4); return v; }}
-static inline uint32_t {p}_pk(int16_t lo, int16_t hi) {{ return (uint32_t)(uint16_t)lo | ((uint32_t)(uint16_t)hi << 16); }}
 #else
 #define {P}_ALIGN4
 #endif
@@ -198,56 +196,35 @@ def _table(P: str, name: str, ctype: str, arr: np.ndarray) -> str:
     return f"static const {ctype} {P}_ALIGN4 {name}{shape} = {vals};\n"
 
 
-def _dense_dsp(p: str, P: str, layer: QDense, tab: str, in_pairs: list[str], out_var: str, act: str) -> str:
-    """Unrolled SMLAD rows over packed input pairs, with literal shifts so USAT/SSAT take an ASR operand."""
-    code = []
-    for k in range(layer.W.shape[0]):
-        acc = f"{tab}_b[{k}]"
-        for jp, xp in enumerate(in_pairs):
-            acc = f"{P}_SMLAD({xp}, {p}_ld2(&{tab}_w[{k}][{2 * jp}]), {acc})"
-        sh = int(layer.shift[k])
-        code.append(f"    {out_var}[{k}] = {act}(({acc}) >> {sh});\n" if act else f"    {out_var}[{k}] = {acc};\n")
-    return "".join(code)
-
-
 def generate_source(plan: QuantPlan, prefix: str) -> str:
     p, P = validate_prefix(prefix), prefix.upper()
     n = plan.n_motors
     c = banner(plan, p, f"{p}.c: fixed-point mixer kernel (portable C99 + ARMv7E-M DSP path, bit-identical)")
     c += f"#include \"{p}.h\"\n" + _helpers(P, p, plan)
     c += "\n/* allocation rows: wrench codes -> " + ("motor input o_q" if plan.kind == "nn" else "sqrt argument") + " */\n"
-    c += _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W)
     c += _table(P, f"{p}_alloc_b", "int32_t", plan.alloc.b)
     if plan.kind == "baseline":
-        return c + _baseline_body(plan, p, P)
-    c += f"#if !{P}_DSP\n" + _table(P, f"{p}_alloc_shift", "uint8_t", plan.alloc.shift) + "#endif\n"
+        return c + _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W) + _baseline_body(plan, p, P)
     l1 = plan.layers[0]
     nx, H1 = plan.n_x, l1.W.shape[0]
-    c += f"/* layer 1, state columns (shared by all motors), rows {H1} x {nx} (+pad) */\n"
-    c += _table(P, f"{p}_l1x_w", "int16_t", _pad_cols(l1.W[:, :nx]) if nx else np.zeros((H1, 2), dtype=np.int64))
     c += _table(P, f"{p}_l1x_b", "int32_t", l1.b)
-    c += _table(P, f"{p}_l1o_w", "int16_t", np.pad(l1.W[:, nx], (0, H1 % 2)))
-    c += f"#if !{P}_DSP\n" + _table(P, f"{p}_l1_shift", "uint8_t", l1.shift) + "#endif\n"
     for li, layer in enumerate(plan.layers[1:], start=2):
-        c += _table(P, f"{p}_l{li}_w", "int16_t", _pad_cols(layer.W))
         c += _table(P, f"{p}_l{li}_b", "int32_t", layer.b)
-        c += f"#if !{P}_DSP\n" + _table(P, f"{p}_l{li}_shift", "uint8_t", layer.shift) + "#endif\n"
+    c += f"\n#if {P}_DSP\n" + dsp_tables(plan, p, P) + "#else\n"
+    c += _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W)
+    c += _table(P, f"{p}_alloc_shift", "uint8_t", plan.alloc.shift)
+    c += f"/* layer 1, state columns (shared by all motors), rows {H1} x {nx} */\n"
+    if nx:
+        c += _table(P, f"{p}_l1x_w", "int16_t", l1.W[:, :nx])
+    c += _table(P, f"{p}_l1o_w", "int16_t", l1.W[:, nx])
+    c += _table(P, f"{p}_l1_shift", "uint8_t", l1.shift)
+    for li, layer in enumerate(plan.layers[1:], start=2):
+        c += _table(P, f"{p}_l{li}_w", "int16_t", layer.W)
+        c += _table(P, f"{p}_l{li}_shift", "uint8_t", layer.shift)
+    c += "#endif\n"
     # --- state term
     c += f"\nstatic inline void {p}_state_term_i(const int16_t *x_q, int32_t *s_acc)\n{{\n#if {P}_DSP\n"
-    if nx:
-        pairs = []
-        for jp in range(nx // 2):
-            c += f"    const uint32_t xp{jp} = {p}_ld2(&x_q[{2 * jp}]);\n"
-            pairs.append(f"xp{jp}")
-        for k in range(H1):
-            acc = f"{p}_l1x_b[{k}]"
-            for jp, xp in enumerate(pairs):
-                acc = f"{P}_SMLAD({xp}, {p}_ld2(&{p}_l1x_w[{k}][{2 * jp}]), {acc})"
-            if nx % 2:
-                acc = f"{acc} + (int32_t){p}_l1x_w[{k}][{nx - 1}] * x_q[{nx - 1}]"
-            c += f"    s_acc[{k}] = {acc};\n"
-    else:
-        c += f"    int k;\n    (void)x_q;\n    for (k = 0; k < {H1}; ++k) s_acc[k] = {p}_l1x_b[k];\n"
+    c += dsp_state_term(plan, p, P)
     c += "#else\n    int k, j;\n"
     c += f"    for (k = 0; k < {H1}; ++k) {{\n        int32_t a = {p}_l1x_b[k];\n"
     c += (f"        for (j = 0; j < {nx}; ++j) a += (int32_t){p}_l1x_w[k][j] * x_q[j];\n" if nx else
@@ -255,38 +232,18 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
     c += "        s_acc[k] = a;\n    }\n#endif\n}\n"
     # --- motor inputs
     c += f"\nstatic inline void {p}_motor_inputs_i(const int16_t *u_q, int16_t *o_q)\n{{\n#if {P}_DSP\n"
-    c += f"    const uint32_t u01 = {p}_ld2(&u_q[0]), u23 = {p}_ld2(&u_q[2]);\n"
-    for i in range(n):
-        c += (f"    o_q[{i}] = {P}_SSAT16({P}_SMLAD(u23, {p}_ld2(&{p}_alloc_w[{i}][2]), {P}_SMLAD(u01, "
-              f"{p}_ld2(&{p}_alloc_w[{i}][0]), {p}_alloc_b[{i}])) >> {int(plan.alloc.shift[i])});\n")
+    c += dsp_motor_inputs(plan, p, P)
     c += "#else\n    int i, j;\n"
     c += (f"    for (i = 0; i < {n}; ++i) {{\n        int32_t a = {p}_alloc_b[i];\n"
           f"        for (j = 0; j < 4; ++j) a += (int32_t){p}_alloc_w[i][j] * u_q[j];\n"
           f"        o_q[i] = {p}_sat16(a, {p}_alloc_shift[i]);\n    }}\n#endif\n}}\n")
     # --- one motor
-    c += f"\nstatic inline int16_t {p}_motor_i(const int32_t *s_acc, int16_t o_q)\n{{\n"
     widths = [layer.W.shape[0] for layer in plan.layers]
-    for li, w_ in enumerate(widths[:-1], start=1):
-        c += f"    int16_t h{li}[{w_ + w_ % 2}];\n"
-    c += f"#if {P}_DSP\n"
-    c += "".join(f"    const uint32_t w{kp} = {p}_ld2(&{p}_l1o_w[{2 * kp}]);\n" for kp in range((H1 + 1) // 2))
-    for k in range(H1):
-        mac = f"{P}_SMLABB" if k % 2 == 0 else f"{P}_SMLATB"
-        c += f"    h1[{k}] = {P}_USAT15({mac}(w{k // 2}, o_q, s_acc[{k}]) >> {int(l1.shift[k])});\n"
-    for li, layer in enumerate(plan.layers[1:], start=2):
-        wprev = widths[li - 2]
-        if wprev % 2:
-            c += f"    h{li - 1}[{wprev}] = 0;\n"
-        pairs = [f"{p}_pk(h{li - 1}[{2 * kp}], h{li - 1}[{2 * kp + 1}])" for kp in range((wprev + 1) // 2)]
-        last = li == len(plan.layers)
-        if last:
-            acc = f"{p}_l{li}_b[0]"
-            for kp, xp in enumerate(pairs):
-                acc = f"{P}_SMLAD({xp}, {p}_ld2(&{p}_l{li}_w[0][{2 * kp}]), {acc})"
-            c += f"    return {p}_clamp_out(({acc}) >> {int(layer.shift[0])});\n"
-        else:
-            c += _dense_dsp(p, P, layer, f"{p}_l{li}", pairs, f"h{li}", f"{P}_USAT15")
+    c += f"\nstatic inline int16_t {p}_motor_i(const int32_t *s_acc, int16_t o_q)\n{{\n#if {P}_DSP\n"
+    c += dsp_motor(plan, p, P)
     c += "#else\n    int k, j;\n    int32_t a;\n"
+    for li, w_ in enumerate(widths[:-1], start=1):
+        c += f"    int16_t h{li}[{w_}];\n"
     c += (f"    for (k = 0; k < {H1}; ++k) h1[k] = {p}_relu(s_acc[k] + (int32_t){p}_l1o_w[k] * o_q, "
           f"{p}_l1_shift[k]);\n")
     for li, layer in enumerate(plan.layers[1:], start=2):

@@ -39,7 +39,8 @@ def isqrt_u32(v: np.ndarray) -> np.ndarray:
 
 
 def _as_codes(a: np.ndarray, cols: int, what: str) -> np.ndarray:
-    a = np.asarray(a, dtype=np.int64).reshape(-1, cols)
+    a = np.asarray(a, dtype=np.int64)
+    a = a.reshape(len(a) if a.ndim else 1, cols) if cols == 0 else a.reshape(-1, cols)
     if a.size and (a.min() < INT16_MIN or a.max() > INT16_MAX):
         raise ValueError(f"{what} codes must be int16")
     return a
