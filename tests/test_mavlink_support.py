@@ -180,3 +180,27 @@ def served_vehicle(speed: float | None = 2.0, vehicle_name: str = "sih_quadx", r
         th.join(10)
         link.close()
         assert not th.is_alive(), "vehicle loop did not stop"
+
+
+def exact_baseline_artifact(vehicle):
+    """The paper's sqrt baseline (eq. 10) solved exactly for a vehicle: per-rotor thrust T = P u (P the allocation
+    pseudo-inverse), ESC command x = k0 + sqrt(k0^2 + T / (f T_max)) inverts rel_thrust = f x^2 + (1 - f) x.
+    Needs THR_MDL_FAC f > 0 (quad500: 0.3). A model that flies the vehicle without any fitting, for loopback tests."""
+    from px4mix.frames import GRAVITY_MPS2
+    from px4mix.models.artifact import FORMAT, FORMAT_VERSION, MixerArtifact
+
+    f, t_max = vehicle.thr_mdl_fac, vehicle.max_thrust_n
+    assert f > 0
+    P = vehicle.allocation_matrix()
+    mu = np.array([vehicle.mass_kg * GRAVITY_MPS2, 0.0, 0.0, 0.0])
+    sd = np.array([0.5 * vehicle.mass_kg * GRAVITY_MPS2, 0.3, 0.3, 0.05])
+    k0 = -(1.0 - f) / (2.0 * f)
+    A = P * sd[None, :] / (f * t_max)
+    k1 = k0 ** 2 + P @ mu / (f * t_max)
+    n = vehicle.rotor_count
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": "baseline", "n_motors": n, "features": [],
+            "feature_map": "none",
+            "normalisation": {"wrench_mean": mu.tolist(), "wrench_std": sd.tolist(), "feature_mean": [], "feature_std": []},
+            "output": {"scale": 1.0, "offset": 0.0, "range": [0.0, 1.0], "units": "normalised ESC command"},
+            "vehicle": {"name": vehicle.name}, "name": "exact_baseline"}
+    return MixerArtifact(meta, {"A": A, "k0": np.full(n, k0), "k1": k1})

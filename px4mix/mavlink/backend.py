@@ -25,6 +25,7 @@ class PositionSetpoint:
     position_ned_m: tuple[float, float, float] = NAN3
     velocity_ned_mps: tuple[float, float, float] = NAN3
     yaw_rad: float = float("nan")  # NaN: keep the current heading
+    acceleration_ned_mps2: tuple[float, float, float] = NAN3  # feed-forward; NaN = none
 
 
 @dataclass(frozen=True)

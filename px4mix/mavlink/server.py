@@ -172,15 +172,19 @@ class SessionRecorder:
         self._ctx.__exit__(*exc)
 
 
-def write_session_ulog(path, backend, params: dict) -> bool:
-    """The session as a PX4 ULog through the simulator's recorder; False if that recorder is not available."""
-    try:
-        from px4mix.sim.recorder import flightlog_from_trace
-    except ImportError:
-        log.warning("px4mix.sim.recorder.flightlog_from_trace not available: no ULog written")
-        return False
-    from px4mix.logs.px4_writer import write_px4_ulog
+def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=None) -> dict:
+    """The session's simulator trace as a PX4 ULog (plus truth sidecar) through the simulator's own recorder
+    (px4mix.sim.recorder.write_outputs); returns the written paths."""
+    from px4mix.sim.recorder import write_outputs
+    from px4mix.sim.scenario import Scenario
+    from px4mix.sim.simulator import SimResult, truth_dict
 
-    flog = flightlog_from_trace(backend.trace_arrays(), backend.vehicle, name="mavlink-session")
-    write_px4_ulog(path, flog, params)
-    return True
+    trace = backend.trace_arrays()
+    if not trace or len(trace.get("t_s", ())) < 2:
+        raise ConfigError("no recorded trace: create the SimBackend with record=True and run it")
+    vehicle = backend.vehicle if params is None else backend.vehicle.with_params(**params)
+    sc = Scenario(name="mavlink_session", vehicle=vehicle, mission=({"type": "hover", "duration_s": 1.0},),
+                  effects=tuple(backend.effects), seed=backend.seed, physics=backend.physics,
+                  description="px4mix serve / loopback-test session", source="px4mix.mavlink")
+    result = SimResult(sc, trace, truth_dict(sc, backend.effects, backend.seed, backend.mixer_name), track=None)
+    return write_outputs(result, path, tlog_path=tlog_path)

@@ -168,7 +168,8 @@ class SimBackend:
             free = np.isnan(pos_sp)
             pos_sp = np.where(free, pos, pos_sp)
             yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.yaw_sp
-            return pos_sp, vel_ff, zero3, yaw, zero3
+            acc_ff = np.nan_to_num(np.array([sp.acceleration_ned_mps2], dtype=float))
+            return pos_sp, vel_ff, acc_ff, yaw, zero3
         if isinstance(sp, AttitudeSetpoint):
             R_sp = R_frd2ned_from_quat(np.asarray(sp.q_wxyz, dtype=float))
             thrust = float(np.clip(sp.thrust, 0.0, 1.0))

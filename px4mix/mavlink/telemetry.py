@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from px4mix.frames import GRAVITY_MPS2, euler_from_quat, local_ned_to_geodetic, rotate_ned_to_frd
+from px4mix.frames import euler_from_quat, local_ned_to_geodetic, rotate_ned_to_frd
 from px4mix.mavlink.backend import BackendState
 from px4mix.mavlink.commander import Commander
 from px4mix.mavlink.modes import FlightMode
@@ -64,6 +64,8 @@ class TelemetryBuilder:
     def __init__(self, ctx: TelemetryContext):
         self.ctx = ctx
         self.mav_type = _MAV_TYPE_BY_ROTORS.get(ctx.vehicle.rotor_count, mav.MAV_TYPE_QUADROTOR)
+        self._cache = None
+        self._home_cache = None
         self.builders = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
@@ -86,6 +88,19 @@ class TelemetryBuilder:
     def build(self, msg_id: int, s: BackendState):
         fn = self.builders.get(msg_id)
         return fn(s) if fn is not None else None
+
+    def _derived(self, s: BackendState) -> tuple:
+        """(lat, lon, alt_amsl, euler rpy, home alt) of a state, computed once per state (several messages use them)."""
+        cache = self._cache
+        if cache is not None and cache[0] is s and cache[2] == s.t_s:
+            return cache[1]
+        lat, lon, alt = self._geo(s.position_ned_m)
+        home = self.ctx.commander.home_ned_m
+        if self._home_cache is None or not np.array_equal(self._home_cache[0], home):
+            self._home_cache = (np.array(home, dtype=float), self._geo(home))
+        vals = (lat, lon, alt, euler_from_quat(s.q_wxyz), self._home_cache[1][2])
+        self._cache = (s, vals, s.t_s)
+        return vals
 
     # --- helpers -------------------------------------------------------------------------------------------
 
@@ -131,7 +146,7 @@ class TelemetryBuilder:
         return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, int(self.ctx.commander.landed_state))
 
     def attitude(self, s: BackendState):
-        r, p, y = euler_from_quat(s.q_wxyz)
+        r, p, y = self._derived(s)[3]
         w = s.angular_velocity_frd_radps
         return mav.MAVLink_attitude_message(self._boot_ms(s), r, p, y, w[0], w[1], w[2])
 
@@ -144,10 +159,9 @@ class TelemetryBuilder:
         return mav.MAVLink_local_position_ned_message(self._boot_ms(s), p[0], p[1], p[2], v[0], v[1], v[2])
 
     def global_position_int(self, s: BackendState):
-        lat, lon, alt = self._geo(s.position_ned_m)
-        home_alt = self._geo(self.ctx.commander.home_ned_m)[2]
+        lat, lon, alt, rpy, home_alt = self._derived(s)
         v = s.velocity_ned_mps
-        yaw = float(euler_from_quat(s.q_wxyz)[2])
+        yaw = float(rpy[2])
         hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
         return mav.MAVLink_global_position_int_message(
             self._boot_ms(s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
@@ -162,7 +176,7 @@ class TelemetryBuilder:
     def highres_imu(self, s: BackendState):
         a, w = s.specific_force_frd_mps2, s.angular_velocity_frd_radps
         m = rotate_ned_to_frd(s.q_wxyz, MAG_NED_GAUSS)
-        alt = self._geo(s.position_ned_m)[2]
+        alt = self._derived(s)[2]
         return mav.MAVLink_highres_imu_message(self._usec(s), a[0], a[1], a[2], w[0], w[1], w[2], m[0], m[1], m[2],
                                                pressure_pa_at(alt) / 100.0, 0.0, alt, 25.0, 0x1FFF, 0)
 
@@ -187,13 +201,13 @@ class TelemetryBuilder:
         return mav.MAVLink_servo_output_raw_message(self._usec(s) & 0xFFFFFFFF, 0, *pwm)
 
     def altitude(self, s: BackendState):
-        alt = self._geo(s.position_ned_m)[2]
+        alt = self._derived(s)[2]
         z = float(s.position_ned_m[2])
         rel = float(self.ctx.commander.home_ned_m[2] - z)
         return mav.MAVLink_altitude_message(self._usec(s), alt, alt, -z, rel, float("nan"), max(0.0, -z))
 
     def gps_raw_int(self, s: BackendState):
-        lat, lon, alt = self._geo(s.position_ned_m)
+        lat, lon, alt = self._derived(s)[:3]
         v = s.velocity_ned_mps
         gs = math.hypot(v[0], v[1])
         cog = int(round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100)) % 36000 if gs > 0.2 else 0xFFFF
@@ -208,6 +222,3 @@ class TelemetryBuilder:
         return mav.MAVLink_autopilot_version_message(
             CAPABILITIES, PX4_FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.ctx.uid)
 
-
-__all__ = ["TelemetryBuilder", "TelemetryContext", "HOME_LAT_DEG", "HOME_LON_DEG", "HOME_ALT_AMSL_M",
-           "GRAVITY_MPS2", "pressure_pa_at"]

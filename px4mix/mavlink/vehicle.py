@@ -405,17 +405,19 @@ class MavlinkVehicle:
         mask = m.type_mask
         pos = [m.x, m.y, m.z] if not mask & 0b111 else [math.nan] * 3
         vel = [m.vx, m.vy, m.vz] if not mask & 0b111000 else [math.nan] * 3
-        if all(math.isnan(v) for v in pos + vel) or not all(math.isfinite(v) or math.isnan(v) for v in pos + vel):
+        acc = [m.afx, m.afy, m.afz] if not mask & 0b111000000 and not mask & (1 << 9) else [math.nan] * 3
+        if all(math.isnan(v) for v in pos + vel) or not all(math.isfinite(v) or math.isnan(v) for v in pos + vel + acc):
             return
-        if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:  # velocity in a yaw-aligned frame
+        if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:  # velocity/acceleration in a yaw-aligned frame
             yaw = float(np.arctan2(*self._heading_sin_cos()))
             c, s = math.cos(yaw), math.sin(yaw)
             vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
+            acc = [c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2]]
         yaw = m.yaw if not mask & (1 << 10) and math.isfinite(m.yaw) else math.nan
         control = OffboardControl.POSITION if not mask & 0b111 else OffboardControl.VELOCITY
         if control == OffboardControl.POSITION and mask & 0b111000:
             vel = [0.0, 0.0, 0.0]
-        self.commander.offboard_setpoint(PositionSetpoint(tuple(pos), tuple(vel), yaw), control, self._t_s)
+        self.commander.offboard_setpoint(PositionSetpoint(tuple(pos), tuple(vel), yaw, tuple(acc)), control, self._t_s)
 
     def _heading_sin_cos(self) -> tuple[float, float]:
         q = self._state.q_wxyz
