@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "px4mix.commands.gap",
     "px4mix.commands.export",
     "px4mix.commands.sim",
+    "px4mix.commands.mavlink",
 ]
 
 log = logging.getLogger("px4mix")

@@ -51,10 +51,10 @@ def make_udp_links(cfg: LinkConfig) -> list[UdpLink]:
             raise ConfigError(f"--{what} '{addr}' is not an IPv4 address") from None
         if not ip.is_loopback and not cfg.allow_non_loopback:
             raise ConfigError(f"--{what} {addr} is not a loopback address; pass --allow-remote to expose the vehicle")
-    for name, port in (("api-port", cfg.api_port), ("gcs-port", cfg.gcs_port), ("api-local-port", cfg.api_local_port),
-                       ("gcs-local-port", cfg.gcs_local_port)):
-        if not 0 <= int(port) <= 65535:
-            raise ConfigError(f"--{name} {port} is not a UDP port")
+    for name, port, lo in (("api-port", cfg.api_port, 1), ("gcs-port", cfg.gcs_port, 0),
+                           ("api-local-port", cfg.api_local_port, 0), ("gcs-local-port", cfg.gcs_local_port, 0)):
+        if not lo <= int(port) <= 65535:
+            raise ConfigError(f"--{name} {port} is not a UDP port ({lo}..65535{'; 0 = no GCS link' if lo == 0 and name == 'gcs-port' else ''})")
     links = [UdpLink("api", cfg.bind_addr, cfg.api_local_port, (cfg.remote_addr, cfg.api_port))]
     if cfg.gcs_port:
         links.append(UdpLink("gcs", cfg.bind_addr, cfg.gcs_local_port, (cfg.remote_addr, cfg.gcs_port)))
@@ -188,3 +188,67 @@ def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=N
                   description="px4mix serve / loopback-test session", source="px4mix.mavlink")
     result = SimResult(sc, trace, truth_dict(sc, backend.effects, backend.seed, backend.mixer_name), track=None)
     return write_outputs(result, path, tlog_path=tlog_path)
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    vehicle: str = "sih_quadx"
+    mixer: tuple[str, ...] = ("px4",)
+    effects: str = ""
+    realtime: bool = True
+    speed: float | None = None  # lockstep: x real time; None or 0 = as fast as possible
+    links: LinkConfig = field(default_factory=LinkConfig)
+    duration_s: float | None = None
+    record_dir: str | None = None
+    signing_key: bytes | None = None
+    seed: int = 0
+
+
+def serve_session(opts: SessionOptions, announce: Callable[[str], None] = lambda s: None) -> ServeReport:
+    """Build vehicle, mixer, effects, links, signing and recorders from options and serve until done.
+    ``announce`` receives the start-up lines (every address and port) and is how the CLI prints them."""
+    from pathlib import Path
+
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.sim.effects import parse_effects
+    from px4mix.vehicle import load_vehicle
+
+    vehicle = load_vehicle(opts.vehicle)
+    kind, path = opts.mixer[0], (opts.mixer[1] if len(opts.mixer) > 1 else None)
+    if len(opts.mixer) > 2:
+        raise ConfigError(f"--mixer takes a kind and at most one directory, got {' '.join(opts.mixer)}")
+    mixer, mk = make_mixer(kind, path, vehicle)
+    effects = parse_effects(opts.effects) if opts.effects else []
+    backend = SimBackend(vehicle, mixer=mixer, effects=effects, mixer_kind=mk, seed=opts.seed,
+                         record=opts.record_dir is not None)
+    if not opts.realtime and opts.duration_s is None:
+        log.info("lockstep without --duration runs until interrupted")
+    links = make_udp_links(opts.links)
+    for ln in links:
+        ln.open()
+    signer = MessageSigner(opts.signing_key) if opts.signing_key else None
+    speed = None if not opts.speed else opts.speed
+    clock = make_clock(opts.realtime, speed)
+    announce(f"vehicle {vehicle.name} ({vehicle.rotor_count} rotors), mixer {backend.mixer_name}, "
+             f"effects: {', '.join(e.name.value for e in effects) or 'none'}")
+    announce(f"sysid 1 compid 1, MAVLink 2{', signing on' if signer else ''}, control loop {1 / clock.period_s:.0f} Hz, "
+             f"clock {'real time' if opts.realtime else f'lockstep x{speed}' if speed else 'lockstep, as fast as possible'}")
+    for ln in links:
+        announce(f"link {ln.name}: bound udp {ln.bind_addr}:{ln.bind_port}, sending to udp {ln.remote[0]}:{ln.remote[1]}")
+    announce(f"connect MAVSDK with udpin://{opts.links.remote_addr}:{opts.links.api_port}, "
+             f"QGroundControl on udp port {opts.links.gcs_port}")
+    record_dir = Path(opts.record_dir) if opts.record_dir else None
+    recorder = SessionRecorder(record_dir / "session.tlog") if record_dir else None
+    try:
+        if recorder is not None:
+            with recorder:
+                report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer, recorder=recorder)
+        else:
+            report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer)
+    finally:
+        for ln in links:
+            ln.close()
+    if record_dir is not None:
+        paths = write_session_ulog(record_dir / "session.ulg", backend)
+        announce("recorded " + ", ".join(str(p) for p in [record_dir / "session.tlog", *paths.values()]))
+    return report
