@@ -143,7 +143,9 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
     plant = Plant(v, [list(e) for e in effects_per_vehicle], phys, gens[0], np.full(B, sc.initial_yaw_rad), ne0)
     ctrl = CascadeController(v, B, dt_c, gains)
     n = v.rotor_count
-    armed = np.ones(B, dtype=bool)
+    arm_at_s = 0.5 * phys.idle_s  # disarmed on the ground first, as a PX4 log starts, then armed at idle
+    armed = np.zeros(B, dtype=bool)
+    disarmed_after_landing = np.zeros(B, dtype=bool)
     contact_time = np.full(B, 1.0)
     ground_sp = plant.ground_down - 0.02  # setpoint within 2 cm of the resting height: stay at idle
     f_thr = v.thr_mdl_fac
@@ -182,7 +184,8 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
         plant.end_period(dt_c)
         contact_time = np.where(plant.contact, contact_time + dt_c, 0.0)
         if track.landing[k]:
-            armed &= ~(contact_time >= DISARM_AFTER_S)
+            disarmed_after_landing |= contact_time >= DISARM_AFTER_S
+        armed = (t + dt_c >= arm_at_s) & ~disarmed_after_landing
         if record and k % trace_every == 0:
             i = k // trace_every
             tr["pos_ned_m"][i] = plant.pos
