@@ -19,7 +19,7 @@ from px4mix.mavlink.transport import memory_link_pair
 from px4mix.mavlink.vehicle import MavlinkVehicle
 from px4mix.sim.motors import hover_command
 from px4mix.vehicle import preset
-from test_mavlink_support import Client, free_udp_port, run
+from test_mavlink_support import Client, free_udp_port
 
 
 def test_only_loopback_unless_allowed():
@@ -109,7 +109,8 @@ def test_param_set_thr_mdl_fac_changes_the_output_linearisation_not_the_motors()
     assert np.allclose(backend.esc_cmd, x_hover, atol=2e-3)
     assert np.allclose(backend.px4_mixer.last_demand, x_hover, atol=2e-3)
     client.send(mav.MAVLink_param_set_message(1, 1, b"THR_MDL_FAC", 0.5, mav.MAV_PARAM_TYPE_REAL32))
-    run(veh, 0.004, client)
+    veh.receive(6.0)  # only the MAVLink side: the backend keeps being flown directly
+    client.poll()
     assert client.of_type("PARAM_VALUE")[-1].param_value == pytest.approx(0.5)
     hover(6.0)
     assert np.allclose(backend.esc_cmd, x_hover, atol=2e-3)  # physics unchanged: same ESC command holds hover
