@@ -16,6 +16,8 @@ def register(sub) -> None:
     p.add_argument("--calibration", metavar="NPZ", help="calibration inputs: .npz with u (N,4) and x (N,n_features)")
     p.add_argument("--prefix", default="px4mix_mixer", help="C symbol prefix (a valid C identifier)")
     p.add_argument("--margin", type=float, default=0.25, help="range margin, fraction of the calibrated span")
+    p.add_argument("--vehicle", metavar="SPEC", help="vehicle (preset, .ulg, .params, .toml): setpoint -> wrench "
+                   "matrix for the PX4 module")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX export")
     p.set_defaults(func=run_export)
 
@@ -38,7 +40,8 @@ def run_export(args) -> int:
     if not 0 <= args.margin <= 10:
         raise ConfigError(f"--margin {args.margin}: must be in [0, 10]")
     info = export_model(args.model_dir, args.out, target=args.target, calibration=args.calibration,
-                        prefix=args.prefix, opts=QuantOptions(margin=args.margin), onnx=not args.no_onnx)
+                        prefix=args.prefix, opts=QuantOptions(margin=args.margin), onnx=not args.no_onnx,
+                        vehicle=args.vehicle)
     plan = info.plan
     print(f"exported {plan.kind} mixer ({plan.n_motors} motors, {plan.n_x} features) to {info.directory}")
     print(f"  C: {', '.join(info.files)}; output Q{15 - plan.out_frac}.{plan.out_frac} in [{plan.out_lo:g}, {plan.out_hi:g}]")

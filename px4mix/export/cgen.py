@@ -50,7 +50,9 @@ def _i32(v: int) -> str:
 
 
 def _fmt_f(v: float) -> str:
-    return f"{float(v):.9g}f"
+    """A C float literal (always with a '.' or an exponent, so 0 is 0.0f, not the invalid 0f)."""
+    t = f"{float(v):.9g}"
+    return (t if any(ch in t for ch in ".eEn") else t + ".0") + "f"
 
 
 def banner(plan: QuantPlan, prefix: str, what: str) -> str:

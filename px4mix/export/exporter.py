@@ -2,6 +2,7 @@
 
 Export directory layout (written to a temporary directory and renamed when complete):
   <prefix>.c, <prefix>.h, <prefix>_quant.h   the generated C (integer kernel; float quantisation helper)
+  <prefix>_px4.h                               feature ids + setpoint -> wrench matrix for the PX4 module
   export.json                                  the QuantPlan and everything CMixer and verify need
   model/                                       copy of the exported artifact (float reference for verify)
   heldout.npz                                  held-out inputs u (N, 4), x (N, n_x) for the accuracy check
@@ -23,6 +24,7 @@ import numpy as np
 from px4mix import __version__
 from px4mix.errors import ConfigError, ExportError, InputFileError, LogFormatError
 from px4mix.export.cgen import generate_c, validate_prefix
+from px4mix.export.px4gen import generate_px4_header, setpoint_to_wrench_matrix
 from px4mix.export.quantize import QuantOptions, QuantPlan, build_plan, default_calibration
 from px4mix.io import atomic_output_dir
 from px4mix.models.artifact import MixerArtifact, load_artifact, save_artifact
@@ -95,7 +97,9 @@ def split_heldout(u: np.ndarray, x: np.ndarray, seed: int) -> tuple[tuple, tuple
 def export_model(model_dir: str | Path, out_dir: str | Path, *, target: Target | str = Target.PORTABLE,
                  calibration: str | Path | tuple[np.ndarray, np.ndarray] | None = None,
                  prefix: str = "px4mix_mixer", opts: QuantOptions = QuantOptions(), onnx: bool = True,
-                 seed: int = 0) -> ExportInfo:
+                 seed: int = 0, vehicle=None) -> ExportInfo:
+    """Quantise, generate and write the export. ``vehicle`` (a VehicleDescription, preset name or file) gives the
+    PX4 module its setpoint -> wrench matrix; without it the module refuses to run."""
     target = Target(target)
     validate_prefix(prefix)
     art = model_dir if isinstance(model_dir, MixerArtifact) else load_artifact(model_dir)
@@ -115,6 +119,15 @@ def export_model(model_dir: str | Path, out_dir: str | Path, *, target: Target |
     (u_cal, x_cal), (u_held, x_held) = split_heldout(u, x, seed)
     plan = build_plan(art, u_cal, x_cal, opts)
     files = generate_c(plan, prefix)
+    S, vname = None, None
+    if vehicle is not None:
+        from px4mix.vehicle import load_vehicle
+
+        vehicle = load_vehicle(vehicle) if isinstance(vehicle, (str, Path)) else vehicle
+        if vehicle.rotor_count != art.n_motors:
+            raise ConfigError(f"vehicle {vehicle.name} has {vehicle.rotor_count} rotors, model has {art.n_motors}")
+        S, vname = setpoint_to_wrench_matrix(vehicle), vehicle.name
+    files[f"{prefix}_px4.h"] = generate_px4_header(plan, prefix, art.features, S, vname)
     with atomic_output_dir(out_dir) as tmp:
         for name, text in files.items():
             (tmp / name).write_text(text)
@@ -128,6 +141,7 @@ def export_model(model_dir: str | Path, out_dir: str | Path, *, target: Target |
         meta = {
             "format": EXPORT_FORMAT, "format_version": EXPORT_VERSION, "px4mix_version": __version__,
             "prefix": prefix, "target": target.value, "recommended_cflags": TARGET_CFLAGS[target],
+            "vehicle": vname,
             "model_kind": art.kind, "features": art.features, "n_motors": art.n_motors,
             "model_weights_sha256": art.weights_sha256(),
             "calibration": {"source": cal_source, "n_calibration": int(len(u_cal)), "n_heldout": int(len(u_held)),

@@ -1,0 +1,4 @@
+#pragma once
+#include <stdint.h>
+typedef uint64_t hrt_abstime;
+hrt_abstime hrt_absolute_time();
