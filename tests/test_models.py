@@ -104,11 +104,11 @@ def test_sgd_baseline_recovers_thrust_curve_from_a_nominal_start():
                              logged_thr_mdl_fac=0.0).log for s in range(2)]
     ds = build_dataset(logs, VEH)
     split, _ = split_indices(ds, "random", seed=0)
-    cfg = default_train_config("baseline", epochs=40, ensemble=4, lr=0.02, lr_decay=0.95, init_spread=0.2)
+    cfg = default_train_config("baseline", epochs=40, ensemble=4)
     fm = fit_model(ds, split, default_spec("baseline"), VEH, cfg, curve=None, progress=False)  # nominal init f=0.5
     f, f_i, tmax = curve_from_baseline(fm.artifact, VEH)
-    assert f == pytest.approx(0.45, rel=0.02)
-    np.testing.assert_allclose(tmax, t_max, rtol=0.02)
+    assert f == pytest.approx(0.45, rel=0.005)
+    np.testing.assert_allclose(tmax, t_max, rtol=0.005)
 
 
 def test_model_mixer_implements_the_mixer_slot(data, tmp_path):

@@ -84,12 +84,16 @@ def run_fit(args) -> int:
                   f"{m['fit_percent']:>7.1f}")
         p = summary["px4_params"]
         fit = p["fit"]
-        print(f"THR_MDL_FAC {p['THR_MDL_FAC']} (95% CI {fit['thr_mdl_fac']['ci95'][0]:.3f}..{fit['thr_mdl_fac']['ci95'][1]:.3f}), "
-              f"MPC_THR_HOVER {p['MPC_THR_HOVER']}")
+        ci = fit["thr_mdl_fac"]["ci95"]
+        if fit["identified"]:
+            print(f"THR_MDL_FAC {p['THR_MDL_FAC']} (95% CI {ci[0]:.3f}..{ci[1]:.3f}), MPC_THR_HOVER {p['MPC_THR_HOVER']}")
+        else:
+            print(f"THR_MDL_FAC not identified by this data (estimate {fit['thr_mdl_fac']['value']:.3g}, "
+                  f"95% CI {ci[0]:.3g}..{ci[1]:.3g})")
         print(f"recommended: {summary['recommended']}  ({summary['split']} split, {summary['n_samples']['total']} samples)")
         for note in summary["notes"]:
             print(f"note: {note}")
-        print(f"wrote {args.out}/ (models/, fit.json, report.html, px4_params.params)")
+        print(f"wrote {args.out}/ (models/, fit.json, report.html" + (", px4_params.params)" if fit["identified"] else ")"))
     return 0
 
 

@@ -111,13 +111,18 @@ def build_dynamics(
     if S.POSITION_NED not in rs.data:
         notes.append("position_ned: not logged (position features are NaN)")
     euler = euler_from_quat(q)
+    ground, src = _ground_down_m(log, t, pos[:, 2])
+    height = (ground - pos[:, 2])[:, None]
+    height_note = f"height_agl_m: ground level from {src}"
     if log.has(S.DISTANCE_TO_GROUND):
-        height, _ = interpolate_signal(log[S.DISTANCE_TO_GROUND].t_s, log[S.DISTANCE_TO_GROUND].values, t, "linear", 1.0)
-        notes.append("height_agl_m: distance_to_ground")
-    else:
-        ground, src = _ground_down_m(log, t, pos[:, 2])
-        height = (ground - pos[:, 2])[:, None]
-        notes.append(f"height_agl_m: ground level from {src}")
+        dist, _ = interpolate_signal(log[S.DISTANCE_TO_GROUND].t_s, log[S.DISTANCE_TO_GROUND].values, t, "linear", 1.0)
+        cover = float(np.isfinite(dist[:, 0]).mean())
+        if cover >= 0.9 or not np.isfinite(height).any():
+            height = np.where(np.isfinite(dist), dist, height)
+            height_note = f"height_agl_m: distance_to_ground ({100 * cover:.0f} % of samples; rest from position)"
+        else:
+            height_note += f" (distance_to_ground covers only {100 * cover:.0f} %)"
+    notes.append(height_note)
     if log.has(S.BATTERY_VOLTAGE):
         bat = log[S.BATTERY_VOLTAGE]
         volt, _ = interpolate_signal(bat.t_s, bat.values, t, "linear", max(2.0, 3.0 / max(bat.rate_hz, 1e-3)))

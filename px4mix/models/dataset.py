@@ -133,6 +133,12 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
     grid = build_dynamics(flight_log, vehicle, cfg.smoother)
     t = sig.t_s
     keep = _in_air_mask(flight_log, t, cfg.settle_s) & (t >= grid.t_s[0]) & (t <= grid.t_s[-1])
+    if not keep.any():
+        seg = flight_log.segments
+        raise InsufficientDataError(
+            f"{path}: no {target.value} sample in air with kinematics logged ({seg.in_air_s:.1f} s in air in "
+            f"{len(seg.in_air)} interval(s), {cfg.settle_s:g} s settling dropped at each end; kinematics "
+            f"{grid.t_s[0]:.1f}..{grid.t_s[-1]:.1f} s)")
     t, y = t[keep], sig.values[keep]
     state, wrench = grid.at(t, max_gap_s=2.5 / grid.rate_hz)
     names = list(cfg.features)
@@ -152,17 +158,24 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
     us, xs, ys, ts, fl, info_logs = [], [], [], [], [], []
     for i, (flight_log, p) in enumerate(zip(logs, parts)):
         x = p["x"][:, [p["features"].index(n) for n in names]]
-        ok = np.all(np.isfinite(p["u"]), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(p["y"]), 1)
-        bad_feat = [n for j, n in enumerate(names) if not np.isfinite(x[:, j]).any()]
-        if bad_feat:
-            raise InsufficientDataError(f"{flight_log.meta.path}: features {bad_feat} cannot be computed (signals missing)")
-        us.append(p["u"][ok]); xs.append(x[ok]); ys.append(p["y"][ok]); ts.append(p["t_s"][ok])
-        fl.append(np.full(int(ok.sum()), i))
-        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(ok)), "valid": int(ok.sum()),
+        us.append(p["u"]); xs.append(x); ys.append(p["y"]); ts.append(p["t_s"])
+        fl.append(np.full(len(x), i))
+        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
                           "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
                           "notes": p["notes"]})
     u, x, y, t = (np.concatenate(a) for a in (us, xs, ys, ts))
     flight = np.concatenate(fl)
+    keep_f = [j for j in range(len(names)) if np.isfinite(x[:, j]).mean() >= 0.5]
+    dropped = [names[j] for j in range(len(names)) if j not in keep_f]
+    if dropped:
+        log.warning("features %s dropped: finite in fewer than half the in-air samples (signals missing)", dropped)
+        names, x = tuple(names[j] for j in keep_f), x[:, keep_f]
+    ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1)
+    if not np.all(np.isfinite(u), 1).any():
+        raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
+    for i, entry in enumerate(info_logs):
+        entry["valid"] = int(np.sum(ok & (flight == i)))
+    u, x, y, t, flight = u[ok], x[ok], y[ok], t[ok], flight[ok]
     m = cfg.saturation_margin
     saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
     n_ok = int((~saturated).sum())
@@ -171,7 +184,7 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
             f"only {n_ok} usable in-air samples ({len(u)} in air, {int(saturated.sum())} saturated) in "
             f"{len(logs)} log(s); need >= {cfg.min_samples}")
     info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
-            "dropped_features": sorted(set(cfg.features) - set(names))}
+            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum())}
     ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info)
     return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
 
@@ -179,15 +192,15 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
 # --- splits ------------------------------------------------------------------------------------------------------
 
 def _assign(units: list[np.ndarray], fractions, rng) -> list[int]:
-    """Greedy: shuffle units, fill test then val to their fractions of samples, the rest is train."""
+    """Greedy: shuffle units, fill test then val to their fractions of samples, the rest is train; every split
+    gets at least one unit."""
     order = rng.permutation(len(units))
     total = sum(len(u) for u in units)
     label = [0] * len(units)
-    goals = [(2, fractions[2]), (1, fractions[1])]
     k = 0
-    for split, frac in goals:
+    for split, frac, reserve in ((2, fractions[2], 2), (1, fractions[1], 1)):
         got = 0
-        while k < len(order) - 1 and (got == 0 or got < frac * total):
+        while k < len(order) - reserve and (got == 0 or got < frac * total):
             if got and got + len(units[order[k]]) > 1.5 * frac * total:
                 break
             label[order[k]] = split
@@ -224,6 +237,7 @@ def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fracti
             block = np.floor((t - t[0]) / block_s).astype(int)
             units += [sel[block == b] for b in np.unique(block)]
         unit = "segment"
+        guard_s = min(guard_s, block_s / 4)  # a guard must not swallow a whole block
         if len(units) < 3:
             raise InsufficientDataError(f"cannot make a blocked split: {len(units)} segment(s) of {block_s:g} s")
     label = _assign(units, fractions, rng)

@@ -81,9 +81,13 @@ def vehicle_for(logs: list[FlightLog], vehicle: VehicleDescription | None) -> tu
     return preset("sih_quadx"), "assumed preset sih_quadx"
 
 
-def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str, list[str]]:
+def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str | None, list[str]]:
     notes = []
     test = {n: m["mse"].get("test", np.inf) for n, m in models.items()}
+    if max(m["fit_percent"] for m in models.values()) <= 0:
+        notes.append("no model beats a constant command per motor on held-out data (every NRMSE fit <= 0 %): "
+                     "these logs cannot support a mixer fit (too short, too sparse or too little excitation)")
+        return None, notes
     best = min(test, key=test.get)
     choice = best
     for n in [c for c in COMPLEXITY if c in test]:
@@ -117,10 +121,18 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
     curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0)
     autopilot = logs[0].meta.autopilot
     battery = cfg.battery and "battery_v" in ds.feature_names
-    results, fitted = {}, {}
+    results, fitted, notes_pre = {}, {}, []
     for name in cfg.models:
         spec = default_spec(name, battery=battery, hidden=cfg.hidden,
                             features=cfg.features if name in ("baseline_features", "nn") else None)
+        missing = [f for f in spec.features if f not in ds.feature_names]
+        if missing:
+            kept = tuple(f for f in spec.features if f in ds.feature_names)
+            if not kept:
+                notes_pre.append(f"{name} skipped: none of its features can be computed from these logs")
+                continue
+            notes_pre.append(f"{name}: features {missing} unavailable in these logs, fitted without them")
+            spec = replace(spec, features=kept)
         tc = default_train_config(name, ensemble=cfg.ensemble, epochs=cfg.epochs, seed=cfg.seed)
         fm = fit_model(ds, split, spec, vehicle, tc, curve_train, progress=cfg.progress,
                        meta_extra={"split": split_meta})
@@ -130,13 +142,20 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
                          "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs}
         fitted[name] = fm
     n_train_flights = len(np.unique(ds.flight[split["train"]]))
+    if not results:
+        raise InsufficientDataError("no model could be fitted: " + "; ".join(notes_pre))
     choice, notes = recommend(results, split_meta, n_train_flights)
+    notes = notes_pre + notes
     logged = {k: logs[0].meta.params.get(k) for k in ("THR_MDL_FAC", "MPC_THR_HOVER", "MOT_THST_EXPO")
               if k in logs[0].meta.params}
     px4_params = {**param_values(curve_all, "px4"), "fit": curve_all.to_json(), "logged": logged}
     if autopilot == "ardupilot":
         px4_params.update(param_values(curve_all, "ardupilot"))
-    if "THR_MDL_FAC" in logged and abs(logged["THR_MDL_FAC"] - curve_all.thr_mdl_fac.value) > 0.05 \
+    if not curve_all.identified:
+        f = curve_all.thr_mdl_fac
+        notes.append(f"thrust curve not identified (factor {f.value:.3g}, 95% CI {f.ci95[0]:.3g}..{f.ci95[1]:.3g}): "
+                     "keep the vehicle's current THR_MDL_FAC / MPC_THR_HOVER")
+    elif "THR_MDL_FAC" in logged and abs(logged["THR_MDL_FAC"] - curve_all.thr_mdl_fac.value) > 0.05 \
             and ds.config.target.value == "motor_output":
         notes.append(f"logged THR_MDL_FAC={logged['THR_MDL_FAC']:g} but the flight data says "
                      f"{curve_all.thr_mdl_fac.value:.3f} (95% CI {curve_all.thr_mdl_fac.ci95[0]:.3f}.."
@@ -169,8 +188,9 @@ def write_outputs(out: Path, summary: dict, fitted: dict, ds: MixerDataset, spli
     out.mkdir(parents=True, exist_ok=True)
     for name, fm in fitted.items():
         save_artifact(out / "models" / name, fm.artifact)
-    write_params_snippet(out / "px4_params.params", curve, "px4", source=", ".join(ds.flights))
-    if autopilot == "ardupilot":
+    if curve.identified:
+        write_params_snippet(out / "px4_params.params", curve, "px4", source=", ".join(ds.flights))
+    if curve.identified and autopilot == "ardupilot":
         write_params_snippet(out / "ardupilot_params.params", curve, "ardupilot", source=", ".join(ds.flights))
     test = split["test"][np.argsort(ds.t_s[split["test"]], kind="stable")]
     test = test[ds.flight[test] == ds.flight[test[0]]][:2000]

@@ -20,6 +20,9 @@ from px4mix.models.synthetic import invert_thrust_curve
 from px4mix.vehicle import VehicleDescription, write_qgc_params
 
 
+IDENTIFIED_CI_WIDTH = 0.3  # widest 95 % interval of THR_MDL_FAC we still call a measurement
+
+
 @dataclass(frozen=True)
 class Estimate:
     value: float
@@ -41,12 +44,20 @@ class ThrustCurveFit:
     n_blocks: int
     method: str
 
+    @property
+    def identified(self) -> bool:
+        """The data pins the curve down: f inside [0, 1] (within 0.05) and its 95 % interval narrower than 0.3."""
+        f = self.thr_mdl_fac
+        lo, hi = f.ci95
+        return bool(np.isfinite(lo) and np.isfinite(hi) and -0.05 <= f.value <= 1.05 and hi - lo <= IDENTIFIED_CI_WIDTH)
+
     def to_json(self) -> dict:
         d = asdict(self)
         d["thr_mdl_fac"] = self.thr_mdl_fac.to_json()
         d["t_max_n"] = [e.to_json() for e in self.t_max_n]
         d["hover_thrust"] = self.hover_thrust.to_json()
         d["hover_command"] = self.hover_command.to_json()
+        d["identified"] = self.identified
         return d
 
 
@@ -132,8 +143,12 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     )
 
 
-def param_values(fit: ThrustCurveFit, autopilot: str = "px4") -> dict[str, float]:
-    """Parameter name -> value as the autopilot names it (ArduPilot: MOT_THST_EXPO, MOT_THST_HOVER)."""
+def param_values(fit: ThrustCurveFit, autopilot: str = "px4") -> dict[str, float | None]:
+    """Parameter name -> value as the autopilot names it (ArduPilot: MOT_THST_EXPO, MOT_THST_HOVER);
+    None when the data does not identify the curve (see ThrustCurveFit.identified)."""
+    if not fit.identified:
+        keys = ("MOT_THST_EXPO", "MOT_THST_HOVER") if autopilot == "ardupilot" else ("THR_MDL_FAC", "MPC_THR_HOVER")
+        return dict.fromkeys(keys)
     f = float(np.clip(fit.thr_mdl_fac.value, 0.0, 1.0))
     if autopilot == "ardupilot":
         return {"MOT_THST_EXPO": round(f, 4), "MOT_THST_HOVER": round(fit.hover_command.value, 4)}
@@ -144,6 +159,10 @@ def write_params_snippet(path, fit: ThrustCurveFit, autopilot: str = "px4", sour
     """QGroundControl .params snippet with the fitted values; intervals and provenance in the comments."""
     values = param_values(fit, autopilot)
     f, h = fit.thr_mdl_fac, fit.hover_thrust
+    if not fit.identified:
+        raise InsufficientDataError(
+            f"thrust curve not identified by the data (factor {f.value:.3g}, 95% CI {f.ci95[0]:.3g}..{f.ci95[1]:.3g}); "
+            "no parameter snippet written")
     comments = [
         f"px4mix fit from {source or 'flight data'}: {fit.n_samples} samples, {fit.method}",
         f"thrust-curve factor {f.value:.4f} (95% CI {f.ci95[0]:.4f} .. {f.ci95[1]:.4f})",
@@ -165,7 +184,11 @@ def curve_from_baseline(art, vehicle: VehicleDescription) -> tuple[float, np.nda
     if art.kind == "nn":
         raise InsufficientDataError("curve_from_baseline needs a sqrt-baseline model, got an nn")
     P_n = vehicle.allocation_matrix() * np.asarray(art.meta["normalisation"]["wrench_std"])[None, :]
-    A = art.weights["A"]
+    out = art.meta["output"]
+    off, sc = out.get("offset", 0.0), out.get("scale", 1.0)
+    # off + sc (k0 + sqrt(k1 + A u)) = (off + sc k0) + sqrt(sc^2 k1 + sc^2 A u)
+    A = art.weights["A"] * sc**2
+    k0 = off + sc * art.weights["k0"]
     c = np.einsum("ij,ij->i", A, P_n) / np.einsum("ij,ij->i", P_n, P_n)
-    f_i = 1.0 / (1.0 - 2.0 * art.weights["k0"])
+    f_i = 1.0 / (1.0 - 2.0 * k0)
     return float(f_i.mean()), f_i, 1.0 / (f_i * c)

@@ -22,7 +22,9 @@ from px4mix.errors import ConfigError
 from px4mix.features import FEATURE_SETS
 from px4mix.models.artifact import MixerArtifact, n_phi
 
-SQRT_EPS = 1e-12  # below this the sqrt argument counts as 0 (|error| <= 1e-6 against sqrt(relu(s)))
+R_MIN = 1e-4  # smallest curvature parameter (a nearly linear thrust curve)
+SQRT_GRAD_FLOOR = 1e-4  # below this sqrt argument the training gradient is capped
+SQRT_GRAD_CAP = 0.5 / SQRT_GRAD_FLOOR**0.5
 
 
 class ModelKind(str, enum.Enum):
@@ -75,8 +77,13 @@ def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
 
 
 def safe_sqrt(s: torch.Tensor) -> torch.Tensor:
-    pos = s > SQRT_EPS
-    return torch.where(pos, torch.sqrt(torch.where(pos, s, torch.ones_like(s))), torch.zeros_like(s))
+    """Exactly sqrt(relu(s)) in the forward pass; the gradient is capped at 1 / (2 sqrt(SQRT_GRAD_FLOOR)) so a
+    sample just above the kink cannot blow up a training step (d sqrt(s)/ds is unbounded at 0)."""
+    big = s > SQRT_GRAD_FLOOR
+    root = torch.sqrt(torch.where(big, s, torch.ones_like(s)))
+    exact = torch.sqrt(torch.relu(s)).detach()
+    small = exact + SQRT_GRAD_CAP * (s - s.detach()) * (s > 0)
+    return torch.where(big, root, small)
 
 
 class EnsembleMixer(nn.Module):
@@ -114,8 +121,11 @@ class EnsembleMixer(nn.Module):
                 setattr(self, f"b{i}", nn.Parameter(bb))
                 fan_in = out
         else:
-            par("k0", (K, n))
-            par("k1", (K, n))
+            # trained as w = w0 + (sqrt(relu(1 + 2 r z)) - 1) / r, z = A u_n + Wf phi: intercept, slope and
+            # curvature decouple (SGD on k0/k1 directly is badly conditioned), r -> 0 is the linear limit.
+            # Exported exactly as eq. 10: k0 = w0 - 1/r, k1 = 1/r^2, A_eq10 = 2 A / r, Wf_eq10 = 2 Wf / r.
+            par("w0", (K, n))
+            par("r", (K, n))
             if spec.feature_map != "none":
                 self.Wf = nn.Parameter(torch.zeros((K, n, n_phi(nx, spec.feature_map))))
 
@@ -138,11 +148,11 @@ class EnsembleMixer(nn.Module):
                 z = z.reshape(K, B, self.n, -1)  # (K, B, n, out)
             raw = z[..., 0]
         else:
-            s = s + self.k1[:, None, :]
             if self.spec.feature_map != "none":
                 phi = phi_torch(x_n, self.spec.feature_map)
                 s = s + torch.matmul(phi, self.Wf.transpose(1, 2))
-            raw = self.k0[:, None, :] + safe_sqrt(s)
+            r = torch.clamp(self.r, min=R_MIN)[:, None, :]
+            raw = self.w0[:, None, :] + (safe_sqrt(1.0 + 2.0 * r * s) - 1.0) / r
         return self.output_offset + self.output_scale * raw
 
     def member_weights(self, k: int) -> dict[str, np.ndarray]:
@@ -154,9 +164,11 @@ class EnsembleMixer(nn.Module):
             for i in range(1, self.n_layers + 1):
                 w[f"W{i}"], w[f"b{i}"] = g(getattr(self, f"W{i}")), g(getattr(self, f"b{i}"))
         else:
-            w["k0"], w["k1"] = g(self.k0), g(self.k1)
+            r = np.maximum(g(self.r), R_MIN)
+            w["A"] = w["A"] * (2.0 / r)[:, None]
+            w["k0"], w["k1"] = g(self.w0) - 1.0 / r, 1.0 / r**2
             if self.spec.feature_map != "none":
-                w["Wf"] = g(self.Wf)
+                w["Wf"] = g(self.Wf) * (2.0 / r)[:, None]
         return w
 
     def to_artifact(self, k: int, normalisation: dict, meta_extra: dict | None = None) -> MixerArtifact:

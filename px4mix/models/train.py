@@ -43,6 +43,7 @@ class TrainConfig:
     seed: int = 0
     init_spread: float = 0.05  # relative spread of the physics initialisation across members
     weight_decay: float = 0.0
+    lr_spread: float = 2.0  # SGD: member learning rates spread geometrically over [lr / spread, lr * spread]
     threads: int | None = None  # torch threads; None: 1 for small batches (thread hand-off costs more than it gains)
 
     def __post_init__(self):
@@ -58,7 +59,7 @@ def default_train_config(kind: ModelKind | str, **overrides) -> TrainConfig:
     if ModelKind(kind) is ModelKind.NN:
         base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=1e-2, weight_decay=0.0)
     else:
-        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.01, lr_decay=0.9)
+        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.04, lr_decay=0.93)
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
 
@@ -106,17 +107,36 @@ def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dic
     tmax[0] = tmax0
     c = 1.0 / (f[:, None] * tmax)  # (K, n)
     k0 = np.repeat((-(1 - f) / (2 * f))[:, None], n, axis=1)
+    if curve is None or not curve.identified:
+        c = c * _calibrate_scale(k0[0], c[0], u_n_train, norm, P, y_train)[None, :]
     k1 = k0**2 + c * (P @ mean)[None, :]
     c_ref = c.mean(axis=1, keepdims=True)
     init = {"m": np.repeat(c_ref, 4, axis=1), "g": c / c_ref, "k0": k0, "k1": k1}
     if spec.kind is not ModelKind.NN:
-        return init, 0.0, 1.0
+        # in output-normalised units (see EnsembleMixer): rho = sc / sqrt(k1), z' = c P u_n / (2 sc sqrt(k1))
+        off, sc = float(y_train.mean()), float(y_train.std() or 1.0)
+        cz = c / (2 * sc * np.sqrt(k1))
+        cz_ref = cz.mean(axis=1, keepdims=True)
+        return ({"m": np.repeat(cz_ref, 4, axis=1), "g": cz / cz_ref, "w0": (k0 + np.sqrt(k1) - off) / sc,
+                 "r": sc / np.sqrt(k1)}, off, sc)
     # network: o = A u_n + b standardised over the training data, the sqrt argument as its starting point
     P_n = P * np.asarray(norm["wrench_std"])[None, :]
     s = k1[0][None, :] + u_n_train @ (c[0][:, None] * P_n).T
     mu, sd = float(s.mean()), float(s.std() or 1.0)
     init = {"m": init["m"] / sd, "g": init["g"], "b": (k1 - mu) / sd}
     return init, float(y_train.mean()), float(y_train.std() or 1.0)
+
+
+def _calibrate_scale(k0, c, u_n, norm, P, y, iters: int = 40) -> np.ndarray:
+    """Per-rotor factor on c so the initial curve's mean command matches the data's (mass or T_max unknown)."""
+    T = (u_n * np.asarray(norm["wrench_std"]) + np.asarray(norm["wrench_mean"])) @ P.T  # (N, n) thrust, N
+    lo, hi = np.full(len(c), 1e-3), np.full(len(c), 1e3)
+    target = y.mean(axis=0)
+    for _ in range(iters):  # bisection in log space; the mean command grows with the factor
+        mid = np.sqrt(lo * hi)
+        mean = (k0 + np.sqrt(np.maximum(k0**2 + mid * c * T, 0.0))).mean(axis=0)
+        lo, hi = np.where(mean < target, mid, lo), np.where(mean < target, hi, mid)
+    return np.sqrt(lo * hi)
 
 
 def _tensors(ds: MixerDataset, idx, norm, features):
@@ -163,6 +183,12 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * cfg.lr_final_ratio)
     u, x, y = train
     N = u.shape[0]
+    hooks = []
+    if cfg.optimiser is Optimiser.SGD and model.K > 1 and cfg.lr_spread > 1:
+        # a per-member gradient scale is a per-member learning rate for SGD (with momentum too)
+        mult = torch.logspace(-1, 1, model.K, base=cfg.lr_spread)
+        for p in params:
+            hooks.append(p.register_hook(lambda g, m=mult: g * m.view(-1, *([1] * (g.dim() - 1)))))
     best = member_losses(model, *val, y_scale)
     best_state = {name: p.detach().clone() for name, p in model.named_parameters()}
     best_epoch = torch.zeros(model.K, dtype=torch.long)
@@ -194,6 +220,8 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
         history.append({"epoch": epoch, "train": (run / max(steps, 1)).tolist(), "val": vl.tolist(),
                         "lr": opt.param_groups[0]["lr"]})
         bar.set_postfix(val=f"{float(torch.nan_to_num(best, nan=np.inf).min()):.4g}")
+    for h in hooks:
+        h.remove()
     with torch.no_grad():
         for name, p in model.named_parameters():
             p.copy_(best_state[name])
