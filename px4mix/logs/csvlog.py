@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import io
 import re
+from array import array
 import tomllib
 from pathlib import Path
 
@@ -221,42 +222,82 @@ def _read_mapped(path: Path, spec: dict, where: str) -> FlightLog:
     return attach_segments(flog)
 
 
+class _FilteredText(io.TextIOBase):
+    """The data lines of a text log as a stream for pandas: comments, blank lines and prefixes removed on the fly
+    (so a large log is never held twice), each line's number in the file recorded."""
+
+    def __init__(self, lines) -> None:
+        self._lines = lines
+        self._buf = ""
+        self.line_numbers = array("q")
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, size: int = -1) -> str:
+        parts, n = [self._buf], len(self._buf)
+        for lineno, text in self._lines:
+            self.line_numbers.append(lineno)
+            parts.append(text + "\n")
+            n += len(text) + 1
+            if 0 <= size <= n:
+                break
+        out = "".join(parts)
+        if size < 0 or len(out) <= size:
+            self._buf = ""
+            return out
+        self._buf = out[size:]
+        return out[:size]
+
+
+def _filtered_lines(f, fmt: dict):
+    skip, comment = int(fmt.get("skip_rows", 0)), fmt.get("comment")
+    rx = re.compile(fmt["line_prefix"]) if "line_prefix" in fmt else None
+    for lineno, line in enumerate(f, start=1):
+        if lineno <= skip or (comment and line.lstrip().startswith(comment)):
+            continue
+        line = line.rstrip("\r\n")
+        if rx is not None:
+            line = rx.sub("", line, count=1)
+        if line.strip():
+            yield lineno, line
+
+
 def _load_table(path: Path, fmt: dict, where: str) -> tuple[pd.DataFrame, np.ndarray]:
     """Parse the text into a DataFrame; also returns each row's line number in the file."""
-    try:
-        lines = path.read_text(encoding="utf-8", errors="strict").splitlines()
-    except UnicodeDecodeError as e:
-        raise LogFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
-    numbered = list(enumerate(lines, start=1))[int(fmt.get("skip_rows", 0)):]
-    if "comment" in fmt:
-        numbered = [(n, s) for n, s in numbered if not s.lstrip().startswith(fmt["comment"])]
-    if "line_prefix" in fmt:
-        rx = re.compile(fmt["line_prefix"])
-        numbered = [(n, rx.sub("", s, count=1)) for n, s in numbered]
-    numbered = [(n, s) for n, s in numbered if s.strip()]
-    if "columns" in fmt:
-        names, body = list(fmt["columns"]), numbered
-    else:
-        h = int(fmt.get("header_row", 0))
-        if len(numbered) <= h:
-            raise LogFormatError(f"{path}: no header row {h} (file has {len(numbered)} non-empty lines)")
-        delim = fmt.get("delimiter", ",")
-        header = numbered[h][1]
-        parts = header.split() if delim == "whitespace" else header.split(delim)
-        names, body = [p.strip() for p in parts], numbered[h + 1:]
-    if not body:
-        raise LogFormatError(f"{path}: no data rows after the header")
     delim = fmt.get("delimiter", ",")
-    text = "\n".join(s for _, s in body)
-    sep = r"\s+" if delim == "whitespace" else re.escape(delim)
-    keep = [i for i, n in enumerate(names) if n]  # a trailing delimiter leaves an unnamed empty column
     try:
-        frame = pd.read_csv(io.StringIO(text), sep=sep, header=None, engine="python" if len(delim) > 1 else "c",
-                            skipinitialspace=True, usecols=keep, **_ROUND_TRIP,
-                            names=[names[i] if i < len(names) else f"_unnamed{i}" for i in range(len(names))])
-    except (pd.errors.ParserError, ValueError) as e:
-        raise LogFormatError(f"{path}: rows do not match the {len(names)} header columns: {str(e).splitlines()[0]}") from None
-    return frame, np.array([n for n, _ in body])
+        with path.open(encoding="utf-8", errors="strict", newline="") as f:
+            lines = _filtered_lines(f, fmt)
+            if "columns" in fmt:
+                names = list(fmt["columns"])
+            else:
+                h = int(fmt.get("header_row", 0))
+                header = None
+                for k, (_, text) in enumerate(lines):
+                    if k == h:
+                        header = text
+                        break
+                if header is None:
+                    raise LogFormatError(f"{path}: no header row {h} (too few non-empty lines)")
+                names = [p.strip() for p in (header.split() if delim == "whitespace" else header.split(delim))]
+            stream = _FilteredText(lines)
+            keep = [i for i, n in enumerate(names) if n]  # a trailing delimiter leaves an unnamed empty column
+            sep = r"\s+" if delim == "whitespace" else re.escape(delim) if len(delim) > 1 else delim
+            try:
+                frame = pd.read_csv(stream, sep=sep, header=None, engine="python" if len(delim) > 1 and
+                                    delim != "whitespace" else "c", skipinitialspace=True, usecols=keep,
+                                    names=[n or f"_unnamed{i}" for i, n in enumerate(names)], **_ROUND_TRIP)
+            except pd.errors.EmptyDataError:
+                raise LogFormatError(f"{path}: no data rows after the header") from None
+            except (pd.errors.ParserError, ValueError) as e:
+                raise LogFormatError(f"{path}: rows do not match the {len(names)} header columns: "
+                                     f"{str(e).splitlines()[0]}") from None
+    except UnicodeDecodeError as e:
+        raise LogFormatError(f"{path}: not a text file (byte {e.start} of a read block is not UTF-8)") from None
+    if frame.empty:
+        raise LogFormatError(f"{path}: no data rows after the header")
+    return frame, np.frombuffer(stream.line_numbers, dtype=np.int64)[: len(frame)].copy()
 
 
 def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:

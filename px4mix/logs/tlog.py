@@ -39,8 +39,10 @@ Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/
 from __future__ import annotations
 
 import logging
+import mmap
 import struct
-from collections import defaultdict
+from array import array
+from collections import defaultdict, namedtuple
 from pathlib import Path
 
 import numpy as np
@@ -73,11 +75,65 @@ AUTOPILOTS = {12: "px4", 3: "ardupilot"}
 LANDED_STATES = {1: (True, False), 2: (False, True), 3: (False, True), 4: (False, True)}  # -> (landed, in_air)
 PARAM_INT_TYPES = {1, 2, 3, 4, 5, 6}  # MAV_PARAM_TYPE_UINT8 .. INT32
 _STATUSTEXT_LEVELS = ["emergency", "alert", "critical", "error", "warning", "notice", "info", "debug"]
-USED_TYPES = {
-    "HEARTBEAT", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HIGHRES_IMU",
-    "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "BATTERY_STATUS", "SYS_STATUS", "EXTENDED_SYS_STATE",
-    "PARAM_VALUE", "STATUSTEXT", "AUTOPILOT_VERSION",
+_RATES = ("rollspeed", "pitchspeed", "yawspeed")
+# the fields kept per message type (as small named tuples: a decoded pymavlink message costs ~10x the memory)
+FIELDS = {
+    "HEARTBEAT": ("type", "autopilot", "base_mode"),
+    "ATTITUDE": ("roll", "pitch", "yaw") + _RATES,
+    "ATTITUDE_QUATERNION": ("q1", "q2", "q3", "q4") + _RATES,
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "GLOBAL_POSITION_INT": ("lat", "lon", "alt", "vx", "vy", "vz"),
+    "HIGHRES_IMU": ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "fields_updated", "id"),
+    "SERVO_OUTPUT_RAW": ("port",) + tuple(f"servo{k}_raw" for k in range(1, 17)),
+    "ACTUATOR_OUTPUT_STATUS": ("active", "actuator"),
+    "BATTERY_STATUS": ("id", "voltages", "current_battery", "voltages_ext"),
+    "SYS_STATUS": ("voltage_battery", "current_battery"),
+    "EXTENDED_SYS_STATE": ("landed_state",),
+    "PARAM_VALUE": ("param_id", "param_value", "param_type"),
+    "STATUSTEXT": ("severity", "text"),
+    "AUTOPILOT_VERSION": ("flight_sw_version",),
 }
+_DEFAULTS = {"voltages_ext": (0, 0, 0, 0)}  # extension fields a MAVLink 1 sender leaves out
+# high-rate numeric messages go to a column store; the rest to small named tuples
+COLUMNAR = {"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HIGHRES_IMU",
+            "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "BATTERY_STATUS", "SYS_STATUS"}
+_SLIM = {name: namedtuple(name.title().replace("_", ""), fields) for name, fields in FIELDS.items()}
+USED_TYPES = set(FIELDS)
+
+
+class _Columns:
+    """One message type from one sender as float64 columns (array fields flattened row by row)."""
+
+    __slots__ = ("t", "fields", "data", "width")
+
+    def __init__(self, fields: tuple[str, ...]) -> None:
+        self.t = array("d")
+        self.fields = fields
+        self.data = {f: array("d") for f in fields}
+        self.width: dict[str, int] = {}
+
+    def append(self, t_s: float, msg) -> None:
+        self.t.append(t_s)
+        for f in self.fields:
+            v = getattr(msg, f, _DEFAULTS.get(f, 0))
+            if isinstance(v, (list, tuple)):
+                self.width[f] = len(v)
+                self.data[f].extend(v)
+            else:
+                self.data[f].append(v)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def col(self, f: str) -> np.ndarray:
+        a = np.array(self.data[f], dtype=np.float64)
+        return a.reshape(len(self), self.width[f]) if f in self.width else a
+
+    def table(self, fields) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(self.t), np.column_stack([self.col(f) for f in fields])
+
+
+_EMPTY = _Columns(())
 _TELEMETRY = USED_TYPES - {"HEARTBEAT", "PARAM_VALUE", "STATUSTEXT", "AUTOPILOT_VERSION"}
 
 
@@ -87,11 +143,16 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, compid: int | None 
     counts as a dropout in the vehicle's stream, ``ignore_messages`` names message types not to map (e.g.
     ``("LOCAL_POSITION_NED",)`` to take position from GLOBAL_POSITION_INT)."""
     path = check_input_file(path)
-    data = path.read_bytes()
+    with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        return _read(path, data, sysid, compid, dialect, dropout_s, ignore_messages)
+
+
+def _read(path: Path, data, sysid, compid, dialect, dropout_s, ignore_messages) -> FlightLog:
     meta = LogMetadata(path=str(path), source_format="tlog")
     report = FramingReport()
     by_sender: dict[tuple[int, int], dict[str, list]] = defaultdict(lambda: defaultdict(list))
-    seqs: dict[tuple[int, int], list[int]] = defaultdict(list)
+    seqs: dict[tuple[int, int], array] = defaultdict(lambda: array("B"))
+    times: dict[tuple[int, int], array] = defaultdict(lambda: array("d"))
     t0_us = None
     last_us = None
     backwards = 0
@@ -104,9 +165,16 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, compid: int | None 
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         seqs[key].append(msg.get_seq())
         mtype = msg.get_type()
-        by_sender[key]["_all"].append((ts_us - t0_us) * 1e-6)
+        t_s = (ts_us - t0_us) * 1e-6
+        times[key].append(t_s)
         if mtype in USED_TYPES and mtype not in ignore_messages:
-            by_sender[key][mtype].append(((ts_us - t0_us) * 1e-6, msg))
+            store = by_sender[key]
+            if mtype in COLUMNAR:
+                if mtype not in store:
+                    store[mtype] = _Columns(FIELDS[mtype])
+                store[mtype].append(t_s, msg)
+            else:
+                store[mtype].append((t_s, _SLIM[mtype](*[getattr(msg, f, _DEFAULTS.get(f, 0)) for f in FIELDS[mtype]])))
     if report.n_packets == 0:
         raise LogFormatError(f"{path}: no MAVLink packets found (not a .tlog, or damaged throughout)")
     _report_framing(meta, report, len(data))
@@ -114,10 +182,12 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, compid: int | None 
         meta.warnings.append(f"{backwards} records have a timestamp earlier than the record before (sorted)")
     if t0_us is not None and t0_us > 1e15:  # microseconds after 2001-09-09: Unix time
         meta.start_time_utc_s = t0_us * 1e-6
+    for k in times:
+        by_sender[k]["_all"] = times[k]
     key = _choose_sender(path, by_sender, meta, sysid, compid)
     msgs = by_sender[key]
     _add_seq_loss(meta, seqs[key])
-    _add_dropouts(meta, np.asarray(msgs["_all"]), dropout_s)
+    _add_dropouts(meta, np.frombuffer(times[key], dtype=np.float64), dropout_s)
     _heartbeat_meta(meta, msgs.get("HEARTBEAT", []))
     meta.params.update(_params(msgs.get("PARAM_VALUE", []), meta.autopilot))
     for t, m in msgs.get("STATUSTEXT", []):
@@ -232,35 +302,25 @@ def _params(pvs: list, autopilot: str) -> dict[str, float]:
     return out
 
 
-def _table(rows: list, fields: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    t = np.fromiter((r[0] for r in rows), dtype=np.float64, count=len(rows))
-    v = np.array([[getattr(m, f) for f in fields] for _, m in rows], dtype=np.float64).reshape(len(rows), len(fields))
-    return t, v
-
-
-def _arrays(rows: list, field: str) -> np.ndarray:
-    return np.array([list(getattr(m, field)) for _, m in rows], dtype=np.float64)
-
-
 def _signals(msgs: dict, meta: LogMetadata, src: str):
-    att, attq = msgs.get("ATTITUDE", []), msgs.get("ATTITUDE_QUATERNION", [])
-    rates = ["rollspeed", "pitchspeed", "yawspeed"]
+    att, attq = msgs.get("ATTITUDE", _EMPTY), msgs.get("ATTITUDE_QUATERNION", _EMPTY)
+    rates = list(_RATES)
     if att:
-        t, v = _table(att, ["roll", "pitch", "yaw"] + rates)
+        t, v = att.table(["roll", "pitch", "yaw"] + rates)
         yield Signal.make(SignalName.EULER, t, v[:, :3], f"ATTITUDE ({src})")
         yield Signal.make(SignalName.ANGULAR_VELOCITY, t, v[:, 3:], f"ATTITUDE rollspeed.. ({src})")
         if not attq:
             yield Signal.make(SignalName.ATTITUDE_Q, t, quat_from_euler(v[:, :3]), f"ATTITUDE euler->q ({src})")
     if attq:
-        t, v = _table(attq, ["q1", "q2", "q3", "q4"] + rates)
+        t, v = attq.table(["q1", "q2", "q3", "q4"] + rates)
         yield Signal.make(SignalName.ATTITUDE_Q, t, v[:, :4], f"ATTITUDE_QUATERNION ({src})")
         if not att:
             yield Signal.make(SignalName.EULER, t, euler_from_quat(v[:, :4]), f"ATTITUDE_QUATERNION q->euler ({src})")
             yield Signal.make(SignalName.ANGULAR_VELOCITY, t, v[:, 4:], f"ATTITUDE_QUATERNION rollspeed.. ({src})")
     yield from _position(msgs, meta, src)
-    imu = msgs.get("HIGHRES_IMU", [])
+    imu = msgs.get("HIGHRES_IMU", _EMPTY)
     if imu:
-        t, v = _table(imu, ["xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "fields_updated", "id"])
+        t, v = imu.table(["xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "fields_updated", "id"])
         inst = v[:, 7] == v[:, 7].min()
         upd = v[:, 6].astype(np.int64)
         acc = inst & ((upd == 0) | ((upd & 0b111) == 0b111))
@@ -275,15 +335,15 @@ def _signals(msgs: dict, meta: LogMetadata, src: str):
 
 
 def _position(msgs: dict, meta: LogMetadata, src: str):
-    lpos, gpos = msgs.get("LOCAL_POSITION_NED", []), msgs.get("GLOBAL_POSITION_INT", [])
+    lpos, gpos = msgs.get("LOCAL_POSITION_NED", _EMPTY), msgs.get("GLOBAL_POSITION_INT", _EMPTY)
     if lpos:
-        t, v = _table(lpos, ["x", "y", "z", "vx", "vy", "vz"])
+        t, v = lpos.table(["x", "y", "z", "vx", "vy", "vz"])
         yield Signal.make(SignalName.POSITION_NED, t, v[:, :3], f"LOCAL_POSITION_NED ({src})")
         yield Signal.make(SignalName.VELOCITY_NED, t, v[:, 3:], f"LOCAL_POSITION_NED vx.. ({src})")
         return
     if not gpos:
         return
-    t, v = _table(gpos, ["lat", "lon", "alt", "vx", "vy", "vz"])
+    t, v = gpos.table(["lat", "lon", "alt", "vx", "vy", "vz"])
     fix = (v[:, 0] != 0) | (v[:, 1] != 0)
     if not fix.any():
         meta.warnings.append("GLOBAL_POSITION_INT has no fix (lat = lon = 0): no position")
@@ -298,11 +358,12 @@ def _position(msgs: dict, meta: LogMetadata, src: str):
 
 
 def _motors(msgs: dict, meta: LogMetadata, src: str):
-    servo = [r for r in msgs.get("SERVO_OUTPUT_RAW", []) if r[1].port == 0]
-    aos = msgs.get("ACTUATOR_OUTPUT_STATUS", [])
-    if servo:
-        n_fields = 16 if hasattr(servo[0][1], "servo16_raw") else 8
-        t, pwm = _table(servo, [f"servo{k}_raw" for k in range(1, n_fields + 1)])
+    servo = msgs.get("SERVO_OUTPUT_RAW", _EMPTY)
+    aos = msgs.get("ACTUATOR_OUTPUT_STATUS", _EMPTY)
+    main = servo.col("port") == 0 if servo else np.zeros(0, dtype=bool)
+    if main.any():
+        t, pwm = servo.table([f"servo{k}_raw" for k in range(1, 17)])
+        t, pwm = t[main], pwm[main]
         used = np.flatnonzero(pwm.any(axis=0))
         rotors = meta.rotor_count or (int(used[-1]) + 1 if used.size else None)
         ch, how = motor_channels(meta.params, pwm.shape[1], rotors)
@@ -311,9 +372,9 @@ def _motors(msgs: dict, meta: LogMetadata, src: str):
             meta.assumptions.append(f"motor_output from SERVO_OUTPUT_RAW servo{[c + 1 for c in ch]}: {how}; {assumption}")
             yield Signal.make(SignalName.MOTOR_OUTPUT, t, u, f"SERVO_OUTPUT_RAW ({src})")
     if aos:
-        t = np.array([r[0] for r in aos])
-        vals = _arrays(aos, "actuator")
-        active = np.array([r[1].active for r in aos], dtype=np.int64)
+        t = np.array(aos.t)
+        vals = aos.col("actuator")
+        active = aos.col("active").astype(np.int64)
         n = int(active.max()) if active.max() <= vals.shape[1] else vals.shape[1]
         n = min(n, meta.rotor_count or n) if n else (meta.rotor_count or 0)
         if n == 0:
@@ -324,7 +385,7 @@ def _motors(msgs: dict, meta: LogMetadata, src: str):
             meta.assumptions.append(f"ACTUATOR_OUTPUT_STATUS actuator[0..{n - 1}] within [-1,1]: read as normalised "
                                     "motor_demand (NaN = stopped -> 0)")
             yield Signal.make(SignalName.MOTOR_DEMAND, t, np.nan_to_num(vals, nan=0.0), f"ACTUATOR_OUTPUT_STATUS ({src})")
-        elif not servo:
+        elif not main.any():
             ch, how = motor_channels(meta.params, n, n)
             u, assumption = normalise_pwm(np.nan_to_num(vals, nan=0.0), ch, meta.params)
             meta.assumptions.append(f"motor_output from ACTUATOR_OUTPUT_STATUS (PX4 actuator_outputs, PWM-like): {how}; "
@@ -333,28 +394,28 @@ def _motors(msgs: dict, meta: LogMetadata, src: str):
 
 
 def _battery(msgs: dict, meta: LogMetadata, src: str):
-    bat = msgs.get("BATTERY_STATUS", [])
+    bat = msgs.get("BATTERY_STATUS", _EMPTY)
     if bat:
-        bid = min(m.id for _, m in bat)
-        bat = [r for r in bat if r[1].id == bid]
-        t = np.array([r[0] for r in bat])
-        cells = _arrays(bat, "voltages")
-        if hasattr(bat[0][1], "voltages_ext"):
-            ext = _arrays(bat, "voltages_ext")
-            cells = np.concatenate([cells, np.where(ext == 0, UINT16_MAX, ext)], axis=1)
+        ids = bat.col("id")
+        bid = int(ids.min())
+        sel = ids == bid
+        t = np.array(bat.t)[sel]
+        cells = bat.col("voltages")[sel]
+        ext = bat.col("voltages_ext")[sel]
+        cells = np.concatenate([cells, np.where(ext == 0, UINT16_MAX, ext)], axis=1)
         valid = cells != UINT16_MAX
         volt = np.where(valid, cells, 0.0).sum(axis=1) * 1e-3  # mV -> V
         has_v = valid.any(axis=1)
         if has_v.any():
             yield Signal.make(SignalName.BATTERY_VOLTAGE, t[has_v], volt[has_v], f"BATTERY_STATUS id {bid} voltages ({src})")
-        cur = np.array([m.current_battery for _, m in bat], dtype=np.float64)
+        cur = bat.col("current_battery")[sel]
         ok = cur != -1
         if ok.any():
             yield Signal.make(SignalName.BATTERY_CURRENT, t[ok], cur[ok] * 0.01, f"BATTERY_STATUS id {bid} current ({src})")
         return
-    sys_ = msgs.get("SYS_STATUS", [])
+    sys_ = msgs.get("SYS_STATUS", _EMPTY)
     if sys_:
-        t, v = _table(sys_, ["voltage_battery", "current_battery"])
+        t, v = sys_.table(["voltage_battery", "current_battery"])
         ok = (v[:, 0] != UINT16_MAX) & (v[:, 0] > 0)
         if ok.any():
             yield Signal.make(SignalName.BATTERY_VOLTAGE, t[ok], v[ok, 0] * 1e-3, f"SYS_STATUS voltage_battery ({src})")
