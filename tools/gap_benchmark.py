@@ -143,9 +143,20 @@ def fly_mission(k: int, names: list[str], args, out_dir: Path) -> list[dict]:
                      "params": next((e.get("summary") for e in r["effects"] if e["name"] == pred), None)})
         print(f"  mission {k} {name:15s} -> {pred:15s} motor {v.get('motor')!s:4s} conf {v['confidence']:.2f} "
               f"shrink {_f(r['shrink'].get('fraction'))} diag {diag_s:.1f} s / {flog.duration_s:.0f} s log  "
-              f"{rows[-1]['params'] or ''}", file=sys.stderr, flush=True)
+              f"{rows[-1]['params'] or ''}  [truth {_truth(truth)}]", file=sys.stderr, flush=True)
     print(f"  mission {k}: {len(names)} flights simulated in {sim_wall:.1f} s", file=sys.stderr, flush=True)
     return rows
+
+
+def _truth(truth: dict | None) -> str:
+    if not truth:
+        return "?"
+    parts = []
+    for e in truth.get("effects", []):
+        p = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in e["params"].items()
+             if k not in ("gust_length", "drag_c", "k_b", "z_min_over_r", "down", "efficiency", "exponent", "z")}
+        parts.append(f"{e['name']} {p}")
+    return "; ".join(parts) or "none"
 
 
 def _f(x) -> str:

@@ -44,6 +44,7 @@ class Candidate:
     fixed: dict = field(default_factory=dict)  # grid parameters of this candidate
     offset: np.ndarray | None = None  # (N, 6) raw fixed part (grid effects)
     physical: Callable[[np.ndarray], dict] | None = None  # theta -> physical parameters
+    grid: str | None = None  # name of the 1-D grid parameter (refined by a parabola through the SSE profile)
 
     def predict(self, theta: np.ndarray) -> np.ndarray:
         out = np.zeros(self.X.shape[:2]) if self.offset is None else self.offset.copy()
@@ -95,12 +96,14 @@ def ground_effect(data: GapData, model: NominalModel) -> tuple[list[Candidate], 
     low = np.sum(good & (h < 4 * R)) * data.dt_s
     if low < 3.0:
         return [], f"only {low:.1f} s below 4 rotor radii ({4 * R:.2f} m): ground effect not observable"
-    hz = np.maximum(np.where(np.isfinite(h), h, 1e3), 0.5 * R) / R
-    Jt = data.thrust_nom_n @ model.thrust_jacobian.T
+    # each rotor at its own height: h_i = h - (R_frd2ned p_i)_down, so tilt near the ground makes a moment
+    p_down = np.einsum("nj,ij->ni", data.R_frd2ned[:, 2, :], model.vehicle.rotor_positions_frd_m)
+    h_rot = np.where(np.isfinite(h), h, 1e3)[:, None] - p_down
+    hz = np.maximum(h_rot, 0.5 * R) / R  # (N, n) in rotor radii, clamped like the formulas
     # nonnegative decaying family spanning Cheeseman-Bennett (fast, ~(R/4z)^2) to Sanchez-Cuevas (slow, +3 % at 5R)
     scales = (1.0, 2.0, 4.0)
-    basis = np.stack([np.exp(-(hz - 0.5) / s) for s in scales], axis=1)
-    X = Jt[:, :, None] * basis[:, None, :]
+    J = model.thrust_jacobian
+    X = np.stack([(data.thrust_nom_n * np.exp(-(hz - 0.5) / s)) @ J.T for s in scales], axis=2)
 
     def phys(th):
         out = {}
@@ -176,8 +179,8 @@ def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float) -> 
     return model.rotor_thrust_n(u, dt, tau) @ model.thrust_jacobian.T
 
 
-LAG_GRID_S = (0.01, 0.015, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1, 0.12, 0.15, 0.2)
-DELAY_GRID_S = (0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.13)
+LAG_GRID_S = tuple(float(x) for x in np.round(0.01 * 1.15 ** np.arange(22), 4))  # 10 ms .. 190 ms, 15 % steps
+DELAY_GRID_S = tuple(float(x) for x in np.round(np.r_[np.arange(0.004, 0.06, 0.004), np.arange(0.065, 0.14, 0.01)], 4))
 
 
 def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
@@ -188,6 +191,7 @@ def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str 
             continue
         off = _thrust_terms(model, data.u, data.dt_s, tau) - base
         cands.append(Candidate(EffectName.MOTOR_LAG, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"tau_s": tau},
+                               grid="tau_s",
                                offset=off, physical=(lambda tau: lambda th: {"tau_s": tau})(tau)))
     return cands, None
 
@@ -204,6 +208,7 @@ def actuator_delay(data: GapData, model: NominalModel) -> tuple[list[Candidate],
             shifted[:, j] = np.interp(idx - d / data.dt_s, idx, data.u[:, j])
         off = _thrust_terms(model, shifted, data.dt_s, model.motor_tau_s) - base
         cands.append(Candidate(EffectName.ACTUATOR_DELAY, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"delay_s": d},
+                               grid="delay_s",
                                offset=off, physical=(lambda d: lambda th: {"delay_s": d})(d)))
     return cands, None
 

@@ -29,6 +29,8 @@ MAX_GRID_RATE_HZ = 250.0
 MIN_IN_AIR_S = 20.0
 EDGE_GUARD_S = 1.0  # takeoff/landing transients (ground contact) excluded on each side of an in-air interval
 GROUND_CLEARANCE_M = 0.03  # rows closer than this to the resting height may be in ground contact
+HEIGHT_LOWPASS_HZ = 2.0  # height changes slowly; logged height carries position noise
+MODEL_TOLERANCE = 0.02  # of a channel's variation: the weight floor (see noise_scale)
 BLOCK_S = 2.0  # residual blocks for blocked CV and bootstrap: longer than the residual autocorrelation
 
 
@@ -180,11 +182,15 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
             notes.append(f"{touch[ok].sum() / rate:.1f} s near ground contact (< {GROUND_CLEARANCE_M * 100:.0f} cm above "
                          f"the resting height) excluded")
             ok &= ~touch
+    if np.isfinite(height).any():  # position noise would attenuate height regressors (errors in variables)
+        bad = ~np.isfinite(height)
+        height = lowpass(_fill_nan(height[:, None]), HEIGHT_LOWPASS_HZ, rate)[:, 0]
+        height[bad] = np.nan
     vb = rs.data[SignalName.BATTERY_VOLTAGE][:, 0] if SignalName.BATTERY_VOLTAGE in rs.data else np.full(len(t), np.nan)
     thrust = model.rotor_thrust_n(u, 1.0 / rate)
     meas = np.hstack([f_meas, wdot])
     pred = model.predict(thrust, vel, R, w)
-    noise = noise_scale(meas - pred, ok)
+    noise = noise_scale(meas - pred, ok, lowpass(meas, min(fc_hz, 0.4 * rate / 2), rate))
     block = make_blocks(t, ok, BLOCK_S)
     takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
     return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
@@ -218,14 +224,15 @@ def _ground_down_m(flog: FlightLog) -> float:
     return float(np.nanmax(pos.values[:, 2]))
 
 
-def noise_scale(resid: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """Per-channel noise scale: white-noise level from first differences (robust), floored at 5 % of the
-    channel's residual spread so a noise-free simulated channel cannot dominate the weighted fit."""
+def noise_scale(resid: np.ndarray, ok: np.ndarray, meas: np.ndarray | None = None) -> np.ndarray:
+    """Per-channel noise scale: white-noise level from first differences (robust), floored at 2 % of the
+    measured channel's own variation (a model tolerance): a noise-free channel, such as a simulator's exact
+    angular acceleration, must not let tiny discretisation mismatches dominate the weighted fit."""
     r = resid[ok]
     d = np.diff(r, axis=0)
     mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0) / 0.6745 / np.sqrt(2.0)
-    spread = np.std(r, axis=0)
-    floor = np.maximum(0.05 * spread, 1e-6)
+    spread = np.std(meas[ok], axis=0) if meas is not None else np.std(r, axis=0)
+    floor = np.maximum(MODEL_TOLERANCE * spread, 1e-6)
     return np.maximum(mad, floor)
 
 

@@ -249,6 +249,7 @@ def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: 
     for s in scores:
         s.selection_freq = wins[s.name.value] / n_boot
         s.params, s.param_ci = physical_params(prep, s, theta_boot[s.name])
+        refine_grid(prep, s, n_eff, n)
     info = {"n_samples": int(n), "n_eff": float(n_eff), "autocorr_time_samples": tau, "n_blocks": nb,
             "n_folds": len(fl), "n_boot": n_boot, "bic_none": float(bic_none), "bic_weight_none": float(wts[0]),
             "selection_freq_none": wins["none"] / n_boot}
@@ -268,6 +269,31 @@ def physical_params(prep: Prepared, s: EffectScore, boot: list) -> tuple[dict, d
         vals = np.asarray(vals)
         ci_out[k] = {"std": float(np.std(vals)), "ci95": [float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))]}
     return {k: float(v) for k, v in est.items()}, ci_out
+
+
+def refine_grid(prep: Prepared, s: EffectScore, n_eff: float, n: float) -> None:
+    """For a 1-D grid effect (time constant, delay): parabola through the profile of n_eff ln(SSE/n) at the best
+    grid point and its neighbours; the estimate is the vertex and the std the profile-likelihood curvature
+    (a change of 1 in 2 log-likelihood)."""
+    cands = prep.cands[s.name]
+    key = cands[s.candidate].grid
+    if key is None:
+        return
+    xs = np.array([c.fixed[key] for c in cands])
+    order = np.argsort(xs)
+    prof = np.array([n_eff * np.log(max(float(prep.stats[s.name][i].s.sum()), 1e-300) / n) for i in order])
+    j = int(np.flatnonzero(order == s.candidate)[0])
+    if 0 < j < len(xs) - 1:
+        x3, y3 = xs[order][j - 1:j + 2], prof[j - 1:j + 2]
+        a, b, _ = np.polyfit(x3, y3, 2)
+        if a > 0:
+            x0 = float(np.clip(-b / (2 * a), x3[0], x3[2]))
+            std = float(1.0 / np.sqrt(a))  # prof ~ -2 log L: a change of 1 at one std
+            s.params[key] = x0
+            s.param_ci[key] = {"std": std, "ci95": [x0 - 1.96 * std, x0 + 1.96 * std], "method": "profile likelihood"}
+            return
+    s.param_ci[key] = {"std": float(np.ptp(xs[order][max(j - 1, 0):j + 2]) / 2), "method": "grid half-step (edge)",
+                       "ci95": [float(xs[order][max(j - 1, 0)]), float(xs[order][min(j + 1, len(xs) - 1)])]}
 
 
 def residual_after(prep: Prepared, s: EffectScore) -> np.ndarray:
