@@ -6,8 +6,10 @@ hits all three alike:
   bare      pyulog.ULog(path)                        (everything parsed, pyulog's default)
   filtered  pyulog.ULog(path, px4_topics.TOPICS)     (the same topics the reader maps)
   flightlog px4mix.logs.ulog.read_ulog(path)         (scan + filtered parse + mapping + segmentation)
-and reports the median of ``--rounds`` runs, the ratios flightlog/bare and flightlog/filtered, and the
-tracemalloc peak of one call (allocations above the interpreter baseline) as a multiple of the file size.
+and reports the median of ``--rounds`` runs, the ratios flightlog/bare and flightlog/filtered, and peak
+memory above the interpreter baseline as a multiple of the file size, two ways: the tracemalloc peak of one
+call (Python and numpy allocations) and the resident-set growth of one call in a fresh interpreter (which
+also counts the memory-mapped file pages the framing scan touches).
 
     python tools/bench_ingest.py [--rounds 7] [LOG.ulg ...]
 """
@@ -20,6 +22,7 @@ import gc
 import io
 import platform
 import statistics
+import subprocess
 import sys
 import time
 import tracemalloc
@@ -68,6 +71,39 @@ def _peak(fn, path) -> int:
     return peak
 
 
+_RSS_CHILD = """
+import sys
+sys.path.insert(0, {repo!r})
+import numpy, pandas, pyulog.core
+from px4mix.logs.ulog import read_ulog
+from px4mix.logs.segmentation import segment_flight
+
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1])
+
+
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")  # Linux >= 4.0: reset the peak-RSS mark (VmHWM) to the current RSS
+base = status("VmRSS:")
+if {which!r} == "bare":
+    import contextlib, io
+    with contextlib.redirect_stdout(io.StringIO()):
+        pyulog.core.ULog({path!r})
+else:
+    read_ulog({path!r})
+print(status("VmHWM:") - base)
+"""
+
+
+def _rss_kb(which: str, path: Path) -> int:
+    """Peak resident-set growth (kB) of one call in a fresh interpreter (counts mapped file pages too)."""
+    code = _RSS_CHILD.format(repo=str(REPO), which=which, path=str(path))
+    return int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+
+
 def bench(paths: list[Path], rounds: int) -> list[dict]:
     rows = []
     for path in paths:
@@ -80,11 +116,13 @@ def bench(paths: list[Path], rounds: int) -> list[dict]:
         med = {k: statistics.median(v) for k, v in times.items()}
         size = path.stat().st_size
         mem = {k: _peak(METHODS[k], path) for k in ("bare", "flightlog")}
+        rss = {k: _rss_kb(k, path) * 1024 for k in ("bare", "flightlog")}
         rows.append({
             "file": path.name, "size_mb": size / 1e6,
             **{f"{k}_ms": 1e3 * v for k, v in med.items()},
             "ratio_bare": med["flightlog"] / med["bare"], "ratio_filtered": med["flightlog"] / med["filtered"],
             "mem_bare_x": mem["bare"] / size, "mem_flightlog_x": mem["flightlog"] / size,
+            "rss_bare_x": rss["bare"] / size, "rss_flightlog_x": rss["flightlog"] / size,
         })
         print(f"  {path.name}: done", file=sys.stderr)
     return rows
@@ -103,14 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
           f"median of {args.rounds} interleaved rounds")
     print("| file | MB | pyulog bare ms | pyulog filtered ms | FlightLog ms | FlightLog/bare | FlightLog/filtered "
-          "| peak mem bare (x file) | peak mem FlightLog (x file) |")
+          "| tracemalloc peak bare / FlightLog (x file) | RSS growth bare / FlightLog (x file) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['file']} | {r['size_mb']:.2f} | {r['bare_ms']:.1f} | {r['filtered_ms']:.1f} | "
               f"{r['flightlog_ms']:.1f} | {r['ratio_bare']:.2f} | {r['ratio_filtered']:.2f} | "
-              f"{r['mem_bare_x']:.2f} | {r['mem_flightlog_x']:.2f} |")
+              f"{r['mem_bare_x']:.2f} / {r['mem_flightlog_x']:.2f} | {r['rss_bare_x']:.2f} / {r['rss_flightlog_x']:.2f} |")
     worst_t = max(r["ratio_bare"] for r in rows)
-    worst_m = max(r["mem_flightlog_x"] for r in rows)
+    worst_m = max(max(r["mem_flightlog_x"], r["rss_flightlog_x"]) for r in rows)
     print(f"worst FlightLog/bare time ratio {worst_t:.2f} (target <= {TARGET_TIME_RATIO}); "
           f"worst FlightLog peak memory {worst_m:.2f} x file size (target <= {TARGET_MEMORY_RATIO})")
     return 0 if worst_t <= TARGET_TIME_RATIO and worst_m <= TARGET_MEMORY_RATIO else 1

@@ -1,7 +1,7 @@
 """PX4 ULog reader: pyulog parses, px4mix.logs.px4_topics gives the PX4 meaning, the result is a FlightLog.
 
 Reading steps
-1. The whole file is read once and its message framing walked (``scan_frames``): every message header
+1. The file is read once in chunks and its message framing walked (``scan_frames``): every message header
    (uint16 size, uint8 type) must chain to the next one; data messages must name a subscribed msg_id with a
    constant size; other types must have their fixed sizes and valid level/key bytes. Reading stops two
    messages before the first message that breaks these rules (random bytes occasionally frame as one valid
@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import mmap
 from array import array
 import logging
 import re
@@ -44,6 +43,8 @@ log = logging.getLogger(__name__)
 
 HEADER_SIZE = 16  # bytes: 7 magic, 1 version, 8 start timestamp (ULog file format spec)
 MAX_BACKWARDS_FRACTION = 0.01  # share of backward time steps in a topic that is still sorted, not refused
+SCAN_CHUNK = 1 << 20  # bytes the framing scan reads at a time (memory stays flat for any file size)
+HEAD = 13  # bytes kept per message for the checks: size (2), type (1), msg_id or level (2), timestamp (8)
 SUSPECT_BEFORE_DAMAGE = 2  # messages before the first invalid one that are dropped too (garbage can frame once)
 HEADER_MISMATCH_MIN_S = 2.0  # header span may exceed the data span by this much (plus 50 %) before a warning
 _KNOWN_TYPES = np.frombuffer(b"BFIMPQARDLCSO", dtype=np.uint8)  # ULog message types
@@ -66,48 +67,80 @@ class FrameScan:
     appended_offsets: tuple[int, ...]
 
 
-def _walk(buf, start: int, end: int, positions: array) -> int:
-    pos = start
-    append = positions.append
-    while pos + 3 <= end:
-        append(pos)
-        pos += (buf[pos] | (buf[pos + 1] << 8)) + 3
-    return pos
+def _heads(f, n: int, bounds: list[int]) -> tuple[np.ndarray, np.ndarray, int]:
+    """Walk the framing reading SCAN_CHUNK bytes at a time. Returns the message offsets, their first HEAD bytes
+    (N, HEAD) and the final position (> n: the last message is incomplete; < n: stray bytes at the end)."""
+    all_pos, all_heads = [], []
+    seg = 0
+    pos = bounds[0]
+    while True:
+        seg_end = bounds[seg + 1]
+        if pos + 3 > seg_end:
+            if seg_end == n:
+                break
+            seg += 1
+            pos = seg_end  # an appended section starts here; a message straddling it is dropped below
+            continue
+        f.seek(pos)
+        w = f.read(SCAN_CHUNK)
+        if pos + len(w) >= n:
+            w += bytes(HEAD)  # pad at the end of the file so every header slice exists
+        base, p, plim = pos, 0, min(seg_end - 3 - pos, len(w) - HEAD)
+        local = array("q")
+        append = local.append
+        while p <= plim:
+            append(p)
+            p += (w[p] | (w[p + 1] << 8)) + 3
+        pos = base + p
+        if local:
+            lp = np.frombuffer(local, dtype=np.int64)
+            arr = np.frombuffer(w, dtype=np.uint8)
+            heads = np.empty((lp.size, HEAD), dtype=np.uint8)
+            for j in range(HEAD):
+                heads[:, j] = arr[lp + j]
+            all_pos.append(lp + base)
+            all_heads.append(heads)
+            del arr
+    P = np.concatenate(all_pos) if all_pos else np.zeros(0, dtype=np.int64)
+    H = np.concatenate(all_heads) if all_heads else np.zeros((0, HEAD), dtype=np.uint8)
+    return P, H, pos
 
 
-def _appended_offsets(buf: bytes) -> tuple[int, ...]:
+def _appended_offsets(head: bytes, n: int) -> tuple[int, ...]:
     # FLAG_BITS ('B', first message): 8 compat + 8 incompat flag bytes, then 3 uint64 appended offsets
-    if len(buf) >= HEADER_SIZE + 3 + 40 and buf[HEADER_SIZE + 2] == ord("B"):
-        offs = np.frombuffer(buf, dtype="<u8", count=3, offset=HEADER_SIZE + 3 + 16)
-        return tuple(int(o) for o in offs if 0 < o < len(buf))
+    if len(head) >= HEADER_SIZE + 3 + 40 and head[HEADER_SIZE + 2] == ord("B"):
+        offs = struct.unpack_from("<3Q", head, HEADER_SIZE + 3 + 16)
+        return tuple(sorted(int(o) for o in offs if HEADER_SIZE < o < n))
     return ()
 
 
 _SIZE_CAPS = {ord("A"): 256, ord("P"): 256, ord("Q"): 256, ord("L"): 1024, ord("C"): 1024, ord("I"): 8192}
 
 
-def _invalid(arr: np.ndarray, P: np.ndarray, size: np.ndarray, typ: np.ndarray) -> np.ndarray:
+def _u16(H: np.ndarray, j: int) -> np.ndarray:
+    return H[:, j].astype(np.int64) | (H[:, j + 1].astype(np.int64) << 8)
+
+
+def _invalid(H: np.ndarray) -> np.ndarray:
     """Per message: True if it cannot be a real ULog message at this place (see module docstring)."""
+    size, typ, byte3 = _u16(H, 0), H[:, 2], H[:, 3]
     bad = ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
     for t, cap in _SIZE_CAPS.items():
         bad |= (typ == t) & (size > cap)
     first_data = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
     if first_data.size:
         bad[first_data[0]:] |= np.isin(typ[first_data[0]:], np.frombuffer(b"BF", dtype=np.uint8))
-    byte3 = arr[np.minimum(P + 3, arr.size - 1)]
     bad |= (typ == ord("L")) & ((size < 9) | (byte3 < ord("0")) | (byte3 > ord("7")))
     bad |= (typ == ord("C")) & ((size < 11) | (byte3 < ord("0")) | (byte3 > ord("7")))
     bad |= np.isin(typ, np.frombuffer(b"OR", dtype=np.uint8)) & (size != 2)
     bad |= (typ == ord("S")) & (size != 8)
     bad |= (typ == ord("A")) & (size < 4)
     bad |= np.isin(typ, np.frombuffer(b"IMPQ", dtype=np.uint8)) & (byte3.astype(np.int64) >= size)
-    is_a, is_d = typ == ord("A"), typ == ord("D")
-    pa = np.minimum(P[is_a] + 5, arr.size - 1)
-    declared = arr[pa - 1].astype(np.int64) | (arr[pa].astype(np.int64) << 8)
+    is_d = typ == ord("D")
+    declared = _u16(H[typ == ord("A")], 4)  # 'A': multi_id (1), msg_id (2), name
     bad |= is_d & (size < 10)
     d_idx = np.flatnonzero(is_d & (size >= 10))
-    d_pos = np.minimum(P[d_idx] + 4, arr.size - 1)
-    msg_id = arr[d_pos - 1].astype(np.int64) | (arr[d_pos].astype(np.int64) << 8)
+    msg_id = _u16(H[d_idx], 3)  # 'D': msg_id (2), then the topic's fields
     bad[d_idx[~np.isin(msg_id, declared)]] = True
     if d_idx.size:
         _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
@@ -115,32 +148,32 @@ def _invalid(arr: np.ndarray, P: np.ndarray, size: np.ndarray, typ: np.ndarray) 
     return bad
 
 
-def scan_frames(buf) -> FrameScan:
-    """Walk the message framing of a ULog held in ``buf`` (bytes or mmap); see the module docstring."""
-    n = len(buf)
-    appended = _appended_offsets(buf)
-    bounds = [HEADER_SIZE, *appended, n]
-    positions = array("q")
-    tail = None  # (offset, reason) of an incomplete last message or stray bytes
-    for seg_start, seg_end in zip(bounds[:-1], bounds[1:]):
-        pos = _walk(buf, seg_start, seg_end, positions)
-        if seg_end == n:
-            if pos > n:
-                last = positions[-1]
-                need = (buf[last] | (buf[last + 1] << 8)) + 3
-                tail = last, f"truncated: the message at byte {last} needs {need} bytes, the file ends after {n - last}"
-            elif pos < n:
-                tail = pos, f"truncated: {n - pos} stray bytes at the end"
-        elif pos > seg_end and positions:
-            positions.pop()  # straddles an appended offset: pyulog drops it as well
-    P = np.frombuffer(positions, dtype=np.int64).copy()
-    del positions
-    arr = np.frombuffer(buf, dtype=np.uint8)
+def scan_frames(source) -> FrameScan:
+    """Walk the message framing of a ULog (a path, or the file's bytes); see the module docstring."""
+    if isinstance(source, (str, Path)):
+        with open(source, "rb") as f:
+            return _scan(f, Path(source).stat().st_size)
+    return _scan(io.BytesIO(bytes(source)), len(source))
+
+
+def _scan(f, n: int) -> FrameScan:
+    head = f.read(HEADER_SIZE + 3 + 40)
+    appended = _appended_offsets(head, n)
+    P, H, end = _heads(f, n, [HEADER_SIZE, *appended, n])
     if P.size == 0:
         return FrameScan(n, P, HEADER_SIZE if n > HEADER_SIZE else None, "no messages", None, None, appended)
-    size = arr[P].astype(np.int64) | (arr[np.minimum(P + 1, n - 1)].astype(np.int64) << 8)
-    typ = arr[np.minimum(P + 2, n - 1)]
-    bad = _invalid(arr, P, size, typ)
+    size, typ = _u16(H, 0), H[:, 2]
+    keep = np.ones(P.size, dtype=bool)
+    for a in appended:  # pyulog drops a message that straddles an appended offset
+        keep &= ~((P < a) & (P + size + 3 > a))
+    P, H, size, typ = P[keep], H[keep], size[keep], typ[keep]
+    tail = None  # (offset, reason) of an incomplete last message or stray bytes
+    if end > n:
+        last = int(P[-1])
+        tail = last, f"truncated: the message at byte {last} needs {size[-1] + 3} bytes, the file ends after {n - last}"
+    elif end < n:
+        tail = end, f"truncated: {n - end} stray bytes at the end"
+    bad = _invalid(H)
     ds = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
     data_start = int(P[ds[0]]) if ds.size else None
     damage, reason, keep_n = None, None, P.size
@@ -157,39 +190,27 @@ def scan_frames(buf) -> FrameScan:
     elif tail is not None:
         damage, reason = tail
         keep_n = int(np.searchsorted(P, damage))
-    P, typ, size = P[:keep_n], typ[:keep_n], size[:keep_n]
-    last_ts = _last_timestamp(arr, P, typ)
-    del arr
-    return FrameScan(n, P, damage, reason, data_start, last_ts, appended)
+    return FrameScan(n, P[:keep_n], damage, reason, data_start, _last_timestamp(H[:keep_n]), appended)
 
 
-def _last_timestamp(arr: np.ndarray, P: np.ndarray, typ: np.ndarray) -> int | None:
+def _last_timestamp(H: np.ndarray) -> int | None:
     """Largest timestamp among the last data message of each msg_id (PX4 topics start with uint64 timestamp)."""
-    d_pos = P[typ == ord("D")]
-    if not d_pos.size:
+    D = H[H[:, 2] == ord("D")]
+    if not D.size:
         return None
-    msg_id = arr[d_pos + 3].astype(np.int64) | (arr[d_pos + 4].astype(np.int64) << 8)
-    _, last = np.unique(msg_id[::-1], return_index=True)
-    ends = d_pos[::-1][last]
-    ts = arr[ends[:, None] + 5 + np.arange(8)].copy().view("<u8")[:, 0]
+    _, last = np.unique(_u16(D, 3)[::-1], return_index=True)
+    ts = np.ascontiguousarray(D[::-1][last][:, 5:13]).view("<u8")[:, 0]
     ts = ts[ts < (1 << 62)]
     return int(ts.max()) if ts.size else None
 
 
-@contextlib.contextmanager
-def _mapped(path: Path):
-    """The file memory-mapped read-only (no copy in memory), after checking the ULog header."""
+def _check_header(path: Path) -> None:
     with path.open("rb") as f:
         head = f.read(HEADER_SIZE)
-        if not head.startswith(ULOG_MAGIC):
-            raise LogFormatError(f"{path}: not a ULog file (bad magic bytes)")
-        if len(head) < HEADER_SIZE:
-            raise LogFormatError(f"{path}: ULog header truncated ({len(head)} of {HEADER_SIZE} bytes)")
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    try:
-        yield mm
-    finally:
-        mm.close()
+    if not head.startswith(ULOG_MAGIC):
+        raise LogFormatError(f"{path}: not a ULog file (bad magic bytes)")
+    if len(head) < HEADER_SIZE:
+        raise LogFormatError(f"{path}: ULog header truncated ({len(head)} of {HEADER_SIZE} bytes)")
 
 
 def _parse(path: Path, source, topics, header_only: bool = False):
@@ -214,8 +235,7 @@ def _parse(path: Path, source, topics, header_only: bool = False):
 def read_ulog_params(path: str | Path) -> dict[str, float]:
     """Initial parameters of a ULog (the definitions section only; fast)."""
     path = check_input_file(path)
-    with _mapped(path):
-        pass
+    _check_header(path)
     with path.open("rb") as f:
         u = _parse(path, f, [], header_only=True)
     return {k: float(v) for k, v in u.initial_parameters.items()}
@@ -297,9 +317,8 @@ def _messages(u, t0_us: int) -> list[LogMessage]:
 def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     """Read a PX4 ULog into a FlightLog (see the module docstring for damage handling and the time base)."""
     path = check_input_file(path)
-    with _mapped(path) as mm:
-        scan = scan_frames(mm)
-        damaged = mm[: scan.damage_offset] if scan.damage_offset is not None else None
+    _check_header(path)
+    scan = scan_frames(path)
     meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
     if scan.positions.size == 0:
         raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
@@ -311,6 +330,8 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
         text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
+        with path.open("rb") as f:
+            damaged = f.read(scan.damage_offset)
         u = _parse(path, io.BytesIO(damaged), TOPICS)
     else:
         with path.open("rb") as f:
