@@ -109,6 +109,8 @@ def cycle_bounds(insn: Insn, taken: bool) -> tuple[int, int]:
         return 2, 12
     if b in ("vdiv", "vsqrt"):
         return 14, 14
+    if b in ("vmla", "vmls", "vnmla", "vnmls", "vfma", "vfms", "vfnma", "vfnms"):
+        return 3, 3
     if b in ("vldr", "vstr", "vmov"):
         return 1, 2
     if b in ("b", "bl", "bx", "blx", "cbz", "cbnz"):

@@ -1,0 +1,112 @@
+"""Benchmark the fixed-point export of the paper's network (10 ReLU units, x2 = 24 features, 4 motors).
+
+Cortex-M4/M7 instructions per control cycle (unicorn, IT-skipped instructions added back) and cycle estimates for
+the fixed-point kernel (DSP path, and the portable path on the same core) against a float32 C version of the same
+network (normalisation folded, state term shared: the fair float baseline) built for the FPU; host throughput of
+the ctypes build vs the numpy int64 reference in the same process; accuracy vs the float model.
+
+    python tools/bench_export.py [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.export import export_model, load_export
+from px4mix.export.build import KernelLib, shared_library
+from px4mix.export.cfloat import float_kernel_source
+from px4mix.export.examples import baseline_artifact, paper_nn_artifact, sample_inputs
+from px4mix.export.intref import int_forward, quantize_inputs
+from px4mix.export.onnx_export import build_onnx, compare
+from px4mix.export.target import BUF_OUT, BUF_U, BUF_X, FPU_FLAGS, Emulator, build_arm, toolchain_available
+from px4mix.export.verify import verify_accuracy
+from px4mix.models.artifact import save_artifact
+
+
+def arm_cost(sources, include, cpu, entry, extra, rows_u, rows_x, dtype, fpu=False) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        b = build_arm(sources, include, cpu, entry, Path(d), extra)
+        emu = Emulator(b, cpu, fpu=fpu)
+        counts = []
+        for u, x in zip(rows_u, rows_x):
+            emu.uc.mem_write(BUF_U, np.asarray(u, dtype=dtype).tobytes())
+            emu.uc.mem_write(BUF_X, np.asarray(x, dtype=dtype).tobytes())
+            counts.append(emu.counted_call(entry, [BUF_U, BUF_X, BUF_OUT]))
+    issued = [c["executed"] + c["it_skipped"] for c in counts]
+    lo = min(c["cycles_lo"] for c in counts)
+    return {"instructions": int(max(issued)), "it_skipped": int(max(c["it_skipped"] for c in counts)),
+            "cycles_est": [int(np.ceil(lo / 2)) if cpu == "cortex-m7" else int(lo), int(max(c["cycles_hi"] for c in counts))],
+            "flash_bytes": b.flash_bytes, "stack_bytes": b.stack_bytes}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--vectors", type=int, default=1_000_000)
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="bench-export-"))
+    art = paper_nn_artifact()
+    save_artifact(work / "m", art)
+    u_cal, x_cal = sample_inputs(25000, 1)
+    exp = load_export(export_model(work / "m", work / "e", calibration=(u_cal, x_cal)).directory)
+    plan = exp.plan
+    res = {"date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, loaded (shared with other engineers)",
+           "model": "paper nn: 10 ReLU hidden, 24 x2 features, 4 motors (px4mix.export.examples.paper_nn_artifact)"}
+    # accuracy
+    acc = verify_accuracy(exp)
+    res["accuracy"] = {k: acc[k] for k in ("n_samples", "max_err", "rms_err", "max_err_percent_of_range")}
+    u_h, x_h = sample_inputs(20000, 77)
+    res["onnx"] = compare(art, build_onnx(art).SerializeToString(), u_h, x_h)
+    # host throughput, same process
+    rng = np.random.default_rng(0)
+    v = rng.integers(-32768, 32768, size=(args.vectors, 4 + plan.n_x))
+    lib = KernelLib(shared_library(exp), exp)
+    t0 = time.perf_counter()
+    ref = int_forward(plan, v[:, :4], v[:, 4:])
+    t1 = time.perf_counter()
+    got = lib.mix(v[:, :4], v[:, 4:])
+    t2 = time.perf_counter()
+    res["host"] = {"n_vectors": args.vectors, "bit_exact": bool(np.array_equal(ref, got)),
+                   "intref_s": round(t1 - t0, 3), "ctypes_s": round(t2 - t1, 3),
+                   "ctypes_speedup_vs_intref": round((t1 - t0) / (t2 - t1), 1)}
+    # targets
+    if toolchain_available()[0]:
+        rows = np.concatenate([v[:10, :], np.concatenate(quantize_inputs(plan, u_h[:10], x_h[:10]), axis=1)])
+        fsrc = work / "fk.c"
+        fsrc.write_text(float_kernel_source(art, "fk"))
+        src, P = exp.sources(), exp.prefix.upper()
+        res["targets"] = {}
+        for cpu in ("cortex-m4", "cortex-m7"):
+            t = {
+                "fixed_dsp_O3": arm_cost(src, exp.directory, cpu, f"{exp.prefix}_mix", [], rows[:, :4], rows[:, 4:], "<i2"),
+                "fixed_dsp_O2": arm_cost(src, exp.directory, cpu, f"{exp.prefix}_mix", ["-O2"], rows[:, :4], rows[:, 4:], "<i2"),
+                "fixed_portable_O3": arm_cost(src, exp.directory, cpu, f"{exp.prefix}_mix", [f"-D{P}_FORCE_PORTABLE"],
+                                              rows[:, :4], rows[:, 4:], "<i2"),
+                "float32_O3": arm_cost([fsrc], work, cpu, "fk_float_mix", FPU_FLAGS[cpu], u_h[:20], x_h[:20], "<f4", fpu=True),
+            }
+            t["ratio_float32_over_fixed_dsp"] = round(t["float32_O3"]["instructions"] / t["fixed_dsp_O3"]["instructions"], 2)
+            t["cpu_percent_fixed_dsp_1khz_168mhz"] = [round(100 * c / 168000, 3) for c in t["fixed_dsp_O3"]["cycles_est"]]
+            res["targets"][cpu] = t
+        bart = baseline_artifact()
+        save_artifact(work / "mb", bart)
+        ub, _ = sample_inputs(20000, 2, ())
+        bexp = load_export(export_model(work / "mb", work / "eb", calibration=(ub, np.zeros((len(ub), 0)))).directory)
+        bq = np.concatenate(quantize_inputs(bexp.plan, ub[:20], None), axis=1)
+        res["baseline_m4"] = arm_cost(bexp.sources(), bexp.directory, "cortex-m4", f"{bexp.prefix}_mix", [], bq[:, :4],
+                                      bq[:, 4:], "<i2")
+        bacc = verify_accuracy(bexp)
+        res["baseline_accuracy"] = {k: bacc[k] for k in ("max_err", "rms_err", "max_err_percent_of_range")}
+    print(json.dumps(res, indent=1) if args.json else json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
