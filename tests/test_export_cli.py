@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +74,21 @@ def test_trained_model_exports_and_verifies(tmp_path):
     assert r["accuracy"]["max_err_percent_of_range"] <= 0.05
     if r["targets"]["cortex-m4"]["available"]:
         assert r["targets"]["cortex-m4"]["bit_exact"] and r["targets"]["cortex-m4"]["instructions_per_cycle"] <= 1000
+
+
+def test_calibration_from_a_real_log(model, tmp_path, capsys):
+    """Ranges calibrated on a real PX4 SITL flight (sample_px4_events.ulg): export + host verify via the CLI."""
+    logs = Path(__file__).parents[1].parent / "shared" / "logs"
+    log = logs / "px4" / "sample_px4_events.ulg"
+    if not logs.is_dir():
+        pytest.skip(f"real logs not found at {logs}")
+    assert main(["export", str(model / "m"), "--out", str(tmp_path / "e"), "--calibration", str(log), "--no-onnx"]) == 0
+    meta = json.loads((tmp_path / "e" / "export.json").read_text())
+    assert meta["calibration"]["source"] == str(log) and meta["calibration"]["n_calibration"] > 50
+    fz = meta["plan"]["inputs_u"][0]
+    assert 2.0 < fz["lo"] < fz["hi"] < 60.0  # the SITL quad's collective thrust range in N, with margin
+    capsys.readouterr()
+    rc = main(["verify", str(tmp_path / "e"), "--json", "--vectors", "5000", "--targets", "none"])
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["host"]["bit_exact"] and rep["host"]["sanitizers_clean"], rep["host"]
+    assert rc == (0 if rep["ok"] else 7)

@@ -13,7 +13,8 @@ def register(sub) -> None:
     p.add_argument("model_dir", metavar="MODEL_DIR", help="model artifact directory (model.json + weights.npz)")
     p.add_argument("--out", required=True, metavar="EXPORT_DIR", help="export directory (replaced atomically)")
     p.add_argument("--target", default="portable", choices=["portable", "cortex-m4", "cortex-m7"])
-    p.add_argument("--calibration", metavar="NPZ", help="calibration inputs: .npz with u (N,4) and x (N,n_features)")
+    p.add_argument("--calibration", help="calibration inputs: flight log(s) (.ulg/.bin/.tlog/.csv/.log or a directory) "
+                   "or .npz with u (N,4) and x (N,n_features)", metavar="LOG_OR_NPZ")
     p.add_argument("--prefix", default="px4mix_mixer", help="C symbol prefix (a valid C identifier)")
     p.add_argument("--margin", type=float, default=0.25, help="range margin, fraction of the calibrated span")
     p.add_argument("--vehicle", metavar="SPEC", help="vehicle (preset, .ulg, .params, .toml): setpoint -> wrench "

@@ -56,14 +56,27 @@ class ExportInfo:
     files: tuple[str, ...]
 
 
-def load_calibration(path: str | Path, art: MixerArtifact) -> tuple[np.ndarray, np.ndarray]:
-    """Calibration inputs from an .npz with ``u`` (N, 4) wrench and ``x`` (N, n_features) in the model's order."""
+LOG_SUFFIXES = (".ulg", ".bin", ".tlog", ".csv", ".log")
+
+
+def load_calibration(path: str | Path, art: MixerArtifact, vehicle=None) -> tuple[np.ndarray, np.ndarray]:
+    """Calibration inputs: an .npz with ``u`` (N, 4) wrench and ``x`` (N, n_features) in the model's order, or
+    flight logs (a log file or a directory of logs) turned into the fitting dataset (in-air samples, kinematic
+    wrench and the model's features; vehicle from the log parameters unless given)."""
     path = Path(path)
+    if path.is_dir() or path.suffix.lower() in LOG_SUFFIXES:
+        from px4mix.models.dataset import build_dataset
+        from px4mix.models.pipeline import load_logs, vehicle_for
+
+        logs = load_logs([path])
+        veh, _ = vehicle_for(logs, vehicle)
+        ds = build_dataset(logs, veh)
+        return np.asarray(ds.u, dtype=np.float64), np.asarray(ds.features(art.features), dtype=np.float64).reshape(len(ds.u), -1)
     if not path.is_file():
         raise InputFileError(f"{path}: calibration file not found")
     if path.suffix.lower() != ".npz":
-        raise ConfigError(f"{path}: calibration must be an .npz with arrays 'u' (N,4) and 'x' (N,n_features); "
-                          "build it from logs with the fitting dataset (px4mix.models.dataset)")
+        raise ConfigError(f"{path}: calibration must be a flight log ({', '.join(LOG_SUFFIXES)}) or an .npz with "
+                          "arrays 'u' (N,4) and 'x' (N,n_features)")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: np.asarray(z[k]) for k in z.files}
@@ -113,7 +126,12 @@ def export_model(model_dir: str | Path, out_dir: str | Path, *, target: Target |
         u, x = (np.asarray(a, dtype=np.float64) for a in calibration)
         cal_source = "in-memory arrays"
     else:
-        u, x = load_calibration(calibration, art)
+        veh = vehicle
+        if isinstance(vehicle, (str, Path)):
+            from px4mix.vehicle import load_vehicle
+
+            veh = load_vehicle(vehicle)
+        u, x = load_calibration(calibration, art, veh)
         cal_source = str(calibration)
     x = x.reshape(len(u), -1)
     (u_cal, x_cal), (u_held, x_held) = split_heldout(u, x, seed)
