@@ -280,8 +280,10 @@ def ground_effect_sanchez_cuevas(z_m, rotor_radius_m: float, d_m: float, b_m: fl
     """
     R = rotor_radius_m
     z = np.maximum(np.asarray(z_m, dtype=float), z_min_over_r * R)
-    den = (1.0 - (R / (4.0 * z)) ** 2 - R * R * z / (d_m * d_m + 4 * z * z) ** 1.5
-           - 0.5 * R * R * z / (2 * d_m * d_m + 4 * z * z) ** 1.5 - 2 * R * R * z * k_b / (b_m * b_m + 4 * z * z) ** 1.5)
+    z2 = 4.0 * z * z
+    a1, a2, a3 = d_m * d_m + z2, 2 * d_m * d_m + z2, b_m * b_m + z2
+    r = R / (4.0 * z)
+    den = 1.0 - r * r - (R * R) * z * (1.0 / (a1 * np.sqrt(a1)) + 0.5 / (a2 * np.sqrt(a2)) + 2.0 * k_b / (a3 * np.sqrt(a3)))
     return 1.0 / np.maximum(den, 0.5)
 
 

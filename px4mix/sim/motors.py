@@ -43,4 +43,5 @@ def rotor_speed_radps(thrust_n, max_thrust_n: float, max_speed_radps: float) -> 
 def electrical_power_w(thrust_n, rotor_radius_m: float, efficiency: float) -> np.ndarray:
     """Momentum-theory hover power per rotor P = T^1.5 / sqrt(2 rho A) / efficiency (W), A = pi R^2."""
     area = np.pi * rotor_radius_m ** 2
-    return np.maximum(thrust_n, 0.0) ** 1.5 / np.sqrt(2.0 * AIR_DENSITY_KGPM3 * area) / efficiency
+    t = np.maximum(thrust_n, 0.0)
+    return t * np.sqrt(t) * (1.0 / (np.sqrt(2.0 * AIR_DENSITY_KGPM3 * area) * efficiency))

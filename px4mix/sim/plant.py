@@ -7,7 +7,10 @@ costs a fixed handful of numpy calls and effects that are off everywhere cost no
   2. per-rotor thrust x eta (motor_weak) x (1+eps) (thrust_scale) x ground-effect ratio at the rotor's height,
      + translational lift; moments from the vehicle's wrench matrix (p x a - km a), + CoM-offset moment;
   3. rotor drag (body) and frame drag (world) on the air-relative velocity (wind = mean + Dryden gusts);
-  4. RK4 with these held over the step, ground contact, battery (SOC, terminal voltage, current).
+  4. RK4 with these held over the step, ground contact; once per controller period the battery (SOC,
+     terminal voltage, current).
+Aerodynamic terms (2's ground effect and lift, 3) are refreshed once per controller period (4 ms) and held over
+the physics sub-steps: they change on the time scale of the vehicle's motion, not of the motors.
 """
 
 from __future__ import annotations
@@ -22,10 +25,11 @@ from px4mix.sim.effects import (Effect, EffectName, GroundEffectModel, frame_dra
                                 rotor_geometry_for_ground_effect)
 from px4mix.sim.environment import gust_coefficients, mean_wind_ned
 from px4mix.sim.motors import electrical_power_w, thrust_curve
-from px4mix.sim.rigid_body import RigidBody, ground_contact, rotation_flat
+from px4mix.sim.rigid_body import RigidBody, cross, ground_contact, rotation_flat
 from px4mix.sim.scenario import PhysicsConfig
 from px4mix.vehicle import VehicleDescription
 
+GE_TABLE_STEP_M, GE_TABLE_TOP_M = 2e-4, 6.0  # m: ground-effect table grid and extent
 DEFAULT_BATTERY_EFFICIENCY = 0.5  # used for the current when battery_sag is off (voltage then stays nominal)
 
 
@@ -36,6 +40,7 @@ class Plant:
         self.B = B = len(effects_per_vehicle)
         self.n = n = vehicle.rotor_count
         self.dt = 1.0 / physics.rate_hz
+        self.aero_dt = 1.0 / physics.controller_rate_hz  # aerodynamic effects are refreshed at this period
         self.phys = physics
         self.rng = rng
         self.effects = effects_per_vehicle
@@ -82,6 +87,11 @@ class Plant:
                                for b in (e.schedule.start_s, e.schedule.end_s, getattr(e.params, "drop_s", math.inf))
                                if math.isfinite(b) and b > 0})
         self._delay_buf = None
+        self._b_idx = np.arange(B)
+        self._wf = np.concatenate([self.Bw_T, self.axes], axis=1)  # thrust -> [F_up, M, body force]
+        self._t_cmd = None
+        self._sum_lever = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
+        self._mult = self._add = self._f_frd = self._f_ned = self._m_extra = None
         self._configure(0.0, initial=True)
 
     # --- effect configuration (runs only at schedule boundaries) ---------------------------------------------
@@ -151,11 +161,20 @@ class Plant:
                 fd_c[b] = wind_drag
         self.ge_model, self.ge_kb, self.ge_zmin = ge_model, ge_kb, ge_zmin
         self.any_ge = bool(ge_model.any())
+        uniform = self.any_ge and (ge_model == ge_model[0]).all() and (ge_kb == ge_kb[0]).all() and (ge_zmin == ge_zmin[0]).all()
+        self._ge_uniform = (int(ge_model[0]), float(ge_kb[0]), float(ge_zmin[0])) if uniform else None
+        if self._ge_uniform is not None:
+            # tabulated on a 0.2 mm grid (interpolation error < 1e-5 of the formula, tested): one np.interp a step
+            model, kb, zmin = self._ge_uniform
+            z = np.arange(0.0, GE_TABLE_TOP_M, GE_TABLE_STEP_M)
+            r = (ground_effect_cheeseman_bennett(z, self.R, zmin) if model == 1 else
+                 ground_effect_sanchez_cuevas(z, self.R, self.ge_d, self.ge_b, kb, zmin))
+            self._ge_table = (z, r)  # np.interp holds the last value above the table: < 1e-4 from 1 there
         self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
         self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
         self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
         speed = np.linalg.norm(wind_mean, axis=1)
-        self.gust_a, self.gust_b = gust_coefficients(speed, g_len, np.where(wind_on, g_sig, 0.0), self.dt)
+        self.gust_a, self.gust_b = gust_coefficients(speed, g_len, np.where(wind_on, g_sig, 0.0), self.aero_dt)
         self.gust_a, self.gust_b = self.gust_a[:, None], self.gust_b[:, None]
         if not self.any_wind:
             self.gust[:] = 0.0
@@ -163,8 +182,10 @@ class Plant:
         self.bat_r, self.bat_cap, self.bat_eff, self.bat_exp = bat_r, bat_cap, bat_eff, bat_exp
         self.alpha = np.exp(-self.dt / np.maximum(tau, 1e-6))[:, None]
         self.eta_total = eta * tscale[:, None]
+        self._eta_is_one = bool(np.all(self.eta_total == 1.0))
         self.com, self.any_com = com, bool(com.any())
         self.delay, self.any_delay = delay, bool(delay.any())
+        self._delay_uniform = int(delay[0]) if (delay == delay[0]).all() else None
         if self.any_delay and (self._delay_buf is None or self._delay_buf.shape[0] <= delay.max()):
             self._delay_buf = np.zeros((int(delay.max()) + 1, self.B, self.n))
         self.mass = mass
@@ -172,91 +193,107 @@ class Plant:
         if initial:
             self.soc = soc0.copy()
             self.voltage = np.where(bat_on, self.bat_ocv(), self.v_ref)
+        self._vscale = np.where(bat_on, (self.voltage / self.v_ref) ** bat_exp, 1.0)[:, None]
 
     def bat_ocv(self) -> np.ndarray:
         return self.v.battery.n_cells * bat.ocv_cell_v(self.soc)
 
     # --- one physics step ------------------------------------------------------------------------------------
 
-    def step(self, esc_cmd: np.ndarray, gust_noise: np.ndarray | None = None) -> None:
-        """Advance by dt with ESC commands (B, n) in [0, 1]; ``gust_noise`` (B, 3) standard normal draws."""
+    def step(self, esc_cmd: np.ndarray, gust_noise: np.ndarray | None = None, refresh: bool = True) -> None:
+        """Advance by dt with ESC commands (B, n) in [0, 1].
+
+        ``refresh`` re-evaluates the aerodynamic effects (ground effect, drag, lift, gusts from ``gust_noise``,
+        (B, 3) standard normal draws); the simulator refreshes once per controller period and holds them over the
+        physics sub-steps, while motors and the rigid body advance every step."""
         while self._events and self.t >= self._events[0] - 1e-12:
             self._events.pop(0)
             self._configure(self.t)
+            refresh = True
         dt = self.dt
-        x = esc_cmd
         if self.any_delay:
             buf = self._delay_buf
             D = buf.shape[0]
             buf[self.k % D] = esc_cmd
-            x = buf[(self.k - self.delay) % D, np.arange(self.B)]
-        # motors: available thrust (battery scaling) and first-order lag
-        t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x)
-        if self.any_bat:
-            vs = np.where(self.bat_on, (self.voltage / self.v_ref) ** self.bat_exp, 1.0)
-            t_cmd = t_cmd * vs[:, None]
-        self.thrust_avail = t_cmd + (self.thrust_avail - t_cmd) * self.alpha
-        ta = self.thrust_avail
-        self.rotor_speed = self.phys.max_rotor_speed_radps * np.sqrt(np.maximum(ta, 0.0) * (1.0 / self.t_max))
-        thrust = ta * self.eta_total
-        R_flat = self.R_flat
-        if self.any_ge:
-            h = -self.pos[:, 2:3] - R_flat[:, 6:9] @ self.P_T  # rotor heights above ground (B, n)
-            ratio = np.ones_like(h)
-            for model, fn in ((1, None), (2, None)):
-                sel = self.ge_model == model
-                if not sel.any():
-                    continue
-                zmin = self.ge_zmin[sel][:, None]
-                if model == 1:
-                    ratio[sel] = ground_effect_cheeseman_bennett(h[sel], self.R, zmin)
-                else:
-                    ratio[sel] = ground_effect_sanchez_cuevas(h[sel], self.R, self.ge_d, self.ge_b,
-                                                              self.ge_kb[sel][:, None], zmin)
-            self.ge_ratio = ratio
-            thrust = thrust * ratio
-        need_air = self.any_rd or self.any_fd or self.any_lift
-        force_ned = None
-        force_frd = None
-        moment_extra = None
-        if need_air:
-            if self.any_wind:
-                if gust_noise is not None:
-                    self.gust = self.gust * self.gust_a + self.gust_b * gust_noise
-                self.wind = self.wind_mean + self.gust
-                v_air = self.vel - self.wind
-            else:
-                v_air = self.vel
-            R3 = R_flat.reshape(-1, 3, 3)
-            v_air_b = (v_air[:, None, :] @ R3)[:, 0, :]  # R^T v
-            v_perp = v_air_b - (v_air_b @ self.mean_axis)[:, None] * self.mean_axis
-            if self.any_lift:
-                s = np.minimum(ta * (1.0 / self.t_hover), 1.0)  # no lift from stopped rotors
-                thrust = thrust + self.lift_k * np.sum(v_perp * v_perp, axis=1, keepdims=True) * s
-            if self.any_rd:
-                w_sum = self.rotor_speed.sum(axis=1, keepdims=True)
-                force_frd = -self.rd_c * w_sum * v_perp
-                lever = self.rotor_speed @ self.P_T.T  # sum omega_i p_i (B, 3)
-                moment_extra = -np.cross(self.rd_c * lever, v_perp)
-            if self.any_fd:
-                force_ned = frame_drag_force(v_air, 1.0) * self.fd_c
+            x = buf[(self.k - self._delay_uniform) % D] if self._delay_uniform is not None else \
+                buf[(self.k - self.delay) % D, self._b_idx]
+            t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x)
+        elif refresh or self._t_cmd is None:  # the command is held over the controller period
+            x = esc_cmd
+            t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x) if self.f else self.t_max * x
+        else:
+            t_cmd = self._t_cmd
+        if self.any_bat and (refresh or self.any_delay):
+            t_cmd = t_cmd * self._vscale
+        self._t_cmd = t_cmd
+        self.thrust_avail = ta = t_cmd + (self.thrust_avail - t_cmd) * self.alpha
+        if refresh:
+            self._aero(ta, gust_noise)
+        thrust = ta * self._mult if self._mult is not None else ta
+        if self._add is not None:
+            thrust = thrust + self._add
         self.thrust = thrust
-        wrench = thrust @ self.Bw_T  # (B, 4): F_up, M
-        fb = thrust @ self.axes  # body force from rotors (B, 3)
-        if force_frd is not None:
-            fb = fb + force_frd
-        moment = wrench[:, 1:]
-        if moment_extra is not None:
-            moment = moment + moment_extra
+        wf = thrust @ self._wf  # (B, 7): F_up, M (3), body force (3)
+        fb = wf[:, 4:7]
+        if self._f_frd is not None:
+            fb = fb + self._f_frd
+        moment = wf[:, 1:4]
+        if self._m_extra is not None:
+            moment = moment + self._m_extra
         if self.any_com:
-            moment = moment - np.cross(self.com, fb)
-        fw = self._zero3 if force_ned is None else force_ned
+            moment = moment - cross(self.com, fb)
+        fw = self._zero3 if self._f_ned is None else self._f_ned
         self.pos, self.vel, self.q, self.omega = self.body.step(
             self.pos, self.vel, self.q, self.omega, fb, fw, moment, self.inv_mass, dt)
         self.contact = ground_contact(self.pos, self.vel, self.q, self.omega, self.ground_down)
         self._R_flat = None
         self.k += 1
         self.t = self.k * dt
+
+    def _aero(self, ta: np.ndarray, gust_noise: np.ndarray | None) -> None:
+        """Thrust multipliers/additions and drag forces, held until the next refresh."""
+        self.rotor_speed = self.phys.max_rotor_speed_radps * np.sqrt(np.maximum(ta, 0.0) * (1.0 / self.t_max))
+        R_flat = self.R_flat
+        mult = None if self._eta_is_one else self.eta_total
+        if self.any_ge:
+            h = -self.pos[:, 2:3] - R_flat[:, 6:9] @ self.P_T  # rotor heights above ground (B, n)
+            if self._ge_uniform is not None:  # one model and parameter set for the whole batch: no masks
+                ratio = np.interp(h, self._ge_table[0], self._ge_table[1])
+            else:
+                ratio = np.ones_like(h)
+                for model in (1, 2):
+                    sel = self.ge_model == model
+                    if not sel.any():
+                        continue
+                    zmin = self.ge_zmin[sel][:, None]
+                    if model == 1:
+                        ratio[sel] = ground_effect_cheeseman_bennett(h[sel], self.R, zmin)
+                    else:
+                        ratio[sel] = ground_effect_sanchez_cuevas(h[sel], self.R, self.ge_d, self.ge_b,
+                                                                  self.ge_kb[sel][:, None], zmin)
+            self.ge_ratio = ratio
+            mult = ratio if mult is None else mult * ratio
+        self._mult, self._add, self._f_frd, self._f_ned, self._m_extra = mult, None, None, None, None
+        if not (self.any_rd or self.any_fd or self.any_lift):
+            return
+        if self.any_wind:
+            if gust_noise is not None:
+                self.gust = self.gust * self.gust_a + self.gust_b * gust_noise
+            self.wind = self.wind_mean + self.gust
+            v_air = self.vel - self.wind
+        else:
+            v_air = self.vel
+        v_air_b = (v_air[:, None, :] @ R_flat.reshape(-1, 3, 3))[:, 0, :]  # R^T v
+        v_perp = v_air_b - (v_air_b @ self.mean_axis)[:, None] * self.mean_axis
+        if self.any_lift:
+            s = np.minimum(ta * (1.0 / self.t_hover), 1.0)  # no lift from stopped rotors
+            self._add = self.lift_k * np.sum(v_perp * v_perp, axis=1, keepdims=True) * s
+        if self.any_rd:
+            sl = self.rotor_speed @ self._sum_lever  # [sum omega_i, sum omega_i p_i] (B, 4)
+            self._f_frd = -self.rd_c * sl[:, 0:1] * v_perp
+            self._m_extra = -cross(self.rd_c * sl[:, 1:4], v_perp)
+        if self.any_fd:
+            self._f_ned = (-np.sqrt((v_air * v_air).sum(axis=1, keepdims=True)) * self.fd_c) * v_air  # frame_drag_force
 
     @property
     def R_flat(self) -> np.ndarray:
@@ -279,4 +316,5 @@ class Plant:
             self.soc = np.where(self.bat_on, np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0), self.soc)
             v_on = bat.terminal_voltage_v(self.bat_ocv(), self.bat_r, power)
             self.voltage = np.where(self.bat_on, v_on, self.v_ref)
+            self._vscale = np.where(self.bat_on, (self.voltage / self.v_ref) ** self.bat_exp, 1.0)[:, None]
         self.current = power / self.voltage

@@ -159,7 +159,7 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
     for k in range(N):
         t = k * dt_c
         if plant.any_wind and k % GUST_BLOCK == 0:
-            noise = np.stack([g.standard_normal((GUST_BLOCK, sub, 3)) for g in gens], axis=2)
+            noise = np.stack([g.standard_normal((GUST_BLOCK, 3)) for g in gens], axis=1)
         landed = contact_time >= LANDED_AFTER_S
         contact = plant.contact
         pos_sp = track.pos_ned_m[k]
@@ -179,8 +179,9 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
             ctrl.vel_int[idle] = 0.0
             ctrl.rate_int[idle] = 0.0
         ctrl.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
-        for s in range(sub):
-            plant.step(x, None if noise is None else noise[k % GUST_BLOCK, s])
+        plant.step(x, None if noise is None else noise[k % GUST_BLOCK], refresh=True)
+        for _ in range(sub - 1):
+            plant.step(x, refresh=False)
         plant.end_period(dt_c)
         contact_time = np.where(plant.contact, contact_time + dt_c, 0.0)
         if track.landing[k]:
@@ -188,28 +189,16 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
         armed = (t + dt_c >= arm_at_s) & ~disarmed_after_landing
         if record and k % trace_every == 0:
             i = k // trace_every
-            tr["pos_ned_m"][i] = plant.pos
-            tr["vel_ned_mps"][i] = plant.vel
-            tr["acc_ned_mps2"][i] = plant.acc_ned
-            tr["q_wxyz"][i] = plant.q
-            tr["omega_frd_radps"][i] = plant.omega
-            tr["omega_dot_frd_radps2"][i] = plant.omega_dot
-            tr["specific_force_frd_mps2"][i] = plant.specific_force_frd
-            tr["wrench_sp"][i] = W
-            tr["esc_cmd"][i] = x
-            tr["thrust_n"][i] = plant.thrust
-            tr["rotor_speed_radps"][i] = plant.rotor_speed
-            tr["ge_ratio"][i] = plant.ge_ratio
-            tr["voltage_v"][i] = plant.voltage
-            tr["current_a"][i] = plant.current
-            tr["soc"][i] = plant.soc
-            tr["contact"][i] = plant.contact
-            tr["landed"][i] = contact_time >= LANDED_AFTER_S
-            tr["armed"][i] = armed
-            tr["wind_ned_mps"][i] = plant.wind
-            tr["pos_sp_ned_m"][i] = pos_sp
-            tr["yaw_sp_rad"][i] = track.yaw_rad[k]
-            tr["mass_kg"][i] = plant.mass
+            for key, val in ((("pos_ned_m", plant.pos), ("vel_ned_mps", plant.vel), ("acc_ned_mps2", plant.acc_ned),
+                              ("q_wxyz", plant.q), ("omega_frd_radps", plant.omega),
+                              ("omega_dot_frd_radps2", plant.omega_dot),
+                              ("specific_force_frd_mps2", plant.specific_force_frd), ("wrench_sp", W), ("esc_cmd", x),
+                              ("thrust_n", plant.thrust), ("rotor_speed_radps", plant.rotor_speed),
+                              ("ge_ratio", plant.ge_ratio), ("voltage_v", plant.voltage), ("current_a", plant.current),
+                              ("soc", plant.soc), ("contact", plant.contact), ("landed", contact_time >= LANDED_AFTER_S),
+                              ("armed", armed), ("wind_ned_mps", plant.wind), ("pos_sp_ned_m", pos_sp),
+                              ("yaw_sp_rad", track.yaw_rad[k]), ("mass_kg", plant.mass))):
+                tr[key][i] = val
         if progress is not None and k % report_every == 0:
             progress(k / N)
     wall = time.perf_counter() - t0
