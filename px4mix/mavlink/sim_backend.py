@@ -48,6 +48,12 @@ ATT_GAIN_PARAMS = {"MC_ROLL_P": 0, "MC_PITCH_P": 1, "MC_YAW_P": 2}
 MIXER_KIND_CODE = {MixerKind.PX4: 0, MixerKind.MODEL: 1, MixerKind.C: 2}
 
 
+def _unit(x: np.ndarray) -> np.ndarray:
+    """NaN -> 0, then clipped to [0, 1] (cheaper than nan_to_num + clip on 4-element arrays)."""
+    x = np.where(x == x, x, 0.0)
+    return np.minimum(np.maximum(x, 0.0), 1.0)
+
+
 class SimBackend:
     """One simulated vehicle stepped by the MAVLink loop. ``record=True`` keeps a simulator-format trace."""
 
@@ -164,11 +170,10 @@ class SimBackend:
         zero3 = np.zeros((1, 3))
         if isinstance(sp, PositionSetpoint):
             pos_sp = np.array([sp.position_ned_m], dtype=float)
-            vel_ff = np.nan_to_num(np.array([sp.velocity_ned_mps], dtype=float))
-            free = np.isnan(pos_sp)
-            pos_sp = np.where(free, pos, pos_sp)
+            pos_sp = np.where(pos_sp == pos_sp, pos_sp, pos)  # NaN axes: velocity-controlled
+            vel_ff = np.array([[v if v == v else 0.0 for v in sp.velocity_ned_mps]])
+            acc_ff = np.array([[a if a == a else 0.0 for a in sp.acceleration_ned_mps2]])
             yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.yaw_sp
-            acc_ff = np.nan_to_num(np.array([sp.acceleration_ned_mps2], dtype=float))
             return pos_sp, vel_ff, acc_ff, yaw, zero3
         if isinstance(sp, AttitudeSetpoint):
             R_sp = R_frd2ned_from_quat(np.asarray(sp.q_wxyz, dtype=float))
@@ -201,7 +206,7 @@ class SimBackend:
             self.yaw_sp = float(np.arctan2(2 * (p.q[0, 0] * p.q[0, 3] + p.q[0, 1] * p.q[0, 2]),
                                            1 - 2 * (p.q[0, 2] ** 2 + p.q[0, 3] ** 2)))
         elif isinstance(sp, MotorSetpoint):
-            x = np.clip(np.nan_to_num(np.array([sp.commands[:n]], dtype=float)), 0.0, 1.0)
+            x = _unit(np.array([sp.commands[:n]], dtype=float))
             self.wrench_sp = np.full((1, 4), np.nan)
         else:
             pos_sp, vel_ff, acc_ff, yaw, rate_exc = self._cascade_inputs(sp)
@@ -214,7 +219,7 @@ class SimBackend:
             else:
                 state = _mixer_states(self.t_s, p)[0]
                 x = np.asarray(self.mixer.mix(W[0], state), dtype=float)[None, :]
-            x = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0)
+            x = _unit(x)
             c.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
         noise = self.rng.standard_normal((self.sub, 1, 3)) if p.any_wind else None
         for s in range(self.sub):

@@ -117,10 +117,11 @@ class TelemetryBuilder:
         return float(lat), float(lon), float(alt)
 
     def _pwm(self, s: BackendState) -> list[float]:
-        cmds = np.clip(np.nan_to_num(np.asarray(s.motor_commands, dtype=float)), 0.0, 1.0)
+        cmds = s.motor_commands
         if not s.armed:
             return [float(PWM_DISARMED_US)] * len(cmds)
-        return list(PWM_MIN_US + (PWM_MAX_US - PWM_MIN_US) * cmds)
+        return [PWM_MIN_US + (PWM_MAX_US - PWM_MIN_US) * min(max(float(c), 0.0), 1.0) if c == c else float(PWM_MIN_US)
+                for c in cmds]
 
     # --- messages ------------------------------------------------------------------------------------------
 

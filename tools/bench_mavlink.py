@@ -1,0 +1,256 @@
+"""Benchmarks of the MAVLink vehicle (BENCHMARKS.md, ## mavlink).
+
+  python tools/bench_mavlink.py realtime --duration 60 [--flood-hz 1000]   deadline misses of the 250 Hz loop
+  python tools/bench_mavlink.py lockstep --duration 30                      speed with MAVLink on vs backend alone
+  python tools/bench_mavlink.py latency --n 200                             command -> ACK / heartbeat latency
+
+The vehicle loop runs in this process; clients (telemetry counter, latency probe, flooder) run in separate
+processes so they do not share the interpreter lock with the loop. All traffic is UDP on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import socket
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def _client(listen_port: int, duration_s: float, out_q, takeoff: bool, probe_every_s: float = 0.0) -> None:
+    """Counts telemetry by type; optionally arms + takes off; optionally probes command latency."""
+    from pymavlink.dialects.v20 import common as mav
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", listen_port))
+    sock.settimeout(0.01)
+
+    class W:
+        addr = None
+
+        def write(self, d):
+            if self.addr:
+                sock.sendto(bytes(d), self.addr)
+
+    w = W()
+    enc = mav.MAVLink(w, srcSystem=255, srcComponent=190)
+    dec = mav.MAVLink(None)
+    dec.robust_parsing = True
+    counts: dict[str, int] = {}
+    first_t = {}
+    last_t = {}
+    lat_ack, lat_mode = [], []
+    pending = {}
+    mode_pending = None
+    t_end = time.perf_counter() + duration_s
+    took_off = False
+    next_probe = time.perf_counter() + 3.0
+    toggle = False
+    while time.perf_counter() < t_end:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except socket.timeout:
+            data = None
+        now = time.perf_counter()
+        if data:
+            w.addr = w.addr or addr
+            for m in dec.parse_buffer(data) or []:
+                t = m.get_type()
+                counts[t] = counts.get(t, 0) + 1
+                first_t.setdefault(t, now)
+                last_t[t] = now
+                if t == "COMMAND_ACK" and m.command in pending:
+                    lat_ack.append(now - pending.pop(m.command))
+                if t == "HEARTBEAT" and mode_pending is not None and m.custom_mode == mode_pending[0]:
+                    lat_mode.append(now - mode_pending[1])
+                    mode_pending = None
+            dec.buf, dec.buf_index = bytearray(), 0
+        if takeoff and not took_off and w.addr:
+            enc.send(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            enc.send(mav.MAVLink_command_long_message(1, 1, 22, 0, *([math.nan] * 7)))
+            took_off = True
+        if probe_every_s > 0 and w.addr and now >= next_probe:
+            next_probe = now + probe_every_s
+            if toggle:  # mode change: HOLD (4|3<<8) <-> POSCTL (3), heartbeat shows it
+                mode = (4 << 16) | (3 << 24) if counts.get("_mode", 0) % 2 else (3 << 16)
+                counts["_mode"] = counts.get("_mode", 0) + 1
+                enc.send(mav.MAVLink_command_long_message(1, 1, 176, 0, 1, (mode >> 16) & 0xFF, (mode >> 24) & 0xFF,
+                                                          0, 0, 0, 0))
+                mode_pending = (mode, now)
+            else:
+                enc.send(mav.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+                pending[512] = now
+            toggle = not toggle
+    rates = {t: (counts[t] - 1) / (last_t[t] - first_t[t]) for t in counts
+             if not t.startswith("_") and counts[t] > 2 and last_t[t] > first_t[t]}
+    out_q.put({"counts": counts, "rates_hz": rates, "lat_ack_s": lat_ack, "lat_mode_s": lat_mode})
+
+
+def _flooder(vehicle_port: int, rate_hz: float, start_after_s: float, duration_s: float, out_q) -> None:
+    from pymavlink.dialects.v20 import common as mav
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    class W:
+        def write(self, d):
+            sock.sendto(bytes(d), ("127.0.0.1", vehicle_port))
+
+    enc = mav.MAVLink(W(), srcSystem=254, srcComponent=190)
+    time.sleep(start_after_s)
+    t0 = time.perf_counter()
+    n = 0
+    while time.perf_counter() - t0 < duration_s:
+        enc.send(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0))
+        n += 1
+        d = t0 + n / rate_hz - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+    out_q.put({"flood_sent": n, "flood_rate_hz": n / (time.perf_counter() - t0)})
+
+
+def _links(api_port: int, gcs_port: int):
+    from px4mix.mavlink.transport import UdpLink
+
+    links = [UdpLink("api", "127.0.0.1", 0, ("127.0.0.1", api_port)).open()]
+    if gcs_port:
+        links.append(UdpLink("gcs", "127.0.0.1", 0, ("127.0.0.1", gcs_port)).open())
+    return links
+
+
+def _serve(realtime: bool, speed, duration_s: float, links, physics_rate_hz: float, vehicle: str):
+    from px4mix.mavlink.server import make_clock, serve
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.sim.scenario import PhysicsConfig
+    from px4mix.vehicle import preset
+
+    backend = SimBackend(preset(vehicle), physics=PhysicsConfig(rate_hz=physics_rate_hz))
+    return serve(backend, links, clock=make_clock(realtime, speed), duration_s=duration_s)
+
+
+def bench_realtime(args) -> dict:
+    """Two telemetry clients (API link arms and takes off, then hovers), optional flood from a third process."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    api, gcs = _free_port(), _free_port()
+    wall = args.duration + 6.0
+    procs = [ctx.Process(target=_client, args=(api, wall, q, True)), ctx.Process(target=_client, args=(gcs, wall, q, False))]
+    links = _links(api, gcs)
+    if args.flood_hz:
+        procs.append(ctx.Process(target=_flooder, args=(links[0].bind_port, args.flood_hz, 5.0, args.duration - 6.0, q)))
+    for p in procs:
+        p.start()
+    time.sleep(2.0)  # clients bound and imported
+    c0 = time.process_time()
+    rep = _serve(True, None, args.duration, links, args.physics_rate, args.vehicle)
+    cpu = time.process_time() - c0
+    results = [q.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(10)
+    c = rep.clock
+    out = {"mode": "realtime 250 Hz", "duration_s": args.duration, "physics_rate_hz": args.physics_rate,
+           "ticks": c.ticks, "missed_deadlines": c.missed_deadlines, "missed_pct": 100 * c.missed_fraction,
+           "resyncs": c.resyncs, "loop_cpu_pct": 100 * cpu / c.wall_s, "late_p50_ms": 1e3 * c.late_p50_s, "late_p99_ms": 1e3 * c.late_p99_s,
+           "late_max_ms": 1e3 * c.late_max_s, "work_p99_ms": 1e3 * c.work_p99_s, "wall_s": c.wall_s,
+           "rx_messages": rep.vehicle.messages, "rx_deferred_ticks": rep.vehicle.rx_deferred_ticks,
+           "commands": {f"{k[0]}:{k[1]}": v for k, v in rep.vehicle.command_results.items()}}
+    for r in results:
+        if "flood_sent" in r:
+            out.update(r)
+    tel = [r for r in results if "rates_hz" in r]
+    out["api_rates_hz"] = {k: round(v, 2) for k, v in sorted(tel[0]["rates_hz"].items())}
+    return out
+
+
+def bench_lockstep(args) -> dict:
+    from px4mix.mavlink.backend import PositionSetpoint
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.sim.scenario import PhysicsConfig
+    from px4mix.vehicle import preset
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    out = {"mode": "lockstep", "duration_sim_s": args.duration, "physics_rate_hz": args.physics_rate}
+    # baseline in the same process: the backend alone, hovering (controller + mixer + plant every tick)
+    b = SimBackend(preset(args.vehicle), physics=PhysicsConfig(rate_hz=args.physics_rate))
+    b.set_armed(True)
+    b.set_setpoint(PositionSetpoint((0.0, 0.0, -2.0), (0.0, 0.0, 0.0), 0.0))
+    n = int(min(args.duration, 20.0) / 0.004)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(n):
+        b.step(0.004)
+    out["backend_only_speed_x"] = n * 0.004 / (time.perf_counter() - t0)
+    out["backend_only_speed_per_cpu_s"] = n * 0.004 / (time.process_time() - c0)
+    api, gcs = _free_port(), _free_port()
+    procs = [ctx.Process(target=_client, args=(api, args.duration + 30, q, True)),
+             ctx.Process(target=_client, args=(gcs, args.duration + 30, q, False))]
+    for p in procs:
+        p.start()
+    time.sleep(2.0)
+    c0 = time.process_time()
+    rep = _serve(False, None, args.duration, _links(api, gcs), args.physics_rate, args.vehicle)
+    cpu = time.process_time() - c0
+    for p in procs:
+        p.terminate()
+    out["with_mavlink_speed_x"] = rep.clock.speed
+    out["with_mavlink_speed_per_cpu_s"] = rep.clock.sim_s / cpu  # what an unloaded core would give
+    out["mavlink_overhead_ratio"] = out["backend_only_speed_x"] / rep.clock.speed
+    out["telemetry_sent"] = int(sum(rep.vehicle.sent.values()))
+    return out
+
+
+def bench_latency(args) -> dict:
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    api = _free_port()
+    wall = args.n * 0.05 + 6.0
+    p = ctx.Process(target=_client, args=(api, wall, q, False, 0.05))
+    p.start()
+    time.sleep(2.0)
+    _serve(True, None, wall - 1.0, _links(api, 0), args.physics_rate, args.vehicle)
+    r = q.get(timeout=60)
+    p.join(10)
+    import numpy as np
+
+    def stats(v):
+        v = np.asarray(v) * 1e3
+        return {"n": int(v.size), "p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+                "max_ms": float(v.max())} if v.size else {"n": 0}
+
+    return {"mode": "latency (real time, 250 Hz loop)", "command_to_ack": stats(r["lat_ack_s"]),
+            "mode_command_to_heartbeat": stats(r["lat_mode_s"])}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["realtime", "lockstep", "latency", "all"])
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds (wall for realtime, simulated for lockstep)")
+    ap.add_argument("--flood-hz", type=float, default=0.0, help="realtime: COMMAND_LONG flood rate from a 3rd process")
+    ap.add_argument("--n", type=int, default=200, help="latency: number of probes")
+    ap.add_argument("--physics-rate", type=float, default=500.0, help="plant RK4 rate (px4mix.sim default 500 Hz)")
+    ap.add_argument("--vehicle", default="sih_quadx")
+    args = ap.parse_args(argv)
+    out = {"date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "cpu_count": os.cpu_count(),
+           "loadavg_start": os.getloadavg()}
+    fns = {"realtime": bench_realtime, "lockstep": bench_lockstep, "latency": bench_latency}
+    for name in (fns if args.what == "all" else [args.what]):
+        out[name] = fns[name](args)
+    out["loadavg_end"] = os.getloadavg()
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
