@@ -124,6 +124,8 @@ def test_mapping_bad_input(tmp_path):
         read_csv_log(p, mapping={**MAPPING, "signals": {"thrust": {"columns": ["x"]}}})
     with pytest.raises(ConfigError, match=r"units 'furlong' cannot be converted to 'm'"):
         read_csv_log(p, mapping={**MAPPING, "signals": {"position_ned": {"columns": ["x", "y", "z"], "units": "furlong"}}})
+    with pytest.raises(ConfigError, match=r"'above' is only for state signals"):
+        read_csv_log(p, mapping={**MAPPING, "signals": {"battery_voltage": {"columns": ["mv"], "above": 1.0}}})
     with pytest.raises(InputFileError, match=r"nope\.toml: no such mapping file \(bundled mappings: acsl"):
         read_csv_log(p, mapping=tmp_path / "nope.toml")
     (tmp_path / "broken.toml").write_text("[time\ncolumn = 1")
@@ -155,6 +157,9 @@ def test_acsl_log_signals_and_time(acsl):
     assert len(acsl[S.POSITION_NED]) == 3261 and acsl[S.POSITION_NED].rate_hz == pytest.approx(100.0, rel=1e-6)
     assert acsl[S.MOTOR_THRUST_SETPOINT].values.shape == (3261, 8) and acsl[S.MOTOR_OUTPUT].values.shape == (3261, 8)
     assert acsl.meta.warnings == []
+    armed = acsl[S.ARMED].values[:, 0]  # U1 > 0: the controller runs from 9.95 s to the end of the log
+    assert np.array_equal(np.unique(armed), [0.0, 1.0]) and np.all(np.diff(armed) >= 0)
+    assert acsl[S.ARMED].t_s[np.argmax(armed)] == pytest.approx(9.950292, abs=1e-6)
     eul = acsl[S.EULER].values
     assert np.abs(wrap_pi(euler_from_quat(acsl[S.ATTITUDE_Q].values) - eul)).max() < 3e-3  # logged q vs Roll/Pitch/Yaw
     # hovering near the 1 m reference: NED z about -1 (z down), as the reference trajectory says

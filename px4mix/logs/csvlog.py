@@ -27,6 +27,7 @@ Mapping file (TOML) for foreign CSV/text logs; ``mapping=`` takes a path or a bu
   frame = "ned"                # "ned"/"frd" (as is), "enu_to_ned", "flu_to_frd", "nwu_to_ned";
                                # quaternions: "ned_frd" (as is), "enu_flu_to_ned_frd"
   order = "wxyz"               # quaternions only: "wxyz" or "xyzw"
+  above = 0.0                  # state signals (armed, landed, in_air) only: 1 where value > above, else 0
   [extra]
   columns = ["..."]            # copied to meta.extra["csv"] (with "t_s") for later stages
   [meta]
@@ -337,6 +338,10 @@ def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:
                               "(3-column signals only)")
         if _VECTOR_FRAMES[frame_name] is not None:
             v = _VECTOR_FRAMES[frame_name](v)
+    if "above" in sspec:
+        if canon.kind != "state":
+            raise ConfigError(f"{where}: [signals.{sig}] 'above' is only for state signals (armed, landed, in_air)")
+        v = np.where(np.isfinite(v), (v > float(sspec["above"])).astype(float), np.nan)
     ok = np.isfinite(v).all(axis=1)
     if not ok.all():
         meta.warnings.append(f"{sig}: {int((~ok).sum())} rows with empty/NaN cells dropped")

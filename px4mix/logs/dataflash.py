@@ -75,10 +75,13 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
         except Exception as e:  # pymavlink raises bare errors on broken FMT records
             raise LogFormatError(f"{path}: DataFlash log unreadable: {type(e).__name__}: {e}") from None
         try:
+            damage = _find_gaps(reader, meta)
             tables, texts, events = _collect(reader)
         finally:
             reader.close()
-    _report_gaps(reader, meta)
+    del reader  # its message index is as large as the decoded data
+    for text in damage:  # reported here, not inside the fd-2 redirect, so log handlers on stderr show them
+        report_damage(meta, text)
     if not any(tables.values()):
         raise LogFormatError(f"{path}: no timed DataFlash messages found")
     meta.params.update({n: v for _, n, v in texts["PARM"]})
@@ -93,7 +96,8 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
     return attach_segments(flog)
 
 
-def _report_gaps(reader, meta: LogMetadata) -> None:
+def _find_gaps(reader, meta: LogMetadata) -> list[str]:
+    """Damage found in the message index: gaps between consecutive messages, a cut last message."""
     starts, lens, types = [], [], []
     for k, offs in enumerate(reader.offsets):
         if len(offs) and k in reader.formats:
@@ -106,17 +110,19 @@ def _report_gaps(reader, meta: LogMetadata) -> None:
     order = np.argsort(s, kind="stable")
     s, ln, ty = s[order], np.concatenate(lens)[order], np.concatenate(types)[order]
     e = s + ln
+    found = []
     if s[0] > 0:
-        report_damage(meta, f"corrupt data: {s[0]} bytes before the first message header at byte offset 0")
+        found.append(f"corrupt data: {s[0]} bytes before the first message header at byte offset 0")
     for j in np.flatnonzero(s[1:] > e[:-1]):
-        report_damage(meta, f"corrupt data: skipped {s[j + 1] - e[j]} bytes at byte offset {e[j]}")
+        found.append(f"corrupt data: skipped {s[j + 1] - e[j]} bytes at byte offset {e[j]}")
     size = reader.data_len
     if e[-1] > size:
         name = reader.formats[int(ty[-1])].name
-        report_damage(meta, f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
-                            f"{size - s[-1]} present; read up to byte offset {s[-1]}")
+        found.append(f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
+                     f"{size - s[-1]} present; read up to byte offset {s[-1]}")
     elif e[-1] < size:
-        report_damage(meta, f"trailing garbage: {size - e[-1]} bytes from byte offset {e[-1]} are not a message")
+        found.append(f"trailing garbage: {size - e[-1]} bytes from byte offset {e[-1]} are not a message")
+    return found
 
 
 _NP_CODES = {"b": "i1", "B": "u1", "e": "f2", "h": "i2", "H": "u2", "i": "i4", "I": "u4", "f": "f4", "d": "f8",
@@ -237,6 +243,8 @@ def _instance(tab: dict, field: str, want: int) -> np.ndarray:
 
 
 def _sig(name, tab, sel, values, source):
+    if sel.all():
+        return Signal.make(name, tab["t_s"], values, source)
     return Signal.make(name, np.asarray(tab["t_s"])[sel], values[sel], source)
 
 
