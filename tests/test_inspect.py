@@ -63,8 +63,11 @@ def test_golden_summary(golden):
         pytest.skip(f"real log {doc['source']} not found under {LOGS}")
     assert doc["license"] and doc["origin"]
     got = _regen().report_for(doc["source"])
-    # on a mismatch after an intended reader change: python tools/regen_golden.py
-    assert_same(got, doc["report"])
+    try:
+        assert_same(got, doc["report"])
+    except AssertionError as e:
+        raise AssertionError(f"{golden.name} out of date ({e}); if the reader change is intended, "
+                             "run: python tools/regen_golden.py") from None
 
 
 def test_required_json_keys_and_sparse_motor_warning():

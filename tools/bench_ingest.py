@@ -76,7 +76,9 @@ import sys
 sys.path.insert(0, {repo!r})
 import numpy, pandas, pyulog.core
 from px4mix.logs.ulog import read_ulog
-from px4mix.logs.segmentation import segment_flight
+import px4mix.logs.segmentation, px4mix.logs.px4_outputs  # lazily imported by the reader: not per-file memory
+x = numpy.random.default_rng(0).normal(size=(64, 4))  # first BLAS/LAPACK use maps buffers: library start-up
+numpy.linalg.lstsq(x, x[:, 0], rcond=None); numpy.corrcoef(x.T); numpy.percentile(x, 5); numpy.unique(x)
 
 
 def status(key):

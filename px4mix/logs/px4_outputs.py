@@ -103,8 +103,10 @@ def _scores(c: _Candidate, ref, armed: np.ndarray) -> np.ndarray:
     scores = np.zeros(c.values.shape[1])
     if armed.sum() < 5:
         return scores
-    x = c.values[armed]
-    moving = np.nanstd(x, axis=0) > 1e-6 * np.maximum(1.0, np.nanmax(np.abs(x), axis=0))
+    x = np.nan_to_num(c.values[armed])
+    moving = np.ptp(x, axis=0) > 1e-6 * np.maximum(1.0, np.max(np.abs(x), axis=0))
+    if not moving.any():
+        return scores
     if ref is None:
         return moving.astype(float) * 0.5
     r, _ = interpolate_signal(ref[0], ref[1], c.t_s[armed], "linear", np.inf)
@@ -118,12 +120,12 @@ def _scores(c: _Candidate, ref, armed: np.ndarray) -> np.ndarray:
         basis = np.column_stack([np.ones(ok.sum()), tq])
         coll = coll - basis @ np.linalg.lstsq(basis, coll, rcond=None)[0]
         x = x - basis @ np.linalg.lstsq(basis, x, rcond=None)[0]
-    if np.std(coll) == 0:
-        return moving.astype(float) * 0.5
-    for k in np.flatnonzero(moving):
-        if np.std(x[:, k]) > 0:
-            scores[k] = float(np.corrcoef(x[:, k], coll)[0, 1])
-    return np.nan_to_num(scores)
+    cc = coll - coll.mean()
+    xc = x - x.mean(axis=0)
+    denom = np.sqrt(np.sum(xc * xc, axis=0) * np.sum(cc * cc))
+    ok = moving & (denom > 0)
+    scores[ok] = (cc @ xc[:, ok]) / denom[ok]
+    return scores
 
 
 def _function_map(params: dict[str, float], prefix: str, n_channels: int) -> list[int] | None:

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 HEADER_SIZE = 16  # bytes: 7 magic, 1 version, 8 start timestamp (ULog file format spec)
 MAX_BACKWARDS_FRACTION = 0.01  # share of backward time steps in a topic that is still sorted, not refused
-SCAN_CHUNK = 1 << 20  # bytes the framing scan reads at a time (memory stays flat for any file size)
+SCAN_CHUNK = 1 << 18  # bytes the framing scan reads at a time (memory stays flat for any file size)
 HEAD = 13  # bytes kept per message for the checks: size (2), type (1), msg_id or level (2), timestamp (8)
 SUSPECT_BEFORE_DAMAGE = 2  # messages before the first invalid one that are dropped too (garbage can frame once)
 HEADER_MISMATCH_MIN_S = 2.0  # header span may exceed the data span by this much (plus 50 %) before a warning
@@ -83,9 +83,8 @@ def _heads(f, n: int, bounds: list[int]) -> tuple[np.ndarray, np.ndarray, int]:
             continue
         f.seek(pos)
         w = f.read(SCAN_CHUNK)
-        if pos + len(w) >= n:
-            w += bytes(HEAD)  # pad at the end of the file so every header slice exists
-        base, p, plim = pos, 0, min(seg_end - 3 - pos, len(w) - HEAD)
+        at_eof = pos + len(w) >= n  # then walk to the end; head bytes past the end repeat the last byte
+        base, p, plim = pos, 0, min(seg_end - 3 - pos, len(w) - (3 if at_eof else HEAD))
         local = array("q")
         append = local.append
         while p <= plim:
@@ -97,7 +96,7 @@ def _heads(f, n: int, bounds: list[int]) -> tuple[np.ndarray, np.ndarray, int]:
             arr = np.frombuffer(w, dtype=np.uint8)
             heads = np.empty((lp.size, HEAD), dtype=np.uint8)
             for j in range(HEAD):
-                heads[:, j] = arr[lp + j]
+                heads[:, j] = arr[np.minimum(lp + j, arr.size - 1)]
             all_pos.append(lp + base)
             all_heads.append(heads)
             del arr
