@@ -217,3 +217,35 @@ def test_attitude_rates_and_actuator_offboard_setpoints_reach_the_backend(setup)
     assert np.allclose(backend.s.motor_commands, [0.1, 0.2, 0.3, 0.4], atol=1e-6)
     aos = client.of_type("ACTUATOR_OUTPUT_STATUS")[-1]
     assert np.allclose(aos.actuator[:4], [1100, 1200, 1300, 1400], atol=0.01)  # 1000 + 1000 * command
+
+
+def test_offboard_type_masks_and_frames():
+    from px4mix.mavlink import offboard
+    from px4mix.mavlink.modes import OffboardControl
+
+    vel_only = 0b0000_1101_1100_0111  # ignore position, accel, yaw, yaw rate
+    m = mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, mav.MAV_FRAME_BODY_NED, vel_only,
+                                                          0, 0, 0, 1.0, 0.0, 0.5, 0, 0, 0, 0, 0)
+    sp, control = offboard.position_target(m, yaw_now_rad=math.pi / 2)  # facing east
+    assert control == OffboardControl.VELOCITY and all(math.isnan(p) for p in sp.position_ned_m)
+    assert np.allclose(sp.velocity_ned_mps, [0.0, 1.0, 0.5], atol=1e-12)  # body-forward = east
+    assert math.isnan(sp.yaw_rad)
+    m.coordinate_frame = mav.MAV_FRAME_GLOBAL_INT
+    assert offboard.position_target(m, 0.0) is None  # unsupported frame: ignored
+    m = mav.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b0000_1111_1111_1111, 0, 0, 0, 0, 0, 0, 0,
+                                                          0, 0, 0, 0)
+    assert offboard.position_target(m, 0.0) is None  # nothing controlled
+    q0 = mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)
+    assert offboard.attitude_target(q0) is None  # zero quaternion
+    act = mav.MAVLink_set_actuator_control_target_message(0, 1, 1, 1, [0.5] * 8)
+    assert offboard.actuator_target(act, 4) is None  # group 1 is not motors
+
+
+def test_command_int_takeoff_uses_z_as_amsl_altitude(setup):
+    veh, client, _ = setup
+    client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    client.send(mav.MAVLink_command_int_message(1, 1, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_TAKEOFF, 0, 0,
+                                                0, 0, 0, math.nan, 0, 0, 488.0 + 3.0))
+    run(veh, 4.0, client)
+    assert client.acks(mav.MAV_CMD_NAV_TAKEOFF) == [0]
+    assert veh.state.position_ned_m[2] == pytest.approx(-3.0, abs=0.2)

@@ -40,9 +40,6 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
     "MAV_COMP_ID": 1,
     "MAV_TYPE": 2,  # MAV_TYPE_QUADROTOR
     "SYS_AUTOSTART": 1100,  # SIH quad X airframe
-    "PWM_MAIN_MIN1": 1000,  # us, repeated per motor below
-    "PWM_MAIN_MAX1": 2000,
-    "PWM_MAIN_DIS1": 900,
 }
 
 INT_PARAM_NAMES = frozenset(
@@ -165,3 +162,28 @@ class ParameterStore:
             listener(name, value)
         e.value = value
         return e
+
+
+# Values outside these ranges are refused (PX4's parameter metadata min/max for the same names).
+PARAM_RANGES = {
+    "THR_MDL_FAC": (0.0, 1.0, False), "MPC_THR_HOVER": (0.0, 1.0, True), "MIS_TAKEOFF_ALT": (0.0, 500.0, True),
+    "MPC_TKO_SPEED": (0.0, 5.0, True), "MPC_LAND_SPEED": (0.0, 3.0, True), "COM_OF_LOSS_T": (0.0, 60.0, True),
+    "COM_OBL_RC_ACT": (0, 6, False), "MC_AIRMODE": (0, 2, False), "SIH_MASS": (0.0, 1e3, True),
+}
+
+
+def build_parameter_store(backend, extra: dict[str, float] | None = None) -> ParameterStore:
+    """FLIGHT_PARAM_DEFAULTS + per-motor PWM limits + the vehicle's PX4 parameters + the backend's (mixer) ones."""
+    values: dict[str, float] = dict(FLIGHT_PARAM_DEFAULTS)
+    for i in range(1, backend.vehicle.rotor_count + 1):
+        values[f"PWM_MAIN_MIN{i}"] = 1000  # us, PX4 defaults; telemetry maps command c to 1000 + 1000 c
+        values[f"PWM_MAIN_MAX{i}"] = 2000
+        values[f"PWM_MAIN_DIS{i}"] = 900  # us while disarmed
+    values.update({k: float(v) for k, v in backend.vehicle.params.items() if len(k) <= 16})
+    values.update(backend.params())
+    values.update(extra or {})
+    store = ParameterStore(values, read_only=("MAV_SYS_ID", "MAV_COMP_ID", "PXM_MIXER_KIND", "CA_ROTOR_COUNT"))
+    for name, (lo, hi, lo_open) in PARAM_RANGES.items():
+        if name in store:
+            store.validators[name] = range_validator(lo, hi, lo_open)
+    return store

@@ -18,11 +18,11 @@ from typing import Callable, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from px4mix.mavlink.backend import AttitudeSetpoint, MotorSetpoint, PositionSetpoint, RatesSetpoint, VehicleBackend
+from px4mix.mavlink import offboard
+from px4mix.mavlink.backend import VehicleBackend
 from px4mix.mavlink.commander import ACCEPTED, Commander, CommandOutcome, FORCE_DISARM_MAGIC
-from px4mix.mavlink.modes import FlightMode, OffboardControl
-from px4mix.mavlink.params import (FLIGHT_PARAM_DEFAULTS, ParameterStore, decode_wire_value, encode_wire_value,
-                                   range_validator, wire_name)
+from px4mix.mavlink.modes import FlightMode
+from px4mix.mavlink.params import build_parameter_store, decode_wire_value, encode_wire_value, wire_name
 from px4mix.mavlink.signing import MessageSigner
 from px4mix.mavlink.streams import DEFAULT_RATES_HZ, StreamTable
 from px4mix.mavlink.telemetry import TelemetryBuilder, TelemetryContext
@@ -31,12 +31,6 @@ from px4mix.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-# Values outside these ranges are refused (PX4's parameter metadata min/max for the same names).
-PARAM_RANGES = {
-    "THR_MDL_FAC": (0.0, 1.0, False), "MPC_THR_HOVER": (0.0, 1.0, True), "MIS_TAKEOFF_ALT": (0.0, 500.0, True),
-    "MPC_TKO_SPEED": (0.0, 5.0, True), "MPC_LAND_SPEED": (0.0, 3.0, True), "COM_OF_LOSS_T": (0.0, 60.0, True),
-    "COM_OBL_RC_ACT": (0, 6, False), "MC_AIRMODE": (0, 2, False), "SIH_MASS": (0.0, 1e3, True),
-}
 PARAM_BURST_PER_TICK = 25  # PARAM_VALUEs sent per tick while answering PARAM_REQUEST_LIST
 RX_BUDGET_PER_TICK = 64
 Recorder = Callable[[float, str, object], None]  # (t_s, "rx" | "tx", pymavlink message)
@@ -76,22 +70,6 @@ class _LinkState:
     decoder: mav.MAVLink
     streams: StreamTable
     param_queues: dict = field(default_factory=dict)  # peer -> deque of parameter indices
-
-
-def build_parameter_store(backend: VehicleBackend, extra: dict[str, float] | None = None) -> ParameterStore:
-    values: dict[str, float] = dict(FLIGHT_PARAM_DEFAULTS)
-    for i in range(1, backend.vehicle.rotor_count + 1):
-        values[f"PWM_MAIN_MIN{i}"] = 1000
-        values[f"PWM_MAIN_MAX{i}"] = 2000
-        values[f"PWM_MAIN_DIS{i}"] = 900
-    values.update({k: float(v) for k, v in backend.vehicle.params.items() if len(k) <= 16})
-    values.update(backend.params())
-    values.update(extra or {})
-    store = ParameterStore(values, read_only=("MAV_SYS_ID", "MAV_COMP_ID", "PXM_MIXER_KIND", "CA_ROTOR_COUNT"))
-    for name, (lo, hi, lo_open) in PARAM_RANGES.items():
-        if name in store:
-            store.validators[name] = range_validator(lo, hi, lo_open)
-    return store
 
 
 class MavlinkVehicle:
@@ -397,54 +375,22 @@ class MavlinkVehicle:
         applied = self.backend.set_param(name, value)  # may raise ConfigError: the set is refused
         log.debug("param %s=%s %s", name, value, "applied to the simulation" if applied else "stored")
 
-    # --- offboard -------------------------------------------------------------------------------------------
+    # --- offboard (conversions in px4mix.mavlink.offboard) ----------------------------------------------------
+
+    def _offboard(self, converted) -> None:
+        if converted is not None:
+            self.commander.offboard_setpoint(converted[0], converted[1], self._t_s)
 
     def _on_set_position_target(self, ls, peer, m) -> None:
-        if m.coordinate_frame not in (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED):
-            return
-        mask = m.type_mask
-        pos = [m.x, m.y, m.z] if not mask & 0b111 else [math.nan] * 3
-        vel = [m.vx, m.vy, m.vz] if not mask & 0b111000 else [math.nan] * 3
-        acc = [m.afx, m.afy, m.afz] if not mask & 0b111000000 and not mask & (1 << 9) else [math.nan] * 3
-        if all(math.isnan(v) for v in pos + vel) or not all(math.isfinite(v) or math.isnan(v) for v in pos + vel + acc):
-            return
-        if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:  # velocity/acceleration in a yaw-aligned frame
-            yaw = float(np.arctan2(*self._heading_sin_cos()))
-            c, s = math.cos(yaw), math.sin(yaw)
-            vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
-            acc = [c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2]]
-        yaw = m.yaw if not mask & (1 << 10) and math.isfinite(m.yaw) else math.nan
-        control = OffboardControl.POSITION if not mask & 0b111 else OffboardControl.VELOCITY
-        if control == OffboardControl.POSITION and mask & 0b111000:
-            vel = [0.0, 0.0, 0.0]
-        self.commander.offboard_setpoint(PositionSetpoint(tuple(pos), tuple(vel), yaw, tuple(acc)), control, self._t_s)
-
-    def _heading_sin_cos(self) -> tuple[float, float]:
-        q = self._state.q_wxyz
-        w, x, y, z = q
-        return 2 * (w * z + x * y), 1 - 2 * (y * y + z * z)
+        w, x, y, z = self._state.q_wxyz
+        yaw_now = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        self._offboard(offboard.position_target(m, yaw_now))
 
     def _on_set_attitude_target(self, ls, peer, m) -> None:
-        mask = m.type_mask
-        thrust = float(np.clip(m.thrust, 0.0, 1.0)) if math.isfinite(m.thrust) else 0.0
-        if not mask & 128:
-            q = np.asarray(m.q, dtype=float)
-            n = float(np.linalg.norm(q))
-            if not np.all(np.isfinite(q)) or n < 0.5:
-                return
-            self.commander.offboard_setpoint(AttitudeSetpoint(tuple(q / n), thrust), OffboardControl.ATTITUDE, self._t_s)
-        else:
-            rates = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
-            if not all(math.isfinite(r) for r in rates):
-                return
-            self.commander.offboard_setpoint(RatesSetpoint(rates, thrust), OffboardControl.BODY_RATES, self._t_s)
+        self._offboard(offboard.attitude_target(m))
 
     def _on_set_actuator_control_target(self, ls, peer, m) -> None:
-        if m.group_mlx != 0:
-            return
-        n = self.backend.vehicle.rotor_count
-        cmds = tuple(float(np.clip(c, 0.0, 1.0)) if math.isfinite(c) else 0.0 for c in m.controls[:n])
-        self.commander.offboard_setpoint(MotorSetpoint(cmds), OffboardControl.ACTUATORS, self._t_s)
+        self._offboard(offboard.actuator_target(m, self.backend.vehicle.rotor_count))
 
     # --- misc --------------------------------------------------------------------------------------------------
 
