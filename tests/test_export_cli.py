@@ -27,7 +27,8 @@ def test_export_then_verify_json(model, capsys):
     assert main(["export", str(model / "m"), "--out", str(model / "e"), "--target", "cortex-m4",
                  "--calibration", str(model / "cal.npz")]) == 0
     capsys.readouterr()
-    rc = main(["verify", str(model / "e"), "--json", "--vectors", "20000", "--max-cpu", "5"])
+    rc = main(["verify", str(model / "e"), "--json", "--vectors", "20000", "--max-cpu", "5",
+                 "--targets", "cortex-m4"])
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0 and rep["ok"]
     assert rep["host"]["bit_exact"] and rep["host"]["n_vectors"] == 20000 and rep["host"]["sanitizers_clean"]

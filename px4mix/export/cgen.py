@@ -15,7 +15,7 @@ import numpy as np
 
 from px4mix import __version__
 from px4mix.errors import ExportError
-from px4mix.export.cgen_dsp import dsp_motor, dsp_motor_inputs, dsp_state_term, dsp_tables
+from px4mix.export.cgen_dsp import dsp_motor, dsp_motor_inputs, dsp_motor_pair, dsp_state_term, dsp_tables
 from px4mix.export.quantize import QuantPlan
 
 C_KEYWORDS = set(
@@ -266,8 +266,18 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
           f"int16_t {p}_motor(const int32_t *s_acc, int16_t o_q) {{ return {p}_motor_i(s_acc, o_q); }}\n\n"
           f"void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q)\n{{\n"
           f"    int32_t s_acc[{H1}];\n    int16_t o_q[{n}];\n    int i;\n"
-          f"    {p}_state_term_i(x_q, s_acc);\n    {p}_motor_inputs_i(u_q, o_q);\n"
-          f"    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i(s_acc, o_q[i]);\n}}\n")
+          f"    {p}_state_term_i(x_q, s_acc);\n    {p}_motor_inputs_i(u_q, o_q);\n")
+    if len(plan.layers) == 2 and n >= 2:
+        c += (f"#if {P}_DSP\n    (void)i;\n" + "".join(f"    {p}_motor2_i(s_acc, o_q[{i}], o_q[{i + 1}], &cmd_q[{i}], &cmd_q[{i + 1}]);\n"
+                                          for i in range(0, n - 1, 2))
+              + (f"    cmd_q[{n - 1}] = {p}_motor_i(s_acc, o_q[{n - 1}]);\n" if n % 2 else "")
+              + f"#else\n    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i(s_acc, o_q[i]);\n#endif\n}}\n")
+        pair = (f"\n#if {P}_DSP\n/* two motors per pass: each state accumulator and weight word is loaded once for both */\n"
+                f"static inline void {p}_motor2_i(const int32_t *s_acc, int16_t oa, int16_t ob, int16_t *ca, int16_t *cb)"
+                f"\n{{\n" + dsp_motor_pair(plan, p, P) + "}\n#endif\n")
+        c = c.replace("\nvoid " + p + "_state_term(const int16_t", pair + "\nvoid " + p + "_state_term(const int16_t", 1)
+    else:
+        c += f"    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i(s_acc, o_q[i]);\n}}\n"
     return c
 
 

@@ -106,3 +106,27 @@ def dsp_motor(plan: QuantPlan, p: str, P: str) -> str:
                 c += f"    const uint32_t h{li}_{k} = {P}_USAT15U(({acc}) >> {int(layer.shift[k])});\n"
         width = layer.W.shape[0]
     return c
+
+
+def dsp_motor_pair(plan: QuantPlan, p: str, P: str) -> str:
+    """Two motors per pass (one hidden layer): each s_acc and weight word is loaded once for both motors."""
+    l1, out = plan.layers
+    H1 = l1.W.shape[0]
+    c = (f"    const uint32_t *w = {p}_l1o_wp;\n    const uint32_t *v = {p}_l2_wp;\n    const int32_t a = oa, b = ob;\n"
+         f"    int32_t ya = {p}_l2_b[0], yb = {p}_l2_b[0];\n    {P}_OPAQUE(w);\n    {P}_OPAQUE(v);\n")
+    for kp in range((H1 + 1) // 2):
+        k0, k1 = 2 * kp, 2 * kp + 1
+        c += f"    {{\n        const uint32_t wk = w[{kp}], vk = v[{kp}];\n        const int32_t s0 = s_acc[{k0}];\n"
+        c += (f"        const uint32_t ha0 = {P}_USAT15U({P}_SMLABB(wk, a, s0) >> {int(l1.shift[k0])});\n"
+              f"        const uint32_t hb0 = {P}_USAT15U({P}_SMLABB(wk, b, s0) >> {int(l1.shift[k0])});\n")
+        if k1 < H1:
+            c += (f"        const int32_t s1 = s_acc[{k1}];\n"
+                  f"        const uint32_t ha1 = {P}_USAT15U({P}_SMLATB(wk, a, s1) >> {int(l1.shift[k1])});\n"
+                  f"        const uint32_t hb1 = {P}_USAT15U({P}_SMLATB(wk, b, s1) >> {int(l1.shift[k1])});\n"
+                  f"        ya = {P}_SMLAD(ha0 | (ha1 << 16), vk, ya);\n        yb = {P}_SMLAD(hb0 | (hb1 << 16), vk, yb);\n")
+        else:
+            c += f"        ya = {P}_SMLAD(ha0, vk, ya);\n        yb = {P}_SMLAD(hb0, vk, yb);\n"
+        c += "    }\n"
+    sh = int(out.shift[0])
+    c += f"    *ca = {p}_clamp_out(ya >> {sh});\n    *cb = {p}_clamp_out(yb >> {sh});\n"
+    return c
