@@ -231,3 +231,39 @@ def test_px4_actuator_output_status_pwm_and_backwards_timestamps(tmp_path):
     assert np.all(np.diff(u.t_s) >= 0) and u.t_s[3] == pytest.approx(0.35)  # sorted
     assert any("timestamp earlier than the record before" in x for x in log.meta.warnings)
     assert any("ACTUATOR_OUTPUT_STATUS (PX4 actuator_outputs, PWM-like)" in a for a in log.meta.assumptions)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_CLEAN, _OFFSETS = records(n=40)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cut=st.integers(min_value=1, max_value=len(_CLEAN) - 1))
+def test_any_truncation_reads_exactly_the_complete_records(tmp_path_factory, cut):
+    p = tmp_path_factory.mktemp("cut") / "cut.tlog"
+    p.write_bytes(_CLEAN[:cut])
+    complete = sum(1 for k, o in enumerate(_OFFSETS) if (_OFFSETS + [len(_CLEAN)])[k + 1] <= cut)
+    if complete == 0:
+        with pytest.raises(LogFormatError, match="no MAVLink packets found"):
+            read_tlog(p)
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_tlog(p)
+    n = sum(len(s) for s in log.signals.values() if s.name in (S.EULER, S.ARMED))
+    assert n == complete
+    partial = cut not in _OFFSETS
+    assert (len([w for w in caught if issubclass(w.category, LogDamageWarning)]) == 1) == partial
+
+
+@settings(max_examples=60, deadline=None)
+@given(at=st.integers(min_value=0, max_value=len(_CLEAN)), junk=st.binary(min_size=1, max_size=300))
+def test_spliced_junk_costs_at_most_the_record_it_lands_in(tmp_path_factory, at, junk):
+    p = tmp_path_factory.mktemp("junk") / "junk.tlog"
+    p.write_bytes(_CLEAN[:at] + junk + _CLEAN[at:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        log = read_tlog(p)
+    n = len(log[S.EULER]) + len(log[S.ARMED])
+    assert 39 <= n <= 40  # CRC-checked framing: junk never becomes a message, and never costs two

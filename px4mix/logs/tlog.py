@@ -66,7 +66,7 @@ GCS_SYSID = 255  # QGroundControl / Mission Planner default system id
 NON_VEHICLE_TYPES = {5, 6, 18, 26, 27, 30, 31, 32, 33, 34, 36, 37, 38, 39, 40, 41, 42, 43}
 # MAV_TYPE -> (vehicle_type, rotor_count)
 MAV_TYPES = {
-    1: ("fixed_wing", None), 2: ("multicopter", 4), 3: ("multicopter", 2), 4: ("unknown", 1),
+    1: ("fixed_wing", None), 2: ("multicopter", 4), 3: ("multicopter", 2), 4: ("unknown", None),  # 4: helicopter
     10: ("ground", None), 11: ("ground", None), 13: ("multicopter", 6), 14: ("multicopter", 8),
     15: ("multicopter", 3), 19: ("vtol", 2), 20: ("vtol", 4), 21: ("vtol", None), 22: ("vtol", None),
     23: ("vtol", None), 24: ("vtol", None), 25: ("vtol", None), 29: ("multicopter", 12), 35: ("multicopter", 10),
