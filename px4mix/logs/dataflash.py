@@ -12,7 +12,8 @@ Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
                   1000-2000 us (multicopters only: on planes and rovers RCOU drives servos)
   CTUN            ThO (or ThrOut/1000 in old copter logs) -> thrust_setpoint z = -ThO (assumption recorded);
                   Alt, DAlt, BarAlt, CRt ... -> meta.extra["CTUN"]
-  RATE            all columns -> meta.extra["RATE"] (deg/s desired/actual, controller outputs)
+  RATE            all columns -> meta.extra["RATE"] as logged (desired/actual rates: centidegrees/s in
+                  ArduCopter 3.3, deg/s later; controller outputs)
   CURR / BAT      Volt, Curr (centi-units when logged as integers: old CURR) -> battery_voltage / battery_current
   ESC             RPM, Volt, Curr per instance -> esc_rpm / esc_voltage / esc_current
   PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
@@ -292,10 +293,7 @@ def _outputs(tables: dict, meta: LogMetadata):
             meta.extra["RCOU"] = {"t_s": np.asarray(tab["t_s"]), "pwm_us": pwm, "channels": chans}
         else:
             ch, how = motor_channels(meta.params, len(chans), meta.rotor_count or len(chans))
-            p = dict(meta.params)
-            if p.get("MOT_PWM_MIN", 0) <= 0 or p.get("MOT_PWM_MAX", 0) <= 0:
-                p.pop("MOT_PWM_MIN", None), p.pop("MOT_PWM_MAX", None)  # 0 = use the RC3 (throttle) range
-            u, assumption = normalise_pwm(pwm, ch, p)
+            u, assumption = normalise_pwm(pwm, ch, meta.params)  # MOT_PWM_MIN/MAX = 0 falls back to RC3_MIN/MAX
             meta.assumptions.append(f"motor_output from RCOU {[chans[c] for c in ch]}: {how}; {assumption}")
             yield Signal.make(SignalName.MOTOR_OUTPUT, tab["t_s"], u, "RCOU")
     if "CTUN" in tables:

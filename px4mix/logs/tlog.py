@@ -38,7 +38,6 @@ Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/
 
 from __future__ import annotations
 
-import logging
 import mmap
 import struct
 from array import array
@@ -53,8 +52,6 @@ from px4mix.frames import euler_from_quat, geodetic_to_local_ned, quat_from_eule
 from px4mix.logs import check_input_file
 from px4mix.logs.readers_common import attach_segments, motor_channels, normalise_pwm, report_damage
 from px4mix.logs.tlog_framing import FramingReport, dialect_module, iter_records
-
-log = logging.getLogger(__name__)
 
 UINT16_MAX = 65535
 MAV_AUTOPILOT_INVALID = 8
@@ -156,7 +153,7 @@ def _read(path: Path, data, sysid, compid, dialect, dropout_s, ignore_messages) 
     t0_us = None
     last_us = None
     backwards = 0
-    for offset, ts_us, msg in iter_records(data, dialect_module(dialect), report):
+    for _offset, ts_us, msg in iter_records(data, dialect_module(dialect), report):
         if t0_us is None:
             t0_us = ts_us
         elif ts_us < last_us:
