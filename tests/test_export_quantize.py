@@ -123,3 +123,39 @@ def test_deeper_network_any_widths():
     u, x = sample_inputs(5000, 8)
     err = fixed_point_forward(plan, u, x) - forward(deep, u, x, clip=True)
     assert np.abs(err).max() <= 0.001
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(hidden=st.integers(1, 12), nx=st.integers(0, 6), w_exp=st.floats(-3, 2), in_exp=st.floats(-3, 3),
+       seed=st.integers(0, 2**16))
+def test_random_nets_are_proven_or_refused(hidden, nx, w_exp, in_exp, seed):
+    """Any scale: the plan's headroom bound holds and the int64 reference never leaves int32 on the box corners,
+    or the exporter refuses with ExportError."""
+    rng = np.random.default_rng(seed)
+    feats = ["z_m", "pos_n_m", "pos_e_m", "vel_n_mps", "p_radps", "q_radps"][:nx]
+    ws = 10.0**w_exp
+    u = rng.normal(0, 1, (300, 4)) * 10.0**in_exp + rng.normal(0, 10.0**in_exp, 4)
+    x = rng.normal(0, 1, (300, nx)) * 10.0**in_exp
+    meta = {"kind": "nn", "n_motors": 4, "features": feats, "activation": "relu",
+            "normalisation": {"wrench_mean": u.mean(0).tolist(), "wrench_std": (u.std(0) + 1e-9).tolist(),
+                              "feature_mean": x.mean(0).tolist(), "feature_std": (x.std(0) + 1e-9).tolist()},
+            "output": {"scale": float(rng.uniform(0.05, 2)), "offset": 0.5, "range": [0.0, 1.0]}}
+    weights = {"A": rng.normal(0, ws, (4, 4)), "b": rng.normal(0, ws, 4), "W1": rng.normal(0, ws, (hidden, 1 + nx)),
+               "b1": rng.normal(0, ws, hidden), "W2": rng.normal(0, ws, (1, hidden)), "b2": rng.normal(0, ws, 1)}
+    art = MixerArtifact(meta, weights)
+    try:
+        plan = build_plan(art, u, x)
+    except ExportError as e:
+        assert "headroom" in str(e) or "accumulator too small" in str(e)
+        return
+    assert np.all(_row_bound(plan.alloc, 1 << 15) <= INT32_MAX)
+    assert np.all(_row_bound(plan.layers[0], 1 << 15) <= INT32_MAX)
+    assert np.all(_row_bound(plan.layers[1], 32767) <= INT32_MAX)
+    corners = np.where(rng.random((200, 4 + nx)) < 0.5, -32768, 32767)
+    cmd = int_forward(plan, corners[:, :4], corners[:, 4:])
+    assert cmd.min() >= plan.out_q_lo and cmd.max() <= plan.out_q_hi
+    err = fixed_point_forward(plan, u, x) - forward(art, u, x, clip=True)
+    assert np.all(np.isfinite(err))

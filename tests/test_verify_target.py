@@ -74,3 +74,23 @@ def test_it_block_skipped_instruction_counted(tmp_path, arg, expect):
     assert c["executed"] + c["it_skipped"] == 5  # cmp, ite, moveq, movne, bx all issue
     assert c["executed"] in (4, 5)
     assert c["cycles_lo"] >= 5 and c["cycles_hi"] >= c["cycles_lo"]
+
+
+def test_float32_comparison_kernel_runs_on_m4f(tmp_path):
+    """The float32 baseline of the cost comparison computes the model (FPU enabled in unicorn), so its count is real."""
+    from px4mix.export.cfloat import float_kernel_source
+    from px4mix.export.target import BUF_OUT, BUF_U, BUF_X, FPU_FLAGS
+    from px4mix.models.artifact import forward
+
+    art = paper_nn_artifact()
+    (tmp_path / "fk.c").write_text(float_kernel_source(art, "fk"))
+    b = build_arm([tmp_path / "fk.c"], tmp_path, "cortex-m4", "fk_float_mix", tmp_path, FPU_FLAGS["cortex-m4"])
+    emu = Emulator(b, "cortex-m4", fpu=True)
+    u, x = sample_inputs(5, 3)
+    for i in range(5):
+        emu.uc.mem_write(BUF_U, u[i].astype("<f4").tobytes())
+        emu.uc.mem_write(BUF_X, x[i].astype("<f4").tobytes())
+        c = emu.counted_call("fk_float_mix", [BUF_U, BUF_X, BUF_OUT])
+        got = np.frombuffer(bytes(emu.uc.mem_read(BUF_OUT, 16)), "<f4")
+        np.testing.assert_allclose(got, forward(art, u[i:i + 1], x[i:i + 1], clip=True)[0], atol=2e-6)
+        assert c["executed"] > 1000 and c["mix"]["vmul"] > 100 and c["mix"]["vadd"] > 100

@@ -31,6 +31,10 @@ from px4mix.export.verify import verify_accuracy
 from px4mix.models.artifact import save_artifact
 
 
+# the generated fixed-point kernel is straight-line code; give the float loops the same advantage
+UNROLL = ["-funroll-all-loops", "--param", "max-completely-peel-times=64", "--param", "max-completely-peeled-insns=4000"]
+
+
 def arm_cost(sources, include, cpu, entry, extra, rows_u, rows_x, dtype, fpu=False) -> dict:
     with tempfile.TemporaryDirectory() as d:
         b = build_arm(sources, include, cpu, entry, Path(d), extra)
@@ -91,7 +95,11 @@ def main() -> int:
                 "fixed_portable_O3": arm_cost(src, exp.directory, cpu, f"{exp.prefix}_mix", [f"-D{P}_FORCE_PORTABLE"],
                                               rows[:, :4], rows[:, 4:], "<i2"),
                 "float32_O3": arm_cost([fsrc], work, cpu, "fk_float_mix", FPU_FLAGS[cpu], u_h[:20], x_h[:20], "<f4", fpu=True),
+                "float32_O3_unrolled": arm_cost([fsrc], work, cpu, "fk_float_mix", FPU_FLAGS[cpu] + UNROLL, u_h[:20],
+                                                x_h[:20], "<f4", fpu=True),
             }
+            t["ratio_float32_unrolled_over_fixed_dsp"] = round(
+                t["float32_O3_unrolled"]["instructions"] / t["fixed_dsp_O3"]["instructions"], 2)
             t["ratio_float32_over_fixed_dsp"] = round(t["float32_O3"]["instructions"] / t["fixed_dsp_O3"]["instructions"], 2)
             t["cpu_percent_fixed_dsp_1khz_168mhz"] = [round(100 * c / 168000, 3) for c in t["fixed_dsp_O3"]["cycles_est"]]
             res["targets"][cpu] = t
