@@ -174,3 +174,24 @@ def test_sample_old_format_dropouts():
 def test_params_only_reader():
     p = read_ulog_params(LOGS / "sample_px4_events.ulg")
     assert len(p) == 875 and p["CA_ROTOR_COUNT"] == 4.0 and p["CA_ROTOR1_PY"] == pytest.approx(-0.1875)
+
+
+def test_changed_parameters_are_noted():
+    changed = load("sample.ulg").meta.extra["changed_params"]
+    assert [c["name"] for c in changed] == ["COM_AUTOS_PAR", "MPC_Z_VEL_MAX_DN", "COM_AUTOS_PAR",
+                                            "MPC_Z_VEL_MAX_DN", "COM_AUTOS_PAR", "COM_AUTOS_PAR"]
+    assert [c["value"] for c in changed][:3] == [0.0, 1.0, 1.0] and changed[0]["t_s"] == pytest.approx(45.625, abs=1e-3)
+
+
+def test_px4mix_written_ulog_reads_back_identically(tmp_path):
+    """The project's own ULog writer (simulator recordings) and this reader agree signal by signal."""
+    from px4mix.logs.px4_writer import write_px4_ulog
+
+    src = load("sample_px4_events.ulg")
+    back = read_ulog(write_px4_ulog(tmp_path / "rt.ulg", src, src.meta.params))
+    assert back.signals.keys() == src.signals.keys()
+    for name, s in src.signals.items():
+        b = back[name]
+        np.testing.assert_array_equal(b.t_s, s.t_s, err_msg=name.value)
+        np.testing.assert_allclose(b.values, s.values, rtol=0, atol=2e-9, err_msg=name.value)  # float32 q
+    assert back.segments.in_air == src.segments.in_air and back.meta.rotor_count == 4

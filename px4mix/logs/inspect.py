@@ -195,6 +195,8 @@ def inspect_log(log: FlightLog) -> dict:
         "battery": _battery(log),
         "params_of_interest": _params(log),
         "param_count": len(meta.params),
+        "params_changed": [{"t_s": _r(c["t_s"]), "name": c["name"], "value": _r(c["value"], 6)}
+                           for c in meta.extra.get("changed_params", [])],
         "messages": {
             "count": len(meta.messages),
             "warnings_and_errors": [{"t_s": _r(m.t_s), "level": m.level, "text": m.text}
@@ -228,6 +230,8 @@ def format_inspect(report: dict) -> str:
         lines.append(f"    {s['name']:<26} {s['rate_hz']:>8.1f} Hz  {s['n']:>6}  {s['source']}")
     if r["params_of_interest"]:
         lines.append("  params     " + ", ".join(f"{k}={v:g}" for k, v in r["params_of_interest"].items()))
+    for c in r["params_changed"]:
+        lines.append(f"  changed    {c['t_s']:8.2f} s {c['name']} = {c['value']:g}")
     for m in r["messages"]["warnings_and_errors"]:
         lines.append(f"  message    {m['t_s']:8.2f} s {m['level']}: {m['text']}")
     for a in r["assumptions"]:

@@ -22,6 +22,7 @@ Normalisation
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,7 +169,7 @@ def _normalise(c: _Candidate, chans: list[int], params, armed: np.ndarray, out: 
                 out.warnings.append(text)
             lo, hi = DEFAULT_PWM_US
             src = "default 1000-2000 us (logged range parameters contradicted by the data)"
-        used.add(src)
+        used.add(re.sub(r"(MIN|MAX)\d+", r"\1n", src))
         norm[:, j] = np.clip((raw[:, j] - lo) / (hi - lo), 0.0, 1.0)
     out.assumptions.append(f"motor_output: PWM normalised with {'; '.join(sorted(used))}, clipped to [0, 1]")
     return norm

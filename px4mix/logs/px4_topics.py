@@ -53,7 +53,6 @@ TOPICS = (
     "vehicle_status",
     "actuator_armed",
     "vehicle_land_detected",
-    "vtol_vehicle_status",
 )
 
 ARMING_STATE_ARMED = 2  # vehicle_status.arming_state (PX4 msg/VehicleStatus.msg, unchanged since 2015)
