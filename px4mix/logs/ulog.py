@@ -2,14 +2,14 @@
 
 Reading steps
 1. The file is read once in chunks and its message framing walked (``scan_frames``): every message header
-   (uint16 size, uint8 type) must chain to the next one; data messages must name a subscribed msg_id with a
-   constant size; other types must have their fixed sizes and valid level/key bytes. Reading stops two
-   messages before the first message that breaks these rules (random bytes occasionally frame as one valid
-   message, and the message ahead of them holds the start of the damage); a file that ends inside a
-   message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
+   (uint16 size, uint8 type) must chain to the next one; data messages must name a msg_id declared by a
+   subscription ('A') and keep one size per msg_id; other types must have their fixed sizes and valid
+   level/key bytes. Reading stops two messages before the first message that breaks these rules (random
+   bytes occasionally frame as one valid message, and the message ahead of them holds the start of the
+   damage); a file that ends inside a message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
    offset); damage inside the definitions section is a LogFormatError. Appended-data sections (FLAG_BITS
    appended offsets) are walked as pyulog reads them.
-2. pyulog parses only the topics in px4_topics.TOPICS (its console output is captured, never printed).
+2. pyulog parses only the topics in px4_topics.TOPICS (its console output is captured and logged at debug).
 3. Time base: ``t_s = (timestamp_us - t0_us) * 1e-6`` where ``t0_us`` is the first timestamp, over the mapped
    topics, at or after the header's start timestamp (the earliest one if none is). Samples published before
    the logger started (latched states such as the land detector) keep their true, negative times. Rows with
@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import contextlib
 import io
-from array import array
 import logging
 import re
 import struct
 import warnings
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -337,13 +337,23 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
             u = _parse(path, f, TOPICS)
     if u.file_corruption and scan.damage_offset is None:
         meta.corruption.append("pyulog reported corruption that the framing check did not locate")
-    header_start = int(u.start_timestamp)
-    t0_us = _time_base(u, header_start)
+    t0_us = _time_base(u, int(u.start_timestamp))
     topics = _topics(path, u, t0_us, meta)
     params = {k: float(v) for k, v in u.initial_parameters.items()}
     t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
     mapped = map_px4(topics, params, t_end)
+    _fill_metadata(meta, u, scan, mapped, params, t0_us)
+    flight = FlightLog({s.name: s for s in mapped.signals}, meta)
+    _check_spans(flight)
+    if segment:
+        from px4mix.logs.segmentation import segment_flight
 
+        flight.segments = segment_flight(flight)
+    return flight
+
+
+def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, t0_us: int) -> None:
+    header_start = int(u.start_timestamp)
     meta.autopilot_version = _version(u)
     hw = u.msg_info_dict.get("ver_hw")
     sub = u.msg_info_dict.get("ver_hw_subtype")
@@ -369,13 +379,6 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
         ]
     if scan.last_timestamp_us is not None:
         meta.header_duration_s = round((scan.last_timestamp_us - header_start) * 1e-6, 6)
-    flight = FlightLog({s.name: s for s in mapped.signals}, meta)
-    _check_spans(flight)
-    if segment:
-        from px4mix.logs.segmentation import segment_flight
-
-        flight.segments = segment_flight(flight)
-    return flight
 
 
 def _check_spans(flight: FlightLog) -> None:
