@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 
 import numpy as np
 import pytest
@@ -150,3 +151,36 @@ def test_writer_sequence_numbers_per_sender():
     seq = [data[i + 8 + 4] for i in range(0, 300 * (8 + 21), 8 + 21)]  # MAVLink 2 HEARTBEAT record = 8 + 21 bytes
     assert seq == [k % 256 for k in range(300)]
     assert data[300 * 29 + 8 + 4] == 0 and data[300 * 29 + 8 + 5] == 255  # the GCS link has its own counter
+
+
+def test_real_px4_ulog_through_a_tlog_keeps_signals_and_segments(tmp_path):
+    """sample_px4_events.ulg (PX4 SITL, takeoff and landing) -> write_tlog -> read_tlog."""
+    from pathlib import Path
+
+    ulg = Path(__file__).resolve().parents[1].parent / "shared" / "logs" / "px4" / "sample_px4_events.ulg"
+    if not ulg.exists():
+        pytest.skip(f"real logs not found at {ulg.parent}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ulog = read_log(ulg)
+    counts = write_tlog(tmp_path / "px4.tlog", ulog)
+    back = read_tlog(tmp_path / "px4.tlog")
+    assert counts["PARAM_VALUE"] == len(ulog.meta.params) == 875
+    assert all(back.meta.params[k] == np.float32(v) for k, v in ulog.meta.params.items())
+    assert back.segments.armed == ulog.segments.armed and back.segments.in_air == ulog.segments.in_air
+    assert back.segments.in_air_source == "land_detector"
+    for name in (S.MOTOR_OUTPUT, S.MOTOR_DEMAND, S.SPECIFIC_FORCE):  # actuator_outputs are whole microseconds
+        assert np.array_equal(back[name].values, ulog[name].values) and np.array_equal(back[name].t_s, ulog[name].t_s)
+    q = ulog[S.ATTITUDE_Q]
+    assert np.all(np.abs(back[S.ATTITUDE_Q].values - q.values) <= np.abs(q.values) * F32 + 1e-300)
+    # rates ride in ATTITUDE: the 50 Hz rates interpolated onto the 20.8 Hz attitude times
+    w, _ = interpolate_signal(ulog[S.ANGULAR_VELOCITY].t_s, ulog[S.ANGULAR_VELOCITY].values, q.t_s, "linear", np.inf)
+    ok = np.isfinite(w).all(axis=1)
+    assert np.allclose(back[S.ANGULAR_VELOCITY].values, w[ok], rtol=F32 * 2, atol=1e-12)
+    assert np.max(np.abs(back[S.BATTERY_VOLTAGE].values - ulog[S.BATTERY_VOLTAGE].values)) <= 0.5e-3
+    # local position rows that are NaN in every axis are not telemetry; the rest come back as float32
+    p = ulog[S.POSITION_NED].values
+    rows = np.isfinite(p).any(axis=1)
+    assert len(back[S.POSITION_NED]) == rows.sum() == 308
+    assert np.allclose(back[S.POSITION_NED].values, p[rows], rtol=F32, atol=0, equal_nan=True)
+    assert ulog[S.ARMED].t_s[0] < 0 and back[S.ARMED].t_s[0] == 0.0  # the pre-start state moved to t = 0

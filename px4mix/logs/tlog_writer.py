@@ -34,7 +34,7 @@ from typing import BinaryIO, Iterator
 import numpy as np
 
 from px4mix.errors import ConfigError
-from px4mix.flightlog import FlightLog, SignalName, interpolate_signal
+from px4mix.flightlog import SIGNAL_SPECS, FlightLog, Signal, SignalName, interpolate_signal
 from px4mix.frames import euler_from_quat, local_ned_to_geodetic, quat_from_euler
 from px4mix.io import atomic_output_file
 from px4mix.logs.readers_common import motor_channels, pwm_range
@@ -216,9 +216,13 @@ def _position(log: FlightLog, M, out: list) -> None:
     home = log.meta.extra.get("geodetic_origin", DEFAULT_HOME)
     lat, lon, alt = local_ned_to_geodetic(pos, home["lat_deg"], home["lon_deg"], home["alt_m"])
     yaw = _at(log, SignalName.EULER, t_s)
-    hdg = np.full(t_s.size, 65535) if yaw is None else np.round(np.degrees(yaw[:, 2]) % 360 * 100).astype(int) % 36000
+    hdg = np.full(t_s.size, 65535)  # UINT16_MAX: heading unknown
+    if yaw is not None:
+        ok = np.isfinite(yaw[:, 2])
+        hdg[ok] = np.round(np.degrees(yaw[ok, 2]) % 360 * 100).astype(int) % 36000
     vcm = np.clip(np.round(np.nan_to_num(vel) * 100), -32767, 32767).astype(int)
-    for i, t in enumerate(t_s):
+    for i in np.flatnonzero(np.isfinite(pos).all(axis=1)):  # no fix, no message
+        t = t_s[i]
         out.append((t, 4, M.MAVLink_global_position_int_message(
             time_boot_ms=int(t * 1e3), lat=int(round(lat[i] * 1e7)), lon=int(round(lon[i] * 1e7)),
             alt=int(round(alt[i] * 1e3)), relative_alt=int(round(-pos[i, 2] * 1e3)), vx=int(vcm[i, 0]),
@@ -256,11 +260,14 @@ def _battery(log: FlightLog, M, out: list) -> None:
     t_s = log[src].t_s
     volt = _at(log, SignalName.BATTERY_VOLTAGE, t_s)
     cur = _at(log, SignalName.BATTERY_CURRENT, t_s)
-    mv = None if volt is None else np.round(volt[:, 0] * 1e3).astype(np.int64)
-    ca = np.full(t_s.size, -1) if cur is None else np.clip(np.round(cur[:, 0] * 100), -32767, 32767).astype(int)
+    mv = None if volt is None else np.round(np.nan_to_num(volt[:, 0], nan=-1.0) * 1e3).astype(np.int64)  # < 0: unknown
+    ca = np.full(t_s.size, -1)  # -1: current not measured
+    if cur is not None:
+        ok = np.isfinite(cur[:, 0])
+        ca[ok] = np.clip(np.round(cur[ok, 0] * 100), -32767, 32767).astype(int)
     for i, t in enumerate(t_s):
         cells = [65535] * 10
-        if mv is not None:  # PX4 style: the total in chunks of at most 65534 mV
+        if mv is not None and mv[i] >= 0:  # PX4 style: the total in chunks of at most 65534 mV
             rest, k = int(mv[i]), 0
             while k < 10 and (rest > 0 or k == 0):
                 cells[k] = min(rest, 65534)
@@ -272,7 +279,7 @@ def _battery(log: FlightLog, M, out: list) -> None:
             voltages_ext=[0, 0, 0, 0], mode=0, fault_bitmask=0)))
         out.append((t, 7, M.MAVLink_sys_status_message(
             onboard_control_sensors_present=0, onboard_control_sensors_enabled=0, onboard_control_sensors_health=0,
-            load=0, voltage_battery=65535 if mv is None else int(min(mv[i], 65534)), current_battery=int(ca[i]),
+            load=0, voltage_battery=65535 if mv is None or mv[i] < 0 else int(min(mv[i], 65534)), current_battery=int(ca[i]),
             battery_remaining=-1, drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0,
             errors_count4=0)))
 
@@ -292,12 +299,32 @@ def _landed(log: FlightLog, M, out: list) -> None:
         out.append((t, 8, M.MAVLink_extended_sys_state_message(vtol_state=0, landed_state=state)))
 
 
+def _from_time_zero(log: FlightLog) -> FlightLog:
+    if all(not len(s) or s.t_s[0] >= 0 for s in log.signals.values()):
+        return log
+    out = FlightLog({}, log.meta, log.segments)
+    for s in log.signals.values():
+        if not len(s) or s.t_s[0] >= 0:
+            out.add(s)
+            continue
+        keep = s.t_s >= 0
+        t, v = s.t_s[keep], s.values[keep]
+        if SIGNAL_SPECS[s.name].kind == "state" and not (t.size and t[0] == 0):
+            last = np.flatnonzero(~keep)[-1]
+            t, v = np.r_[0.0, t], np.vstack([s.values[last], v])
+        log_.info("%s: %s: %d samples before t = 0 s not written", log.meta.path, s.name.value, int((~keep).sum()))
+        if t.size:
+            out.add(Signal.make(s.name, t, v, s.source))
+    return out
+
+
 def write_tlog(path: str | Path, log: FlightLog, *, sysid: int = 1, compid: int = 1, mavlink2: bool = True,
                heartbeat_hz: float = 1.0, dialect: str = "ardupilotmega") -> dict[str, int]:
-    """Write ``log``'s canonical signals as a .tlog (atomically); returns message counts by type."""
-    for s in log.signals.values():
-        if len(s) and s.t_s[0] < 0:
-            raise ConfigError(f"{log.meta.path}: {s.name.value} has samples before t = 0 s; a tlog cannot hold them")
+    """Write ``log``'s canonical signals as a .tlog (atomically); returns message counts by type.
+
+    A tlog starts at t = 0: samples before it are dropped (logged), except that a state signal's last sample at
+    or before 0 becomes its state at t = 0."""
+    log = _from_time_zero(log)
     mod = dialect_module(dialect)
     if not mavlink2 and log.has(SignalName.MOTOR_DEMAND):
         log_.warning("%s: motor_demand not written: ACTUATOR_OUTPUT_STATUS (id 375) needs MAVLink 2", path)
