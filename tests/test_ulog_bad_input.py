@@ -167,6 +167,7 @@ def test_a_few_backward_timestamps_are_sorted_with_a_warning(tmp_path, events_fu
     full = events_full[S.ATTITUDE_Q]
     # timestamp_sample was not swapped: attitude is stamped by it, so it is unchanged
     np.testing.assert_array_equal(log[S.ATTITUDE_Q].t_s, full.t_s)
+    np.testing.assert_array_equal(log[S.ATTITUDE_Q].values, full.values)
 
 
 def test_many_backward_timestamps_are_refused(tmp_path):

@@ -24,6 +24,11 @@ Mapping (PX4 >= 1.14 first, then the legacy topic it replaces):
   vehicle_status arming_state == 2 (ARMING_STATE_ARMED, same value in every PX4 version) -> armed;
       legacy fallback actuator_armed.armed
   vehicle_land_detected landed -> landed, and in_air = not landed
+  VTOL: vehicle_status.vehicle_type == 2 (older: is_rotary_wing == 0) -> meta.extra["fixed_wing_intervals_s"]
+
+Vehicle type and rotor count: MAV_TYPE (else vehicle_status.system_type, else the SYS_AUTOSTART airframe block),
+vehicle_status.is_vtol makes it a VTOL, CA_ROTOR_COUNT (PX4 >= 1.13) overrides the rotor count; without any of
+them the rotor count is the number of actuator_outputs channels that follow the thrust.
 """
 
 from __future__ import annotations
