@@ -267,3 +267,15 @@ def test_spliced_junk_costs_at_most_the_record_it_lands_in(tmp_path_factory, at,
         log = read_tlog(p)
     n = len(log[S.EULER]) + len(log[S.ARMED])
     assert 39 <= n <= 40  # CRC-checked framing: junk never becomes a message, and never costs two
+
+
+def test_fixed_wing_outputs_are_not_motors(tmp_path):
+    buf = io.BytesIO()
+    w = TlogWriter(buf)
+    w.write(hb(mav_type=1, autopilot=3), 0.0)  # ArduPlane
+    for k in range(5):
+        w.write(M.MAVLink_servo_output_raw_message(k, 0, 1500, 1400, 1100 + 100 * k, 1500, *([0] * 12)), 0.1 * (k + 1))
+    log, _ = read_bytes(tmp_path, buf.getvalue())
+    assert log.meta.vehicle_type == "fixed_wing" and not log.has(S.MOTOR_OUTPUT)
+    assert log.meta.extra["servo_output_raw"]["pwm_us"][:, 2].tolist() == [1100, 1200, 1300, 1400, 1500]
+    assert any("not multicopter motors" in x for x in log.meta.warnings)

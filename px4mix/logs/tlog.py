@@ -358,6 +358,12 @@ def _motors(msgs: dict, meta: LogMetadata, src: str):
     servo = msgs.get("SERVO_OUTPUT_RAW", _EMPTY)
     aos = msgs.get("ACTUATOR_OUTPUT_STATUS", _EMPTY)
     main = servo.col("port") == 0 if servo else np.zeros(0, dtype=bool)
+    if meta.vehicle_type in ("fixed_wing", "ground") and (main.any() or aos):
+        t, pwm = servo.table([f"servo{k}_raw" for k in range(1, 17)]) if main.any() else (np.zeros(0), np.zeros((0, 16)))
+        meta.extra["servo_output_raw"] = {"t_s": t[main], "pwm_us": pwm[main]}
+        meta.warnings.append(f"{meta.vehicle_type} vehicle: outputs drive servos and throttle, not multicopter "
+                             "motors; no motor_output (raw PWM in meta.extra['servo_output_raw'])")
+        return
     if main.any():
         t, pwm = servo.table([f"servo{k}_raw" for k in range(1, 17)])
         t, pwm = t[main], pwm[main]
