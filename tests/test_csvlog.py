@@ -149,6 +149,11 @@ def test_mapping_time_rules_and_nan_rows(tmp_path):
 
 # --- the real ACSL X8 log ---------------------------------------------------------------------------------------
 
+def test_acsl_log_without_mapping_names_the_bundled_one():
+    with pytest.raises(LogFormatError, match=r"log_20240613_115633\.log: not a canonical px4mix CSV .*mapping='acsl'"):
+        read_log(acsl_path())
+
+
 def test_acsl_log_signals_and_time(acsl):
     m = acsl.meta
     assert m.source_format == "csv" and m.vehicle_type == "multicopter" and m.rotor_count == 8

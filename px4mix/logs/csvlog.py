@@ -13,6 +13,7 @@ Mapping file (TOML) for foreign CSV/text logs; ``mapping=`` takes a path or a bu
   header_row = 0               # index of the header among the remaining lines; or instead:
   columns = ["t", "x", ...]    # explicit names when the file has no header
   skip_rows = 0                # lines to drop before the header/data
+  detect = '...'               # optional regex on the first line: lets a canonical read suggest this mapping
   [time]
   column = "time"              # required; its values * scale are seconds
   scale = 1.0                  # e.g. 1e-6 for microseconds
@@ -102,8 +103,9 @@ def _read_canonical(path: Path) -> FlightLog:
     except pd.errors.EmptyDataError:
         raise LogFormatError(f"{path}: no CSV header") from None
     if frame.columns.size == 0 or frame.columns[0] != "t_s":
+        first = str(frame.columns[0]) if frame.columns.size else ""
         raise LogFormatError(f"{path}: not a canonical px4mix CSV (first column must be 't_s', found "
-                             f"'{frame.columns[0] if frame.columns.size else ''}'); pass a mapping file for other CSV logs")
+                             f"'{first[:40]}{'...' if len(first) > 40 else ''}'); {_mapping_hint(path)}")
     meta = LogMetadata(path=str(path), source_format="csv")
     t = _time(path, frame, "t_s", 1.0, meta, sort=False)
     groups: dict[str, list[str]] = {}
@@ -131,6 +133,20 @@ def _read_canonical(path: Path) -> FlightLog:
     if not flog.signals:
         raise LogFormatError(f"{path}: no canonical signal columns (t_s,<signal>.<column>,...)")
     return attach_segments(flog)
+
+
+def _mapping_hint(path: Path) -> str:
+    """Name a bundled mapping whose ``[format] detect`` regex matches the file's first line, if any."""
+    with path.open(encoding="utf-8", errors="replace") as f:
+        first = f.readline()
+    for p in sorted(MAPPINGS_DIR.glob("*.toml")):
+        try:
+            rx = tomllib.loads(p.read_text(encoding="utf-8")).get("format", {}).get("detect")
+        except tomllib.TOMLDecodeError:
+            continue
+        if rx and re.search(rx, first):
+            return f"it looks like an '{p.stem}' log: read it with mapping='{p.stem}' (CLI: --mapping {p.stem})"
+    return "pass a mapping file for other CSV/text logs"
 
 
 def _numeric(path: Path, frame: pd.DataFrame, cols: list[str], lines: np.ndarray | None = None) -> np.ndarray:
