@@ -16,7 +16,8 @@ Normalisation
   PWM_MAIN_MIN/MAX, PWM_MIN/PWM_MAX, else 1000-2000 us. A range the armed data contradict (5th percentile
   more than 50 us below min) is replaced by 1000-2000 us with a warning. Clipped to [0, 1]: the disarmed
   value (PWM_MAIN_DISARM, typically 900 us) becomes 0.
-  UAVCAN ESC raw commands (values > 2500): value / 8191, the full scale of uavcan.equipment.esc.RawCommand
+  UAVCAN ESC raw commands (values > 2500): (value - UAVCAN_EC_MINn) / (UAVCAN_EC_MAXn - UAVCAN_EC_MINn) with
+  PX4 >= 1.13's per-output limits, else value / 8191, the full scale of uavcan.equipment.esc.RawCommand
   (14-bit signed, max 8191) that PX4's UAVCAN ESC driver outputs.
 """
 
@@ -154,9 +155,14 @@ def _pwm_range(params: dict[str, float], channel: int) -> tuple[float, float, st
 def _normalise(c: _Candidate, chans: list[int], params, armed: np.ndarray, out: Mapped) -> np.ndarray:
     raw = c.values[:, chans]
     if c.raw_esc:
-        out.assumptions.append(f"motor_output: {c.label} carries UAVCAN ESC raw commands; normalised as "
-                               f"value / {UAVCAN_RAW_FULL_SCALE:.0f} (RawCommand full scale)")
-        return np.clip(raw / UAVCAN_RAW_FULL_SCALE, 0.0, 1.0)
+        lo = np.array([params.get(f"UAVCAN_EC_MIN{k + 1}", 0.0) for k in chans], dtype=float)
+        hi = np.array([params.get(f"UAVCAN_EC_MAX{k + 1}", UAVCAN_RAW_FULL_SCALE) for k in chans], dtype=float)
+        if np.any(hi <= lo):
+            lo, hi = np.zeros(len(chans)), np.full(len(chans), UAVCAN_RAW_FULL_SCALE)
+        rule = ("(value - UAVCAN_EC_MINn) / (UAVCAN_EC_MAXn - UAVCAN_EC_MINn)" if f"UAVCAN_EC_MAX{chans[0] + 1}" in params
+                else f"value / {UAVCAN_RAW_FULL_SCALE:.0f} (RawCommand full scale)")
+        out.assumptions.append(f"motor_output: {c.label} carries UAVCAN ESC raw commands; normalised as {rule}")
+        return np.clip((raw - lo) / (hi - lo), 0.0, 1.0)
     norm = np.empty_like(raw)
     used = set()
     for j, ch in enumerate(chans):
