@@ -9,7 +9,6 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from px4mix.mavlink.modes import FlightMode  # noqa: E402

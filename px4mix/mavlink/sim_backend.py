@@ -27,7 +27,7 @@ import numpy as np
 from px4mix.errors import ConfigError
 from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat
 from px4mix.mavlink.backend import (AttitudeSetpoint, BackendState, IdleSetpoint, MotorSetpoint, PositionSetpoint,
-                                    RatesSetpoint, Setpoint)
+                                    Setpoint)
 from px4mix.mavlink.modes import MixerKind
 from px4mix.mixing import Mixer
 from px4mix.sim.controller import CascadeController, ControllerGains

@@ -24,7 +24,7 @@ from px4mix.mavlink.commander import ACCEPTED, Commander, CommandOutcome, FORCE_
 from px4mix.mavlink.modes import FlightMode
 from px4mix.mavlink.params import build_parameter_store, decode_wire_value, encode_wire_value, wire_name
 from px4mix.mavlink.signing import MessageSigner
-from px4mix.mavlink.streams import DEFAULT_RATES_HZ, StreamTable
+from px4mix.mavlink.streams import StreamTable
 from px4mix.mavlink.telemetry import TelemetryBuilder, TelemetryContext
 from px4mix.mavlink.transport import Link, Peer
 from px4mix.errors import ConfigError
