@@ -52,6 +52,14 @@ def _plant(effects, height_m=10.0, vehicle="sih_quadx"):
     return p
 
 
+def test_ground_effect_geometry_of_a_coaxial_octo():
+    from px4mix.vehicle import standard_geometry
+
+    pos = np.array([r.position_frd_m for r in standard_geometry("octo_x8", 0.25)])
+    d, b = rotor_geometry_for_ground_effect(pos)  # coaxial pairs are skipped: nearest other rotor position
+    assert d == pytest.approx(0.25 * math.sqrt(2)) and b == pytest.approx(0.25)
+
+
 @pytest.mark.parametrize("model,expected", [("cheeseman_bennett", 16 / 15), ("sanchez_cuevas", 1.2077)])
 def test_ground_effect_ratio_at_z_equal_R_inside_the_plant(model, expected):
     p = _plant([make_effect("ground_effect", {"model": model})], height_m=0.1)  # rotors (PZ = 0) at z = R

@@ -23,7 +23,7 @@ def _steady(res, t0, t1, key="esc_cmd"):
 @pytest.mark.parametrize("vehicle", ["sih_quadx", "quad500"])
 def test_hover_command_equals_analytic(vehicle):
     sc = load_scenario("hover").with_duration(14)
-    sc = type(sc)(**{**sc.__dict__, "vehicle": preset(vehicle)})
+    sc = sc.with_vehicle(preset(vehicle))
     res = simulate(sc, record_log=False)
     v = sc.vehicle
     x_hover = hover_command(v.mass_kg, v.rotor_count, v.max_thrust_n, v.thr_mdl_fac, GRAVITY_MPS2)
@@ -139,3 +139,50 @@ def test_ground_contact_takeoff_and_landing_without_tunnelling():
     assert down.min() < -1.5  # took off
     assert tr["armed"][-1] == 0 and tr["contact"][-1] == 1  # landed and disarmed at the end
     assert tr["esc_cmd"][-1].max() == 0.0
+
+
+def _vehicle_from_geometry(kind):
+    from px4mix.vehicle import standard_geometry, vehicle_from_params
+
+    rotors = standard_geometry(kind, 0.25, ct=6.0, km=0.02)
+    p = {"CA_ROTOR_COUNT": len(rotors), "SIH_MASS": 1.6, "SIH_T_MAX": 6.0, "SIH_Q_MAX": 0.12, "THR_MDL_FAC": 0.2,
+         "SIH_IXX": 0.03, "SIH_IYY": 0.03, "SIH_IZZ": 0.05}
+    for i, r in enumerate(rotors):
+        p.update({f"CA_ROTOR{i}_PX": r.position_frd_m[0], f"CA_ROTOR{i}_PY": r.position_frd_m[1],
+                  f"CA_ROTOR{i}_PZ": r.position_frd_m[2], f"CA_ROTOR{i}_CT": r.ct, f"CA_ROTOR{i}_KM": r.km})
+    return vehicle_from_params(p, name=kind, extra={"rotor_radius_m": 0.1})
+
+
+@pytest.mark.parametrize("kind", ["quad_plus", "hexa_x", "octo_x8"])
+def test_other_geometries_hover_at_the_analytic_command(kind):
+    v = _vehicle_from_geometry(kind)
+    sc = load_scenario("hover").with_duration(12).with_vehicle(v)
+    res = simulate(sc, effects=[], record_log=False)
+    x = _steady(res, 9, 12)
+    assert x.shape == (v.rotor_count,)
+    np.testing.assert_allclose(x, hover_command(v.mass_kg, v.rotor_count, v.max_thrust_n, 0.2, GRAVITY_MPS2), atol=1e-3)
+
+
+def test_foreign_mixer_through_the_protocol_flies_like_px4():
+    from px4mix.sim import Px4Mixer
+
+    class Wrapped:  # not a Px4Mixer: the simulator must use the Mixer protocol with a MixerState per step
+        def __init__(self, v):
+            self.inner, self.n_motors, self.name, self.states = Px4Mixer(v), v.rotor_count, "wrapped", []
+
+        def reset(self):
+            self.states.clear()
+
+        def mix(self, wrench_sp, state):
+            self.states.append(state)
+            return self.inner.mix(wrench_sp, state)
+
+    sc = load_scenario("hover").with_duration(6)
+    m = Wrapped(sc.vehicle)
+    a = simulate(sc, mixer=m, record_log=False)
+    b = simulate(sc, record_log=False)
+    np.testing.assert_allclose(a.trace["pos_ned_m"], b.trace["pos_ned_m"], atol=1e-12)
+    s = m.states[1400]  # t = 5.6 s into the flight: hovering near 2 m
+    assert s.t_s == pytest.approx(5.6) and s.height_agl_m == pytest.approx(-a.trace["pos_ned_m"][1399, 2], abs=0.01)
+    assert s.battery_voltage_v == pytest.approx(sc.vehicle.battery.v_full_v)
+    assert a.truth["mixer"] == "wrapped"

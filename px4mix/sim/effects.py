@@ -320,12 +320,8 @@ def rotor_geometry_for_ground_effect(positions_frd_m: np.ndarray) -> tuple[float
     """(d, b) for Sanchez-Cuevas: mean distance to the nearest other rotor, mean distance to the centre (m)."""
     p = np.asarray(positions_frd_m, dtype=float)[:, :2]
     dist = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
-    np.fill_diagonal(dist, np.inf)
+    dist[dist < 1e-3] = np.inf  # itself and a coaxial partner: use the nearest rotor elsewhere in the plane
     nearest = dist.min(axis=1)
-    nearest = np.where(nearest < 1e-3, np.nan, nearest)  # coaxial pairs: use the next rotor in the plane
-    if np.all(np.isnan(nearest)):
-        raise ConfigError("ground effect: rotor positions are all coincident")
-    if np.any(np.isnan(nearest)):
-        dist[dist < 1e-3] = np.inf
-        nearest = dist.min(axis=1)
+    if not np.all(np.isfinite(nearest)):
+        raise ConfigError("ground effect: rotor positions are all coincident in the horizontal plane")
     return float(np.mean(nearest)), float(np.mean(np.linalg.norm(p, axis=1)))

@@ -100,6 +100,9 @@ class Scenario:
     def with_duration(self, duration_s: float) -> "Scenario":
         return replace(self, duration_s=float(duration_s))
 
+    def with_vehicle(self, vehicle: VehicleDescription) -> "Scenario":
+        return replace(self, vehicle=vehicle)
+
 
 def bundled_scenarios() -> list[str]:
     d = resources.files("px4mix.data") / "scenarios"
