@@ -38,10 +38,22 @@ from px4mix.sim.recorder import build_flightlog, write_outputs
 EFFECTS = [e.value for e in EffectName]
 
 
-def random_mission(rng: np.random.Generator, duration_s: float) -> list[dict]:
+def random_mission(rng: np.random.Generator, duration_s: float, compact: bool = False) -> list[dict]:
     """Low hovers (1.5-3.5 rotor radii), high hovers, fast legs, yaw turns, doublets on every axis, a thrust chirp,
-    a figure eight: rich enough to separate the effects' signatures (REFERENCE.md section 6 confounders)."""
+    a figure eight: rich enough to separate the effects' signatures (REFERENCE.md section 6 confounders).
+    ``compact``: a ~90 s version (no figure eight, one leg set, shorter hovers) for the tests."""
     u = rng.uniform
+    if compact:
+        pts = [[round(u(-15, 15), 1), round(u(-15, 15), 1), round(u(2, 4), 1)] for _ in range(3)]
+        return [{"type": "takeoff", "height_m": 2.0, "duration_s": 3.0},
+                {"type": "hover", "duration_s": round(u(5, 7), 1), "height_m": round(u(0.15, 0.22), 3)},
+                {"type": "waypoints", "points": pts, "speed_mps": round(u(5, 8), 1), "pause_s": 0.5},
+                {"type": "doublet", "axis": "roll", "amplitude": 1.2, "repeats": 2},
+                {"type": "doublet", "axis": "yaw", "amplitude": 1.2, "repeats": 2},
+                {"type": "chirp", "axis": "thrust", "amplitude": 0.06, "duration_s": 6.0},
+                {"type": "hover", "duration_s": round(u(5, 7), 1), "height_m": round(u(0.2, 0.3), 3), "north_m": 0.0,
+                 "east_m": 0.0},
+                {"type": "land"}]
     m = [{"type": "takeoff", "height_m": round(u(1.5, 3.0), 2), "duration_s": 3.0},
          {"type": "hover", "duration_s": round(u(5, 8), 1), "height_m": round(u(0.15, 0.22), 3)},
          {"type": "hover", "duration_s": round(u(4, 6), 1), "height_m": round(u(0.25, 0.4), 3)}]
@@ -105,7 +117,7 @@ def fly_mission(k: int, names: list[str], args, out_dir: Path) -> list[dict]:
     rng = np.random.default_rng([args.seed, k])
     vehicle = "quad500" if args.perturbed else "sih_quadx"
     doc = {"name": f"gap_bench_{k}", "vehicle": vehicle, "seed": int(args.seed * 1000 + k),
-           "mission": random_mission(rng, args.duration)}
+           "mission": random_mission(rng, args.duration, getattr(args, "compact", False))}
     if args.perturbed:
         doc["physics"] = {"rate_hz": 1000.0}
     sc = scenario_from_dict(doc)
@@ -140,7 +152,8 @@ def fly_mission(k: int, names: list[str], args, out_dir: Path) -> list[dict]:
                      "shrink": r["shrink"].get("fraction"), "replay": r["shrink"].get("replay"),
                      "log_s": flog.duration_s, "diagnose_s": diag_s, "noise_scale": noise_scale,
                      "truth_effects": truth.get("effects") if truth else None,
-                     "params": next((e.get("summary") for e in r["effects"] if e["name"] == pred), None)})
+                     "params": next((e.get("summary") for e in r["effects"] if e["name"] == pred), None),
+                     "fit_params": next((e.get("params") for e in r["effects"] if e["name"] == lab["effect"]), None)})
         print(f"  mission {k} {name:15s} -> {pred:15s} motor {v.get('motor')!s:4s} conf {v['confidence']:.2f} "
               f"shrink {_f(r['shrink'].get('fraction'))} diag {diag_s:.1f} s / {flog.duration_s:.0f} s log  "
               f"{rows[-1]['params'] or ''}  [truth {_truth(truth)}]", file=sys.stderr, flush=True)
@@ -230,6 +243,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=180.0, help="target flight length, s (informational)")
     p.add_argument("--boot", type=int, default=100, help="bootstrap resamples per diagnosis")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--compact", action="store_true", help="~90 s missions (the tests' small version)")
     p.add_argument("--json", help="write rows and summary here")
     p.add_argument("--keep", help="keep the ULogs (and truth sidecars) in this directory")
     args = p.parse_args(argv)

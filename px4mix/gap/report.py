@@ -146,8 +146,8 @@ def _html(r: dict, plots: list[tuple[str, str]]) -> str:
     nom = r.get("nominal", {})
     ident = "".join(f"<li>{e(i['name'])} = {i['value']:.4g} +- {i['std']:.2g} ({e(i['method'])}, R^2 {i['r2']:.2f})</li>"
                     for i in nom.get("identified", []))
-    nominal = (f"<h2>Nominal model</h2><p>source: {e(str(nom.get('source')))}</p><ul>{ident or '<li>nothing identified'
-               ' from the log</li>'}</ul>")
+    ident = ident or "<li>nothing identified from the log</li>"
+    nominal = f"<h2>Nominal model</h2><p>source: {e(str(nom.get('source')))}</p><ul>{ident}</ul>"
     figs = "".join(f"<h2>{e(t)}</h2><img src='{f}'>" for t, f in plots)
     return f"<html><head><meta charset='utf-8'><title>px4mix gap</title></head><body>{head}{verdict}{shrink}{table}" \
            f"{where}{nominal}{figs}</body></html>"
