@@ -50,8 +50,12 @@ _INT_FORMATS = set("bBhHiIqQ")  # DataFlash format chars stored as raw integers 
 @contextlib.contextmanager
 def _quiet_fd2():
     """pymavlink's C indexer prints one line per bad byte to fd 2; damage is reported here instead."""
-    sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, AttributeError, ValueError):  # no usable fd 2 (daemon, closed stderr): nothing to silence
+        yield
+        return
     try:
         with open(os.devnull, "wb") as null:
             os.dup2(null.fileno(), 2)
