@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from px4mix.errors import ConfigError, ExportError
-from px4mix.export.examples import baseline_artifact, paper_nn_artifact, sample_inputs, true_command
+from px4mix.export.examples import baseline_artifact, feature_baseline, paper_nn_artifact, sample_inputs, true_command
 from px4mix.export.intref import fixed_point_forward, int_forward, isqrt_u32, quantize_inputs
 from px4mix.export.quantize import INT32_MAX, QuantPlan, build_plan, quantize_row
 from px4mix.models.artifact import MixerArtifact, forward
@@ -104,9 +104,9 @@ def test_unsupported_models_rejected(nn):
     bad = MixerArtifact(dict(art.meta, activation="tanh"), art.weights)
     with pytest.raises(ExportError, match="activation 'tanh' is not supported"):
         build_plan(bad, *sample_inputs(100, 1))
-    feat = MixerArtifact(dict(art.meta, kind="baseline_features"), art.weights)
-    with pytest.raises(ExportError, match="baseline_features"):
-        build_plan(feat, *sample_inputs(100, 1))
+    other = MixerArtifact(dict(art.meta, kind="gru"), art.weights)
+    with pytest.raises(ExportError, match="model kind 'gru' is not exportable"):
+        build_plan(other, *sample_inputs(100, 1))
     with pytest.raises(ConfigError, match="calibration features have 3 columns"):
         build_plan(art, np.zeros((10, 4)), np.zeros((10, 3)))
 
@@ -159,3 +159,19 @@ def test_random_nets_are_proven_or_refused(hidden, nx, w_exp, in_exp, seed):
     assert cmd.min() >= plan.out_q_lo and cmd.max() <= plan.out_q_hi
     err = fixed_point_forward(plan, u, x) - forward(art, u, x, clip=True)
     assert np.all(np.isfinite(err))
+
+
+@pytest.mark.parametrize("fm,limit", [("linear", 0.0002), ("quadratic", 0.0005)])
+def test_feature_baselines(fm, limit):
+    """baseline + feature subset (eq. 12, quadratic x1) and linear feature terms: within 0.05 % of the range."""
+    feats = ["z_m", "v_axial_mps", "v_trans_mps", "p_radps", "q_radps", "r_radps"]
+    art, u, x = feature_baseline(fm, feats)
+    plan = build_plan(art, u, x)
+    assert plan.feature_map == fm and (plan.norm is not None) == (fm == "quadratic")
+    assert plan.alloc.W.shape[1] == 4 + len(feats) + (21 if fm == "quadratic" else 0)
+    u2, _ = sample_inputs(5000, 9, ())
+    _, x2 = sample_inputs(5000, 9, feats)
+    err = fixed_point_forward(plan, u2, x2) - forward(art, u2, x2, clip=True)
+    assert 0 < np.abs(err).max() <= limit
+    assert np.array_equal(int_forward(QuantPlan.from_json(plan.to_json()), *quantize_inputs(plan, u2, x2)),
+                          int_forward(plan, *quantize_inputs(plan, u2, x2)))

@@ -95,3 +95,14 @@ def test_odd_shapes_bit_exact_both_paths(tmp_path, features, hidden):
     from px4mix.export.target import toolchain_available, verify_target
     if toolchain_available()[0]:
         assert verify_target(exp, "cortex-m4", VerifyOptions(target_vectors=60))["bit_exact"]
+
+
+def test_quadratic_feature_baseline_bit_exact(tmp_path):
+    from px4mix.export.examples import feature_baseline
+
+    art, u, x = feature_baseline("quadratic", ["z_m", "v_axial_mps", "v_trans_mps"])
+    save_artifact(tmp_path / "m", art)
+    exp = load_export(export_model(tmp_path / "m", tmp_path / "e", calibration=(u, x)).directory)
+    r = verify_host(exp, VerifyOptions(n_vectors=20000, sanitizer_vectors=5000))
+    assert r["bit_exact"] and r["sanitizers_clean"], r
+    assert exp.meta["onnx"]["check"]["max_rel_err"] <= 1e-5

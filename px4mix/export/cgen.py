@@ -205,7 +205,7 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
     c += f"#include \"{p}.h\"\n" + _helpers(P, p, plan)
     c += "\n/* allocation rows: wrench codes -> " + ("motor input o_q" if plan.kind == "nn" else "sqrt argument") + " */\n"
     c += _table(P, f"{p}_alloc_b", "int32_t", plan.alloc.b)
-    if plan.kind == "baseline":
+    if plan.kind != "nn":
         return c + _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W) + _baseline_body(plan, p, P)
     l1 = plan.layers[0]
     nx, H1 = plan.n_x, l1.W.shape[0]
@@ -283,11 +283,22 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
 
 def _baseline_body(plan: QuantPlan, p: str, P: str) -> str:
     out = plan.layers[0]
+    nz = plan.alloc.W.shape[1]
+    nx, nq = plan.n_x, len(plan.prod_pairs)
+    feats = plan.feature_map != "none" and nx > 0
     c = "/* output rows: cmd = G r + C with r = isqrt(sqrt argument << pre_shift) */\n"
     c += _table(P, f"{p}_out_g", "int16_t", out.W[:, 0])
     c += _table(P, f"{p}_out_c", "int32_t", out.b)
     c += _table(P, f"{p}_out_shift", "uint8_t", out.shift)
     c += _table(P, f"{p}_pre_shift", "uint8_t", plan.sqrt_pre_shift)
+    if plan.norm is not None:
+        c += f"/* quadratic feature map: normalised features n_j, then products n_i n_j */\n"
+        c += _table(P, f"{p}_norm_w", "int16_t", plan.norm.W[:, 0])
+        c += _table(P, f"{p}_norm_b", "int32_t", plan.norm.b)
+        c += _table(P, f"{p}_norm_shift", "uint8_t", plan.norm.shift)
+        c += _table(P, f"{p}_prod_i", "uint8_t", plan.prod_pairs[:, 0])
+        c += _table(P, f"{p}_prod_j", "uint8_t", plan.prod_pairs[:, 1])
+        c += _table(P, f"{p}_prod_shift", "uint8_t", plan.prod_shift)
     c += f"""
 /* exact floor(sqrt(v)), bit by bit (no division, no table) */
 static inline uint32_t {p}_isqrt(uint32_t v)
@@ -309,11 +320,24 @@ static inline uint32_t {p}_isqrt(uint32_t v)
 void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q)
 {{
     int i, j;
-    (void)x_q;
-    for (i = 0; i < {plan.n_motors}; ++i) {{
+    int16_t z[{nz}];
+"""
+    c += "    for (j = 0; j < 4; ++j) z[j] = u_q[j];\n"
+    if feats:
+        c += f"    for (j = 0; j < {nx}; ++j) z[4 + j] = x_q[j];\n"
+    else:
+        c += "    (void)x_q;\n"
+    if plan.norm is not None:
+        c += (f"    {{\n        int16_t n[{nx}];\n        for (j = 0; j < {nx}; ++j)\n"
+              f"            n[j] = {p}_sat16({p}_norm_b[j] + (int32_t){p}_norm_w[j] * x_q[j], {p}_norm_shift[j]);\n"
+              f"        for (j = 0; j < {nq}; ++j) {{\n"
+              f"            const int32_t s = {p}_prod_shift[j];\n"
+              f"            const int32_t prod = (int32_t)n[{p}_prod_i[j]] * n[{p}_prod_j[j]] + ((int32_t)1 << (s - 1));\n"
+              f"            z[{4 + nx} + j] = {p}_sat16(prod, s);\n        }}\n    }}\n")
+    c += f"""    for (i = 0; i < {plan.n_motors}; ++i) {{
         int32_t a = {p}_alloc_b[i];
         uint32_t v, r;
-        for (j = 0; j < 4; ++j) a += (int32_t){p}_alloc_w[i][j] * u_q[j];
+        for (j = 0; j < {nz}; ++j) a += (int32_t){p}_alloc_w[i][j] * z[j];
         v = a < 0 ? 0u : (uint32_t)a << {p}_pre_shift[i];
         r = {p}_isqrt(v);
         a = (int32_t){p}_out_g[i] * (int32_t)r + {p}_out_c[i];

@@ -103,3 +103,19 @@ def baseline_artifact() -> MixerArtifact:
         "source": "px4mix.export.examples.baseline_artifact (exact quad-X sqrt mixer)",
     }
     return MixerArtifact(meta, {"A": A, "k0": np.zeros(4), "k1": k1})
+
+
+def feature_baseline(fm: str, feats: list[str], seed: int = 0) -> tuple[MixerArtifact, np.ndarray, np.ndarray]:
+    """The sqrt baseline plus a small random feature term (``fm`` 'linear' or 'quadratic', paper eq. 12/14),
+    with calibration inputs (u, x) drawn from the example envelope."""
+    from px4mix.models.artifact import n_phi
+
+    art = baseline_artifact()
+    u, _ = sample_inputs(20000, 3, ())
+    _, x = sample_inputs(20000, 3, feats)
+    meta = dict(art.meta, kind="baseline_subset" if fm == "quadratic" else "baseline_features", feature_map=fm,
+                features=list(feats), feature_units=[FEATURES[f][0] for f in feats],
+                normalisation=dict(art.meta["normalisation"], feature_mean=x.mean(0).tolist(),
+                                   feature_std=x.std(0).tolist()))
+    wf = np.random.default_rng(seed).normal(0, 0.01, (4, n_phi(len(feats), fm)))
+    return MixerArtifact(meta, dict(art.weights, Wf=wf)), u, x

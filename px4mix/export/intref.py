@@ -72,12 +72,28 @@ def motor_term(plan: QuantPlan, s_acc: np.ndarray, o_q: np.ndarray) -> np.ndarra
     return h[:, 0]
 
 
+def sqrt_inputs(plan: QuantPlan, u_q: np.ndarray, x_q: np.ndarray | None) -> np.ndarray:
+    """sqrt models: the integer inputs of the sqrt-argument rows, [u_q, x_q, p_q] (per the feature map)."""
+    parts = [u_q]
+    if plan.feature_map != "none" and plan.n_x:
+        x_q = _as_codes(x_q, plan.n_x, "feature")
+        parts.append(x_q)
+        if plan.norm is not None:
+            nacc = _check32(x_q * plan.norm.W[:, 0][None, :] + plan.norm.b[None, :], "feature norm")
+            n_q = activate(plan.norm, nacc, plan)
+            i, j = plan.prod_pairs.T
+            prod = _check32(n_q[:, i] * n_q[:, j] + (1 << (plan.prod_shift - 1))[None, :], "feature products")
+            parts.append(np.clip(prod >> plan.prod_shift[None, :], INT16_MIN, INT16_MAX))
+    return np.concatenate(parts, axis=1)
+
+
 def int_forward(plan: QuantPlan, u_q: np.ndarray, x_q: np.ndarray | None = None) -> np.ndarray:
     """Command codes (N, n_motors) in Q(out_frac), bit-exact with the C kernel ``<prefix>_mix``."""
     u_q = _as_codes(u_q, 4, "wrench")
     N, n = len(u_q), plan.n_motors
-    if plan.kind == "baseline":
-        s = _check32(u_q @ plan.alloc.W.T + plan.alloc.b, "sqrt argument")
+    if plan.kind != "nn":
+        z = sqrt_inputs(plan, u_q, x_q)
+        s = _check32(z @ plan.alloc.W.T + plan.alloc.b, "sqrt argument")
         v = np.maximum(s, 0) << plan.sqrt_pre_shift
         r = isqrt_u32(v)
         out = plan.layers[0]

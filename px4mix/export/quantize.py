@@ -17,7 +17,7 @@ from __future__ import annotations
 import enum
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -98,6 +98,11 @@ class QuantPlan:
     out_lo: float
     out_hi: float
     model_sha256: str
+    # sqrt models with features (baseline_subset / baseline_features): alloc columns are [u, x, products]
+    feature_map: str = "none"
+    norm: QDense | None = None  # quadratic map: x_n codes, elementwise n_j = sat16((b_j + W_j x_q_j) >> shift_j)
+    prod_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))  # (i, j), i <= j
+    prod_shift: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # p = sat16((n_i n_j + half) >> s)
 
     @property
     def out_q_lo(self) -> int:
@@ -117,7 +122,9 @@ class QuantPlan:
                 "inputs_x": [spec(s) for s in self.inputs_x], "alloc": self.alloc.to_json(),
                 "layers": [l.to_json() for l in self.layers], "sqrt_pre_shift": self.sqrt_pre_shift.tolist(),
                 "out_frac": self.out_frac, "out_lo": self.out_lo, "out_hi": self.out_hi,
-                "model_sha256": self.model_sha256}
+                "model_sha256": self.model_sha256, "feature_map": self.feature_map,
+                "norm": self.norm.to_json() if self.norm else None, "prod_pairs": self.prod_pairs.tolist(),
+                "prod_shift": self.prod_shift.tolist()}
 
     @staticmethod
     def from_json(d: dict) -> "QuantPlan":
@@ -127,7 +134,10 @@ class QuantPlan:
                          tuple(spec(s) for s in d["inputs_x"]), QDense.from_json(d["alloc"]),
                          tuple(QDense.from_json(l) for l in d["layers"]),
                          np.asarray(d["sqrt_pre_shift"], dtype=np.int64), int(d["out_frac"]), float(d["out_lo"]),
-                         float(d["out_hi"]), d["model_sha256"])
+                         float(d["out_hi"]), d["model_sha256"], d.get("feature_map", "none"),
+                         QDense.from_json(d["norm"]) if d.get("norm") else None,
+                         np.asarray(d.get("prod_pairs", []), dtype=np.int64).reshape(-1, 2),
+                         np.asarray(d.get("prod_shift", []), dtype=np.int64))
 
 
 # --- calibration -----------------------------------------------------------------------------------------------
@@ -237,8 +247,8 @@ def default_calibration(art: MixerArtifact, n: int = 4096, seed: int = 0) -> tup
 def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
                opts: QuantOptions = QuantOptions()) -> QuantPlan:
     """Quantise ``art`` with ranges calibrated on (u_cal, x_cal)."""
-    if art.kind not in ("nn", "baseline"):
-        raise ExportError(f"model kind '{art.kind}' is not exportable to fixed point yet (supported: nn, baseline)")
+    if art.kind not in ("nn", "baseline", "baseline_subset", "baseline_features"):
+        raise ExportError(f"model kind '{art.kind}' is not exportable to fixed point")
     act = art.meta.get("activation", "relu")
     if art.kind == "nn" and act != "relu":
         raise ExportError(f"activation '{act}' is not supported (only relu)")
@@ -275,24 +285,11 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
     A_raw = w["A"] / sd_u
     bias_extra = A_raw @ (off_u - mu_u)
     n = art.n_motors
-    if art.kind == "baseline":
-        alloc = dense("alloc", A_raw, w["k1"] + bias_extra, frac_u, input_box(inputs_u),
-                      np.full(n, MAX_FRAC_ACC), Activation.NONE)
-        # the sqrt argument is not requantised: drop the rounding half quantize_row folded into the bias
-        alloc = QDense(alloc.name, alloc.W, np.array([round(float(bk) * 2.0**int(fa)) for bk, fa in
-                                                      zip(w["k1"] + bias_extra, alloc.frac_acc)], dtype=np.int64),
-                       alloc.frac_acc, alloc.frac_acc, Activation.NONE)
-        pre = (alloc.frac_acc & 1).astype(np.int64)
-        frac_r = (alloc.frac_acc + pre) // 2
-        # cmd = offset + scale * k0 + scale * r, r = isqrt(v) in [0, 65535] with frac_r
-        rows = [quantize_row(np.array([scale]), np.array([frac_r[i]]), np.array([65535]),
-                             offset + scale * float(w["k0"][i]), out_frac, f"output row {i}") for i in range(n)]
-        outl = QDense("out", np.stack([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=np.int64),
-                      np.array([r[2] for r in rows], dtype=np.int64), np.array([r[3] for r in rows], dtype=np.int64),
-                      Activation.CLAMP)
-        _check_out_frac(outl, out_frac)
-        return QuantPlan("baseline", n, inputs_u, inputs_x, alloc, (outl,), pre, out_frac, out_lo, out_hi,
-                         art.weights_sha256())
+    if art.kind != "nn":
+        from px4mix.export.quantize_sqrt import build_sqrt_plan
+
+        return build_sqrt_plan(art, inputs_u, inputs_x, u_cal, x_cal, A_raw, bias_extra, out_frac, out_lo, out_hi,
+                               scale, offset, opts)
     # --- nn ---
     u_n, x_n = normalise_inputs(art, u_cal, x_cal)
     o_cal = u_n @ w["A"].T + w["b"]
