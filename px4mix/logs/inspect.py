@@ -66,10 +66,6 @@ def _params(log: FlightLog) -> dict:
     return {k: _r(v, 6) for k, v in out.items()}
 
 
-def _rate(log: FlightLog, name: SignalName) -> float:
-    return log[name].rate_hz if log.has(name) else 0.0
-
-
 def _multicopter_in_air_s(log: FlightLog) -> float:
     segs = log.segments
     total = segs.in_air_s

@@ -179,12 +179,6 @@ def _pick_fastest(cands: list[tuple[str, np.ndarray, np.ndarray]]) -> tuple[str,
 
 
 def _local_position(lp: Topic, out: Mapped) -> None:
-    def masked(names, valid):
-        v = lp.cols(*names)
-        if valid in lp.fields:
-            v[lp.fields[valid] == 0] = np.nan
-        return v
-
     t = lp.measured_t_s
     src = lp.label
     if lp.has("x", "y", "z"):
