@@ -112,13 +112,6 @@ class Topic:
     def __len__(self) -> int:
         return self.t_s.shape[0]
 
-    def rate_hz(self) -> float:
-        if len(self) < 2:
-            return 0.0
-        dt = np.diff(self.t_s)
-        dt = dt[dt > 0]
-        return float(1.0 / np.median(dt)) if dt.size else 0.0
-
 
 Topics = dict[str, list[Topic]]
 
