@@ -105,7 +105,7 @@ def test_build_dynamics_reconstructs_the_true_wrench_from_differentiated_velocit
     err = np.abs(grid.wrench["kinematic"] - fl.extra["wrench"])[inner]
     assert err[:, 0].max() < 1e-3 * VEH.mass_kg * GRAVITY_MPS2  # F_z within 0.1 %
     assert err[:, 1:].max() < 1e-3
-    np.testing.assert_allclose(grid.wrench["setpoint"], fl.extra["wrench"], atol=1e-9)
+    np.testing.assert_allclose(grid.wrench["setpoint"], fl.extra["thrust_cmd_n"] @ VEH.wrench_matrix().T, atol=1e-9)
     x = compute_features(FEATURE_SETS["x2_battery"], grid.state)
     assert np.all(np.isfinite(x[inner]))
     # height above ground from distance_to_ground; V_a = climb rate when level
@@ -123,8 +123,17 @@ def test_missing_signals_are_named():
         build_dynamics(log, VEH)
 
 
+def test_motor_lag_is_undone_exactly():
+    fl = synthetic_flight(VEH, duration_s=20, seed=3)
+    grid = build_dynamics(fl.log, VEH, motor_tau_s=VEH.motor_tau_s)
+    cmd = fl.extra["thrust_cmd_n"] @ VEH.wrench_matrix().T
+    err = np.abs(grid.wrench["kinematic"] - cmd)[20:-20]
+    assert err[:, 0].max() < 5e-3 * VEH.mass_kg * 9.80665  # 8.9x noise gain of the inverse on smoothing error
+    assert np.abs(fl.extra["wrench"] - cmd)[20:-20, 0].max() > 10 * err[:, 0].max()  # the lag matters
+
+
 def test_logged_accelerations_are_used_when_present():
     fl = synthetic_flight(VEH, duration_s=10, seed=2, log_acceleration=True)
     grid = build_dynamics(fl.log, VEH)
-    assert "acceleration_ned: logged" in grid.notes
-    np.testing.assert_allclose(grid.state["acceleration_ned_mps2"], fl.extra["acc"], atol=1e-9)
+    assert any(n.startswith("acceleration_ned: logged") for n in grid.notes)
+    np.testing.assert_allclose(grid.state["acceleration_ned_mps2"], fl.extra["acc"], atol=5e-5)  # smoothed

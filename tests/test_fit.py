@@ -30,10 +30,11 @@ def test_noise_free_thrust_curve_is_recovered_exactly_although_the_log_says_0():
     fl = _logs(2, thr_mdl_fac=0.4, t_max_n=T_MAX, logged_thr_mdl_fac=0.0)
     ds = build_dataset([f.log for f in fl], VEH)
     fit = fit_thrust_curve(ds, VEH)
-    assert fit.thr_mdl_fac.value == pytest.approx(0.4, abs=2e-3)
+    assert fit.thr_mdl_fac.value == pytest.approx(0.4, abs=5e-3)
     np.testing.assert_allclose([e.value for e in fit.t_max_n], T_MAX, rtol=2e-3)
     lo, hi = fit.thr_mdl_fac.ci95
     assert lo <= fit.thr_mdl_fac.value <= hi and hi - lo < 0.02
+    assert fit.identified
     # MPC_THR_HOVER = m g / sum T_max (thrust-linear collective at hover)
     assert fit.hover_thrust.value == pytest.approx(VEH.mass_kg * 9.80665 / sum(T_MAX), rel=2e-3)
 
@@ -42,7 +43,8 @@ def test_with_exact_accelerations_recovery_is_exact():
     fl = _logs(1, thr_mdl_fac=0.25, t_max_n=T_MAX)
     ds = build_dataset([f.log for f in fl], VEH)
     t = fl[0].extra["t_s"]
-    ds.u[:] = fl[0].extra["wrench"][np.searchsorted(t, ds.t_s)]
+    ds.u[:] = (fl[0].extra["thrust_cmd_n"] @ VEH.wrench_matrix().T)[np.searchsorted(t, ds.t_s)]  # commanded wrench
+    ds.y_smoothed = None
     fit = fit_thrust_curve(ds, VEH, n_boot=0)
     assert fit.thr_mdl_fac.value == pytest.approx(0.25, abs=1e-9)
     np.testing.assert_allclose([e.value for e in fit.t_max_n], T_MAX, rtol=1e-9)
@@ -113,7 +115,8 @@ def test_alignment_uses_the_targets_own_timestamps_at_a_lower_rate():
     t = fl.extra["t_s"]
     i = np.searchsorted(t, ds.t_s)
     np.testing.assert_allclose(ds.y, fl.extra["command"][i], atol=1e-12)
-    np.testing.assert_allclose(ds.u[:, 0], fl.extra["wrench"][i, 0], rtol=2e-3)
+    # the motor lag (SIH_T_TAU) is undone: the wrench the command asked for
+    np.testing.assert_allclose(ds.u[:, 0], (fl.extra["thrust_cmd_n"] @ VEH.wrench_matrix().T)[i, 0], rtol=2e-3)
 
 
 def test_splits_random_and_blocked():

@@ -52,6 +52,18 @@ def euler_rates_radps(euler_rad: np.ndarray, omega_frd_radps: np.ndarray) -> np.
     return np.column_stack([p + (q * s + r * c) * np.tan(theta), q * c - r * s, (q * s + r * c) / np.cos(theta)])
 
 
+def undo_motor_lag(u: np.ndarray, a: float) -> np.ndarray:
+    """Commanded wrench from the (smoothed) kinematic wrench under a first-order motor lag.
+
+    Rotor thrust follows the command with T[k] = a T[k-1] + (1 - a) T_cmd[k], a = exp(-dt / tau), and the wrench
+    is linear in thrust, so u_cmd[k] = (u[k] - a u[k-1]) / (1 - a): the continuous u + tau du/dt, exact for a
+    command held over each grid step and logged with the state it produced (the simulator's convention).
+    """
+    out = np.full_like(u, np.nan)
+    out[1:] = (u[1:] - a * u[:-1]) / (1.0 - a)
+    return out
+
+
 def _ground_down_m(log: FlightLog, t_s: np.ndarray, pos_d: np.ndarray) -> tuple[np.ndarray, str]:
     """Ground level (NED down, m) per grid time: the position at each takeoff, held over that in-air interval."""
     finite = np.isfinite(pos_d)
@@ -73,8 +85,13 @@ def build_dynamics(
     vehicle: VehicleDescription,
     smoother: Smoother = Smoother(),
     rate_hz: float | None = None,
+    motor_tau_s: float = 0.0,
 ) -> DynamicsGrid:
-    """Resample the kinematic signals onto a uniform grid, differentiate (centred) and compute the wrenches."""
+    """Resample the kinematic signals onto a uniform grid, differentiate (centred) and compute the wrenches.
+
+    ``motor_tau_s`` > 0 undoes a first-order motor lag (SIH_T_TAU), see ``undo_motor_lag``. Setpoint wrenches
+    are left as logged (they are what was commanded).
+    """
     missing = [s.value for s in REQUIRED if not log.has(s)]
     if missing:
         raise InsufficientDataError(f"{log.meta.path}: cannot reconstruct the wrench: missing {', '.join(missing)}")
@@ -96,14 +113,14 @@ def build_dynamics(
     q = rs.data[S.ATTITUDE_Q]
     omega = rs.data[S.ANGULAR_VELOCITY]
     if S.ACCELERATION_NED in rs.data:
-        acc = rs.data[S.ACCELERATION_NED]
-        notes.append("acceleration_ned: logged")
+        acc = smooth_derivative(t, rs.data[S.ACCELERATION_NED], smoother, deriv_max=0)[0]
+        notes.append(f"acceleration_ned: logged, centred {smoother.kind.value} smoothing")
     else:
         acc = smooth_derivative(t, vel, smoother)[1]
         notes.append(f"acceleration_ned: centred {smoother.kind.value} derivative of velocity ({smoother.window_s} s)")
     if S.ANGULAR_ACCELERATION in rs.data:
-        omega_dot = rs.data[S.ANGULAR_ACCELERATION]
-        notes.append("angular_acceleration_frd: logged")
+        omega_dot = smooth_derivative(t, rs.data[S.ANGULAR_ACCELERATION], smoother, deriv_max=0)[0]
+        notes.append(f"angular_acceleration_frd: logged, centred {smoother.kind.value} smoothing")
     else:
         omega_dot = smooth_derivative(t, omega, smoother)[1]
         notes.append(f"angular_acceleration_frd: centred {smoother.kind.value} derivative of body rates")
@@ -146,6 +163,7 @@ def build_dynamics(
     if log.has(S.SPECIFIC_FORCE):
         sf = log[S.SPECIFIC_FORCE]
         f, _ = interpolate_signal(sf.t_s, sf.values, t, "linear", max_gap_s)
+        f = smooth_derivative(t, f, smoother, deriv_max=0)[0]
         wrench["accelerometer"] = np.column_stack([specific_force_thrust_n(f, vehicle.mass_kg), wrench["kinematic"][:, 1:]])
     if log.has(S.THRUST_SETPOINT) and log.has(S.TORQUE_SETPOINT):
         th, to = log[S.THRUST_SETPOINT], log[S.TORQUE_SETPOINT]
@@ -153,4 +171,9 @@ def build_dynamics(
         th_v, _ = interpolate_signal(th.t_s, th.values, t, "linear", gap)
         to_v, _ = interpolate_signal(to.t_s, to.values, t, "linear", gap)
         wrench["setpoint"] = setpoint_wrench(th_v, to_v, vehicle)
+    if motor_tau_s > 0:
+        a = float(np.exp(-(t[1] - t[0]) / motor_tau_s))
+        for key in [k for k in wrench if k != "setpoint"]:
+            wrench[key] = undo_motor_lag(wrench[key], a)
+        notes.append(f"wrench: motor lag {motor_tau_s * 1000:.0f} ms undone (exact discrete first-order inverse)")
     return DynamicsGrid(t, state, wrench, float(rate_hz), notes)

@@ -53,6 +53,7 @@ class DatasetConfig:
     min_target_rate_hz: float = 5.0
     settle_s: float = 0.5  # dropped after each takeoff and before each landing
     saturation_margin: float = 0.005  # command within this of 0 or 1 counts as saturated
+    motor_tau_s: float | None = None  # motor lag to undo; None: the vehicle's SIH_T_TAU if given, else none
 
     def __post_init__(self):
         object.__setattr__(self, "target", Target(self.target))
@@ -71,6 +72,9 @@ class MixerDataset:
     flights: list[str]
     config: DatasetConfig
     info: dict = field(default_factory=dict)
+    # the same centred smoother as the wrench applied to x and x^2 ((N, 2n): [L(x), L(x^2)]): the thrust curve
+    # T = alpha x^2 + beta x is linear in (x^2, x), so L(u) = B (alpha L(x^2) + beta L(x)) holds exactly
+    y_smoothed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.u.shape[0]
@@ -88,13 +92,23 @@ class MixerDataset:
 
     def subset(self, idx: np.ndarray) -> "MixerDataset":
         return replace(self, u=self.u[idx], x=self.x[idx], y=self.y[idx], t_s=self.t_s[idx], flight=self.flight[idx],
-                       saturated=self.saturated[idx])
+                       saturated=self.saturated[idx],
+                       y_smoothed=None if self.y_smoothed is None else self.y_smoothed[idx])
 
     def fingerprint(self) -> str:
         h = hashlib.sha256()
         for a in (self.u, self.x, self.y, self.t_s):
             h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
         return h.hexdigest()[:16]
+
+
+def motor_tau(vehicle: VehicleDescription, cfg: DatasetConfig) -> float:
+    """The motor lag to undo: explicit in the config, else SIH_T_TAU when the vehicle description states it
+    (a PX4 default is a guess about someone else's motors, so it is not applied)."""
+    if cfg.motor_tau_s is not None:
+        return float(cfg.motor_tau_s)
+    src = str(vehicle.sources.get("SIH_T_TAU", "PX4 default"))
+    return 0.0 if src.startswith("PX4 default") else float(vehicle.motor_tau_s)
 
 
 def _in_air_mask(flight_log: FlightLog, t_s: np.ndarray, settle_s: float) -> np.ndarray:
@@ -105,6 +119,20 @@ def _in_air_mask(flight_log: FlightLog, t_s: np.ndarray, settle_s: float) -> np.
     for a, b in seg.in_air:
         mask |= (t_s >= a + settle_s) & (t_s <= b - settle_s)
     return mask
+
+
+def _smoothed_target(sig, t_out: np.ndarray, smoother: Smoother) -> np.ndarray:
+    """[L(x), L(x^2)] at ``t_out``: the target on a uniform grid at its own rate, smoothed like the wrench."""
+    from px4mix.dynamics.smoothing import smooth_derivative
+    from px4mix.flightlog import interpolate_signal
+
+    rate = sig.rate_hz
+    n = int(np.floor((sig.t_s[-1] - sig.t_s[0]) * rate)) + 1
+    tg = sig.t_s[0] + np.arange(n) / rate
+    xg, _ = interpolate_signal(sig.t_s, sig.values, tg, "linear", 2.5 / rate)
+    sm = smooth_derivative(tg, np.concatenate([xg, xg**2], axis=1), smoother, deriv_max=0)[0]
+    out, _ = interpolate_signal(tg, sm, t_out, "linear", 2.5 / rate)
+    return out
 
 
 def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: DatasetConfig) -> dict:
@@ -130,7 +158,7 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
             raise InsufficientDataError(f"{path}: wrench_source=setpoint needs {', '.join(missing)}")
     if cfg.wrench_source is WrenchSource.ACCELEROMETER and not flight_log.has(SignalName.SPECIFIC_FORCE):
         raise InsufficientDataError(f"{path}: wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value}")
-    grid = build_dynamics(flight_log, vehicle, cfg.smoother)
+    grid = build_dynamics(flight_log, vehicle, cfg.smoother, motor_tau_s=motor_tau(vehicle, cfg))
     t = sig.t_s
     keep = _in_air_mask(flight_log, t, cfg.settle_s) & (t >= grid.t_s[0]) & (t <= grid.t_s[-1])
     if not keep.any():
@@ -141,11 +169,14 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
             f"{grid.t_s[0]:.1f}..{grid.t_s[-1]:.1f} s)")
     t, y = t[keep], sig.values[keep]
     state, wrench = grid.at(t, max_gap_s=2.5 / grid.rate_hz)
+    y_sm = _smoothed_target(sig, t, cfg.smoother)
     names = list(cfg.features)
     if "battery_v" in names and not np.isfinite(state["battery_voltage_v"]).any():
         names.remove("battery_v")
     x = compute_features(names, state)
-    return {"t_s": t, "u": wrench[cfg.wrench_source.value], "x": x, "y": y, "features": tuple(names),
+    if cfg.wrench_source is WrenchSource.SETPOINT:
+        y_sm = np.concatenate([y, y**2], axis=1)  # setpoints are not smoothed
+    return {"t_s": t, "u": wrench[cfg.wrench_source.value], "x": x, "y": y, "y_sm": y_sm, "features": tuple(names),
             "notes": grid.notes, "rate_hz": sig.rate_hz, "grid_rate_hz": grid.rate_hz}
 
 
@@ -155,27 +186,27 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
         raise InsufficientDataError("no logs given")
     parts = [log_samples(fl, vehicle, cfg) for fl in logs]
     names = tuple(n for n in parts[0]["features"] if all(n in p["features"] for p in parts))
-    us, xs, ys, ts, fl, info_logs = [], [], [], [], [], []
+    us, xs, ys, ts, fl, info_logs, ysm = [], [], [], [], [], [], []
     for i, (flight_log, p) in enumerate(zip(logs, parts)):
         x = p["x"][:, [p["features"].index(n) for n in names]]
-        us.append(p["u"]); xs.append(x); ys.append(p["y"]); ts.append(p["t_s"])
+        us.append(p["u"]); xs.append(x); ys.append(p["y"]); ts.append(p["t_s"]); ysm.append(p["y_sm"])
         fl.append(np.full(len(x), i))
         info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
                           "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
                           "notes": p["notes"]})
-    u, x, y, t = (np.concatenate(a) for a in (us, xs, ys, ts))
+    u, x, y, t, y_sm = (np.concatenate(a) for a in (us, xs, ys, ts, ysm))
     flight = np.concatenate(fl)
     keep_f = [j for j in range(len(names)) if np.isfinite(x[:, j]).mean() >= 0.5]
     dropped = [names[j] for j in range(len(names)) if j not in keep_f]
     if dropped:
         log.warning("features %s dropped: finite in fewer than half the in-air samples (signals missing)", dropped)
         names, x = tuple(names[j] for j in keep_f), x[:, keep_f]
-    ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1)
+    ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1) & np.all(np.isfinite(y_sm), 1)
     if not np.all(np.isfinite(u), 1).any():
         raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
     for i, entry in enumerate(info_logs):
         entry["valid"] = int(np.sum(ok & (flight == i)))
-    u, x, y, t, flight = u[ok], x[ok], y[ok], t[ok], flight[ok]
+    u, x, y, t, flight, y_sm = u[ok], x[ok], y[ok], t[ok], flight[ok], y_sm[ok]
     m = cfg.saturation_margin
     saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
     n_ok = int((~saturated).sum())
@@ -185,7 +216,7 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
             f"{len(logs)} log(s); need >= {cfg.min_samples}")
     info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
             "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum())}
-    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info)
+    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm)
     return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
 
 

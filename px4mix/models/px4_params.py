@@ -61,11 +61,11 @@ class ThrustCurveFit:
         return d
 
 
-def _design(x_cmd: np.ndarray, B: np.ndarray, per_rotor: bool) -> np.ndarray:
-    """(N, 4, p): wrench component k of sample s per unit of each parameter."""
+def _design(x_lin: np.ndarray, x_sq: np.ndarray, B: np.ndarray, per_rotor: bool) -> np.ndarray:
+    """(N, 4, p): wrench component k of sample s per unit of each parameter (x_sq = x^2, smoothed like u)."""
     if per_rotor:
-        return np.concatenate([np.einsum("ki,si->ski", B, x_cmd**2), np.einsum("ki,si->ski", B, x_cmd)], axis=2)
-    return np.stack([x_cmd**2 @ B.T, x_cmd @ B.T], axis=2)
+        return np.concatenate([np.einsum("ki,si->ski", B, x_sq), np.einsum("ki,si->ski", B, x_lin)], axis=2)
+    return np.stack([x_sq @ B.T, x_lin @ B.T], axis=2)
 
 
 def _derived(theta: np.ndarray, n: int, per_rotor: bool, up: np.ndarray, mass_kg: float):
@@ -88,13 +88,17 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     w = 1.0 / np.maximum(ds.u.std(axis=0), 1e-6)  # each component in units of its own spread
     w[0] = max(w[0], 1.0 / max(abs(ds.u[:, 0].mean()) * 0.05, 1e-6))  # hover-dominated F_z still counts
     per_rotor = True
-    X = _design(ds.y, B, True) * w[None, :, None]
+    if ds.y_smoothed is not None:
+        x_lin, x_sq = ds.y_smoothed[:, :n], ds.y_smoothed[:, n:]
+    else:
+        x_lin, x_sq = ds.y, ds.y**2
+    X = _design(x_lin, x_sq, B, True) * w[None, :, None]
     Y = ds.u * w[None, :]
     Xf = X.reshape(-1, X.shape[2])
     sv = np.linalg.svd(Xf, compute_uv=False)
     if sv[-1] < 1e-8 * sv[0]:
         per_rotor = False
-        X = _design(ds.y, B, False) * w[None, :, None]
+        X = _design(x_lin, x_sq, B, False) * w[None, :, None]
         Xf = X.reshape(-1, X.shape[2])
     yf = Y.reshape(-1)
     theta = np.linalg.lstsq(Xf, yf, rcond=None)[0]

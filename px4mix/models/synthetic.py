@@ -91,7 +91,9 @@ def synthetic_flight(
     height_range_m: tuple[float, float] = (0.8, 3.0),
     seed: int = 0,
     name: str = "synthetic",
+    motor_tau_s: float | None = None,
 ) -> SyntheticFlight:
+    """``motor_tau_s`` (default the vehicle's SIH_T_TAU): thrust lags the command, T[k] = a T[k-1] + (1-a) T_cmd[k]."""
     rng = np.random.default_rng(seed)
     n = vehicle.rotor_count
     t_max = np.asarray(t_max_n if t_max_n is not None else [r.ct for r in vehicle.rotors], dtype=float)
@@ -132,9 +134,14 @@ def synthetic_flight(
                             1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2)], axis=1)
         v_axial = np.einsum("ij,ij->i", vel, up_ned)
         gain *= (1.0 - effects.axial_inflow_per_mps * v_axial)[:, None]
-    rel = thrust_n / (gain * t_max[None, :])
+    tau = vehicle.motor_tau_s if motor_tau_s is None else motor_tau_s
+    thrust_cmd = thrust_n.copy()
+    if tau > 0:
+        a = np.exp(-1.0 / (rate_hz * tau))
+        thrust_cmd[1:] = (thrust_n[1:] - a * thrust_n[:-1]) / (1 - a)
+    rel = thrust_cmd / (gain * t_max[None, :])
     cmd = invert_thrust_curve(rel, thr_mdl_fac)
-    demand = thrust_n / np.array([r.ct for r in vehicle.rotors])[None, :]
+    demand = thrust_cmd / np.array([r.ct for r in vehicle.rotors])[None, :]
     ns = effects.noise_std
     if ns:
         vel = vel + rng.normal(0, ns, vel.shape)
@@ -166,4 +173,4 @@ def synthetic_flight(
                                                                       in_air_source="inferred"))
     truth = SyntheticTruth(float(thr_mdl_fac), tuple(float(v) for v in t_max))
     return SyntheticFlight(log, truth, {"wrench": wrench, "thrust_n": thrust_n, "gain": gain, "acc": acc,
-                                        "omega_dot": omega_dot, "t_s": t, "command": cmd})
+                                        "omega_dot": omega_dot, "t_s": t, "command": cmd, "thrust_cmd_n": thrust_cmd})
