@@ -202,6 +202,14 @@ class FlightSegments:
             mask |= (t >= a) & (t <= b)
         return mask
 
+    def multicopter_in_air_mask(self, t_s: np.ndarray) -> np.ndarray:
+        """In the air and not a VTOL flying as a fixed wing: the samples a multicopter mixer applies to."""
+        t = np.asarray(t_s, dtype=float)
+        mask = self.in_air_mask(t)
+        for a, b in self.fixed_wing:
+            mask &= ~((t >= a) & (t <= b))
+        return mask
+
 
 @dataclass(frozen=True)
 class Gap:

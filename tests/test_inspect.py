@@ -161,3 +161,24 @@ def test_human_summary():
     assert any(line.startswith("    flight   ") and "(30.0 s)" in line for line in lines)
     assert "  battery    16.80 -> 16.46 V (range 16.46-16.80 V)" in lines
     assert "  fit        yes" in lines
+
+
+def test_require_support_is_a_one_line_error_naming_the_file():
+    from px4mix.errors import ConfigError, InsufficientDataError
+    from px4mix.logs.inspect import require_support
+
+    log = fit_capable_log(flight_s=8.0)
+    with pytest.raises(InsufficientDataError, match=r"^/somewhere/sim\.ulg: cannot serve 'fit': 8\.0 s of multicopter "
+                                                    r"flight, need >= 10 s$"):
+        require_support(log, "fit")
+    require_support(log, "gap")  # enough for a replay window
+    with pytest.raises(ConfigError, match="unknown command 'fly'"):
+        require_support(log, "fly")
+
+
+def test_multicopter_mask_excludes_fixed_wing_time():
+    log = fit_capable_log(flight_s=14.0)
+    log.segments.fixed_wing = [(4.0, 10.0)]
+    t = np.array([1.0, 3.0, 5.0, 11.0, 17.0])
+    assert log.segments.in_air_mask(t).tolist() == [False, True, True, True, False]
+    assert log.segments.multicopter_in_air_mask(t).tolist() == [False, True, False, True, False]

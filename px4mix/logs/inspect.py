@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from px4mix.errors import Px4mixError
+from px4mix.errors import ConfigError, InsufficientDataError, Px4mixError
 from px4mix.flightlog import FlightLog, SignalName
 
 # PX4's default logger profile logs actuator topics at ~10 Hz; the attitude loop's bandwidth is ~10 Hz, so a
@@ -238,3 +238,14 @@ def format_inspect(report: dict) -> str:
         state = "yes" if s["supported"] else "no: " + "; ".join(s["missing"])
         lines.append(f"  {cmd:<10} {state}")
     return "\n".join(lines)
+
+
+def require_support(log: FlightLog, command: str) -> None:
+    """Raise InsufficientDataError (exit 5) naming the file and every reason if ``log`` cannot serve ``command``
+    ('fit', 'gap', 'sim' or 'export'); for commands to call before they start work."""
+    report = inspect_log(log)
+    if command not in report["supports"]:
+        raise ConfigError(f"unknown command '{command}' (one of {', '.join(report['supports'])})")
+    s = report["supports"][command]
+    if not s["supported"]:
+        raise InsufficientDataError(f"{log.meta.path}: cannot serve '{command}': {'; '.join(s['missing'])}")
