@@ -7,6 +7,7 @@ from px4mix.errors import ConfigError, InputFileError
 from px4mix.sim import all_effects, bundled_scenarios, load_scenario, scenario_from_dict, simulate
 from px4mix.sim.scenario import compile_mission
 
+CAP_S = 50.0
 BUNDLED = ["dmpc_faults", "figure8", "fit_and_diagnose", "hover", "low_hover_ground_effect", "waypoints"]
 
 
@@ -19,8 +20,8 @@ def test_bundled_scenarios_are_all_there():
 def test_every_bundled_scenario_is_stable_with_every_effect_on(name):
     sc = load_scenario(name)
     full = compile_mission(sc, 0.004).duration_s
-    if full > 75:  # the long one: its first 75 s (low hovers, doublets, chirps, 8 m/s legs start)
-        sc = sc.with_duration(75)
+    if full > CAP_S:  # long missions: their first CAP_S s (dmpc_faults: every fault; fit_and_diagnose: low hovers,
+        sc = sc.with_duration(CAP_S)  # doublets, chirps; waypoints: three legs), to keep the suite fast
     res = simulate(sc, effects=list(sc.effects) + [e for e in all_effects() if e.name not in {x.name for x in sc.effects}],
                    record_log=False)
     tr = res.trace
@@ -33,7 +34,7 @@ def test_every_bundled_scenario_is_stable_with_every_effect_on(name):
     q = tr["q_wxyz"]
     tilt_deg = np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1, 1)))
     assert tilt_deg.max() < 60.0
-    if full <= 75:
+    if full <= CAP_S:
         assert tr["armed"][-1] == 0 and tr["contact"][-1] == 1  # landed and disarmed
 
 

@@ -90,6 +90,8 @@ class Plant:
         self._b_idx = np.arange(B)
         self._wf = np.concatenate([self.Bw_T, self.axes], axis=1)  # thrust -> [F_up, M, body force]
         self._t_cmd = None
+        self._near_ground = True
+        self._wf_b = None
         self._sum_lever = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
         self._mult = self._add = self._f_frd = self._f_ned = self._m_extra = None
         self._configure(0.0, initial=True)
@@ -184,6 +186,11 @@ class Plant:
         self.eta_total = eta * tscale[:, None]
         self._eta_is_one = bool(np.all(self.eta_total == 1.0))
         self.com, self.any_com = com, bool(com.any())
+        self._wf_b = None
+        if self.any_com:  # moment of rotor i about the shifted CoM: (p_i - c) x T_i a_i = nominal - c x T_i a_i
+            wf_b = np.repeat(self._wf[None], B, axis=0)
+            wf_b[:, :, 1:4] -= np.cross(com[:, None, :], self.axes[None, :, :])
+            self._wf_b = wf_b
         self.delay, self.any_delay = delay, bool(delay.any())
         self._delay_uniform = int(delay[0]) if (delay == delay[0]).all() else None
         if self.any_delay and (self._delay_buf is None or self._delay_buf.shape[0] <= delay.max()):
@@ -211,21 +218,20 @@ class Plant:
             self._configure(self.t)
             refresh = True
         dt = self.dt
-        if self.any_delay:
-            buf = self._delay_buf
-            D = buf.shape[0]
-            buf[self.k % D] = esc_cmd
-            x = buf[(self.k - self._delay_uniform) % D] if self._delay_uniform is not None else \
-                buf[(self.k - self.delay) % D, self._b_idx]
-            t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x)
-        elif refresh or self._t_cmd is None:  # the command is held over the controller period
+        if refresh or self._t_cmd is None:  # the ESC command is held over the controller period
             x = esc_cmd
             t_cmd = self.t_max * (self.f * x * x + (1.0 - self.f) * x) if self.f else self.t_max * x
+            if self.any_bat:
+                t_cmd = t_cmd * self._vscale
+            self._t_cmd = t_cmd
         else:
             t_cmd = self._t_cmd
-        if self.any_bat and (refresh or self.any_delay):
-            t_cmd = t_cmd * self._vscale
-        self._t_cmd = t_cmd
+        if self.any_delay:  # the buffer holds per-step thrust commands; the motor sees the one of k - delay
+            buf = self._delay_buf
+            D = buf.shape[0]
+            buf[self.k % D] = t_cmd
+            t_cmd = buf[(self.k - self._delay_uniform) % D] if self._delay_uniform is not None else \
+                buf[(self.k - self.delay) % D, self._b_idx]
         self.thrust_avail = ta = t_cmd + (self.thrust_avail - t_cmd) * self.alpha
         if refresh:
             self._aero(ta, gust_noise)
@@ -233,19 +239,25 @@ class Plant:
         if self._add is not None:
             thrust = thrust + self._add
         self.thrust = thrust
-        wf = thrust @ self._wf  # (B, 7): F_up, M (3), body force (3)
+        if self._wf_b is None:
+            wf = thrust @ self._wf  # (B, 7): F_up, M (3), body force (3)
+        else:  # per-vehicle matrix with the CoM-offset lever arms folded in
+            wf = (thrust[:, None, :] @ self._wf_b)[:, 0, :]
         fb = wf[:, 4:7]
         if self._f_frd is not None:
             fb = fb + self._f_frd
         moment = wf[:, 1:4]
         if self._m_extra is not None:
             moment = moment + self._m_extra
-        if self.any_com:
-            moment = moment - cross(self.com, fb)
         fw = self._zero3 if self._f_ned is None else self._f_ned
         self.pos, self.vel, self.q, self.omega = self.body.step(
             self.pos, self.vel, self.q, self.omega, fb, fw, moment, self.inv_mass, dt)
-        self.contact = ground_contact(self.pos, self.vel, self.q, self.omega, self.ground_down)
+        if refresh:  # a vehicle 0.5 m up cannot reach the ground within one controller period
+            self._near_ground = bool((self.pos[:, 2] > self.ground_down - 0.5).any())
+        if self._near_ground:
+            self.contact = ground_contact(self.pos, self.vel, self.q, self.omega, self.ground_down)
+        elif self.contact.any():
+            self.contact = np.zeros(self.B, dtype=bool)
         self._R_flat = None
         self.k += 1
         self.t = self.k * dt
@@ -292,6 +304,8 @@ class Plant:
             sl = self.rotor_speed @ self._sum_lever  # [sum omega_i, sum omega_i p_i] (B, 4)
             self._f_frd = -self.rd_c * sl[:, 0:1] * v_perp
             self._m_extra = -cross(self.rd_c * sl[:, 1:4], v_perp)
+            if self.any_com:
+                self._m_extra = self._m_extra - cross(self.com, self._f_frd)
         if self.any_fd:
             self._f_ned = (-np.sqrt((v_air * v_air).sum(axis=1, keepdims=True)) * self.fd_c) * v_air  # frame_drag_force
 
