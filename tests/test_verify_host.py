@@ -106,3 +106,20 @@ def test_quadratic_feature_baseline_bit_exact(tmp_path):
     r = verify_host(exp, VerifyOptions(n_vectors=20000, sanitizer_vectors=5000))
     assert r["bit_exact"] and r["sanitizers_clean"], r
     assert exp.meta["onnx"]["check"]["max_rel_err"] <= 1e-5
+
+
+def test_odd_motor_count_bit_exact(tmp_path):
+    """A tricopter-sized net (3 motors): the DSP path's last unpaired motor goes through the single-motor code."""
+    from px4mix.models.artifact import MixerArtifact
+
+    art = paper_nn_artifact(n_samples=3000)
+    rng = np.random.default_rng(3)
+    tri = MixerArtifact(dict(art.meta, n_motors=3), dict(art.weights, A=rng.normal(0, 0.5, (3, 4)),
+                                                         b=rng.normal(0, 0.1, 3)))
+    save_artifact(tmp_path / "m", tri)
+    exp = load_export(export_model(tmp_path / "m", tmp_path / "e", calibration=sample_inputs(3000, 1),
+                                   onnx=False).directory)
+    assert verify_host(exp, VerifyOptions(n_vectors=5000, sanitizer_vectors=2000))["bit_exact"]
+    from px4mix.export.target import toolchain_available, verify_target
+    if toolchain_available()[0]:
+        assert verify_target(exp, "cortex-m4", VerifyOptions(target_vectors=60))["bit_exact"]

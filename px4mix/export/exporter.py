@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from px4mix import __version__
-from px4mix.errors import ConfigError, ExportError, InputFileError, LogFormatError
+from px4mix.errors import ConfigError, InputFileError, LogFormatError
 from px4mix.export.cgen import generate_c, validate_prefix
 from px4mix.export.px4gen import generate_px4_header, setpoint_to_wrench_matrix
 from px4mix.export.quantize import QuantOptions, QuantPlan, build_plan, default_calibration

@@ -324,7 +324,7 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
         if last:
             W_use, b_use = W_use * scale, b_use * scale + offset
             ql = dense(f"layer{li + 1}", W_use, b_use, in_frac, box, np.full(W.shape[0], out_frac), Activation.CLAMP)
-            _check_out_frac(ql, out_frac)
+            check_out_frac(ql, out_frac)
         else:
             h = np.maximum(pre, 0.0)
             hmax = h.max(axis=0) * (1 + opts.hidden_margin)
@@ -338,7 +338,7 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
                      out_lo, out_hi, art.weights_sha256())
 
 
-def _check_out_frac(layer: QDense, out_frac: int) -> None:
+def check_out_frac(layer: QDense, out_frac: int) -> None:
     if np.any(layer.frac_out != out_frac):
         raise ExportError(f"{layer.name}: accumulator too small for the output format Q{out_frac} "
                           f"(output weights or offset too large to prove int32 headroom)")

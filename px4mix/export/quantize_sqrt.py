@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from px4mix.export.quantize import (MAX_FRAC_ACC, Activation, QDense, QuantPlan, _check_out_frac, dense,
+from px4mix.export.quantize import (MAX_FRAC_ACC, Activation, QDense, QuantPlan, check_out_frac, dense,
                                     frac_for_abs_max, quantize_row)
 from px4mix.models.artifact import MixerArtifact, normalise_inputs
 
@@ -70,6 +70,6 @@ def build_sqrt_plan(art: MixerArtifact, inputs_u, inputs_x, u_cal, x_cal, A_raw,
     outl = QDense("out", np.stack([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=np.int64),
                   np.array([r[2] for r in rows], dtype=np.int64), np.array([r[3] for r in rows], dtype=np.int64),
                   Activation.CLAMP)
-    _check_out_frac(outl, out_frac)
+    check_out_frac(outl, out_frac)
     return QuantPlan(art.kind, n, inputs_u, inputs_x, alloc, (outl,), pre, out_frac, out_lo, out_hi,
                      art.weights_sha256(), fm if nx else "none", norm, pairs, prod_shift)
