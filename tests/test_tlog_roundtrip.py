@@ -37,6 +37,8 @@ def synthetic_log() -> FlightLog:
         (S.MOTOR_OUTPUT, t4, u), (S.MOTOR_DEMAND, t4, u**2),
         (S.BATTERY_VOLTAGE, tb, 16.5 - 0.05 * tb), (S.BATTERY_CURRENT, tb, 10 + 0.3 * tb),
         (S.ARMED, [0.0, 2.0, 18.5], [0, 1, 0]), (S.LANDED, [0.0, 4.0, 17.0], [1, 0, 1]),
+        (S.DISTANCE_TO_GROUND, t4, 5 + np.sin(t4)),
+        (S.THRUST_SETPOINT, t4, np.stack([0 * t4, 0 * t4, -0.5 - 0.1 * np.sin(t4)], axis=1)),
     ]:
         log.add(Signal.make(name, tt, v, "synthetic"))
     return log
@@ -97,6 +99,15 @@ def test_states_params_and_metadata(roundtrip, original):
     assert back.meta.messages == [LogMessage(1.5, "warning", "Dangerous battery level!")]
     assert back.meta.extra["mavlink_versions"]["v2" if v2 else "v1"] == sum(counts.values())
     assert back.meta.corruption == [] and back.meta.extra["packets_lost"] == 0
+
+
+def test_distance_sensor_and_attitude_target(roundtrip, original):
+    _, counts, back, _ = roundtrip
+    d = np.abs(back[S.DISTANCE_TO_GROUND].values - original[S.DISTANCE_TO_GROUND].values)
+    assert d.max() <= 0.005 + 1e-12  # whole centimetres
+    thr, o = back[S.THRUST_SETPOINT].values, original[S.THRUST_SETPOINT].values
+    assert np.all(thr[:, :2] == 0) and np.all(np.abs(thr[:, 2] - o[:, 2]) <= np.abs(o[:, 2]) * F32)
+    assert counts["DISTANCE_SENSOR"] == counts["ATTITUDE_TARGET"] == 500
 
 
 def test_motor_demand_needs_mavlink2(roundtrip, original):
@@ -184,3 +195,7 @@ def test_real_px4_ulog_through_a_tlog_keeps_signals_and_segments(tmp_path):
     assert len(back[S.POSITION_NED]) == rows.sum() == 308
     assert np.allclose(back[S.POSITION_NED].values, p[rows], rtol=F32, atol=0, equal_nan=True)
     assert ulog[S.ARMED].t_s[0] < 0 and back[S.ARMED].t_s[0] == 0.0  # the pre-start state moved to t = 0
+    tsp = ulog[S.THRUST_SETPOINT]  # a multicopter: x = y = 0, so |thrust| carries it all
+    assert np.all(tsp.values[:, :2] == 0) and np.allclose(back[S.THRUST_SETPOINT].values, tsp.values, rtol=F32, atol=0)
+    dist = ulog[S.DISTANCE_TO_GROUND]
+    assert np.max(np.abs(back[S.DISTANCE_TO_GROUND].values - dist.values)) <= 0.005 + 1e-9

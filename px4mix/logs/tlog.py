@@ -33,6 +33,8 @@ Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/
   EXTENDED_SYS_STATE       landed_state ON_GROUND -> landed; IN_AIR/TAKEOFF/LANDING -> in_air
   PARAM_VALUE              -> meta.params (int types decoded bytewise from the float, PX4 style, when the
                            autopilot is PX4 or the float is not an integer)
+  DISTANCE_SENSOR          downward (orientation PITCH_270) current_distance cm within [min, max] -> distance_to_ground
+  ATTITUDE_TARGET          thrust (unless type_mask ignores it) -> thrust_setpoint z = -thrust
   STATUSTEXT               -> meta.messages;  AUTOPILOT_VERSION -> meta.autopilot_version
 """
 
@@ -88,12 +90,17 @@ FIELDS = {
     "EXTENDED_SYS_STATE": ("landed_state",),
     "PARAM_VALUE": ("param_id", "param_value", "param_type"),
     "STATUSTEXT": ("severity", "text"),
+    "DISTANCE_SENSOR": ("min_distance", "max_distance", "current_distance", "orientation", "id"),
+    "ATTITUDE_TARGET": ("type_mask", "thrust"),
     "AUTOPILOT_VERSION": ("flight_sw_version",),
 }
 _DEFAULTS = {"voltages_ext": (0, 0, 0, 0)}  # extension fields a MAVLink 1 sender leaves out
 # high-rate numeric messages go to a column store; the rest to small named tuples
 COLUMNAR = {"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HIGHRES_IMU",
-            "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "BATTERY_STATUS", "SYS_STATUS"}
+            "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "BATTERY_STATUS", "SYS_STATUS", "DISTANCE_SENSOR",
+            "ATTITUDE_TARGET"}
+MAV_SENSOR_ROTATION_PITCH_270 = 25  # a downward-facing distance sensor
+ATTITUDE_TARGET_IGNORE_THRUST = 64  # type_mask bit: thrust field not valid
 _SLIM = {name: namedtuple(name.title().replace("_", ""), fields) for name, fields in FIELDS.items()}
 USED_TYPES = set(FIELDS)
 
@@ -329,6 +336,23 @@ def _signals(msgs: dict, meta: LogMetadata, src: str):
     yield from _motors(msgs, meta, src)
     yield from _battery(msgs, meta, src)
     yield from _states(msgs, src)
+    dist = msgs.get("DISTANCE_SENSOR", _EMPTY)
+    if dist:
+        t, v = dist.table(["min_distance", "max_distance", "current_distance", "orientation"])
+        ok = (v[:, 3] == MAV_SENSOR_ROTATION_PITCH_270) & (v[:, 2] >= v[:, 0]) & (v[:, 2] <= v[:, 1])
+        if ok.any():
+            yield Signal.make(SignalName.DISTANCE_TO_GROUND, t[ok], v[ok, 2] * 0.01,
+                              f"DISTANCE_SENSOR current_distance cm, downward ({src})")
+    att_sp = msgs.get("ATTITUDE_TARGET", _EMPTY)
+    if att_sp:
+        t, v = att_sp.table(["type_mask", "thrust"])
+        ok = (v[:, 0].astype(np.int64) & ATTITUDE_TARGET_IGNORE_THRUST) == 0
+        if ok.any():
+            z = np.zeros((int(ok.sum()), 3))
+            z[:, 2] = -v[ok, 1]
+            meta.assumptions.append("thrust_setpoint.z = -ATTITUDE_TARGET.thrust: the attitude controller's "
+                                    "normalised collective (PX4: |vehicle_attitude_setpoint.thrust_body|)")
+            yield Signal.make(SignalName.THRUST_SETPOINT, t[ok], z, f"ATTITUDE_TARGET thrust ({src})")
 
 
 def _position(msgs: dict, meta: LogMetadata, src: str):

@@ -17,6 +17,8 @@ the same signals within MAVLink's field quantisation:
   battery_current     BATTERY_STATUS/SYS_STATUS current      10 mA (int16 cA, so |I| <= 327.67 A)
   armed               HEARTBEAT base_mode (1 Hz + every armed sample)
   landed / in_air     EXTENDED_SYS_STATE landed_state
+  distance_to_ground  DISTANCE_SENSOR current_distance     1 cm (uint16), orientation PITCH_270 (down)
+  thrust_setpoint     ATTITUDE_TARGET thrust                 float32 of |thrust_setpoint| (read back as pure -z)
   meta.params         PARAM_VALUE (PX4: int-valued params as INT32 bytewise in the float; else REAL32)
   meta.messages       STATUSTEXT (50 characters)
   time                8-byte timestamp, 1 us; the first record is at log time 0
@@ -159,6 +161,21 @@ def build_messages(log: FlightLog, mod, *, mavlink2: bool = True, heartbeat_hz: 
     _motors(log, M, out, mavlink2)
     _battery(log, M, out)
     _landed(log, M, out)
+    if log.has(SignalName.DISTANCE_TO_GROUND):
+        s = log[SignalName.DISTANCE_TO_GROUND]
+        for t, d in zip(s.t_s, s.values[:, 0]):
+            if np.isfinite(d):
+                out.append((t, 9, M.MAVLink_distance_sensor_message(
+                    time_boot_ms=int(t * 1e3), min_distance=0, max_distance=65534,
+                    current_distance=int(np.clip(round(d * 100), 0, 65534)), type=0, id=0, orientation=25,
+                    covariance=255, horizontal_fov=0.0, vertical_fov=0.0, quaternion=[0.0] * 4, signal_quality=0)))
+    if log.has(SignalName.THRUST_SETPOINT):
+        s = log[SignalName.THRUST_SETPOINT]
+        for t, f in zip(s.t_s, np.linalg.norm(s.values, axis=1)):
+            if np.isfinite(f):  # type_mask: ignore body rates (1|2|4) and attitude (128)
+                out.append((t, 9, M.MAVLink_attitude_target_message(
+                    time_boot_ms=int(t * 1e3), type_mask=135, q=[1.0, 0.0, 0.0, 0.0], body_roll_rate=0.0,
+                    body_pitch_rate=0.0, body_yaw_rate=0.0, thrust=float(f))))
     return out
 
 
