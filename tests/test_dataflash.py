@@ -59,6 +59,8 @@ def test_log171_rates_and_outputs(copter):
     tsp = copter[S.THRUST_SETPOINT]
     assert tsp.values[:, 2].min() == pytest.approx(-0.619)  # CTUN.ThrOut 619 / 1000
     assert np.all(tsp.values[:, :2] == 0)
+    assert not copter.has(S.TORQUE_SETPOINT)  # ArduCopter 3.3 RATE outputs are not normalised
+    assert any("RATE ROut/POut/YOut reach 5000" in a for a in copter.meta.assumptions)
 
 
 def test_log171_battery_sag(copter):
@@ -187,6 +189,7 @@ def _modern_log(path):
     d.fmt("ARM", "QBH", "TimeUS,ArmState,ArmChecks")
     d.fmt("ESC", "QBiff", "TimeUS,Instance,RPM,Volt,Curr")
     d.fmt("EV", "QB", "TimeUS,Id")
+    d.fmt("RATE", "Qfffffffff", "TimeUS,RDes,R,ROut,PDes,P,POut,YDes,Y,YOut")
     t0 = 5_000_000
     d.msg("MSG", t0, "ArduCopter V4.5.1 (abcdef12)")
     d.msg("MSG", t0, "CubeOrange 00000000")
@@ -202,6 +205,7 @@ def _modern_log(path):
             d.msg("ESC", t, inst, 5000 + 10 * k + 1000 * inst, 24.0, 5.0)
         d.msg("RCOU", t, *([1500] * 6 + [1100 + 8 * k] + [0] * 7))
         d.msg("CTUN", t, 0.4 + 0.001 * k, 2.0)
+        d.msg("RATE", t, 0.0, 0.0, 0.01 * k - 0.5, 0.0, 0.0, -0.2, 0.0, 0.0, 0.05)
         if k == 10:
             d.msg("ARM", t, 1, 0)
         if k == 90:
@@ -227,5 +231,7 @@ def test_modern_dataflash_layout(tmp_path):
     assert log[S.THRUST_SETPOINT].values[-1, 2] == pytest.approx(-0.499)  # float ThO: no /1000
     assert log[S.ARMED].values[:, 0].tolist() == [1.0, 0.0] and log[S.ARMED].t_s.tolist() == pytest.approx([0.1, 0.9])
     assert log[S.LANDED].values[:, 0].tolist() == [0.0, 1.0]
+    tq = log[S.TORQUE_SETPOINT].values  # RATE ROut/POut/YOut, normalised in ArduCopter >= 3.4
+    assert tq[0] == pytest.approx([-0.5, -0.2, 0.05]) and tq[-1, 0] == pytest.approx(0.49)
     rpm = log[S.ESC_RPM]
     assert rpm.values.shape == (100, 2) and rpm.values[-1].tolist() == [5990.0, 6990.0]

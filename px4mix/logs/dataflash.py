@@ -13,7 +13,8 @@ Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
   CTUN            ThO (or ThrOut/1000 in old copter logs) -> thrust_setpoint z = -ThO (assumption recorded);
                   Alt, DAlt, BarAlt, CRt ... -> meta.extra["CTUN"]
   RATE            all columns -> meta.extra["RATE"] as logged (desired/actual rates: centidegrees/s in
-                  ArduCopter 3.3, deg/s later; controller outputs)
+                  ArduCopter 3.3, deg/s later); ROut/POut/YOut -> torque_setpoint when normalised (|x| <= 1,
+                  ArduCopter >= 3.4), else not mapped (3.3 logs them in a +-4500..5000 scale)
   CURR / BAT      Volt, Curr (centi-units when logged as integers: old CURR) -> battery_voltage / battery_current
   ESC             RPM, Volt, Curr per instance -> esc_rpm / esc_voltage / esc_current
   PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
@@ -313,7 +314,18 @@ def _outputs(tables: dict, meta: LogMetadata):
                                     "throttle output (before MOT_THST_EXPO linearisation) as a normalised collective")
             yield Signal.make(SignalName.THRUST_SETPOINT, tab["t_s"], z, f"CTUN {col}")
     if "RATE" in tables:
-        meta.extra["RATE"] = {c: np.asarray(v, dtype=float) for c, v in tables["RATE"].items() if c != "_int"}
+        tab = tables["RATE"]
+        meta.extra["RATE"] = {c: np.asarray(v, dtype=float) for c, v in tab.items() if c != "_int"}
+        outs = ["ROut", "POut", "YOut"]
+        if meta.vehicle_type == "multicopter" and all(c in tab for c in outs):
+            v = _arr(tab, outs)
+            if np.nanmax(np.abs(v)) <= 1.0 + 1e-6:
+                meta.assumptions.append("torque_setpoint = RATE ROut/POut/YOut: the rate controller's normalised "
+                                        "roll/pitch/yaw outputs (the mixer inputs)")
+                yield Signal.make(SignalName.TORQUE_SETPOINT, tab["t_s"], v, "RATE ROut/POut/YOut")
+            else:
+                meta.assumptions.append(f"RATE ROut/POut/YOut reach {np.nanmax(np.abs(v)):g} (old centi-scale "
+                                        "units): not mapped to torque_setpoint, kept in meta.extra['RATE']")
 
 
 def _power(tables: dict):
