@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 DEFAULT_VECTORS = 1_000_000
 DEFAULT_BUDGET_FRACTION = 0.001  # 0.1 % of the command range
 SANITIZER_VECTORS = 200_000
-CHUNK = 250_000
+CHUNK = 100_000
 
 
 @dataclass(frozen=True)
@@ -127,20 +127,22 @@ def verify_host(exp: ExportDir, opts: VerifyOptions) -> dict:
         build.strict_compile(exp, work, [f"-D{exp.prefix.upper()}_EMULATE_DSP"])
         res["strict_compile"] = True
         corners = corner_vectors(plan)
-        rand = random_vectors(plan, opts.n_vectors, opts.seed)
         mism = {}
         for label, emulate in (("portable", False), ("dsp_emulated", True)):
             lib = build.KernelLib(build.shared_library(exp, emulate_dsp=emulate), exp)
-            bad_rand = check_batch(lib, plan, rand)
+            bad_rand = 0
+            for ci, start in enumerate(range(0, opts.n_vectors, CHUNK)):  # chunks: memory stays ~100 MB
+                bad_rand += check_batch(lib, plan, random_vectors(plan, min(CHUNK, opts.n_vectors - start),
+                                                                  opts.seed + 1000 * ci))
             bad_corner = check_batch(lib, plan, corners)
             n_sweep, bad_sweep = exhaustive_motor_sweep(lib, plan, opts.seed)
             mism[label] = {"random": bad_rand, "corners": bad_corner, "motor_sweep": bad_sweep}
         res["mismatches"] = mism
-        res["n_vectors"] = int(len(rand))
+        res["n_vectors"] = int(opts.n_vectors)
         res["n_corner_vectors"] = int(len(corners))
         res["n_motor_sweep"] = int(n_sweep)
         exe = build.sanitizer_binary(exp, work)
-        san_v = np.concatenate([corners, rand[: opts.sanitizer_vectors]])
+        san_v = np.concatenate([corners, random_vectors(plan, min(opts.sanitizer_vectors, opts.n_vectors), opts.seed)])
         got, err = build.run_sanitized(exe, san_v[:, :4], san_v[:, 4:], plan.n_motors)
         san_bad = -1 if err else int(np.any(got.astype(np.int64) != int_forward(plan, *_split(plan, san_v)),
                                             axis=1).sum())
