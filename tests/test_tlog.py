@@ -279,3 +279,21 @@ def test_fixed_wing_outputs_are_not_motors(tmp_path):
     assert log.meta.vehicle_type == "fixed_wing" and not log.has(S.MOTOR_OUTPUT)
     assert log.meta.extra["servo_output_raw"]["pwm_us"][:, 2].tolist() == [1100, 1200, 1300, 1400, 1500]
     assert any("not multicopter motors" in x for x in log.meta.warnings)
+
+
+def test_ardupilot_esc_telemetry_for_an_octocopter(tmp_path):
+    buf = io.BytesIO()
+    w = TlogWriter(buf)
+    w.write(hb(mav_type=14, autopilot=3), 0.0)  # octorotor
+    for k in range(6):
+        t = 0.1 * (k + 1)
+        w.write(M.MAVLink_esc_telemetry_1_to_4_message([30] * 4, [1650] * 4, [1200 + k, 0, 0, 0], [0] * 4,
+                                                       [4000 + 100 * k + i for i in range(4)], [k] * 4), t)
+        w.write(M.MAVLink_esc_telemetry_5_to_8_message([30] * 4, [1640] * 4, [900] * 4, [0] * 4,
+                                                       [5000 + 100 * k + i for i in range(4)], [k] * 4), t + 0.01)
+    log, _ = read_bytes(tmp_path, buf.getvalue())
+    rpm = log[S.ESC_RPM].values
+    assert rpm.shape == (6, 8) and rpm[0, :4].tolist() == [4000, 4001, 4002, 4003]
+    assert rpm[1, 4:].tolist() == pytest.approx([5090, 5091, 5092, 5093])  # 5-8 (t = 0.11, 0.21 s) interpolated to 0.2 s
+    assert np.isnan(rpm[0, 4])  # before the first 5_TO_8 message: no value, not an extrapolation
+    assert log[S.ESC_VOLTAGE].values[2, 0] == pytest.approx(16.5) and log[S.ESC_CURRENT].values[5, 0] == pytest.approx(12.05)

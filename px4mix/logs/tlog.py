@@ -33,6 +33,7 @@ Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/
   EXTENDED_SYS_STATE       landed_state ON_GROUND -> landed; IN_AIR/TAKEOFF/LANDING -> in_air
   PARAM_VALUE              -> meta.params (int types decoded bytewise from the float, PX4 style, when the
                            autopilot is PX4 or the float is not an integer)
+  ESC_TELEMETRY_1_TO_4..   ArduPilot rpm / voltage (cV) / current (cA) -> esc_rpm / esc_voltage / esc_current
   DISTANCE_SENSOR          downward (orientation PITCH_270) current_distance cm within [min, max] -> distance_to_ground
   ATTITUDE_TARGET          thrust (unless type_mask ignores it) -> thrust_setpoint z = -thrust
   STATUSTEXT               -> meta.messages;  AUTOPILOT_VERSION -> meta.autopilot_version
@@ -92,13 +93,14 @@ FIELDS = {
     "STATUSTEXT": ("severity", "text"),
     "DISTANCE_SENSOR": ("min_distance", "max_distance", "current_distance", "orientation", "id"),
     "ATTITUDE_TARGET": ("type_mask", "thrust"),
+    **{f"ESC_TELEMETRY_{a}_TO_{a + 3}": ("voltage", "current", "rpm") for a in (1, 5, 9)},
     "AUTOPILOT_VERSION": ("flight_sw_version",),
 }
 _DEFAULTS = {"voltages_ext": (0, 0, 0, 0)}  # extension fields a MAVLink 1 sender leaves out
 # high-rate numeric messages go to a column store; the rest to small named tuples
 COLUMNAR = {"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HIGHRES_IMU",
             "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "BATTERY_STATUS", "SYS_STATUS", "DISTANCE_SENSOR",
-            "ATTITUDE_TARGET"}
+            "ATTITUDE_TARGET", "ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8", "ESC_TELEMETRY_9_TO_12"}
 MAV_SENSOR_ROTATION_PITCH_270 = 25  # a downward-facing distance sensor
 ATTITUDE_TARGET_IGNORE_THRUST = 64  # type_mask bit: thrust field not valid
 _SLIM = {name: namedtuple(name.title().replace("_", ""), fields) for name, fields in FIELDS.items()}
@@ -336,6 +338,7 @@ def _signals(msgs: dict, meta: LogMetadata, src: str):
     yield from _motors(msgs, meta, src)
     yield from _battery(msgs, meta, src)
     yield from _states(msgs, src)
+    yield from _esc(msgs, meta, src)
     dist = msgs.get("DISTANCE_SENSOR", _EMPTY)
     if dist:
         t, v = dist.table(["min_distance", "max_distance", "current_distance", "orientation"])
@@ -449,6 +452,24 @@ def _battery(msgs: dict, meta: LogMetadata, src: str):
         ok = v[:, 1] != -1
         if ok.any():
             yield Signal.make(SignalName.BATTERY_CURRENT, t[ok], v[ok, 1] * 0.01, f"SYS_STATUS current_battery ({src})")
+
+
+def _esc(msgs: dict, meta: LogMetadata, src: str):
+    """ArduPilot ESC_TELEMETRY_1_TO_4 / 5_TO_8 / 9_TO_12 (rpm, cV, cA) on the first block's times."""
+    blocks = [msgs.get(f"ESC_TELEMETRY_{a}_TO_{a + 3}", _EMPTY) for a in (1, 5, 9)]
+    blocks = blocks[: next((i for i, b in enumerate(blocks) if not b), 3)]
+    if not blocks:
+        return
+    t = np.array(blocks[0].t)
+    n = meta.rotor_count or 4 * len(blocks)
+    for field, name, scale in (("rpm", SignalName.ESC_RPM, 1.0), ("voltage", SignalName.ESC_VOLTAGE, 0.01),
+                               ("current", SignalName.ESC_CURRENT, 0.01)):
+        cols = []
+        for b in blocks:
+            v, bt = b.col(field) * scale, np.array(b.t)
+            cols += [v[:, j] if b is blocks[0] else np.interp(t, bt, v[:, j], left=np.nan, right=np.nan)
+                     for j in range(4)]
+        yield Signal.make(name, t, np.column_stack(cols[:n]), f"ESC_TELEMETRY_* {field} ({src})")
 
 
 def _states(msgs: dict, src: str):
