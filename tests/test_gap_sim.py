@@ -110,6 +110,7 @@ def _real(name: str) -> Path:
     ("px4/esc_status_log.ulg", "9.6 Hz"),           # real flight, UAVCAN ESC commands at ~9 Hz
     ("px4/robologs_short_hops.ulg", "10.0 Hz"),     # 9 s of hops
     ("px4/sample.ulg", "in the air"),               # never armed
+    ("ardupilot/log171.bin", "R^2"),                # 49 Hz outputs, but no mass/thrust/geometry: model unidentifiable
 ])
 def test_real_logs_that_cannot_support_a_verdict_say_so(name, why):
     with warnings.catch_warnings():

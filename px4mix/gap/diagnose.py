@@ -21,14 +21,21 @@ from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params
 
 log = logging.getLogger(__name__)
 
+MIN_IDENTIFIED_R2 = 0.5  # an identified thrust model explaining less than this cannot anchor a verdict
+
 
 def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str]:
     if isinstance(vehicle, VehicleDescription):
         return vehicle, f"vehicle description '{vehicle.name}'"
     if vehicle is not None:
         return load_vehicle(vehicle), f"vehicle file {vehicle}"
-    return (vehicle_from_params(flog.meta.params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}"),
-            "the log's own PX4 parameters")
+    params = dict(flog.meta.params)
+    source = "the log's own PX4 parameters"
+    if "THR_MDL_FAC" not in params and "MOT_THST_EXPO" in params:
+        # ArduPilot's thrust expo is the same curve, thrust = (1 - e) u + e u^2 (REFERENCE.md section 3)
+        params["THR_MDL_FAC"] = float(params["MOT_THST_EXPO"])
+        source += " (THR_MDL_FAC from ArduPilot MOT_THST_EXPO)"
+    return vehicle_from_params(params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}"), source
 
 
 def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: float | None = None, seed: int = 0,
@@ -49,6 +56,15 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
             data = prepare(flog, model, rate_hz=rate_hz)
     except InsufficientDataError as e:
         return sanitize({**base, **unsupported(str(e), model)})
+    weak = [i for i in model.identified if i.name == "SIH_T_MAX/SIH_MASS" and i.r2 < MIN_IDENTIFIED_R2]
+    if weak:
+        reason = (f"{flog.meta.path}: the nominal thrust model identified from the log explains only "
+                  f"{100 * weak[0].r2:.0f} % of the body-z specific-force variation (R^2 {weak[0].r2:.2f} < "
+                  f"{MIN_IDENTIFIED_R2}); without the vehicle's mass, thrust and geometry (--vehicle) the residual "
+                  f"is the nominal model's own error, not an effect")
+        out = unsupported(reason, model)
+        out["nominal"]["notes"] = data.notes
+        return sanitize({**base, **out})
     exclude = {}
     if "thrust_to_weight" in missing:
         exclude[EffectName.THRUST_SCALE] = "absorbed by the identified thrust-to-weight ratio (no SIH_MASS/SIH_T_MAX)"

@@ -116,41 +116,50 @@ def ground_effect(data: GapData, model: NominalModel) -> tuple[list[Candidate], 
                       physical=phys)], None
 
 
-def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+def _drag_columns(data: GapData, model: NominalModel) -> np.ndarray:
+    """(N, 6, 2) drag regressors, body axes: rotor H-force -sum_i omega_i v_perp (v_perp the body-horizontal
+    velocity, omega_i / omega_max = sqrt(T_i / T_max) as T ~ omega^2) and a quadratic 3-D drag law -|v| v."""
     v_b = _body(data, data.vel_ned_mps)
     v_perp = v_b.copy()
     v_perp[:, 2] = 0.0
-    if np.percentile(np.linalg.norm(v_perp[data.ok], axis=1), 90) < 1.0:
-        return [], "horizontal speed below 1 m/s: drag not observable"
     rel = np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None)
-    speed_sum = np.sqrt(rel).sum(axis=1)  # sum of rotor speeds / max rotor speed (T ~ omega^2)
+    speed_sum = np.sqrt(rel).sum(axis=1)
     X = np.zeros((data.n, 6, 2))
     X[:, :3, 0] = -speed_sum[:, None] * v_perp / model.mass_kg  # H-force, F_i = -omega_i c v_perp
-    X[:, :3, 1] = -np.linalg.norm(v_perp, axis=1)[:, None] * v_perp / model.mass_kg  # quadratic drag law
-    phys = lambda th: {"c_h_n_per_mps_per_rotor_at_max_speed": th[0], "c_quad_n_per_mps2": th[1]}  # noqa: E731
-    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h", "c_q"), (1, 1), 2, physical=phys)], None
+    X[:, :3, 1] = -np.linalg.norm(v_b, axis=1)[:, None] * v_b / model.mass_kg  # quadratic drag law
+    return X
+
+
+def _drag_params(th: np.ndarray) -> dict:
+    return {"c_h_n_per_mps_per_rotor_at_max_speed": th[0], "c_quad_n_per_mps2": th[1]}
+
+
+def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Drag proportional to airspeed (no wind: air velocity = ground velocity), spanning the rotor H-force and a
+    quadratic law so the diagnoser does not depend on which drag law the vehicle follows."""
+    if np.percentile(np.linalg.norm(data.vel_ned_mps[data.ok], axis=1), 90) < 1.0:
+        return [], "speed below 1 m/s: drag not observable"
+    X = _drag_columns(data, model)
+    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h", "c_q"), (1, 1), 2, physical=_drag_params)], None
 
 
 def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
-    """A world-frame horizontal force constant over the flight (drag on the air-relative velocity with a steady
-    wind), plus the quadratic drag the wind acts through, which also acts on ground speed."""
-    X = np.zeros((data.n, 6, 3))
+    """Steady wind: the drag of rotor_drag plus a world-frame horizontal force that persists in hover (drag on the
+    air-relative velocity). It nests rotor_drag; the two extra parameters must earn their BIC penalty."""
+    X = np.zeros((data.n, 6, 4))
     X[:, :3, 0] = data.R_frd2ned[:, 0, :]  # R^T e_N: north unit specific force in body axes
     X[:, :3, 1] = data.R_frd2ned[:, 1, :]
-    v_b = _body(data, data.vel_ned_mps)
-    X[:, :3, 2] = -np.linalg.norm(data.vel_ned_mps, axis=1)[:, None] * v_b / model.mass_kg
+    X[:, :, 2:] = _drag_columns(data, model)
 
     def phys(th):
-        f = np.hypot(th[0], th[1])
         out = {"force_north_mps2": th[0], "force_east_mps2": th[1],
                "force_heading_deg": float(np.degrees(np.arctan2(th[1], th[0])) % 360)}
-        c_lin = model.drag_linear_n_per_mps
-        if c_lin > 0:
-            out["wind_speed_through_sih_kdv_mps"] = f * model.mass_kg / c_lin
-        out["c_quad_n_per_mps2"] = th[2]
+        out.update(_drag_params(th[2:]))
+        if th[3] > 0:  # quadratic drag c |w| w = m a  ->  wind speed through the fitted drag law
+            out["wind_speed_through_quadratic_drag_mps"] = float(np.sqrt(np.hypot(th[0], th[1]) * model.mass_kg / th[3]))
         return out
 
-    return [Candidate(EffectName.WIND, X, ("a_n", "a_e", "c_q"), (0, 0, 1), 3, physical=phys)], None
+    return [Candidate(EffectName.WIND, X, ("a_n", "a_e", "c_h", "c_q"), (0, 0, 1, 1), 4, physical=phys)], None
 
 
 def motor_weak(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:

@@ -344,26 +344,28 @@ class VerdictRule:
 
 
 def decide(scores: list[EffectScore], info: dict, rule: VerdictRule = VerdictRule()) -> dict:
+    """Verdict from held-out reduction (does it generalise), BIC (is it the simplest that does) and the bootstrap
+    selection frequency (is the choice stable)."""
     if not scores:
         return {"effect": "none", "motor": None, "confidence": 0.0, "ambiguous_with": [], "kind": Verdict.NONE.value,
                 "reason": "no effect is testable on this log"}
-    a = scores[0]
-    beats = (a.heldout_reduction >= rule.min_reduction and a.ci[0] > rule.min_ci_lo
-             and a.bic < info["bic_none"])
+    top = scores[0]
+    beats = (top.heldout_reduction >= rule.min_reduction and top.ci[0] > rule.min_ci_lo
+             and top.bic < info["bic_none"])
     if not beats:
         return {"effect": "none", "motor": None, "kind": Verdict.NONE.value,
-                "confidence": float(max(info["selection_freq_none"], 1.0 - a.selection_freq)),
+                "confidence": float(max(info["selection_freq_none"], 1.0 - top.selection_freq)),
                 "ambiguous_with": [],
-                "reason": f"best effect {a.name.value} reduces the held-out residual by {100 * a.heldout_reduction:.1f} % "
-                          f"(CI {100 * a.ci[0]:.1f}..{100 * a.ci[1]:.1f} %), below the {100 * rule.min_reduction:.0f} % "
-                          f"needed to beat noise"}
+                "reason": f"best effect {top.name.value} reduces the held-out residual by "
+                          f"{100 * top.heldout_reduction:.1f} % (CI {100 * top.ci[0]:.1f}..{100 * top.ci[1]:.1f} %), "
+                          f"below the {100 * rule.min_reduction:.0f} % needed to beat noise"}
+    # effects that generalise about as well as the best; among them the simplest by BIC wins (a nesting effect,
+    # wind over rotor_drag or battery_sag over thrust_scale, must earn its extra parameters)
+    margin = max(0.01, rule.ambiguous_reduction_gap * top.heldout_reduction)
+    near = [s for s in scores if top.heldout_reduction - s.heldout_reduction <= margin]
+    a = min(near, key=lambda s: s.bic)
     motor = int(a.params["motor"]) if a.name == EffectName.MOTOR_WEAK else None
-    rivals = []
-    for b in scores[1:]:
-        close = (a.heldout_reduction - b.heldout_reduction) < rule.ambiguous_reduction_gap * a.heldout_reduction
-        split = a.selection_freq < rule.ambiguous_freq and b.selection_freq > 0.2
-        if split or (close and b.ci[1] >= a.ci[0] and a.selection_freq < 0.9):
-            rivals.append(b)
+    rivals = [b for b in near if b is not a and (a.selection_freq < rule.ambiguous_freq and b.selection_freq > 0.2)]
     if rivals:
         b = rivals[0]
         return {"effect": "ambiguous", "motor": motor, "kind": Verdict.AMBIGUOUS.value,
@@ -372,7 +374,8 @@ def decide(scores: list[EffectScore], info: dict, rule: VerdictRule = VerdictRul
                 "leading": a.name.value,
                 "separating_manoeuvre": separating_manoeuvre(a.name.value, b.name.value),
                 "reason": f"{a.name.value} and {b.name.value} explain the residual about equally "
-                          f"({100 * a.heldout_reduction:.1f} % vs {100 * b.heldout_reduction:.1f} % held out)"}
+                          f"({100 * a.heldout_reduction:.1f} % vs {100 * b.heldout_reduction:.1f} % held out; "
+                          f"bootstrap picks {100 * a.selection_freq:.0f} % vs {100 * b.selection_freq:.0f} %)"}
     return {"effect": a.name.value, "motor": motor, "kind": Verdict.EFFECT.value,
             "confidence": float(a.selection_freq), "ambiguous_with": [],
             "reason": f"{a.name.value} reduces the held-out residual by {100 * a.heldout_reduction:.1f} % "
