@@ -3,7 +3,8 @@
 Storage: while reading, high-rate numeric messages go into a float64 column store (``Columns``), the rest
 into small named tuples holding only the fields used here; ``store_message`` does either.
 
-Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/FRD):
+Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/FRD). PARAM_VALUE, STATUSTEXT,
+AUTOPILOT_VERSION and the HEARTBEAT's autopilot/type become metadata in px4mix.logs.tlog:
   ATTITUDE                 roll/pitch/yaw -> euler; rollspeed.. (body FRD rates) -> angular_velocity_frd;
                            attitude_q from the Euler angles only when there is no ATTITUDE_QUATERNION
   ATTITUDE_QUATERNION      q1..q4 (w, x, y, z; FRD -> NED) -> attitude_q (rates used if no ATTITUDE)
