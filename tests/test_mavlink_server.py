@@ -124,3 +124,10 @@ def test_param_set_controller_gain_is_applied():
     with pytest.raises(ConfigError):
         backend.set_param("MC_ROLL_P", -1.0)
     assert backend.set_param("SIH_MASS", 2.0) is False  # stored, no effect on the running simulation
+
+
+def test_rt_priority_is_validated():
+    with pytest.raises(ConfigError, match="1..99"):
+        RealTimeClock(0.004, rt_priority=0)
+    with pytest.raises(ConfigError, match="1..99"):
+        RealTimeClock(0.004, rt_priority=100)

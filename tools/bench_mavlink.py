@@ -130,14 +130,15 @@ def _links(api_port: int, gcs_port: int):
     return links
 
 
-def _serve(realtime: bool, speed, duration_s: float, links, physics_rate_hz: float, vehicle: str):
+def _serve(realtime: bool, speed, duration_s: float, links, physics_rate_hz: float, vehicle: str,
+           rt_priority: int | None = None):
     from px4mix.mavlink.server import make_clock, serve
     from px4mix.mavlink.sim_backend import SimBackend
     from px4mix.sim.scenario import PhysicsConfig
     from px4mix.vehicle import preset
 
     backend = SimBackend(preset(vehicle), physics=PhysicsConfig(rate_hz=physics_rate_hz))
-    return serve(backend, links, clock=make_clock(realtime, speed), duration_s=duration_s)
+    return serve(backend, links, clock=make_clock(realtime, speed, rt_priority=rt_priority), duration_s=duration_s)
 
 
 def bench_realtime(args) -> dict:
@@ -154,13 +155,13 @@ def bench_realtime(args) -> dict:
         p.start()
     time.sleep(2.0)  # clients bound and imported
     c0 = time.process_time()
-    rep = _serve(True, None, args.duration, links, args.physics_rate, args.vehicle)
+    rep = _serve(True, None, args.duration, links, args.physics_rate, args.vehicle, args.rt_priority)
     cpu = time.process_time() - c0
     results = [q.get(timeout=120) for _ in procs]
     for p in procs:
         p.join(10)
     c = rep.clock
-    out = {"mode": "realtime 250 Hz", "duration_s": args.duration, "physics_rate_hz": args.physics_rate,
+    out = {"mode": "realtime 250 Hz", "rt_priority": args.rt_priority, "duration_s": args.duration, "physics_rate_hz": args.physics_rate,
            "ticks": c.ticks, "missed_deadlines": c.missed_deadlines, "missed_pct": 100 * c.missed_fraction,
            "resyncs": c.resyncs, "loop_cpu_pct": 100 * cpu / c.wall_s, "late_p50_ms": 1e3 * c.late_p50_s, "late_p99_ms": 1e3 * c.late_p99_s,
            "late_max_ms": 1e3 * c.late_max_s, "work_p99_ms": 1e3 * c.work_p99_s, "wall_s": c.wall_s,
@@ -241,6 +242,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=200, help="latency: number of probes")
     ap.add_argument("--physics-rate", type=float, default=500.0, help="plant RK4 rate (px4mix.sim default 500 Hz)")
     ap.add_argument("--vehicle", default="sih_quadx")
+    ap.add_argument("--rt-priority", type=int, help="realtime: SCHED_FIFO priority for the loop (opt-in)")
     args = ap.parse_args(argv)
     out = {"date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()}

@@ -29,6 +29,8 @@ def register(sub) -> None:
     key.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex chars or 32 bytes)")
     key.add_argument("--signing-passphrase", help="MAVLink 2 signing key as SHA-256 of a passphrase")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="real time: run the loop with Linux SCHED_FIFO priority N (1..99, needs the privilege)")
     p.set_defaults(func=run_serve)
 
     q = sub.add_parser("loopback-test", help="fly the standard mission with PX4's mixer, the float model and the "
@@ -58,7 +60,7 @@ def run_serve(args) -> int:
                        remote_addr=args.remote, allow_non_loopback=args.allow_remote)
     opts = SessionOptions(vehicle=args.vehicle, mixer=tuple(args.mixer), effects=args.effects,
                           realtime=args.speed is None, speed=args.speed, links=links, duration_s=args.duration,
-                          record_dir=args.record, signing_key=key, seed=args.seed)
+                          record_dir=args.record, signing_key=key, seed=args.seed, rt_priority=args.rt_priority)
     report = serve_session(opts, announce=lambda line: print(line, flush=True))
     print(report.summary())
     return 0

@@ -9,6 +9,8 @@ Lockstep: no deadlines; optional pacing at ``speed`` x real time, or as fast as 
 
 from __future__ import annotations
 
+import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -16,6 +18,8 @@ import numpy as np
 
 from px4mix.errors import ConfigError
 from px4mix.mavlink.modes import ClockMode
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -112,11 +116,27 @@ class _BaseClock:
 
 
 class RealTimeClock(_BaseClock):
+    """Real time. ``rt_priority`` (1..99, opt-in) asks Linux for SCHED_FIFO for the calling thread, as PX4 SITL
+    does for its own tasks, so a loaded machine delays the loop's wake-ups less; refused requests only warn."""
+
     mode = ClockMode.REALTIME
 
-    def __init__(self, period_s: float, resync_after: int = 25):
+    def __init__(self, period_s: float, resync_after: int = 25, rt_priority: int | None = None):
         super().__init__(period_s)
         self.resync_after = resync_after
+        if rt_priority is not None and not 1 <= rt_priority <= 99:
+            raise ConfigError(f"--rt-priority must be 1..99, got {rt_priority}")
+        self.rt_priority = rt_priority
+        self.rt_active = False
+
+    def start(self) -> None:
+        if self.rt_priority is not None and not self.rt_active:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                self.rt_active = True
+            except (AttributeError, PermissionError, OSError) as e:
+                log.warning("SCHED_FIFO priority %d refused (%s); running with normal priority", self.rt_priority, e)
+        super().start()
 
     def wait_next(self) -> None:
         """End the current tick and sleep until the next one is due."""

@@ -75,9 +75,9 @@ class ServeReport:
                 f"{v.signing_rejected} signing rejected)")
 
 
-def make_clock(realtime: bool, speed: float | None, rate_hz: float = CONTROL_RATE_HZ):
+def make_clock(realtime: bool, speed: float | None, rate_hz: float = CONTROL_RATE_HZ, rt_priority: int | None = None):
     if realtime:
-        return RealTimeClock(1.0 / rate_hz)
+        return RealTimeClock(1.0 / rate_hz, rt_priority=rt_priority)
     return LockstepClock(1.0 / rate_hz, speed)
 
 
@@ -202,6 +202,7 @@ class SessionOptions:
     record_dir: str | None = None
     signing_key: bytes | None = None
     seed: int = 0
+    rt_priority: int | None = None  # SCHED_FIFO priority for the real-time loop (opt-in)
 
 
 def serve_session(opts: SessionOptions, announce: Callable[[str], None] = lambda s: None) -> ServeReport:
@@ -228,7 +229,7 @@ def serve_session(opts: SessionOptions, announce: Callable[[str], None] = lambda
         ln.open()
     signer = MessageSigner(opts.signing_key) if opts.signing_key else None
     speed = None if not opts.speed else opts.speed
-    clock = make_clock(opts.realtime, speed)
+    clock = make_clock(opts.realtime, speed, rt_priority=opts.rt_priority)
     announce(f"vehicle {vehicle.name} ({vehicle.rotor_count} rotors), mixer {backend.mixer_name}, "
              f"effects: {', '.join(e.name.value for e in effects) or 'none'}")
     announce(f"sysid 1 compid 1, MAVLink 2{', signing on' if signer else ''}, control loop {1 / clock.period_s:.0f} Hz, "
