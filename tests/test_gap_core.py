@@ -144,3 +144,30 @@ def test_identify_missing_recovers_thrust_curve():
     m = identify_missing(m0, d.u, d.dt_s, d.lowpass(d.meas), d.vel_ned_mps, d.R_frd2ned, d.w_frd_radps, d.ok,
                          ["thrust_curve"])
     assert m.thr_mdl_fac == pytest.approx(0.3, abs=0.05)
+
+
+def _score(name, red, ci, bic, freq, params=None):
+    from px4mix.gap.effects import EffectName
+    from px4mix.gap.select import EffectScore
+
+    return EffectScore(EffectName(name), red, ci, 1.0, bic, 1, 0, np.zeros(0), [], selection_freq=freq,
+                       params=params or {})
+
+
+def test_decide_names_ambiguity_with_the_separating_manoeuvre_and_none_below_noise():
+    from px4mix.gap.select import decide
+
+    info = {"bic_none": 0.0, "selection_freq_none": 0.0}
+    split = [_score("motor_lag", 0.50, (0.45, 0.55), -900.0, 0.55), _score("actuator_delay", 0.49, (0.44, 0.54), -899.0, 0.45)]
+    v = decide(split, info)
+    assert v["effect"] == "ambiguous" and v["ambiguous_with"] == ["motor_lag", "actuator_delay"]
+    assert "1/(2 pi tau)" in v["separating_manoeuvre"]
+    clear = [_score("motor_weak", 0.9, (0.88, 0.92), -5000.0, 1.0, {"motor": 3}), _score("com_offset", 0.5, (0.4, 0.6), -900.0, 0.0)]
+    v = decide(clear, info)
+    assert v["effect"] == "motor_weak" and v["motor"] == 3 and v["confidence"] == 1.0
+    # nested: wind generalises no better than rotor_drag, so the simpler (lower BIC) rotor_drag wins
+    nested = [_score("wind", 0.801, (0.78, 0.82), -1990.0, 0.0), _score("rotor_drag", 0.800, (0.78, 0.82), -2000.0, 1.0)]
+    assert decide(nested, info)["effect"] == "rotor_drag"
+    weak = [_score("thrust_scale", 0.03, (0.01, 0.05), -10.0, 0.6)]
+    v = decide(weak, info)
+    assert v["effect"] == "none" and "below the 5 %" in v["reason"]

@@ -32,7 +32,7 @@ def _smooth(rng, n, dt, tc_s, scale, k=1):
 
 def synthetic_flight(effect: str | None = None, params: dict | None = None, *, vehicle: VehicleDescription | None = None,
                      duration_s: float = 90.0, rate_hz: float = 200.0, seed: int = 0, accel_noise: float = 0.05,
-                     gyro_noise: float = 0.003) -> FlightLog:
+                     gyro_noise: float = 0.003, fast_excitation: bool = True) -> FlightLog:
     v = vehicle or preset("sih_quadx")
     p = dict(params or {})
     rng = np.random.default_rng(seed)
@@ -58,8 +58,9 @@ def synthetic_flight(effect: str | None = None, params: dict | None = None, *, v
         v.hover_thrust_per_rotor_n() / v.max_thrust_n
     # collective excitation (slow + fast, so lag and delay are observable) and small differential commands, as
     # a closed loop that balances the moments would produce
-    u = np.clip(hover + _smooth(rng, n, dt, 0.3, 0.06) + _smooth(rng, n, dt, 0.03, 0.03)
-                + _smooth(rng, n, dt, 0.1, 0.006, v.rotor_count), 0.02, 1.0)
+    fast = _smooth(rng, n, dt, 0.03, 0.03) if fast_excitation else 0.0
+    u = np.clip(hover + _smooth(rng, n, dt, 0.3, 0.06) + fast + _smooth(rng, n, dt, 0.1, 0.006, v.rotor_count),
+                0.02, 1.0)
     volt = np.full(n, v.battery.v_full_v)
     rel_cmd = u
     if effect == "actuator_delay":
