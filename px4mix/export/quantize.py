@@ -159,8 +159,11 @@ def frac_for_abs_max(abs_max: float, limit: int = INT16_MAX) -> int:
 def input_specs(names, units, lo, hi) -> tuple[InputSpec, ...]:
     specs = []
     for n, un, a, b in zip(names, units, lo, hi):
-        offset = 0.5 * (a + b)
-        specs.append(InputSpec(n, un, float(offset), frac_for_abs_max(0.5 * (b - a)), float(a), float(b)))
+        frac = frac_for_abs_max(0.5 * (b - a) * (1 + 2.0**-14))  # room for the offset rounding below
+        # the range centre on the code grid: exact in float32 too, so a float32 quantiser (the PX4 module)
+        # subtracts the same offset as float64 Python
+        offset = round(0.5 * (a + b) * 2.0**frac) * 2.0**-frac
+        specs.append(InputSpec(n, un, float(offset), frac, float(a), float(b)))
     return tuple(specs)
 
 
