@@ -7,7 +7,7 @@ import pytest
 
 from px4mix.frames import GRAVITY_MPS2
 from px4mix.sim import all_effects, load_scenario, make_effect, simulate, simulate_batch
-from px4mix.sim.motors import hover_command, linearize_thrust, thrust_curve
+from px4mix.sim.motors import hover_command, linearize_thrust
 from px4mix.sim.plant import Plant
 from px4mix.sim.rigid_body import RigidBody
 from px4mix.sim.scenario import PhysicsConfig

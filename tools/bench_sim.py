@@ -15,8 +15,6 @@ import platform
 import resource
 import time
 
-import numpy as np
-
 from px4mix.sim import all_effects, load_scenario, simulate, simulate_batch
 from px4mix.sim.batch import run_batch
 

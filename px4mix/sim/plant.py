@@ -20,11 +20,11 @@ import math
 import numpy as np
 
 from px4mix.sim import battery as bat
-from px4mix.sim.effects import (Effect, EffectName, GroundEffectModel, frame_drag_force,
+from px4mix.sim.effects import (Effect, EffectName, GroundEffectModel,
                                 ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
                                 rotor_geometry_for_ground_effect)
 from px4mix.sim.environment import gust_coefficients, mean_wind_ned
-from px4mix.sim.motors import electrical_power_w, thrust_curve
+from px4mix.sim.motors import electrical_power_w
 from px4mix.sim.rigid_body import RigidBody, cross, ground_contact, rotation_flat
 from px4mix.sim.scenario import PhysicsConfig
 from px4mix.vehicle import VehicleDescription
