@@ -222,3 +222,28 @@ def test_acsl_x8_allocation_recovered(acsl):
     # the normalised motor command is a concave function of commanded thrust (inverse thrust curve)
     c = np.polyfit(T[fly].ravel(), acsl[S.MOTOR_OUTPUT].values[fly].ravel(), 2)
     assert c[0] < 0 and c[1] > 0
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e300, max_value=1e300)
+
+
+@settings(max_examples=30, deadline=None)
+@given(t=arrays(np.float64, st.integers(1, 40), elements=st.floats(0, 1e6), unique=True),
+       data=st.data(), n_motors=st.integers(1, 12))
+def test_canonical_csv_round_trip_property(tmp_path_factory, t, data, n_motors):
+    """Any sample times and any finite values come back bit-identical through convert -> read_csv_log."""
+    t = np.sort(t)
+    log = FlightLog({}, LogMetadata(path="prop", source_format="synthetic"))
+    pos = data.draw(arrays(np.float64, (t.size, 3), elements=_finite))
+    mot = data.draw(arrays(np.float64, (t.size, n_motors), elements=st.floats(0, 1)))
+    every = data.draw(st.integers(1, 3))
+    log.add(Signal.make(S.POSITION_NED, t, pos, "p"))
+    log.add(Signal.make(S.MOTOR_OUTPUT, t[::every], mot[::every], "m"))
+    out = tmp_path_factory.mktemp("csv") / "p.csv"
+    convert_log(log, out, to="csv")
+    back = read_csv_log(out)
+    for name in (S.POSITION_NED, S.MOTOR_OUTPUT):
+        assert np.array_equal(back[name].t_s, log[name].t_s) and np.array_equal(back[name].values, log[name].values)

@@ -235,3 +235,26 @@ def test_modern_dataflash_layout(tmp_path):
     assert tq[0] == pytest.approx([-0.5, -0.2, 0.05]) and tq[-1, 0] == pytest.approx(0.49)
     rpm = log[S.ESC_RPM]
     assert rpm.values.shape == (100, 2) and rpm.values[-1].tolist() == [5990.0, 6990.0]
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(at=st.integers(min_value=0, max_value=65535), junk=st.binary(min_size=1, max_size=200),
+       cut=st.integers(min_value=2, max_value=65536))
+def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cut):
+    """Junk spliced in anywhere and the file cut anywhere: either a clean LogFormatError, or a log whose
+    damage report names byte offsets; never another exception."""
+    data = (_shared() / "mavlink" / "test.BIN").read_bytes()
+    p = tmp_path_factory.mktemp("df") / "damaged.bin"
+    p.write_bytes((data[:at] + junk + data[at:])[:cut])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            log = read_dataflash(p)
+        except LogFormatError as e:
+            assert "damaged.bin" in str(e)
+            return
+    assert log.meta.corruption and all("byte offset" in c for c in log.meta.corruption)
+    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
