@@ -46,7 +46,13 @@ def run(args) -> int:
                   f"  BIC w {e['bic_weight']:.2f}  {e['summary']}")
     s = result["shrink"]
     if s.get("before") is not None:
-        print(f"shrink ({s['metric']}): {s['before']:.3g} -> {s['after']:.3g}  fraction {s['fraction']:.2f}")
+        print(f"shrink ({s['metric']}): {s['before']:.3g} -> {s['after']:.3g}  fraction {s['fraction']:.2f}"
+              + (f"  with {s['effect']}: {s['fitted']}" if s.get("fitted") else ""))
+        rep = s.get("replay")
+        if rep and rep.get("windows"):
+            vel = rep["vel_rmse_mps"]
+            print(f"replay ({rep['windows']} x {rep['window_s']} s open loop): velocity RMSE {vel['before']:.3g} -> "
+                  f"{vel['after']:.3g} m/s")
     conc = (result.get("where_detail") or {}).get("concentrated", [])
     if conc:
         print("gap concentrates in: " + "; ".join(conc[:5]))

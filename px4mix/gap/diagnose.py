@@ -79,6 +79,8 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
     if winner is not None:
         checks = residual_checks(prep, winner, [s for s in scores if s is not winner])
         shrink_d = shrink_gap(prep, model, winner, window_s=window_s)
+        shrink_d.update({"effect": winner.name.value, "params": winner.params, "param_intervals": winner.param_ci,
+                         "fitted": describe_params(winner.name, winner.params, winner.param_ci)})
     else:
         n = len(prep.rows) * prep.y.shape[1]
         rms = float(np.sqrt(prep.s0.sum() / n))

@@ -78,16 +78,20 @@ def plot_overlay(keep: dict, result: dict, path: Path, seconds: float = 20.0) ->
     corr = data.lowpass(heldout_correction(prep, win)[0]) if win is not None else np.zeros_like(pred)
     amp = np.sqrt(np.mean(corr[data.ok] ** 2, axis=0)) / data.noise_sigma if win is not None else np.ones(6)
     chans = np.argsort(-amp)[:3]
-    ok = np.flatnonzero(data.ok)
-    i0 = ok[len(ok) // 3]
-    sl = slice(i0, min(i0 + int(seconds / data.dt_s), data.n))
+    # window where the fitted effect is largest (that is where before/after differ)
+    mag = np.sqrt(np.sum((corr / data.noise_sigma) ** 2, axis=1)) * data.ok
+    w = max(1, int(seconds / data.dt_s))
+    centre = int(np.argmax(np.convolve(mag, np.ones(w) / w, mode="same"))) if win is not None else data.n // 2
+    sl = slice(max(centre - w // 2, 0), min(centre + w // 2, data.n))
     fig, axes = plt.subplots(len(chans), 1, figsize=(8, 2.2 * len(chans)), sharex=True)
     for ax, j in zip(np.atleast_1d(axes), chans):
         t = data.t_s[sl]
-        ax.plot(t, meas[sl, j], "k", lw=0.8, label="measured (low-passed)")
-        ax.plot(t, pred[sl, j], "tab:orange", lw=0.8, label="nominal")
+        ax.plot(t, meas[sl, j] - pred[sl, j], "k", lw=0.8, label="before: measured - nominal")
         if win is not None:
-            ax.plot(t, pred[sl, j] + corr[sl, j], "tab:blue", lw=0.8, label=f"nominal + {lead} (held out)")
+            ax.plot(t, meas[sl, j] - pred[sl, j] - corr[sl, j], "tab:green", lw=0.8,
+                    label=f"after: measured - (nominal + {lead}), held out")
+            ax.plot(t, corr[sl, j], "tab:blue", lw=0.8, ls="--", label=f"fitted {lead}")
+        ax.axhline(0, color="gray", lw=0.5)
         ax.set_ylabel(f"{CHANNELS[j]} [{CHANNEL_UNITS[j]}]", fontsize=8)
     np.atleast_1d(axes)[0].legend(fontsize=7, loc="upper right")
     np.atleast_1d(axes)[-1].set_xlabel("t [s]")
