@@ -92,6 +92,7 @@ class Plant:
         self._t_cmd = None
         self._near_ground = True
         self._wf_b = None
+        self._wf_now = self._wf
         self._sum_lever = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
         self._mult = self._add = self._f_frd = self._f_ned = self._m_extra = None
         self._configure(0.0, initial=True)
@@ -187,10 +188,14 @@ class Plant:
         self._eta_is_one = bool(np.all(self.eta_total == 1.0))
         self.com, self.any_com = com, bool(com.any())
         self._wf_b = None
+        self._wf_now = self._wf
         if self.any_com:  # moment of rotor i about the shifted CoM: (p_i - c) x T_i a_i = nominal - c x T_i a_i
             wf_b = np.repeat(self._wf[None], B, axis=0)
             wf_b[:, :, 1:4] -= np.cross(com[:, None, :], self.axes[None, :, :])
-            self._wf_b = wf_b
+            if (com == com[0]).all():  # one offset for the batch: a plain (n, 7) matrix
+                self._wf_now = wf_b[0]
+            else:
+                self._wf_b = wf_b
         self.delay, self.any_delay = delay, bool(delay.any())
         self._delay_uniform = int(delay[0]) if (delay == delay[0]).all() else None
         if self.any_delay and (self._delay_buf is None or self._delay_buf.shape[0] <= delay.max()):
@@ -240,7 +245,7 @@ class Plant:
             thrust = thrust + self._add
         self.thrust = thrust
         if self._wf_b is None:
-            wf = thrust @ self._wf  # (B, 7): F_up, M (3), body force (3)
+            wf = thrust @ self._wf_now  # (B, 7): F_up, M (3), body force (3)
         else:  # per-vehicle matrix with the CoM-offset lever arms folded in
             wf = (thrust[:, None, :] @ self._wf_b)[:, 0, :]
         fb = wf[:, 4:7]
