@@ -38,6 +38,8 @@ def synthetic_log() -> FlightLog:
         (S.BATTERY_VOLTAGE, tb, 16.5 - 0.05 * tb), (S.BATTERY_CURRENT, tb, 10 + 0.3 * tb),
         (S.ARMED, [0.0, 2.0, 18.5], [0, 1, 0]), (S.LANDED, [0.0, 4.0, 17.0], [1, 0, 1]),
         (S.DISTANCE_TO_GROUND, t4, 5 + np.sin(t4)),
+        (S.ESC_RPM, t4, 5000 + 1000 * u), (S.ESC_VOLTAGE, t4, np.full((t4.size, 4), 16.4)),
+        (S.ESC_CURRENT, t4, 8 * u),
         (S.THRUST_SETPOINT, t4, np.stack([0 * t4, 0 * t4, -0.5 - 0.1 * np.sin(t4)], axis=1)),
     ]:
         log.add(Signal.make(name, tt, v, "synthetic"))
@@ -108,6 +110,16 @@ def test_distance_sensor_and_attitude_target(roundtrip, original):
     thr, o = back[S.THRUST_SETPOINT].values, original[S.THRUST_SETPOINT].values
     assert np.all(thr[:, :2] == 0) and np.all(np.abs(thr[:, 2] - o[:, 2]) <= np.abs(o[:, 2]) * F32)
     assert counts["DISTANCE_SENSOR"] == counts["ATTITUDE_TARGET"] == 500
+
+
+def test_esc_telemetry_round_trip_mavlink2(roundtrip, original):
+    v2, counts, back, _ = roundtrip
+    if not v2:
+        assert not back.has(S.ESC_RPM)  # ESC_TELEMETRY_1_TO_4 is message id 11030
+        return
+    assert np.max(np.abs(back[S.ESC_RPM].values - original[S.ESC_RPM].values)) <= 0.5
+    assert np.max(np.abs(back[S.ESC_VOLTAGE].values - 16.4)) <= 0.005 + 1e-12  # cV
+    assert np.max(np.abs(back[S.ESC_CURRENT].values - original[S.ESC_CURRENT].values)) <= 0.005 + 1e-12  # cA
 
 
 def test_motor_demand_needs_mavlink2(roundtrip, original):

@@ -17,6 +17,7 @@ the same signals within MAVLink's field quantisation:
   battery_current     BATTERY_STATUS/SYS_STATUS current      10 mA (int16 cA, so |I| <= 327.67 A)
   armed               HEARTBEAT base_mode (1 Hz + every armed sample)
   landed / in_air     EXTENDED_SYS_STATE landed_state
+  esc_rpm/voltage/cur ESC_TELEMETRY_1_TO_4, 5_TO_8, 9_TO_12 1 rpm, 10 mV, 10 mA (uint16; ardupilotmega, MAVLink 2)
   distance_to_ground  DISTANCE_SENSOR current_distance     1 cm (uint16), orientation PITCH_270 (down)
   thrust_setpoint     ATTITUDE_TARGET thrust                 float32 of |thrust_setpoint| (read back as pure -z)
   meta.params         PARAM_VALUE (PX4: int-valued params as INT32 bytewise in the float; else REAL32)
@@ -161,6 +162,8 @@ def build_messages(log: FlightLog, mod, *, mavlink2: bool = True, heartbeat_hz: 
     _motors(log, M, out, mavlink2)
     _battery(log, M, out)
     _landed(log, M, out)
+    if mavlink2 and hasattr(M, "MAVLink_esc_telemetry_1_to_4_message"):
+        _esc(log, M, out)
     if log.has(SignalName.DISTANCE_TO_GROUND):
         s = log[SignalName.DISTANCE_TO_GROUND]
         for t, d in zip(s.t_s, s.values[:, 0]):
@@ -299,6 +302,26 @@ def _battery(log: FlightLog, M, out: list) -> None:
             load=0, voltage_battery=65535 if mv is None or mv[i] < 0 else int(min(mv[i], 65534)), current_battery=int(ca[i]),
             battery_remaining=-1, drop_rate_comm=0, errors_comm=0, errors_count1=0, errors_count2=0, errors_count3=0,
             errors_count4=0)))
+
+
+def _esc(log: FlightLog, M, out: list) -> None:
+    names = [n for n in (SignalName.ESC_RPM, SignalName.ESC_VOLTAGE, SignalName.ESC_CURRENT) if log.has(n)]
+    if not names:
+        return
+    t_s = log[names[0]].t_s
+    n = log[names[0]].values.shape[1]
+    cols = {}
+    for name, scale in ((SignalName.ESC_RPM, 1.0), (SignalName.ESC_VOLTAGE, 100.0), (SignalName.ESC_CURRENT, 100.0)):
+        v = _at(log, name, t_s)
+        v = np.zeros((t_s.size, n)) if v is None else v[:, :n]
+        cols[name] = np.clip(np.round(np.nan_to_num(v) * scale), 0, 65535).astype(int)
+    for first in range(0, min(n, 12), 4):
+        cls = getattr(M, f"MAVLink_esc_telemetry_{first + 1}_to_{first + 4}_message")
+        for i, t in enumerate(t_s):
+            block = {k: [int(x) for x in c[i, first : first + 4]] + [0] * max(0, first + 4 - n) for k, c in cols.items()}
+            out.append((t, 9, cls(temperature=[0] * 4, voltage=block[SignalName.ESC_VOLTAGE],
+                                  current=block[SignalName.ESC_CURRENT], totalcurrent=[0] * 4,
+                                  rpm=block[SignalName.ESC_RPM], count=[0] * 4)))
 
 
 def _landed(log: FlightLog, M, out: list) -> None:
