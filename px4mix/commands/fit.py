@@ -22,6 +22,8 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     p.add_argument("--features", default=None,
                    help=f"feature set ({', '.join(FEATURE_SETS)}) or comma-separated names for baseline_features/nn")
+    p.add_argument("--feature-map", default=None, choices=["linear", "quadratic"],
+                   help="baseline_features phi(x2) (default: quadratic with >= 100 training samples per weight)")
     p.add_argument("--no-battery", action="store_true", help="do not add battery voltage to the feature models")
     p.add_argument("--ensemble", type=int, default=None, help="models trained at once per kind (default 4)")
     p.add_argument("--epochs", type=int, default=None)
@@ -72,7 +74,7 @@ def run_fit(args) -> int:
         dataset=DatasetConfig(target=args.target, wrench_source=args.wrench,
                               smoother=Smoother(args.smoother, args.window)),
         ensemble=args.ensemble, epochs=args.epochs, seed=args.seed, battery=not args.no_battery,
-        features=_features(args.features), hidden=hidden,
+        features=_features(args.features), hidden=hidden, feature_map=args.feature_map,
     )
     summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out)
     if args.json:

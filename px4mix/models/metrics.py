@@ -14,10 +14,15 @@ from px4mix.models.dataset import MixerDataset
 HIST_BINS = 41
 
 
-def predict(art: MixerArtifact, ds: MixerDataset, idx: np.ndarray | None = None) -> np.ndarray:
-    sel = slice(None) if idx is None else idx
-    x = ds.features(art.features)[sel] if art.features else None
-    return forward(art, ds.u[sel], x)
+def predict(art: MixerArtifact, ds: MixerDataset, idx: np.ndarray | None = None, chunk: int = 50_000) -> np.ndarray:
+    """Float64 reference predictions, in chunks (a quadratic feature map is n_features^2 wide)."""
+    idx = np.arange(len(ds)) if idx is None else np.asarray(idx)
+    xall = ds.features(art.features) if art.features else None
+    out = np.empty((len(idx), art.n_motors))
+    for a in range(0, len(idx), chunk):
+        sel = idx[a:a + chunk]
+        out[a:a + chunk] = forward(art, ds.u[sel], xall[sel] if xall is not None else None)
+    return out
 
 
 def nrmse_fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:

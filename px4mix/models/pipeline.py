@@ -26,6 +26,7 @@ from px4mix.vehicle import VehicleDescription, preset, vehicle_from_params
 log = logging.getLogger(__name__)
 LOG_SUFFIXES = (".ulg", ".bin", ".tlog", ".csv", ".log")
 COMPLEXITY = ("baseline", "baseline_subset", "baseline_features", "nn")
+SAMPLES_PER_WEIGHT = 100  # baseline_features goes quadratic (324 terms per motor for x2) only with this much data
 SIMPLER_WINS_WITHIN = 0.05  # a simpler model is recommended unless a richer one is > 5 % better on held-out data
 
 
@@ -40,6 +41,7 @@ class FitConfig:
     battery: bool = True  # add battery voltage to the NN / baseline_features inputs when the logs have it
     features: tuple[str, ...] | None = None  # override the feature set of the feature models
     hidden: tuple[int, ...] = (10,)
+    feature_map: str | None = None  # baseline_features: 'linear' / 'quadratic'; None: by data size
     progress: bool | None = None
 
     def __post_init__(self):
@@ -79,6 +81,13 @@ def vehicle_for(logs: list[FlightLog], vehicle: VehicleDescription | None) -> tu
         return vehicle_from_params(params, name=Path(logs[0].meta.path).stem, origin=logs[0].meta.path), "log parameters"
     log.warning("no vehicle description and no parameters in the log: assuming preset sih_quadx")
     return preset("sih_quadx"), "assumed preset sih_quadx"
+
+
+def auto_feature_map(n_train: int, n_features: int) -> str:
+    """Quadratic phi(x2) (eq. 14) once there are SAMPLES_PER_WEIGHT training samples per weight, else linear."""
+    from px4mix.models.artifact import n_phi
+
+    return "quadratic" if n_train >= SAMPLES_PER_WEIGHT * n_phi(n_features, "quadratic") else "linear"
 
 
 def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str | None, list[str]]:
@@ -122,8 +131,13 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
     autopilot = logs[0].meta.autopilot
     battery = cfg.battery and "battery_v" in ds.feature_names
     results, fitted, notes_pre = {}, {}, []
+    n_train = len(split["train"])
     for name in cfg.models:
-        spec = default_spec(name, battery=battery, hidden=cfg.hidden,
+        fmap = None
+        if name == "baseline_features":
+            fmap = cfg.feature_map or auto_feature_map(n_train, len(cfg.features or default_spec(name, battery).features))
+            notes_pre.append(f"baseline_features: {fmap} feature map ({n_train} training samples)")
+        spec = default_spec(name, battery=battery, hidden=cfg.hidden, feature_map=fmap,
                             features=cfg.features if name in ("baseline_features", "nn") else None)
         missing = [f for f in spec.features if f not in ds.feature_names]
         if missing:
@@ -153,8 +167,11 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
         px4_params.update(param_values(curve_all, "ardupilot"))
     if not curve_all.identified:
         f = curve_all.thr_mdl_fac
+        narrow = np.all(np.isfinite(f.ci95)) and f.ci95[1] - f.ci95[0] <= 0.3
+        why = ("a static thrust curve does not explain these data (the estimate is outside [0, 1]: unmodelled "
+               "effects such as ground effect, drag or battery sag dominate)" if narrow else "the data do not pin it down")
         notes.append(f"thrust curve not identified (factor {f.value:.3g}, 95% CI {f.ci95[0]:.3g}..{f.ci95[1]:.3g}): "
-                     "keep the vehicle's current THR_MDL_FAC / MPC_THR_HOVER")
+                     f"{why}; keep the vehicle's current THR_MDL_FAC / MPC_THR_HOVER")
     elif "THR_MDL_FAC" in logged and abs(logged["THR_MDL_FAC"] - curve_all.thr_mdl_fac.value) > 0.05 \
             and ds.config.target.value == "motor_output":
         notes.append(f"logged THR_MDL_FAC={logged['THR_MDL_FAC']:g} but the flight data says "

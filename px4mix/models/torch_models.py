@@ -53,10 +53,10 @@ class ModelSpec:
 
 def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int, ...] = (10,),
                  features: tuple[str, ...] | None = None, feature_map: str | None = None) -> ModelSpec:
-    """Paper defaults. baseline_features uses x2 with a *linear* map: the quadratic map of x2's 24 features has
-    324 terms per motor, many products of near-collinear inputs (pos_d and z, Euler and body rates), which is
-    ill-conditioned and overfits the few flights a real user has; x1's quadratic map (27 terms) stays the
-    eq.-12 variant. Battery voltage joins x2 when the data has it (``battery``)."""
+    """Paper defaults. baseline_features defaults to x2 with a *linear* map: the quadratic map of x2's 24 features
+    has 324 terms per motor, many products of near-collinear inputs (pos_d and z, Euler and body rates), which
+    overfits the few flights a real user has; ``px4mix.models.pipeline`` switches to the paper's quadratic map
+    once there are 100 training samples per weight. Battery voltage joins x2 when the data has it."""
     kind = ModelKind(kind)
     x2 = FEATURE_SETS["x2_battery"] if battery else FEATURE_SETS["x2"]
     if kind is ModelKind.BASELINE:
@@ -90,7 +90,8 @@ class EnsembleMixer(nn.Module):
     """K models of one spec; ``forward(u_n, x_n)`` returns ESC commands (K, B, n)."""
 
     def __init__(self, spec: ModelSpec, K: int, P_n: np.ndarray, init: dict[str, np.ndarray],
-                 output_offset: float = 0.0, output_scale: float = 1.0, seed: int = 0):
+                 output_offset: float = 0.0, output_scale: float = 1.0, seed: int = 0,
+                 phi_scale: np.ndarray | None = None):
         super().__init__()
         self.spec, self.K = spec, K
         n = P_n.shape[0]
@@ -127,7 +128,11 @@ class EnsembleMixer(nn.Module):
             par("w0", (K, n))
             par("r", (K, n))
             if spec.feature_map != "none":
-                self.Wf = nn.Parameter(torch.zeros((K, n, n_phi(nx, spec.feature_map))))
+                npf = n_phi(nx, spec.feature_map)
+                self.Wf = nn.Parameter(torch.zeros((K, n, npf)))
+                # phi is trained standardised (squares of 5-sigma inputs would dominate SGD); folded into Wf on export
+                sc = np.ones(npf) if phi_scale is None else np.where(np.asarray(phi_scale) > 1e-9, phi_scale, 1.0)
+                self.register_buffer("phi_inv_scale", torch.as_tensor(1.0 / sc, dtype=torch.float32))
 
     def A(self) -> torch.Tensor:
         return self.g[:, :, None] * self.P[None] * self.m[:, None, :]
@@ -149,7 +154,7 @@ class EnsembleMixer(nn.Module):
             raw = z[..., 0]
         else:
             if self.spec.feature_map != "none":
-                phi = phi_torch(x_n, self.spec.feature_map)
+                phi = phi_torch(x_n, self.spec.feature_map) * self.phi_inv_scale
                 s = s + torch.matmul(phi, self.Wf.transpose(1, 2))
             r = torch.clamp(self.r, min=R_MIN)[:, None, :]
             raw = self.w0[:, None, :] + (safe_sqrt(1.0 + 2.0 * r * s) - 1.0) / r
@@ -168,7 +173,7 @@ class EnsembleMixer(nn.Module):
             w["A"] = w["A"] * (2.0 / r)[:, None]
             w["k0"], w["k1"] = g(self.w0) - 1.0 / r, 1.0 / r**2
             if self.spec.feature_map != "none":
-                w["Wf"] = g(self.Wf) * (2.0 / r)[:, None]
+                w["Wf"] = g(self.Wf) * (2.0 / r)[:, None] * self.phi_inv_scale.double().numpy()[None, :]
         return w
 
     def to_artifact(self, k: int, normalisation: dict, meta_extra: dict | None = None) -> MixerArtifact:

@@ -241,7 +241,17 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
                                     ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
     P_n = vehicle.allocation_matrix() * np.asarray(norm["wrench_std"])[None, :]
-    model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed)
+    phi_scale = None
+    if spec.kind is not ModelKind.NN and spec.feature_map != "none":
+        from px4mix.models.artifact import feature_map
+
+        xs = train[1].numpy().astype(float)
+        s1 = s2 = 0.0
+        for a in range(0, len(xs), 50_000):  # chunked: phi of 600k samples x 324 terms would be 1.5 GB
+            ph = feature_map(xs[a:a + 50_000], spec.feature_map)
+            s1, s2 = s1 + ph.sum(axis=0), s2 + (ph**2).sum(axis=0)
+        phi_scale = np.sqrt(np.maximum(s2 / len(xs) - (s1 / len(xs)) ** 2, 0.0))
+    model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale)
     y_scale = float(ds.y[split["train"]].std() or 1.0)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
     vl = history[-1]["best_val"]
