@@ -15,8 +15,9 @@ from scipy.signal import butter, filtfilt
 
 from px4mix.errors import InsufficientDataError
 from px4mix.flightlog import FlightLog, SignalName
-from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat, quat_multiply, quat_normalize
+from px4mix.frames import R_frd2ned_from_quat, quat_normalize
 from px4mix.gap.nominal import NominalModel
+from px4mix.sim.rigid_body import RigidBody
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +263,8 @@ def make_blocks(t_s: np.ndarray, ok: np.ndarray, block_s: float) -> np.ndarray:
 def replay_error(data: GapData, model: NominalModel, correction: np.ndarray | None = None, *, window_s: float = 1.0,
                  rows: np.ndarray | None = None) -> dict:
     """Drive the rigid body open loop with the logged ESC commands over windows of ``window_s``, each
-    re-initialised from the logged velocity, attitude and rates; return velocity and rate RMSE at window end.
+    re-initialised from the logged velocity, attitude and rates (px4mix.sim.rigid_body RK4, the simulator's own
+    integrator); return velocity and rate RMSE at window end.
 
     ``correction`` (N, 6) is an effect's extra specific force / angular acceleration evaluated on the logged
     state (the effect added to the model). ``rows`` limits the windows to those starting in these rows.
@@ -282,24 +284,27 @@ def replay_error(data: GapData, model: NominalModel, correction: np.ndarray | No
     if not starts:
         return {"windows": 0, "vel_rmse_mps": float("nan"), "rate_rmse_radps": float("nan"), "window_s": window_s}
     starts = np.array(starts)
+    B = len(starts)
+    pos = np.zeros((B, 3))
     v = data.vel_ned_mps[starts].copy()
     q = data.q_wxyz[starts].copy()
     w = data.w_frd_radps[starts].copy()
-    g = np.array([0.0, 0.0, GRAVITY_MPS2])
+    body = RigidBody(model.inertia_kgm2)  # px4mix.sim's integrator: RK4, forces held over the step
+    J = model.thrust_jacobian
+    inv_mass = np.full((B, 1), 1.0 / model.mass_kg)
+    zero = np.zeros((B, 3))
     for k in range(n_win):
         idx = starts + k
-        R = R_frd2ned_from_quat(q)
-        acc = model.predict(data.thrust_nom_n[idx], v, R, w)
+        T = data.thrust_nom_n[idx]
+        acc = T @ J.T  # rotor specific force and angular acceleration
+        drag_ned = -model.drag_linear_n_per_mps * v
+        moment = (acc[:, 3:] @ model.inertia_kgm2.T) - model.drag_angular_nm_per_radps * w
+        force = acc[:, :3] * model.mass_kg
         if correction is not None:
-            acc = acc + correction[idx]
-        v = v + dt * (np.einsum("nij,nj->ni", R, acc[:, :3]) + g)
-        w_new = w + dt * acc[:, 3:]
-        wm = 0.5 * (w + w_new)
-        ang = np.linalg.norm(wm, axis=1) * dt
-        axis = np.divide(wm, np.linalg.norm(wm, axis=1, keepdims=True) + 1e-300)
-        dq = np.column_stack([np.cos(ang / 2), axis * np.sin(ang / 2)[:, None]])
-        q = quat_normalize(quat_multiply(q, dq))
-        w = w_new
+            force = force + correction[idx, :3] * model.mass_kg
+            moment = moment + correction[idx, 3:] @ model.inertia_kgm2.T
+        pos, v, q, w = body.step(pos, v, q, w, force, drag_ned if model.drag_linear_n_per_mps else zero, moment,
+                                 inv_mass, dt)
     end = starts + n_win
     ev = v - data.vel_ned_mps[end]
     ew = w - data.w_frd_radps[end]
