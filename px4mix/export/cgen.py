@@ -159,6 +159,12 @@ typedef char {p}_arithmetic_shift_check[((-1 >> 1) == -1) ? 1 : -1];
 #else
 #define {P}_ALIGN4
 #endif
+/* LDM of a row group's weight words by inline asm (ARM GCC/Clang only; the C fallback is the same arithmetic) */
+#if {P}_DSP && defined(__ARM_FEATURE_DSP) && defined(__GNUC__) && !defined({P}_NO_ASM)
+#define {P}_LDM_ASM 1
+#else
+#define {P}_LDM_ASM 0
+#endif
 /* hide a table pointer's value so weights are loaded (LDR/LDRD) rather than synthesised as constants */
 #define {P}_OPAQUE(ptr) __asm__("" : "+r"(ptr))
 /* two adjacent int16 as one little-endian word (LDR; unaligned LDR is fine on ARMv7-M) */

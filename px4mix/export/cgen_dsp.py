@@ -49,22 +49,30 @@ def dsp_tables(plan: QuantPlan, p: str, P: str) -> str:
 
 
 def dsp_state_term(plan: QuantPlan, p: str, P: str) -> str:
+    """Row groups of GROUP accumulators; per input pair one LDR of x, one LDM of the group's weight words (inline
+    asm on ARM GCC/Clang: GCC never merges these loads into LDM itself; plain C loads elsewhere), GROUP SMLADs."""
     l1 = plan.layers[0]
     nx, H1 = plan.n_x, l1.W.shape[0]
     c = f"    const uint32_t *w = {p}_l1x_wp;\n    const int32_t *b = {p}_l1x_b;\n    {P}_OPAQUE(w);\n    {P}_OPAQUE(b);\n"
-    off = 0
     npair = (nx + 1) // 2
     for g0 in range(0, H1, GROUP):
         rows = list(range(g0, min(g0 + GROUP, H1)))
+        g = len(rows)
+        regs = [f"r{4 + i}" for i in range(g)]
         c += "    {\n" + "".join(f"        int32_t a{i} = b[{k}];\n" for i, k in enumerate(rows))
         for jp in range(npair):
             tail = nx % 2 and jp == npair - 1
             xv = f"(int32_t)x_q[{nx - 1}]" if tail else f"{p}_ld2(&x_q[{2 * jp}])"
             c += f"        {{\n            const {'int32_t' if tail else 'uint32_t'} xp = {xv};\n"
-            for i in range(len(rows)):
-                op = f"{P}_SMLABB(w[{off}], xp, a{i})" if tail else f"{P}_SMLAD(xp, w[{off}], a{i})"
+            c += f"#if {P}_LDM_ASM\n"
+            c += "            register uint32_t " + ", ".join(f"t{i} __asm__(\"{r}\")" for i, r in enumerate(regs)) + ";\n"
+            c += (f"            __asm__ volatile(\"ldmia %[p]!, {{{', '.join(regs)}}}\" : [p] \"+r\"(w), "
+                  + ", ".join(f"\"=r\"(t{i})" for i in range(g)) + " : : \"memory\");\n")
+            c += "#else\n" + "".join(f"            const uint32_t t{i} = w[{i}];\n" for i in range(g))
+            c += f"            w += {g};\n#endif\n"
+            for i in range(g):
+                op = f"{P}_SMLABB(t{i}, xp, a{i})" if tail else f"{P}_SMLAD(xp, t{i}, a{i})"
                 c += f"            a{i} = {op};\n"
-                off += 1
             c += "        }\n"
         c += "".join(f"        s_acc[{k}] = a{i};\n" for i, k in enumerate(rows)) + "    }\n"
     if not nx:
