@@ -93,3 +93,17 @@ def test_float32_comparison_kernel_runs_on_m4f(tmp_path):
         got = np.frombuffer(bytes(emu.uc.mem_read(BUF_OUT, 16)), "<f4")
         np.testing.assert_allclose(got, forward(art, u[i:i + 1], x[i:i + 1], clip=True)[0], atol=2e-6)
         assert c["executed"] > 1000 and c["mix"]["vmul"] > 100 and c["mix"]["vadd"] > 100
+
+
+@pytest.mark.parametrize("opt", ["-O0", "-Os"])
+def test_other_optimisation_levels_bit_exact(nn_export, tmp_path, opt):
+    """The inline-asm LDM path must hold at every optimisation level (r7 is the Thumb frame pointer at -O0)."""
+    from px4mix.export.intref import int_forward
+    from px4mix.export.target import run_kernel
+    from px4mix.export.verify import corner_vectors, random_vectors
+
+    plan = nn_export.plan
+    v = np.concatenate([corner_vectors(plan, n_random=20)[:60], random_vectors(plan, 60, 5)])
+    b = build_arm(nn_export.sources(), nn_export.directory, "cortex-m4", "px4mix_mixer_mix", tmp_path, [opt])
+    got = run_kernel(Emulator(b, "cortex-m4"), nn_export.prefix, plan.n_x, plan.n_motors, v[:, :4], v[:, 4:])
+    assert np.array_equal(got, int_forward(plan, v[:, :4], v[:, 4:]))

@@ -12,6 +12,8 @@ import numpy as np
 
 from px4mix.export.quantize import QuantPlan
 
+# ascending LDM list avoiding r7 (Thumb frame pointer at -O0) and r9 (platform register in some ABIs)
+LDM_REGS = ("r3", "r4", "r5", "r6", "r8")
 GROUP = 5  # accumulators per state-term group (measured: 5 gives the fewest M4 instructions of 4, 5, 6)
 
 
@@ -58,7 +60,7 @@ def dsp_state_term(plan: QuantPlan, p: str, P: str) -> str:
     for g0 in range(0, H1, GROUP):
         rows = list(range(g0, min(g0 + GROUP, H1)))
         g = len(rows)
-        regs = [f"r{4 + i}" for i in range(g)]
+        regs = LDM_REGS[:g]
         c += "    {\n" + "".join(f"        int32_t a{i} = b[{k}];\n" for i, k in enumerate(rows))
         for jp in range(npair):
             tail = nx % 2 and jp == npair - 1
