@@ -102,6 +102,7 @@ class RigidBody:
         Kb[:, :, 3:10] = K0[:, :, 3:10]
         Kb[0:4, 0:4, 10:19] = R_TENSOR.reshape(4, 4, 9)
         self.Kb = Kb.reshape(49, 19)
+        self._scaled_for, self._scaled_cache = None, None
 
     def step(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s: float):
         """One RK4 step; forces exclude gravity; ``inv_mass_kg`` (B, 1). Returns new (pos, vel, q, omega).
@@ -111,30 +112,34 @@ class RigidBody:
         B = q.shape[0]
         if B > SMALL_BATCH:
             return self._step_gemm(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
-        K = ((force_frd_n * inv_mass_kg) @ self.KF).reshape(B, 49, 10) + self.K0
-        c = np.concatenate([force_ned_n * inv_mass_kg + GRAVITY_NED, np.zeros((B, 4)),
-                            moment_frd_nm @ self.I_inv.T], axis=1)[:, None, :]
+        hh = 0.5 * dt_s  # stages carry (h/2) k directly: one call per stage update
+        KFh, K0h = self._scaled(hh)
+        K = ((force_frd_n * inv_mass_kg) @ KFh).reshape(B, 49, 10) + K0h
+        c = np.concatenate([(force_ned_n * inv_mass_kg + GRAVITY_NED) * hh, np.zeros((B, 4)),
+                            moment_frd_nm @ (hh * self.I_inv.T)], axis=1)[:, None, :]
         y1 = np.concatenate([vel, q, omega], axis=1)[:, None, :]  # (B, 1, 10): [vel, q, omega]
 
-        def deriv(y):
+        def half_step(y):
             u = y[:, :, 3:10]
             return (u.transpose(0, 2, 1) * u).reshape(B, 1, 49) @ K + c
 
-        h = dt_s
-        k1 = deriv(y1)
-        y2 = y1 + (0.5 * h) * k1
-        k2 = deriv(y2)
-        y3 = y1 + (0.5 * h) * k2
-        k3 = deriv(y3)
-        y4 = y1 + h * k3
-        k4 = deriv(y4)
-        y = (y1 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4))[:, 0, :]
-        v_mean = (y1 + 2.0 * (y2 + y3) + y4)[:, 0, 0:3]
-        pos_new = pos + (h / 6.0) * v_mean
+        d1 = half_step(y1)
+        d2 = half_step(y1 + d1)
+        d3 = half_step(y1 + d2)
+        d4 = half_step(y1 + (d3 + d3))
+        s = d2 + d3
+        y = (y1 + (d1 + s + s + d4) * (1.0 / 3.0))[:, 0, :]
+        # position: RK4 of p' = v with the stage velocities v1 + {0, d1, d2, 2 d3}: p + h v1 + (h/3)(d1 + d2 + d3)
+        pos_new = pos + dt_s * vel + (dt_s / 3.0) * (d1 + s)[:, 0, 0:3]
         qn = y[:, 3:7]
         qn /= np.sqrt((qn * qn).sum(axis=1, keepdims=True))
         return pos_new, y[:, 0:3], qn, y[:, 7:10]
 
+    def _scaled(self, hh: float):
+        if self._scaled_for != hh:
+            self._scaled_cache = (self.KF * hh, self.K0 * hh)
+            self._scaled_for = hh
+        return self._scaled_cache
 
     def _step_gemm(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, h):
         B = q.shape[0]
