@@ -44,6 +44,7 @@ def test_mix_from_state_uses_named_features(setup):
     x = compute_features(art.features, st.as_arrays())
     cmd = m.mix(wrench, st)
     assert cmd.shape == (4,) and np.all((cmd >= 0) & (cmd <= 1))
+    assert np.array_equal(cmd, fixed_point_forward(info.plan, wrench[None], x)[0])  # fast path == reference
     np.testing.assert_allclose(cmd, forward(art, wrench[None], x, clip=True)[0], atol=5e-4)
     # a roll moment raises the motors on one side, lowers the other: the kernel sees the wrench, not a constant
     d = m.mix(wrench + [0, 0.3, 0, 0], st) - cmd

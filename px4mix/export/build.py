@@ -122,6 +122,10 @@ class KernelLib:
             self._mix(u, None, out, n)
         return out
 
+    def mix_into(self, u_q: np.ndarray, x_q: np.ndarray, out: np.ndarray) -> None:
+        """One vector, caller-owned int16 buffers (no allocation; the simulator's per-step path)."""
+        self._mix(u_q, x_q.ctypes.data if self.plan.n_x else None, out, 1)
+
     def motor_sweep(self, x_q_one: np.ndarray, o_q: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(x_q_one, dtype=np.int16).reshape(-1)
         o = np.ascontiguousarray(o_q, dtype=np.int16)

@@ -29,6 +29,16 @@ class CMixer:
         self._lib = KernelLib(lib_path, self.export)
         self.n_motors = self.plan.n_motors
         self.name = f"c:{self.export.prefix}"
+        # per-call fast path: quantiser constants as arrays, preallocated code buffers (same arithmetic as
+        # px4mix.export.quantize.quantize_input_values)
+        specs = self.plan.inputs_u + self.plan.inputs_x
+        self._off = np.array([s.offset for s in specs])
+        self._scale = np.array([2.0**s.frac for s in specs])
+        self._lo = np.array([s.q_lo for s in specs], dtype=np.float64)
+        self._hi = np.array([s.q_hi for s in specs], dtype=np.float64)
+        self._codes = np.zeros(len(specs), dtype=np.int16)
+        self._out = np.zeros((1, self.n_motors), dtype=np.int16)
+        self._out_lsb = 2.0 ** -self.plan.out_frac
 
     def reset(self) -> None:
         """The kernel is stateless."""
@@ -42,5 +52,11 @@ class CMixer:
         return dequantize_outputs(self.plan, self._lib.mix(u_q, x_q))
 
     def mix(self, wrench_sp: np.ndarray, state: MixerState) -> np.ndarray:
-        x = compute_features(self.features, state.as_arrays()) if self.features else None
-        return self.mix_batch(np.asarray(wrench_sp, dtype=np.float64).reshape(1, 4), x)[0]
+        v = np.asarray(wrench_sp, dtype=np.float64).reshape(4)
+        if self.features:
+            v = np.concatenate([v, compute_features(self.features, state.as_arrays())[0]])
+        q = np.floor((v - self._off) * self._scale + 0.5)
+        np.clip(np.where(np.isnan(q), 0.0, q), self._lo, self._hi, out=q)
+        self._codes[:] = q
+        self._lib.mix_into(self._codes[:4], self._codes[4:], self._out)
+        return self._out[0] * self._out_lsb
