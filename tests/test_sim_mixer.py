@@ -80,3 +80,29 @@ def test_hexa_and_octo_allocation():
         W = np.array([[20.0, 0.2, -0.1, 0.05]])
         u = m.allocate(W)
         np.testing.assert_allclose(effectiveness_matrix(v) @ u[0], W[0], atol=1e-9)
+
+
+def test_model_artifact_in_the_mixer_slot_flies_like_the_equivalent_px4_allocation():
+    """A baseline artifact k0 + sqrt(k1 + A u) built to equal PX4's unsaturated allocation + THR_MDL_FAC
+    linearisation (x = -b/2a + sqrt(b^2/4a^2 + P u / a), P = pinv(E)) flies the same trajectory through ModelMixer."""
+    from px4mix.models.artifact import FORMAT, FORMAT_VERSION, MixerArtifact
+    from px4mix.models.mixer import ModelMixer
+    from px4mix.sim import load_scenario, simulate
+
+    v = preset("quad500")
+    a = v.thr_mdl_fac
+    b = 1 - a
+    P = np.linalg.pinv(effectiveness_matrix(v))
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": "baseline", "n_motors": 4, "features": [],
+            "feature_map": "none", "normalisation": {"wrench_mean": [0.0] * 4, "wrench_std": [1.0] * 4,
+                                                     "feature_mean": [], "feature_std": []},
+            "output": {"offset": 0.0, "scale": 1.0, "range": [0.0, 1.0]}, "name": "px4_equivalent"}
+    weights = {"A": P / a, "k1": np.full(4, b * b / (4 * a * a)), "k0": np.full(4, -b / (2 * a))}
+    model = ModelMixer(MixerArtifact(meta, weights))
+    sc = load_scenario("hover").with_duration(10).with_vehicle(v)
+    px4 = simulate(sc, record_log=False)
+    assert px4.trace["esc_cmd"].max() < 0.999  # no desaturation in this flight: the two mixers must agree exactly
+    flown = simulate(sc, mixer=model, record_log=False)
+    assert flown.truth["mixer"] == "model:px4_equivalent"
+    np.testing.assert_allclose(flown.trace["esc_cmd"], px4.trace["esc_cmd"], atol=1e-9)
+    np.testing.assert_allclose(flown.trace["pos_ned_m"], px4.trace["pos_ned_m"], atol=1e-9)
