@@ -297,3 +297,17 @@ def test_ardupilot_esc_telemetry_for_an_octocopter(tmp_path):
     assert rpm[1, 4:].tolist() == pytest.approx([5090, 5091, 5092, 5093])  # 5-8 (t = 0.11, 0.21 s) interpolated to 0.2 s
     assert np.isnan(rpm[0, 4])  # before the first 5_TO_8 message: no value, not an extrapolation
     assert log[S.ESC_VOLTAGE].values[2, 0] == pytest.approx(16.5) and log[S.ESC_CURRENT].values[5, 0] == pytest.approx(12.05)
+
+
+def test_messages_outside_the_dialect_are_skipped_without_damage(tmp_path):
+    buf = io.BytesIO()
+    w = TlogWriter(buf)  # ardupilotmega: ESC_TELEMETRY_1_TO_4 (11030) is not in the common dialect
+    w.write(hb(), 0.0)
+    esc = M.MAVLink_esc_telemetry_1_to_4_message([30] * 4, [1650] * 4, [100] * 4, [0] * 4, [4000] * 4, [1] * 4)
+    for k in range(20):
+        w.write(attitude(0.1 * k, 0.01 * k), 0.1 * k)
+        for _ in range(k % 3):  # zero, one or two unknown messages in a row
+            w.write(esc, 0.1 * k + 0.01)
+    log, damage = read_bytes(tmp_path, buf.getvalue(), dialect="common")
+    assert damage == [] and len(log[S.EULER]) == 20
+    assert any("11030 x19" in x for x in log.meta.warnings)  # 0+1+2+0+1+2... over 20 steps

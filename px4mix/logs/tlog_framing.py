@@ -78,6 +78,44 @@ def _next_candidate(data, start: int, n: int) -> int:
     return best
 
 
+_UNKNOWN_CHAIN = 8  # how many unknown-id records in a row may lead to a CRC-checked one
+
+
+def _chain_valid(data, j: int, n: int, mav, mav_map, MAVError, depth: int) -> bool:
+    """True if the record at ``j`` is the end of the file, a CRC-valid known packet, or an unknown-id record
+    followed (within ``depth`` records) by one of those."""
+    if j == n:
+        return True
+    if depth == 0 or j + TS_LEN >= n or data[j + TS_LEN] not in (STX_V1, STX_V2):
+        return False
+    hdr = _record_length(data, j, n)
+    if hdr is None or j + hdr[0] > n:
+        return False
+    length, msgid = hdr
+    if msgid not in mav_map:
+        return _chain_valid(data, j + length, n, mav, mav_map, MAVError, depth - 1)
+    try:
+        mav.decode(bytearray(data[j + TS_LEN : j + length]))
+    except (MAVError, struct.error, ValueError, IndexError):
+        return False
+    return True
+
+
+def _hides_packet(data, start: int, stop: int, n: int, mav, mav_map, MAVError) -> bool:
+    """True if a CRC-valid known packet record starts in [start, stop)."""
+    j = _next_candidate(data, start, n)
+    while j < stop:
+        hdr = _record_length(data, j, n)
+        if hdr is not None and hdr[1] in mav_map and j + hdr[0] <= n:
+            try:
+                mav.decode(bytearray(data[j + TS_LEN : j + hdr[0]]))
+                return True
+            except (MAVError, struct.error, ValueError, IndexError):
+                pass
+        j = _next_candidate(data, j + 1, n)
+    return False
+
+
 def iter_records(data: bytes, mod, report: FramingReport) -> Iterator[tuple[int, int, object]]:
     """Yield (offset, timestamp_us, message) for every record whose packet decodes with a good CRC."""
     mav = mod.MAVLink(None)
@@ -120,8 +158,11 @@ def iter_records(data: bytes, mod, report: FramingReport) -> Iterator[tuple[int,
                     yield i, unpack_ts(data, i)[0], msg
                     i = end
                     continue
-            elif end == n or (end + TS_LEN < n and data[end + TS_LEN] in (STX_V1, STX_V2)):
-                # well framed, followed by another record: a message this dialect does not know
+            elif (bad_start is None and _chain_valid(data, end, n, mav, mav_map, MAVError, _UNKNOWN_CHAIN)
+                  and not _hides_packet(data, i + 1, end, n, mav, mav_map, MAVError)):
+                # in sync (the previous record ended here), well framed, followed by records that lead to a
+                # CRC-checked packet or the end, and covering no CRC-valid packet: a message this dialect does
+                # not know. Without a CRC, a corrupted header could otherwise swallow good records.
                 close_bad(i)
                 report.unknown_ids[msgid] = report.unknown_ids.get(msgid, 0) + 1
                 i = end
