@@ -58,12 +58,19 @@ def strict_compile(exp: ExportDir, workdir: Path, extra: list[str] = ()) -> None
     """gcc -std=c99 -Wall -Wextra -Werror -pedantic on the kernel alone (and its header from C++ too)."""
     run_cc([CC, *STRICT_FLAGS, *extra, "-c", str(exp.sources()[0]), "-o", str(workdir / "strict.o")],
            f"strict C99 compile {' '.join(extra)}".strip())
+    headers = [f"{exp.prefix}.h"] + [h for h in (f"{exp.prefix}_quant.h", f"{exp.prefix}_px4.h")
+                                      if (exp.directory / h).is_file()]
+    includes = "".join(f'#include "{h}"\n' for h in headers)
+    probe_c = workdir / "headers_c.c"
+    probe_c.write_text(includes + "int main(void) { return 0; }\n")
+    run_cc([CC, *STRICT_FLAGS, f"-I{exp.directory}", "-c", str(probe_c), "-o", str(workdir / "headers_c.o")],
+           "headers compiled as strict C99")
     cxx = shutil.which("g++")
     if cxx:
         probe = workdir / "header_cxx.cpp"
-        probe.write_text(f'#include "{exp.prefix}.h"\nint main() {{ return 0; }}\n')
+        probe.write_text(includes + "int main() { return 0; }\n")
         run_cc([cxx, "-std=c++17", "-Wall", "-Wextra", "-Werror", f"-I{exp.directory}", "-c", str(probe), "-o",
-                str(workdir / "header_cxx.o")], "header compiled as C++")
+                str(workdir / "header_cxx.o")], "headers compiled as C++")
 
 
 def shared_library(exp: ExportDir, *, emulate_dsp: bool = False, cache_dir: Path | None = None) -> Path:

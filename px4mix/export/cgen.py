@@ -152,6 +152,9 @@ static inline int16_t {p}_ssat16(int32_t v) {{ return (int16_t)(v < -32768 ? -32
 #endif
 
 #if {P}_DSP
+#if defined(__BYTE_ORDER__) && defined(__ORDER_LITTLE_ENDIAN__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "the DSP path packs int16 pairs little-endian; build with -D{P}_FORCE_PORTABLE on a big-endian core"
+#endif
 /* The DSP path shifts negative accumulators right: it needs an arithmetic shift (all ARM compilers). */
 typedef char {p}_arithmetic_shift_check[((-1 >> 1) == -1) ? 1 : -1];
 #if defined(__GNUC__)
