@@ -83,3 +83,25 @@ def test_bad_scenario_files(tmp_path):
         load_scenario(p)
     with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
         load_scenario("nope")
+
+
+def test_bad_runtime_configuration_is_refused():
+    from px4mix.sim import make_effect
+
+    sc = load_scenario("hover").with_duration(2)
+    with pytest.raises(ConfigError, match="motor=7 but vehicle 'sih_quadx' has motors 0..3"):
+        simulate(sc, effects=[make_effect("motor_weak", {"motor": 7})], record_log=False)
+
+    class Bad:
+        n_motors, name = 4, "bad"
+
+        def reset(self):
+            pass
+
+        def mix(self, wrench_sp, state):
+            return np.zeros(3)
+
+    with pytest.raises(ConfigError, match=r"mixer 'bad' returned shape \(3,\), expected \(4,\)"):
+        simulate(sc, mixer=Bad(), record_log=False)
+    with pytest.raises(ConfigError, match=r"\[initial\] takes"):
+        scenario_from_dict({"mission": [{"type": "hover", "duration_s": 1}], "initial": {"z": 3}})

@@ -174,6 +174,8 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
         effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
     check_effect_list(effects, where)
     init = doc.get("initial", {})
+    if not isinstance(init, dict) or set(init) - {"north_east_m", "yaw_deg"}:
+        raise ConfigError(f"{where}: [initial] takes north_east_m = [n, e] and yaw_deg")
     rates = dict(DEFAULT_LOG_RATES_HZ)
     for k, v in doc.get("logging", {}).items():
         if k not in rates:
@@ -182,6 +184,8 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
             raise ConfigError(f"{where}: [logging] {k} must be a rate > 0 Hz, got {v!r}")
         rates[k] = float(v)
     physics = _table(doc, "physics", PhysicsConfig, where)
+    if not (physics.gear_height_m > 0 and physics.max_rotor_speed_radps > 0 and physics.idle_s >= 0):
+        raise ConfigError(f"{where}: [physics] needs gear_height_m > 0, max_rotor_speed_radps > 0, idle_s >= 0")
     if physics.rate_hz < 100 or physics.controller_rate_hz > physics.rate_hz:
         raise ConfigError(f"{where}: [physics] needs rate_hz >= 100 and controller_rate_hz <= rate_hz")
     if abs(physics.rate_hz / physics.controller_rate_hz - round(physics.rate_hz / physics.controller_rate_hz)) > 1e-9:

@@ -17,7 +17,7 @@ import numpy as np
 from px4mix.errors import ConfigError
 from px4mix.mixing import Mixer, MixerState
 from px4mix.sim.controller import CascadeController, ControllerGains
-from px4mix.sim.effects import Effect, check_effect_list
+from px4mix.sim.effects import Effect, EffectName, check_effect_list
 from px4mix.sim.mixer_px4 import Px4Mixer
 from px4mix.sim.motors import thrust_curve
 from px4mix.sim.plant import Plant
@@ -123,9 +123,13 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
     B = len(seeds)
     if B < 1 or len(effects_per_vehicle) != B:
         raise ConfigError(f"simulate_batch: {len(effects_per_vehicle)} effect lists for {B} seeds")
+    sc, v, phys = scenario, scenario.vehicle, scenario.physics
     for effs in effects_per_vehicle:
         check_effect_list(list(effs))
-    sc, v, phys = scenario, scenario.vehicle, scenario.physics
+        for e in effs:
+            if e.name == EffectName.MOTOR_WEAK and e.params.motor >= v.rotor_count:
+                raise ConfigError(f"motor_weak: motor={e.params.motor} but vehicle '{v.name}' has motors "
+                                  f"0..{v.rotor_count - 1}")
     sub = int(round(phys.rate_hz / phys.controller_rate_hz))
     dt_c = 1.0 / phys.controller_rate_hz
     track = compile_mission(sc, dt_c)
@@ -170,8 +174,10 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
             x = batch_mix(W)
         else:
             states = _mixer_states(t, plant)
-            x = np.stack([np.asarray(mixer.mix(W[b], states[b]), dtype=float) for b in range(B)])
+            x = np.stack([np.asarray(mixer.mix(W[b], states[b]), dtype=float).reshape(-1) for b in range(B)])
         if mixer is not px4:  # foreign mixers: NaN means stopped (PX4 actuator_motors), clip to [0, 1]
+            if x.shape != (B, n):
+                raise ConfigError(f"mixer '{mixer.name}' returned shape {x.shape[1:]}, expected ({n},) commands")
             x = np.clip(np.nan_to_num(x, nan=0.0), 0.0, 1.0)
         idle = (contact & (pos_sp[2] >= ground_sp)) | ~armed  # spool-down on the ground (PX4: idle until takeoff)
         if idle.any():
