@@ -1,9 +1,11 @@
 """The ARMv7E-M path of the nn kernel: packed int16-pair tables, SMLAD dual MACs, USAT/SSAT with shift operands.
 
 Same arithmetic as the portable path (and ``intref``): only the instructions differ. Tables are read through an
-opaque pointer (an empty asm) so the compiler loads weight pairs with LDR/LDRD instead of synthesising each
-constant; shifts are literals so USAT/SSAT take them as an ASR operand. The state term runs over row groups of
-``GROUP`` accumulators so one input pair feeds several rows while it sits in a register.
+opaque pointer (an empty asm) so the compiler loads weight pairs instead of synthesising each constant; shifts are
+literals so USAT/SSAT take them as an ASR operand. The state term runs over row groups of ``GROUP`` accumulators:
+one input pair feeds GROUP rows while it sits in a register, and the group's weight words arrive with one LDM
+(inline asm on ARM GCC/Clang, which never merge the loads themselves; plain C loads on other compilers and in the
+host emulation). Motors are evaluated two per pass so each state accumulator and weight word is loaded once.
 """
 
 from __future__ import annotations
