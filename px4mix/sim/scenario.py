@@ -105,7 +105,7 @@ class Scenario:
 
 
 def bundled_scenarios() -> list[str]:
-    d = resources.files("px4mix.data") / "scenarios"
+    d = resources.files("px4mix") / "data" / "scenarios"
     return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
 
 
@@ -115,7 +115,7 @@ def load_scenario(spec: str | Path) -> Scenario:
     if not path.suffix and not path.exists():
         if str(spec) not in bundled_scenarios():
             raise ConfigError(f"unknown scenario '{spec}' (bundled: {', '.join(bundled_scenarios())}; or a .toml path)")
-        path = Path(str(resources.files("px4mix.data") / "scenarios" / f"{spec}.toml"))
+        path = Path(str(resources.files("px4mix") / "data" / "scenarios" / f"{spec}.toml"))
     if not path.exists():
         raise InputFileError(f"{path}: no such file")
     if path.is_dir():
