@@ -65,8 +65,8 @@ def test_trained_model_exports_and_verifies(tmp_path):
 
     veh = preset("sih_quadx")
     logs = [synthetic_flight(veh, seed=s, duration_s=20).log for s in range(3)]
-    fit_logs(logs, FitConfig(models=("nn",), split="flight", ensemble=2, epochs=10, progress=False), vehicle=veh,
-             out_dir=tmp_path / "fit")
+    fit_logs(logs, FitConfig(models=("baseline_subset", "nn"), split="flight", ensemble=2, epochs=10, progress=False),
+             vehicle=veh, out_dir=tmp_path / "fit")
     art = load_artifact(tmp_path / "fit" / "models" / "nn")
     ds = build_dataset(logs, veh)
     export_model(tmp_path / "fit" / "models" / "nn", tmp_path / "e", calibration=(ds.u, ds.features(art.features)))
@@ -75,6 +75,13 @@ def test_trained_model_exports_and_verifies(tmp_path):
     assert r["accuracy"]["max_err_percent_of_range"] <= 0.05
     if r["targets"]["cortex-m4"]["available"]:
         assert r["targets"]["cortex-m4"]["bit_exact"] and r["targets"]["cortex-m4"]["instructions_per_cycle"] <= 1000
+    # the trained quadratic-feature sqrt baseline (eq. 12) too
+    sub = load_artifact(tmp_path / "fit" / "models" / "baseline_subset")
+    assert sub.meta["feature_map"] == "quadratic"
+    export_model(tmp_path / "fit" / "models" / "baseline_subset", tmp_path / "es",
+                 calibration=(ds.u, ds.features(sub.features)), onnx=False)
+    r = verify(tmp_path / "es", VerifyOptions(n_vectors=5000, sanitizer_vectors=2000, targets=()))
+    assert r["host"]["bit_exact"] and r["accuracy"]["max_err_percent_of_range"] <= 0.05
 
 
 def test_calibration_from_a_real_log(model, tmp_path, capsys):
