@@ -164,7 +164,6 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
         t = k * dt_c
         if plant.any_wind and k % GUST_BLOCK == 0:
             noise = np.stack([g.standard_normal((GUST_BLOCK, 3)) for g in gens], axis=1)
-        landed = contact_time >= LANDED_AFTER_S
         contact = plant.contact
         pos_sp = track.pos_ned_m[k]
         W = ctrl.update(plant.pos, plant.vel, plant.R_flat, plant.omega, pos_sp, track.vel_ned_mps[k],
