@@ -51,10 +51,39 @@ def arm_cost(sources, include, cpu, entry, extra, rows_u, rows_x, dtype, fpu=Fal
             "flash_bytes": b.flash_bytes, "stack_bytes": b.stack_bytes}
 
 
+def trained_models(work: Path) -> dict:
+    """Every model kind from the real trainer on synthetic flights: accuracy, M4 instructions, flash."""
+    from px4mix.export.verify import VerifyOptions, verify
+    from px4mix.models.artifact import load_artifact
+    from px4mix.models.dataset import build_dataset
+    from px4mix.models.pipeline import COMPLEXITY, FitConfig, fit_logs
+    from px4mix.models.synthetic import synthetic_flight
+    from px4mix.vehicle import preset
+
+    veh = preset("sih_quadx")
+    logs = [synthetic_flight(veh, seed=s, duration_s=20).log for s in range(3)]
+    fit_logs(logs, FitConfig(models=COMPLEXITY, split="flight", ensemble=2, epochs=10, progress=False), vehicle=veh,
+             out_dir=work / "fit")
+    ds = build_dataset(logs, veh)
+    out = {}
+    for kind in COMPLEXITY:
+        art = load_artifact(work / "fit" / "models" / kind)
+        export_model(work / "fit" / "models" / kind, work / f"e_{kind}", calibration=(ds.u, ds.features(art.features)),
+                     vehicle=veh)
+        r = verify(work / f"e_{kind}", VerifyOptions(n_vectors=20000, targets=("cortex-m4",)))
+        m4 = r["targets"]["cortex-m4"]
+        out[kind] = {"features": len(art.features), "feature_map": art.meta.get("feature_map", "none"), "ok": r["ok"],
+                     "max_err_percent_of_range": r["accuracy"]["max_err_percent_of_range"],
+                     "m4_instructions": m4.get("instructions_per_cycle"), "m4_flash_bytes": m4.get("flash_bytes")}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--vectors", type=int, default=1_000_000)
+    ap.add_argument("--trained", action="store_true",
+                    help="also fit every model kind on 3 synthetic flights (px4mix.models) and export + verify each")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench-export-"))
     art = paper_nn_artifact()
@@ -112,7 +141,9 @@ def main() -> int:
                                       bq[:, 4:], "<i2")
         bacc = verify_accuracy(bexp)
         res["baseline_accuracy"] = {k: bacc[k] for k in ("max_err", "rms_err", "max_err_percent_of_range")}
-    print(json.dumps(res, indent=1) if args.json else json.dumps(res, indent=1))
+    if args.trained:
+        res["trained"] = trained_models(work)
+    print(json.dumps(res, indent=1))
     return 0
 
 
