@@ -92,6 +92,7 @@ class MavlinkVehicle:
         self._state = backend.state()
         self.commander.home_ned_m = np.array(self._state.position_ned_m, dtype=float)  # until arming sets it
         self._t_s = 0.0
+        self._built: dict = {}
         self._handlers = {
             "HEARTBEAT": lambda ls, peer, m: None,
             "COMMAND_LONG": self._on_command_long,
@@ -194,7 +195,14 @@ class MavlinkVehicle:
             self.recorder(self._t_s, "tx", msg)
 
     def _send_built(self, ls: _LinkState, msg_id: int, peer: Peer | None) -> bool:
-        msg = self.telemetry.build(msg_id, self._state)
+        # one message object per (id, state) however many links stream it; each link packs it with its own seq
+        key = (msg_id, id(self._state), self._state.t_s, self.commander.mode, self.commander.armed)
+        msg = self._built.get(key)
+        if msg is None:
+            msg = self.telemetry.build(msg_id, self._state)
+            if len(self._built) > 64:
+                self._built.clear()
+            self._built[key] = msg
         if msg is None:
             return False
         self._send(ls, msg, peer)
