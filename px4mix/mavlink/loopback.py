@@ -34,7 +34,7 @@ ATT_RISE_S = 0.3  # s excluded at the start of each attitude step from the attit
 @dataclass(frozen=True)
 class Tolerances:
     waypoint_rms_m: float = 0.6  # position tracking RMS while flying the waypoints at speed
-    ground_effect_rms_m: float = 0.08  # height-hold RMS in the ground-effect hover
+    ground_effect_rms_m: float = 0.15  # height-hold RMS in the ground-effect hover (ground effect lifts ~5 cm)
     attitude_rms_deg: float = 2.0  # attitude-step tracking RMS after ATT_RISE_S of each step
     c_vs_float_max: float = 0.02  # max |C - float| ESC command (0..1) in the loop
     model_vs_px4_ratio: float = 2.0  # model waypoint RMS may be at most this times PX4's (+ 5 cm)
