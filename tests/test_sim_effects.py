@@ -180,3 +180,24 @@ def test_effect_parsing_and_errors():
     with pytest.raises(ConfigError, match="expected key=value"):
         parse_effects("wind:speed")
     assert len(parse_effects("motor_weak:motor=0,motor_weak:motor=1")) == 2  # several weak motors are allowed
+
+
+def test_step_wise_use_without_end_period_keeps_derived_state_current():
+    """A step-wise caller (the MAVLink vehicle) may call step() with refresh every physics step and never
+    end_period(): the plant closes each period itself, and the gust process stays exact in time."""
+    p = _plant([make_effect("battery_sag", {"capacity_mah": 100.0}),
+                make_effect("wind", {"speed": 5.0, "gust_sigma": 1.0, "gust_length": 10.0})], height_m=50.0)
+    rng = np.random.default_rng(1)
+    soc0 = p.soc.copy()
+    g = []
+    for _ in range(3000):
+        p.step(np.full((1, 4), 0.6), rng.standard_normal((1, 3)))
+        g.append(p.gust[0].copy())
+    assert p.soc[0] < soc0[0] and p.current[0] > 1.0  # battery advanced without end_period
+    assert np.abs(p.specific_force_frd[0] - [0, 0, -9.80665]).max() > 1.0  # updated from the motion (climbing)
+    # the OU coefficient matches the real elapsed time (here one 2 ms step per refresh)
+    assert set(p._gust_cache) == {1}
+    a, _ = p._gust_cache[1]
+    assert float(a[0, 0]) == pytest.approx(math.exp(-5.0 * p.dt / 10.0), rel=1e-12)
+    g = np.array(g)
+    assert 0.5 < g[500:].std() < 1.5  # stationary spread ~ gust_sigma

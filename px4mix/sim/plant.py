@@ -93,6 +93,8 @@ class Plant:
         self._near_ground = True
         self._wf_b = None
         self._wf_now = self._wf
+        self._k_period_end = 0
+        self._k_aero = self._k_aero_prev = 0
         self._sum_lever = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
         self._mult = self._add = self._f_frd = self._f_ned = self._m_extra = None
         self._configure(0.0, initial=True)
@@ -176,9 +178,8 @@ class Plant:
         self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
         self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
         self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
-        speed = np.linalg.norm(wind_mean, axis=1)
-        self.gust_a, self.gust_b = gust_coefficients(speed, g_len, np.where(wind_on, g_sig, 0.0), self.aero_dt)
-        self.gust_a, self.gust_b = self.gust_a[:, None], self.gust_b[:, None]
+        self._gust_args = (np.linalg.norm(wind_mean, axis=1), g_len, np.where(wind_on, g_sig, 0.0))
+        self._gust_cache = {}
         if not self.any_wind:
             self.gust[:] = 0.0
         self.bat_on, self.any_bat = bat_on, bool(bat_on.any())
@@ -218,6 +219,10 @@ class Plant:
         ``refresh`` re-evaluates the aerodynamic effects (ground effect, drag, lift, gusts from ``gust_noise``,
         (B, 3) standard normal draws); the simulator refreshes once per controller period and holds them over the
         physics sub-steps, while motors and the rigid body advance every step."""
+        if refresh and self.k > self._k_period_end:
+            # the caller did not close the last period (e.g. a step-wise user stepping with refresh each time):
+            # close it here so acceleration, specific force and the battery stay current
+            self.end_period((self.k - self._k_period_end) * self.dt)
         while self._events and self.t >= self._events[0] - 1e-12:
             self._events.pop(0)
             self._configure(self.t)
@@ -269,6 +274,7 @@ class Plant:
 
     def _aero(self, ta: np.ndarray, gust_noise: np.ndarray | None) -> None:
         """Thrust multipliers/additions and drag forces, held until the next refresh."""
+        self._k_aero_prev, self._k_aero = self._k_aero, self.k
         self.rotor_speed = self.phys.max_rotor_speed_radps * np.sqrt(np.maximum(ta, 0.0) * (1.0 / self.t_max))
         R_flat = self.R_flat
         mult = None if self._eta_is_one else self.eta_total
@@ -294,8 +300,13 @@ class Plant:
         if not (self.any_rd or self.any_fd or self.any_lift):
             return
         if self.any_wind:
-            if gust_noise is not None:
-                self.gust = self.gust * self.gust_a + self.gust_b * gust_noise
+            if gust_noise is not None:  # exact OU update over the steps since the last refresh
+                steps = max(self.k - self._k_aero_prev, 1)
+                if steps not in self._gust_cache:
+                    a, b = gust_coefficients(*self._gust_args, steps * self.dt)
+                    self._gust_cache[steps] = (a[:, None], b[:, None])
+                a, b = self._gust_cache[steps]
+                self.gust = self.gust * a + b * gust_noise
             self.wind = self.wind_mean + self.gust
             v_air = self.vel - self.wind
         else:
@@ -323,6 +334,7 @@ class Plant:
     def end_period(self, period_s: float) -> None:
         """Once per controller period: kinematic acceleration, specific force, angular acceleration (averaged over
         the period), and the battery (electrical power, terminal voltage, current, state of charge)."""
+        self._k_period_end = self.k
         inv = 1.0 / period_s
         self.acc_ned = (self.vel - self._vel_prev) * inv
         self.omega_dot = (self.omega - self._omega_prev) * inv
