@@ -309,6 +309,20 @@ def _baseline_body(plan: QuantPlan, p: str, P: str) -> str:
         c += _table(P, f"{p}_prod_j", "uint8_t", plan.prod_pairs[:, 1])
         c += _table(P, f"{p}_prod_shift", "uint8_t", plan.prod_shift)
     c += f"""
+#if {P}_DSP && defined(__GNUC__)
+/* exact floor(sqrt(v)): Newton from above (CLZ guess >= sqrt(v), UDIV); the iterates decrease to the floor */
+static inline uint32_t {p}_isqrt(uint32_t v)
+{{
+    uint32_t r, y;
+    if (v == 0u) return 0u;
+    r = 1u << ((33 - __builtin_clz(v)) >> 1);
+    for (;;) {{
+        y = (r + v / r) >> 1;
+        if (y >= r) return r;
+        r = y;
+    }}
+}}
+#else
 /* exact floor(sqrt(v)), bit by bit (no division, no table) */
 static inline uint32_t {p}_isqrt(uint32_t v)
 {{
@@ -325,6 +339,7 @@ static inline uint32_t {p}_isqrt(uint32_t v)
     }}
     return r;
 }}
+#endif
 
 void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q)
 {{
