@@ -12,7 +12,9 @@ def register(sub) -> None:
     p = sub.add_parser("export", help="export a fitted mixer as fixed-point C (+ integer reference, ONNX)")
     p.add_argument("model_dir", metavar="MODEL_DIR", help="model artifact directory (model.json + weights.npz)")
     p.add_argument("--out", required=True, metavar="EXPORT_DIR", help="export directory (replaced atomically)")
-    p.add_argument("--target", default="portable", choices=["portable", "cortex-m4", "cortex-m7"])
+    p.add_argument("--target", default="portable", choices=["portable", "cortex-m4", "cortex-m7"],
+                   help="deployment target, recorded in export.json with its compiler flags; `verify` checks it "
+                        "(portable: both Cortex-M targets). The C is the same for all.")
     p.add_argument("--calibration", help="calibration inputs: flight log(s) (.ulg/.bin/.tlog/.csv/.log or a directory) "
                    "or .npz with u (N,4) and x (N,n_features)", metavar="LOG_OR_NPZ")
     p.add_argument("--prefix", default="px4mix_mixer", help="C symbol prefix (a valid C identifier)")
@@ -31,7 +33,8 @@ def register(sub) -> None:
     v.add_argument("--max-cpu", type=float, default=None, metavar="PCT", help="fail above this %% CPU (high estimate)")
     v.add_argument("--budget", type=float, default=0.1, metavar="PCT",
                    help="accuracy budget, %% of the command range (default 0.1)")
-    v.add_argument("--targets", default="cortex-m4,cortex-m7", help="comma list of targets, or 'none'")
+    v.add_argument("--targets", default="auto",
+                   help="comma list of cortex-m4/cortex-m7, 'none', or 'auto' (the export's --target; both for portable)")
     v.set_defaults(func=run_verify)
 
 
@@ -57,7 +60,14 @@ def run_verify(args) -> int:
     for name in ("rate_hz", "cpu_mhz"):
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')} must be > 0")
-    targets = () if args.targets.strip().lower() == "none" else tuple(t.strip() for t in args.targets.split(",") if t)
+    spec = args.targets.strip().lower()
+    if spec == "auto":
+        from px4mix.export import load_export
+
+        tgt = load_export(args.export_dir).meta.get("target", "portable")
+        targets = ("cortex-m4", "cortex-m7") if tgt == "portable" else (tgt,)
+    else:
+        targets = () if spec == "none" else tuple(t.strip() for t in spec.split(",") if t.strip())
     bad = [t for t in targets if t not in ("cortex-m4", "cortex-m7")]
     if bad:
         raise ConfigError(f"--targets: unknown {bad} (cortex-m4, cortex-m7 or none)")
