@@ -150,7 +150,9 @@ def fly_mission(k: int, names: list[str], args, out_dir: Path) -> list[dict]:
                      "predicted_motor": v.get("motor"), "confidence": v["confidence"], "correct": bool(correct),
                      "ambiguous_with": v.get("ambiguous_with", []),
                      "shrink": r["shrink"].get("fraction"), "replay": r["shrink"].get("replay"),
-                     "log_s": flog.duration_s, "diagnose_s": diag_s, "noise_scale": noise_scale,
+                     "log_s": flog.duration_s,
+                     "best_heldout_reduction": next((e["heldout_reduction"] for e in r["effects"]
+                                                     if e.get("heldout_reduction") is not None), None), "diagnose_s": diag_s, "noise_scale": noise_scale,
                      "truth_effects": truth.get("effects") if truth else None,
                      "params": next((e.get("summary") for e in r["effects"] if e["name"] == pred), None),
                      "fit_params": next((e.get("params") for e in r["effects"] if e["name"] == lab["effect"]), None)})
