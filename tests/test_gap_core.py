@@ -171,3 +171,20 @@ def test_decide_names_ambiguity_with_the_separating_manoeuvre_and_none_below_noi
     weak = [_score("thrust_scale", 0.03, (0.01, 0.05), -10.0, 0.6)]
     v = decide(weak, info)
     assert v["effect"] == "none" and "below the 5 %" in v["reason"]
+
+
+def test_vehicle_file_overrides_the_log_and_bad_vehicle_is_a_config_error(tmp_path):
+    from px4mix.errors import ConfigError
+    from px4mix.vehicle import write_qgc_params
+
+    v = preset("sih_quadx")
+    path = tmp_path / "quad.params"
+    write_qgc_params(path, dict(v.params))
+    flog = synthetic_flight("thrust_scale", {"eps": 0.06}, seed=8, duration_s=40.0, rate_hz=100.0)
+    flog.meta.params.clear()  # the log itself carries no parameters
+    r = diagnose_gap(flog, str(path), n_boot=20)
+    assert r["nominal"]["source"].startswith("vehicle file") and r["nominal"]["identified"] == []
+    assert r["verdict"]["effect"] == "thrust_scale"
+    assert r["effects"][0]["params"]["thrust_scale"] == pytest.approx(1.06, abs=0.005)
+    with pytest.raises(ConfigError, match="neither a vehicle preset"):
+        diagnose_gap(flog, str(tmp_path / "nope"), n_boot=20)
