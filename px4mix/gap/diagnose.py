@@ -73,6 +73,10 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
     scores, info = score_effects(prep, n_boot=n_boot, seed=seed)
     verdict = decide(scores, info, rule)
     verdict["supported"] = True
+    verdict["not_testable"] = {n.value: why for n, why in unavailable.items()}
+    if unavailable and verdict["effect"] == "none":
+        verdict["reason"] += "; not testable on this log: " + ", ".join(
+            f"{n.value} ({why})" for n, why in unavailable.items())
     lead = verdict.get("leading", verdict["effect"])
     winner = next((s for s in scores if s.name.value == lead), None)
     checks, shrink_d = None, None

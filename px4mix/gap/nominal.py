@@ -189,7 +189,8 @@ def identify_missing(model: NominalModel, u: np.ndarray, dt_s: float, meas: np.n
                                     "least squares of body-z specific force on rotor thrust", r2))
             model = replace(model, t_max_n=t_max)
         if "thrust_curve" in missing:
-            ident.append(Identified("THR_MDL_FAC", float(fac), 0.05, "grid search 0..1 (step 0.05) on body-z fit", r2))
+            ident.append(Identified("THR_MDL_FAC", float(fac), 0.025,
+                                    "grid search 0..1 in steps of 0.05 on the body-z fit (std: half a step)", r2))
             model = replace(model, thr_mdl_fac=float(fac))
     if "inertia" in missing:
         T = model.rotor_thrust_n(u, dt_s)
