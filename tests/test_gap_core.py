@@ -3,7 +3,6 @@ injected parameter, selection names the effect, nothing is named on clean data."
 
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 import pytest

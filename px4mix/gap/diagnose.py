@@ -14,7 +14,7 @@ from px4mix.flightlog import FlightLog
 from px4mix.gap.effects import EffectName, build_candidates
 from px4mix.gap.nominal import identify_missing, missing_parameters, nominal_from_vehicle
 from px4mix.gap.regimes import where as where_gap
-from px4mix.gap.residuals import GapData, prepare
+from px4mix.gap.residuals import prepare
 from px4mix.gap.select import VerdictRule, decide, prepare_stats, residual_checks, score_effects
 from px4mix.gap.shrink import shrink as shrink_gap
 from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params

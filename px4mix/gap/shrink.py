@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from px4mix.gap.nominal import NominalModel
-from px4mix.gap.residuals import CHANNELS, GapData, replay_error
+from px4mix.gap.residuals import CHANNELS, replay_error
 from px4mix.gap.select import EffectScore, Prepared, folds
 
 
