@@ -80,3 +80,46 @@ def test_mission_files(tmp_path):
     m = load_mission(str(p))
     assert m.speed_mps == 2.5 and m.waypoints_m == ((1.0, 2.0), (3.0, 4.0)) and m.takeoff_alt_m == 2.5
     assert load_mission("short").ge_hold_s < load_mission("standard").ge_hold_s
+
+
+@pytest.mark.parametrize("kind", ["model", "c"])
+def test_serve_session_loads_the_exported_mixer(export_dir, kind):
+    """`px4mix serve --mixer model DIR | c EXPORT_DIR` puts the artifact / the C kernel in the mixer slot."""
+    from px4mix.mavlink.server import LinkConfig, SessionOptions, serve_session
+    from test_mavlink_support import free_udp_port
+
+    path = export_dir / "model" if kind == "model" else export_dir
+    lines = []
+    rep = serve_session(SessionOptions(vehicle="quad500", mixer=(kind, str(path)), realtime=False, speed=0,
+                                       duration_s=0.2, links=LinkConfig(api_port=free_udp_port(), gcs_port=0,
+                                                                        api_local_port=0)),
+                        announce=lines.append)
+    assert rep.clock.ticks == 50
+    assert f"mixer {'model:exact_baseline' if kind == 'model' else 'c:px4mix_mixer'}" in lines[0]
+
+
+def test_exported_c_mixer_flies_a_pymavlink_takeoff(export_dir):
+    """The C kernel in the loop: arm + NAV_TAKEOFF over UDP, the vehicle climbs to MIS_TAKEOFF_ALT and hovers."""
+    import math
+    import time
+
+    from pymavlink import mavutil
+
+    from px4mix.export.ctypes_mixer import CMixer
+    from test_mavlink_support import served_vehicle
+
+    with served_vehicle(speed=4.0, vehicle_name="quad500", mixer=CMixer(export_dir), mixer_kind=MixerKind.C) as (port, h):
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, dialect="common")
+        assert conn.wait_heartbeat(timeout=10) is not None
+        conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        conn.mav.command_long_send(1, 1, 22, 0, *([math.nan] * 7))
+        t_end, rel = time.monotonic() + 15, None
+        while time.monotonic() < t_end:
+            m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)
+            if m is not None and abs(m.relative_alt - 2500) < 100:
+                rel = m.relative_alt
+                break
+        conn.close()
+        assert rel is not None, "did not reach 2.5 m on the C mixer"
+        assert h["backend"].mixer_name == "c:px4mix_mixer"
+        assert np.all((h["backend"].esc_cmd > 0.3) & (h["backend"].esc_cmd < 0.8))
