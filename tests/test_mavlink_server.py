@@ -131,3 +131,37 @@ def test_rt_priority_is_validated():
         RealTimeClock(0.004, rt_priority=0)
     with pytest.raises(ConfigError, match="1..99"):
         RealTimeClock(0.004, rt_priority=100)
+
+
+def test_sim_backend_reproduces_simulate_step_for_step():
+    """The step-wise adapter against the reference path: px4mix.sim.simulate on a takeoff / hover / waypoint
+    mission with ground effect. Feeding the compiled mission setpoints one by one (idle when the simulator idles)
+    must give the same trajectory and ESC commands."""
+    from px4mix.sim import scenario_from_dict, simulate
+    from px4mix.sim.effects import parse_effects
+    from px4mix.mavlink.backend import IdleSetpoint
+
+    sc = scenario_from_dict({"vehicle": "quad500", "mission": [
+        {"type": "takeoff", "height_m": 1.0, "duration_s": 2.0}, {"type": "hover", "duration_s": 0.5},
+        {"type": "waypoints", "points": [[2.0, 1.0, 1.0]], "speed_mps": 2.0, "pause_s": 0.5}],
+        "effects": [{"name": "ground_effect"}]})
+    ref = simulate(sc, record_log=False)
+    tr, track = ref.trace, ref.track
+    b = SimBackend(sc.vehicle, effects=parse_effects("ground_effect"), physics=sc.physics)
+    dt = 1.0 / sc.physics.controller_rate_hz
+    arm_at = 0.5 * sc.physics.idle_s
+    ground_sp = b.plant.ground_down[0] - 0.02
+    pos, esc = [], []
+    for k in range(track.pos_ned_m.shape[0]):
+        b.set_armed(k * dt >= arm_at)
+        on_ground_sp = bool(b.plant.contact[0]) and track.pos_ned_m[k, 2] >= ground_sp
+        sp = PositionSetpoint(tuple(track.pos_ned_m[k]), tuple(track.vel_ned_mps[k]), float(track.yaw_rad[k]),
+                              tuple(track.acc_ned_mps2[k]))
+        b.set_setpoint(IdleSetpoint(cascade_setpoint=sp) if on_ground_sp else sp)
+        b.step(dt)
+        pos.append(b.plant.pos[0].copy())
+        esc.append(b.esc_cmd[0].copy())
+    pos, esc = np.array(pos), np.array(esc)
+    assert np.abs(pos - tr["pos_ned_m"]).max() < 1e-9
+    assert np.abs(esc - tr["esc_cmd"]).max() < 1e-9
+    assert tr["pos_ned_m"][-1, 0] == pytest.approx(2.0, abs=0.1)  # and it did fly the mission

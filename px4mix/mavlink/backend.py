@@ -47,7 +47,10 @@ class MotorSetpoint:
 
 @dataclass(frozen=True)
 class IdleSetpoint:
-    """Armed on the ground, motors at idle (PX4 spools up to the idle command before takeoff)."""
+    """Armed on the ground, motors at idle (PX4 spools up to the idle command before takeoff).
+    ``cascade_setpoint``: what the controller cascade still tracks meanwhile (None: hold the current position)."""
+
+    cascade_setpoint: "PositionSetpoint | None" = None
 
 
 Setpoint = Union[PositionSetpoint, AttitudeSetpoint, RatesSetpoint, MotorSetpoint, IdleSetpoint]

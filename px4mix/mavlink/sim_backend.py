@@ -190,6 +190,10 @@ class SimBackend:
         acc_ff = acc[None, :] - c.ki_vel * c.vel_int
         c1 = np.cross(R_sp[:, 1], b3)  # horizontal heading vector whose bodyz reconstruction gives R_sp
         yaw = math.atan2(c1[1], c1[0]) if np.hypot(c1[0], c1[1]) > 1e-9 else self.yaw_sp
+        # the outer loop runs at its own (lower) rate and holds its outputs in between: set them to this
+        # attitude target now, so every rate-loop call tracks it (the outer loop recomputes the same values)
+        c.f_ned = f_ned[None, :].copy()
+        c.R_sp = R_sp[None, :, :].copy()
         return pos.copy(), vel.copy(), acc_ff, yaw, rate_exc
 
     def _control_step(self) -> None:
@@ -197,18 +201,18 @@ class SimBackend:
         sp = self.setpoint
         n = self.vehicle.rotor_count
         contact = p.contact
-        if not self.armed or isinstance(sp, IdleSetpoint):
-            x = np.zeros((1, n))
-            c.vel_int[:] = 0.0
-            c.rate_int[:] = 0.0
-            self.wrench_sp = np.zeros((1, 4))
-            self.pos_sp = p.pos.copy()
-            self.yaw_sp = float(np.arctan2(2 * (p.q[0, 0] * p.q[0, 3] + p.q[0, 1] * p.q[0, 2]),
-                                           1 - 2 * (p.q[0, 2] ** 2 + p.q[0, 3] ** 2)))
-        elif isinstance(sp, MotorSetpoint):
+        if isinstance(sp, MotorSetpoint) and self.armed:
             x = _unit(np.array([sp.commands[:n]], dtype=float))
             self.wrench_sp = np.full((1, 4), np.nan)
         else:
+            idle = not self.armed or isinstance(sp, IdleSetpoint)
+            if idle:  # as in simulate_batch the cascade still runs (on a hold setpoint here), then idles
+                held = sp.cascade_setpoint if isinstance(sp, IdleSetpoint) else None
+                if held is None:
+                    w, qx, qy, qz = p.q[0]
+                    self.yaw_sp = math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+                    held = PositionSetpoint(tuple(p.pos[0]), (0.0, 0.0, 0.0), self.yaw_sp)
+                sp = held
             pos_sp, vel_ff, acc_ff, yaw, rate_exc = self._cascade_inputs(sp)
             self.pos_sp, self.yaw_sp = pos_sp, yaw
             W = c.update(p.pos, p.vel, p.R_flat, p.omega, pos_sp, vel_ff, acc_ff, np.array([yaw]), rate_exc,
@@ -220,10 +224,18 @@ class SimBackend:
                 state = _mixer_states(self.t_s, p)[0]
                 x = np.asarray(self.mixer.mix(W[0], state), dtype=float)[None, :]
             x = _unit(x)
+            if idle:  # spool-down on the ground / disarmed: motors stopped, integrators cleared
+                x = np.zeros((1, n))
+                c.vel_int[:] = 0.0
+                c.rate_int[:] = 0.0
             c.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
-        noise = self.rng.standard_normal((self.sub, 1, 3)) if p.any_wind else None
-        for s in range(self.sub):
-            p.step(x, None if noise is None else noise[s])
+        # as simulate_batch: aerodynamics (and gust noise) refreshed once per controller period, ESC command held
+        # over the physics sub-steps, then the period closed (accelerations, specific force, battery)
+        noise = self.rng.standard_normal((1, 3)) if p.any_wind else None
+        p.step(x, noise, refresh=True)
+        for _ in range(self.sub - 1):
+            p.step(x, refresh=False)
+        p.end_period(self.dt_control_s)
         self.esc_cmd = x
         self.t_s += self.dt_control_s
         if self.record:
