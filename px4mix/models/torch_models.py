@@ -86,6 +86,13 @@ def safe_sqrt(s: torch.Tensor) -> torch.Tensor:
     return torch.where(big, root, small)
 
 
+def _shared_gemm(x: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+    """x (B, d) shared by all members, W (K, out, d) -> (K, B, out) with a single matrix product."""
+    K, out, d = W.shape
+    y = x @ W.permute(2, 0, 1).reshape(d, K * out)  # (B, K*out)
+    return y.reshape(x.shape[0], K, out).transpose(0, 1)
+
+
 class EnsembleMixer(nn.Module):
     """K models of one spec; ``forward(u_n, x_n)`` returns ESC commands (K, B, n)."""
 
@@ -133,29 +140,37 @@ class EnsembleMixer(nn.Module):
                 # phi is trained standardised (squares of 5-sigma inputs would dominate SGD); folded into Wf on export
                 sc = np.ones(npf) if phi_scale is None else np.where(np.asarray(phi_scale) > 1e-9, phi_scale, 1.0)
                 self.register_buffer("phi_inv_scale", torch.as_tensor(1.0 / sc, dtype=torch.float32))
+                iu, ju = torch.triu_indices(nx, nx)
+                self.register_buffer("tri_idx", iu * nx + ju)  # flat index of x_i x_j in the outer product
 
     def A(self) -> torch.Tensor:
         return self.g[:, :, None] * self.P[None] * self.m[:, None, :]
 
     def forward(self, u_n: torch.Tensor, x_n: torch.Tensor) -> torch.Tensor:
-        K, B = self.K, u_n.shape[0]
-        s = torch.matmul(u_n, self.A().transpose(1, 2))  # (K, B, n)
+        K, B, n = self.K, u_n.shape[0], self.n
+        # shared inputs times all K members' weights as one GEMM: (B, d) @ (d, K*out) -> (K, B, out)
+        s = _shared_gemm(u_n, self.A())  # (K, B, n)
         if self.spec.kind is ModelKind.NN:
             o = s + self.b[:, None, :]
             W1 = self.W1
-            # the state term, once per sample for all motors: (K, B, H)
-            hx = torch.baddbmm(self.b1[:, None, :], x_n.expand(K, B, x_n.shape[1]), W1[:, :, 1:].transpose(1, 2))
+            hx = _shared_gemm(x_n, W1[:, :, 1:]) + self.b1[:, None, :]  # state term, once per sample: (K, B, H)
             z = o[..., None] * W1[:, None, None, :, 0] + hx[:, :, None, :]  # (K, B, n, H)
             for i in range(2, self.n_layers + 1):
                 z = torch.relu(z)
                 W, b = getattr(self, f"W{i}"), getattr(self, f"b{i}")
                 z = torch.baddbmm(b[:, None, :], z.reshape(K, -1, z.shape[-1]), W.transpose(1, 2))
-                z = z.reshape(K, B, self.n, -1)  # (K, B, n, out)
+                z = z.reshape(K, B, n, -1)  # (K, B, n, out)
             raw = z[..., 0]
         else:
-            if self.spec.feature_map != "none":
-                phi = phi_torch(x_n, self.spec.feature_map) * self.phi_inv_scale
-                s = s + torch.matmul(phi, self.Wf.transpose(1, 2))
+            if self.spec.feature_map == "linear":
+                s = s + _shared_gemm(x_n, self.Wf * self.phi_inv_scale)
+            elif self.spec.feature_map == "quadratic":
+                # x_i x_j (i <= j) as the outer product times a weight scattered onto the upper triangle: no gather
+                Fn = x_n.shape[1]
+                Wsc = self.Wf * self.phi_inv_scale
+                Wq = torch.zeros((K, n, Fn * Fn), dtype=Wsc.dtype).index_copy(2, self.tri_idx, Wsc[:, :, Fn:])
+                outer = (x_n[:, :, None] * x_n[:, None, :]).reshape(B, Fn * Fn)
+                s = s + _shared_gemm(x_n, Wsc[:, :, :Fn]) + _shared_gemm(outer, Wq)
             r = torch.clamp(self.r, min=R_MIN)[:, None, :]
             raw = self.w0[:, None, :] + (safe_sqrt(1.0 + 2.0 * r * s) - 1.0) / r
         return self.output_offset + self.output_scale * raw

@@ -44,7 +44,8 @@ class TrainConfig:
     init_spread: float = 0.05  # relative spread of the physics initialisation across members
     weight_decay: float = 0.0
     lr_spread: float = 2.0  # SGD: member learning rates spread geometrically over [lr / spread, lr * spread]
-    threads: int | None = None  # torch threads; None: 1 for small batches (thread hand-off costs more than it gains)
+    threads: int | None = 1  # torch intra-op threads; 1 by default: on the shared 2-core machine 2 threads ran
+    # the NN 9x slower (tools/bench_fit.py, BENCHMARKS.md); None: 1 for small batches, else torch's default
 
     def __post_init__(self):
         object.__setattr__(self, "optimiser", Optimiser(self.optimiser))
