@@ -55,6 +55,10 @@ class NominalModel:
     assumed: tuple[str, ...] = ()
     # per-axis gain on the thrust-to-angular-acceleration map, identified when inertia is unknown
     moment_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    # logged specific force and angular acceleration are means over a sample interval (delta-v / delta-omega over
+    # the interval, as PX4's integrated IMU data and px4mix.sim's recorder give them), so the thrust that explains
+    # sample k is the mean of the lagged thrust over that interval, not its end value
+    interval_average: bool = True
 
     @property
     def n_motors(self) -> int:
@@ -73,9 +77,11 @@ class NominalModel:
         return rel_thrust(u, self.thr_mdl_fac)
 
     def rotor_thrust_n(self, u: np.ndarray, dt_s: float, tau_s: float | None = None) -> np.ndarray:
-        """(N, n) rotor thrust in N from ESC commands (N, n) sampled every dt_s, with the motor lag."""
+        """(N, n) rotor thrust in N from ESC commands (N, n) sampled every dt_s, with the motor lag, averaged over
+        each sample interval (``interval_average``), as the logged accelerations are."""
         rel = self.rel_thrust(u)
-        return self.t_max_n * first_order_lag(rel, dt_s, self.motor_tau_s if tau_s is None else tau_s)
+        y = self.t_max_n * first_order_lag(rel, dt_s, self.motor_tau_s if tau_s is None else tau_s)
+        return interval_average(y) if self.interval_average else y
 
     def predict(self, thrust_n: np.ndarray, vel_ned_mps: np.ndarray, R_frd2ned: np.ndarray, w_frd_radps: np.ndarray
                 ) -> np.ndarray:
@@ -117,6 +123,13 @@ def first_order_lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
     zi = (1.0 - alpha) * x[:1]
     y, _ = lfilter([alpha], [1.0, -(1.0 - alpha)], x, axis=0, zi=zi)
     return y
+
+
+def interval_average(y: np.ndarray) -> np.ndarray:
+    """Trapezoidal mean over each sample interval along axis 0: (y[k-1] + y[k]) / 2 (y[0] kept)."""
+    out = np.array(y, dtype=float)
+    out[1:] = 0.5 * (out[1:] + out[:-1])
+    return out
 
 
 def _is_default(vehicle: VehicleDescription, key: str) -> bool:

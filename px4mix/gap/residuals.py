@@ -71,6 +71,15 @@ class GapData:
     def lowpass(self, x: np.ndarray) -> np.ndarray:
         return lowpass(x, self.fc_hz, 1.0 / self.dt_s)
 
+    def white_noise_floor(self) -> float:
+        """RMS the weighted, low-passed residual would have from white sensor noise alone (no model error):
+        the level no added effect can go below."""
+        d = np.diff(self.resid_raw[self.ok], axis=0)
+        white = np.median(np.abs(d - np.median(d, axis=0)), axis=0) / 0.6745 / np.sqrt(2.0)
+        rng = np.random.default_rng(0)
+        gain = float(np.sqrt(np.mean(self.lowpass(rng.standard_normal((min(self.n, 20000), 1))) ** 2)))
+        return float(gain * np.sqrt(np.mean((white / self.noise_sigma) ** 2)))
+
     @property
     def resid(self) -> np.ndarray:
         """Low-passed one-step residual (N, 6)."""

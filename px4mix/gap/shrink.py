@@ -50,11 +50,16 @@ def shrink(prep: Prepared, model: NominalModel, score: EffectScore, *, window_s:
     vb, va = rep_before["vel_rmse_mps"], rep_after["vel_rmse_mps"]
     wb, wa = rep_before["rate_rmse_radps"], rep_after["rate_rmse_radps"]
     replay_frac = {"velocity": frac(vb, va), "rates": frac(wb, wa)}
+    floor = data.white_noise_floor()
+    excess_b = np.sqrt(max(rms_before ** 2 - floor ** 2, 0.0))
+    excess_a = np.sqrt(max(rms_after ** 2 - floor ** 2, 0.0))
     return {
         "metric": "heldout_residual_rms",
         "before": rms_before,
         "after": rms_after,
         "fraction": frac(rms_before, rms_after),
+        "noise_floor": floor,
+        "fraction_above_noise": frac(excess_b, excess_a) if excess_b > 0.05 * rms_before else None,
         "units": "noise-weighted residual RMS (1 = sensor noise after the low-pass)",
         "replay": {"window_s": window_s, "windows": rep_before["windows"],
                    "vel_rmse_mps": {"before": vb, "after": va, "fraction": replay_frac["velocity"]},

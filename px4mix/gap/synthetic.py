@@ -11,7 +11,7 @@ import numpy as np
 
 from px4mix.flightlog import FlightLog, FlightSegments, LogMetadata, Signal, SignalName
 from px4mix.frames import euler_from_quat, quat_conjugate, quat_from_euler, quat_multiply
-from px4mix.gap.nominal import first_order_lag, nominal_from_vehicle
+from px4mix.gap.nominal import first_order_lag, interval_average, nominal_from_vehicle
 from px4mix.sim.effects import (frame_drag_force, ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
                                 rotor_geometry_for_ground_effect)
 from px4mix.vehicle import VehicleDescription, preset
@@ -86,6 +86,8 @@ def synthetic_flight(effect: str | None = None, params: dict | None = None, *, v
             ratio = ground_effect_sanchez_cuevas(height, R, d_m, b_m)
         T *= ratio[:, None]
     Rm = np.einsum("nij->nij", _rot(q))
+    T = interval_average(T)  # measured accelerations are interval means (the recorder's and PX4's semantics)
+    ta = interval_average(ta)
     meas = model.predict(T, vel, Rm, w)
     if effect == "rotor_drag":
         vb = np.einsum("nji,nj->ni", Rm, vel)
