@@ -30,10 +30,11 @@ def data():
     return ds, split
 
 
-@pytest.mark.parametrize("kind", [k.value for k in ModelKind])
+@pytest.mark.parametrize("kind", [k.value for k in ModelKind] + ["baseline_features:quadratic"])
 def test_torch_matches_saved_artifact_forward_for_every_member(kind, data, tmp_path):
     ds, split = data
-    spec = default_spec(kind, battery=True)
+    kind, _, fmap = kind.partition(":")
+    spec = default_spec(kind, battery=True, feature_map=fmap or None)
     cfg = default_train_config(kind, epochs=2, ensemble=3)
     fm = fit_model(ds, split, spec, VEH, cfg, progress=False)
     save_artifact(tmp_path / kind, fm.artifact)
