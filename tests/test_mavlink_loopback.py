@@ -123,3 +123,26 @@ def test_exported_c_mixer_flies_a_pymavlink_takeoff(export_dir):
         assert rel is not None, "did not reach 2.5 m on the C mixer"
         assert h["backend"].mixer_name == "c:px4mix_mixer"
         assert np.all((h["backend"].esc_cmd > 0.3) & (h["backend"].esc_cmd < 0.8))
+
+
+def test_shadow_separates_quantisation_from_input_saturation(export_dir):
+    """Outside the calibrated box the kernel saturates by design: the in-loop check compares C with the float model
+    on the inputs the kernel saw, and reports the raw difference and the saturated fraction separately."""
+    from px4mix.export.ctypes_mixer import CMixer
+    from px4mix.mavlink.loopback import ShadowMixer
+    from px4mix.mixing import MixerState
+    from px4mix.models.artifact import load_artifact
+
+    cm = CMixer(export_dir)
+    shadow = ShadowMixer(cm, load_artifact(export_dir / "model"))
+    hover = 2.0 * 9.80665
+    inside = np.array([hover, 0.0, 0.0, 0.0])
+    outside = np.array([hover, 1.5 * cm.input_hi[1], 0.0, 0.0])  # roll moment beyond the calibrated range
+    assert cm.input_lo[0] < hover < cm.input_hi[0]
+    shadow.mix(inside, MixerState())
+    shadow.mix(outside, MixerState())
+    assert shadow.saturated == 1
+    same_inputs = np.abs(np.concatenate(shadow.diffs))
+    raw = np.abs(np.concatenate(shadow.raw_diffs))
+    assert same_inputs.max() < 2e-3  # quantisation only
+    assert raw[4:].max() > 10 * same_inputs.max()  # the saturated cycle differs from the unsaturated float model

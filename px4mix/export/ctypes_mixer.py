@@ -39,6 +39,10 @@ class CMixer:
         self._codes = np.zeros(len(specs), dtype=np.int16)
         self._out = np.zeros((1, self.n_motors), dtype=np.int16)
         self._out_lsb = 2.0 ** -self.plan.out_frac
+        # the calibrated input box in physical units: the kernel saturates every input to it
+        self.input_lo = self._lo / self._scale + self._off
+        self.input_hi = self._hi / self._scale + self._off
+        self.last_saturated = False
 
     def reset(self) -> None:
         """The kernel is stateless."""
@@ -51,11 +55,17 @@ class CMixer:
         u_q, x_q = quantize_inputs(self.plan, u, x)
         return dequantize_outputs(self.plan, self._lib.mix(u_q, x_q))
 
-    def mix(self, wrench_sp: np.ndarray, state: MixerState) -> np.ndarray:
+    def inputs(self, wrench_sp: np.ndarray, state: MixerState) -> np.ndarray:
+        """The physical input vector [F_z, M_x, M_y, M_z, features...] the kernel quantises."""
         v = np.asarray(wrench_sp, dtype=np.float64).reshape(4)
         if self.features:
             v = np.concatenate([v, compute_features(self.features, state.as_arrays())[0]])
+        return v
+
+    def mix(self, wrench_sp: np.ndarray, state: MixerState) -> np.ndarray:
+        v = self.inputs(wrench_sp, state)
         q = np.floor((v - self._off) * self._scale + 0.5)
+        self.last_saturated = bool(np.any(q < self._lo) or np.any(q > self._hi))
         np.clip(np.where(np.isnan(q), 0.0, q), self._lo, self._hi, out=q)
         self._codes[:] = q
         self._lib.mix_into(self._codes[:4], self._codes[4:], self._out)

@@ -36,28 +36,45 @@ class Tolerances:
     waypoint_rms_m: float = 0.6  # position tracking RMS while flying the waypoints at speed
     ground_effect_rms_m: float = 0.15  # height-hold RMS in the ground-effect hover (ground effect lifts ~5 cm)
     attitude_rms_deg: float = 2.0  # attitude-step tracking RMS after ATT_RISE_S of each step
-    c_vs_float_max: float = 0.02  # max |C - float| ESC command (0..1) in the loop
+    c_vs_float_max: float = 0.02  # max |C - float| ESC command (0..1) in the loop, on the same saturated inputs
+    c_saturated_max: float = 0.10  # max fraction of cycles with a kernel input outside its calibrated box
     model_vs_px4_ratio: float = 2.0  # model waypoint RMS may be at most this times PX4's (+ 5 cm)
 
 
 class ShadowMixer:
-    """The C mixer in the slot, with the float model computed on the same inputs for comparison."""
+    """The C mixer in the slot, with the float model computed on the same inputs for comparison.
 
-    def __init__(self, primary, shadow):
-        self.primary, self.shadow = primary, shadow
+    The exported kernel saturates its inputs to the calibrated box by design, so the float model is evaluated on
+    the inputs as the kernel saw them (``diffs``: what quantisation changes) and on the raw inputs (``raw_diffs``:
+    quantisation plus saturation outside the calibrated envelope); ``saturated`` counts the cycles with any input
+    outside the box.
+    """
+
+    def __init__(self, primary, artifact):
+        self.primary, self.artifact = primary, artifact
         self.n_motors = primary.n_motors
-        self.name = f"{primary.name}+shadow({shadow.name})"
+        self.name = f"{primary.name}+shadow(model:{artifact.meta.get('name', artifact.kind)})"
         self.diffs: list[np.ndarray] = []
+        self.raw_diffs: list[np.ndarray] = []
+        self.saturated = 0
 
     def reset(self) -> None:
         self.primary.reset()
-        self.shadow.reset()
         self.diffs.clear()
+        self.raw_diffs.clear()
+        self.saturated = 0
 
     def mix(self, wrench_sp: np.ndarray, state: MixerState) -> np.ndarray:
-        out = np.asarray(self.primary.mix(wrench_sp, state), dtype=float)
-        ref = np.clip(np.asarray(self.shadow.mix(wrench_sp, state), dtype=float), 0.0, 1.0)
-        self.diffs.append(np.clip(out, 0.0, 1.0) - ref)
+        from px4mix.models.artifact import forward
+
+        out = np.clip(np.asarray(self.primary.mix(wrench_sp, state), dtype=float), 0.0, 1.0)
+        v = self.primary.inputs(wrench_sp, state)
+        v_box = np.clip(v, self.primary.input_lo, self.primary.input_hi)
+        n_x = len(self.artifact.features)
+        for target, inputs in ((self.diffs, v_box), (self.raw_diffs, v)):
+            x = inputs[None, 4:] if n_x else None
+            target.append(out - forward(self.artifact, inputs[None, :4], x, clip=True)[0])
+        self.saturated += int(self.primary.last_saturated)
         return out
 
 
@@ -75,6 +92,8 @@ class RunResult:
     attitude_rms_deg: float
     c_vs_float_max: float | None = None
     c_vs_float_rms: float | None = None
+    c_vs_float_raw_max: float | None = None  # including saturation outside the calibrated input box
+    c_input_saturated_fraction: float | None = None
     motor_pwm: list = field(default_factory=list, repr=False)
 
 
@@ -174,7 +193,9 @@ def run_loopback(export_dir: str | Path, *, mission: LoopbackMission | None = No
         else:
             from px4mix.export.ctypes_mixer import CMixer
 
-            shadow = ShadowMixer(CMixer(export_dir), ModelMixer(model_dir))
+            from px4mix.models.artifact import load_artifact
+
+            shadow = ShadowMixer(CMixer(export_dir), load_artifact(model_dir))
             mixer = shadow
         if mixer is not None and mixer.n_motors != vehicle.rotor_count:
             raise ConfigError(f"{export_dir}: model drives {mixer.n_motors} motors, vehicle {vehicle.name} has "
@@ -187,6 +208,8 @@ def run_loopback(export_dir: str | Path, *, mission: LoopbackMission | None = No
         if shadow is not None and shadow.diffs:
             d = np.abs(np.concatenate(shadow.diffs))
             r.c_vs_float_max, r.c_vs_float_rms = float(d.max()), _rms(d)
+            r.c_vs_float_raw_max = float(np.abs(np.concatenate(shadow.raw_diffs)).max())
+            r.c_input_saturated_fraction = shadow.saturated / len(shadow.diffs)
         pwm_by_kind[kind.value] = client.samples.motors
         runs.append(r)
         log.info("%s run: %s, waypoint RMS %.3f m, %.1f s simulated in %.1f s", kind.value,
@@ -230,7 +253,9 @@ def _judge(runs: list[RunResult], tol: Tolerances) -> dict[str, bool]:
                 limit = tol.model_vs_px4_ratio * by["px4"].waypoint_rms_m + 0.05
                 checks[f"{k}: waypoint RMS <= {tol.model_vs_px4_ratio} x PX4 + 0.05 m"] = by[k].waypoint_rms_m <= limit
     if "c" in by and by["c"].c_vs_float_max is not None:
-        checks[f"c: |C - float| <= {tol.c_vs_float_max} in the loop"] = by["c"].c_vs_float_max <= tol.c_vs_float_max
+        checks[f"c: |C - float| <= {tol.c_vs_float_max} in the loop (same saturated inputs)"] = by["c"].c_vs_float_max <= tol.c_vs_float_max
+        checks[f"c: inputs outside the calibrated box in <= {100 * tol.c_saturated_max:g} % of cycles"] = \
+            by["c"].c_input_saturated_fraction <= tol.c_saturated_max
     return checks
 
 
@@ -251,6 +276,10 @@ def format_report(rep: LoopbackReport) -> str:
                      f"{r.ground_effect_rms_m:9.3f} {r.attitude_rms_deg:8.2f} {cf:>10} {r.sim_s:6.1f} {r.wall_s:7.1f}")
         if r.failure:
             lines.append(f"       failure: {r.failure}")
+    for r in rep.runs:
+        if r.c_input_saturated_fraction is not None:
+            lines.append(f"C kernel inputs outside the calibrated box in {100 * r.c_input_saturated_fraction:.2f} % of "
+                         f"cycles; |C - float| there (float unsaturated) up to {r.c_vs_float_raw_max:.3g}")
     if rep.float_vs_c_telemetry_rms_us is not None:
         lines.append(f"float vs C motor outputs over MAVLink (time-aligned): RMS {rep.float_vs_c_telemetry_rms_us:.2f} us")
     for name, ok in rep.checks.items():
