@@ -407,3 +407,16 @@ def test_sensor_combined_dates_slower_accelerometer_samples_by_relative_timestam
     np.testing.assert_array_equal(t_acc_us, us(t_a).astype(np.int64))
     assert np.all((rel[valid] <= 0) & (rel[valid] > -4000))  # within one gyro period before its row
     np.testing.assert_array_equal(cols(sc, "accelerometer_m_s2", 3)[valid], F32(acc))
+
+
+def test_quantities_absent_from_the_flightlog_stay_absent_after_a_round_trip(tmp_path):
+    """PX4 writes NaN for what it does not estimate; the reader reports such a field as unavailable, not as data."""
+    from px4mix.logs.ulog import read_ulog
+
+    log = synthetic_log()
+    del log.signals[S.ANGULAR_ACCELERATION]
+    path = tmp_path / "no_derivative.ulg"
+    write_px4_ulog(path, log, {"CA_ROTOR_COUNT": 4})
+    back = read_ulog(path)
+    assert S.ANGULAR_VELOCITY in back.signals and S.ANGULAR_ACCELERATION not in back.signals
+    assert any("angular_acceleration_frd" in a and "NaN throughout" in a for a in back.meta.assumptions)

@@ -301,7 +301,8 @@ def _version(u) -> str | None:
         suffix = "" if kind == 255 else " rc" if kind >= 192 else " beta" if kind >= 128 else " alpha" if kind >= 64 else " dev"
         text = f"v{major}.{minor}.{patch}{suffix}"
     if isinstance(sw, str) and sw:
-        text = f"{text} ({sw[:8]})" if text else f"git {sw[:8]}"
+        sw = sw[:8] if re.fullmatch(r"[0-9a-f]{40}", sw) else sw  # a git hash: its short form
+        text = f"{text} ({sw})" if text else f"git {sw}"
     return text
 
 
@@ -343,13 +344,23 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
     mapped = map_px4(topics, params, t_end)
     _fill_metadata(meta, u, scan, mapped, params, t0_us)
-    flight = FlightLog({s.name: s for s in mapped.signals}, meta)
+    flight = FlightLog({s.name: s for s in _logged_signals(mapped.signals, meta)}, meta)
     _check_spans(flight)
     if segment:
         from px4mix.logs.segmentation import segment_flight
 
         flight.segments = segment_flight(flight)
     return flight
+
+
+def _logged_signals(signals, meta: LogMetadata):
+    """PX4 logs NaN for quantities it does not estimate (e.g. xyz_derivative before 1.12, position without a fix):
+    a signal that is NaN throughout was not measured, so it is left out and its absence reported."""
+    for sig in signals:
+        if len(sig) and np.isnan(sig.values).all():
+            meta.assumptions.append(f"{sig.name.value}: {sig.source} is NaN throughout the log: not available")
+            continue
+        yield sig
 
 
 def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, t0_us: int) -> None:
