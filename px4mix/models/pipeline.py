@@ -149,7 +149,8 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
             spec = replace(spec, features=kept)
         tc = default_train_config(name, ensemble=cfg.ensemble, epochs=cfg.epochs, seed=cfg.seed)
         fm = fit_model(ds, split, spec, vehicle, tc, curve_train, progress=cfg.progress,
-                       meta_extra={"split": split_meta})
+                       meta_extra={"split": split_meta},
+                       start_from=fitted.get("baseline") if name in ("baseline_subset", "baseline_features") else None)
         metrics = evaluate(fm.artifact, ds, split)
         fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
         results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,

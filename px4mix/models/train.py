@@ -72,6 +72,7 @@ class FittedModel:
     best_member: int
     member_val_loss: list[float]
     history: list[dict] = field(default_factory=list)
+    member_params: dict[str, np.ndarray] = field(default_factory=dict)  # best member, training parametrisation
 
 
 def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) -> dict:
@@ -232,8 +233,13 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
 
 def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, vehicle: VehicleDescription,
               cfg: TrainConfig, curve: ThrustCurveFit | None = None, name: str | None = None,
-              progress: bool | None = None, meta_extra: dict | None = None) -> FittedModel:
-    """Train an ensemble of ``spec`` on split['train'], pick the member with the lowest validation loss."""
+              progress: bool | None = None, meta_extra: dict | None = None,
+              start_from: FittedModel | None = None) -> FittedModel:
+    """Train an ensemble of ``spec`` on split['train'], pick the member with the lowest validation loss.
+
+    ``start_from``: a trained sqrt baseline on the same split; a feature variant then starts from it with zero
+    feature weights (members spread by ``init_spread``), so on validation data it is never worse than the
+    baseline it extends: best-by-validation keeps epoch 0 if the features only overfit."""
     torch.manual_seed(cfg.seed)
     name = name or spec.kind.value
     norm = normalisation(ds, split["train"], spec.features)
@@ -241,6 +247,12 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     val = _tensors(ds, split["val"], norm, spec.features)
     init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
                                     ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
+    if start_from is not None and spec.kind is not ModelKind.NN and start_from.member_params:
+        rng = np.random.default_rng(cfg.seed + 1)
+        for k, v in start_from.member_params.items():
+            rep = np.repeat(v[None], cfg.ensemble, axis=0)
+            rep[1:] *= np.exp(cfg.init_spread * 0.2 * rng.standard_normal(rep[1:].shape))
+            init[k] = rep
     P_n = vehicle.allocation_matrix() * np.asarray(norm["wrench_std"])[None, :]
     phi_scale = None
     if spec.kind is not ModelKind.NN and spec.feature_map != "none":
@@ -273,4 +285,6 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     }
     meta.update(meta_extra or {})
     art = model.to_artifact(best, norm, meta)
-    return FittedModel(name, spec, art, best, [float(v) for v in vl], history)
+    params = {k: getattr(model, k)[best].detach().double().numpy().copy() for k in ("m", "g", "w0", "r")
+              if hasattr(model, k)}
+    return FittedModel(name, spec, art, best, [float(v) for v in vl], history, params)
