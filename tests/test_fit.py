@@ -177,10 +177,11 @@ def test_cli_fit_and_evaluate(tmp_path, capsys, monkeypatch):
     logs = [f.log for f in _logs(3, duration_s=15, thr_mdl_fac=0.4)]
     monkeypatch.setattr(pl, "load_logs", lambda inputs: logs)
     rc = main(["fit", "a.ulg", "b.ulg", "--model", "baseline", "--split", "random", "--out", str(tmp_path / "o"),
-               "--json", "--vehicle", "sih_quadx", "--epochs", "3", "--ensemble", "2"])
+               "--json", "--vehicle", "sih_quadx", "--epochs", "3", "--ensemble", "2", "--compare-splits"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["split"] == "random" and list(out["models"]) == ["baseline"]
+    assert set(out["split_comparison"]["baseline"]) == {"random", "flight"}
     assert out["px4_params"]["THR_MDL_FAC"] == pytest.approx(0.4, abs=5e-3)
     rc = main(["evaluate", str(tmp_path / "o" / "models" / "baseline"), "a.ulg", "--vehicle", "sih_quadx", "--json"])
     assert rc == 0

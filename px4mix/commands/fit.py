@@ -24,6 +24,8 @@ def register(sub) -> None:
                    help=f"feature set ({', '.join(FEATURE_SETS)}) or comma-separated names for baseline_features/nn")
     p.add_argument("--feature-map", default=None, choices=["linear", "quadratic"],
                    help="baseline_features phi(x2) (default: quadratic with >= 100 training samples per weight)")
+    p.add_argument("--compare-splits", action="store_true",
+                   help="also fit on the other split kind and report both held-out MSEs (twice the time)")
     p.add_argument("--no-battery", action="store_true", help="do not add battery voltage to the feature models")
     p.add_argument("--ensemble", type=int, default=None, help="models trained at once per kind (default 4)")
     p.add_argument("--epochs", type=int, default=None)
@@ -75,6 +77,7 @@ def run_fit(args) -> int:
                               smoother=Smoother(args.smoother, args.window)),
         ensemble=args.ensemble, epochs=args.epochs, seed=args.seed, battery=not args.no_battery,
         features=_features(args.features), hidden=hidden, feature_map=args.feature_map,
+        compare_splits=args.compare_splits,
     )
     summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out)
     if args.json:

@@ -42,6 +42,7 @@ class FitConfig:
     features: tuple[str, ...] | None = None  # override the feature set of the feature models
     hidden: tuple[int, ...] = (10,)
     feature_map: str | None = None  # baseline_features: 'linear' / 'quadratic'; None: by data size
+    compare_splits: bool = False  # also fit on the other split kind and report both test MSEs
     progress: bool | None = None
 
     def __post_init__(self):
@@ -195,6 +196,17 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
         "dataset": {"target": ds.config.target.value, "wrench_source": ds.config.wrench_source.value,
                     "features": list(ds.feature_names), "logs": ds.info["logs"], "fingerprint": ds.fingerprint()},
     }
+    if cfg.compare_splits:
+        other = SplitKind.RANDOM if cfg.split is SplitKind.FLIGHT else SplitKind.FLIGHT
+        alt = fit_logs(logs, replace(cfg, split=other, compare_splits=False), vehicle=vehicle)
+        comp = {n: {cfg.split.value: {"mse": results[n]["mse"]["test"], "fit_percent": results[n]["fit_percent"]},
+                    other.value: {"mse": alt["models"][n]["mse"]["test"], "fit_percent": alt["models"][n]["fit_percent"]}}
+                for n in results if n in alt["models"]}
+        summary["split_comparison"] = comp
+        for n, c in comp.items():
+            notes.append(f"{n}: held-out fit {c['random']['fit_percent']:.1f} % on the random split, "
+                         f"{c['flight']['fit_percent']:.1f} % on the blocked split (random splits leak neighbouring "
+                         "samples into the test set)")
     if out_dir is not None:
         write_outputs(Path(out_dir), summary, fitted, ds, split, curve_all, autopilot)
     return summary
