@@ -16,21 +16,27 @@ from px4mix.errors import Px4mixError
 
 # Each module defines register(subparsers); its parsers set `func` to a callable taking the parsed args
 # and returning an exit code.
-COMMAND_MODULES = [
-    "px4mix.commands.fit",
-    "px4mix.commands.logs",
+COMMAND_MODULES = [  # in the order of the data path; help lists them so
     "px4mix.commands.demo",
-    "px4mix.commands.gap",
-    "px4mix.commands.export",
+    "px4mix.commands.logs",
     "px4mix.commands.sim",
+    "px4mix.commands.fit",
+    "px4mix.commands.export",
     "px4mix.commands.mavlink",
+    "px4mix.commands.gap",
 ]
 
 log = logging.getLogger("px4mix")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="px4mix", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="px4mix",
+        description="Learned motor mixers for PX4 multicopters: logs in, mixers fitted, firmware exported, "
+        "flown over MAVLink, sim-to-real gap diagnosed.",
+        epilog="exit codes: 0 ok, 1 internal error, 2 usage, 3 input missing/unreadable, 4 corrupt or unsupported "
+        "file, 5 data cannot support the operation, 6 invalid parameters, 7 verification failed, 8 export failed",
+    )
     parser.add_argument("--version", action="version", version=f"px4mix {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr")
