@@ -17,13 +17,13 @@ OCV_CELL_V = np.array([3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.9
 
 
 def ocv_cell_v(soc) -> np.ndarray:
-    return np.interp(np.clip(soc, 0.0, 1.0), OCV_SOC, OCV_CELL_V)
+    return np.interp(np.minimum(np.maximum(soc, 0.0), 1.0), OCV_SOC, OCV_CELL_V)  # clip, minus its call overhead
 
 
 def terminal_voltage_v(v_ocv_v, r_ohm, power_w) -> np.ndarray:
     """Terminal voltage with load power P through internal resistance R: V = Voc - R I, I = P / V.
     Beyond the maximum power point (Voc^2 < 4 R P) the voltage is held at Voc / 2."""
-    disc = np.maximum(np.asarray(v_ocv_v) ** 2 - 4.0 * np.asarray(r_ohm) * np.asarray(power_w), 0.0)
+    disc = np.maximum(np.square(v_ocv_v) - 4.0 * np.multiply(r_ohm, power_w), 0.0)
     return 0.5 * (v_ocv_v + np.sqrt(disc))
 
 

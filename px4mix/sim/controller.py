@@ -60,6 +60,7 @@ class CascadeController:
         self.att_p, self.rate_max = np.array(g.att_p), np.array(g.rate_max)
         self.rate_p, self.rate_i, self.rate_d = np.array(g.rate_p), np.array(g.rate_i), np.array(g.rate_d)
         self.tan_tilt = math.tan(g.tilt_max_rad)
+        self._neg_att_p, self._neg_rate_max, self._inv_dt = -self.att_p, -self.rate_max, 1.0 / dt_s
         self.I_T = self.I.T.copy()
         self.f_lo, self.f_hi = g.thrust_min * self.f_max, g.thrust_max * self.f_max
         self.outer_every = max(int(round(1.0 / (g.outer_rate_hz * dt_s))), 1)
@@ -89,10 +90,10 @@ class CascadeController:
         f_up = np.minimum(np.maximum(f_up, self.f_lo), self.f_hi) + thrust_exc * self.f_max
         # SO(3) attitude error e_R = 0.5 vee(R_sp^T R - R^T R_sp) -> rate setpoint
         e = (self.R_sp.transpose(0, 2, 1) @ R).reshape(-1, 9) @ VEE
-        rate_sp = np.minimum(np.maximum(-self.att_p * e, -self.rate_max), self.rate_max) + rate_exc
+        rate_sp = np.minimum(np.maximum(self._neg_att_p * e, self._neg_rate_max), self.rate_max) + rate_exc
         # rate PID -> angular acceleration -> moment (with gyroscopic feed-forward); conditional integration
         rerr = rate_sp - omega
-        omega_dot = (omega - self.omega_prev) * (1.0 / dt)
+        omega_dot = (omega - self.omega_prev) * self._inv_dt
         self.omega_prev = omega
         alpha = self.rate_p * rerr + self.rate_i * self.rate_int - self.rate_d * omega_dot
         ri = self.rate_int + rerr * dt
@@ -100,8 +101,10 @@ class CascadeController:
             ri = np.where((self.saturated | landed)[:, None], self.rate_int, ri)
         self.rate_int = np.minimum(np.maximum(ri, -g.rate_int_max), g.rate_int_max)
         Iw = omega @ self.I_T
-        moment = alpha @ self.I_T + cross(omega, Iw)
-        return np.concatenate([f_up[:, None], moment], axis=1)
+        out = np.empty((omega.shape[0], 4))
+        out[:, 0] = f_up
+        out[:, 1:4] = alpha @ self.I_T + cross(omega, Iw)
+        return out
 
     def _outer(self, pos, vel, pos_sp, vel_ff, acc_ff, yaw_sp, landed):
         g, dt = self.g, self.dt * self.outer_every

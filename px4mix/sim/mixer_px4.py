@@ -87,10 +87,10 @@ class Px4Mixer:
         """Thrust-linear motor demand u (B, n) in [0, 1] (actuator_motors) for wrenches (B, 4)."""
         s = self.normalise(np.atleast_2d(wrench_sp))
         col = self.mix_n
-        t_vec, r_vec, p_vec, y_vec = col[:, 0], col[:, 1], col[:, 2], col[:, 3]
         full = s @ col.T
         if full.min() >= 0.0 and full.max() <= 1.0:  # nothing saturates: every desaturation step is a no-op
             return full
+        t_vec, r_vec, p_vec, y_vec = col[:, 0], col[:, 1], col[:, 2], col[:, 3]
         if self.airmode == 2:
             sp = s @ col.T
             sp = _desaturate(sp, t_vec)

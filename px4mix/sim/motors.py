@@ -23,7 +23,7 @@ def thrust_curve(x, thr_mdl_fac: float) -> np.ndarray:
 def linearize_thrust(u, thr_mdl_fac: float) -> np.ndarray:
     """PX4's output-driver inverse of the thrust curve (the sqrt baseline): x = -b/(2a) + sqrt(b^2/(4a^2) + u/a),
     a = THR_MDL_FAC, b = 1 - a; x = u for a = 0. ``u`` thrust-linear demand in [0, 1]."""
-    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    u = np.minimum(np.maximum(np.asarray(u, dtype=float), 0.0), 1.0)  # np.clip without its call overhead
     a = float(thr_mdl_fac)
     if a <= 1e-9:
         return u
@@ -42,6 +42,11 @@ def rotor_speed_radps(thrust_n, max_thrust_n: float, max_speed_radps: float) -> 
 
 def electrical_power_w(thrust_n, rotor_radius_m: float, efficiency: float) -> np.ndarray:
     """Momentum-theory hover power per rotor P = T^1.5 / sqrt(2 rho A) / efficiency (W), A = pi R^2."""
-    area = np.pi * rotor_radius_m ** 2
     t = np.maximum(thrust_n, 0.0)
-    return t * np.sqrt(t) * (1.0 / (np.sqrt(2.0 * AIR_DENSITY_KGPM3 * area) * efficiency))
+    return t * np.sqrt(t) * electrical_power_k(rotor_radius_m, efficiency)
+
+
+def electrical_power_k(rotor_radius_m: float, efficiency: float) -> float:
+    """The constant 1 / (sqrt(2 rho A) efficiency) of ``electrical_power_w`` (W / N^1.5)."""
+    area = np.pi * rotor_radius_m ** 2
+    return 1.0 / (np.sqrt(2.0 * AIR_DENSITY_KGPM3 * area) * efficiency)

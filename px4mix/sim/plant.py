@@ -24,7 +24,7 @@ from px4mix.sim.effects import (Effect, EffectName, GroundEffectModel,
                                 ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
                                 rotor_geometry_for_ground_effect)
 from px4mix.sim.environment import gust_coefficients, mean_wind_ned
-from px4mix.sim.motors import electrical_power_w
+from px4mix.sim.motors import electrical_power_k
 from px4mix.sim.rigid_body import RigidBody, cross, ground_contact, rotation_flat
 from px4mix.sim.scenario import PhysicsConfig
 from px4mix.vehicle import VehicleDescription
@@ -56,6 +56,7 @@ class Plant:
         self.R = vehicle.rotor_radius_m
         self.ge_d, self.ge_b = rotor_geometry_for_ground_effect(vehicle.rotor_positions_frd_m)
         self.v_ref = vehicle.battery.v_full_v
+        self._power_k = electrical_power_k(self.R, 1.0)
         self.ground_down = np.full(B, -physics.gear_height_m)
         # state
         self.pos = np.zeros((B, 3))
@@ -184,6 +185,8 @@ class Plant:
             self.gust[:] = 0.0
         self.bat_on, self.any_bat = bat_on, bool(bat_on.any())
         self.bat_r, self.bat_cap, self.bat_eff, self.bat_exp = bat_r, bat_cap, bat_eff, bat_exp
+        self._all_bat = bool(bat_on.all())
+        self._eff = np.where(bat_on, bat_eff, DEFAULT_BATTERY_EFFICIENCY) if self.any_bat else DEFAULT_BATTERY_EFFICIENCY
         self.alpha = np.exp(-self.dt / np.maximum(tau, 1e-6))[:, None]
         self.eta_total = eta * tscale[:, None]
         self._eta_is_one = bool(np.all(self.eta_total == 1.0))
@@ -208,8 +211,8 @@ class Plant:
             self.voltage = np.where(bat_on, self.bat_ocv(), self.v_ref)
         self._vscale = np.where(bat_on, (self.voltage / self.v_ref) ** bat_exp, 1.0)[:, None]
 
-    def bat_ocv(self) -> np.ndarray:
-        return self.v.battery.n_cells * bat.ocv_cell_v(self.soc)
+    def bat_ocv(self, soc: np.ndarray | None = None) -> np.ndarray:
+        return self.v.battery.n_cells * bat.ocv_cell_v(self.soc if soc is None else soc)
 
     # --- one physics step ------------------------------------------------------------------------------------
 
@@ -341,11 +344,16 @@ class Plant:
         self._vel_prev, self._omega_prev = self.vel, self.omega
         f_ned = self.acc_ned - self._gravity
         self.specific_force_frd = (f_ned[:, None, :] @ self.R_flat.reshape(-1, 3, 3))[:, 0, :]
-        eff = np.where(self.bat_on, self.bat_eff, DEFAULT_BATTERY_EFFICIENCY) if self.any_bat else DEFAULT_BATTERY_EFFICIENCY
-        power = electrical_power_w(self.thrust_avail, self.R, 1.0).sum(axis=1) / eff
+        t = np.maximum(self.thrust_avail, 0.0)  # electrical_power_w(thrust_avail, R, 1) with its constant cached
+        power = (t * np.sqrt(t) * self._power_k).sum(axis=1) / self._eff
         if self.any_bat:  # charge drawn over the period at the previous current, then V and I at the new SOC
-            self.soc = np.where(self.bat_on, np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0), self.soc)
-            v_on = bat.terminal_voltage_v(self.bat_ocv(), self.bat_r, power)
-            self.voltage = np.where(self.bat_on, v_on, self.v_ref)
-            self._vscale = np.where(self.bat_on, (self.voltage / self.v_ref) ** self.bat_exp, 1.0)[:, None]
+            soc = np.maximum(self.soc - self.current * period_s / self.bat_cap, 0.0)
+            v_on = bat.terminal_voltage_v(self.bat_ocv(soc), self.bat_r, power)
+            vscale = (v_on / self.v_ref) ** self.bat_exp
+            if self._all_bat:  # every vehicle has the battery effect: the masks below are all true
+                self.soc, self.voltage, self._vscale = soc, v_on, vscale[:, None]
+            else:
+                self.soc = np.where(self.bat_on, soc, self.soc)
+                self.voltage = np.where(self.bat_on, v_on, self.v_ref)
+                self._vscale = np.where(self.bat_on, vscale, 1.0)[:, None]
         self.current = power / self.voltage

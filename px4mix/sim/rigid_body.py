@@ -9,6 +9,8 @@ overhead, so fewer calls is what makes the simulator fast.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from px4mix.frames import GRAVITY_MPS2
@@ -103,6 +105,7 @@ class RigidBody:
         Kb[0:4, 0:4, 10:19] = R_TENSOR.reshape(4, 4, 9)
         self.Kb = Kb.reshape(49, 19)
         self._scaled_for, self._scaled_cache = None, None
+        self._I_list, self._I_inv_list = self.I.tolist(), self.I_inv.tolist()
 
     def step(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s: float):
         """One RK4 step; forces exclude gravity; ``inv_mass_kg`` (B, 1). Returns new (pos, vel, q, omega).
@@ -110,8 +113,14 @@ class RigidBody:
         Small batches use a per-vehicle (49, 10) tensor (fewest numpy calls); large batches one shared GEMM per
         stage plus an element-wise R f_b (best throughput). Both compute the same RK4 step (tested)."""
         B = q.shape[0]
+        if B == 1:
+            return self._step_one(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
         if B > SMALL_BATCH:
             return self._step_gemm(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
+        return self._step_small(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
+
+    def _step_small(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s):
+        B = q.shape[0]
         hh = 0.5 * dt_s  # stages carry (h/2) k directly: one call per stage update
         KFh, K0h = self._scaled(hh)
         K = ((force_frd_n * inv_mass_kg) @ KFh).reshape(B, 49, 10) + K0h
@@ -134,6 +143,60 @@ class RigidBody:
         qn = y[:, 3:7]
         qn /= np.sqrt((qn * qn).sum(axis=1, keepdims=True))
         return pos_new, y[:, 0:3], qn, y[:, 7:10]
+
+    def _step_one(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, h):
+        """B = 1 in Python floats: the same equations and RK4 as the tensor paths (the same quadratic forms of
+        q and omega), 3x fewer interpreter-level operations than ~60 numpy calls on 1-element arrays. Agrees
+        with them to rounding (tested)."""
+        im = float(inv_mass_kg[0, 0])
+        ax, ay, az = (f * im for f in force_frd_n[0].tolist())
+        fx, fy, fz = force_ned_n[0].tolist()
+        cx, cy, cz = fx * im + GRAVITY_NED[0], fy * im + GRAVITY_NED[1], fz * im + GRAVITY_NED[2]
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._I_list
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._I_inv_list
+        mx, my, mz = moment_frd_nm[0].tolist()
+        ex = j00 * mx + j01 * my + j02 * mz  # I^-1 M
+        ey = j10 * mx + j11 * my + j12 * mz
+        ez = j20 * mx + j21 * my + j22 * mz
+
+        def deriv(w, x, y, z, p, q_, r):
+            ww, xx, yy, zz = w * w, x * x, y * y, z * z
+            xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+            dvx = (ww + xx - yy - zz) * ax + 2.0 * (xy - wz) * ay + 2.0 * (xz + wy) * az + cx
+            dvy = 2.0 * (xy + wz) * ax + (ww - xx + yy - zz) * ay + 2.0 * (yz - wx) * az + cy
+            dvz = 2.0 * (xz - wy) * ax + 2.0 * (yz + wx) * ay + (ww - xx - yy + zz) * az + cz
+            dw = -0.5 * (x * p + y * q_ + z * r)
+            dx = 0.5 * (w * p + y * r - z * q_)
+            dy = 0.5 * (w * q_ - x * r + z * p)
+            dz = 0.5 * (w * r + x * q_ - y * p)
+            lx = i00 * p + i01 * q_ + i02 * r  # I omega
+            ly = i10 * p + i11 * q_ + i12 * r
+            lz = i20 * p + i21 * q_ + i22 * r
+            gx, gy, gz = q_ * lz - r * ly, r * lx - p * lz, p * ly - q_ * lx  # omega x I omega
+            dp = ex - (j00 * gx + j01 * gy + j02 * gz)
+            dq = ey - (j10 * gx + j11 * gy + j12 * gz)
+            dr = ez - (j20 * gx + j21 * gy + j22 * gz)
+            return (dvx, dvy, dvz, dw, dx, dy, dz, dp, dq, dr)
+
+        y1 = vel[0].tolist() + q[0].tolist() + omega[0].tolist()
+        hh = 0.5 * h
+        k1 = deriv(*y1[3:])
+        y2 = [a + hh * b for a, b in zip(y1, k1)]
+        k2 = deriv(*y2[3:])
+        y3 = [a + hh * b for a, b in zip(y1, k2)]
+        k3 = deriv(*y3[3:])
+        y4 = [a + h * b for a, b in zip(y1, k3)]
+        k4 = deriv(*y4[3:])
+        h6 = h / 6.0
+        yn = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(y1, k1, k2, k3, k4)]
+        px, py, pz = pos[0].tolist()
+        pos_new = np.array([[px + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),
+                             py + h6 * (y1[1] + 2.0 * (y2[1] + y3[1]) + y4[1]),
+                             pz + h6 * (y1[2] + 2.0 * (y2[2] + y3[2]) + y4[2])]])
+        w, x, y, z = yn[3:7]
+        inv_n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        return (pos_new, np.array([yn[0:3]]), np.array([[w * inv_n, x * inv_n, y * inv_n, z * inv_n]]),
+                np.array([yn[7:10]]))
 
     def _scaled(self, hh: float):
         if self._scaled_for != hh:
