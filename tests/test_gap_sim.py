@@ -119,3 +119,10 @@ def test_real_logs_that_cannot_support_a_verdict_say_so(name, why):
     v = r["verdict"]
     assert v["effect"] == "none" and v["supported"] is False and v["confidence"] == 0.0
     assert why in v["reason"] and "cannot support a verdict" in v["reason"]
+
+
+def test_cli_exit_code_5_when_the_log_cannot_support_a_verdict(tmp_path, capsys):
+    rc = cli_main(["gap", str(_real("px4/sample_px4_events.ulg")), "--json", str(tmp_path / "g.json")])
+    assert rc == 5
+    assert json.loads((tmp_path / "g.json").read_text())["verdict"]["supported"] is False
+    assert "cannot support a verdict" in capsys.readouterr().out

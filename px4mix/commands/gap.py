@@ -56,4 +56,8 @@ def run(args) -> int:
     conc = (result.get("where_detail") or {}).get("concentrated", [])
     if conc:
         print("gap concentrates in: " + "; ".join(conc[:5]))
+    if v.get("supported") is False:  # outputs are written, but the data cannot support a verdict (exit code 5)
+        from px4mix.errors import InsufficientDataError
+
+        return InsufficientDataError.exit_code
     return 0
