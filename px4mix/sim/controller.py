@@ -111,23 +111,32 @@ class CascadeController:
         vel_sp = self.kp_pos * (pos_sp - pos) + vel_ff
         h = np.sqrt(vel_sp[:, 0] ** 2 + vel_sp[:, 1] ** 2)
         vel_sp[:, :2] *= np.minimum(1.0, g.vel_max_xy / np.maximum(h, 1e-9))[:, None]
-        np.clip(vel_sp[:, 2], -g.vel_max_up, g.vel_max_down, out=vel_sp[:, 2])
+        vel_sp[:, 2] = np.minimum(np.maximum(vel_sp[:, 2], -g.vel_max_up), g.vel_max_down)  # clip, minus its overhead
         err = vel_sp - vel
         acc_sp = self.kp_vel * err + self.ki_vel * self.vel_int + acc_ff
         frozen = (self.saturated | landed)[:, None]
-        self.vel_int = np.clip(np.where(frozen, self.vel_int, self.vel_int + err * dt), -g.acc_int_max, g.acc_int_max)
+        vi = np.where(frozen, self.vel_int, self.vel_int + err * dt)
+        self.vel_int = np.minimum(np.maximum(vi, -g.acc_int_max), g.acc_int_max)
         # acceleration -> thrust vector (NED force the rotors must supply), tilt limited
-        f = self.mass * (acc_sp - np.array([0.0, 0.0, GRAVITY_MPS2]))
+        f = self.mass * (acc_sp - _GRAVITY_NED)
         f[:, 2] = np.minimum(f[:, 2], -g.thrust_min * self.f_max)
         fh = np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2)
         f[:, :2] *= np.minimum(1.0, -f[:, 2] * self.tan_tilt / np.maximum(fh, 1e-9))[:, None]
         self.f_ned = f
         # desired attitude from body z and yaw (PX4 bodyzToAttitude)
-        b3 = -f / np.linalg.norm(f, axis=1, keepdims=True)
+        b3 = -f / _norm(f)
         c1 = np.stack([np.cos(yaw_sp), np.sin(yaw_sp), np.zeros_like(yaw_sp)], axis=1)
         b2 = cross(b3, c1)
-        b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+        b2 /= _norm(b2)
         self.R_sp = np.stack([cross(b2, b3), b2, b3], axis=2)
+
+
+_GRAVITY_NED = np.array([0.0, 0.0, GRAVITY_MPS2])
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    """Row norms (B, 1): what np.linalg.norm(a, axis=1, keepdims=True) computes, without its call overhead."""
+    return np.sqrt((a * a).sum(axis=1, keepdims=True))
 
 
 def _vee_matrix() -> np.ndarray:

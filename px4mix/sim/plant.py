@@ -318,7 +318,7 @@ class Plant:
         v_perp = v_air_b - (v_air_b @ self.mean_axis)[:, None] * self.mean_axis
         if self.any_lift:
             s = np.minimum(ta * (1.0 / self.t_hover), 1.0)  # no lift from stopped rotors
-            self._add = self.lift_k * np.sum(v_perp * v_perp, axis=1, keepdims=True) * s
+            self._add = self.lift_k * (v_perp * v_perp).sum(axis=1, keepdims=True) * s
         if self.any_rd:
             sl = self.rotor_speed @ self._sum_lever  # [sum omega_i, sum omega_i p_i] (B, 4)
             self._f_frd = -self.rd_c * sl[:, 0:1] * v_perp

@@ -238,6 +238,10 @@ def ground_contact(pos, vel, q, omega, ground_down_m: np.ndarray, friction: floa
     while resting are levelled with yaw kept and horizontal velocity damped by ``friction`` per step.
     Returns the in-contact mask (B,). Arrays are modified in place."""
     contact = pos[:, 2] >= ground_down_m - 1e-9
+    if contact.shape[0] == 1:  # one vehicle: the same operations on Python floats
+        if contact[0]:
+            _ground_contact_one(pos, vel, q, omega, float(ground_down_m[0]), friction)
+        return contact
     if not contact.any():
         return contact
     idx = np.flatnonzero(contact)
@@ -251,3 +255,14 @@ def ground_contact(pos, vel, q, omega, ground_down_m: np.ndarray, friction: floa
     omega[idx, :2] = 0.0
     omega[idx, 2] *= 1.0 - friction
     return contact
+
+
+def _ground_contact_one(pos, vel, q, omega, ground_down_m: float, friction: float) -> None:
+    pos[0, 2] = ground_down_m
+    v = vel[0].tolist()
+    keep = 1.0 - friction
+    vel[0] = (v[0] * keep, v[1] * keep, min(v[2], 0.0))
+    w, x, y, z = q[0].tolist()
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y ** 2 + z ** 2))
+    q[0] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    omega[0] = (0.0, 0.0, float(omega[0, 2]) * keep)

@@ -183,7 +183,7 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
             x = np.where(idle[:, None], 0.0, x)
             ctrl.vel_int[idle] = 0.0
             ctrl.rate_int[idle] = 0.0
-        ctrl.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
+        ctrl.saturated = ((x >= 0.999) | (x <= 1e-3)).any(axis=1)
         plant.step(x, None if noise is None else noise[k % GUST_BLOCK], refresh=True)
         for _ in range(sub - 1):
             plant.step(x, refresh=False)
