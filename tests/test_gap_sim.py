@@ -84,7 +84,7 @@ def test_cli_writes_json_and_report(bench_rows, tmp_path, capsys):
     assert set(res["shrink"]) >= {"metric", "before", "after", "fraction"}
     assert res["where"] and set(res["where"][0]) >= {"regime", "rms", "baseline_rms", "ci"}
     assert res["verdict"]["effect"] == "motor_weak"
-    for f in ("index.html", "effect_scores.png", "residual_by_regime.png", "before_after.png"):
+    for f in ("report.html", "effect_scores.png", "residual_by_regime.png", "before_after.png"):
         assert (tmp_path / "rep" / f).stat().st_size > 1000
     assert "verdict: motor_weak" in capsys.readouterr().out
 

@@ -101,7 +101,7 @@ def plot_overlay(keep: dict, result: dict, path: Path, seconds: float = 20.0) ->
 
 
 def write_report(result: dict, out_dir: str | Path, keep: dict | None = None) -> Path:
-    """Write index.html, result.json and PNG plots into ``out_dir`` (atomically replaced)."""
+    """Write report.html, result.json and PNG plots into ``out_dir`` (atomically replaced)."""
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir) as tmp:
         plots = []
@@ -115,8 +115,8 @@ def write_report(result: dict, out_dir: str | Path, keep: dict | None = None) ->
             plot_overlay(keep, result, tmp / "before_after.png")
             plots.append(("Before / after on held-out data", "before_after.png"))
         (tmp / "result.json").write_text(json.dumps(result, indent=2))
-        (tmp / "index.html").write_text(_html(result, plots))
-    return out_dir / "index.html"
+        (tmp / "report.html").write_text(_html(result, plots))
+    return out_dir / "report.html"
 
 
 def _html(r: dict, plots: list[tuple[str, str]]) -> str:
