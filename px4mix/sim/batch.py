@@ -90,6 +90,23 @@ def _run_chunk(scenario_spec, duration_s, jobs: list[FlightJob], out_dir: str | 
     return rows
 
 
+def split_chunks(jobs: list, chunk: int, workers: int) -> list[list]:
+    """Contiguous chunks of at most ``chunk`` jobs, as equal in size as possible and, with several workers, a
+    multiple of ``workers`` in number (as long as there are jobs for it): 8 flights with chunk 8 on 2 workers are
+    2 chunks of 4, not one chunk that leaves a core idle; 10 with chunk 8 are 4 + 4 + ... not 8 + 2."""
+    n = len(jobs)
+    k = -(-n // chunk)
+    if workers > 1:
+        k = min(-(-k // workers) * workers, n)
+    base, extra = divmod(n, k)
+    out, i = [], 0
+    for c in range(k):
+        size = base + (c < extra)
+        out.append(jobs[i:i + size])
+        i += size
+    return out
+
+
 def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = None, seed0: int = 0,
               effects: Sequence[Effect] = (), randomize: bool = True, workers: int = 2, chunk: int = 16,
               duration_s: float | None = None, write_logs: bool = True,
@@ -112,7 +129,7 @@ def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = Non
         s = seed0 + i
         effs = random_effects(s, dur, sc.vehicle.rotor_count, effects) if randomize else list(effects)
         jobs.append(FlightJob(i, s, tuple(effs)))
-    chunks = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
+    chunks = split_chunks(jobs, chunk, workers)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     out = None if out_dir is None else str(out_dir)
@@ -134,7 +151,7 @@ def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = Non
     rows.sort(key=lambda r: r["index"])
     sim_total = float(sum(r["sim_s"] for r in rows))
     index = {"scenario": sc.name, "n_flights": n_flights, "seed0": seed0, "randomized": randomize,
-             "workers": workers, "chunk": chunk, "wall_s": wall, "vehicle_seconds": sim_total,
+             "workers": workers, "chunk": chunk, "chunk_sizes": [len(c) for c in chunks], "wall_s": wall, "vehicle_seconds": sim_total,
              "vehicle_seconds_per_wall_second": sim_total / max(wall, 1e-9), "flights": rows}
     if out_dir is not None:
         atomic_write_text(Path(out_dir) / "index.json", json.dumps(index, indent=1))

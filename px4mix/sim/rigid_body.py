@@ -104,6 +104,9 @@ class RigidBody:
         Kb[:, :, 3:10] = K0[:, :, 3:10]
         Kb[0:4, 0:4, 10:19] = R_TENSOR.reshape(4, 4, 9)
         self.Kb = Kb.reshape(49, 19)
+        # u u^T is symmetric: its 28 upper-triangle products with K_ij + K_ji (i < j) give the same sums
+        self._iu, self._ju = np.triu_indices(7)
+        self._Kb_sym = np.array([Kb[i, j] + (Kb[j, i] if i != j else 0.0) for i, j in zip(self._iu, self._ju)])
         self._scaled_for, self._scaled_cache = None, None
         self._I_list, self._I_inv_list = self.I.tolist(), self.I_inv.tolist()
 
@@ -209,12 +212,13 @@ class RigidBody:
         f3 = (force_frd_n * inv_mass_kg)[:, None, :]
         c = np.concatenate([force_ned_n * inv_mass_kg + GRAVITY_NED, np.zeros((B, 4)),
                             moment_frd_nm @ self.I_inv.T], axis=1)
-        Kb = self.Kb
+        Kb, iu, ju = self._Kb_sym, self._iu, self._ju
+        f0, f1, f2 = f3[:, 0, 0:1], f3[:, 0, 1:2], f3[:, 0, 2:3]
 
         def deriv(y):
             u = y[:, 3:10]
-            d = (u[:, :, None] * u[:, None, :]).reshape(B, 49) @ Kb
-            d[:, 0:3] = (d[:, 10:19].reshape(B, 3, 3) * f3).sum(axis=2)
+            d = (u[:, iu] * u[:, ju]) @ Kb  # (B, 19): [0 (acc slot), q_dot, omega_dot, R_flat]
+            d[:, 0:3] = d[:, 10:19:3] * f0 + d[:, 11:19:3] * f1 + d[:, 12:19:3] * f2  # R f_b
             return d[:, :10] + c
 
         y1 = np.concatenate([vel, q, omega], axis=1)
