@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-mavsdk = pytest.importorskip("mavsdk")
+import mavsdk  # a core dependency: never skipped
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
