@@ -237,10 +237,86 @@ def test_modern_dataflash_layout(tmp_path):
     assert rpm.values.shape == (100, 2) and rpm.values[-1].tolist() == [5990.0, 6990.0]
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+# --- regressions found by hypothesis (test_damaged_test_bin_never_breaks_the_reader) --------------------------
+
+def _damaged(tmp_path, at, junk, cut=None) -> Path:
+    data = (_shared() / "mavlink" / "test.BIN").read_bytes()
+    p = tmp_path / f"damaged_{at}.bin"
+    p.write_bytes((data[:at] + junk + data[at:])[:cut])
+    return p
+
+
+def test_fmt_record_without_the_mapped_fields_is_reported(tmp_path):
+    """at=744 junk=b'\x01': the byte lands in IMU's FMT column list ('\x01GyrX'); was KeyError 'GyrX'."""
+    with pytest.warns(LogDamageWarning, match=r"corrupt FMT record for IMU at byte offset 712: bad column name "
+                                              r"'\\x01GyrX'; 45 IMU messages not read"):
+        log = read_dataflash(_damaged(tmp_path, 744, b"\x01"))
+    assert not log.has(S.SPECIFIC_FORCE) and not log.has(S.ANGULAR_VELOCITY)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogDamageWarning)
+        clean = read_dataflash(_shared() / "mavlink" / "test.BIN")
+    assert set(clean.signals) - set(log.signals) == {S.SPECIFIC_FORCE, S.ANGULAR_VELOCITY}
+    for name, sig in log.signals.items():  # everything else is read exactly as from the undamaged file
+        assert np.array_equal(sig.t_s, clean[name].t_s) and np.array_equal(sig.values, clean[name].values)
+    assert len(log[S.EULER]) == 24 and len(log.meta.params) == 809
+    with pytest.raises(LogFormatError, match=r"damaged_744\.bin: no timed DataFlash messages found \(corrupt"):
+        read_dataflash(_damaged(tmp_path, 744, b"\x01", 15566))
+
+
+def test_fmt_record_whose_length_does_not_match_its_fields_is_reported(tmp_path):
+    """at=720 junk=b'\x00': IMU's format string becomes empty but its length stays 53; was a numpy
+    ValueError from the record view, which then kept the mmap exported (BufferError on close)."""
+    with pytest.warns(LogDamageWarning, match=r"corrupt FMT record for IMU at byte offset 712: no fields"):
+        log = read_dataflash(_damaged(tmp_path, 720, b"\x00"))
+    assert not log.has(S.SPECIFIC_FORCE) and len(log[S.BATTERY_VOLTAGE]) > 0
+    with pytest.raises(LogFormatError, match=r"damaged_720\.bin: no timed DataFlash messages"):
+        read_dataflash(_damaged(tmp_path, 720, b"\x00", 15566))
+
+
+def test_format_validation_catches_each_inconsistency():
+    from pymavlink.DFReader import DFFormat
+
+    from px4mix.logs.dataflash import format_problem
+
+    assert format_problem(DFFormat(133, "IMU", 3 + 8 + 12, "Qfff", "TimeUS,GyrX,GyrY,GyrZ")) is None
+    assert format_problem(DFFormat(133, "IMU", 3 + 8 + 12, "Qff", "TimeUS,GyrX,GyrY,GyrZ")) == \
+        "3 format chars for 4 columns"
+    assert format_problem(DFFormat(133, "IMU", 24, "Qfff", "TimeUS,GyrX,GyrY,GyrZ")) == \
+        "length 24 but its fields 'Qfff' take 23 bytes"
+    assert format_problem(DFFormat(133, "IMU", 23, "Qfff", "TimeUS,GyrX,GyrX,GyrZ")) == "duplicate column names"
+    assert format_problem(DFFormat(133, "IMU", 3, "", "")) == "no fields"
+
+
+def test_a_decode_error_does_not_leave_the_file_mapped(tmp_path, monkeypatch):
+    """at=720 junk=b'\x00' cut=15566 raised BufferError("cannot close exported pointers exist") from
+    reader.close(): a traceback frame still held a numpy view of the mmap. The original error must surface."""
+    import px4mix.logs.dataflash as df
+
+    def boom(data, fmt, offsets):
+        view = data[:10]  # noqa: F841 - a live view of the mmap in a frame the traceback keeps
+        raise ZeroDivisionError("decoder bug")
+
+    monkeypatch.setattr(df, "_decode", boom)
+    with pytest.raises(ZeroDivisionError, match="decoder bug"):
+        read_dataflash(_damaged(tmp_path, 720, b"\x00", 15566))
+    with pytest.raises(ZeroDivisionError, match="decoder bug"):
+        read_dataflash(_shared() / "mavlink" / "test.BIN")
+
+
+def test_truncated_only_message_of_a_type_is_not_an_empty_signal(tmp_path):
+    """at=3 junk=b'\x00' cut=15566: the one IMU message is cut off; it used to become a signal without
+    samples (and segmentation then failed on it). Now no timed message is complete: a clean error."""
+    with pytest.raises(LogFormatError, match=r"damaged_3\.bin: no timed DataFlash messages found"):
+        read_dataflash(_damaged(tmp_path, 3, b"\x00", 15566))
+
+
+from hypothesis import example, given, settings, strategies as st  # noqa: E402
 
 
 @settings(max_examples=25, deadline=None)
+@example(at=744, junk=b"\x01", cut=15566)
+@example(at=720, junk=b"\x00", cut=15566)
+@example(at=3, junk=b"\x00", cut=15566)
 @given(at=st.integers(min_value=0, max_value=65535), junk=st.binary(min_size=1, max_size=200),
        cut=st.integers(min_value=2, max_value=65536))
 def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cut):

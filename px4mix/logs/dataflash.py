@@ -28,7 +28,9 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import struct
 import sys
+import traceback
 from collections import defaultdict
 from pathlib import Path
 
@@ -46,6 +48,15 @@ EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28  # ArduP
 FRAME_CLASS_ROTORS = {1: 4, 2: 6, 3: 8, 4: 8, 5: 6, 7: 3, 12: 12, 14: 10}  # ArduCopter FRAME_CLASS -> motors
 FRAME_TEXT_ROTORS = {"QUAD": 4, "HEXA": 6, "OCTA": 8, "OCTA_QUAD": 8, "Y6": 6, "TRI": 3, "DODECAHEXA": 12, "DECA": 10}
 _INT_FORMATS = set("bBhHiIqQ")  # DataFlash format chars stored as raw integers (no multiplier applied)
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+# Fields a message must have (numeric unless listed in _TEXT_FIELDS) for its mapping in the module docstring
+REQUIRED_FIELDS = {
+    "PARM": ("Name", "Value"), "MSG": ("Message",), "MODE": ("ModeNum",), "EV": ("Id",), "ARM": ("ArmState",),
+    "IMU": ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"), "ATT": ("Roll", "Pitch", "Yaw"),
+    **{ekf: ("PN", "PE", "PD", "VN", "VE", "VD") for ekf in ("EKF1", "NKF1", "XKF1")},
+    "POS": ("Lat", "Lng", "Alt"), "ESC": ("Instance",),
+}
+_TEXT_FIELDS = {"Name", "Message"}
 
 
 @contextlib.contextmanager
@@ -82,14 +93,15 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
             raise LogFormatError(f"{path}: DataFlash log unreadable: {type(e).__name__}: {e}") from None
         try:
             damage = _find_gaps(reader, meta)
-            tables, texts, events = _collect(reader)
+            tables, texts, events = _collect(reader, damage)
         finally:
             reader.close()
     del reader  # its message index is as large as the decoded data
     for text in damage:  # reported here, not inside the fd-2 redirect, so log handlers on stderr show them
         report_damage(meta, text)
     if not any(tables.values()):
-        raise LogFormatError(f"{path}: no timed DataFlash messages found")
+        why = f" ({damage[0]}{' ...' if len(damage) > 1 else ''})" if damage else ""
+        raise LogFormatError(f"{path}: no timed DataFlash messages found{why}")
     meta.params.update({n: v for _, n, v in texts["PARM"]})
     for t, text in texts["MSG"]:
         meta.messages.append(LogMessage(t, "info", text))
@@ -135,8 +147,49 @@ _NP_CODES = {"b": "i1", "B": "u1", "e": "f2", "h": "i2", "H": "u2", "i": "i4", "
              "q": "i8", "Q": "u8", "4s": "S4", "16s": "S16", "64s": "S64"}
 
 
+def format_problem(fmt) -> str | None:
+    """Why a parsed FMT record cannot describe its messages (None if it can): the checks pymavlink skips."""
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    chars = list(fmt.format)
+    if not chars or not fmt.columns:
+        return "no fields"
+    if len(chars) != len(fmt.columns):
+        return f"{len(chars)} format chars for {len(fmt.columns)} columns"
+    bad = [c for c in fmt.columns if not _COLUMN_NAME.fullmatch(c)]
+    if bad:
+        return f"bad column name {bad[0]!r}"
+    if len(set(fmt.columns)) != len(fmt.columns):
+        return "duplicate column names"
+    if any(ch not in FORMAT_TO_STRUCT or FORMAT_TO_STRUCT[ch][0] not in _NP_CODES for ch in chars):
+        return f"unsupported format {fmt.format!r}"
+    size = 3 + struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[ch][0] for ch in chars))
+    if size != fmt.len:
+        return f"length {fmt.len} but its fields {fmt.format!r} take {size} bytes"
+    return None
+
+
+def _fmt_offset(reader, tid: int) -> int | None:
+    """Byte offset of the FMT record that (last) defined message type ``tid``."""
+    offs = [o for o in reader.offsets[0x80] if o + 3 < reader.data_len and reader.data_map[o + 3] == tid]
+    return offs[-1] if offs else None
+
+
+def _fields_missing(name: str, fmt) -> list[str]:
+    """Fields the mapping of message ``name`` needs that ``fmt`` lacks (or has with the wrong kind)."""
+    kinds = dict(zip(fmt.columns, fmt.format))
+    text = set("nNZ")
+    missing = [f for f in REQUIRED_FIELDS.get(name, ()) if f not in kinds or (f in _TEXT_FIELDS) != (kinds[f] in text)]
+    missing += [f"numeric {t}" for t in ("TimeUS", "TimeMS") if kinds.get(t, "Q") in text]
+    if name == "RCOU" and not any(re.fullmatch(r"(C|Ch)\d+", c) and k not in text for c, k in kinds.items()):
+        missing.append("C1..")
+    return missing
+
+
 def _decode(data: np.ndarray, fmt, offsets: np.ndarray) -> dict[str, np.ndarray]:
-    """All complete messages of one type at ``offsets`` as columns, decoded at once with a numpy record view."""
+    """All complete messages of one type at ``offsets`` as columns, decoded at once with a numpy record view.
+
+    ``fmt`` must have passed ``format_problem``: the record view relies on its length matching its fields."""
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
     offsets = offsets[offsets + fmt.len <= data.size]
@@ -158,21 +211,37 @@ def _text(b: bytes) -> str:
     return b.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
-def _collect(reader):
+def _collect(reader, damage: list[str]):
     """Per wanted message type, columns as float arrays (plus 't_s', '_int'); text messages and events as lists.
 
     Decodes straight from pymavlink's message index (offsets per type) with numpy, which is ~5x faster than
-    pymavlink's per-message objects. Untimed messages take the time of the last timed message before them."""
+    pymavlink's per-message objects. Untimed messages take the time of the last timed message before them.
+    A type whose FMT record is broken or lacks the fields its mapping needs is skipped and added to ``damage``."""
     data = np.frombuffer(reader.data_map, dtype=np.uint8)
     try:
         cols: dict[str, tuple[np.ndarray, dict]] = {}
         for name in WANTED:
             tid = reader.name_to_id.get(name)
-            if tid is None or tid >= len(reader.offsets) or not len(reader.offsets[tid]):
+            if tid is None or tid >= len(reader.offsets) or not len(reader.offsets[tid]) or tid not in reader.formats:
+                continue
+            fmt = reader.formats[tid]
+            problem = format_problem(fmt)
+            if problem is None and (missing := _fields_missing(name, fmt)):
+                problem = f"no {', '.join(missing)} field"
+            if problem is not None:
+                at = _fmt_offset(reader, tid)
+                where = f"at byte offset {at}" if at is not None else "(byte offset unknown)"
+                damage.append(f"corrupt FMT record for {name} {where}: {problem}; "
+                              f"{len(reader.offsets[tid])} {name} messages not read")
                 continue
             offs = np.asarray(reader.offsets[tid], dtype=np.int64)
-            decoded = _decode(data, reader.formats[tid], offs)
-            cols[name] = (offs[: len(next(iter(decoded.values())))], decoded)
+            decoded = _decode(data, fmt, offs)
+            n = len(next(iter(decoded.values())))
+            if n:
+                cols[name] = (offs[:n], decoded)
+    except BaseException as e:
+        traceback.clear_frames(e.__traceback__)  # the finished frames below hold views of the mmap
+        raise
     finally:
         del data  # release the buffer so the reader's mmap can close
     timed = {}
