@@ -138,3 +138,67 @@ def test_real_two_hops_and_ground_logs():
     for name in ("sample.ulg", "sample_logging_tagged_and_default_params.ulg"):
         segs = read_ulog(LOGS / name).segments
         assert segs.armed == [] and segs.in_air == []
+
+
+# --- degenerate input: segmentation is total (it runs inside every reader) ------------------------------------
+
+def test_signals_without_samples_regression():
+    """Hypothesis, test.BIN at=3 junk=b'\\x00' cut=15566: a log whose only signals have no samples made
+    ``min()`` of an empty sequence fail; it now segments to nothing."""
+    empty = np.empty((0, 3))
+    log = FlightLog({S.SPECIFIC_FORCE: Signal.make(S.SPECIFIC_FORCE, [], empty, "IMU"),
+                     S.ANGULAR_VELOCITY: Signal.make(S.ANGULAR_VELOCITY, [], empty, "IMU")},
+                    LogMetadata(path="empty", source_format="dataflash"))
+    segs = segment_flight(log)
+    assert (segs.armed, segs.in_air, segs.in_air_source) == ([], [], "none")
+    # motors without samples: evidence is looked for, none is found
+    log.add(Signal.make(S.MOTOR_OUTPUT, [], np.empty((0, 4)), "RCOU"))
+    assert segment_flight(log).in_air == [] and segment_flight(FlightLog({}, log.meta)).in_air == []
+
+
+def test_single_sample_and_constant_time_logs():
+    log = synthetic()
+    one = FlightLog({k: Signal.make(k, v.t_s[:1], v.values[:1], "one") for k, v in log.signals.items()}, log.meta)
+    assert segment_flight(one).in_air == []
+    t = np.full(50, 3.0)  # every sample at the same time
+    same = FlightLog({S.POSITION_NED: Signal.make(S.POSITION_NED, t, np.tile([0, 0, -5.0], (50, 1)), "p"),
+                      S.MOTOR_OUTPUT: Signal.make(S.MOTOR_OUTPUT, t, np.linspace(0, 1, 200).reshape(50, 4), "m")},
+                     log.meta)
+    assert segment_flight(same).in_air == []  # zero-length intervals are not flights
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+_WIDTH = {S.ARMED: 1, S.IN_AIR: 1, S.LANDED: 1, S.DISTANCE_TO_GROUND: 1, S.POSITION_NED: 3, S.THRUST_SETPOINT: 3,
+          S.MOTOR_OUTPUT: 4, S.MOTOR_DEMAND: 4}
+_values = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@st.composite
+def degenerate_logs(draw):
+    sig = {}
+    for name in draw(st.lists(st.sampled_from(sorted(_WIDTH, key=str)), unique=True, max_size=len(_WIDTH))):
+        n = draw(st.integers(0, 30))
+        t = draw(arrays(np.float64, n, elements=st.sampled_from([0.0, 0.5, 1.0, 2.0]) | st.floats(0, 100)))
+        v = draw(arrays(np.float64, (n, _WIDTH[name]), elements=_values))
+        sig[name] = Signal.make(name, t, v, "fuzz")
+    return FlightLog(sig, LogMetadata(path="fuzz", source_format="synthetic"))
+
+
+@settings(max_examples=150, deadline=None)
+@given(log=degenerate_logs())
+def test_segmentation_is_total_over_degenerate_logs(log):
+    """Empty, single-sample, repeated-time, NaN and inf signals in any combination: intervals come back
+    ordered, inside the log, and in-air never outside armed when the log says when it was armed."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices are expected here
+        segs = segment_flight(log)
+    for ivs in (segs.armed, segs.in_air):
+        assert all(a <= b for a, b in ivs) and ivs == sorted(ivs)
+        assert all(0.0 <= a and b <= max(log.duration_s, 0.0) for a, b in ivs)
+    if log.has(S.ARMED) and len(log[S.ARMED]):
+        assert all(any(a0 <= a and b <= b0 for a0, b0 in segs.armed) for a, b in segs.in_air)
+    assert segs.in_air_source in ("land_detector", "inferred", "none")

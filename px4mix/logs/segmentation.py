@@ -176,8 +176,8 @@ def segment_flight(log: FlightLog) -> FlightSegments:
         return FlightSegments(armed, in_air, "land_detector", fixed_wing)
     if not has_armed:
         # no arming information: treat the whole log as possibly armed for the evidence
-        span = [(min(float(x.t_s[0]) for x in log.signals.values() if len(x)), t_end)] if log.signals else []
-        in_air, used = infer_in_air(log, span)
+        starts = [float(x.t_s[0]) for x in log.signals.values() if len(x)]
+        in_air, used = infer_in_air(log, [(min(starts), t_end)] if starts else [])
     else:
         in_air, used = infer_in_air(log, armed)
     return FlightSegments(armed, in_air, "inferred" if used else "none", fixed_wing)
