@@ -1,5 +1,7 @@
 """Simulator benchmark: single-vehicle real-time factor (500 Hz RK4 physics, 250 Hz control), vectorised batch
-and 2-process batch throughput, peak memory. Prints a JSON summary.
+vectorised batch with the random per-vehicle effects of sim-batch, and 2-process batch throughput (wall and
+children's CPU time, load average), peak memory. Prints a JSON summary. To compare with older code in the same
+conditions, run it again with PYTHONPATH pointing at an extracted older px4mix (``git archive REV px4mix``).
 
 CPU timings use process CPU time (time.process_time) as well as wall time: on a shared, loaded machine the CPU
 time is what one core spent, the wall time what an engineer waits. Usage:
@@ -44,13 +46,32 @@ def vectorised(sc, B):
             "veh_s_per_wall_s": vs / wall}
 
 
+def vectorised_random(sc, B, duration):
+    """B vehicles with the random effects sim-batch draws (per-vehicle effect sets, schedules, payload drops)."""
+    from px4mix.sim.batch import random_effects
+
+    effs = [random_effects(s, duration, sc.vehicle.rotor_count) for s in range(B)]
+    res, cpu, wall = _timed(lambda: simulate_batch(sc, effs, list(range(B)), record=False))
+    vs = res.stats["sim_s"] * B
+    return {"vehicles": B, "random_effects": True, "vehicle_s": vs, "cpu_s": cpu, "wall_s": wall,
+            "veh_s_per_cpu_s": vs / cpu, "veh_s_per_wall_s": vs / wall}
+
+
+def _children_cpu_s():
+    child = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return child.ru_utime + child.ru_stime
+
+
 def processes(scenario, n, chunk, duration):
+    c0, l0 = _children_cpu_s(), os.getloadavg()[0]
     index, cpu, wall = _timed(lambda: run_batch(scenario, n, workers=2, chunk=chunk, duration_s=duration,
                                                 write_logs=False, randomize=True))
-    child = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return {"flights": n, "chunk": chunk, "workers": 2, "vehicle_s": index["vehicle_seconds"], "wall_s": wall,
-            "veh_s_per_wall_s": index["vehicle_seconds"] / wall,
-            "children_cpu_s": child.ru_utime + child.ru_stime, "children_peak_rss_mb": child.ru_maxrss / 1024}
+    child_cpu = _children_cpu_s() - c0
+    return {"flights": n, "chunk": chunk, "chunk_sizes": index.get("chunk_sizes"), "workers": 2,
+            "vehicle_s": index["vehicle_seconds"], "wall_s": wall, "veh_s_per_wall_s": index["vehicle_seconds"] / wall,
+            "children_cpu_s": child_cpu, "veh_s_per_children_cpu_s": index["vehicle_seconds"] / child_cpu,
+            "cores_busy": child_cpu / wall, "load_avg_1min_before_after": (l0, os.getloadavg()[0]),
+            "children_peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
 
 
 def main() -> None:
@@ -70,8 +91,10 @@ def main() -> None:
     sc20 = load_scenario("hover").with_duration(5 if args.quick else 20)
     out["vectorised"] = [vectorised(sc20, B) for B in ((16, 64) if args.quick else (64, 256))]
     out["vectorised_speedup_vs_single"] = out["vectorised"][-1]["veh_s_per_cpu_s"] / out["single_all_effects"]["rt_cpu"]
-    out["two_processes"] = processes("hover", 64 if args.quick else 512, 32 if args.quick else 128,
-                                     5.0 if args.quick else 20.0)
+    dur = 5.0 if args.quick else 20.0
+    out["vectorised_random"] = [vectorised_random(sc20, B, dur) for B in ((32,) if args.quick else (128, 256))]
+    n = 64 if args.quick else 512
+    out["two_processes"] = [processes("hover", n, c, dur) for c in ((32,) if args.quick else (128, 256))]
     out["peak_rss_mb_main"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["load_avg_end"] = os.getloadavg()
     text = json.dumps(out, indent=1)

@@ -102,80 +102,119 @@ class Plant:
 
     # --- effect configuration (runs only at schedule boundaries) ---------------------------------------------
 
+    def _activity(self, t: float) -> np.ndarray:
+        """(M, 2) for the M effects of all vehicles: active at t, and (payload drops) not yet dropped. A vehicle's
+        effect parameters at t depend on nothing else."""
+        on = (self._fx_start <= t) & (t < self._fx_end)
+        return np.stack([on, self._fx_payload & (t < self._fx_drop)], axis=1)
+
+    def _vehicle_row(self, b: int, t: float) -> dict:
+        """Vehicle b's effect parameters at time t (the fields of ``_configure``'s per-vehicle arrays it sets)."""
+        v, n = self.v, self.n
+        row: dict = {}
+        wind_drag = 0.0
+        eta = None
+        for e in self.effects[b]:
+            p = e.params
+            if e.name == EffectName.BATTERY_SAG:  # SOC starts from soc0 even before the schedule starts
+                row["soc0"] = p.soc0
+            if not e.schedule.active(t):
+                continue
+            if e.name == EffectName.GROUND_EFFECT:
+                row["ge_model"] = 1 if p.model == GroundEffectModel.CHEESEMAN_BENNETT else 2
+                row["ge_kb"], row["ge_zmin"] = p.k_b, p.z_min_over_r
+            elif e.name == EffectName.ROTOR_DRAG:
+                row["rd_c"] = p.c
+            elif e.name == EffectName.FRAME_DRAG:
+                row["fd_c"] = p.c
+            elif e.name == EffectName.TRANSLATIONAL_LIFT:
+                row["lift"] = p.k_h
+            elif e.name == EffectName.WIND:
+                row["wind_on"] = True
+                row["wind_mean"] = mean_wind_ned(p.speed, p.heading_deg, p.down)
+                row["g_sig"], row["g_len"] = p.gust_sigma, p.gust_length
+                wind_drag = p.drag_c
+            elif e.name == EffectName.BATTERY_SAG:
+                row["bat_on"] = True
+                if p.r_cell_ohm >= 0:
+                    row["bat_r"] = p.r_cell_ohm * v.battery.n_cells
+                if p.capacity_mah > 0:
+                    row["bat_cap"] = p.capacity_mah * 3.6
+                row["bat_eff"], row["bat_exp"] = p.efficiency, p.exponent
+            elif e.name == EffectName.MOTOR_LAG:
+                row["tau"] = p.tau_s
+            elif e.name == EffectName.MOTOR_WEAK:
+                if p.motor < n:
+                    eta = np.ones(n) if eta is None else eta
+                    eta[p.motor] *= p.eta
+            elif e.name == EffectName.COM_OFFSET:
+                row["com"] = (p.x, p.y, p.z)
+            elif e.name == EffectName.THRUST_SCALE:
+                row["tscale"] = 1.0 + p.eps
+            elif e.name == EffectName.ACTUATOR_DELAY:
+                row["delay"] = int(round(p.delay_s / self.dt))
+            elif e.name == EffectName.PAYLOAD_DROP:
+                if t < p.drop_s:
+                    row["mass"] = row.get("mass", v.mass_kg) + p.mass_kg
+        if eta is not None:
+            row["eta"] = eta
+        if row.get("wind_on") and row.get("fd_c", 0.0) == 0.0:
+            row["fd_c"] = wind_drag
+        return row
+
     def _configure(self, t: float, initial: bool = False) -> None:
+        """Per-vehicle effect arrays at time t. A vehicle's row is rebuilt only when what it depends on (which
+        of its effects are active) changed since the last call: at a schedule boundary of one vehicle of a
+        large batch the others are left as they are."""
         B, n, v = self.B, self.n, self.v
-        ge_model = np.zeros(B, dtype=int)
-        ge_kb, ge_zmin = np.full(B, 2.0), np.full(B, 0.5)
-        rd_c, fd_c, lift = np.zeros(B), np.zeros(B), np.zeros(B)
-        wind_mean, g_sig, g_len = np.zeros((B, 3)), np.zeros(B), np.full(B, 20.0)
-        wind_on = np.zeros(B, dtype=bool)
-        bat_on = np.zeros(B, dtype=bool)
-        bat_r = np.full(B, v.battery.r_internal_ohm)
-        bat_cap = np.full(B, v.battery.capacity_mah * 3.6)  # A s
-        bat_eff, bat_exp = np.full(B, DEFAULT_BATTERY_EFFICIENCY), np.ones(B)
-        tau = np.full(B, v.motor_tau_s)
-        eta = np.ones((B, n))
-        com = np.zeros((B, 3))
-        tscale = np.ones(B)
-        delay = np.zeros(B, dtype=int)
-        mass = np.full(B, v.mass_kg)
-        soc0 = np.ones(B)
-        for b, effs in enumerate(self.effects):
-            wind_drag = 0.0
-            for e in effs:
-                p = e.params
-                if e.name == EffectName.BATTERY_SAG:  # SOC starts from soc0 even before the schedule starts
-                    soc0[b] = p.soc0
-                if not e.schedule.active(t):
-                    continue
-                if e.name == EffectName.GROUND_EFFECT:
-                    ge_model[b] = 1 if p.model == GroundEffectModel.CHEESEMAN_BENNETT else 2
-                    ge_kb[b], ge_zmin[b] = p.k_b, p.z_min_over_r
-                elif e.name == EffectName.ROTOR_DRAG:
-                    rd_c[b] = p.c
-                elif e.name == EffectName.FRAME_DRAG:
-                    fd_c[b] = p.c
-                elif e.name == EffectName.TRANSLATIONAL_LIFT:
-                    lift[b] = p.k_h
-                elif e.name == EffectName.WIND:
-                    wind_on[b] = True
-                    wind_mean[b] = mean_wind_ned(p.speed, p.heading_deg, p.down)
-                    g_sig[b], g_len[b] = p.gust_sigma, p.gust_length
-                    wind_drag = p.drag_c
-                elif e.name == EffectName.BATTERY_SAG:
-                    bat_on[b] = True
-                    if p.r_cell_ohm >= 0:
-                        bat_r[b] = p.r_cell_ohm * v.battery.n_cells
-                    if p.capacity_mah > 0:
-                        bat_cap[b] = p.capacity_mah * 3.6
-                    bat_eff[b], bat_exp[b] = p.efficiency, p.exponent
-                elif e.name == EffectName.MOTOR_LAG:
-                    tau[b] = p.tau_s
-                elif e.name == EffectName.MOTOR_WEAK:
-                    if p.motor < n:
-                        eta[b, p.motor] *= p.eta
-                elif e.name == EffectName.COM_OFFSET:
-                    com[b] = (p.x, p.y, p.z)
-                elif e.name == EffectName.THRUST_SCALE:
-                    tscale[b] = 1.0 + p.eps
-                elif e.name == EffectName.ACTUATOR_DELAY:
-                    delay[b] = int(round(p.delay_s / self.dt))
-                elif e.name == EffectName.PAYLOAD_DROP:
-                    if t < p.drop_s:
-                        mass[b] += p.mass_kg
-            if wind_on[b] and fd_c[b] == 0.0:
-                fd_c[b] = wind_drag
+        if initial:
+            self._cfg = cfg = {
+                "ge_model": np.zeros(B, dtype=int), "ge_kb": np.full(B, 2.0), "ge_zmin": np.full(B, 0.5),
+                "rd_c": np.zeros(B), "fd_c": np.zeros(B), "lift": np.zeros(B), "wind_mean": np.zeros((B, 3)),
+                "g_sig": np.zeros(B), "g_len": np.full(B, 20.0), "wind_on": np.zeros(B, dtype=bool),
+                "bat_on": np.zeros(B, dtype=bool), "bat_r": np.full(B, v.battery.r_internal_ohm),
+                "bat_cap": np.full(B, v.battery.capacity_mah * 3.6),  # A s
+                "bat_eff": np.full(B, DEFAULT_BATTERY_EFFICIENCY), "bat_exp": np.ones(B),
+                "tau": np.full(B, v.motor_tau_s), "eta": np.ones((B, n)), "com": np.zeros((B, 3)),
+                "tscale": np.ones(B), "delay": np.zeros(B, dtype=int), "mass": np.full(B, v.mass_kg),
+                "soc0": np.ones(B)}
+            self._cfg_default = {k: a[0].copy() if a.ndim > 1 else a[0] for k, a in cfg.items()}
+            flat = [(b, e) for b, effs in enumerate(self.effects) for e in effs]
+            self._fx_owner = np.array([b for b, _ in flat], dtype=int)
+            self._fx_start = np.array([e.schedule.start_s for _, e in flat], dtype=float)
+            self._fx_end = np.array([e.schedule.end_s for _, e in flat], dtype=float)
+            self._fx_payload = np.array([e.name == EffectName.PAYLOAD_DROP for _, e in flat], dtype=bool)
+            self._fx_drop = np.array([getattr(e.params, "drop_s", math.inf) for _, e in flat], dtype=float)
+            activity = self._activity(t)
+            changed = range(B)
+        else:
+            activity = self._activity(t)
+            changed = np.unique(self._fx_owner[(activity != self._fx_activity).any(axis=1)]).tolist()
+        self._fx_activity = activity
+        cfg, default = self._cfg, self._cfg_default
+        for b in changed:
+            row = self._vehicle_row(b, t)
+            for name, arr in cfg.items():
+                arr[b] = row.get(name, default[name])
+        ge_model, ge_kb, ge_zmin = cfg["ge_model"], cfg["ge_kb"], cfg["ge_zmin"]
+        rd_c, fd_c, lift = cfg["rd_c"], cfg["fd_c"], cfg["lift"]
+        wind_mean, g_sig, g_len, wind_on = cfg["wind_mean"].copy(), cfg["g_sig"], cfg["g_len"], cfg["wind_on"].copy()
+        bat_on, bat_r, bat_cap = cfg["bat_on"].copy(), cfg["bat_r"].copy(), cfg["bat_cap"].copy()
+        bat_eff, bat_exp = cfg["bat_eff"].copy(), cfg["bat_exp"].copy()
+        tau, eta, com, tscale = cfg["tau"], cfg["eta"], cfg["com"].copy(), cfg["tscale"]
+        delay, mass, soc0 = cfg["delay"].copy(), cfg["mass"].copy(), cfg["soc0"]
         self.ge_model, self.ge_kb, self.ge_zmin = ge_model, ge_kb, ge_zmin
         self.any_ge = bool(ge_model.any())
         uniform = self.any_ge and (ge_model == ge_model[0]).all() and (ge_kb == ge_kb[0]).all() and (ge_zmin == ge_zmin[0]).all()
         self._ge_uniform = (int(ge_model[0]), float(ge_kb[0]), float(ge_zmin[0])) if uniform else None
-        if self._ge_uniform is not None:
+        if self._ge_uniform is not None and self._ge_uniform != getattr(self, "_ge_table_for", None):
             # tabulated on a 0.2 mm grid (interpolation error < 1e-5 of the formula, tested): one np.interp a step
             model, kb, zmin = self._ge_uniform
             z = np.arange(0.0, GE_TABLE_TOP_M, GE_TABLE_STEP_M)
             r = (ground_effect_cheeseman_bennett(z, self.R, zmin) if model == 1 else
                  ground_effect_sanchez_cuevas(z, self.R, self.ge_d, self.ge_b, kb, zmin))
             self._ge_table = (z, r)  # np.interp holds the last value above the table: < 1e-4 from 1 there
+            self._ge_table_for = self._ge_uniform
         self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
         self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
         self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
