@@ -64,3 +64,23 @@ def test_atomic_writes_leave_nothing_on_failure(tmp_path):
             (d / "half.txt").write_text("x")
             raise RuntimeError("boom")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    """Temporary files are private while written; the finished output has the umask's usual mode."""
+    import stat
+
+    from px4mix.io import DIR_MODE, FILE_MODE, atomic_output_file
+
+    atomic_write_text(tmp_path / "a.txt", "x")
+    with atomic_output_file(tmp_path / "b.bin") as (f, _):
+        f.write(b"y")
+    with atomic_output_dir(tmp_path / "d") as d:
+        (d / "c.txt").write_text("z")
+    (tmp_path / "plain.txt").write_text("reference")  # what open() gives under this process's umask
+    (tmp_path / "plain_dir").mkdir()
+    plain = stat.S_IMODE((tmp_path / "plain.txt").stat().st_mode)
+    assert plain == FILE_MODE and stat.S_IMODE((tmp_path / "plain_dir").stat().st_mode) == DIR_MODE
+    for name in ("a.txt", "b.bin"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == plain
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == DIR_MODE
