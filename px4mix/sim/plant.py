@@ -96,7 +96,8 @@ class Plant:
         self._wf_now = self._wf
         self._k_period_end = 0
         self._k_aero = self._k_aero_prev = 0
-        self._sum_lever = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
+        self._sum_lever0 = np.concatenate([np.ones((n, 1)), self.P_T.T], axis=1)
+        self._P_perp = np.eye(3) - np.outer(self.mean_axis, self.mean_axis)
         self._mult = self._add = self._f_frd = self._f_ned = self._m_extra = None
         self._configure(0.0, initial=True)
 
@@ -216,6 +217,7 @@ class Plant:
             self._ge_table = (z, r)  # np.interp holds the last value above the table: < 1e-4 from 1 there
             self._ge_table_for = self._ge_uniform
         self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
+        self._neg_rd_c, self._neg_fd_c = -self.rd_c, -self.fd_c
         self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
         self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
         self._gust_args = (np.linalg.norm(wind_mean, axis=1), g_len, np.where(wind_on, g_sig, 0.0))
@@ -232,6 +234,14 @@ class Plant:
         self.com, self.any_com = com, bool(com.any())
         self._wf_b = None
         self._wf_now = self._wf
+        self._sum_lever, self._sum_lever_b = self._sum_lever0, None
+        if self.any_com:  # rotor-drag lever arms p_i - c
+            lever_b = np.repeat(self._sum_lever0[None], B, axis=0)
+            lever_b[:, :, 1:4] -= com[:, None, :]
+            if (com == com[0]).all():
+                self._sum_lever = lever_b[0]
+            else:
+                self._sum_lever_b = lever_b
         if self.any_com:  # moment of rotor i about the shifted CoM: (p_i - c) x T_i a_i = nominal - c x T_i a_i
             wf_b = np.repeat(self._wf[None], B, axis=0)
             wf_b[:, :, 1:4] -= np.cross(com[:, None, :], self.axes[None, :, :])
@@ -353,19 +363,19 @@ class Plant:
             v_air = self.vel - self.wind
         else:
             v_air = self.vel
-        v_air_b = (v_air[:, None, :] @ R_flat.reshape(-1, 3, 3))[:, 0, :]  # R^T v
-        v_perp = v_air_b - (v_air_b @ self.mean_axis)[:, None] * self.mean_axis
+        # R^T v without its component along the mean rotor axis a: v_perp = (v^T R) (I - a a^T)
+        v_perp = ((v_air[:, None, :] @ R_flat.reshape(-1, 3, 3)) @ self._P_perp)[:, 0, :]
         if self.any_lift:
             s = np.minimum(ta * (1.0 / self.t_hover), 1.0)  # no lift from stopped rotors
             self._add = self.lift_k * (v_perp * v_perp).sum(axis=1, keepdims=True) * s
         if self.any_rd:
-            sl = self.rotor_speed @ self._sum_lever  # [sum omega_i, sum omega_i p_i] (B, 4)
-            self._f_frd = -self.rd_c * sl[:, 0:1] * v_perp
-            self._m_extra = -cross(self.rd_c * sl[:, 1:4], v_perp)
-            if self.any_com:
-                self._m_extra = self._m_extra - cross(self.com, self._f_frd)
+            # [sum omega_i, sum omega_i (p_i - c)] (B, 4): lever arms about the (possibly offset) centre of mass c
+            sl = (self.rotor_speed @ self._sum_lever if self._sum_lever_b is None else
+                  (self.rotor_speed[:, None, :] @ self._sum_lever_b)[:, 0, :])
+            self._f_frd = self._neg_rd_c * sl[:, 0:1] * v_perp  # rotor_drag_force
+            self._m_extra = self._neg_rd_c * cross(sl[:, 1:4], v_perp)  # sum_i (p_i - c) x F_i
         if self.any_fd:
-            self._f_ned = (-np.sqrt((v_air * v_air).sum(axis=1, keepdims=True)) * self.fd_c) * v_air  # frame_drag_force
+            self._f_ned = np.sqrt((v_air * v_air).sum(axis=1, keepdims=True)) * self._neg_fd_c * v_air  # frame_drag_force
 
     @property
     def R_flat(self) -> np.ndarray:
