@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from px4mix import __version__
@@ -62,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"px4mix {args.command}: error: {e}", file=sys.stderr)
         return e.exit_code
+    except BrokenPipeError:  # e.g. `px4mix inspect LOG | head`: the reader left, nothing is wrong
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"px4mix {args.command}: interrupted", file=sys.stderr)
         return 130
