@@ -78,3 +78,29 @@ def test_split_chunks_keeps_every_worker_busy(n, chunk, workers, sizes):
     chunks = split_chunks(list(range(n)), chunk, workers)
     assert [len(c) for c in chunks] == sizes
     assert sum(chunks, []) == list(range(n))
+
+
+def test_controller_single_vehicle_float_path_equals_array_path():
+    from px4mix.sim.controller import CascadeController
+    from px4mix.sim.rigid_body import rotation_flat
+    from px4mix.vehicle import preset
+
+    v = preset("quad500")
+    rng = np.random.default_rng(9)
+    one, two = CascadeController(v, 1, 0.004), CascadeController(v, 2, 0.004)  # B = 2: the array path
+    for k in range(60):  # crosses several outer-loop updates; saturation and landing freeze the integrator
+        q = rng.normal(size=(1, 4))
+        q /= np.linalg.norm(q)
+        R = rotation_flat(q)
+        args = [rng.normal(size=(1, 3)) for _ in range(2)] + [R, rng.normal(size=(1, 3))]
+        pos_sp, vel_ff, acc_ff = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        yaw, rate_exc, thr_exc = rng.normal(size=1), rng.normal(size=3) * 0.1, rng.normal() * 0.05
+        landed = np.array([k % 7 == 0])
+        sat = k % 5 == 0
+        one.saturated, two.saturated = np.array([sat]), np.array([sat, sat])
+        w1 = one.update(*args, pos_sp, vel_ff, acc_ff, yaw, rate_exc, thr_exc, landed)
+        w2 = two.update(*(np.repeat(a, 2, axis=0) for a in args), pos_sp, vel_ff, acc_ff, np.repeat(yaw, 2),
+                        rate_exc, thr_exc, np.repeat(landed, 2))
+        np.testing.assert_allclose(w1[0], w2[0], rtol=1e-13, atol=1e-13 * np.abs(w2[0]).max())
+        np.testing.assert_allclose(one.rate_int[0], two.rate_int[0], rtol=0, atol=1e-13)
+    assert np.abs(two.rate_int).max() > 0.01  # the integrator did integrate

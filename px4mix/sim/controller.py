@@ -61,6 +61,9 @@ class CascadeController:
         self.rate_p, self.rate_i, self.rate_d = np.array(g.rate_p), np.array(g.rate_i), np.array(g.rate_d)
         self.tan_tilt = math.tan(g.tilt_max_rad)
         self._neg_att_p, self._neg_rate_max, self._inv_dt = -self.att_p, -self.rate_max, 1.0 / dt_s
+        self._att_p_list, self._rate_max_list = list(map(float, g.att_p)), list(map(float, g.rate_max))
+        self._rate_p_list, self._rate_i_list, self._rate_d_list = (list(map(float, x)) for x in (g.rate_p, g.rate_i, g.rate_d))
+        self._I_list = np.asarray(self.I, dtype=float).tolist()
         self.I_T = self.I.T.copy()
         self.f_lo, self.f_hi = g.thrust_min * self.f_max, g.thrust_max * self.f_max
         self.outer_every = max(int(round(1.0 / (g.outer_rate_hz * dt_s))), 1)
@@ -85,6 +88,8 @@ class CascadeController:
         if self._calls % self.outer_every == 0:
             self._outer(pos, vel, pos_sp, vel_ff, acc_ff, yaw_sp, landed)
         self._calls += 1
+        if self.B == 1:
+            return self._inner_one(R_flat, omega, rate_exc, thrust_exc, landed)
         R = R_flat.reshape(-1, 3, 3)
         f_up = (self.f_ned * -R[:, :, 2]).sum(axis=1)  # projection on the current thrust axis
         f_up = np.minimum(np.maximum(f_up, self.f_lo), self.f_hi) + thrust_exc * self.f_max
@@ -105,6 +110,47 @@ class CascadeController:
         out[:, 0] = f_up
         out[:, 1:4] = alpha @ self.I_T + cross(omega, Iw)
         return out
+
+    def _inner_one(self, R_flat, omega, rate_exc, thrust_exc, landed):
+        """The attitude and rate loops of ``update`` for one vehicle on Python floats (the same equations; a
+        third of the cost of ~35 numpy calls on 1-element arrays). State stays in the (1, k) arrays."""
+        g, dt = self.g, self.dt
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R_flat[0].tolist()
+        fx, fy, fz = self.f_ned[0].tolist()
+        f_up = -(fx * r02 + fy * r12 + fz * r22)  # projection on the current thrust axis
+        f_up = min(max(f_up, self.f_lo), self.f_hi) + float(np.reshape(thrust_exc, -1)[0]) * self.f_max
+        (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = self.R_sp[0].tolist()
+        # e_R = 0.5 vee(M - M^T), M = R_sp^T R: only the off-diagonal entries of M are needed
+        m01 = s00 * r01 + s10 * r11 + s20 * r21
+        m02 = s00 * r02 + s10 * r12 + s20 * r22
+        m10 = s01 * r00 + s11 * r10 + s21 * r20
+        m12 = s01 * r02 + s11 * r12 + s21 * r22
+        m20 = s02 * r00 + s12 * r10 + s22 * r20
+        m21 = s02 * r01 + s12 * r11 + s22 * r21
+        e = (0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01))
+        w = omega[0].tolist()
+        w_prev = self.omega_prev[0].tolist()
+        ri_old = self.rate_int[0].tolist()
+        exc = np.reshape(rate_exc, -1).tolist()
+        frozen = bool(self.saturated[0]) or bool(landed[0])
+        lim = g.rate_int_max
+        alpha, ri_new = [], []
+        for k in range(3):
+            rate_sp = min(max(self._att_p_list[k] * -e[k], -self._rate_max_list[k]), self._rate_max_list[k]) + exc[k]
+            rerr = rate_sp - w[k]
+            omega_dot = (w[k] - w_prev[k]) * self._inv_dt
+            alpha.append(self._rate_p_list[k] * rerr + self._rate_i_list[k] * ri_old[k] - self._rate_d_list[k] * omega_dot)
+            ri = ri_old[k] if frozen else ri_old[k] + rerr * dt
+            ri_new.append(min(max(ri, -lim), lim))
+        self.omega_prev = omega
+        self.rate_int = np.array([ri_new])
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._I_list
+        wx, wy, wz = w
+        ax, ay, az = alpha
+        lx, ly, lz = i00 * wx + i01 * wy + i02 * wz, i10 * wx + i11 * wy + i12 * wz, i20 * wx + i21 * wy + i22 * wz
+        return np.array([[f_up, i00 * ax + i01 * ay + i02 * az + (wy * lz - wz * ly),
+                          i10 * ax + i11 * ay + i12 * az + (wz * lx - wx * lz),
+                          i20 * ax + i21 * ay + i22 * az + (wx * ly - wy * lx)]])
 
     def _outer(self, pos, vel, pos_sp, vel_ff, acc_ff, yaw_sp, landed):
         g, dt = self.g, self.dt * self.outer_every
