@@ -247,3 +247,62 @@ def test_canonical_csv_round_trip_property(tmp_path_factory, t, data, n_motors):
     back = read_csv_log(out)
     for name in (S.POSITION_NED, S.MOTOR_OUTPUT):
         assert np.array_equal(back[name].t_s, log[name].t_s) and np.array_equal(back[name].values, log[name].values)
+
+
+# --- fuzz: bytes spliced into a canonical CSV and the ACSL text log, then cut anywhere -------------------------
+
+_junk = st.binary(min_size=1, max_size=120) | st.sampled_from([b",", b"\n", b",,,\n", b"nan", b"inf", b"-", b"\r",
+                                                              b'"', b"1e999", b"\xef\xbb\xbf", b"\x00"])
+
+
+class _Bytes(bytes):
+    def __repr__(self) -> str:  # hypothesis prints fixtures in a falsifying example
+        return f"<{len(self)} bytes>"
+
+
+@pytest.fixture(scope="module")
+def canonical_csv_bytes(tmp_path_factory) -> bytes:
+    log = _synthetic()
+    log.signals = {k: v.window(0.0, 0.8) for k, v in log.signals.items()}
+    out = tmp_path_factory.mktemp("csv_base") / "base.csv"
+    convert_log(log, out, to="csv")
+    return _Bytes(out.read_bytes())
+
+
+def _read_damaged(p: Path, mapping=None):
+    """The log, or None after checking the error is a one-line px4mix error naming the file. A damaged header
+    that loses a mapped column is a ConfigError (the mapping does not fit this file), naming both."""
+    from px4mix.errors import InsufficientDataError
+
+    try:
+        return read_csv_log(p, mapping=mapping)
+    except (LogFormatError, InsufficientDataError, ConfigError) as e:
+        assert p.name in str(e) and "\n" not in str(e), str(e)
+        return None
+
+
+def _damage(data: bytes, draw, junk: bytes) -> bytes:
+    at = draw(st.integers(0, len(data)), label="at")
+    cut = draw(st.integers(1, len(data) + len(junk)), label="cut")
+    return (data[:at] + junk + data[at:])[:cut]
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data(), junk=_junk)
+def test_damaged_canonical_csv_never_breaks_the_reader(tmp_path_factory, canonical_csv_bytes, data, junk):
+    p = tmp_path_factory.mktemp("csv_fuzz") / "damaged.csv"
+    p.write_bytes(_damage(canonical_csv_bytes, data.draw, junk))
+    log = _read_damaged(p)
+    if log is not None:
+        assert all(np.all(np.diff(s.t_s) >= 0) and len(s) <= 400 for s in log.signals.values())
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.data(), junk=_junk)
+def test_damaged_acsl_log_never_breaks_the_mapped_reader(tmp_path_factory, data, junk):
+    head = _Bytes(b"".join(acsl_path().read_bytes().splitlines(keepends=True)[:60]))
+    p = tmp_path_factory.mktemp("acsl_fuzz") / "damaged.log"
+    p.write_bytes(_damage(head, data.draw, junk))
+    log = _read_damaged(p, mapping="acsl")
+    if log is not None:
+        assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())

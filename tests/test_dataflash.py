@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import warnings
 from pathlib import Path
 
@@ -317,6 +318,7 @@ from hypothesis import example, given, settings, strategies as st  # noqa: E402
 @example(at=744, junk=b"\x01", cut=15566)
 @example(at=720, junk=b"\x00", cut=15566)
 @example(at=3, junk=b"\x00", cut=15566)
+@example(at=55774, junk=b"\x00", cut=55804)  # a byte inside the last message, cut where it now ends: no trace
 @given(at=st.integers(min_value=0, max_value=65535), junk=st.binary(min_size=1, max_size=200),
        cut=st.integers(min_value=2, max_value=65536))
 def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cut):
@@ -332,5 +334,57 @@ def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cu
         except LogFormatError as e:
             assert "damaged.bin" in str(e)
             return
-    assert log.meta.corruption and all("byte offset" in c for c in log.meta.corruption)
+    assert all("byte offset" in c for c in log.meta.corruption)
+    # DataFlash has no checksums: damage can only go unreported when the bytes still form back-to-back messages
+    assert log.meta.corruption or _back_to_back_messages(p.read_bytes())
     assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
+
+
+@functools.lru_cache(maxsize=1)
+def _test_bin_lengths() -> dict[int, int]:
+    from pymavlink.DFReader import DFReader_binary
+
+    reader = DFReader_binary(str(_shared() / "mavlink" / "test.BIN"))
+    lengths = {k: f.len for k, f in reader.formats.items()}
+    reader.close()
+    return lengths
+
+
+def _back_to_back_messages(data: bytes) -> bool:
+    """Independent check: headers at every message boundary, with test.BIN's message lengths, up to EOF."""
+    lengths, ofs = _test_bin_lengths(), 0
+    while ofs < len(data):
+        if data[ofs : ofs + 2] != b"\xa3\x95" or ofs + 2 >= len(data) or data[ofs + 2] not in lengths:
+            return False
+        ofs += lengths[data[ofs + 2]]
+    return ofs == len(data)
+
+
+@pytest.fixture(scope="module")
+def modern_bytes(tmp_path_factory) -> bytes:
+    class _Bytes(bytes):
+        def __repr__(self) -> str:  # hypothesis prints fixtures in a falsifying example
+            return f"<{len(self)} bytes of the modern layout>"
+
+    return _Bytes(_modern_log(tmp_path_factory.mktemp("modern") / "m.bin").read_bytes())
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=120))
+def test_damaged_modern_layout_never_breaks_the_reader(tmp_path_factory, modern_bytes, data, junk):
+    """The multicopter paths (RCOU motors, CTUN, RATE torque, BAT, ESC, ARM, EV) under the same damage."""
+    at = data.draw(st.integers(0, len(modern_bytes)), label="at")
+    cut = data.draw(st.integers(2, len(modern_bytes) + len(junk)), label="cut")
+    p = tmp_path_factory.mktemp("dfm") / "damaged.bin"
+    p.write_bytes((modern_bytes[:at] + junk + modern_bytes[at:])[:cut])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            log = read_dataflash(p)
+        except LogFormatError as e:
+            assert "damaged.bin" in str(e) and "\n" not in str(e)
+            return
+    assert all("byte offset" in c for c in log.meta.corruption)
+    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
+    if log.has(S.MOTOR_OUTPUT):
+        assert np.all((log[S.MOTOR_OUTPUT].values >= 0) & (log[S.MOTOR_OUTPUT].values <= 1))

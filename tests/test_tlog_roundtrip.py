@@ -211,3 +211,50 @@ def test_real_px4_ulog_through_a_tlog_keeps_signals_and_segments(tmp_path):
     assert np.all(tsp.values[:, :2] == 0) and np.allclose(back[S.THRUST_SETPOINT].values, tsp.values, rtol=F32, atol=0)
     dist = ulog[S.DISTANCE_TO_GROUND]
     assert np.max(np.abs(back[S.DISTANCE_TO_GROUND].values - dist.values)) <= 0.005 + 1e-9
+
+
+# --- fuzz: a tlog of every mapped message type, junk spliced in and the file cut anywhere ----------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+class _Base(tuple):
+    def __repr__(self) -> str:  # hypothesis prints fixtures in a falsifying example: keep that readable
+        return f"<fuzz base: {len(self[0])} bytes>"
+
+
+@pytest.fixture(scope="module")
+def fuzz_base(tmp_path_factory):
+    """A 4 s window of the synthetic log as MAVLink 2 (so ~40 kB), and what it reads as undamaged."""
+    short = synthetic_log()
+    short.signals = {k: v.window(0.0, 4.0) for k, v in short.signals.items()}
+    path = tmp_path_factory.mktemp("fuzz") / "base.tlog"
+    write_tlog(path, short)
+    return _Base((path.read_bytes(), read_tlog(path)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=300))
+def test_damaged_tlog_never_breaks_the_reader(tmp_path_factory, fuzz_base, data, junk):
+    """Either a one-line px4mix error naming the file (LogFormatError; InsufficientDataError when no vehicle
+    message survived the cut), or a read whose damage reports give byte offsets and whose signals have no more
+    samples than the undamaged read (CRC-checked framing: junk never becomes a message)."""
+    from px4mix.errors import InsufficientDataError, LogFormatError
+
+    base, clean = fuzz_base
+    at = data.draw(st.integers(0, len(base)), label="at")
+    cut = data.draw(st.integers(1, len(base) + len(junk)), label="cut")
+    p = tmp_path_factory.mktemp("tlog_fuzz") / "damaged.tlog"
+    p.write_bytes((base[:at] + junk + base[at:])[:cut])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            log = read_tlog(p)
+        except (LogFormatError, InsufficientDataError) as e:
+            assert "damaged.tlog" in str(e) and "\n" not in str(e)
+            return
+    assert all("byte offset" in c for c in log.meta.corruption)
+    for name, s in log.signals.items():
+        assert np.all(np.diff(s.t_s) >= 0)
+        if clean.has(name):
+            assert len(s) <= len(clean[name]), name

@@ -295,3 +295,63 @@ def test_cli_inspect_damaged_file_reads_with_a_warning(tmp_path, capsys):
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("px4mix inspect: warning: ") and "cut.ulg: truncated" in err[0]
     assert "WARNING    file damage: truncated: the message at byte" in captured.out
+
+
+# --- fuzz: junk spliced in anywhere and the file cut anywhere ----------------------------------------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_FUZZ_BASE_BYTES = 200_000  # a prefix of sample_px4_events.ulg (definitions end near 64 kB) keeps examples fast
+
+
+def _fuzz_base() -> bytes:
+    buf = EVENTS.read_bytes()
+    P = scan_frames(buf).positions
+    return buf[: int(P[np.searchsorted(P, _FUZZ_BASE_BYTES)])]  # ends on a message boundary: undamaged
+
+
+class _Quiet:
+    def __init__(self, log):
+        self.signals, self.meta = log.signals, log.meta
+
+    def __repr__(self) -> str:  # hypothesis prints fixtures in a falsifying example: keep that readable
+        return "<undamaged read of the fuzz base>"
+
+
+@pytest.fixture(scope="module")
+def fuzz_base_log(tmp_path_factory):
+    p = tmp_path_factory.mktemp("ulog_base") / "base.ulg"
+    p.write_bytes(_fuzz_base())
+    log, damage = read_quiet(p)
+    assert log.meta.corruption == [] and log.duration_s > 2.0
+    return _Quiet(log)
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=200))
+def test_damaged_ulog_never_breaks_the_reader(tmp_path_factory, fuzz_base_log, data, junk):
+    """Either a LogFormatError naming the file, or a read that reports the damage at a byte offset and whose
+    every signal is an exact prefix of the undamaged read (junk never becomes samples). Regression:
+    at=90671 junk=b'\\x00' cut=90672 leaves 8 ms of data, where vehicle_acceleration beats sensor_combined
+    as the faster specific-force source: a different source, not garbage; at=87537 junk=b'\\x00' cut=87538
+    starts the time base 4 ms later (t0_us is the earliest timestamp read), so times are compared as t0 + t_s."""
+    base = _fuzz_base()
+    at = data.draw(st.integers(0, len(base)), label="at")
+    cut = data.draw(st.integers(1, len(base) + len(junk)), label="cut")
+    p = tmp_path_factory.mktemp("ulog_fuzz") / "damaged.ulg"
+    p.write_bytes((base[:at] + junk + base[at:])[:cut])
+    try:
+        log, _ = read_quiet(p)
+    except LogFormatError as e:
+        assert "damaged.ulg" in str(e) and "\n" not in str(e)
+        return
+    assert all("byte" in c for c in log.meta.corruption)
+    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
+    # t0 is the earliest timestamp read; a message logged after the cut may carry an earlier one
+    shift_s = (log.meta.extra["t0_us"] - fuzz_base_log.meta.extra["t0_us"]) * 1e-6
+    for name, sig in log.signals.items():  # a source picked as "fastest" from a few samples may differ
+        ref = fuzz_base_log.signals[name]
+        if sig.source == ref.source:
+            n = len(sig)
+            assert n <= len(ref) and np.allclose(sig.t_s + shift_s, ref.t_s[:n], rtol=0, atol=1e-9), name
+            assert np.array_equal(sig.values, ref.values[:n], equal_nan=True), name
