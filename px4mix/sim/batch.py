@@ -90,6 +90,18 @@ def _run_chunk(scenario_spec, duration_s, jobs: list[FlightJob], out_dir: str | 
     return rows
 
 
+def _preload_worker_modules(write_logs: bool) -> None:
+    """Import what the workers run before they are forked, so each does not import it again (~0.5 s each:
+    pandas through the FlightLog, the ULog writer, segmentation)."""
+    import px4mix.sim.simulator  # noqa: F401
+
+    if write_logs:
+        import px4mix.logs.px4_writer  # noqa: F401
+        import px4mix.logs.segmentation  # noqa: F401
+        import px4mix.logs.sidecar  # noqa: F401
+        import px4mix.sim.recorder  # noqa: F401
+
+
 def split_chunks(jobs: list, chunk: int, workers: int) -> list[list]:
     """Contiguous chunks of at most ``chunk`` jobs, as equal in size as possible and, with several workers, a
     multiple of ``workers`` in number (as long as there are jobs for it): 8 flights with chunk 8 on 2 workers are
@@ -141,6 +153,7 @@ def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = Non
             if progress:
                 progress(len(rows), n_flights)
     else:
+        _preload_worker_modules(write_logs)
         with ProcessPoolExecutor(max_workers=min(workers, len(chunks), os.cpu_count() or 1)) as pool:
             futs = [pool.submit(_run_chunk, sc, duration_s, c, out, write_logs) for c in chunks]
             for f in as_completed(futs):
