@@ -69,6 +69,9 @@ def test_battery_branch_for_all_vehicles_equals_masked_branch():
         np.testing.assert_allclose(both.trace[k][:, 0], mixed.trace[k][:, 0], rtol=1e-12, atol=1e-12)
     assert both.trace["voltage_v"][-1, 0] < 0.995 * both.trace["voltage_v"][0, 0]  # the sag is really on
     assert np.all(mixed.trace["voltage_v"][:, 1] == sc.vehicle.battery.v_full_v)
+    one = simulate_batch(sc, [all_effects()], [3])  # B = 1: the float paths (RK4, controller, battery)
+    for k in ("voltage_v", "soc", "current_a", "pos_ned_m", "q_wxyz", "esc_cmd", "specific_force_frd_mps2"):
+        np.testing.assert_allclose(one.trace[k][:, 0], both.trace[k][:, 0], rtol=1e-10, atol=1e-11)
 
 
 @pytest.mark.parametrize("n,chunk,workers,sizes", [

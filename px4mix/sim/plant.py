@@ -393,6 +393,9 @@ class Plant:
         self._vel_prev, self._omega_prev = self.vel, self.omega
         f_ned = self.acc_ned - self._gravity
         self.specific_force_frd = (f_ned[:, None, :] @ self.R_flat.reshape(-1, 3, 3))[:, 0, :]
+        if self.B == 1:
+            self._battery_one(period_s)
+            return
         t = np.maximum(self.thrust_avail, 0.0)  # electrical_power_w(thrust_avail, R, 1) with its constant cached
         power = (t * np.sqrt(t) * self._power_k).sum(axis=1) / self._eff
         if self.any_bat:  # charge drawn over the period at the previous current, then V and I at the new SOC
@@ -406,3 +409,20 @@ class Plant:
                 self.voltage = np.where(self.bat_on, v_on, self.v_ref)
                 self._vscale = np.where(self.bat_on, vscale, 1.0)[:, None]
         self.current = power / self.voltage
+
+    def _battery_one(self, period_s: float) -> None:
+        """The battery part of ``end_period`` for one vehicle on Python floats (the same formulas: motors.py
+        electrical_power_w, battery.py terminal_voltage_v)."""
+        k = self._power_k
+        power = 0.0
+        for t in self.thrust_avail[0].tolist():
+            t = max(t, 0.0)
+            power += t * math.sqrt(t) * k
+        power /= float(np.reshape(self._eff, -1)[0])
+        if self.any_bat:  # the effect is on: B = 1 means every vehicle has it
+            soc = max(float(self.soc[0]) - float(self.current[0]) * period_s / float(self.bat_cap[0]), 0.0)
+            ocv = self.v.battery.n_cells * float(np.interp(min(max(soc, 0.0), 1.0), bat.OCV_SOC, bat.OCV_CELL_V))
+            voltage = 0.5 * (ocv + math.sqrt(max(ocv * ocv - 4.0 * (float(self.bat_r[0]) * power), 0.0)))
+            self.soc, self.voltage = np.array([soc]), np.array([voltage])
+            self._vscale = np.array([[(voltage / self.v_ref) ** float(self.bat_exp[0])]])
+        self.current = np.array([power / float(self.voltage[0])])
