@@ -311,7 +311,36 @@ def test_truncated_only_message_of_a_type_is_not_an_empty_signal(tmp_path):
         read_dataflash(_damaged(tmp_path, 3, b"\x00", 15566))
 
 
+def test_fmt_record_with_an_unknown_format_char_costs_only_its_type(tmp_path):
+    """Fuzz (modern layout, at=93 junk=b'\\x03\\n'): pymavlink raised on the whole file for MSG's FMT record
+    turned into name '\\nKMS' with format char 'G'; the error also spanned two lines. Now that type is skipped,
+    the rest is read, and every message is one line."""
+    data = _modern_log(tmp_path / "m.bin").read_bytes()
+    p = tmp_path / "fmt_char.bin"
+    p.write_bytes(data[:93] + b"\x03\n" + data[93:])
+    before = p.read_bytes()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_dataflash(p)
+    assert p.read_bytes() == before  # the blanking happens in a private copy
+    assert log.meta.corruption[0] == ("corrupt FMT record for '\\nKMS' at byte offset 89: unsupported format "
+                                      "char 'G'; its messages not read")
+    assert all("\n" not in str(w.message) for w in caught)
+    assert log.meta.messages == [] and log.meta.vehicle_type == "unknown"  # the MSG records went with their FMT
+    clean = read_dataflash(tmp_path / "m.bin")
+    assert np.array_equal(log[S.SPECIFIC_FORCE].values, clean[S.SPECIFIC_FORCE].values)
+    assert np.array_equal(log[S.ESC_RPM].values, clean[S.ESC_RPM].values)
+    p.write_bytes(before[:178])
+    with pytest.raises(LogFormatError, match=r"fmt_char\.bin: no timed DataFlash messages found \(corrupt FMT "
+                                             r"record for '\\nKMS' at byte offset 89"):
+        read_dataflash(p)
+
+
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
+
+
+# junk that starts like a message: a header, any type id (0x80: a forged FMT record), any body
+_df_junk = st.builds(lambda t, body: b"\xa3\x95" + bytes([t]) + body, st.integers(0, 255), st.binary(max_size=120))
 
 
 @settings(max_examples=25, deadline=None)
@@ -319,7 +348,7 @@ from hypothesis import example, given, settings, strategies as st  # noqa: E402
 @example(at=720, junk=b"\x00", cut=15566)
 @example(at=3, junk=b"\x00", cut=15566)
 @example(at=55774, junk=b"\x00", cut=55804)  # a byte inside the last message, cut where it now ends: no trace
-@given(at=st.integers(min_value=0, max_value=65535), junk=st.binary(min_size=1, max_size=200),
+@given(at=st.integers(min_value=0, max_value=65535), junk=st.binary(min_size=1, max_size=200) | _df_junk,
        cut=st.integers(min_value=2, max_value=65536))
 def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cut):
     """Junk spliced in anywhere and the file cut anywhere: either a clean LogFormatError, or a log whose
@@ -370,7 +399,7 @@ def modern_bytes(tmp_path_factory) -> bytes:
 
 
 @settings(max_examples=25, deadline=None)
-@given(data=st.data(), junk=st.binary(min_size=1, max_size=120))
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=120) | _df_junk)
 def test_damaged_modern_layout_never_breaks_the_reader(tmp_path_factory, modern_bytes, data, junk):
     """The multicopter paths (RCOU motors, CTUN, RATE torque, BAT, ESC, ARM, EV) under the same damage."""
     at = data.draw(st.integers(0, len(modern_bytes)), label="at")

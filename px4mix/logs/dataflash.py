@@ -30,6 +30,7 @@ import os
 import re
 import struct
 import sys
+import tempfile
 import traceback
 from collections import defaultdict
 from pathlib import Path
@@ -87,12 +88,9 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
 
     meta = LogMetadata(path=str(path), source_format="dataflash", autopilot="ardupilot")
     with _quiet_fd2(), contextlib.redirect_stdout(None), contextlib.redirect_stderr(None):
+        reader, fmt_damage = _open_reader(path, DFReader)
         try:
-            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
-        except Exception as e:  # pymavlink raises bare errors on broken FMT records
-            raise LogFormatError(f"{path}: DataFlash log unreadable: {type(e).__name__}: {e}") from None
-        try:
-            damage = _find_gaps(reader, meta)
+            damage = fmt_damage + _find_gaps(reader, meta)
             tables, texts, events = _collect(reader, damage)
         finally:
             reader.close()
@@ -112,6 +110,63 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
     for sig in _states(tables, events, meta):
         flog.add(sig)
     return attach_segments(flog)
+
+
+_FMT_RECORD = struct.Struct("<BB4s16s64s")  # FMT body: Type, Length, Name, Format, Columns (89 bytes with header)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _open_reader(path: Path, DFReader):
+    """pymavlink's reader, and damage found opening it. pymavlink fails on the whole file when one FMT record
+    has a format char it does not know; such records are then blanked in a private temporary copy (the input
+    is never modified), so the types they define are skipped and everything else is read."""
+    try:
+        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
+    except Exception as e:  # pymavlink raises bare errors on broken FMT records
+        first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
+    data = bytearray(path.read_bytes())
+    bad = _unparseable_fmt_records(data)
+    if not bad:
+        raise LogFormatError(first)
+    damage = []
+    for ofs, name, problem in bad:
+        data[ofs + 9 : ofs + 25] = bytes(16)  # Format: empty, which format_problem then rejects
+        damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: {problem}; its messages not read")
+    with tempfile.NamedTemporaryFile(prefix="px4mix-df-", suffix=".bin") as tmp:
+        tmp.write(data)
+        tmp.flush()
+        try:
+            reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
+        except Exception as e:
+            raise LogFormatError(f"{first} (and after skipping {len(bad)} corrupt FMT records: "
+                                 f"{type(e).__name__}: {_one_line(e)})") from None
+    return reader, damage
+
+
+def _unparseable_fmt_records(data: bytearray) -> list[tuple[int, str, str]]:
+    """(offset, name, problem) of FMT records pymavlink cannot construct a format from."""
+    from pymavlink import dfindexer
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    if dfindexer.available:
+        offsets = dfindexer.build_offsets(memoryview(data), 0x80, 89, 3, 4, 0xA3, 0x95)[0x80]
+    else:
+        offsets = [m.start() for m in re.finditer(rb"\xa3\x95\x80", bytes(data))]
+    out = []
+    for ofs in offsets:
+        if ofs + 89 > len(data):
+            continue
+        _, _, name, fmt, _ = _FMT_RECORD.unpack_from(data, ofs + 3)
+        chars = fmt.split(b"\0", 1)[0].decode("latin-1")
+        unknown = [c for c in chars if c not in FORMAT_TO_STRUCT]
+        if unknown:
+            label = _text(name)
+            label = label if _COLUMN_NAME.fullmatch(label) else repr(label)
+            out.append((int(ofs), label, f"unsupported format char {unknown[0]!r}"))
+    return out
 
 
 def _find_gaps(reader, meta: LogMetadata) -> list[str]:
@@ -136,6 +191,7 @@ def _find_gaps(reader, meta: LogMetadata) -> list[str]:
     size = reader.data_len
     if e[-1] > size:
         name = reader.formats[int(ty[-1])].name
+        name = name if _COLUMN_NAME.fullmatch(name) else repr(name)
         found.append(f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
                      f"{size - s[-1]} present; read up to byte offset {s[-1]}")
     elif e[-1] < size:
