@@ -20,7 +20,10 @@ Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
   PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
   ARM (ArmState) or EV 10/11 (ARMED/DISARMED) -> armed; EV 18/28 (LAND_COMPLETE/NOT_LANDED) -> landed, in_air
 Damage: pymavlink's indexer resynchronises on the next message header; the gaps between consecutive messages
-and a final message cut short are reported with byte offsets, and everything around them is read.
+and a final message cut short are reported with byte offsets, and everything around them is read. A message
+type whose FMT record is corrupt (its length does not match its fields, bad column names, a format char
+pymavlink does not know) or lacks the fields its mapping above needs is skipped with a report naming the FMT
+record's byte offset (px4mix.logs.dataflash_damage).
 """
 
 from __future__ import annotations
@@ -28,9 +31,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import struct
 import sys
-import tempfile
 import traceback
 from collections import defaultdict
 from pathlib import Path
@@ -41,6 +42,8 @@ from px4mix.errors import LogFormatError
 from px4mix.flightlog import FlightLog, LogMessage, LogMetadata, Signal, SignalName
 from px4mix.frames import geodetic_to_local_ned, quat_from_euler, wrap_pi
 from px4mix.logs import DATAFLASH_MAGIC, check_input_file
+from px4mix.logs.dataflash_damage import (NP_CODES, fields_missing, find_gaps, fmt_offset, format_problem,
+                                           open_reader, text)
 from px4mix.logs.readers_common import attach_segments, motor_channels, normalise_pwm, report_damage
 
 WANTED = ["PARM", "MSG", "MODE", "EV", "ARM", "RCOU", "IMU", "ATT", "RATE", "CTUN", "CURR", "BAT", "POS", "EKF1",
@@ -49,15 +52,6 @@ EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28  # ArduP
 FRAME_CLASS_ROTORS = {1: 4, 2: 6, 3: 8, 4: 8, 5: 6, 7: 3, 12: 12, 14: 10}  # ArduCopter FRAME_CLASS -> motors
 FRAME_TEXT_ROTORS = {"QUAD": 4, "HEXA": 6, "OCTA": 8, "OCTA_QUAD": 8, "Y6": 6, "TRI": 3, "DODECAHEXA": 12, "DECA": 10}
 _INT_FORMATS = set("bBhHiIqQ")  # DataFlash format chars stored as raw integers (no multiplier applied)
-_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-# Fields a message must have (numeric unless listed in _TEXT_FIELDS) for its mapping in the module docstring
-REQUIRED_FIELDS = {
-    "PARM": ("Name", "Value"), "MSG": ("Message",), "MODE": ("ModeNum",), "EV": ("Id",), "ARM": ("ArmState",),
-    "IMU": ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"), "ATT": ("Roll", "Pitch", "Yaw"),
-    **{ekf: ("PN", "PE", "PD", "VN", "VE", "VD") for ekf in ("EKF1", "NKF1", "XKF1")},
-    "POS": ("Lat", "Lng", "Alt"), "ESC": ("Instance",),
-}
-_TEXT_FIELDS = {"Name", "Message"}
 
 
 @contextlib.contextmanager
@@ -88,9 +82,9 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
 
     meta = LogMetadata(path=str(path), source_format="dataflash", autopilot="ardupilot")
     with _quiet_fd2(), contextlib.redirect_stdout(None), contextlib.redirect_stderr(None):
-        reader, fmt_damage = _open_reader(path, DFReader)
+        reader, fmt_damage = open_reader(path, DFReader)
         try:
-            damage = fmt_damage + _find_gaps(reader, meta)
+            damage = fmt_damage + find_gaps(reader, meta)
             tables, texts, events = _collect(reader, damage)
         finally:
             reader.close()
@@ -112,136 +106,6 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
     return attach_segments(flog)
 
 
-_FMT_RECORD = struct.Struct("<BB4s16s64s")  # FMT body: Type, Length, Name, Format, Columns (89 bytes with header)
-
-
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
-
-
-def _open_reader(path: Path, DFReader):
-    """pymavlink's reader, and damage found opening it. pymavlink fails on the whole file when one FMT record
-    has a format char it does not know; such records are then blanked in a private temporary copy (the input
-    is never modified), so the types they define are skipped and everything else is read."""
-    try:
-        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
-    except Exception as e:  # pymavlink raises bare errors on broken FMT records
-        first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
-    data = bytearray(path.read_bytes())
-    bad = _unparseable_fmt_records(data)
-    if not bad:
-        raise LogFormatError(first)
-    damage = []
-    for ofs, name, problem in bad:
-        data[ofs + 9 : ofs + 25] = bytes(16)  # Format: empty, which format_problem then rejects
-        damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: {problem}; its messages not read")
-    with tempfile.NamedTemporaryFile(prefix="px4mix-df-", suffix=".bin") as tmp:
-        tmp.write(data)
-        tmp.flush()
-        try:
-            reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
-        except Exception as e:
-            raise LogFormatError(f"{first} (and after skipping {len(bad)} corrupt FMT records: "
-                                 f"{type(e).__name__}: {_one_line(e)})") from None
-    return reader, damage
-
-
-def _unparseable_fmt_records(data: bytearray) -> list[tuple[int, str, str]]:
-    """(offset, name, problem) of FMT records pymavlink cannot construct a format from."""
-    from pymavlink import dfindexer
-    from pymavlink.DFReader import FORMAT_TO_STRUCT
-
-    if dfindexer.available:
-        offsets = dfindexer.build_offsets(memoryview(data), 0x80, 89, 3, 4, 0xA3, 0x95)[0x80]
-    else:
-        offsets = [m.start() for m in re.finditer(rb"\xa3\x95\x80", bytes(data))]
-    out = []
-    for ofs in offsets:
-        if ofs + 89 > len(data):
-            continue
-        _, _, name, fmt, _ = _FMT_RECORD.unpack_from(data, ofs + 3)
-        chars = fmt.split(b"\0", 1)[0].decode("latin-1")
-        unknown = [c for c in chars if c not in FORMAT_TO_STRUCT]
-        if unknown:
-            label = _text(name)
-            label = label if _COLUMN_NAME.fullmatch(label) else repr(label)
-            out.append((int(ofs), label, f"unsupported format char {unknown[0]!r}"))
-    return out
-
-
-def _find_gaps(reader, meta: LogMetadata) -> list[str]:
-    """Damage found in the message index: gaps between consecutive messages, a cut last message."""
-    starts, lens, types = [], [], []
-    for k, offs in enumerate(reader.offsets):
-        if len(offs) and k in reader.formats:
-            starts.append(np.asarray(offs, dtype=np.int64))
-            lens.append(np.full(len(offs), reader.formats[k].len, dtype=np.int64))
-            types.append(np.full(len(offs), k, dtype=np.int64))
-    if not starts:
-        raise LogFormatError(f"{meta.path}: no DataFlash messages found")
-    s = np.concatenate(starts)
-    order = np.argsort(s, kind="stable")
-    s, ln, ty = s[order], np.concatenate(lens)[order], np.concatenate(types)[order]
-    e = s + ln
-    found = []
-    if s[0] > 0:
-        found.append(f"corrupt data: {s[0]} bytes before the first message header at byte offset 0")
-    for j in np.flatnonzero(s[1:] > e[:-1]):
-        found.append(f"corrupt data: skipped {s[j + 1] - e[j]} bytes at byte offset {e[j]}")
-    size = reader.data_len
-    if e[-1] > size:
-        name = reader.formats[int(ty[-1])].name
-        name = name if _COLUMN_NAME.fullmatch(name) else repr(name)
-        found.append(f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
-                     f"{size - s[-1]} present; read up to byte offset {s[-1]}")
-    elif e[-1] < size:
-        found.append(f"trailing garbage: {size - e[-1]} bytes from byte offset {e[-1]} are not a message")
-    return found
-
-
-_NP_CODES = {"b": "i1", "B": "u1", "e": "f2", "h": "i2", "H": "u2", "i": "i4", "I": "u4", "f": "f4", "d": "f8",
-             "q": "i8", "Q": "u8", "4s": "S4", "16s": "S16", "64s": "S64"}
-
-
-def format_problem(fmt) -> str | None:
-    """Why a parsed FMT record cannot describe its messages (None if it can): the checks pymavlink skips."""
-    from pymavlink.DFReader import FORMAT_TO_STRUCT
-
-    chars = list(fmt.format)
-    if not chars or not fmt.columns:
-        return "no fields"
-    if len(chars) != len(fmt.columns):
-        return f"{len(chars)} format chars for {len(fmt.columns)} columns"
-    bad = [c for c in fmt.columns if not _COLUMN_NAME.fullmatch(c)]
-    if bad:
-        return f"bad column name {bad[0]!r}"
-    if len(set(fmt.columns)) != len(fmt.columns):
-        return "duplicate column names"
-    if any(ch not in FORMAT_TO_STRUCT or FORMAT_TO_STRUCT[ch][0] not in _NP_CODES for ch in chars):
-        return f"unsupported format {fmt.format!r}"
-    size = 3 + struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[ch][0] for ch in chars))
-    if size != fmt.len:
-        return f"length {fmt.len} but its fields {fmt.format!r} take {size} bytes"
-    return None
-
-
-def _fmt_offset(reader, tid: int) -> int | None:
-    """Byte offset of the FMT record that (last) defined message type ``tid``."""
-    offs = [o for o in reader.offsets[0x80] if o + 3 < reader.data_len and reader.data_map[o + 3] == tid]
-    return offs[-1] if offs else None
-
-
-def _fields_missing(name: str, fmt) -> list[str]:
-    """Fields the mapping of message ``name`` needs that ``fmt`` lacks (or has with the wrong kind)."""
-    kinds = dict(zip(fmt.columns, fmt.format))
-    text = set("nNZ")
-    missing = [f for f in REQUIRED_FIELDS.get(name, ()) if f not in kinds or (f in _TEXT_FIELDS) != (kinds[f] in text)]
-    missing += [f"numeric {t}" for t in ("TimeUS", "TimeMS") if kinds.get(t, "Q") in text]
-    if name == "RCOU" and not any(re.fullmatch(r"(C|Ch)\d+", c) and k not in text for c, k in kinds.items()):
-        missing.append("C1..")
-    return missing
-
-
 def _decode(data: np.ndarray, fmt, offsets: np.ndarray) -> dict[str, np.ndarray]:
     """All complete messages of one type at ``offsets`` as columns, decoded at once with a numpy record view.
 
@@ -249,7 +113,7 @@ def _decode(data: np.ndarray, fmt, offsets: np.ndarray) -> dict[str, np.ndarray]
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
     offsets = offsets[offsets + fmt.len <= data.size]
-    dtype = np.dtype([(c, "<" + _NP_CODES[FORMAT_TO_STRUCT[ch][0]]) for c, ch in zip(fmt.columns, fmt.format)])
+    dtype = np.dtype([(c, "<" + NP_CODES[FORMAT_TO_STRUCT[ch][0]]) for c, ch in zip(fmt.columns, fmt.format)])
     body = np.empty((offsets.size, fmt.len - 3), dtype=np.uint8)
     cols = np.arange(3, fmt.len)
     for i in range(0, offsets.size, 4096):  # chunks keep the (rows x bytes) index matrix small
@@ -261,10 +125,6 @@ def _decode(data: np.ndarray, fmt, offsets: np.ndarray) -> dict[str, np.ndarray]
         col = rec[c]
         out[c] = col * mult if mult is not None else (col if col.dtype.kind == "S" else col.astype(np.float64))
     return out
-
-
-def _text(b: bytes) -> str:
-    return b.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
 def _collect(reader, damage: list[str]):
@@ -282,10 +142,10 @@ def _collect(reader, damage: list[str]):
                 continue
             fmt = reader.formats[tid]
             problem = format_problem(fmt)
-            if problem is None and (missing := _fields_missing(name, fmt)):
+            if problem is None and (missing := fields_missing(name, fmt)):
                 problem = f"no {', '.join(missing)} field"
             if problem is not None:
-                at = _fmt_offset(reader, tid)
+                at = fmt_offset(reader, tid)
                 where = f"at byte offset {at}" if at is not None else "(byte offset unknown)"
                 damage.append(f"corrupt FMT record for {name} {where}: {problem}; "
                               f"{len(reader.offsets[tid])} {name} messages not read")
@@ -325,9 +185,9 @@ def _collect(reader, damage: list[str]):
         else:
             t_s = np.zeros(offs.size)
         if name == "PARM":
-            texts["PARM"] = [(t, _text(n), float(v)) for t, n, v in zip(t_s, c["Name"], c["Value"])]
+            texts["PARM"] = [(t, text(n), float(v)) for t, n, v in zip(t_s, c["Name"], c["Value"])]
         elif name == "MSG":
-            texts["MSG"] = [(t, _text(m)) for t, m in zip(t_s, c["Message"])]
+            texts["MSG"] = [(t, text(m)) for t, m in zip(t_s, c["Message"])]
         elif name == "EV":
             events = [(t, int(e)) for t, e in zip(t_s, c["Id"])]
         elif name in timed:

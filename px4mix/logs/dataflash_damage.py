@@ -1,0 +1,157 @@
+"""DataFlash damage the pymavlink indexer leaves to its callers: FMT records that cannot describe their
+messages, gaps between messages, a cut last message. Each finding is one line naming a byte offset."""
+
+from __future__ import annotations
+
+import re
+import struct
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from px4mix.errors import LogFormatError
+from px4mix.flightlog import LogMetadata
+
+
+def text(b: bytes) -> str:
+    return b.split(b"\0", 1)[0].decode("utf-8", "replace")
+
+
+_COLUMN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+# Fields a message must have (numeric unless listed in _TEXT_FIELDS) for its mapping in the module docstring
+REQUIRED_FIELDS = {
+    "PARM": ("Name", "Value"), "MSG": ("Message",), "MODE": ("ModeNum",), "EV": ("Id",), "ARM": ("ArmState",),
+    "IMU": ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"), "ATT": ("Roll", "Pitch", "Yaw"),
+    **{ekf: ("PN", "PE", "PD", "VN", "VE", "VD") for ekf in ("EKF1", "NKF1", "XKF1")},
+    "POS": ("Lat", "Lng", "Alt"), "ESC": ("Instance",),
+}
+_TEXT_FIELDS = {"Name", "Message"}
+_FMT_RECORD = struct.Struct("<BB4s16s64s")  # FMT body: Type, Length, Name, Format, Columns (89 bytes with header)
+
+
+def _one_line(message) -> str:
+    return " ".join(str(message).split())
+
+
+def open_reader(path: Path, DFReader):
+    """pymavlink's reader, and damage found opening it. pymavlink fails on the whole file when one FMT record
+    has a format char it does not know; such records are then blanked in a private temporary copy (the input
+    is never modified), so the types they define are skipped and everything else is read."""
+    try:
+        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
+    except Exception as e:  # pymavlink raises bare errors on broken FMT records
+        first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
+    data = bytearray(path.read_bytes())
+    bad = _unparseable_fmt_records(data)
+    if not bad:
+        raise LogFormatError(first)
+    damage = []
+    for ofs, name, problem in bad:
+        data[ofs + 9 : ofs + 25] = bytes(16)  # Format: empty, which format_problem then rejects
+        damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: {problem}; its messages not read")
+    with tempfile.NamedTemporaryFile(prefix="px4mix-df-", suffix=".bin") as tmp:
+        tmp.write(data)
+        tmp.flush()
+        try:
+            reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
+        except Exception as e:
+            raise LogFormatError(f"{first} (and after skipping {len(bad)} corrupt FMT records: "
+                                 f"{type(e).__name__}: {_one_line(e)})") from None
+    return reader, damage
+
+
+def _unparseable_fmt_records(data: bytearray) -> list[tuple[int, str, str]]:
+    """(offset, name, problem) of FMT records pymavlink cannot construct a format from."""
+    from pymavlink import dfindexer
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    if dfindexer.available:
+        offsets = dfindexer.build_offsets(memoryview(data), 0x80, 89, 3, 4, 0xA3, 0x95)[0x80]
+    else:
+        offsets = [m.start() for m in re.finditer(rb"\xa3\x95\x80", bytes(data))]
+    out = []
+    for ofs in offsets:
+        if ofs + 89 > len(data):
+            continue
+        _, _, name, fmt, _ = _FMT_RECORD.unpack_from(data, ofs + 3)
+        chars = fmt.split(b"\0", 1)[0].decode("latin-1")
+        unknown = [c for c in chars if c not in FORMAT_TO_STRUCT]
+        if unknown:
+            label = text(name)
+            label = label if _COLUMN_NAME.fullmatch(label) else repr(label)
+            out.append((int(ofs), label, f"unsupported format char {unknown[0]!r}"))
+    return out
+
+
+def find_gaps(reader, meta: LogMetadata) -> list[str]:
+    """Damage found in the message index: gaps between consecutive messages, a cut last message."""
+    starts, lens, types = [], [], []
+    for k, offs in enumerate(reader.offsets):
+        if len(offs) and k in reader.formats:
+            starts.append(np.asarray(offs, dtype=np.int64))
+            lens.append(np.full(len(offs), reader.formats[k].len, dtype=np.int64))
+            types.append(np.full(len(offs), k, dtype=np.int64))
+    if not starts:
+        raise LogFormatError(f"{meta.path}: no DataFlash messages found")
+    s = np.concatenate(starts)
+    order = np.argsort(s, kind="stable")
+    s, ln, ty = s[order], np.concatenate(lens)[order], np.concatenate(types)[order]
+    e = s + ln
+    found = []
+    if s[0] > 0:
+        found.append(f"corrupt data: {s[0]} bytes before the first message header at byte offset 0")
+    for j in np.flatnonzero(s[1:] > e[:-1]):
+        found.append(f"corrupt data: skipped {s[j + 1] - e[j]} bytes at byte offset {e[j]}")
+    size = reader.data_len
+    if e[-1] > size:
+        name = reader.formats[int(ty[-1])].name
+        name = name if _COLUMN_NAME.fullmatch(name) else repr(name)
+        found.append(f"truncated mid-message: {name} at byte offset {s[-1]} needs {ln[-1]} bytes, "
+                     f"{size - s[-1]} present; read up to byte offset {s[-1]}")
+    elif e[-1] < size:
+        found.append(f"trailing garbage: {size - e[-1]} bytes from byte offset {e[-1]} are not a message")
+    return found
+
+
+NP_CODES = {"b": "i1", "B": "u1", "e": "f2", "h": "i2", "H": "u2", "i": "i4", "I": "u4", "f": "f4", "d": "f8",
+             "q": "i8", "Q": "u8", "4s": "S4", "16s": "S16", "64s": "S64"}
+
+
+def format_problem(fmt) -> str | None:
+    """Why a parsed FMT record cannot describe its messages (None if it can): the checks pymavlink skips."""
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    chars = list(fmt.format)
+    if not chars or not fmt.columns:
+        return "no fields"
+    if len(chars) != len(fmt.columns):
+        return f"{len(chars)} format chars for {len(fmt.columns)} columns"
+    bad = [c for c in fmt.columns if not _COLUMN_NAME.fullmatch(c)]
+    if bad:
+        return f"bad column name {bad[0]!r}"
+    if len(set(fmt.columns)) != len(fmt.columns):
+        return "duplicate column names"
+    if any(ch not in FORMAT_TO_STRUCT or FORMAT_TO_STRUCT[ch][0] not in NP_CODES for ch in chars):
+        return f"unsupported format {fmt.format!r}"
+    size = 3 + struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[ch][0] for ch in chars))
+    if size != fmt.len:
+        return f"length {fmt.len} but its fields {fmt.format!r} take {size} bytes"
+    return None
+
+
+def fmt_offset(reader, tid: int) -> int | None:
+    """Byte offset of the FMT record that (last) defined message type ``tid``."""
+    offs = [o for o in reader.offsets[0x80] if o + 3 < reader.data_len and reader.data_map[o + 3] == tid]
+    return offs[-1] if offs else None
+
+
+def fields_missing(name: str, fmt) -> list[str]:
+    """Fields the mapping of message ``name`` needs that ``fmt`` lacks (or has with the wrong kind)."""
+    kinds = dict(zip(fmt.columns, fmt.format))
+    text = set("nNZ")
+    missing = [f for f in REQUIRED_FIELDS.get(name, ()) if f not in kinds or (f in _TEXT_FIELDS) != (kinds[f] in text)]
+    missing += [f"numeric {t}" for t in ("TimeUS", "TimeMS") if kinds.get(t, "Q") in text]
+    if name == "RCOU" and not any(re.fullmatch(r"(C|Ch)\d+", c) and k not in text for c, k in kinds.items()):
+        missing.append("C1..")
+    return missing
