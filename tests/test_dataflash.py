@@ -247,11 +247,29 @@ def _damaged(tmp_path, at, junk, cut=None) -> Path:
     return p
 
 
+def _read_reporting(path: Path):
+    """(log, damage warning texts); the log also carries every text in meta.corruption."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_dataflash(path)
+    texts = [str(w.message) for w in caught if issubclass(w.category, LogDamageWarning)]
+    assert [t.split(": ", 1)[1] for t in texts] == log.meta.corruption
+    return log, texts
+
+
+def _raises_quietly(path: Path, match: str):
+    with warnings.catch_warnings(), pytest.raises(LogFormatError, match=match):
+        warnings.simplefilter("ignore", LogDamageWarning)  # warned before the error: the error repeats the first
+        read_dataflash(path)
+
+
 def test_fmt_record_without_the_mapped_fields_is_reported(tmp_path):
     """at=744 junk=b'\x01': the byte lands in IMU's FMT column list ('\x01GyrX'); was KeyError 'GyrX'."""
-    with pytest.warns(LogDamageWarning, match=r"corrupt FMT record for IMU at byte offset 712: bad column name "
-                                              r"'\\x01GyrX'; 45 IMU messages not read"):
-        log = read_dataflash(_damaged(tmp_path, 744, b"\x01"))
+    log, _ = _read_reporting(_damaged(tmp_path, 744, b"\x01"))
+    assert log.meta.corruption == [
+        "corrupt data: skipped 1 bytes at byte offset 801",
+        "truncated mid-message: AHR2 at byte offset 65513 needs 45 bytes, 24 present; read up to byte offset 65513",
+        "corrupt FMT record for IMU at byte offset 712: bad column name '\\x01GyrX'; 45 IMU messages not read"]
     assert not log.has(S.SPECIFIC_FORCE) and not log.has(S.ANGULAR_VELOCITY)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogDamageWarning)
@@ -260,18 +278,17 @@ def test_fmt_record_without_the_mapped_fields_is_reported(tmp_path):
     for name, sig in log.signals.items():  # everything else is read exactly as from the undamaged file
         assert np.array_equal(sig.t_s, clean[name].t_s) and np.array_equal(sig.values, clean[name].values)
     assert len(log[S.EULER]) == 24 and len(log.meta.params) == 809
-    with pytest.raises(LogFormatError, match=r"damaged_744\.bin: no timed DataFlash messages found \(corrupt"):
-        read_dataflash(_damaged(tmp_path, 744, b"\x01", 15566))
+    _raises_quietly(_damaged(tmp_path, 744, b"\x01", 15566), r"damaged_744\.bin: no timed DataFlash messages found \(")
 
 
 def test_fmt_record_whose_length_does_not_match_its_fields_is_reported(tmp_path):
     """at=720 junk=b'\x00': IMU's format string becomes empty but its length stays 53; was a numpy
     ValueError from the record view, which then kept the mmap exported (BufferError on close)."""
-    with pytest.warns(LogDamageWarning, match=r"corrupt FMT record for IMU at byte offset 712: no fields"):
-        log = read_dataflash(_damaged(tmp_path, 720, b"\x00"))
+    log, texts = _read_reporting(_damaged(tmp_path, 720, b"\x00"))
+    assert texts[-1].endswith("damaged_720.bin: corrupt FMT record for IMU at byte offset 712: no fields; "
+                              "45 IMU messages not read")
     assert not log.has(S.SPECIFIC_FORCE) and len(log[S.BATTERY_VOLTAGE]) > 0
-    with pytest.raises(LogFormatError, match=r"damaged_720\.bin: no timed DataFlash messages"):
-        read_dataflash(_damaged(tmp_path, 720, b"\x00", 15566))
+    _raises_quietly(_damaged(tmp_path, 720, b"\x00", 15566), r"damaged_720\.bin: no timed DataFlash messages")
 
 
 def test_format_validation_catches_each_inconsistency():
@@ -307,8 +324,8 @@ def test_a_decode_error_does_not_leave_the_file_mapped(tmp_path, monkeypatch):
 def test_truncated_only_message_of_a_type_is_not_an_empty_signal(tmp_path):
     """at=3 junk=b'\x00' cut=15566: the one IMU message is cut off; it used to become a signal without
     samples (and segmentation then failed on it). Now no timed message is complete: a clean error."""
-    with pytest.raises(LogFormatError, match=r"damaged_3\.bin: no timed DataFlash messages found"):
-        read_dataflash(_damaged(tmp_path, 3, b"\x00", 15566))
+    _raises_quietly(_damaged(tmp_path, 3, b"\x00", 15566), r"damaged_3\.bin: no timed DataFlash messages found "
+                    r"\(corrupt data: skipped 1 bytes at byte offset 89 \.\.\.\)")
 
 
 def test_fmt_record_with_an_unknown_format_char_costs_only_its_type(tmp_path):
@@ -331,9 +348,8 @@ def test_fmt_record_with_an_unknown_format_char_costs_only_its_type(tmp_path):
     assert np.array_equal(log[S.SPECIFIC_FORCE].values, clean[S.SPECIFIC_FORCE].values)
     assert np.array_equal(log[S.ESC_RPM].values, clean[S.ESC_RPM].values)
     p.write_bytes(before[:178])
-    with pytest.raises(LogFormatError, match=r"fmt_char\.bin: no timed DataFlash messages found \(corrupt FMT "
-                                             r"record for '\\nKMS' at byte offset 89"):
-        read_dataflash(p)
+    _raises_quietly(p, r"fmt_char\.bin: no timed DataFlash messages found \(corrupt FMT record for '\\nKMS' at byte "
+                       r"offset 89")
 
 
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
