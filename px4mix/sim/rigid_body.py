@@ -3,8 +3,8 @@
 State arrays are batch-first: pos_ned_m (B, 3), vel_ned_mps (B, 3), q_wxyz (B, 4) FRD->NED, omega_frd_radps (B, 3).
 Forces and moments are held over one step (zero-order hold at the physics rate, as PX4 SIH does); RK4 integrates
 the rigid-body kinematics and Euler's equation within it. The bilinear maps (q q^T -> R, q x omega -> q_dot,
-omega x I omega) are precomputed tensors so each RK stage is a handful of numpy calls: at B = 1 the cost is call
-overhead, so fewer calls is what makes the simulator fast.
+omega x I omega) are precomputed tensors so each RK stage is a handful of numpy calls. At B = 1 the cost of a numpy
+call is its overhead whatever it computes, so one vehicle is stepped on Python floats instead (same equations).
 """
 
 from __future__ import annotations
@@ -113,8 +113,9 @@ class RigidBody:
     def step(self, pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s: float):
         """One RK4 step; forces exclude gravity; ``inv_mass_kg`` (B, 1). Returns new (pos, vel, q, omega).
 
-        Small batches use a per-vehicle (49, 10) tensor (fewest numpy calls); large batches one shared GEMM per
-        stage plus an element-wise R f_b (best throughput). Both compute the same RK4 step (tested)."""
+        One vehicle runs on Python floats, small batches use a per-vehicle (49, 10) tensor (fewest numpy calls),
+        large batches one shared GEMM per stage plus an element-wise R f_b (best throughput). All compute the
+        same RK4 step to rounding (tested)."""
         B = q.shape[0]
         if B == 1:
             return self._step_one(pos, vel, q, omega, force_frd_n, force_ned_n, moment_frd_nm, inv_mass_kg, dt_s)
