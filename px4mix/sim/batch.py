@@ -107,6 +107,8 @@ def split_chunks(jobs: list, chunk: int, workers: int) -> list[list]:
     multiple of ``workers`` in number (as long as there are jobs for it): 8 flights with chunk 8 on 2 workers are
     2 chunks of 4, not one chunk that leaves a core idle; 10 with chunk 8 are 4 + 4 + ... not 8 + 2."""
     n = len(jobs)
+    if n == 0:
+        return []
     k = -(-n // chunk)
     if workers > 1:
         k = min(-(-k // workers) * workers, n)
