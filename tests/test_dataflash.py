@@ -385,19 +385,19 @@ def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cu
     assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
 
 
-@functools.lru_cache(maxsize=1)
-def _test_bin_lengths() -> dict[int, int]:
+@functools.lru_cache(maxsize=4)
+def _message_lengths(path: Path) -> dict[int, int]:
     from pymavlink.DFReader import DFReader_binary
 
-    reader = DFReader_binary(str(_shared() / "mavlink" / "test.BIN"))
+    reader = DFReader_binary(str(path))
     lengths = {k: f.len for k, f in reader.formats.items()}
     reader.close()
     return lengths
 
 
-def _back_to_back_messages(data: bytes) -> bool:
-    """Independent check: headers at every message boundary, with test.BIN's message lengths, up to EOF."""
-    lengths, ofs = _test_bin_lengths(), 0
+def _back_to_back_messages(data: bytes, base: Path | None = None) -> bool:
+    """Independent check: headers at every message boundary, with the base log's message lengths, up to EOF."""
+    lengths, ofs = _message_lengths(base or _shared() / "mavlink" / "test.BIN"), 0
     while ofs < len(data):
         if data[ofs : ofs + 2] != b"\xa3\x95" or ofs + 2 >= len(data) or data[ofs + 2] not in lengths:
             return False
@@ -433,3 +433,25 @@ def test_damaged_modern_layout_never_breaks_the_reader(tmp_path_factory, modern_
     assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
     if log.has(S.MOTOR_OUTPUT):
         assert np.all((log[S.MOTOR_OUTPUT].values >= 0) & (log[S.MOTOR_OUTPUT].values <= 1))
+
+
+@settings(max_examples=20, deadline=None)
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=120) | _df_junk)
+def test_damaged_log171_prefix_never_breaks_the_reader(tmp_path_factory, data, junk):
+    """ArduCopter 3.3 layout (TimeMS, integer CURR, RCOU Ch1.., CTUN ThrOut): the first 100 kB, which hold
+    every FMT and PARM record, damaged the same way."""
+    base = (_shared() / "ardupilot" / "log171.bin").read_bytes()[:100_000]
+    at = data.draw(st.integers(0, len(base)), label="at")
+    cut = data.draw(st.integers(2, len(base) + len(junk)), label="cut")
+    p = tmp_path_factory.mktemp("df171") / "damaged.bin"
+    p.write_bytes((base[:at] + junk + base[at:])[:cut])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            log = read_dataflash(p)
+        except LogFormatError as e:
+            assert "damaged.bin" in str(e) and "\n" not in str(e)
+            return
+    assert all("byte offset" in c for c in log.meta.corruption)
+    assert log.meta.corruption or _back_to_back_messages(p.read_bytes(), _shared() / "ardupilot" / "log171.bin")
+    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
