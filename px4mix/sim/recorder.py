@@ -19,20 +19,12 @@ import numpy as np
 
 from px4mix.flightlog import FlightLog, LogMetadata, Signal, SignalName as S
 from px4mix.frames import quat_multiply, quat_normalize
+from px4mix.logs.px4_tables import SIGNAL_TOPIC
 
 log = logging.getLogger(__name__)
 
 SOURCE = "px4mix.sim"
-TOPIC_OF = {  # signal -> logging-rate key (PX4 topic)
-    S.POSITION_NED: "vehicle_local_position", S.VELOCITY_NED: "vehicle_local_position",
-    S.ACCELERATION_NED: "vehicle_local_position", S.DISTANCE_TO_GROUND: "vehicle_local_position",
-    S.ATTITUDE_Q: "vehicle_attitude", S.ANGULAR_VELOCITY: "vehicle_angular_velocity",
-    S.ANGULAR_ACCELERATION: "vehicle_angular_velocity", S.SPECIFIC_FORCE: "vehicle_acceleration",
-    S.THRUST_SETPOINT: "vehicle_thrust_setpoint", S.TORQUE_SETPOINT: "vehicle_torque_setpoint",
-    S.MOTOR_DEMAND: "actuator_motors", S.MOTOR_OUTPUT: "actuator_outputs", S.BATTERY_VOLTAGE: "battery_status",
-    S.BATTERY_CURRENT: "battery_status", S.ESC_RPM: "esc_status", S.LANDED: "vehicle_land_detected",
-    S.IN_AIR: "vehicle_land_detected", S.ARMED: "vehicle_status",
-}
+TOPIC_OF = SIGNAL_TOPIC  # signal -> the PX4 topic it is written to, whose logging rate it takes
 
 
 def _every(trace_dt_s: float, rate_hz: float) -> int:
