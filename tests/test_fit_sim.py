@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-sim = pytest.importorskip("px4mix.sim", reason="simulator not available")
+import px4mix.sim as sim  # noqa: E402  (the simulator is part of the product: never skipped)
 
 from px4mix.models.dataset import build_dataset, split_indices  # noqa: E402
 from px4mix.models.pipeline import FitConfig, fit_logs  # noqa: E402

@@ -50,7 +50,7 @@ def test_flightlog_semantics_and_rates(flight):
 
 
 def test_ulog_round_trip_reproduces_states_within_logging_noise(flight, tmp_path):
-    pyulog = pytest.importorskip("pyulog")
+    import pyulog
     path = tmp_path / "flight.ulg"
     paths = write_outputs(flight, path, tlog_path=tmp_path / "flight.tlog")
     assert path.exists() and paths["truth"].exists() and (tmp_path / "flight.tlog").exists()
