@@ -233,8 +233,31 @@ def fuzz_base(tmp_path_factory):
     return _Base((path.read_bytes(), read_tlog(path)))
 
 
+def _foreign_records() -> list[bytes]:
+    """Valid tlog records from a ground station (sysid 255) and a radio: they must never add vehicle samples."""
+    M = dialect_module()
+    buf = io.BytesIO()
+    w = TlogWriter(buf)
+    sizes = []
+    for msg, sysid, compid in [(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 255, 190),
+                               (M.MAVLink_attitude_message(5, 1.0, 1.0, 1.0, 0, 0, 0), 255, 190),
+                               (M.MAVLink_radio_status_message(200, 190, 50, 40, 30, 0, 0), 51, 68)]:
+        sizes.append(w.write(msg, 1.0, sysid=sysid, compid=compid))
+    data, out, o = buf.getvalue(), [], 0
+    for n in sizes:
+        out.append(data[o : o + n])
+        o += n
+    return out
+
+
+_tlog_junk = (st.binary(min_size=1, max_size=300)
+              | st.builds(lambda ts, stx, body: ts + bytes([stx]) + body, st.binary(min_size=8, max_size=8),
+                          st.sampled_from([0xFD, 0xFE]), st.binary(max_size=60))  # a record header, a bad packet
+              | st.sampled_from(_foreign_records()))
+
+
 @settings(max_examples=25, deadline=None)
-@given(data=st.data(), junk=st.binary(min_size=1, max_size=300))
+@given(data=st.data(), junk=_tlog_junk)
 def test_damaged_tlog_never_breaks_the_reader(tmp_path_factory, fuzz_base, data, junk):
     """Either a one-line px4mix error naming the file (LogFormatError; InsufficientDataError when no vehicle
     message survived the cut), or a read whose damage reports give byte offsets and whose signals have no more

@@ -327,8 +327,13 @@ def fuzz_base_log(tmp_path_factory):
     return _Quiet(log)
 
 
+# junk that frames like a message: a plausible size and a ULog message type, then any bytes
+_ulog_junk = st.builds(lambda size, kind, body: struct.pack("<HB", size, kind) + body, st.integers(0, 300),
+                       st.sampled_from(b"ABDFILMOPQRS"), st.binary(max_size=150))
+
+
 @settings(max_examples=25, deadline=None)
-@given(data=st.data(), junk=st.binary(min_size=1, max_size=200))
+@given(data=st.data(), junk=st.binary(min_size=1, max_size=200) | _ulog_junk)
 def test_damaged_ulog_never_breaks_the_reader(tmp_path_factory, fuzz_base_log, data, junk):
     """Either a LogFormatError naming the file, or a read that reports the damage at a byte offset and whose
     every signal is an exact prefix of the undamaged read (junk never becomes samples). Regression:
