@@ -15,6 +15,7 @@ from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata, Signal
 from px4mix.frames import geodetic_to_local_ned, quat_from_euler
 from px4mix.logs.px4_formats import PX4_FORMATS, PX4_TOPIC_FORMATS
 from px4mix.logs.px4_writer import DEFAULT_HOME_LLA, DEFAULT_START_US, px4_param_value, write_px4_ulog
+from px4mix.logs.ulog import read_ulog
 from px4mix.vehicle import preset
 
 F32 = np.float32
@@ -266,10 +267,6 @@ def test_formats_match_the_real_px4_log(shared_logs):
 
 
 def test_full_flightlog_round_trip_through_px4mix_reader(written):
-    try:
-        from px4mix.logs.ulog import read_ulog
-    except ImportError as e:
-        pytest.skip(f"px4mix.logs.ulog.read_ulog not importable yet ({e})")
     log, _, path = written
     back = read_ulog(path)
     f32 = lambda v: np.asarray(v, dtype=np.float32).astype(np.float64)  # noqa: E731
@@ -292,10 +289,6 @@ def test_full_flightlog_round_trip_through_px4mix_reader(written):
 
 def test_reader_writer_round_trip_is_idempotent(written, tmp_path):
     """read -> write -> read reproduces every signal exactly: the writer is the reader's inverse."""
-    try:
-        from px4mix.logs.ulog import read_ulog
-    except ImportError as e:
-        pytest.skip(f"px4mix.logs.ulog.read_ulog not importable yet ({e})")
     _, _, path = written
     first = read_ulog(path)
     again_path = tmp_path / "again.ulg"
@@ -337,10 +330,6 @@ def test_motor_channels_and_pwm_ranges_follow_the_parameters(tmp_path):
 def test_real_px4_log_survives_read_write_read(shared_logs, tmp_path):
     """A real PX4 SITL flight (pyulog's sample_px4_events.ulg): read, written by px4mix, read again; every signal
     identical in time and value (float32), including messages and the armed/in-air segments."""
-    try:
-        from px4mix.logs.ulog import read_ulog
-    except ImportError as e:
-        pytest.skip(f"px4mix.logs.ulog.read_ulog not importable yet ({e})")
     first = read_ulog(shared_logs / "px4" / "sample_px4_events.ulg")
     path = tmp_path / "rewritten.ulg"
     write_px4_ulog(path, first, first.meta.params)
@@ -411,7 +400,7 @@ def test_sensor_combined_dates_slower_accelerometer_samples_by_relative_timestam
 
 def test_quantities_absent_from_the_flightlog_stay_absent_after_a_round_trip(tmp_path):
     """PX4 writes NaN for what it does not estimate; the reader reports such a field as unavailable, not as data."""
-    from px4mix.logs.ulog import read_ulog
+
 
     log = synthetic_log()
     del log.signals[S.ANGULAR_ACCELERATION]
