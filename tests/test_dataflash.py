@@ -359,6 +359,24 @@ from hypothesis import example, given, settings, strategies as st  # noqa: E402
 _df_junk = st.builds(lambda t, body: b"\xa3\x95" + bytes([t]) + body, st.integers(0, 255), st.binary(max_size=120))
 
 
+def _read_spliced(tmp_dir: Path, base: bytes, at: int, junk: bytes, cut: int):
+    """``junk`` spliced into ``base`` at ``at``, the file cut at ``cut``, then read. The contract: either a clean
+    one-line LogFormatError naming the file (returns None), or a log whose damage report names byte offsets and
+    whose signals stay time-ordered (returns the log and the damaged file's path)."""
+    p = tmp_dir / "damaged.bin"
+    p.write_bytes((base[:at] + junk + base[at:])[:cut])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            log = read_dataflash(p)
+        except LogFormatError as e:
+            assert "damaged.bin" in str(e) and "\n" not in str(e)
+            return None
+    assert all("byte offset" in c for c in log.meta.corruption)
+    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
+    return log, p
+
+
 @settings(max_examples=25, deadline=None)
 @example(at=744, junk=b"\x01", cut=15566)
 @example(at=720, junk=b"\x00", cut=15566)
@@ -369,20 +387,12 @@ _df_junk = st.builds(lambda t, body: b"\xa3\x95" + bytes([t]) + body, st.integer
 def test_damaged_test_bin_never_breaks_the_reader(tmp_path_factory, at, junk, cut):
     """Junk spliced in anywhere and the file cut anywhere: either a clean LogFormatError, or a log whose
     damage report names byte offsets; never another exception."""
-    data = (_shared() / "mavlink" / "test.BIN").read_bytes()
-    p = tmp_path_factory.mktemp("df") / "damaged.bin"
-    p.write_bytes((data[:at] + junk + data[at:])[:cut])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            log = read_dataflash(p)
-        except LogFormatError as e:
-            assert "damaged.bin" in str(e)
-            return
-    assert all("byte offset" in c for c in log.meta.corruption)
+    read = _read_spliced(tmp_path_factory.mktemp("df"), (_shared() / "mavlink" / "test.BIN").read_bytes(), at, junk, cut)
+    if read is None:
+        return
+    log, p = read
     # DataFlash has no checksums: damage can only go unreported when the bytes still form back-to-back messages
     assert log.meta.corruption or _back_to_back_messages(p.read_bytes())
-    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
 
 
 @functools.lru_cache(maxsize=4)
@@ -420,17 +430,10 @@ def test_damaged_modern_layout_never_breaks_the_reader(tmp_path_factory, modern_
     """The multicopter paths (RCOU motors, CTUN, RATE torque, BAT, ESC, ARM, EV) under the same damage."""
     at = data.draw(st.integers(0, len(modern_bytes)), label="at")
     cut = data.draw(st.integers(2, len(modern_bytes) + len(junk)), label="cut")
-    p = tmp_path_factory.mktemp("dfm") / "damaged.bin"
-    p.write_bytes((modern_bytes[:at] + junk + modern_bytes[at:])[:cut])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            log = read_dataflash(p)
-        except LogFormatError as e:
-            assert "damaged.bin" in str(e) and "\n" not in str(e)
-            return
-    assert all("byte offset" in c for c in log.meta.corruption)
-    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
+    read = _read_spliced(tmp_path_factory.mktemp("dfm"), modern_bytes, at, junk, cut)
+    if read is None:
+        return
+    log, _ = read
     if log.has(S.MOTOR_OUTPUT):
         assert np.all((log[S.MOTOR_OUTPUT].values >= 0) & (log[S.MOTOR_OUTPUT].values <= 1))
 
@@ -443,15 +446,8 @@ def test_damaged_log171_prefix_never_breaks_the_reader(tmp_path_factory, data, j
     base = (_shared() / "ardupilot" / "log171.bin").read_bytes()[:100_000]
     at = data.draw(st.integers(0, len(base)), label="at")
     cut = data.draw(st.integers(2, len(base) + len(junk)), label="cut")
-    p = tmp_path_factory.mktemp("df171") / "damaged.bin"
-    p.write_bytes((base[:at] + junk + base[at:])[:cut])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            log = read_dataflash(p)
-        except LogFormatError as e:
-            assert "damaged.bin" in str(e) and "\n" not in str(e)
-            return
-    assert all("byte offset" in c for c in log.meta.corruption)
+    read = _read_spliced(tmp_path_factory.mktemp("df171"), base, at, junk, cut)
+    if read is None:
+        return
+    log, p = read
     assert log.meta.corruption or _back_to_back_messages(p.read_bytes(), _shared() / "ardupilot" / "log171.bin")
-    assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
