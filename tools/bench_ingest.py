@@ -18,18 +18,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import io
 import platform
 import statistics
 import subprocess
 import sys
-import time
-import tracemalloc
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from measure import time_call, traced_peak  # noqa: E402
 
 from pyulog import ULog  # noqa: E402
 
@@ -53,22 +52,6 @@ METHODS = {
     "filtered": _quiet(lambda p: ULog(str(p), list(TOPICS))),
     "flightlog": lambda p: read_ulog(p),
 }
-
-
-def _time(fn, path) -> float:
-    gc.collect()
-    t = time.perf_counter()
-    fn(path)
-    return time.perf_counter() - t
-
-
-def _peak(fn, path) -> int:
-    gc.collect()
-    tracemalloc.start()
-    fn(path)
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return peak
 
 
 _RSS_CHILD = """
@@ -114,10 +97,10 @@ def bench(paths: list[Path], rounds: int) -> list[dict]:
         times = {k: [] for k in METHODS}
         for _ in range(rounds):
             for k, fn in METHODS.items():
-                times[k].append(_time(fn, path))
+                times[k].append(time_call(fn, path))
         med = {k: statistics.median(v) for k, v in times.items()}
         size = path.stat().st_size
-        mem = {k: _peak(METHODS[k], path) for k in ("bare", "flightlog")}
+        mem = {k: traced_peak(METHODS[k], path) for k in ("bare", "flightlog")}
         rss = {k: _rss_kb(k, path) * 1024 for k in ("bare", "flightlog")}
         rows.append({
             "file": path.name, "size_mb": size / 1e6,

@@ -15,21 +15,20 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import io
 import os
 import platform
 import statistics
 import sys
 import tempfile
-import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from measure import time_call, traced_peak  # noqa: E402
 LOGS = REPO.parent / "shared" / "logs"
 
 from px4mix.flightlog import FlightLog, LogMetadata, Signal, SignalName as S  # noqa: E402
@@ -82,22 +81,6 @@ def synthetic_tlog(path: Path, duration_s: float) -> Path:
     return path
 
 
-def _time(fn, path) -> float:
-    gc.collect()
-    t = time.perf_counter()
-    fn(path)
-    return time.perf_counter() - t
-
-
-def _peak(fn, path) -> int:
-    gc.collect()
-    tracemalloc.start()
-    fn(path)
-    peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
-    return peak
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5)
@@ -122,11 +105,11 @@ def main(argv=None) -> int:
                 continue
             tb, tr = [], []
             for _ in range(args.rounds):
-                tb.append(_time(bare, path))
-                tr.append(_time(reader, path))
+                tb.append(time_call(bare, path))
+                tr.append(time_call(reader, path))
             b, r = statistics.median(tb), statistics.median(tr)
             size = path.stat().st_size
-            pb, pr = _peak(bare, path), _peak(reader, path)
+            pb, pr = traced_peak(bare, path), traced_peak(reader, path)
             print(f"| {label} | {size / 1e6:.2f} MB | {b:.3f} s | {r:.3f} s | {r / b:.2f}x | "
                   f"{pb / 1e6:.1f} MB ({pb / size:.1f}x) / {pr / 1e6:.1f} MB ({pr / size:.1f}x) |")
     return 0
