@@ -103,6 +103,11 @@ class TlogWriter:
         return 8 + len(packet)
 
 
+def _time_base(log: FlightLog, *names: SignalName) -> np.ndarray | None:
+    """Sample times of the first of ``names`` the log has: a message built from several signals is sent at those."""
+    return next((log[n].t_s for n in names if log.has(n)), None)
+
+
 def _at(log: FlightLog, name: SignalName, t_s: np.ndarray) -> np.ndarray | None:
     """Signal ``name`` linearly interpolated onto ``t_s`` (held at the ends), or None if absent."""
     if not log.has(name):
@@ -219,11 +224,9 @@ def _attitude(log: FlightLog, M, out: list) -> None:
 
 
 def _position(log: FlightLog, M, out: list) -> None:
-    src = SignalName.POSITION_NED if log.has(SignalName.POSITION_NED) else (
-        SignalName.VELOCITY_NED if log.has(SignalName.VELOCITY_NED) else None)
-    if src is None:
+    t_s = _time_base(log, SignalName.POSITION_NED, SignalName.VELOCITY_NED)
+    if t_s is None:
         return
-    t_s = log[src].t_s
     pos = _at(log, SignalName.POSITION_NED, t_s)
     vel = _at(log, SignalName.VELOCITY_NED, t_s)
     pos = _nan3(t_s.size) if pos is None else pos
@@ -231,7 +234,7 @@ def _position(log: FlightLog, M, out: list) -> None:
     for t, p, v in zip(t_s, pos, vel):
         out.append((t, 4, M.MAVLink_local_position_ned_message(time_boot_ms=int(t * 1e3), x=p[0], y=p[1], z=p[2],
                                                                vx=v[0], vy=v[1], vz=v[2])))
-    if src != SignalName.POSITION_NED:
+    if not log.has(SignalName.POSITION_NED):  # no position: no global position either
         return
     home = log.meta.extra.get("geodetic_origin", DEFAULT_HOME)
     lat, lon, alt = local_ned_to_geodetic(pos, home["lat_deg"], home["lon_deg"], home["alt_m"])
@@ -273,11 +276,9 @@ def _motors(log: FlightLog, M, out: list, mavlink2: bool) -> None:
 
 
 def _battery(log: FlightLog, M, out: list) -> None:
-    src = SignalName.BATTERY_VOLTAGE if log.has(SignalName.BATTERY_VOLTAGE) else (
-        SignalName.BATTERY_CURRENT if log.has(SignalName.BATTERY_CURRENT) else None)
-    if src is None:
+    t_s = _time_base(log, SignalName.BATTERY_VOLTAGE, SignalName.BATTERY_CURRENT)
+    if t_s is None:
         return
-    t_s = log[src].t_s
     volt = _at(log, SignalName.BATTERY_VOLTAGE, t_s)
     cur = _at(log, SignalName.BATTERY_CURRENT, t_s)
     mv = None if volt is None else np.round(np.nan_to_num(volt[:, 0], nan=-1.0) * 1e3).astype(np.int64)  # < 0: unknown
