@@ -171,22 +171,23 @@ def _pick_fastest(cands: list[tuple[str, np.ndarray, np.ndarray]]) -> tuple[str,
     return max(cands, key=rate) if cands else None
 
 
+def _invalid_to_nan(topic, ned: np.ndarray, xy_flag: str, z_flag: str) -> np.ndarray:
+    """NaN where vehicle_local_position's validity flags say the horizontal or vertical estimate is invalid."""
+    if xy_flag in topic.fields:
+        ned[topic.fields[xy_flag] == 0, :2] = np.nan
+    if z_flag in topic.fields:
+        ned[topic.fields[z_flag] == 0, 2] = np.nan
+    return ned
+
+
 def _local_position(lp: Topic, out: Mapped) -> None:
     t = lp.measured_t_s
     src = lp.label
     if lp.has("x", "y", "z"):
-        pos = lp.cols("x", "y", "z")
-        if "xy_valid" in lp.fields:
-            pos[lp.fields["xy_valid"] == 0, :2] = np.nan
-        if "z_valid" in lp.fields:
-            pos[lp.fields["z_valid"] == 0, 2] = np.nan
+        pos = _invalid_to_nan(lp, lp.cols("x", "y", "z"), "xy_valid", "z_valid")
         out.signals.append(Signal.make(SignalName.POSITION_NED, t, pos, src))
     if lp.has("vx", "vy", "vz"):
-        vel = lp.cols("vx", "vy", "vz")
-        if "v_xy_valid" in lp.fields:
-            vel[lp.fields["v_xy_valid"] == 0, :2] = np.nan
-        if "v_z_valid" in lp.fields:
-            vel[lp.fields["v_z_valid"] == 0, 2] = np.nan
+        vel = _invalid_to_nan(lp, lp.cols("vx", "vy", "vz"), "v_xy_valid", "v_z_valid")
         out.signals.append(Signal.make(SignalName.VELOCITY_NED, t, vel, src))
     if lp.has("ax", "ay", "az"):
         out.signals.append(Signal.make(SignalName.ACCELERATION_NED, t, lp.cols("ax", "ay", "az"), src))
