@@ -439,7 +439,7 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
         extra.update(doc.get("extra", {}))
         return vehicle_from_params(base, name=doc.get("name", path.stem), origin=str(path), extra=extra)
     if suffix == ".ulg":
-        from px4mix.logs.ulog import read_ulog_params
+        from px4mix.logs.ulog.reader import read_ulog_params
 
         return vehicle_from_params(read_ulog_params(path), name=path.stem, origin=str(path))
     if not path.exists():

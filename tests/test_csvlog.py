@@ -12,7 +12,7 @@ from px4mix.flightlog import FlightLog, LogMetadata, Signal, SignalName as S
 from px4mix.frames import GRAVITY_MPS2, euler_from_quat, quat_from_euler, rotate_frd_to_ned, wrap_pi
 from px4mix.logs import read_log
 from px4mix.logs.convert import convert_log
-from px4mix.logs.csvlog import read_csv_log
+from px4mix.logs.csv.reader import read_csv_log
 
 
 def acsl_path() -> Path:

@@ -13,8 +13,8 @@ from px4mix.errors import LogFormatError
 from px4mix.flightlog import SignalName as S
 from px4mix.frames import euler_from_quat, wrap_pi
 from px4mix.logs import read_log
-from px4mix.logs.dataflash import read_dataflash
-from px4mix.logs.readers_common import LogDamageWarning
+from px4mix.logs.dataflash.reader import read_dataflash
+from px4mix.logs.common import LogDamageWarning
 
 
 def _shared() -> Path:
@@ -294,7 +294,7 @@ def test_fmt_record_whose_length_does_not_match_its_fields_is_reported(tmp_path)
 def test_format_validation_catches_each_inconsistency():
     from pymavlink.DFReader import DFFormat
 
-    from px4mix.logs.dataflash import format_problem
+    from px4mix.logs.dataflash.reader import format_problem
 
     assert format_problem(DFFormat(133, "IMU", 3 + 8 + 12, "Qfff", "TimeUS,GyrX,GyrY,GyrZ")) is None
     assert format_problem(DFFormat(133, "IMU", 3 + 8 + 12, "Qff", "TimeUS,GyrX,GyrY,GyrZ")) == \
@@ -308,7 +308,7 @@ def test_format_validation_catches_each_inconsistency():
 def test_a_decode_error_does_not_leave_the_file_mapped(tmp_path, monkeypatch):
     """at=720 junk=b'\x00' cut=15566 raised BufferError("cannot close exported pointers exist") from
     reader.close(): a traceback frame still held a numpy view of the mmap. The original error must surface."""
-    import px4mix.logs.dataflash as df
+    import px4mix.logs.dataflash.reader as df
 
     def boom(data, fmt, offsets):
         view = data[:10]  # noqa: F841 - a live view of the mmap in a frame the traceback keeps

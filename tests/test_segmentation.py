@@ -114,7 +114,7 @@ def test_fixed_wing_intervals_are_passed_through():
     ("esc_status_log.ulg", (0.0, 38.867), (0.39, 37.66)),
 ])
 def test_real_flights_inferred_close_to_the_land_detector(name, detector, inferred):
-    from px4mix.logs.ulog import read_ulog
+    from px4mix.logs.ulog.reader import read_ulog
 
     log = read_ulog(LOGS / name)
     (a, b), = log.segments.in_air
@@ -130,7 +130,7 @@ def test_real_flights_inferred_close_to_the_land_detector(name, detector, inferr
 
 @pytest.mark.skipif(not LOGS.is_dir(), reason=f"real logs not found at {LOGS}")
 def test_real_two_hops_and_ground_logs():
-    from px4mix.logs.ulog import read_ulog
+    from px4mix.logs.ulog.reader import read_ulog
 
     hops = read_ulog(LOGS / "robologs_short_hops.ulg").segments
     assert [(round(a, 2), round(b, 2)) for a, b in hops.in_air] == [(1.73, 3.43), (4.98, 5.97)]

@@ -12,10 +12,10 @@ import pytest
 from px4mix.errors import ConfigError, InsufficientDataError, LogFormatError
 from px4mix.flightlog import SignalName as S
 from px4mix.logs import read_log
-from px4mix.logs.readers_common import LogDamageWarning
-from px4mix.logs.tlog import read_tlog
-from px4mix.logs.tlog_framing import dialect_module
-from px4mix.logs.tlog_writer import TlogWriter
+from px4mix.logs.common import LogDamageWarning
+from px4mix.logs.tlog.reader import read_tlog
+from px4mix.logs.tlog.framing import dialect_module
+from px4mix.logs.tlog.writer import TlogWriter
 
 M = dialect_module()
 

@@ -11,9 +11,9 @@ import pytest
 from px4mix.flightlog import FlightLog, LogMessage, LogMetadata, Signal, SignalName as S, interpolate_signal
 from px4mix.frames import quat_from_euler
 from px4mix.logs import read_log
-from px4mix.logs.tlog import read_tlog
-from px4mix.logs.tlog_writer import TlogWriter, write_tlog
-from px4mix.logs.tlog_framing import dialect_module
+from px4mix.logs.tlog.reader import read_tlog
+from px4mix.logs.tlog.writer import TlogWriter, write_tlog
+from px4mix.logs.tlog.framing import dialect_module
 
 F32 = 2.0**-24  # float32 relative rounding (round to nearest)
 

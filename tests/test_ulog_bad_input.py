@@ -18,7 +18,7 @@ from px4mix.errors import InputFileError, LogFormatError
 from px4mix.flightlog import SignalName as S
 from px4mix.logs import read_log
 from px4mix.logs.inspect import inspect_log
-from px4mix.logs.ulog import ULogDamageWarning, read_ulog, scan_frames
+from px4mix.logs.ulog.reader import ULogDamageWarning, read_ulog, scan_frames
 
 LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "logs" / "px4"
 pytestmark = pytest.mark.skipif(not LOGS.is_dir(), reason=f"real logs not found at {LOGS}")

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(not LOGS.is_dir(), reason=f"real logs not found 
 
 @pytest.fixture(scope="module")
 def esc_log():
-    from px4mix.logs.ulog import read_ulog
+    from px4mix.logs.ulog.reader import read_ulog
 
     return read_ulog(LOGS / "esc_status_log.ulg")
 

@@ -1,4 +1,4 @@
-"""Motor-output choice and normalisation (px4mix.logs.px4_outputs) on synthetic PX4 topics with known answers."""
+"""Motor-output choice and normalisation (px4mix.logs.px4.outputs) on synthetic PX4 topics with known answers."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from px4mix.flightlog import SignalName as S
-from px4mix.logs.px4_outputs import motor_signals
-from px4mix.logs.px4_topics import Mapped, Topic, _states
+from px4mix.logs.px4.outputs import motor_signals
+from px4mix.logs.px4.topics import Mapped, Topic, _states
 
 
 def topic(name, t, instance=0, **fields):

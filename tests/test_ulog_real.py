@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from px4mix.flightlog import SignalName as S
-from px4mix.logs.ulog import read_ulog, read_ulog_params
+from px4mix.logs.ulog.reader import read_ulog, read_ulog_params
 
 LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "logs" / "px4"
 pytestmark = pytest.mark.skipif(not LOGS.is_dir(), reason=f"real logs not found at {LOGS}")
@@ -185,7 +185,7 @@ def test_changed_parameters_are_noted():
 
 def test_px4mix_written_ulog_reads_back_identically(tmp_path):
     """The project's own ULog writer (simulator recordings) and this reader agree signal by signal."""
-    from px4mix.logs.px4_writer import write_px4_ulog
+    from px4mix.logs.px4.ulog_writer import write_px4_ulog
 
     src = load("sample_px4_events.ulg")
     back = read_ulog(write_px4_ulog(tmp_path / "rt.ulg", src, src.meta.params))

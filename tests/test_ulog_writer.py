@@ -15,8 +15,8 @@ import pytest
 from pyulog import ULog
 
 from px4mix.errors import ConfigError
-from px4mix.logs.px4_formats import PX4_FORMATS, PX4_TOPIC_FORMATS
-from px4mix.logs.ulog_writer import LogLevel, ULogFormat, ULogWriter
+from px4mix.logs.px4.formats import PX4_FORMATS, PX4_TOPIC_FORMATS
+from px4mix.logs.ulog.writer import LogLevel, ULogFormat, ULogWriter
 
 START_US = 5_000_000
 
@@ -345,7 +345,7 @@ def test_pyulog_command_line_tools_read_the_file(every_topic):
 
 
 def test_record_merge_fast_path_equals_plain_concatenation():
-    from px4mix.logs.ulog_writer import _permute_records
+    from px4mix.logs.ulog.writer import _permute_records
 
     rng = np.random.default_rng(3)
     lengths = rng.choice([5, 28, 49, 336], size=5000).astype(np.int64)

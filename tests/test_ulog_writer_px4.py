@@ -13,9 +13,9 @@ from pyulog import ULog
 from px4mix.errors import ConfigError
 from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata, Signal, SignalName as S
 from px4mix.frames import geodetic_to_local_ned, quat_from_euler
-from px4mix.logs.px4_formats import PX4_FORMATS, PX4_TOPIC_FORMATS
-from px4mix.logs.px4_writer import DEFAULT_HOME_LLA, DEFAULT_START_US, px4_param_value, write_px4_ulog
-from px4mix.logs.ulog import read_ulog
+from px4mix.logs.px4.formats import PX4_FORMATS, PX4_TOPIC_FORMATS
+from px4mix.logs.px4.ulog_writer import DEFAULT_HOME_LLA, DEFAULT_START_US, px4_param_value, write_px4_ulog
+from px4mix.logs.ulog.reader import read_ulog
 from px4mix.vehicle import preset
 
 F32 = np.float32

@@ -5,7 +5,7 @@ For every ULog given (default: ../shared/logs/px4/*.ulg) it times, interleaved i
 hits all three alike:
   bare      pyulog.ULog(path)                        (everything parsed, pyulog's default)
   filtered  pyulog.ULog(path, px4_topics.TOPICS)     (the same topics the reader maps)
-  flightlog px4mix.logs.ulog.read_ulog(path)         (scan + filtered parse + mapping + segmentation)
+  flightlog px4mix.logs.ulog.reader.read_ulog(path)         (scan + filtered parse + mapping + segmentation)
 and reports the median of ``--rounds`` runs, the ratios flightlog/bare and flightlog/filtered, and peak
 memory above the interpreter baseline as a multiple of the file size, two ways: the tracemalloc peak of one
 call (Python and numpy allocations) and the resident-set growth of one call in a fresh interpreter (which
@@ -32,8 +32,8 @@ from measure import time_call, traced_peak  # noqa: E402
 
 from pyulog import ULog  # noqa: E402
 
-from px4mix.logs.px4_topics import TOPICS  # noqa: E402
-from px4mix.logs.ulog import read_ulog  # noqa: E402
+from px4mix.logs.px4.topics import TOPICS  # noqa: E402
+from px4mix.logs.ulog.reader import read_ulog  # noqa: E402
 
 TARGET_TIME_RATIO = 1.5  # FlightLog construction vs pyulog's own parse (issue 2)
 TARGET_MEMORY_RATIO = 3.0  # peak memory above baseline vs file size (issue 2)
@@ -58,8 +58,8 @@ _RSS_CHILD = """
 import sys
 sys.path.insert(0, {repo!r})
 import numpy, pandas, pyulog.core
-from px4mix.logs.ulog import read_ulog
-import px4mix.logs.segmentation, px4mix.logs.px4_outputs  # lazily imported by the reader: not per-file memory
+from px4mix.logs.ulog.reader import read_ulog
+import px4mix.logs.segmentation, px4mix.logs.px4.outputs  # lazily imported by the reader: not per-file memory
 x = numpy.random.default_rng(0).normal(size=(64, 4))  # first BLAS/LAPACK use maps buffers: library start-up
 numpy.linalg.lstsq(x, x[:, 0], rcond=None); numpy.corrcoef(x.T); numpy.percentile(x, 5); numpy.unique(x)
 

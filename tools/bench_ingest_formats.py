@@ -33,10 +33,10 @@ LOGS = REPO.parent / "shared" / "logs"
 
 from px4mix.flightlog import FlightLog, LogMetadata, Signal, SignalName as S  # noqa: E402
 from px4mix.frames import quat_from_euler  # noqa: E402
-from px4mix.logs.csvlog import read_csv_log  # noqa: E402
-from px4mix.logs.dataflash import read_dataflash  # noqa: E402
-from px4mix.logs.tlog import read_tlog  # noqa: E402
-from px4mix.logs.tlog_writer import write_tlog  # noqa: E402
+from px4mix.logs.csv.reader import read_csv_log  # noqa: E402
+from px4mix.logs.dataflash.reader import read_dataflash  # noqa: E402
+from px4mix.logs.tlog.reader import read_tlog  # noqa: E402
+from px4mix.logs.tlog.writer import write_tlog  # noqa: E402
 
 
 def bare_dataflash(path):

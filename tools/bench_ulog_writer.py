@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from px4mix.flightlog import FlightLog, LogMessage, LogMetadata, Signal, SignalName as S  # noqa: E402
 from px4mix.frames import quat_from_euler  # noqa: E402
-from px4mix.logs.px4_writer import write_px4_ulog  # noqa: E402
+from px4mix.logs.px4.ulog_writer import write_px4_ulog  # noqa: E402
 from px4mix.vehicle import preset  # noqa: E402
 
 

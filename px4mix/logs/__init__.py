@@ -74,13 +74,13 @@ def read_log(path: str | Path, *, fmt: str | None = None, mapping: str | Path | 
     path = check_input_file(path)
     fmt = fmt or ("csv" if mapping is not None else detect_format(path))
     if fmt == "ulog":
-        from px4mix.logs.ulog import read_ulog as reader
+        from px4mix.logs.ulog.reader import read_ulog as reader
     elif fmt == "tlog":
-        from px4mix.logs.tlog import read_tlog as reader
+        from px4mix.logs.tlog.reader import read_tlog as reader
     elif fmt == "dataflash":
-        from px4mix.logs.dataflash import read_dataflash as reader
+        from px4mix.logs.dataflash.reader import read_dataflash as reader
     elif fmt == "csv":
-        from px4mix.logs.csvlog import read_csv_log
+        from px4mix.logs.csv.reader import read_csv_log
 
         return read_csv_log(path, mapping=mapping, **options)
     else:

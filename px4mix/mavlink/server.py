@@ -149,14 +149,14 @@ def make_mixer(kind: str, path: str | None, vehicle):
 
 @dataclass
 class SessionRecorder:
-    """Writes every received and sent message to a .tlog (px4mix.logs.tlog_writer.TlogWriter), atomically."""
+    """Writes every received and sent message to a .tlog (px4mix.logs.tlog.writer.TlogWriter), atomically."""
 
     path: object
     _ctx: object = None
     _writer: object = None
 
     def __enter__(self) -> "SessionRecorder":
-        from px4mix.logs.tlog_writer import TlogWriter
+        from px4mix.logs.tlog.writer import TlogWriter
 
         self._ctx = TlogWriter.create(self.path, dialect="common")
         self._writer = self._ctx.__enter__()

@@ -96,7 +96,7 @@ def _preload_worker_modules(write_logs: bool) -> None:
     import px4mix.sim.simulator  # noqa: F401
 
     if write_logs:
-        import px4mix.logs.px4_writer  # noqa: F401
+        import px4mix.logs.px4.ulog_writer  # noqa: F401
         import px4mix.logs.segmentation  # noqa: F401
         import px4mix.logs.sidecar  # noqa: F401
         import px4mix.sim.recorder  # noqa: F401

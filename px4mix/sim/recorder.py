@@ -19,7 +19,7 @@ import numpy as np
 
 from px4mix.flightlog import FlightLog, LogMetadata, Signal, SignalName as S
 from px4mix.frames import quat_multiply, quat_normalize
-from px4mix.logs.px4_tables import SIGNAL_TOPIC
+from px4mix.logs.px4.tables import SIGNAL_TOPIC
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,7 @@ def build_flightlog(result, *, seed: int | None = None, noise_scale: float = 1.0
 
 def write_outputs(result, out_path: str | Path, *, tlog_path: str | Path | None = None) -> dict[str, Path]:
     """Write the ULog (nominal parameters only), its truth sidecar and optionally a tlog; returns the paths."""
-    from px4mix.logs.px4_writer import write_px4_ulog
+    from px4mix.logs.px4.ulog_writer import write_px4_ulog
     from px4mix.logs.sidecar import write_truth_sidecar
 
     if result.flightlog is None:
@@ -99,7 +99,7 @@ def write_outputs(result, out_path: str | Path, *, tlog_path: str | Path | None 
                                   info={"sys_name": "px4mix.sim", "ver_hw": "SIM"})}
     out["truth"] = write_truth_sidecar(out_path, result.truth)
     if tlog_path is not None:
-        from px4mix.logs.tlog_writer import write_tlog
+        from px4mix.logs.tlog.writer import write_tlog
 
         write_tlog(tlog_path, result.flightlog)
         out["tlog"] = Path(tlog_path)

@@ -23,7 +23,7 @@ Damage: pymavlink's indexer resynchronises on the next message header; the gaps 
 and a final message cut short are reported with byte offsets, and everything around them is read. A message
 type whose FMT record is corrupt (its length does not match its fields, bad column names, a format char
 pymavlink does not know) or lacks the fields its mapping above needs is skipped with a report naming the FMT
-record's byte offset (px4mix.logs.dataflash_damage).
+record's byte offset (px4mix.logs.dataflash.damage).
 """
 
 from __future__ import annotations
@@ -42,9 +42,9 @@ from px4mix.errors import LogFormatError
 from px4mix.flightlog import FlightLog, LogMessage, LogMetadata, Signal, SignalName
 from px4mix.frames import geodetic_to_local_ned, quat_from_euler, wrap_pi
 from px4mix.logs import DATAFLASH_MAGIC, check_input_file
-from px4mix.logs.dataflash_damage import (NP_CODES, fields_missing, find_gaps, fmt_offset, format_problem,
+from px4mix.logs.dataflash.damage import (NP_CODES, fields_missing, find_gaps, fmt_offset, format_problem,
                                            open_reader, text)
-from px4mix.logs.readers_common import attach_segments, motor_channels, normalise_pwm, report_damage
+from px4mix.logs.common import attach_segments, motor_channels, normalise_pwm, report_damage
 
 WANTED = ["PARM", "MSG", "MODE", "EV", "ARM", "RCOU", "IMU", "ATT", "RATE", "CTUN", "CURR", "BAT", "POS", "EKF1",
           "NKF1", "XKF1", "ESC"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 
-from px4mix.logs.ulog_format import ULogFormat
+from px4mix.logs.ulog.format import ULogFormat
 
 PX4_VER_SW_RELEASE = 0x010F0000  # (major << 24) | (minor << 16) | (patch << 8) | type; the layout's source build
 

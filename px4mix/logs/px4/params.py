@@ -10,7 +10,7 @@ from typing import Mapping
 import numpy as np
 
 from px4mix.errors import ConfigError
-from px4mix.logs.px4_formats import ACTUATOR_FUNCTION_MOTOR1, OUTPUTS_MAX
+from px4mix.logs.px4.formats import ACTUATOR_FUNCTION_MOTOR1, OUTPUTS_MAX
 
 DEFAULT_PWM_US = (1000, 2000)  # us: PX4's PWM_MAIN_MINn/MAXn defaults
 

@@ -11,7 +11,7 @@ compid 68, companions, cameras). The vehicle is the (sysid, compid) whose HEARTB
 heartbeat, the non-GCS sender with the most telemetry. The choice is recorded in ``meta.assumptions``;
 ``sysid=``/``compid=`` override it. Only the chosen sender's messages become signals.
 
-Message -> signal: see px4mix.logs.tlog_signals (frames as MAVLink defines them: NED/FRD, like PX4).
+Message -> signal: see px4mix.logs.tlog.signals (frames as MAVLink defines them: NED/FRD, like PX4).
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ import numpy as np
 from px4mix.errors import ConfigError, InsufficientDataError, LogFormatError
 from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata, Signal
 from px4mix.logs import check_input_file
-from px4mix.logs.readers_common import attach_segments, report_damage
-from px4mix.logs.tlog_framing import FramingReport, dialect_module, iter_records
-from px4mix.logs.tlog_signals import USED_TYPES, signals_from_messages, store_message
+from px4mix.logs.common import attach_segments, report_damage
+from px4mix.logs.tlog.framing import FramingReport, dialect_module, iter_records
+from px4mix.logs.tlog.signals import USED_TYPES, signals_from_messages, store_message
 
 MAV_AUTOPILOT_INVALID = 8
 GCS_SYSID = 255  # QGroundControl / Mission Planner default system id

@@ -1,5 +1,5 @@
 """ULog formats ('F' messages) and records: parsing PX4 format strings, packed numpy dtypes (nested formats
-resolved), and building validated structured arrays of records from columns. Used by px4mix.logs.ulog_writer.
+resolved), and building validated structured arrays of records from columns. Used by px4mix.logs.ulog.writer.
 
 Field paths address record fields the way pyulog names its columns: ``q[2]``, ``esc[3].esc_rpm``; a path without
 an index (``q``, ``esc.esc_rpm``) addresses the whole array, one row per record.

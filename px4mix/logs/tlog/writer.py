@@ -2,7 +2,7 @@
 
 ``TlogWriter`` is the low-level part: feed it pymavlink message objects and a time (the MAVLink vehicle and the
 simulator recorder use it). ``write_tlog`` turns a FlightLog's canonical signals into the messages
-``px4mix.logs.tlog.read_tlog`` reads, each at its signal's own sample times, so a written log reads back to
+``px4mix.logs.tlog.reader.read_tlog`` reads, each at its signal's own sample times, so a written log reads back to
 the same signals within MAVLink's field quantisation:
 
   signal              message.field                          quantisation on read-back
@@ -40,8 +40,8 @@ from px4mix.errors import ConfigError
 from px4mix.flightlog import SIGNAL_SPECS, FlightLog, Signal, SignalName, interpolate_signal
 from px4mix.frames import euler_from_quat, local_ned_to_geodetic, quat_from_euler
 from px4mix.io import atomic_output_file
-from px4mix.logs.readers_common import motor_channels, pwm_range
-from px4mix.logs.tlog_framing import dialect_module
+from px4mix.logs.common import motor_channels, pwm_range
+from px4mix.logs.tlog.framing import dialect_module
 
 log_ = logging.getLogger(__name__)
 

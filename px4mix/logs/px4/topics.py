@@ -1,6 +1,6 @@
 """PX4 meaning of ULog topics: which uORB topics and fields become which canonical signals.
 
-Generic ULog parsing lives in px4mix.logs.ulog; this module only knows PX4 (topic names, field names, enums,
+Generic ULog parsing lives in px4mix.logs.ulog.reader; this module only knows PX4 (topic names, field names, enums,
 parameters). It receives topics already on the log's time base (seconds) and returns canonical Signals.
 
 Time stamps: measurements (attitude, rates, accelerations) use ``timestamp_sample`` when the topic has it (the
@@ -15,7 +15,7 @@ Mapping (PX4 >= 1.14 first, then the legacy topic it replaces):
       sensor_combined gyro_rad, whichever is logged faster
   vehicle_angular_velocity xyz_derivative, legacy vehicle_angular_acceleration xyz -> angular_acceleration_frd
   vehicle_acceleration xyz or sensor_combined accelerometer_m_s2 (faster one) -> specific_force_frd
-  actuator_motors control[0..n-1] (NaN = stopped -> 0) -> motor_demand      (see px4mix.logs.px4_outputs)
+  actuator_motors control[0..n-1] (NaN = stopped -> 0) -> motor_demand      (see px4mix.logs.px4.outputs)
   actuator_outputs (instance and channels that carry the motors) -> motor_output
   vehicle_thrust_setpoint / vehicle_torque_setpoint xyz -> thrust_setpoint / torque_setpoint; legacy
       actuator_controls_0 control[0..3] = roll, pitch, yaw, thrust -> torque xyz, thrust (0, 0, -thrust)
@@ -361,7 +361,7 @@ def _states(topics: Topics, t_end_s: float, out: Mapped) -> None:
 
 def map_px4(topics: Topics, params: dict[str, float], t_end_s: float) -> Mapped:
     """All canonical signals a PX4 log provides; assumptions and warnings say what was chosen and why."""
-    from px4mix.logs.px4_outputs import motor_signals
+    from px4mix.logs.px4.outputs import motor_signals
 
     out = Mapped()
     out.vehicle_type, out.rotor_count, why = vehicle_kind(topics, params)

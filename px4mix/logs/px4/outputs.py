@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from px4mix.flightlog import Signal, SignalName, interpolate_signal
-from px4mix.logs.px4_topics import Mapped, Topics, get
+from px4mix.logs.px4.topics import Mapped, Topics, get
 
 PWM_MAX_PLAUSIBLE_US = 2500.0  # above this an output cannot be a PWM pulse width (PX4 clamps PWM to 2150 us)
 UAVCAN_RAW_FULL_SCALE = 8191.0  # uavcan.equipment.esc.RawCommand max (PX4 src/drivers/uavcan/actuators/esc.hpp)

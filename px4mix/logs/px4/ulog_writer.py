@@ -1,4 +1,4 @@
-"""FlightLog -> PX4 >= 1.14 ULog: canonical signals mapped onto PX4 topics (the inverse of px4mix.logs.ulog).
+"""FlightLog -> PX4 >= 1.14 ULog: canonical signals mapped onto PX4 topics (the inverse of px4mix.logs.ulog.reader).
 
 Mapping (each topic at its primary signal's own sample times, optionally decimated by ``rates_hz``):
 
@@ -12,7 +12,7 @@ Mapping (each topic at its primary signal's own sample times, optionally decimat
   motor_output                       -> actuator_outputs.output in PWM us = pwm_min + (pwm_max - pwm_min) * cmd
                                         on the channels PWM_MAIN_FUNCn give the motors (else motor i on output
                                         i), with the range PWM_MAIN_MINn/MAXn set (else pwm_min/pwm_max, default
-                                        1000-2000 us); missing FUNCn/MINn/MAXn are added (px4mix.logs.px4_params)
+                                        1000-2000 us); missing FUNCn/MINn/MAXn are added (px4mix.logs.px4.params)
   distance_to_ground                 -> vehicle_local_position.dist_bottom (valid only where sampled; without
                                         it dist_bottom = -z, invalid)
   battery_voltage/current/scale      -> battery_status
@@ -41,10 +41,10 @@ import numpy as np
 from px4mix import __version__
 from px4mix.errors import ConfigError
 from px4mix.flightlog import FlightLog, LogMessage
-from px4mix.logs.px4_formats import PX4_FORMATS, PX4_TOPIC_FORMATS, PX4_VER_SW_RELEASE, NavState
-from px4mix.logs.px4_params import px4_param_value
-from px4mix.logs.px4_tables import DEFAULT_HOME_LLA, SIGNAL_TOPIC, TopicTables  # noqa: F401 (SIGNAL_TOPIC re-exported)
-from px4mix.logs.ulog_writer import ULogWriter
+from px4mix.logs.px4.formats import PX4_FORMATS, PX4_TOPIC_FORMATS, PX4_VER_SW_RELEASE, NavState
+from px4mix.logs.px4.params import px4_param_value
+from px4mix.logs.px4.tables import DEFAULT_HOME_LLA, SIGNAL_TOPIC, TopicTables  # noqa: F401 (SIGNAL_TOPIC re-exported)
+from px4mix.logs.ulog.writer import ULogWriter
 
 __all__ = ["PX4_TOPIC_FORMATS", "write_px4_ulog", "px4_param_value", "DEFAULT_HOME_LLA"]
 

@@ -4,7 +4,7 @@ Storage: while reading, high-rate numeric messages go into a float64 column stor
 into small named tuples holding only the fields used here; ``store_message`` does either.
 
 Message -> signal (frames as MAVLink defines them; MAVLink and PX4 agree on NED/FRD). PARAM_VALUE, STATUSTEXT,
-AUTOPILOT_VERSION and the HEARTBEAT's autopilot/type become metadata in px4mix.logs.tlog:
+AUTOPILOT_VERSION and the HEARTBEAT's autopilot/type become metadata in px4mix.logs.tlog.reader:
   ATTITUDE                 roll/pitch/yaw -> euler; rollspeed.. (body FRD rates) -> angular_velocity_frd;
                            attitude_q from the Euler angles only when there is no ATTITUDE_QUATERNION
   ATTITUDE_QUATERNION      q1..q4 (w, x, y, z; FRD -> NED) -> attitude_q (rates used if no ATTITUDE)
@@ -41,7 +41,7 @@ import numpy as np
 
 from px4mix.flightlog import LogMetadata, Signal, SignalName
 from px4mix.frames import euler_from_quat, geodetic_to_local_ned, quat_from_euler
-from px4mix.logs.readers_common import motor_channels, normalise_pwm
+from px4mix.logs.common import motor_channels, normalise_pwm
 
 UINT16_MAX = 65535
 MAV_MODE_FLAG_SAFETY_ARMED = 128

@@ -1,4 +1,4 @@
-"""Generic ULog writer (format level only; PX4 topic meaning lives in px4mix.logs.px4_writer).
+"""Generic ULog writer (format level only; PX4 topic meaning lives in px4mix.logs.px4.ulog_writer).
 
 Follows the ULog file format (PX4 docs, "ULog File Format", file version 1): a 16-byte header
 ("ULog" 0x01 0x12 0x35, version, uint64 start timestamp), the 'B' flag-bits message first, then the definitions
@@ -31,7 +31,7 @@ import numpy as np
 
 from px4mix.errors import ConfigError
 from px4mix.io import atomic_output_file
-from px4mix.logs.ulog_format import (  # noqa: F401  (re-exported: the writer's public vocabulary)
+from px4mix.logs.ulog.format import (  # noqa: F401  (re-exported: the writer's public vocabulary)
     BASIC_TYPES, NAME_RE, Field, ULogFormat, build_dtype, check_timestamps, records_from_columns, written_size,
 )
 

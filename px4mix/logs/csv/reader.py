@@ -55,11 +55,11 @@ from px4mix.errors import ConfigError, InputFileError, LogFormatError
 from px4mix.flightlog import SIGNAL_SPECS, FlightLog, LogMetadata, Signal, SignalName
 from px4mix.frames import R_frd2ned_from_quat, enu_to_ned, flu_to_frd, quat_from_R_frd2ned
 from px4mix.logs import check_input_file
-from px4mix.logs.readers_common import attach_segments
+from px4mix.logs.common import attach_segments
 
 # pandas >= 3 parses floats round-trip exactly by default and deprecates the option
 _ROUND_TRIP = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
-MAPPINGS_DIR = Path(__file__).resolve().parents[1] / "data" / "mappings"
+MAPPINGS_DIR = Path(__file__).resolve().parents[2] / "data" / "mappings"
 UNIT_SCALE = {  # (source units, canonical units) -> factor
     ("deg", "rad"): np.pi / 180, ("deg/s", "rad/s"): np.pi / 180, ("mm", "m"): 1e-3, ("cm", "m"): 1e-2,
     ("mV", "V"): 1e-3, ("mA", "A"): 1e-3, ("cA", "A"): 1e-2,

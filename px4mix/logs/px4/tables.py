@@ -1,6 +1,6 @@
 """FlightLog -> PX4 topic tables: the columns of each PX4 >= 1.14 topic, computed from canonical signals.
 
-The mapping itself is documented in px4mix.logs.px4_writer, which writes these tables. Each table is a dict of
+The mapping itself is documented in px4mix.logs.px4.ulog_writer, which writes these tables. Each table is a dict of
 field path -> numpy array (one row per record) or scalar (same for every record), ready for ULogWriter.write_data.
 """
 
@@ -14,11 +14,11 @@ import numpy as np
 from px4mix.errors import ConfigError
 from px4mix.flightlog import SIGNAL_SPECS, FlightLog, Signal, SignalName as S, interpolate_signal
 from px4mix.frames import euler_from_quat, local_ned_to_geodetic
-from px4mix.logs.px4_formats import (
+from px4mix.logs.px4.formats import (
     ACTUATOR_FUNCTION_MOTOR1, DIST_BOTTOM_SENSOR_RANGE, ESC_MAX, MAV_TYPE_BY_ROTORS, MOTORS_MAX, OUTPUTS_MAX,
     RELATIVE_TIMESTAMP_INVALID, VEHICLE_TYPE_ROTARY_WING, ArmingState, NavState,
 )
-from px4mix.logs.px4_params import motor_outputs
+from px4mix.logs.px4.params import motor_outputs
 from px4mix.vehicle import PX4_DEFAULTS
 
 _logger = logging.getLogger(__name__)

@@ -1,4 +1,4 @@
-"""PX4 ULog reader: pyulog parses, px4mix.logs.px4_topics gives the PX4 meaning, the result is a FlightLog.
+"""PX4 ULog reader: pyulog parses, px4mix.logs.px4.topics gives the PX4 meaning, the result is a FlightLog.
 
 Reading steps
 1. The file is read once in chunks and its message framing walked (``scan_frames``): every message header
@@ -37,7 +37,7 @@ import numpy as np
 from px4mix.errors import LogFormatError
 from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata
 from px4mix.logs import ULOG_MAGIC, check_input_file
-from px4mix.logs.px4_topics import TOPICS, Topic, Topics, map_px4
+from px4mix.logs.px4.topics import TOPICS, Topic, Topics, map_px4
 
 log = logging.getLogger(__name__)
 

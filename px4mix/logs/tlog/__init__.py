@@ -1,0 +1,2 @@
+"""MAVLink telemetry logs (.tlog): record framing (framing), messages -> signals (signals), reading (reader) and
+writing (writer)."""
