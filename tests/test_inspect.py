@@ -49,7 +49,7 @@ def test_every_real_log_has_a_golden_with_its_license():
         pytest.skip(f"real logs not found at {LOGS}")
     regen = _regen()
     rows = regen.sources()
-    assert len(rows) == 11
+    assert len(rows) == 14  # the logs listed in ../shared/logs/SOURCES.md
     assert {regen.golden_name(r["file"]) for r in rows} == {p.name for p in GOLDENS}
     notes = (GOLDEN / "LICENSES.md").read_text()
     for r in rows:
@@ -73,7 +73,7 @@ def test_golden_summary(golden):
 def test_required_json_keys_and_sparse_motor_warning():
     if not LOGS.is_dir():
         pytest.skip(f"real logs not found at {LOGS}")
-    from px4mix.logs.ulog import read_ulog
+    from px4mix.logs.ulog.reader import read_ulog
 
     r = inspect_log(read_ulog(LOGS / "px4" / "sample_px4_events.ulg"))
     json.dumps(r, allow_nan=False)  # strict JSON
