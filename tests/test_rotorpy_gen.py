@@ -151,3 +151,24 @@ def test_generate_flight_caches(tmp_path):
     assert (tmp_path / "a.ulg").read_bytes() == (tmp_path / "b.ulg").read_bytes()
     truth = json.loads((tmp_path / "b.truth.json").read_text())["truth"]
     assert truth["effects"][0]["name"] == "thrust_scale" and truth["labels"] == ["thrust_scale"]
+
+
+def test_fast_controller_equals_rotorpy_se3control():
+    from rotorpy.controllers.quadrotor_control import SE3Control
+
+    from tools.rotorpy_gen.plant import se3_control
+
+    qp = NominalVehicle().rotorpy_params()
+    ctrl = SE3Control(qp)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q[3] = abs(q[3]) + 2.0
+        state = {"x": rng.normal(size=3), "v": rng.normal(size=3), "q": q / np.linalg.norm(q), "w": rng.normal(size=3)}
+        flat = {"x": rng.normal(size=3), "x_dot": rng.normal(size=3), "x_ddot": rng.normal(size=3),
+                "x_dddot": np.zeros(3), "x_ddddot": np.zeros(3), "yaw": rng.uniform(-3, 3), "yaw_dot": rng.normal()}
+        ref = ctrl.update(0.0, state, flat)
+        w, thrust, moment = se3_control(ctrl, state, flat)
+        np.testing.assert_allclose(w, ref["cmd_motor_speeds"], rtol=1e-10, atol=1e-9)
+        assert thrust == pytest.approx(ref["cmd_thrust"], rel=1e-12)
+        np.testing.assert_allclose(moment, ref["cmd_moment"], rtol=1e-10, atol=1e-12)

@@ -16,7 +16,7 @@ import numpy as np
 from tools.rotorpy_gen.effects import FlightEffect, effect_from_config
 from tools.rotorpy_gen.missions import build_reference, random_mission
 from tools.rotorpy_gen.plant import (BatteryModel, EffectMultirotor, cheeseman_bennett_ratio, rotation_xyzw,
-                                     rotor_power_w)
+                                     rotor_power_w, se3_control)
 from tools.rotorpy_gen.vehicle import (
     F_FLU2FRD, NominalVehicle, enu_to_ned, flu_to_frd, inverse_thrust_curve, normalised_setpoint_scale,
     px4_rotor_order, q_wxyz_ned_frd_from_rotorpy, thrust_curve,
@@ -173,8 +173,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
         airborne_ref = ref["pos_enu"][k][2] > 0.05
         if airborne_ref:
             integ = np.clip(integ + (state["x"] - ref["pos_enu"][k]) * dt, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
-        cmd = ctrl.update(t, state, flat)
-        w_cmd = np.asarray(cmd["cmd_motor_speeds"], dtype=float)
+        w_cmd, cmd_thrust, cmd_moment = se3_control(ctrl, state, flat)
         u_rp = np.clip(np.sign(w_cmd) * qp["k_eta"] * w_cmd ** 2 / t_max, 0.0, 1.0)  # thrust-linear demand
         x_rp = inverse_thrust_curve(u_rp, a_fac)  # ESC command after THR_MDL_FAC (actuator_outputs)
         esc_buffer.append(x_rp)
@@ -195,7 +194,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
         out["q_wxyz"][k] = state["q"]  # RotorPy x-y-z-w, converted after the loop
         out["omega_frd"][k] = flu_to_frd(state["w"])
         out["omega_dot_frd"][k] = flu_to_frd(s_dot[10:13])
-        wrench_frd = np.array([cmd["cmd_thrust"], *flu_to_frd(np.asarray(cmd["cmd_moment"], dtype=float))])
+        wrench_frd = np.array([cmd_thrust, cmd_moment[0], -cmd_moment[1], -cmd_moment[2]])  # FLU -> FRD
         s_norm = sp_scale * wrench_frd
         out["thrust_sp"][k] = [0.0, 0.0, -s_norm[0]]
         out["torque_sp"][k] = s_norm[1:]

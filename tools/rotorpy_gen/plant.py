@@ -140,3 +140,35 @@ def rotor_power_w(thrust_n: np.ndarray, rotor_radius_m: float, efficiency: float
     area = np.pi * rotor_radius_m ** 2
     t = np.maximum(thrust_n, 0.0)
     return float(np.sum(t * np.sqrt(t)) / (np.sqrt(2 * 1.225 * area) * efficiency))
+
+
+def se3_control(ctrl, state: dict, flat: dict) -> tuple[np.ndarray, float, np.ndarray]:
+    """RotorPy's SE3Control.update (3.0.0) for (cmd_motor_speeds, cmd_thrust, cmd_moment), same gains and
+    equations, without the unused attitude/velocity outputs and with ``rotation_xyzw`` for scipy's Rotation."""
+    pos_err = state["x"] - flat["x"]
+    dpos_err = state["v"] - flat["x_dot"]
+    F_des = ctrl.mass * (-ctrl.kp_pos * pos_err - ctrl.kd_pos * dpos_err + flat["x_ddot"]
+                         + np.array([0.0, 0.0, ctrl.g]))
+    R = rotation_xyzw(state["q"])
+    b3 = R[:, 2]
+    u1 = float(F_des @ b3)
+    b3_des = F_des / np.sqrt(F_des @ F_des)
+    yaw = flat["yaw"]
+    c1_des = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    b2 = _cross(b3_des, c1_des)
+    b2_des = b2 / np.sqrt(b2 @ b2)
+    b1_des = _cross(b2_des, b3_des)
+    R_des = np.stack([b1_des, b2_des, b3_des]).T
+    S_err = 0.5 * (R_des.T @ R - R.T @ R_des)
+    att_err = np.array([-S_err[1, 2], S_err[0, 2], -S_err[0, 1]])
+    w = state["w"]
+    w_err = w - np.array([0.0, 0.0, flat["yaw_dot"]])
+    Jw = ctrl.inertia @ w
+    u2 = ctrl.inertia @ (-ctrl.kp_att * att_err - ctrl.kd_att * w_err) + _cross(w, Jw)
+    f = ctrl.TM_to_f @ np.array([u1, u2[0], u2[1], u2[2]])
+    speeds = f / ctrl.k_eta
+    return np.sign(speeds) * np.sqrt(np.abs(speeds)), u1, u2
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
