@@ -1,264 +1,303 @@
 #!/usr/bin/env python3
-"""Withheld-effect benchmark for `px4mix gap` (issue 7).
+"""Withheld-effect benchmark for `px4mix gap` on two generators (issue 11).
 
-Flies random rich missions in px4mix.sim with exactly one effect (or none), writes each flight as a ULog that
-carries only the NOMINAL parameters (the effect is withheld; the truth goes to the sidecar), reads it back with
-px4mix.logs.read_log and runs px4mix.gap.diagnose_gap on it. Prints a confusion matrix, top-1 accuracy, the
-false-positive rate on `none` flights, the mean held-out shrink of correctly named effects and the diagnosis time
-per 3 minutes of log.
+  --generator rotorpy   flights of RotorPy (an independent simulator) via tools/rotorpy_gen: its own rigid body,
+                        SE3 controller, motor lag, aerodynamics and Dryden wind; PX4 parameters describe only the
+                        nominal vehicle (incl. SIH_KDV); effects and onsets in the truth sidecar
+  --generator px4mix    flights of px4mix.sim (the diagnoser's own simulator: an upper bound, not evidence)
+Suites (--suites): ``single`` (every effect alone, --per-effect flights each, plus --none clean flights), ``pairs``
+(two effects at once), ``onset`` (a motor losing efficiency, a payload drop, a thrust loss mid-flight), ``default``
+(RotorPy only: PX4's default logger profile, 10 Hz motor outputs). The suite is generated once per run in <= 2
+worker processes (RotorPy flights are cached on disk), then diagnosed in <= 2 workers. Prints and writes (--json,
+--markdown) the confusion matrix, top-1, recall of every true effect in the reported set, `none` false positives,
+onset error, held-out shrink, the reliability table with the expected calibration error, and time per log.
 
---perturbed makes the generator differ from the diagnoser's own simulator: another vehicle (quad500,
-THR_MDL_FAC 0.3), physics at 1000 Hz instead of 500 Hz, sensor noise x0.5..2, ground effect by Cheeseman-Bennett
-instead of Sanchez-Cuevas, the drag effect by a quadratic law (frame_drag) instead of the rotor H-force, wind with
-stronger gusts. Flights of one mission fly as one vectorised batch.
-
-  python tools/gap_benchmark.py --missions 3 --none-per-mission 2            # the full run (BENCHMARKS.md)
-  python tools/gap_benchmark.py --missions 1 --effects thrust_scale,motor_weak --boot 50   # a quick look
+  python tools/gap_benchmark.py --generator rotorpy --json out/rp.json --markdown out/rp.md
+  python tools/gap_benchmark.py --generator px4mix --suites single --per-effect 3 --none 6
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from px4mix.gap import diagnose_gap
-from px4mix.gap.effects import EffectName
-from px4mix.logs import read_log
-from px4mix.logs.sidecar import read_truth_sidecar
-from px4mix.sim import make_effect, scenario_from_dict, simulate_batch
-from px4mix.sim.recorder import build_flightlog, write_outputs
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
-EFFECTS = [e.value for e in EffectName]
+from tools.gap_scoring import markdown, parse_result, score_flight, summarise  # noqa: E402
 
 
-def random_mission(rng: np.random.Generator, duration_s: float, compact: bool = False) -> list[dict]:
-    """Low hovers (1.5-3.5 rotor radii), high hovers, fast legs, yaw turns, doublets on every axis, a thrust chirp,
-    a figure eight: rich enough to separate the effects' signatures (REFERENCE.md section 6 confounders).
-    ``compact``: a ~90 s version (no figure eight, one leg set, shorter hovers) for the tests."""
+# --- px4mix generator ---------------------------------------------------------------------------------------------
+
+def px4mix_mission(rng: np.random.Generator, duration_s: float) -> list[dict]:
+    """Takeoff, a low hover (ground effect), legs, a figure-8, doublets, a thrust chirp, a climb, landing (~duration)."""
     u = rng.uniform
-    if compact:
-        pts = [[round(u(-15, 15), 1), round(u(-15, 15), 1), round(u(2, 4), 1)] for _ in range(3)]
-        return [{"type": "takeoff", "height_m": 2.0, "duration_s": 3.0},
-                {"type": "hover", "duration_s": round(u(5, 7), 1), "height_m": round(u(0.15, 0.22), 3)},
-                {"type": "waypoints", "points": pts, "speed_mps": round(u(5, 8), 1), "pause_s": 0.5},
-                {"type": "doublet", "axis": "roll", "amplitude": 1.2, "repeats": 2},
-                {"type": "doublet", "axis": "yaw", "amplitude": 1.2, "repeats": 2},
-                {"type": "chirp", "axis": "thrust", "amplitude": 0.06, "duration_s": 6.0},
-                {"type": "hover", "duration_s": round(u(5, 7), 1), "height_m": round(u(0.2, 0.3), 3), "north_m": 0.0,
-                 "east_m": 0.0},
-                {"type": "land"}]
-    m = [{"type": "takeoff", "height_m": round(u(1.5, 3.0), 2), "duration_s": 3.0},
-         {"type": "hover", "duration_s": round(u(5, 8), 1), "height_m": round(u(0.15, 0.22), 3)},
-         {"type": "hover", "duration_s": round(u(4, 6), 1), "height_m": round(u(0.25, 0.4), 3)}]
-    pool = []
-    speed = u(4.0, 8.0)
-    pts = [[round(u(-20, 20), 1), round(u(-20, 20), 1), round(u(2, 5), 1)] for _ in range(4)]
-    pool.append({"type": "waypoints", "points": pts, "speed_mps": round(speed, 1), "pause_s": 1.0})
-    pool.append({"type": "figure8", "size_m": round(u(10, 16), 1), "speed_mps": round(u(3, 6), 1), "laps": 1})
-    pool.append({"type": "yaw_turn", "angle_deg": float(rng.choice([-180, 180, 270])), "rate_dps": 60})
-    for ax in ("roll", "pitch", "yaw"):
-        pool.append({"type": "doublet", "axis": ax, "amplitude": round(u(0.8, 1.5), 2), "repeats": 2})
-    pool.append({"type": "doublet", "axis": "thrust", "amplitude": round(u(0.06, 0.1), 3), "repeats": 3})
-    pool.append({"type": "chirp", "axis": "thrust", "amplitude": round(u(0.04, 0.07), 3), "duration_s": 8.0})
-    pool.append({"type": "hover", "duration_s": round(u(5, 10), 1), "height_m": round(u(3, 6), 1)})
+    m = [{"type": "takeoff", "height_m": 2.0, "duration_s": 3.0},
+         {"type": "hover", "duration_s": round(u(3, 5), 1), "height_m": round(u(0.2, 0.3), 3)},
+         {"type": "hover", "duration_s": 2.0, "height_m": round(u(1.5, 2.5), 2)}]
+    pool = [lambda: {"type": "waypoints", "points": [[round(u(-8, 8), 1), round(u(-8, 8), 1), round(u(1.5, 4), 1)]
+                                                     for _ in range(2)], "speed_mps": round(u(2.5, 5), 1), "pause_s": 0.5},
+            lambda: {"type": "figure8", "size_m": round(u(6, 10), 1), "speed_mps": round(u(2.5, 4), 1), "laps": 1},
+            lambda: {"type": "doublet", "axis": str(rng.choice(["roll", "pitch", "yaw"])), "amplitude": round(u(0.8, 1.3), 2),
+                     "repeats": 2},
+            lambda: {"type": "chirp", "axis": "thrust", "amplitude": round(u(0.04, 0.07), 3), "duration_s": 5.0},
+            lambda: {"type": "yaw_turn", "angle_deg": float(rng.choice([-120, 90, 180])), "rate_dps": 60},
+            lambda: {"type": "hover", "duration_s": round(u(3, 5), 1), "height_m": round(u(2, 4), 1)}]
+    est, k = 14.0, 0
     order = rng.permutation(len(pool))
-    m += [pool[i] for i in order]
-    pts = [[round(u(-25, 25), 1), round(u(-25, 25), 1), round(u(2, 5), 1)] for _ in range(3)]
-    m.append({"type": "waypoints", "points": pts, "speed_mps": round(u(5, 9), 1), "pause_s": 1.0})
-    m.append({"type": "hover", "duration_s": round(u(4, 6), 1), "height_m": round(u(0.15, 0.3), 3), "north_m": 0.0,
-              "east_m": 0.0})
-    m.append({"type": "land"})
+    while est < duration_s - 10.0:
+        seg = pool[order[k % len(pool)]]()
+        k += 1
+        m.append(seg)
+        est += {"waypoints": 9.0, "figure8": 12.0, "doublet": 4.0, "chirp": 5.0, "yaw_turn": 3.5}.get(seg["type"], 4.0)
+    m += [{"type": "hover", "duration_s": 3.0, "height_m": 0.25, "north_m": 0.0, "east_m": 0.0}, {"type": "land"}]
     return m
 
 
-def draw_effect(name: str, rng: np.random.Generator, n_motors: int, perturbed: bool) -> tuple[list, dict]:
-    """(sim effects, truth label) for one withheld effect with a random magnitude."""
+def _motor_one_based_in_px4mix_sim() -> bool:
+    """px4mix's motor_weak:motor= is switching from 0-based to PX4's 1-based numbering (issue 11): probe it."""
+    from px4mix.errors import ConfigError
+    from px4mix.sim import make_effect
+
+    try:
+        make_effect("motor_weak", {"motor": 0})
+        return False
+    except ConfigError:
+        return True
+
+
+def px4mix_effect(name: str, rng: np.random.Generator, onset_s: float | None = None) -> tuple[dict, dict]:
+    """(px4mix effect values incl. start, truth {name, motor 1-based, onset_s}) with a random magnitude."""
     u = rng.uniform
-    sign = rng.choice([-1.0, 1.0])
-    if name == "none":
-        return [], {"effect": "none", "motor": None}
-    if name == "ground_effect":
-        model = "cheeseman_bennett" if perturbed else "sanchez_cuevas"
-        return [make_effect(name, {"model": model})], {"effect": name, "motor": None}
-    if name == "rotor_drag":
-        if perturbed:  # another drag law: quadratic frame drag
-            return [make_effect("frame_drag", {"c": u(0.02, 0.05)})], {"effect": name, "motor": None}
-        return [make_effect(name, {"c": u(0.7e-4, 2e-4)})], {"effect": name, "motor": None}
-    if name == "wind":
-        gust = u(0.8, 1.5) if perturbed else u(0.2, 0.8)
-        return [make_effect(name, {"speed": u(4.0, 8.0), "heading_deg": u(0, 360), "gust_sigma": gust})], \
-            {"effect": name, "motor": None}
-    if name == "battery_sag":
-        return [make_effect(name, {"soc0": u(0.5, 1.0), "capacity_mah": u(800, 1500),
-                                   "r_cell_ohm": u(0.01, 0.03)})], {"effect": name, "motor": None}
+    sgn = float(rng.choice([-1.0, 1.0]))
+    motor = None
+    vals: dict = {
+        "ground_effect": lambda: {},
+        "rotor_drag": lambda: {"c": u(0.7e-4, 2e-4)},
+        "frame_drag": lambda: {"c": u(0.02, 0.05)},
+        "translational_lift": lambda: {"k_h": u(2e-3, 4e-3)},
+        "wind": lambda: {"speed": u(3.0, 7.0), "heading_deg": u(0, 360), "gust_sigma": u(0.2, 0.8)},
+        "battery_sag": lambda: {"soc0": u(0.4, 0.9), "capacity_mah": u(600, 1200), "r_cell_ohm": u(0.015, 0.03)},
+        "motor_lag": lambda: {"tau_s": u(0.09, 0.15)},
+        "com_offset": lambda: {"x": sgn * u(0.01, 0.03), "y": float(rng.choice([-1, 1])) * u(0.0, 0.03)},
+        "thrust_scale": lambda: {"eps": sgn * u(0.05, 0.12)},
+        "actuator_delay": lambda: {"delay_s": u(0.02, 0.05)},
+        "payload_drop": lambda: {"mass_kg": u(0.15, 0.3)},
+    }.get(name, lambda: {})()
     if name == "motor_weak":
-        m = int(rng.integers(n_motors))
-        return [make_effect(name, {"motor": m, "eta": u(0.75, 0.92)})], {"effect": name, "motor": m}
-    if name == "com_offset":
-        return [make_effect(name, {"x": sign * u(0.008, 0.03), "y": rng.choice([-1, 1]) * u(0.0, 0.03)})], \
-            {"effect": name, "motor": None}
-    if name == "motor_lag":
-        return [make_effect(name, {"tau_s": u(0.08, 0.15)})], {"effect": name, "motor": None}
-    if name == "actuator_delay":
-        return [make_effect(name, {"delay_s": u(0.012, 0.05)})], {"effect": name, "motor": None}
-    if name == "thrust_scale":
-        return [make_effect(name, {"eps": sign * u(0.04, 0.12)})], {"effect": name, "motor": None}
-    raise SystemExit(f"unknown effect {name}")
+        motor = int(rng.integers(1, 5))
+        vals = {"motor": motor if _motor_one_based_in_px4mix_sim() else motor - 1, "eta": u(0.72, 0.9)}
+    if onset_s is not None:
+        if name == "payload_drop":
+            vals["drop_s"] = onset_s
+        else:
+            vals["start"] = onset_s
+    return vals, {"name": name, "motor": motor, "onset_s": onset_s}
 
 
-def fly_mission(k: int, names: list[str], args, out_dir: Path) -> list[dict]:
-    rng = np.random.default_rng([args.seed, k])
-    vehicle = "quad500" if args.perturbed else "sih_quadx"
-    doc = {"name": f"gap_bench_{k}", "vehicle": vehicle, "seed": int(args.seed * 1000 + k),
-           "mission": random_mission(rng, args.duration, getattr(args, "compact", False))}
-    if args.perturbed:
-        doc["physics"] = {"rate_hz": 1000.0}
-    sc = scenario_from_dict(doc)
-    sc = replace(sc, duration_s=None)
-    effects, labels = [], []
-    for name in names:
-        e, lab = draw_effect(name, rng, sc.vehicle.rotor_count, args.perturbed)
-        effects.append(e)
-        labels.append(lab)
-    seeds = [int(args.seed * 100000 + k * 100 + i) for i in range(len(names))]
+def px4mix_suite(suites: list[str], args) -> list[dict]:
+    from px4mix.sim.effects import EffectName
+
+    rng = np.random.default_rng([args.seed, 5])
+    names = [e for e in (args.effects.split(",") if args.effects else [n.value for n in EffectName]) if e]
+    flights = []
+
+    def add(kind, tag, drawn):
+        k = len(flights)
+        flights.append({"name": f"px4mix_{k:03d}_{tag}", "kind": kind, "seed": int(args.seed * 1000 + k),
+                        "mission": px4mix_mission(np.random.default_rng([args.seed, k, 9]), args.duration),
+                        "effects": [(n, v) for n, (v, _) in drawn], "truth": [t for _, (_, t) in drawn]})
+
+    if "single" in suites:
+        for _ in range(args.per_effect):
+            for n in names:
+                add("single", n, [(n, px4mix_effect(n, rng))])
+        for _ in range(args.none):
+            add("none", "none", [])
+    if "pairs" in suites:
+        from tools.rotorpy_gen.suites import PAIRS
+
+        for a, b in PAIRS:
+            if a in names and b in names:
+                add("pair", f"{a}+{b}", [(a, px4mix_effect(a, rng)), (b, px4mix_effect(b, rng))])
+    if "onset" in suites:
+        for n in ("motor_weak", "payload_drop", "thrust_scale"):
+            for _ in range(args.per_effect):
+                t = round(float(rng.uniform(0.35, 0.7)) * args.duration, 2)
+                add("onset", f"{n}@onset", [(n, px4mix_effect(n, rng, onset_s=t))])
+    return flights
+
+
+def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
+    from px4mix.sim import make_effect, scenario_from_dict, simulate
+    from px4mix.sim.recorder import write_outputs
+
+    _nice()
+    sc = scenario_from_dict({"name": f["name"], "vehicle": "sih_quadx", "seed": f["seed"], "mission": f["mission"]})
+    effs = [make_effect(n, v) for n, v in f["effects"]]
+    res = simulate(sc, effects=effs, seed=f["seed"])
+    path = Path(out_dir) / f"{f['name']}.ulg"
+    write_outputs(res, path)
+    return _diagnose(str(path), f, boot, seed)
+
+
+# --- RotorPy generator -------------------------------------------------------------------------------------------
+
+def rotorpy_suite(suites: list[str], args) -> list[dict]:
+    from tools.rotorpy_gen.suites import generate_suite, suite_configs
+
+    cfgs = []
+    for s in suites:
+        cfgs += suite_configs(s, seed=args.seed, duration_s=args.duration, per_effect=args.per_effect,
+                              n_none=args.none, effects=[e for e in args.effects.split(",") if e] or None)
+    if args.max_flights:
+        cfgs = cfgs[: args.max_flights]
+    if args.cached_only:  # an interim look while a full suite is still being generated
+        from tools.rotorpy_gen.suites import cache_key, code_version
+
+        v = code_version()
+        cfgs = [c for c in cfgs if (Path(args.cache) / f"{cache_key(c, v)}.ulg").exists()]
+    out = Path(args.keep or args.tmp) / "rotorpy"
     t0 = time.perf_counter()
-    res = simulate_batch(sc, effects, seeds)
-    sim_wall = time.perf_counter() - t0
-    rows = []
-    for b, (name, lab) in enumerate(zip(names, labels)):
-        single = res.vehicle(b)
-        noise_scale = float(rng.uniform(0.5, 2.0)) if args.perturbed else 1.0
-        single.flightlog = build_flightlog(single, seed=seeds[b], noise_scale=noise_scale)
-        path = out_dir / f"m{k}_{b:02d}_{name}.ulg"
-        write_outputs(single, path)
-        flog = read_log(path)
-        truth = read_truth_sidecar(path)
-        t1 = time.perf_counter()
-        r = diagnose_gap(flog, n_boot=args.boot, seed=args.seed)
-        diag_s = time.perf_counter() - t1
-        v = r["verdict"]
-        pred = v["effect"]
-        correct = pred == lab["effect"] and (lab["motor"] is None or v.get("motor") == lab["motor"])
-        rows.append({"mission": k, "truth": lab["effect"], "truth_motor": lab["motor"], "predicted": pred,
-                     "predicted_motor": v.get("motor"), "confidence": v["confidence"], "correct": bool(correct),
-                     "ambiguous_with": v.get("ambiguous_with", []),
-                     "shrink": r["shrink"].get("fraction"), "replay": r["shrink"].get("replay"),
-                     "log_s": flog.duration_s,
-                     "best_heldout_reduction": next((e["heldout_reduction"] for e in r["effects"]
-                                                     if e.get("heldout_reduction") is not None), None), "diagnose_s": diag_s, "noise_scale": noise_scale,
-                     "truth_effects": truth.get("effects") if truth else None,
-                     "params": next((e.get("summary") for e in r["effects"] if e["name"] == pred), None),
-                     "fit_params": next((e.get("params") for e in r["effects"] if e["name"] == lab["effect"]), None)})
-        print(f"  mission {k} {name:15s} -> {pred:15s} motor {v.get('motor')!s:4s} conf {v['confidence']:.2f} "
-              f"shrink {_f(r['shrink'].get('fraction'))} diag {diag_s:.1f} s / {flog.duration_s:.0f} s log  "
-              f"{rows[-1]['params'] or ''}  [truth {_truth(truth)}]", file=sys.stderr, flush=True)
-    print(f"  mission {k}: {len(names)} flights simulated in {sim_wall:.1f} s", file=sys.stderr, flush=True)
-    return rows
+    index = generate_suite(cfgs, out, workers=args.workers, cache_dir=args.cache, progress=not args.quiet)
+    print(f"generated {len(index)} RotorPy flights in {time.perf_counter() - t0:.0f} s "
+          f"({sum(r['cached'] for r in index)} cached)", file=sys.stderr)
+    flights = []
+    for row in index:
+        truth = json.loads((out / row["ulog"]).with_suffix(".truth.json").read_text())["truth"]
+        labels = [{"name": e["name"], "motor": e["params"].get("motor") if e["name"] == "motor_weak" else None,
+                   "onset_s": e.get("onset_s")} for e in truth["effects"]]
+        kind = ("none" if not labels else "pair" if len(labels) > 1 else
+                "onset" if labels[0]["onset_s"] is not None else "single")
+        flights.append({"name": row["name"], "kind": kind, "truth": labels, "ulog": str(out / row["ulog"]),
+                        "rates": row["rates"]})
+    return flights
 
 
-def _truth(truth: dict | None) -> str:
-    if not truth:
-        return "?"
-    parts = []
-    for e in truth.get("effects", []):
-        p = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in e["params"].items()
-             if k not in ("gust_length", "drag_c", "k_b", "z_min_over_r", "down", "efficiency", "exponent", "z")}
-        parts.append(f"{e['name']} {p}")
-    return "; ".join(parts) or "none"
+def _rotorpy_job(f: dict, boot: int, seed: int) -> dict:
+    _nice()
+    return _diagnose(f["ulog"], f, boot, seed)
 
 
-def _f(x) -> str:
-    return "-" if x is None else f"{x:.2f}"
+# --- common ------------------------------------------------------------------------------------------------------
+
+def _nice() -> None:
+    try:
+        os.nice(10)
+    except OSError:
+        pass
 
 
-def summarise(rows: list[dict]) -> dict:
-    labels = EFFECTS + ["none"]
-    cols = labels + ["ambiguous"]
-    conf = {t: {p: 0 for p in cols} for t in labels}
-    for r in rows:
-        p = r["predicted"] if r["predicted"] in cols else "none"
-        if r["truth"] == "motor_weak" and p == "motor_weak" and not r["correct"]:
-            p = "ambiguous"  # wrong motor: counted as a miss
-        conf[r["truth"]][p] += 1
-    eff_rows = [r for r in rows if r["truth"] != "none"]
-    none_rows = [r for r in rows if r["truth"] == "none"]
-    shr = [r["shrink"] for r in eff_rows if r["correct"] and r["shrink"] is not None]
-    per3 = [r["diagnose_s"] * 180.0 / max(r["log_s"], 1.0) for r in rows]
-    return {
-        "flights": len(rows),
-        "top1_accuracy": float(np.mean([r["correct"] for r in eff_rows])) if eff_rows else None,
-        "top1_accuracy_incl_none": float(np.mean([r["correct"] for r in rows])) if rows else None,
-        "none_false_positive_rate": float(np.mean([r["predicted"] != "none" for r in none_rows])) if none_rows else None,
-        "mean_heldout_shrink_correct": float(np.mean(shr)) if shr else None,
-        "min_heldout_shrink_correct": float(np.min(shr)) if shr else None,
-        "diagnose_s_per_3min_mean": float(np.mean(per3)) if per3 else None,
-        "diagnose_s_per_3min_max": float(np.max(per3)) if per3 else None,
-        "confusion": conf,
-    }
+def _diagnose(path: str, f: dict, boot: int, seed: int) -> dict:
+    from px4mix.errors import Px4mixError
+    from px4mix.gap import diagnose_gap
+    from px4mix.logs import read_log
 
-
-def print_summary(s: dict, out=sys.stdout) -> None:
-    labels = [t for t in s["confusion"] if sum(s["confusion"][t].values())]
-    cols = list(next(iter(s["confusion"].values())).keys())
-    short = {c: c.replace("ground_effect", "ground").replace("actuator_delay", "delay").replace("battery_sag", "battery")
-             .replace("thrust_scale", "thrust").replace("motor_weak", "weak").replace("com_offset", "com")
-             .replace("rotor_drag", "drag").replace("motor_lag", "lag").replace("ambiguous", "ambig") for c in cols}
-    print("confusion (rows truth, columns verdict):", file=out)
-    print(f"{'':16s}" + "".join(f"{short[c]:>8s}" for c in cols), file=out)
-    for t in labels:
-        print(f"{t:16s}" + "".join(f"{s['confusion'][t][c]:8d}" for c in cols), file=out)
-    for k in ("flights", "top1_accuracy", "top1_accuracy_incl_none", "none_false_positive_rate",
-              "mean_heldout_shrink_correct", "min_heldout_shrink_correct", "diagnose_s_per_3min_mean",
-              "diagnose_s_per_3min_max"):
-        v = s[k]
-        print(f"{k:32s} {v:.3f}" if isinstance(v, float) else f"{k:32s} {v}", file=out)
+    flog = read_log(path)
+    t0 = time.perf_counter()
+    try:
+        r = diagnose_gap(flog, n_boot=boot, seed=seed)
+    except Px4mixError as e:  # a refusal is a result too
+        r = {"verdict": {"effect": "none", "confidence": 0.0, "supported": False, "reason": str(e)}}
+    dt = time.perf_counter() - t0
+    parsed = parse_result(r)
+    return {"name": f["name"], "kind": f["kind"], "truth": f["truth"], "rates": f.get("rates", "high"),
+            "parsed": parsed, "score": score_flight(f["truth"], parsed), "diagnose_s": dt,
+            "log_s": float(flog.duration_s),
+            "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "share", "onset_s", "summary")}
+                        for e in (r.get("effects") or []) if isinstance(e, dict)]}
 
 
 def run(args) -> dict:
-    names = [n for n in args.effects.split(",") if n] if args.effects else list(EFFECTS)
-    names += ["none"] * args.none_per_mission
-    rows = []
+    suites = [s for s in args.suites.split(",") if s]
+    if args.generator == "px4mix":
+        suites = [s for s in suites if s != "default"]
     with tempfile.TemporaryDirectory(prefix="gap_bench_") as tmp:
-        out_dir = Path(args.keep) if args.keep else Path(tmp)
+        args.tmp = tmp
+        t0 = time.perf_counter()
+        flights = rotorpy_suite(suites, args) if args.generator == "rotorpy" else px4mix_suite(suites, args)
+        if args.max_flights:
+            flights = flights[: args.max_flights]
+        out_dir = Path(args.keep or tmp) / args.generator
         out_dir.mkdir(parents=True, exist_ok=True)
-        for k in range(args.missions):
-            rows.extend(fly_mission(k, names, args, out_dir))
-    s = summarise(rows)
-    s["rows"] = rows
-    s["args"] = vars(args)
+        workers = max(1, min(args.workers, 2))
+        rows = []
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            if args.generator == "px4mix":
+                futs = [ex.submit(_px4mix_job, f, str(out_dir), args.boot, args.seed) for f in flights]
+            else:
+                futs = [ex.submit(_rotorpy_job, f, args.boot, args.seed) for f in flights]
+            for fut in futs:
+                r = fut.result()
+                rows.append(r)
+                if not args.quiet:
+                    p = r["parsed"]
+                    truth = "; ".join(f"{t['name']}{'' if t['motor'] is None else ' m' + str(t['motor'])}"
+                                      f"{'' if t['onset_s'] is None else ' @' + format(t['onset_s'], '.1f')}"
+                                      for t in r["truth"]) or "none"
+                    rep = ", ".join(f"{x['effect']}{'' if x['motor'] is None else ' m' + str(x['motor'])}"
+                                    f"{'' if x['onset_s'] is None else ' @' + format(x['onset_s'], '.1f')}"
+                                    for x in p["reported"]) or p["primary"]
+                    print(f"  {r['name']:36s} truth {truth:34s} -> {rep:40s} conf {p['confidence']:.2f} "
+                          f"{'OK ' if r['score']['top1'] else 'x  '} diag {r['diagnose_s']:.1f} s / {r['log_s']:.0f} s",
+                          file=sys.stderr, flush=True)
+        wall = time.perf_counter() - t0
+    from px4mix.gap.effects import EffectName
+
+    s = summarise(rows, {e.value for e in EffectName})
+    s.update({"generator": args.generator, "wall_s": wall, "rows": rows,
+              "args": {k: v for k, v in vars(args).items() if k != "tmp"}})
     return s
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--missions", type=int, default=3, help="random missions; each flies every effect once")
-    p.add_argument("--effects", default="", help="comma-separated subset of effects (default: all nine)")
-    p.add_argument("--none-per-mission", type=int, default=2, help="effect-free flights per mission")
-    p.add_argument("--perturbed", action="store_true", help="generator differs from the diagnoser's simulator")
-    p.add_argument("--duration", type=float, default=180.0, help="target flight length, s (informational)")
+    p.add_argument("--generator", choices=["rotorpy", "px4mix"], default="rotorpy")
+    p.add_argument("--suites", default="single,pairs,onset", help="single, pairs, onset, default (RotorPy)")
+    p.add_argument("--per-effect", type=int, default=3)
+    p.add_argument("--none", type=int, default=6)
+    p.add_argument("--effects", default="", help="comma-separated subset of effects (default: all)")
+    p.add_argument("--duration", type=float, default=40.0, help="mission length, s")
     p.add_argument("--boot", type=int, default=100, help="bootstrap resamples per diagnosis")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--compact", action="store_true", help="~90 s missions (the tests' small version)")
-    p.add_argument("--json", help="write rows and summary here")
-    p.add_argument("--keep", help="keep the ULogs (and truth sidecars) in this directory")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
+    p.add_argument("--max-flights", type=int, default=0, help="only the first N flights (a quick look)")
+    p.add_argument("--cached-only", action="store_true", help="RotorPy: only flights already in the cache")
+    p.add_argument("--cache", default=None, help="RotorPy flight cache (default ~/.cache/px4mix-rotorpy)")
+    p.add_argument("--keep", help="keep the ULogs here")
+    p.add_argument("--json", help="write summary + rows here")
+    p.add_argument("--markdown", help="write the markdown report here")
+    p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
-    t0 = time.perf_counter()
+    if args.cache is None:
+        from tools.rotorpy_gen.suites import DEFAULT_CACHE
+
+        args.cache = str(DEFAULT_CACHE)
     s = run(args)
-    s["wall_s"] = time.perf_counter() - t0
-    print_summary(s)
-    print(f"wall time {s['wall_s']:.0f} s")
+    load = os.getloadavg()
+    head = (f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, wall {s['wall_s']:.0f} s, load "
+            f"{load[0]:.1f}/{load[1]:.1f}, boot {args.boot}, seed {args.seed}, {args.duration:.0f} s missions, "
+            f"suites {args.suites}")
+    md = markdown(s, args.generator, head)
+    print(md)
+    from px4mix.io import atomic_write_text
+
+    if args.markdown:
+        atomic_write_text(args.markdown, md)
     if args.json:
         from px4mix.gap.diagnose import sanitize
-        from px4mix.io import atomic_write_text
 
-        atomic_write_text(args.json, json.dumps(sanitize(s), indent=2))
+        atomic_write_text(args.json, json.dumps(sanitize(s), indent=2, default=str) + "\n")
     return 0
 
 
