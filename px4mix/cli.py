@@ -27,10 +27,39 @@ COMMAND_MODULES = [  # in the order of the data path; help lists them so
     "px4mix.commands.gap",
 ]
 
+# Every command with its module and one-line help, so `px4mix --help` and `px4mix CMD ...` import only the module of
+# the command that runs (a command module may import torch, pymavlink, ...; `--help` answers without them).
+# tests/test_cli.py checks this table against what the modules register.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("px4mix.commands.demo", "run the end-to-end demo on a bundled default"),
+    "inspect": ("px4mix.commands.logs", "summarise a flight log: vehicle, signals, flight, what it can serve"),
+    "convert": ("px4mix.commands.logs", "write a flight log as canonical CSV or Parquet"),
+    "sim": ("px4mix.commands.sim", "simulate a flight and write a PX4 ULog (+ truth sidecar, optional tlog)"),
+    "sim-batch": ("px4mix.commands.sim", "simulate many randomised flights across worker processes"),
+    "fit": ("px4mix.commands.fit",
+            "fit motor mixers (sqrt baseline, feature variants, neural mixer) from flight logs"),
+    "evaluate": ("px4mix.commands.fit", "metrics of a saved mixer model on logs"),
+    "export": ("px4mix.commands.export", "export a fitted mixer as fixed-point C (+ integer reference, ONNX)"),
+    "verify": ("px4mix.commands.export", "verify an export: host bit-exactness, accuracy, Cortex-M cost"),
+    "serve": ("px4mix.commands.mavlink", "serve the simulated vehicle over MAVLink (UDP, PX4 SITL ports, 127.0.0.1)"),
+    "loopback-test": ("px4mix.commands.mavlink",
+                      "fly the standard mission with PX4's mixer, the float model and the exported C over MAVLink; "
+                      "pass/fail against tolerances"),
+    "gap": ("px4mix.commands.gap",
+            "diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks"),
+}
+
 log = logging.getLogger("px4mix")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen_command(argv: list[str]) -> str | None:
+    """The subcommand in argv: the first word that is not an option (px4mix's own options take no values)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(command: str | None = None, *, every_module: bool = False) -> argparse.ArgumentParser:
+    """The CLI parser. Only the module of ``command`` is imported (all with ``every_module``); every other command
+    gets a placeholder with its help line, enough for the command list and for argparse to reject typos."""
     parser = argparse.ArgumentParser(
         prog="px4mix",
         description="Learned motor mixers for PX4 multicopters: logs in, mixers fitted, firmware exported, "
@@ -42,13 +71,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    in_table = {module for module, _ in COMMANDS.values()}
+    wanted = COMMANDS.get(command, (None, ""))[0]
+    for module in COMMAND_MODULES:
+        if every_module or module == wanted or module not in in_table:  # a module missing from COMMANDS loads eagerly
+            importlib.import_module(module).register(sub)
+        else:
+            for name, (owner, help_line) in COMMANDS.items():
+                if owner == module:
+                    sub.add_parser(name, help=help_line, add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_chosen_command(argv))
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.debug else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s: %(message)s", stream=sys.stderr, force=True)

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
-import pandas as pd
 
 from px4mix.errors import ConfigError, InsufficientDataError, LogFormatError
 
@@ -229,7 +228,9 @@ class Resampled:
     method: str
     max_gap_s: float
 
-    def to_frame(self) -> pd.DataFrame:
+    def to_frame(self) -> "pd.DataFrame":  # noqa: F821 (pandas loads on demand: most commands never need it)
+        import pandas as pd
+
         cols = {"t_s": self.t_s}
         for name, values in self.data.items():
             for j, col in enumerate(self.columns[name]):
