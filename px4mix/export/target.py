@@ -45,7 +45,7 @@ def toolchain_available() -> tuple[bool, str]:
     try:
         import unicorn  # noqa: F401
     except ImportError:
-        return False, "unicorn not installed (pip install unicorn)"
+        return False, "unicorn not installed: it is a px4mix dependency (pip install px4mix, or pip install unicorn)"
     return True, ""
 
 

@@ -1,0 +1,116 @@
+"""CLI start-up benchmark (issue 10): wall time of whole `px4mix` processes, median of --runs runs.
+
+    python tools/bench_cli.py [--runs 7] [--old OLD_CHECKOUT] [--json OUT]
+
+Cases: `px4mix --help`; `px4mix inspect LOG` of every real ULog in ../shared/logs; `px4mix gap LOG` on a
+3-minute simulated flight (generated once into a temp dir). The gap start-up overhead is the process wall time minus
+the analysis, where the analysis is read_log + diagnose_gap timed inside an already warm process of the same
+checkout (median of 3), so it excludes interpreter start, imports and the CLI itself.
+
+--old runs every case on another checkout too (e.g. `git worktree add /tmp/old <commit>`), alternating old and new
+run by run so both see the same machine load; the table gives both and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_LOGS = REPO.parent / "shared" / "logs"
+
+ANALYSIS_PROBE = """
+import statistics, sys, time
+from px4mix.logs import read_log
+from px4mix.gap.diagnose import diagnose_gap
+log = sys.argv[1]
+diagnose_gap(read_log(log), None, n_boot=200, seed=0)  # warm-up: every lazy import is done after this
+times = []
+for _ in range(3):
+    t = time.perf_counter()
+    diagnose_gap(read_log(log), None, n_boot=200, seed=0)
+    times.append(time.perf_counter() - t)
+print(statistics.median(times))
+"""
+
+
+def _env(checkout: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(checkout)}
+
+
+def wall_s(checkout: Path, argv: list[str]) -> float:
+    t = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "px4mix", "-q", *argv], env=_env(checkout), cwd=checkout,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False)
+    elapsed = time.perf_counter() - t
+    if done.returncode not in (0, 5):  # 5: the log cannot support the operation, a normal answer
+        raise RuntimeError(f"px4mix {' '.join(argv)} ({checkout}) exited {done.returncode}: {done.stderr.strip()}")
+    return elapsed
+
+
+def analysis_s(checkout: Path, log: Path) -> float:
+    out = subprocess.run([sys.executable, "-c", ANALYSIS_PROBE, str(log)], env=_env(checkout), cwd=checkout,
+                         capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def make_gap_log(tmp: Path) -> Path:
+    log = tmp / "fit_and_diagnose.ulg"
+    subprocess.run([sys.executable, "-m", "px4mix", "-q", "sim", "fit_and_diagnose", "--out", str(log), "--seed", "3",
+                    "--effects", "motor_weak:motor=2:eta=0.85"], env=_env(REPO), check=True)
+    return log
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--old", type=Path, help="another px4mix checkout to compare against, run alternately")
+    ap.add_argument("--json", type=Path, help="write the results here")
+    args = ap.parse_args()
+    checkouts = {"new": REPO} | ({"old": args.old.resolve()} if args.old else {})
+    with tempfile.TemporaryDirectory() as tmp:
+        gap_log = make_gap_log(Path(tmp))
+        cases = [("--help", ["--help"])]
+        cases += [(f"inspect {p.name}", ["inspect", str(p)]) for p in sorted((SHARED_LOGS / "px4").glob("*.ulg"))]
+        cases += [("gap (3-min simulated flight)", ["gap", str(gap_log), "--json", str(Path(tmp) / "gap.json")])]
+        samples = {(name, c): [] for name, _ in cases for c in checkouts}
+        with tqdm(total=args.runs * len(cases) * len(checkouts), desc="px4mix processes", unit="run") as bar:
+            for _ in range(args.runs):
+                for name, argv in cases:
+                    for c, path in checkouts.items():  # alternate checkouts run by run: same load for both
+                        samples[(name, c)].append(wall_s(path, argv))
+                        bar.update()
+        analysis = {c: analysis_s(path, gap_log) for c, path in checkouts.items()}
+    results = {"runs": args.runs, "load_avg": os.getloadavg(), "cases": {}}
+    for name, _ in cases:
+        row = {c: statistics.median(samples[(name, c)]) for c in checkouts}
+        results["cases"][name] = row
+    for c in checkouts:
+        gap_wall = results["cases"]["gap (3-min simulated flight)"][c]
+        results.setdefault("gap_overhead_s", {})[c] = gap_wall - analysis[c]
+        results.setdefault("gap_analysis_s", {})[c] = analysis[c]
+    print(f"median wall seconds of {args.runs} runs (load {results['load_avg'][0]:.1f})")
+    head = "".join(f"{c:>9}" for c in checkouts) + ("    old/new" if "old" in checkouts else "")
+    print(f"{'case':<52}{head}")
+    for name, row in results["cases"].items():
+        ratio = f"{row['old'] / row['new']:>10.1f}x" if "old" in row else ""
+        print(f"{name:<52}" + "".join(f"{row[c]:>9.2f}" for c in checkouts) + ratio)
+    for c in checkouts:
+        print(f"gap start-up overhead ({c}): {results['gap_overhead_s'][c]:.2f} s beyond "
+              f"{results['gap_analysis_s'][c]:.2f} s of analysis (read_log + diagnose_gap, warm process)")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
