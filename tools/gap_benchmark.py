@@ -153,9 +153,27 @@ def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
 
 # --- RotorPy generator -------------------------------------------------------------------------------------------
 
+def _rotorpy_flight(ulog: Path, name: str) -> dict:
+    truth = json.loads(ulog.with_suffix(".truth.json").read_text())["truth"]
+    labels = [{"name": e["name"], "motor": e["params"].get("motor") if e["name"] == "motor_weak" else None,
+               "onset_s": e.get("onset_s")} for e in truth["effects"]]
+    kind = ("none" if not labels else "pair" if len(labels) > 1 else
+            "onset" if labels[0]["onset_s"] is not None else "single")
+    return {"name": name, "kind": kind, "truth": labels, "ulog": str(ulog), "rates": truth.get("rates_profile", "high")}
+
+
+def rotorpy_from_dir(d: str) -> list[dict]:
+    """Flights already generated (tools/rotorpy_gen/generate.py --out DIR): every .ulg with a truth sidecar."""
+    logs = sorted(p for p in Path(d).glob("*.ulg") if p.with_suffix(".truth.json").exists())
+    print(f"{len(logs)} RotorPy flights from {d}", file=sys.stderr)
+    return [_rotorpy_flight(p, p.stem) for p in logs]
+
+
 def rotorpy_suite(suites: list[str], args) -> list[dict]:
     from tools.rotorpy_gen.suites import generate_suite, suite_configs
 
+    if args.from_dir:
+        return rotorpy_from_dir(args.from_dir)
     cfgs = []
     for s in suites:
         cfgs += suite_configs(s, seed=args.seed, duration_s=args.duration, per_effect=args.per_effect,
@@ -172,16 +190,7 @@ def rotorpy_suite(suites: list[str], args) -> list[dict]:
     index = generate_suite(cfgs, out, workers=args.workers, cache_dir=args.cache, progress=not args.quiet)
     print(f"generated {len(index)} RotorPy flights in {time.perf_counter() - t0:.0f} s "
           f"({sum(r['cached'] for r in index)} cached)", file=sys.stderr)
-    flights = []
-    for row in index:
-        truth = json.loads((out / row["ulog"]).with_suffix(".truth.json").read_text())["truth"]
-        labels = [{"name": e["name"], "motor": e["params"].get("motor") if e["name"] == "motor_weak" else None,
-                   "onset_s": e.get("onset_s")} for e in truth["effects"]]
-        kind = ("none" if not labels else "pair" if len(labels) > 1 else
-                "onset" if labels[0]["onset_s"] is not None else "single")
-        flights.append({"name": row["name"], "kind": kind, "truth": labels, "ulog": str(out / row["ulog"]),
-                        "rates": row["rates"]})
-    return flights
+    return [_rotorpy_flight(out / row["ulog"], row["name"]) for row in index]
 
 
 def _rotorpy_job(f: dict, boot: int, seed: int) -> dict:
@@ -254,7 +263,10 @@ def run(args) -> dict:
         wall = time.perf_counter() - t0
     from px4mix.gap.effects import EffectName
 
-    s = summarise(rows, {e.value for e in EffectName})
+    library = {e.value for e in EffectName}
+    s = summarise([r for r in rows if r["rates"] != "default"], library)
+    default = [r for r in rows if r["rates"] == "default"]
+    s["default_profile"] = summarise(default, library) if default else None
     s.update({"generator": args.generator, "wall_s": wall, "rows": rows,
               "args": {k: v for k, v in vars(args).items() if k != "tmp"}})
     return s
@@ -272,6 +284,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     p.add_argument("--max-flights", type=int, default=0, help="only the first N flights (a quick look)")
+    p.add_argument("--from-dir", help="RotorPy: diagnose the flights already in this directory (no generation)")
     p.add_argument("--cached-only", action="store_true", help="RotorPy: only flights already in the cache")
     p.add_argument("--cache", default=None, help="RotorPy flight cache (default ~/.cache/px4mix-rotorpy)")
     p.add_argument("--keep", help="keep the ULogs here")
@@ -289,6 +302,8 @@ def main(argv=None) -> int:
             f"{load[0]:.1f}/{load[1]:.1f}, boot {args.boot}, seed {args.seed}, {args.duration:.0f} s missions, "
             f"suites {args.suites}")
     md = markdown(s, args.generator, head)
+    if s.get("default_profile"):
+        md += "\n" + markdown(s["default_profile"], f"{args.generator}, PX4 default logger profile (10 Hz motors)", "")
     print(md)
     from px4mix.io import atomic_write_text
 

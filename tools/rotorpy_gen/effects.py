@@ -13,7 +13,7 @@ in the same style (``blade_flapping``). Motor numbers are PX4's 1-based Motor N 
     air-relative term (nominal SIH_KDV drag included).
   The generator's wrapper (tools/rotorpy_gen/plant.py): motor_weak (thrust and reaction torque x eta),
     thrust_scale (x (1 + eps)), battery_sag (x (V / V_ref)^exponent with a LiPo OCV curve and R_internal),
-    ground_effect (Cheeseman-Bennett per rotor height), com_offset (rotor lever arms p_i - c), payload_drop
+    ground_effect (Cheeseman-Bennett per rotor height above ground = CoM height + gear height + arm tilt), com_offset (rotor lever arms p_i - c), payload_drop
     (mass + mass_kg until drop_s), actuator_delay (ESC command transport delay), motor_lag (RotorPy tau_m).
 Every effect is active for start_s <= t < end_s (the onset is start_s > 0); effects absent from a flight are off.
 """

@@ -151,7 +151,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
             qf *= kb
         if ge_e is not None and ge_e.active(t):
             Rm = rotation_xyzw(state["q"])
-            hub_z = state["x"][2] + (Rm @ vehicle.rotor_geometry.T)[2]
+            hub_z = state["x"][2] + nominal.gear_height_m + (Rm @ vehicle.rotor_geometry.T)[2]
             tf *= cheeseman_bennett_ratio(hub_z, R_rad, ge_e.params["z_min_over_r"])
         vehicle.thrust_factor, vehicle.torque_factor = tf, qf
         e = by.get("com_offset")
@@ -222,7 +222,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
     truth = {
         "simulator": "rotorpy", "generator": "tools.rotorpy_gen", "flight": cfg.name, "seed": int(cfg.seed),
         "vehicle": {"preset": nominal.preset, "mass_kg": float(qp["mass"]), "rotor_count": n,
-                    "rotor_radius_m": R_rad, "max_thrust_n": t_max, "thr_mdl_fac": a_fac,
+                    "rotor_radius_m": R_rad, "gear_height_m": nominal.gear_height_m, "max_thrust_n": t_max, "thr_mdl_fac": a_fac,
                     "kdv_n_per_mps": nominal.kdv_n_per_mps, "kdw_nm_per_radps": nominal.kdw_nm_per_radps,
                     "rotor_order_px4_from_rotorpy": [int(i) for i in order]},
         "physics": {"rate_hz": cfg.rate_hz, "integrator": "rk4", "gravity_mps2": vehicle.g},

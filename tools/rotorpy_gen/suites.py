@@ -7,7 +7,8 @@ Suites (each flight a FlightConfig with a random mission and effect magnitudes d
   default  a few single-effect and clean flights logged with PX4's default logger profile (10 Hz motors)
   smoke    4 short flights (tests)
 Cache: ``<cache>/<key>.ulg`` (+ ``.truth.json``), key = sha256 of (config, code version); the code version hashes
-this package's sources, px4mix's ULog/sidecar writers and the RotorPy version, so a change to any regenerates.
+this package's sources and the RotorPy version (not px4mix's writer, which other work changes all the time: a
+writer fix that matters needs ``--no-cache`` or a new cache directory).
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from tools.rotorpy_gen.fly import FlightConfig
 
 log = logging.getLogger("rotorpy_gen")
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[1]
 DEFAULT_CACHE = Path(os.environ.get("ROTORPY_GEN_CACHE", Path.home() / ".cache" / "px4mix-rotorpy"))
 
 PAIRS = [("wind", "motor_weak"), ("com_offset", "thrust_scale"), ("battery_sag", "rotor_drag"),
@@ -124,10 +124,7 @@ def code_version() -> str:
     from importlib.metadata import version
 
     h = hashlib.sha256(version("rotorpy").encode())
-    files = sorted(HERE.glob("*.py")) + [REPO / "px4mix" / p for p in (
-        "logs/px4/ulog_writer.py", "logs/px4/tables.py", "logs/px4/formats.py", "logs/px4/params.py",
-        "logs/ulog/writer.py", "logs/sidecar.py", "flightlog.py")]
-    for f in files:
+    for f in sorted(HERE.glob("*.py")):
         if f.exists():
             h.update(f.name.encode())
             h.update(f.read_bytes())

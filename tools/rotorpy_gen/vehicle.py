@@ -81,6 +81,7 @@ class NominalVehicle:
     kdv_n_per_mps: float = 0.1  # N/(m/s), SIH_KDV linear drag (PX4 SIH default)
     kdw_nm_per_radps: float = 0.005  # N m/(rad/s), SIH_KDW angular damping
     rotor_radius_m: float = 0.1  # m, not a PX4 parameter (ground effect, battery power); truth sidecar only
+    gear_height_m: float = 0.1  # m, rotor plane above the ground when landed (RotorPy's CoM sits at z = 0 then)
     n_cells: int = 4  # BAT1_N_CELLS
     v_charged_cell_v: float = 4.05  # BAT1_V_CHARGED
     v_empty_cell_v: float = 3.6  # BAT1_V_EMPTY
