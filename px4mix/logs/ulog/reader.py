@@ -231,18 +231,118 @@ def _parse(path: Path, source, topics, header_only: bool = False):
     return u
 
 
+def _definition_offsets(path: Path, kind: bytes, names: set[str], limit: int = 1 << 24) -> dict[str, int]:
+    """Byte offsets of the definition messages of type ``kind`` ('P' parameter, 'F' format) naming ``names``:
+    the framing is walked from the header (only called for damaged entries, so the cost does not matter)."""
+    found: dict[str, int] = {}
+    with path.open("rb") as f:
+        buf = f.read(limit)
+    p = HEADER_SIZE
+    while p + 3 <= len(buf) and len(found) < len(names):
+        size, typ = buf[p] | (buf[p + 1] << 8), buf[p + 2]
+        body = buf[p + 3: p + 3 + size]
+        if typ == kind[0]:
+            if kind == b"F":
+                name = body.split(b":", 1)[0].decode("utf-8", "replace")
+            else:
+                klen = body[0] if body else 0
+                name = body[1: 1 + klen].decode("utf-8", "replace").partition(" ")[2]
+            if name in names and name not in found:
+                found[name] = p
+        elif typ in b"ADL":
+            break
+        p += size + 3
+    return found
+
+
+def _param_float(value) -> float | None:
+    """A parameter value as pyulog hands it back, as a float; None if it is not a finite number. pyulog returns
+    the raw bytes for a type it does not know and a str for char[] types: a damaged type byte ends up there."""
+    if isinstance(value, (bool, int, float, np.integer, np.floating)):
+        v = float(value)
+        return v if np.isfinite(v) else None
+    return None
+
+
+def numeric_params(path: Path, raw: dict, notes: list[str] | None = None) -> dict[str, float]:
+    """The parameters whose values are finite numbers; each damaged one is named with its message's byte offset
+    in ``notes`` (and logged), so one flipped byte costs that parameter only."""
+    params, bad = {}, {}
+    for k, v in raw.items():
+        f = _param_float(v)
+        if f is None:
+            bad[k] = v
+        else:
+            params[k] = f
+    if bad:
+        offs = _definition_offsets(path, b"P", set(bad))
+        texts = [f"parameter {k}{f' (message at byte {offs[k]})' if k in offs else ''}: value {v!r:.40} is not a "
+                 "number (damaged type); ignored" for k, v in bad.items()]
+        log.warning("%s: %d damaged parameter(s) ignored, first: %s", path, len(texts), texts[0])
+        if notes is not None:
+            notes.extend(texts)
+    return params
+
+
 def read_ulog_params(path: str | Path) -> dict[str, float]:
-    """Initial parameters of a ULog (the definitions section only; fast)."""
+    """Initial parameters of a ULog (the definitions section only; fast). Damaged parameters are left out."""
     path = check_input_file(path)
     _check_header(path)
+    scan = scan_frames(path)  # pyulog's definitions parser can loop forever on a damaged message: cut it off first
+    if scan.positions.size == 0:
+        raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
+    end = scan.data_start if scan.data_start is not None else scan.size_bytes
+    if scan.damage_offset is not None and scan.damage_offset < end:
+        end = scan.damage_offset
+        log.warning("%s: ULog definitions damaged at byte %d (%s); parameters read up to there", path, end,
+                    scan.damage_reason)
     with path.open("rb") as f:
-        u = _parse(path, f, [], header_only=True)
-    return {k: float(v) for k, v in u.initial_parameters.items()}
+        head = f.read(end)
+    u = _parse(path, io.BytesIO(head), [], header_only=True)
+    return numeric_params(path, u.initial_parameters)
 
 
-def _time_base(u, header_start_us: int) -> int:
-    firsts, firsts_after = [], []
+def untimed_formats(path: Path, scan: FrameScan) -> dict[str, int]:
+    """Formats in the definitions section without a ``uint64_t timestamp`` field, with their byte offsets.
+    pyulog reads a topic's sample times at the timestamp field's offset; without one it reads past the message
+    and stops parsing the whole file there. Such a topic is left out of the parse, so it alone is lost."""
+    end = scan.data_start if scan.data_start is not None else scan.size_bytes
+    with path.open("rb") as f:
+        head = f.read(end)
+    out: dict[str, int] = {}
+    for p in scan.positions[scan.positions < end]:
+        p = int(p)
+        if head[p + 2] != ord("F"):
+            continue
+        size = head[p] | (head[p + 1] << 8)
+        name, _, fields = head[p + 3: p + 3 + size].decode("utf-8", "replace").partition(":")
+        if "uint64_t timestamp" not in fields.split(";"):
+            out.setdefault(name, p)
+    return out
+
+
+def _timed_data(path: Path, u, meta: LogMetadata) -> list:
+    """The parsed topics that have a time base. A topic's samples are placed in time by its ``timestamp`` field;
+    a format definition without one (a damaged 'F' message) costs that topic only: it is skipped and named
+    with the byte offset of its definition."""
+    keep, untimed = [], []
     for d in u.data_list:
+        t = d.data.get("timestamp")
+        if t is None or t.ndim != 1 or not np.issubdtype(t.dtype, np.number):
+            untimed.append(d.name)
+        else:
+            keep.append(d)
+    if untimed:
+        offs = _definition_offsets(path, b"F", set(untimed))
+        for name in sorted(set(untimed)):
+            at = f" at byte {offs[name]}" if name in offs else ""
+            meta.corruption.append(f"format definition of {name}{at} has no numeric timestamp field: topic skipped")
+    return keep
+
+
+def _time_base(data_list, header_start_us: int) -> int:
+    firsts, firsts_after = [], []
+    for d in data_list:
         t = d.data["timestamp"]
         t = t[t > 0]
         if t.size:
@@ -257,9 +357,9 @@ def _time_base(u, header_start_us: int) -> int:
     return header_start_us
 
 
-def _topics(path: Path, u, t0_us: int, meta: LogMetadata) -> Topics:
+def _topics(path: Path, data_list, t0_us: int, meta: LogMetadata) -> Topics:
     topics: Topics = {}
-    for d in u.data_list:
+    for d in data_list:
         raw_t = d.data["timestamp"].astype(np.int64)
         keep = raw_t > 0
         label = f"{d.name}[{d.multi_id}]"
@@ -322,25 +422,32 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
     if scan.positions.size == 0:
         raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
+    if scan.damage_offset is not None and (scan.data_start is None or scan.damage_offset <= scan.data_start):
+        raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
+                             f"({scan.damage_reason}): no data can be read")
+    untimed = untimed_formats(path, scan)
+    topics_wanted = [t for t in TOPICS if t not in untimed]
+    for name, at in sorted(untimed.items(), key=lambda kv: kv[1]):
+        if name in TOPICS:
+            meta.corruption.append(f"format definition of {name} at byte {at} has no uint64_t timestamp field: "
+                                   "topic skipped")
     if scan.damage_offset is not None:
-        if scan.data_start is None or scan.damage_offset <= scan.data_start:
-            raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
-                                 f"({scan.damage_reason}): no data can be read")
         pct = 100.0 * scan.damage_offset / scan.size_bytes
         text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
         with path.open("rb") as f:
             damaged = f.read(scan.damage_offset)
-        u = _parse(path, io.BytesIO(damaged), TOPICS)
+        u = _parse(path, io.BytesIO(damaged), topics_wanted)
     else:
         with path.open("rb") as f:
-            u = _parse(path, f, TOPICS)
+            u = _parse(path, f, topics_wanted)
     if u.file_corruption and scan.damage_offset is None:
         meta.corruption.append("pyulog reported corruption that the framing check did not locate")
-    t0_us = _time_base(u, int(u.start_timestamp))
-    topics = _topics(path, u, t0_us, meta)
-    params = {k: float(v) for k, v in u.initial_parameters.items()}
+    data_list = _timed_data(path, u, meta)
+    t0_us = _time_base(data_list, int(u.start_timestamp))
+    topics = _topics(path, data_list, t0_us, meta)
+    params = numeric_params(path, u.initial_parameters, meta.corruption)
     t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
     mapped = map_px4(topics, params, t_end)
     _fill_metadata(meta, u, scan, mapped, params, t0_us)
@@ -366,8 +473,7 @@ def _logged_signals(signals, meta: LogMetadata):
 def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, t0_us: int) -> None:
     header_start = int(u.start_timestamp)
     meta.autopilot_version = _version(u)
-    hw = u.msg_info_dict.get("ver_hw")
-    sub = u.msg_info_dict.get("ver_hw_subtype")
+    hw, sub = (v if isinstance(v, str) else None for v in (u.msg_info_dict.get(k) for k in ("ver_hw", "ver_hw_subtype")))
     meta.hardware = f"{hw} ({sub})" if hw and sub else hw
     meta.vehicle_type = mapped.vehicle_type
     meta.rotor_count = mapped.rotor_count
@@ -384,10 +490,14 @@ def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, 
         meta.extra["appended_offsets"] = list(scan.appended_offsets)
         meta.assumptions.append(f"log has {len(scan.appended_offsets)} appended data section(s) at bytes "
                                 f"{', '.join(map(str, scan.appended_offsets))}; read in file order")
-    if u.changed_parameters:
-        meta.extra["changed_params"] = [
-            {"t_s": round((t - t0_us) * 1e-6, 6), "name": k, "value": float(v)} for t, k, v in u.changed_parameters
-        ]
+    changed = [(t, k, _param_float(v)) for t, k, v in u.changed_parameters]
+    if any(v is None for _, _, v in changed):
+        meta.corruption.append(f"{sum(v is None for _, _, v in changed)} parameter change(s) in the data section "
+                               "are not numbers (damaged type); ignored")
+    changed = [c for c in changed if c[2] is not None]
+    if changed:
+        meta.extra["changed_params"] = [{"t_s": round((t - t0_us) * 1e-6, 6), "name": k, "value": v}
+                                        for t, k, v in changed]
     if scan.last_timestamp_us is not None:
         meta.header_duration_s = round((scan.last_timestamp_us - header_start) * 1e-6, 6)
 
