@@ -29,6 +29,11 @@ from px4mix.errors import ConfigError, InputFileError
 from px4mix.sim.effects import Effect, check_effect_list, make_effect
 from px4mix.vehicle import VehicleDescription, load_vehicle
 
+MAX_MISSION_S = 6 * 3600.0  # simulated seconds a mission may compile to (setpoint arrays at the controller rate)
+MAX_DISTANCE_M = 1e5  # |position|, |height| and any other segment number
+MAX_RATE_HZ = 10_000.0
+_POSITIVE_KEYS = {"speed_mps", "rate_dps", "period_s", "size_m"}
+_NON_NEGATIVE_KEYS = {"duration_s", "pause_s", "laps", "repeats", "f0_hz", "f1_hz"}
 AXES = {"roll": 0, "pitch": 1, "yaw": 2, "thrust": 3}
 SEGMENT_KEYS = {
     "takeoff": {"height_m", "duration_s"},
@@ -129,6 +134,41 @@ def load_scenario(spec: str | Path) -> Scenario:
     return scenario_from_dict(doc, source=str(path), base_dir=path.parent)
 
 
+def _finite(v, limit: float) -> bool:
+    """A TOML number (not a bool) that is finite and within +-limit."""
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= limit
+
+
+def _check_segment(seg, where: str) -> None:
+    """Shape and ranges of one [[mission]] table, so compiling it cannot fail on a value or grow without bound."""
+    if not isinstance(seg, dict):
+        raise ConfigError(f"{where}: must be a table with a type, got {type(seg).__name__}")
+    t = seg.get("type")
+    if not isinstance(t, str) or t not in SEGMENT_KEYS:
+        raise ConfigError(f"{where}: unknown type {t!r:.40} (known: {', '.join(SEGMENT_KEYS)})")
+    where = f"{where} ({t})"
+    extra = set(seg) - SEGMENT_KEYS[t] - {"type"}
+    if extra:
+        raise ConfigError(f"{where}: unknown keys {sorted(extra)} (known: {', '.join(sorted(SEGMENT_KEYS[t]))})")
+    if t in ("doublet", "chirp") and not (isinstance(seg.get("axis"), str) and seg["axis"] in AXES):
+        raise ConfigError(f"{where}: axis must be one of {', '.join(AXES)}")
+    for k, v in seg.items():
+        if k in ("type", "axis"):
+            continue
+        if k == "points":
+            if not (isinstance(v, list) and v and all(isinstance(p, list) and len(p) == 3 and
+                                                      all(_finite(c, MAX_DISTANCE_M) for c in p) for p in v)):
+                raise ConfigError(f"{where}: points must be [[north_m, east_m, height_m], ...] with "
+                                  f"|value| <= {MAX_DISTANCE_M:g} m")
+            continue
+        if not _finite(v, MAX_DISTANCE_M):
+            raise ConfigError(f"{where}: {k} must be a finite number (|value| <= {MAX_DISTANCE_M:g}), got {v!r:.40}")
+        if k in _POSITIVE_KEYS and not v > 0:
+            raise ConfigError(f"{where}: {k} must be > 0, got {v!r}")
+        if k in _NON_NEGATIVE_KEYS and v < 0:
+            raise ConfigError(f"{where}: {k} must be >= 0, got {v!r}")
+
+
 def _table(doc: dict, key: str, cls, where: str):
     sub = doc.get(key, {})
     if not isinstance(sub, dict):
@@ -137,6 +177,9 @@ def _table(doc: dict, key: str, cls, where: str):
     bad = set(sub) - known
     if bad:
         raise ConfigError(f"{where}: [{key}] unknown keys {sorted(bad)} (known: {', '.join(sorted(known))})")
+    for k, v in sub.items():
+        if not (_finite(v, 1e9) and v >= 0):
+            raise ConfigError(f"{where}: [{key}] {k} must be a finite number >= 0, got {v!r:.40}")
     try:
         return cls(**{k: float(v) for k, v in sub.items()})
     except (TypeError, ValueError) as e:
@@ -151,37 +194,46 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
     if bad:
         raise ConfigError(f"{where}: unknown keys {sorted(bad)} (known: {', '.join(sorted(allowed))})")
     vspec = doc.get("vehicle", "sih_quadx")
-    if isinstance(vspec, str) and base_dir is not None and (base_dir / vspec).exists():
+    if not isinstance(vspec, str):
+        raise ConfigError(f"{where}: vehicle must be a preset name or a file path, got {vspec!r:.40}")
+    if base_dir is not None and (base_dir / vspec).exists():
         vspec = str(base_dir / vspec)
     vehicle = load_vehicle(vspec)
     mission = doc.get("mission", [])
     if not isinstance(mission, list) or not mission:
         raise ConfigError(f"{where}: needs at least one [[mission]] segment")
     for i, seg in enumerate(mission):
-        t = seg.get("type")
-        if t not in SEGMENT_KEYS:
-            raise ConfigError(f"{where}: mission[{i}]: unknown type {t!r} (known: {', '.join(SEGMENT_KEYS)})")
-        extra = set(seg) - SEGMENT_KEYS[t] - {"type"}
-        if extra:
-            raise ConfigError(f"{where}: mission[{i}] ({t}): unknown keys {sorted(extra)} (known: {', '.join(sorted(SEGMENT_KEYS[t]))})")
-        if t in ("doublet", "chirp") and seg.get("axis") not in AXES:
-            raise ConfigError(f"{where}: mission[{i}] ({t}): axis must be one of {', '.join(AXES)}")
+        _check_segment(seg, f"{where}: mission[{i}]")
     effects = []
-    for i, e in enumerate(doc.get("effects", [])):
+    raw_effects = doc.get("effects", [])
+    if not isinstance(raw_effects, list):
+        raise ConfigError(f"{where}: effects must be an array of [[effects]] tables")
+    for i, e in enumerate(raw_effects):
+        if not isinstance(e, dict) or not isinstance(e.get("name"), str):
+            raise ConfigError(f"{where}: effects[{i}] must be a table with a name")
         e = dict(e)
-        if "name" not in e:
-            raise ConfigError(f"{where}: effects[{i}] needs a name")
         effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
     check_effect_list(effects, where)
     init = doc.get("initial", {})
     if not isinstance(init, dict) or set(init) - {"north_east_m", "yaw_deg"}:
         raise ConfigError(f"{where}: [initial] takes north_east_m = [n, e] and yaw_deg")
+    ne = init.get("north_east_m", [0.0, 0.0])
+    if not (isinstance(ne, list) and len(ne) == 2 and all(_finite(v, MAX_DISTANCE_M) for v in ne)):
+        raise ConfigError(f"{where}: [initial] north_east_m must be [n, e] in metres (|value| <= {MAX_DISTANCE_M:g})")
+    if not _finite(init.get("yaw_deg", 0.0), 1e6):
+        raise ConfigError(f"{where}: [initial] yaw_deg must be a finite number of degrees")
+    seed = doc.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ConfigError(f"{where}: seed must be an integer in [0, 2^63), got {seed!r:.40}")
+    logging_table = doc.get("logging", {})
+    if not isinstance(logging_table, dict):
+        raise ConfigError(f"{where}: [logging] must be a table of topic = rate_hz")
     rates = dict(DEFAULT_LOG_RATES_HZ)
-    for k, v in doc.get("logging", {}).items():
+    for k, v in logging_table.items():
         if k not in rates:
             raise ConfigError(f"{where}: [logging] unknown topic '{k}' (known: {', '.join(rates)})")
-        if not (isinstance(v, (int, float)) and v > 0):
-            raise ConfigError(f"{where}: [logging] {k} must be a rate > 0 Hz, got {v!r}")
+        if not (_finite(v, MAX_RATE_HZ) and v > 0):
+            raise ConfigError(f"{where}: [logging] {k} must be a rate in (0, {MAX_RATE_HZ:g}] Hz, got {v!r:.40}")
         rates[k] = float(v)
     physics = _table(doc, "physics", PhysicsConfig, where)
     if not (physics.gear_height_m > 0 and physics.max_rotor_speed_radps > 0 and physics.idle_s >= 0):
@@ -191,9 +243,8 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
     if abs(physics.rate_hz / physics.controller_rate_hz - round(physics.rate_hz / physics.controller_rate_hz)) > 1e-9:
         raise ConfigError(f"{where}: [physics] rate_hz must be an integer multiple of controller_rate_hz")
     dur = doc.get("duration_s")
-    if dur is not None and not (isinstance(dur, (int, float)) and dur > 0):
-        raise ConfigError(f"{where}: duration_s must be > 0, got {dur!r}")
-    ne = init.get("north_east_m", [0.0, 0.0])
+    if dur is not None and not (_finite(dur, MAX_MISSION_S) and dur > 0):
+        raise ConfigError(f"{where}: duration_s must be in (0, {MAX_MISSION_S:g}] s, got {dur!r:.40}")
     return Scenario(
         name=str(doc.get("name", Path(source).stem)), vehicle=vehicle, mission=tuple(dict(s) for s in mission),
         effects=tuple(effects), seed=int(doc.get("seed", 0)), duration_s=None if dur is None else float(dur),
@@ -248,7 +299,13 @@ def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
         segs.append((kind, t_now, t_now + n * dt_s))
         t_now += n * dt_s
 
-    def steps(duration):
+    planned_s = 0.0  # every array a segment asks for counts, so a mission cannot outgrow MAX_MISSION_S
+
+    def steps(duration, times: float = 1.0):
+        nonlocal planned_s
+        planned_s += max(duration, dt_s) * times
+        if not planned_s <= MAX_MISSION_S:
+            raise ConfigError(f"{sc.source}: the mission is longer than {MAX_MISSION_S:g} s of simulated time")
         return max(int(round(duration / dt_s)), 1)
 
     def hold(duration, kind="hold"):
@@ -315,6 +372,7 @@ def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
                     per = float(seg.get("period_s", 0.6))
                     reps = int(seg.get("repeats", 2))
                     pause = float(seg.get("pause_s", 1.5))
+                    steps(per + pause, reps)  # the tiled doublets count against the mission length
                     one = np.concatenate([np.full(steps(per / 2), amp), np.full(steps(per / 2), -amp),
                                           np.zeros(steps(pause))])
                     sig = np.tile(one, reps)
@@ -347,7 +405,7 @@ def compile_mission(sc: Scenario, dt_s: float) -> MissionTrack:
         hold(1.0, "hold")
     pos = np.concatenate(P)
     if sc.duration_s is not None:
-        n = steps(sc.duration_s)
+        n = max(int(round(sc.duration_s / dt_s)), 1)  # duration_s <= MAX_MISSION_S (checked on load)
         if n > pos.shape[0]:
             pos = np.concatenate([pos, np.repeat(pos[-1:], n - pos.shape[0], 0)])
             Y.append(np.full(n - sum(len(y) for y in Y), Y[-1][-1]))
