@@ -407,6 +407,18 @@ def _read_text(path: Path) -> str:
         raise LogFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
 
 
+def _check_vehicle_doc(path: Path, doc: dict) -> None:
+    """Types of a vehicle TOML's entries (values are checked by validate_vehicle once the vehicle is built)."""
+    for key, kind, what in (("name", str, "a string"), ("preset", str, "a preset name"),
+                            ("params", dict, "a table of PX4 parameters"), ("extra", dict, "a table")):
+        if key in doc and not isinstance(doc[key], kind):
+            raise ConfigError(f"{path}: '{key}' must be {what}, got {type(doc[key]).__name__}")
+    for table in ("params", "extra"):
+        for k, v in doc.get(table, {}).items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"{path}: [{table}] {k} must be a finite number, got {v!r:.40}")
+
+
 def load_vehicle(spec: str | Path) -> VehicleDescription:
     """A preset name, or a path to a ULog (.ulg), QGroundControl (.params) or TOML (.toml) file.
 
@@ -415,6 +427,8 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
     """
     if isinstance(spec, str) and spec in PRESETS:
         return preset(spec)
+    if not isinstance(spec, (str, Path)):
+        raise ConfigError(f"vehicle must be a preset name or a file path, got {type(spec).__name__} {spec!r:.40}")
     path = Path(spec)
     suffix = path.suffix.lower()
     if suffix == ".params":
@@ -427,6 +441,7 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
         unknown = set(doc) - {"name", "preset", "params", "extra"}
         if unknown:
             raise ConfigError(f"{path}: unknown keys {sorted(unknown)} (name, preset, params, extra)")
+        _check_vehicle_doc(path, doc)
         base: dict[str, float] = {}
         extra = {}
         if "preset" in doc:
