@@ -197,7 +197,78 @@ def _per_column(value, n: int, what: str, where: str) -> np.ndarray:
     return arr
 
 
+def _is_num(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and np.isfinite(v)
+
+
+def _is_str_list(v) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+_MAPPING_SCHEMA = {  # table -> key -> (check, what it must be)
+    "format": {"delimiter": (lambda v: isinstance(v, str) and v != "", "a non-empty string"),
+               "comment": (lambda v: isinstance(v, str) and v != "", "a non-empty string"),
+               "line_prefix": (lambda v: isinstance(v, str), "a regular expression"),
+               "header_row": (lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 10**6, "an integer >= 0"),
+               "columns": (lambda v: _is_str_list(v) and v, "a list of column names"),
+               "skip_rows": (lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 10**9, "an integer >= 0"),
+               "detect": (lambda v: isinstance(v, str), "a regular expression")},
+    "time": {"column": (lambda v: isinstance(v, str), "a column name"),
+             "scale": (lambda v: _is_num(v) and v != 0, "a finite non-zero number"),
+             "zero": (lambda v: v in ("first", "none"), "'first' or 'none'"),
+             "sort": (lambda v: isinstance(v, bool), "true or false"),
+             "start_utc_column": (lambda v: isinstance(v, str), "a column name"),
+             "start_utc_scale": (lambda v: _is_num(v), "a finite number")},
+    "extra": {"columns": (_is_str_list, "a list of column names")},
+    "meta": {"source": (lambda v: isinstance(v, str), "a string"),
+             "autopilot": (lambda v: isinstance(v, str), "a string"),
+             "vehicle_type": (lambda v: isinstance(v, str), "a string"),
+             "rotor_count": (lambda v: isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 64, "an integer in 1..64"),
+             "assumptions": (_is_str_list, "a list of strings")},
+}
+_SIGNAL_SCHEMA = {"columns": (_is_str_list, "a list of column names"),
+                  "scale": (lambda v: _is_num(v) or (isinstance(v, list) and all(_is_num(x) for x in v)),
+                            "a finite number or one per column"),
+                  "offset": (lambda v: _is_num(v) or (isinstance(v, list) and all(_is_num(x) for x in v)),
+                             "a finite number or one per column"),
+                  "units": (lambda v: isinstance(v, str), "a unit name"),
+                  "frame": (lambda v: isinstance(v, str), "a frame name"),
+                  "order": (lambda v: v in ("wxyz", "xyzw"), "'wxyz' or 'xyzw'"),
+                  "above": (_is_num, "a finite number")}
+
+
+def check_mapping(spec: dict, where: str) -> None:
+    """The mapping's shape and value types (see the module docstring), checked once where it enters, so a bad
+    mapping is one ConfigError naming the table and key rather than a failure deep in the reader."""
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{where}: a mapping must be a TOML document of tables")
+    unknown = set(spec) - set(_MAPPING_SCHEMA) - {"signals"}
+    if unknown:
+        raise ConfigError(f"{where}: unknown tables {sorted(unknown)} (format, time, signals, extra, meta)")
+    tables = [(name, spec[name], _MAPPING_SCHEMA[name]) for name in _MAPPING_SCHEMA if name in spec]
+    signals = spec.get("signals", {})
+    if not isinstance(signals, dict):
+        raise ConfigError(f"{where}: [signals] must hold one [signals.<name>] table per signal")
+    tables += [(f"signals.{k}", v, _SIGNAL_SCHEMA) for k, v in signals.items()]
+    for name, table, schema in tables:
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{name}] must be a table")
+        for key, value in table.items():
+            if key not in schema:
+                continue  # unknown keys inside a table are ignored, as before (forward compatible)
+            ok, what = schema[key]
+            if not ok(value):
+                raise ConfigError(f"{where}: [{name}] {key} must be {what}, got {value!r:.40}")
+    for key in ("line_prefix", "detect"):
+        if key in spec.get("format", {}):
+            try:
+                re.compile(spec["format"][key])
+            except re.error as e:
+                raise ConfigError(f"{where}: [format] {key} is not a regular expression: {e}") from None
+
+
 def _read_mapped(path: Path, spec: dict, where: str) -> FlightLog:
+    check_mapping(spec, where)
     fmt, tspec = spec.get("format", {}), spec.get("time")
     if not isinstance(tspec, dict) or "column" not in tspec:
         raise ConfigError(f"{where}: [time] column = \"...\" is required")
