@@ -206,15 +206,23 @@ def load_export(directory: str | Path) -> ExportDir:
         meta = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise LogFormatError(f"{path}: invalid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise LogFormatError(f"{path}: not a px4mix export (a JSON {type(meta).__name__}, not an object)")
     if meta.get("format") != EXPORT_FORMAT:
         raise LogFormatError(f"{path}: not a px4mix export (format={meta.get('format')!r})")
-    if int(meta.get("format_version", 99)) > EXPORT_VERSION:
+    version = meta.get("format_version", 99)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise LogFormatError(f"{path}: format_version must be an integer, got {version!r:.40}")
+    if version > EXPORT_VERSION:
         raise LogFormatError(f"{path}: export format_version {meta['format_version']} is newer than this px4mix")
     try:
         plan = QuantPlan.from_json(meta["plan"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise LogFormatError(f"{path}: bad plan: {e}") from None
-    for name, digest in meta.get("files", {}).items():
+    except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:
+        raise LogFormatError(f"{path}: bad plan: {type(e).__name__}: {e}") from None
+    files = meta.get("files", {})
+    if not isinstance(files, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
+        raise LogFormatError(f"{path}: 'files' must map file names to sha256 digests")
+    for name, digest in files.items():
         f = directory / name
         if not f.is_file():
             raise InputFileError(f"{directory}: missing {name}")

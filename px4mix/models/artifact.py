@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -231,7 +232,7 @@ def load_artifact(directory: str | Path) -> MixerArtifact:
     try:
         with np.load(weights_path, allow_pickle=False) as npz:
             weights = {k: np.asarray(npz[k], dtype=np.float64) for k in npz.files}
-    except (ValueError, OSError, EOFError) as e:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
         raise LogFormatError(f"{weights_path}: unreadable weights: {e}") from None
     art = MixerArtifact(meta, weights)
     validate(art, str(directory))
