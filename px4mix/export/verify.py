@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from px4mix.errors import VerificationError
+from px4mix.errors import LogFormatError, VerificationError
 from px4mix.export import build
 from px4mix.export.exporter import ExportDir, load_export
 from px4mix.export.intref import dequantize_outputs, int_forward, motor_term, quantize_inputs, state_term
@@ -37,6 +37,90 @@ class VerifyOptions:
     targets: tuple[str, ...] = ("cortex-m4", "cortex-m7")
     target_vectors: int = 300
     sanitizer_vectors: int = SANITIZER_VECTORS
+
+
+# --- the export directory as it enters ------------------------------------------------------------------------
+
+MAX_MOTORS = 64
+MAX_INPUTS = 64
+MAX_WEIGHTS = 1_000_000  # entries of one layer (the models px4mix exports have a few thousand)
+
+
+def _check_layer(d, where: str, n_in: int | None = None) -> int:
+    W, b = np.asarray(d.W), np.asarray(d.b)
+    if W.ndim != 2 or W.size > MAX_WEIGHTS or W.shape[0] != b.size or W.shape[0] == 0:
+        raise ValueError(f"{where}: weights of shape {W.shape} for {b.size} biases")
+    if n_in is not None and W.shape[1] != n_in:
+        raise ValueError(f"{where}: takes {W.shape[1]} inputs, the previous stage gives {n_in}")
+    if W.size and (W.min() < INT16_MIN or W.max() > INT16_MAX):
+        raise ValueError(f"{where}: weights outside int16")
+    if b.size and (b.min() < -(2**31) or b.max() > 2**31 - 1):
+        raise ValueError(f"{where}: biases outside int32")
+    for name, v in (("frac_acc", d.frac_acc), ("frac_out", d.frac_out)):
+        v = np.asarray(v)
+        if v.shape != b.shape or (v.size and (v.min() < 0 or v.max() > 62)):
+            raise ValueError(f"{where}: {name} must be one value in 0..62 per output")
+    shift = np.asarray(d.frac_acc) - np.asarray(d.frac_out)
+    if shift.size and (shift.min() < 0 or shift.max() > 62):
+        raise ValueError(f"{where}: shifts must be in 0..62")
+    return int(W.shape[0])
+
+
+def check_plan(plan: QuantPlan) -> None:
+    """Sizes and ranges of a loaded plan, so verification never allocates or shifts by what a damaged
+    export.json says (a plan px4mix wrote always passes)."""
+    if plan.kind not in ("nn", "baseline"):
+        raise ValueError(f"kind must be 'nn' or 'baseline', got {plan.kind!r:.40}")
+    if not 1 <= plan.n_motors <= MAX_MOTORS:
+        raise ValueError(f"n_motors {plan.n_motors} not in 1..{MAX_MOTORS}")
+    if not (1 <= len(plan.inputs_u) <= MAX_INPUTS and len(plan.inputs_x) <= MAX_INPUTS):
+        raise ValueError(f"{len(plan.inputs_u)} wrench and {len(plan.inputs_x)} state inputs (1..{MAX_INPUTS})")
+    for s in plan.inputs_u + plan.inputs_x:
+        if not (-64 <= s.frac <= 64 and all(np.isfinite([s.offset, s.lo, s.hi])) and s.lo <= s.hi):
+            raise ValueError(f"input {s.name!r:.40}: needs frac in -64..64 and finite offset <= lo..hi")
+    if not (0 <= plan.out_frac <= 62 and np.isfinite(plan.out_lo) and np.isfinite(plan.out_hi)
+            and plan.out_lo < plan.out_hi):
+        raise ValueError("output: needs out_frac in 0..62 and finite out_lo < out_hi")
+    _check_layer(plan.alloc, "alloc")
+    for i, layer in enumerate(plan.layers):
+        _check_layer(layer, f"layers[{i}]")
+    if plan.norm is not None:
+        _check_layer(plan.norm, "norm")
+    pairs, shift = np.asarray(plan.prod_pairs), np.asarray(plan.prod_shift)
+    n_in = len(plan.inputs_u) + len(plan.inputs_x)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_in or len(shift) != len(pairs)
+                       or shift.min() < 0 or shift.max() > 62):
+        raise ValueError("prod_pairs/prod_shift: pairs must index the inputs, one shift in 0..62 each")
+    sps = np.asarray(plan.sqrt_pre_shift)
+    if sps.size and (sps.min() < 0 or sps.max() > 31):
+        raise ValueError("sqrt_pre_shift must be in 0..31")
+
+
+def load_checked_export(export_dir: str | Path) -> ExportDir:
+    """``load_export`` plus what verification reads from it: the plan's sizes and ranges, the held-out inputs
+    and the model artifact. Damage is one LogFormatError naming the file."""
+    import zipfile
+
+    exp = load_export(export_dir)
+    meta_path = exp.directory / "export.json"
+    try:
+        check_plan(exp.plan)
+    except (ValueError, TypeError, OverflowError) as e:
+        raise LogFormatError(f"{meta_path}: bad plan: {e}") from None
+    try:
+        u, x = exp.heldout()
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise LogFormatError(f"{exp.directory / 'heldout.npz'}: unreadable held-out inputs: {e}") from None
+    if u.ndim != 2 or x.ndim != 2 or len(u) != len(x) or u.shape[1] != len(exp.plan.inputs_u) \
+            or x.shape[1] != exp.plan.n_x:
+        raise LogFormatError(f"{exp.directory / 'heldout.npz'}: held-out inputs of shapes {u.shape}, {x.shape} do "
+                             f"not match the plan ({len(exp.plan.inputs_u)} wrench, {exp.plan.n_x} state inputs)")
+    try:
+        art = exp.artifact()
+    except (zipfile.BadZipFile, KeyError) as e:
+        raise LogFormatError(f"{exp.directory / 'model'}: unreadable model artifact: {e}") from None
+    del art
+    return exp
 
 
 # --- test vectors ----------------------------------------------------------------------------------------------
@@ -173,7 +257,7 @@ def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRAC
 
 
 def verify(export_dir: str | Path, opts: VerifyOptions = VerifyOptions(), progress=None) -> dict:
-    exp = load_export(export_dir)
+    exp = load_checked_export(export_dir)
     step = progress or (lambda msg: None)
     step("host build and bit-exactness")
     host = verify_host(exp, opts)
