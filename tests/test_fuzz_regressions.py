@@ -1,0 +1,254 @@
+"""Regression tests for what the fuzz campaign (tools/fuzz_campaign.py, issue 15) found. Each damaged input is
+rebuilt here from a real log in ../shared/logs by the mutation the campaign recorded (never copied into the
+repo), or is a small file under tests/data/fuzz/ (run by ``test_kept_reproducers_are_clean``)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from px4mix.cli import main  # noqa: E402
+from px4mix.errors import ConfigError, LogFormatError  # noqa: E402
+from px4mix.logs import read_log  # noqa: E402
+from px4mix.logs.ulog.reader import read_ulog_params  # noqa: E402
+from tools.fuzz import mutate as M  # noqa: E402
+from tools.fuzz.targets import TARGETS, Input  # noqa: E402
+from tools.fuzz.worker import FAILURES, run_one, write_input  # noqa: E402
+
+LOGS = ROOT.parent / "shared" / "logs"
+EVENTS = LOGS / "px4" / "sample_px4_events.ulg"
+DATA = ROOT / "tests" / "data" / "fuzz"
+needs_logs = pytest.mark.skipif(not EVENTS.is_file(), reason=f"real logs not found at {LOGS}")
+
+
+def _read(path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return read_log(path)
+
+
+def _message(data: bytes, typ: bytes, startswith: bytes):
+    for off, size, t in M.ulog_messages(data, 200000):
+        if t == typ[0] and startswith in data[off + 3: off + 3 + size]:
+            return off, size, t
+    raise AssertionError(startswith)
+
+
+def _retype_param(data: bytes, name: str, new_type: str) -> tuple[bytes, int]:
+    """The campaign's ``ulog_info_or_param`` 'key type' mutation on one named parameter."""
+    off, size, t = _message(data, b"P", f" {name}".encode())
+    body = data[off + 3: off + 3 + size]
+    klen = body[0]
+    key = f"{new_type} {name}".encode()
+    return M._replace_msg(data, off, size, t, bytes([len(key)]) + key + body[1 + klen:]), off
+
+
+@pytest.fixture(scope="module")
+def events_full():
+    return _read(EVENTS)
+
+
+@needs_logs
+@pytest.mark.parametrize("new_type", ["uint8_t[4]", "int32_t[0]", "char[4]", "bogus"])
+def test_param_with_damaged_type_costs_that_parameter_only(tmp_path, events_full, new_type):
+    """60 of the issue's 62 internal errors: pyulog hands back raw bytes (or a str for char[]) for a parameter
+    whose type a flipped byte changed, and float() of it raised ValueError (ulog.py:343)."""
+    data, off = _retype_param(EVENTS.read_bytes(), "THR_MDL_FAC", new_type)
+    p = tmp_path / "p.ulg"
+    p.write_bytes(data)
+    log = _read(p)
+    assert "THR_MDL_FAC" not in log.meta.params
+    assert len(log.meta.params) == len(events_full.meta.params) - 1
+    assert any(f"parameter THR_MDL_FAC (message at byte {off})" in c for c in log.meta.corruption)
+    for name, sig in events_full.signals.items():  # the data section is untouched, so every signal reads whole
+        np.testing.assert_array_equal(log.signals[name].values, sig.values)
+    params = read_ulog_params(p)  # the vehicle path (`--vehicle LOG.ulg`) had the same float() crash
+    assert "THR_MDL_FAC" not in params and params["CA_ROTOR0_CT"] == events_full.meta.params["CA_ROTOR0_CT"]
+
+
+@needs_logs
+def test_format_without_timestamp_skips_that_topic_and_reads_the_rest(tmp_path, events_full):
+    """2 of the 62: a damaged format definition without a timestamp field raised KeyError('timestamp')
+    (ulog.py:246); pyulog also stopped parsing the whole data section at that topic's first message."""
+    data = EVENTS.read_bytes()
+    off, size, t = _message(data, b"F", b"vehicle_angular_velocity:")
+    text = data[off + 3: off + 3 + size].replace(b"uint64_t timestamp;", b"uint64_t timestamq;", 1)
+    p = tmp_path / "f.ulg"
+    p.write_bytes(M._replace_msg(data, off, size, t, text))
+    log = _read(p)
+    assert log.meta.corruption == [f"format definition of vehicle_angular_velocity at byte {off} has no uint64_t "
+                                   "timestamp field: topic skipped"]
+    lost = set(events_full.signals) - set(log.signals)
+    assert [s.value for s in lost] == ["angular_acceleration_frd"]  # only what that topic alone provides
+    for name in ("motor_output", "thrust_setpoint", "attitude_q", "battery_voltage"):
+        from px4mix.flightlog import SignalName
+
+        s = SignalName(name)
+        np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)
+
+
+@needs_logs
+def test_cli_reports_damaged_params_and_exits_0_not_1(tmp_path, capsys):
+    data, _ = _retype_param(EVENTS.read_bytes(), "MPC_THR_HOVER", "uint8_t[4]")
+    p = tmp_path / "p.ulg"
+    p.write_bytes(data)
+    before = p.read_bytes()
+    assert main(["-q", "inspect", str(p)]) == 0
+    assert p.read_bytes() == before  # inputs are never modified
+
+
+@needs_logs
+def test_damaged_definitions_do_not_hang_the_parameter_reader(tmp_path):
+    """pyulog's definitions loop steps back over an unknown message and can spin forever on a truncated one;
+    the campaign's vehicle target hung there (seed 15: quadrotor_local.ulg definitions + 20 kB, bytes
+    [20103, 20109) duplicated at 90332). The framing scan now cuts the definitions at the damage first."""
+    data = (LOGS / "px4" / "quadrotor_local.ulg").read_bytes()
+    msgs = M.ulog_messages(data, 200000)
+    defs_end = next(o for o, s, t in msgs if t in b"ADL")
+    head = data[: defs_end + 20000]
+    head = head[:90332] + head[20103:20109] + head[90332:]
+    p = tmp_path / "v.ulg"
+    p.write_bytes(head)
+    outcome, det = run_one(TARGETS["vehicle"], p, 20.0)
+    assert outcome == "ok", det
+    params = read_ulog_params(p)
+    assert len(params) > 100  # the parameters before the damage
+
+
+def _scenario(tmp_path, text: str) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("body, match", [
+    ("vehicle = 0.0\n[[mission]]\ntype = 'land'\n", r"vehicle must be a preset name or a file path, got 0.0"),
+    ("mission = ['x']\n", r"mission\[0\]: must be a table with a type, got str"),
+    ("[[mission]]\ntype = [1, 2]\n", r"mission\[0\]: unknown type \[1, 2\]"),
+    ("[[mission]]\ntype = 'waypoints'\npoints = [[0.0, -9223372036854775808, 5.0]]\n",
+     r"mission\[0\] \(waypoints\): points must be"),
+    ("[[mission]]\ntype = 'hover'\nduration_s = 1e300\n", r"hover\): duration_s must be a finite number"),
+    ("[[mission]]\ntype = 'hover'\nduration_s = 90000.0\n", r"longer than 21600 s of simulated time"),
+    ("[[mission]]\ntype = 'doublet'\naxis = 'roll'\namplitude = 1.0\nrepeats = 90000\npause_s = 1.0\n",
+     r"longer than 21600 s"),
+    ("[[mission]]\ntype = 'figure8'\nsize_m = 0.0\n", r"size_m must be > 0"),
+    ("[physics]\nrate_hz = nan\n[[mission]]\ntype = 'land'\n", r"\[physics\] rate_hz must be a finite number"),
+    ("seed = 1e308\n[[mission]]\ntype = 'land'\n", r"seed must be an integer"),
+    ("[initial]\nnorth_east_m = [1.0]\n[[mission]]\ntype = 'land'\n", r"north_east_m must be \[n, e\]"),
+    ("effects = 3\n[[mission]]\ntype = 'land'\n", r"effects must be an array"),
+    ("[logging]\nsensor_combined = inf\n[[mission]]\ntype = 'land'\n", r"sensor_combined must be a rate"),
+])
+def test_scenario_values_are_validated_where_they_enter(tmp_path, body, match):
+    """The campaign's scenario target: non-table segments, unhashable types, NaN physics, a waypoint at -2^63 m
+    (a 2 GB setpoint array: a MemoryError) are each one ConfigError (exit 6) naming the file and key."""
+    from px4mix.sim.scenario import compile_mission, load_scenario
+
+    p = _scenario(tmp_path, body)
+    with pytest.raises(ConfigError, match=match) as e:
+        compile_mission(load_scenario(p), 0.004)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("body, match", [
+    ("preset = ['sih_quadx']\n", r"'preset' must be a preset name, got list"),
+    ("[params]\nSIH_MASS = 'heavy'\n", r"\[params\] SIH_MASS must be a finite number"),
+    ("params = 3\n", r"'params' must be a table"),
+    ("[extra]\nrotor_radius_m = [1, 2]\n", r"\[extra\] rotor_radius_m must be a finite number"),
+])
+def test_vehicle_toml_types_are_validated(tmp_path, body, match):
+    from px4mix.vehicle import load_vehicle
+
+    p = tmp_path / "v.toml"
+    p.write_text(body)
+    with pytest.raises(ConfigError, match=match):
+        load_vehicle(p)
+
+
+_ACSL_MAP = {"time": {"column": "t"}, "signals": {"battery_voltage": {"columns": ["v"]}}}
+
+
+@pytest.mark.parametrize("patch, match", [
+    ({"format": {"header_row": [[1, 2], [3]]}}, r"\[format\] header_row must be an integer >= 0"),
+    ({"extra": 3}, r"\[extra\] must be a table"),
+    ({"signals": {"battery_voltage": 1e-300}}, r"\[signals.battery_voltage\] must be a table"),
+    ({"signals": []}, r"\[signals\] must hold one"),
+    ({"signals": {"battery_voltage": {"columns": 1000000}}}, r"columns must be a list of column names"),
+    ({"signals": {"battery_voltage": {"columns": ["v"], "scale": "x"}}}, r"scale must be a finite number"),
+    ({"time": {"column": "t", "scale": float("nan")}}, r"\[time\] scale must be a finite non-zero number"),
+    ({"format": {"line_prefix": "(["}}, r"line_prefix is not a regular expression"),
+    ({"meta": {"rotor_count": 1e9}}, r"rotor_count must be an integer in 1..64"),
+])
+def test_csv_mapping_is_validated_where_it_enters(tmp_path, patch, match):
+    from px4mix.logs.csv.reader import read_csv_log
+
+    p = tmp_path / "x.csv"
+    p.write_text("t,v\n0.0,12.0\n0.1,12.1\n")
+    with pytest.raises(ConfigError, match=match):
+        read_csv_log(p, mapping={**_ACSL_MAP, **patch})
+
+
+@pytest.fixture(scope="module")
+def export_dir(tmp_path_factory):
+    from px4mix.export import export_model
+    from px4mix.export.examples import paper_nn_artifact, sample_inputs
+    from px4mix.models.artifact import save_artifact
+
+    d = tmp_path_factory.mktemp("fz_export")
+    save_artifact(d / "m", paper_nn_artifact())
+    return export_model(d / "m", d / "e", calibration=sample_inputs(6000, 1), onnx=False).directory
+
+
+def _damaged_export(export_dir, tmp_path, name, fn, fix_hash=True):
+    import hashlib
+
+    d = tmp_path / "e"
+    shutil.copytree(export_dir, d)
+    meta = json.loads((d / "export.json").read_text())
+    if name == "export.json":
+        (d / name).write_text(json.dumps(fn(meta)))
+        return d
+    f = d / name
+    f.write_bytes(fn(f.read_bytes()))
+    if fix_hash and name in meta["files"]:
+        meta["files"][name] = hashlib.sha256(f.read_bytes()).hexdigest()
+        (d / "export.json").write_text(json.dumps(meta))
+    return d
+
+
+@pytest.mark.parametrize("name, fn, match", [
+    ("heldout.npz", lambda b: b[:-59], r"heldout.npz: unreadable held-out inputs"),
+    ("model/weights.npz", lambda b: b[:3744] + b[3756:], r"weights.npz: unreadable weights"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "n_motors": 4_000_000}}, r"bad plan: n_motors 4000000"),
+    ("export.json", lambda m: [m], r"not a px4mix export \(a JSON list"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "out_frac": 10**30}}, r"bad plan"),
+    ("export.json", lambda m: {**m, "files": [1]}, r"'files' must map file names"),
+])
+def test_damaged_export_directories_are_one_clean_error(export_dir, tmp_path, name, fn, match):
+    """verify's input: a damaged .npz (BadZipFile, OSError), an absurd n_motors (MemoryError) or an int too big
+    for int64 (OverflowError) are LogFormatError (exit 4), found where the directory is loaded."""
+    from px4mix.export.verify import load_checked_export
+
+    d = _damaged_export(export_dir, tmp_path, name, fn)
+    with pytest.raises(LogFormatError, match=match):
+        load_checked_export(d)
+
+
+def test_kept_reproducers_are_clean(tmp_path):
+    """Every reproducer kept under tests/data/fuzz/ (small, px4mix-made files) now ends ok or in a clean error."""
+    manifest = json.loads((DATA / "manifest.json").read_text())
+    assert manifest
+    for entry in manifest:
+        files = {k: (DATA / v).read_bytes() for k, v in entry["files"].items()}
+        path = write_input(Input(files, entry["main"]), tmp_path / entry["id"])
+        outcome, det = run_one(TARGETS[entry["target"]], path, 20.0)
+        assert outcome not in FAILURES, (entry, det)
+        assert outcome == entry["expect"], (entry, outcome, det)
