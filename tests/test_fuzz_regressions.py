@@ -173,6 +173,22 @@ def test_vehicle_toml_types_are_validated(tmp_path, body, match):
         load_vehicle(p)
 
 
+def test_error_quoting_file_content_stays_one_line(tmp_path):
+    """The campaign's csv target (seed 15, #254): an unbalanced quote in the header swallowed the following lines
+    into one column name, and the error quoting it spanned many lines (outcome bad_message)."""
+    from px4mix.logs.csv.reader import read_csv_log
+
+    p = tmp_path / "q.csv"
+    p.write_text('t_s,angular_velocity_frd.x,"angular_velocity_frd.y,angular_velocity_frd.z\n0.0,1,2",3\n0.1,1,2,3\n')
+    with pytest.raises(LogFormatError, match=r"signal 'angular_velocity_frd' needs columns") as e:
+        read_csv_log(p)
+    assert "\n" not in str(e.value) and len(str(e.value)) < 400
+    p.write_text("t_s,battery_voltage.v\n0.0,12\n0.1,\"1\n2\"\n")
+    with pytest.raises(LogFormatError, match=r"is not a number") as e:
+        read_csv_log(p)
+    assert "\n" not in str(e.value)
+
+
 _ACSL_MAP = {"time": {"column": "t"}, "signals": {"battery_voltage": {"columns": ["v"]}}}
 
 

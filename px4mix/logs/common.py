@@ -25,6 +25,13 @@ _PWM_PAIRS = (
     ("MOT_PWM_MIN", "MOT_PWM_MAX"),  # ArduPilot (0/0 means: use RC3_MIN/MAX)
     ("RC3_MIN", "RC3_MAX"),  # ArduPilot throttle channel range, MOT_PWM_* fallback
 )
+def shown(text, limit: int = 60) -> str:
+    """File content quoted in an error message: newlines and other control characters escaped and the text cut
+    to ``limit`` characters, so the message stays one line whatever the file holds."""
+    s = repr(str(text))[1:-1]
+    return s if len(s) <= limit else s[:limit] + "..."
+
+
 _ARDUPILOT_MOTOR_FUNCTIONS = {**{33 + k: k for k in range(8)}, **{82 + k: 8 + k for k in range(4)}}
 
 

@@ -231,7 +231,7 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
     rates = dict(DEFAULT_LOG_RATES_HZ)
     for k, v in logging_table.items():
         if k not in rates:
-            raise ConfigError(f"{where}: [logging] unknown topic '{k}' (known: {', '.join(rates)})")
+            raise ConfigError(f"{where}: [logging] unknown topic {k!r:.60} (known: {', '.join(rates)})")
         if not (_finite(v, MAX_RATE_HZ) and v > 0):
             raise ConfigError(f"{where}: [logging] {k} must be a rate in (0, {MAX_RATE_HZ:g}] Hz, got {v!r:.40}")
         rates[k] = float(v)

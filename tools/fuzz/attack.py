@@ -44,9 +44,9 @@ def _pack(enc, msg) -> bytes:
 def _hostile_msgs(rng, mav, target: int):
     """Messages the vehicle parses with NaN/inf in float fields and limits in ints (invalid for the vehicle)."""
     v = rng.choice((NAN, INF, -INF))
-    c = rng.choice((mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LAND,
-                    mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_REQUEST_MESSAGE,
-                    mav.MAV_CMD_GET_MESSAGE_INTERVAL, 65535, 0, 31000))
+    # not NAV_LAND / NAV_TAKEOFF: MAVLink reads NaN there as "use the default", so those would be valid commands
+    c = rng.choice((mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 65535, 0, 31000))
     return rng.choice((
         lambda: mav.MAVLink_command_long_message(target, 1, c, rng.randrange(256), v, v, v, v, v, v, v),
         lambda: mav.MAVLink_command_int_message(target, 1, rng.choice((0, 1, 255)), c, 0, 0, v, v, v, v,

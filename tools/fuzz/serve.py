@@ -248,6 +248,7 @@ def run_serve_lockstep(args) -> int:
 
 def run_serve(args) -> int:
     os.environ.setdefault("MAVLINK20", "1")
+    logging.getLogger("px4mix").setLevel(logging.WARNING)  # the vehicle logs every refused command at INFO
     if args.clock == "lockstep":
         return run_serve_lockstep(args)
     from px4mix.mavlink.server import serve

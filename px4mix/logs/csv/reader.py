@@ -55,7 +55,7 @@ from px4mix.errors import ConfigError, InputFileError, LogFormatError
 from px4mix.flightlog import SIGNAL_SPECS, FlightLog, LogMetadata, Signal, SignalName
 from px4mix.frames import R_frd2ned_from_quat, enu_to_ned, flu_to_frd, quat_from_R_frd2ned
 from px4mix.logs import check_input_file
-from px4mix.logs.common import attach_segments
+from px4mix.logs.common import attach_segments, shown
 
 # pandas >= 3 parses floats round-trip exactly by default and deprecates the option
 _ROUND_TRIP = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
@@ -105,7 +105,7 @@ def _read_canonical(path: Path) -> FlightLog:
     if frame.columns.size == 0 or frame.columns[0] != "t_s":
         first = str(frame.columns[0]) if frame.columns.size else ""
         raise LogFormatError(f"{path}: not a canonical px4mix CSV (first column must be 't_s', found "
-                             f"'{first[:40]}{'...' if len(first) > 40 else ''}'); {_mapping_hint(path)}")
+                             f"'{shown(first, 40)}'); {_mapping_hint(path)}")
     meta = LogMetadata(path=str(path), source_format="csv")
     t = _time(path, frame, "t_s", 1.0, meta, sort=False)
     groups: dict[str, list[str]] = {}
@@ -117,14 +117,15 @@ def _read_canonical(path: Path) -> FlightLog:
         try:
             name = SignalName(sig)
         except ValueError:
-            meta.warnings.append(f"column(s) {', '.join(f'{sig}.{s}' for s in subs)}: not a canonical signal, ignored")
+            meta.warnings.append(f"column(s) {shown(', '.join(f'{sig}.{s}' for s in subs), 200)}: not a canonical "
+                                 "signal, ignored")
             continue
         want = SIGNAL_SPECS[name].columns
         if want is None:
             want = tuple(f"m{i}" for i in range(len(subs)))
         if tuple(subs) != tuple(want):
             raise LogFormatError(f"{path}: signal '{sig}' needs columns {', '.join(f'{sig}.{c}' for c in want)} "
-                                 f"in that order, found {', '.join(f'{sig}.{c}' for c in subs)}")
+                                 f"in that order, found {shown(', '.join(f'{sig}.{c}' for c in subs), 200)}")
         cols = [f"{sig}.{c}" for c in subs]
         values = _numeric(path, frame, cols)
         rows = np.isfinite(values).any(axis=1)
@@ -159,7 +160,8 @@ def _numeric(path: Path, frame: pd.DataFrame, cols: list[str], lines: np.ndarray
             num = pd.to_numeric(col, errors="coerce")
             bad = np.flatnonzero(num.isna().to_numpy() & col.notna().to_numpy() & (col.astype(str).str.strip() != ""))
             if bad.size:
-                raise LogFormatError(f"{path}: column '{c}' line {lines[bad[0]]}: '{col.iloc[bad[0]]}' is not a number")
+                raise LogFormatError(f"{path}: column '{shown(c)}' line {lines[bad[0]]}: '{shown(col.iloc[bad[0]])}' "
+                                     "is not a number")
             col = num
         out[:, j] = col.to_numpy(dtype=np.float64)
     return out
@@ -169,18 +171,18 @@ def _time(path: Path, frame: pd.DataFrame, col: str, scale: float, meta: LogMeta
           lines: np.ndarray | None = None) -> np.ndarray:
     lines = np.arange(len(frame)) + 2 if lines is None else lines
     if col not in frame.columns:
-        raise LogFormatError(f"{path}: no time column '{col}' (columns: {', '.join(map(str, frame.columns[:8]))}"
-                             f"{', ...' if frame.columns.size > 8 else ''})")
+        raise LogFormatError(f"{path}: no time column '{shown(col)}' (columns: "
+                             f"{shown(', '.join(map(str, frame.columns[:8])), 200)}{', ...' if frame.columns.size > 8 else ''})")
     t = _numeric(path, frame, [col], lines)[:, 0] * scale
     if t.size == 0:
         raise LogFormatError(f"{path}: no data rows")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
-        raise LogFormatError(f"{path}: column '{col}' line {lines[bad[0]]}: time is empty or not finite "
+        raise LogFormatError(f"{path}: column '{shown(col)}' line {lines[bad[0]]}: time is empty or not finite "
                              f"({bad.size} such rows)")
     back = np.flatnonzero(np.diff(t) < 0)
     if back.size:
-        msg = (f"column '{col}' line {lines[back[0] + 1]}: time goes backwards "
+        msg = (f"column '{shown(col)}' line {lines[back[0] + 1]}: time goes backwards "
                f"({t[back[0]]:.6g} -> {t[back[0] + 1]:.6g} s; {back.size} such steps)")
         if not sort:
             raise LogFormatError(f"{path}: {msg}; set [time] sort = true in the mapping to sort instead")
@@ -258,7 +260,7 @@ def check_mapping(spec: dict, where: str) -> None:
                 continue  # unknown keys inside a table are ignored, as before (forward compatible)
             ok, what = schema[key]
             if not ok(value):
-                raise ConfigError(f"{where}: [{name}] {key} must be {what}, got {value!r:.40}")
+                raise ConfigError(f"{where}: [{shown(name)}] {shown(key)} must be {what}, got {value!r:.40}")
     for key in ("line_prefix", "detect"):
         if key in spec.get("format", {}):
             try:
@@ -288,7 +290,7 @@ def _read_mapped(path: Path, spec: dict, where: str) -> FlightLog:
     if "start_utc_column" in tspec:
         col = tspec["start_utc_column"]
         if col not in frame.columns:
-            raise ConfigError(f"{where}: [time] start_utc_column '{col}' is not a column of {path}")
+            raise ConfigError(f"{where}: [time] start_utc_column '{shown(col)}' is not a column of {path}")
         meta.start_time_utc_s = float(_numeric(path, frame, [col], lines)[0, 0]) * float(tspec.get("start_utc_scale", 1.0))
     zero = tspec.get("zero", "first")
     if zero not in ("first", "none"):
@@ -303,7 +305,7 @@ def _read_mapped(path: Path, spec: dict, where: str) -> FlightLog:
     if extra:
         missing = [c for c in extra if c not in frame.columns]
         if missing:
-            raise ConfigError(f"{where}: [extra] column '{missing[0]}' is not a column of {path}")
+            raise ConfigError(f"{where}: [extra] column '{shown(missing[0])}' is not a column of {path}")
         meta.extra["csv"] = {"t_s": t, **{c: _numeric(path, frame, [c], lines)[:, 0] for c in extra}}
     if not flog.signals:
         raise ConfigError(f"{where}: maps no signals ([signals.<name>] tables)")
@@ -392,7 +394,7 @@ def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:
     try:
         name = SignalName(sig)
     except ValueError:
-        raise ConfigError(f"{where}: [signals.{sig}] is not a canonical signal "
+        raise ConfigError(f"{where}: [signals.{shown(sig)}] is not a canonical signal "
                           f"({', '.join(s.value for s in SignalName)})") from None
     cols = list(sspec.get("columns", []))
     canon = SIGNAL_SPECS[name]
@@ -401,7 +403,7 @@ def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:
                           f"source columns, got {len(cols)}")
     for c in cols:
         if c not in frame.columns:
-            raise ConfigError(f"{where}: [signals.{sig}] column '{c}' is not a column of {path.name}")
+            raise ConfigError(f"{where}: [signals.{shown(sig)}] column '{shown(c)}' is not a column of {path.name}")
     v = _numeric(path, frame, cols, lines)
     src_units = sspec.get("units")
     if src_units is not None and src_units != canon.units:
