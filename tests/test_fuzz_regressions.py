@@ -97,6 +97,34 @@ def test_format_without_timestamp_skips_that_topic_and_reads_the_rest(tmp_path, 
 
 
 @needs_logs
+@pytest.mark.parametrize("damage", ["junk", "duplicate", "zeros"])
+def test_a_damaged_data_region_costs_that_region_only(tmp_path, events_full, damage):
+    """The campaign's ULog damage (random bytes, duplicated and zeroed ranges in the data section): reading
+    resumes where the framing does, so the data after the damage is read; no sample is invented (every sample
+    is one of the undamaged read) and a duplicated range adds no stale samples. Before, everything after the
+    first damaged byte was lost."""
+    from px4mix.logs.ulog.reader import scan_frames
+
+    src = EVENTS.read_bytes()
+    P = scan_frames(src).positions
+    a, b = int(P[int(len(P) * 0.5)]), int(P[int(len(P) * 0.55)])
+    data = {"junk": src[:a + 5] + bytes(range(256)) * 3 + src[a + 5:], "duplicate": src[:b] + src[a + 5:b] + src[b:],
+            "zeros": src[:a + 5] + bytes(4000) + src[a + 4005:]}[damage]
+    p = tmp_path / "d.ulg"
+    p.write_bytes(data)
+    log = _read(p)
+    assert "damaged region(s) skipped" in log.meta.corruption[0] and "the rest read" in log.meta.corruption[0]
+    lost = 0
+    for name, ref in events_full.signals.items():
+        got = log.signals[name]
+        idx = np.searchsorted(ref.t_s, got.t_s)
+        assert np.array_equal(ref.t_s[idx], got.t_s) and np.array_equal(ref.values[idx], got.values, equal_nan=True), name
+        lost += len(ref) - len(got)
+    assert log.duration_s == events_full.duration_s
+    assert lost <= {"junk": 5, "duplicate": 5, "zeros": 200}[damage], lost
+
+
+@needs_logs
 def test_cli_reports_damaged_params_and_exits_0_not_1(tmp_path, capsys):
     data, _ = _retype_param(EVENTS.read_bytes(), "MPC_THR_HOVER", "uint8_t[4]")
     p = tmp_path / "p.ulg"

@@ -78,6 +78,23 @@ def assert_prefix(part, full):
         np.testing.assert_array_equal(s.values, ref.values[:n], err_msg=name.value)
 
 
+def _subset_index(t_part, t_full, atol: float = 1e-9) -> np.ndarray | None:
+    idx = np.clip(np.searchsorted(t_full, t_part - atol), 0, max(len(t_full) - 1, 0))
+    return idx if len(t_full) and np.all(np.abs(t_full[idx] - t_part) <= atol) else None
+
+
+def assert_subset(part, full, shift_s: float = 0.0, same_source_only: bool = False):
+    """Every sample of a read around damage is a sample of the full read (same time, same values): a damaged
+    region costs samples, it never adds any (issue 15: the rest of the file after the damage is read)."""
+    for name, s in part.signals.items():
+        ref = full.signals[name]
+        if same_source_only and s.source != ref.source:
+            continue
+        idx = _subset_index(s.t_s + shift_s, ref.t_s)
+        assert idx is not None and np.unique(idx).size == idx.size, name.value
+        assert np.array_equal(s.values, ref.values[idx], equal_nan=True), name.value
+
+
 # --- missing, empty, wrong format ----------------------------------------------------------------------------
 
 def test_nonexistent_empty_directory_png(tmp_path):
@@ -132,12 +149,16 @@ def test_random_bytes_spliced_in(tmp_path, events_full, where):
     at = int(P[int(len(P) * 0.6)]) + (0 if where == "boundary" else 9)
     path = tmp_path / f"splice_{where}.ulg"
     path.write_bytes(buf[:at] + rng.integers(0, 256, 300, dtype=np.uint8).tobytes() + buf[at:])
-    with pytest.warns(ULogDamageWarning, match=r"garbled: invalid message .* at byte \d+.*; read the first \d+"):
+    with pytest.warns(ULogDamageWarning, match=r"garbled: invalid message .* at byte \d+.*; 1 damaged region\(s\) "
+                                               r"skipped \(\d+ bytes: \[\d+, \d+\)\), the rest read"):
         log = read_ulog(path)
-    read_to = int(log.meta.corruption[0].split("read the first ")[1].split()[0])
-    assert at - 2000 < read_to <= at  # stops at or just before the splice
-    assert_prefix(log, events_full)
-    assert log.duration_s > 15.0
+    a, b = map(int, log.meta.corruption[0].split("bytes: [")[1].split(")")[0].split(", "))
+    assert at - 2000 < a <= at and at + 300 <= b < at + 300 + 2000  # the skipped region covers the splice
+    assert log.signals
+    assert_subset(log, events_full)  # no garbage sample got in ...
+    for name, sig in events_full.signals.items():  # ... and the data after the splice is read (a damaged
+        assert len(sig) - 3 <= len(log.signals[name]) <= len(sig), name.value  # region costs a few samples)
+    assert log.duration_s == events_full.duration_s
 
 
 def test_garbled_definitions_is_an_error(tmp_path):
@@ -336,7 +357,7 @@ _ulog_junk = st.builds(lambda size, kind, body: struct.pack("<HB", size, kind) +
 @given(data=st.data(), junk=st.binary(min_size=1, max_size=200) | _ulog_junk)
 def test_damaged_ulog_never_breaks_the_reader(tmp_path_factory, fuzz_base_log, data, junk):
     """Either a LogFormatError naming the file, or a read that reports the damage at a byte offset and whose
-    every signal is an exact prefix of the undamaged read (junk never becomes samples). Regression:
+    every sample is a sample of the undamaged read (junk never becomes samples; after the junk reading resumes). Regression:
     at=90671 junk=b'\\x00' cut=90672 leaves 8 ms of data, where vehicle_acceleration beats sensor_combined
     as the faster specific-force source: a different source, not garbage; at=87537 junk=b'\\x00' cut=87538
     starts the time base 4 ms later (t0_us is the earliest timestamp read), so times are compared as t0 + t_s."""
@@ -354,9 +375,5 @@ def test_damaged_ulog_never_breaks_the_reader(tmp_path_factory, fuzz_base_log, d
     assert all(np.all(np.diff(s.t_s) >= 0) for s in log.signals.values())
     # t0 is the earliest timestamp read; a message logged after the cut may carry an earlier one
     shift_s = (log.meta.extra["t0_us"] - fuzz_base_log.meta.extra["t0_us"]) * 1e-6
-    for name, sig in log.signals.items():  # a source picked as "fastest" from a few samples may differ
-        ref = fuzz_base_log.signals[name]
-        if sig.source == ref.source:
-            n = len(sig)
-            assert n <= len(ref) and np.allclose(sig.t_s + shift_s, ref.t_s[:n], rtol=0, atol=1e-9), name
-            assert np.array_equal(sig.values, ref.values[:n], equal_nan=True), name
+    # a source picked as "fastest" from a few samples may differ; samples of the same source are a subset
+    assert_subset(log, fuzz_base_log, shift_s, same_source_only=True)

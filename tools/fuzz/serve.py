@@ -84,6 +84,14 @@ def _make_client_class():
             super()._command(cmd, *p)
 
         def _on_message(self, m) -> None:
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                from px4mix.mavlink.modes import FlightMode
+
+                mode = FlightMode.from_custom_mode(m.custom_mode)
+                state = (mode.name if mode else m.custom_mode, bool(m.base_mode & 128))
+                if state != getattr(self, "_last_state", None):
+                    self._last_state = state
+                    self.samples.events.append((self.t, f"vehicle {state[0]}{' armed' if state[1] else ''}"))
             sec = int(self.now() - self.t_wall0)
             self.telemetry[sec][m.get_type()] += 1
             if m.get_type() == "COMMAND_ACK" and self.pending.get(m.command):
@@ -120,7 +128,8 @@ def _make_client_class():
             if self.done:
                 self.sorties.append({"t": round(self.now() - self.t_wall0, 2),
                                      "seconds": round(self.now() - self._sortie_t0, 2),
-                                     "failed": self.failed, "events": [e[1] for e in self.samples.events]})
+                                     "failed": self.failed,
+                                     "events": [(round(t, 2), e) for t, e in self.samples.events]})
                 log.info("sortie %d: %s", len(self.sorties), self.failed or "landed and disarmed")
                 self._restart(t_s)
 

@@ -4,11 +4,15 @@ Reading steps
 1. The file is read once in chunks and its message framing walked (``scan_frames``): every message header
    (uint16 size, uint8 type) must chain to the next one; data messages must name a msg_id declared by a
    subscription ('A') and keep one size per msg_id; other types must have their fixed sizes and valid
-   level/key bytes. Reading stops two messages before the first message that breaks these rules (random
-   bytes occasionally frame as one valid message, and the message ahead of them holds the start of the
-   damage); a file that ends inside a message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
-   offset); damage inside the definitions section is a LogFormatError. Appended-data sections (FLAG_BITS
-   appended offsets) are walked as pyulog reads them.
+   level/key bytes. A damaged region starts two messages before the first message that breaks these rules
+   (random bytes occasionally frame as one valid message, and the message ahead of them holds the start of
+   the damage); a file that ends inside a message is truncated there. In the data section a damaged region
+   costs that region only (``resume_after_damage``): reading resumes at the first data message of a known
+   topic and size followed by RESYNC_CHAIN valid messages, resumed data messages not newer than their topic's
+   last sample (a duplicated range) are left out, and pyulog parses the kept byte ranges. A ULogDamageWarning
+   names the byte offsets. Damage inside the definitions section is a LogFormatError. Appended-data sections
+   (FLAG_BITS appended offsets) are walked as pyulog reads them; a damaged file with them is read up to the
+   damage.
 2. pyulog parses only the topics in px4_topics.TOPICS (its console output is captured and logged at debug).
 3. Time base: ``t_s = (timestamp_us - t0_us) * 1e-6`` where ``t0_us`` is the first timestamp, over the mapped
    topics, at or after the header's start timestamp (the earliest one if none is). Samples published before
@@ -120,14 +124,18 @@ def _u16(H: np.ndarray, j: int) -> np.ndarray:
     return H[:, j].astype(np.int64) | (H[:, j + 1].astype(np.int64) << 8)
 
 
-def _invalid(H: np.ndarray) -> np.ndarray:
-    """Per message: True if it cannot be a real ULog message at this place (see module docstring)."""
+def _invalid(H: np.ndarray, sizes_before: np.ndarray | None = None) -> np.ndarray:
+    """Per message: True if it cannot be a real ULog message at this place (see module docstring).
+    ``sizes_before`` (resuming after damage, all in the data section): per msg_id, -2 undeclared, -1 declared by
+    an earlier subscription, else the size its data messages had before the damage."""
     size, typ, byte3 = _u16(H, 0), H[:, 2], H[:, 3]
     bad = ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
     for t, cap in _SIZE_CAPS.items():
         bad |= (typ == t) & (size > cap)
     first_data = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
-    if first_data.size:
+    if sizes_before is not None:
+        bad |= np.isin(typ, np.frombuffer(b"BF", dtype=np.uint8))
+    elif first_data.size:
         bad[first_data[0]:] |= np.isin(typ[first_data[0]:], np.frombuffer(b"BF", dtype=np.uint8))
     bad |= (typ == ord("L")) & ((size < 9) | (byte3 < ord("0")) | (byte3 > ord("7")))
     bad |= (typ == ord("C")) & ((size < 11) | (byte3 < ord("0")) | (byte3 > ord("7")))
@@ -140,7 +148,12 @@ def _invalid(H: np.ndarray) -> np.ndarray:
     bad |= is_d & (size < 10)
     d_idx = np.flatnonzero(is_d & (size >= 10))
     msg_id = _u16(H[d_idx], 3)  # 'D': msg_id (2), then the topic's fields
-    bad[d_idx[~np.isin(msg_id, declared)]] = True
+    known = np.isin(msg_id, declared)
+    if sizes_before is not None:
+        before = sizes_before[msg_id]
+        known |= before > -2
+        bad[d_idx[(before >= 0) & (size[d_idx] != before)]] = True
+    bad[d_idx[~known]] = True
     if d_idx.size:
         _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
         bad[d_idx[size[d_idx] != size[d_idx][first][inverse]]] = True
@@ -190,6 +203,124 @@ def _scan(f, n: int) -> FrameScan:
         damage, reason = tail
         keep_n = int(np.searchsorted(P, damage))
     return FrameScan(n, P[:keep_n], damage, reason, data_start, _last_timestamp(H[:keep_n]), appended)
+
+
+RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
+MAX_RESYNCS = 64  # damaged regions skipped in one file before the rest is given up
+RESYNC_CHUNK = 1 << 18
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """What is read of a file damaged in its data section: byte ranges in file order and what was skipped."""
+
+    ranges: tuple[tuple[int, int], ...]  # [start, end) byte ranges handed to pyulog, the header first
+    skipped: tuple[tuple[int, int], ...]  # [start, end) of each damaged region left out
+    stale_messages: int  # data messages after a resync whose timestamp is not newer than the topic's last
+
+
+def _data_heads(P: np.ndarray, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """msg_id, size and timestamp of the data messages at offsets P (the file as a uint8 array)."""
+    size = arr[P].astype(np.int64) | (arr[P + 1].astype(np.int64) << 8)
+    mid = arr[P + 3].astype(np.int64) | (arr[P + 4].astype(np.int64) << 8)
+    ts = np.zeros(P.size, dtype=np.uint64)
+    for j in range(8):
+        ts |= arr[np.minimum(P + 5 + j, arr.size - 1)].astype(np.uint64) << np.uint64(8 * j)
+    return mid, size, ts
+
+
+def _find_resume(arr: np.ndarray, start: int, sizes: np.ndarray) -> int | None:
+    """First offset >= start where a data message of a known topic and size begins and RESYNC_CHAIN valid
+    messages follow (or the file ends cleanly after at least one)."""
+    n = arr.size
+    for c0 in range(start, n - 13, RESYNC_CHUNK):
+        c1 = min(n - 13, c0 + RESYNC_CHUNK)
+        o = np.arange(c0, c1)
+        o = o[arr[o + 2] == ord("D")]
+        if not o.size:
+            continue
+        mid, size, _ = _data_heads(o, arr)
+        o = o[(sizes[mid] >= 10) & (sizes[mid] == size)]
+        for cand in o:
+            if _chain_ok(arr, int(cand), sizes):
+                return int(cand)
+    return None
+
+
+def _chain_ok(arr: np.ndarray, o: int, sizes: np.ndarray) -> bool:
+    n, p, heads = arr.size, o, []
+    while len(heads) < RESYNC_CHAIN and p + 3 <= n:
+        size = int(arr[p]) | (int(arr[p + 1]) << 8)
+        if p + 3 + size > n:
+            break
+        heads.append(arr[np.minimum(np.arange(p, p + HEAD), n - 1)])
+        p += size + 3
+    if not heads or (len(heads) < RESYNC_CHAIN and p + 3 <= n):
+        return False
+    return not _invalid(np.stack(heads), sizes).any()
+
+
+def resume_after_damage(path: Path, scan: FrameScan) -> Resumed:
+    """The data section after each garbled region: find where the framing resumes (``_find_resume``), keep the
+    valid run from there, repeat. A resumed data message whose timestamp is not newer than its topic's last one
+    before the damage is stale (a duplicated range) and is left out, so damage never adds samples."""
+    with path.open("rb") as f:
+        buf = f.read()
+    arr = np.frombuffer(buf, dtype=np.uint8)
+    f = io.BytesIO(buf)
+    P = scan.positions
+    del buf
+    typ = arr[P + 2]
+    sizes = np.full(1 << 16, -2, dtype=np.int64)
+    A = P[typ == ord("A")]
+    sizes[arr[A + 4].astype(np.int64) | (arr[A + 5].astype(np.int64) << 8)] = -1
+    last_ts = np.zeros(1 << 16, dtype=np.uint64)
+    D = P[typ == ord("D")]
+    if D.size:
+        mid, size, ts = _data_heads(D, arr)
+        sizes[mid] = size
+        np.maximum.at(last_ts, mid, ts)
+    ranges, skipped, stale = [(0, int(scan.damage_offset))], [], 0
+    pos = int(scan.damage_offset)
+    for _ in range(MAX_RESYNCS):
+        r = _find_resume(arr, pos + 1, sizes)
+        if r is None:
+            skipped.append((pos, arr.size))
+            break
+        P2, H2, end = _heads(f, arr.size, [r, arr.size])
+        if end > arr.size:  # the file ends inside the last message
+            P2, H2 = P2[:-1], H2[:-1]
+        bad = np.flatnonzero(_invalid(H2, sizes))
+        k = max(0, int(bad[0]) - SUSPECT_BEFORE_DAMAGE) if bad.size else P2.size
+        P2, H2 = P2[:k], H2[:k]
+        skipped.append((pos, r))
+        is_d = H2[:, 2] == ord("D")
+        keep = np.ones(P2.size, dtype=bool)
+        if is_d.any():
+            mid, size, ts = _data_heads(P2[is_d], arr)
+            fresh = ts > last_ts[mid]  # the first resumed sample of a topic must be newer than its last one
+            keep[np.flatnonzero(is_d)[~fresh]] = False
+            stale += int((~fresh).sum())
+            sizes[mid[sizes[mid] < 0]] = size[sizes[mid] < 0]
+            np.maximum.at(last_ts, mid[fresh], ts[fresh])
+        is_a = H2[:, 2] == ord("A")
+        if is_a.any():
+            new = _u16(H2[is_a], 4)
+            sizes[new[sizes[new] == -2]] = -1
+        sz = _u16(H2, 0)
+        for i in np.flatnonzero(keep):  # contiguous runs of kept messages
+            a, b = int(P2[i]), int(P2[i] + sz[i] + 3)
+            if ranges and ranges[-1][1] == a:
+                ranges[-1] = (ranges[-1][0], b)
+            else:
+                ranges.append((a, b))
+        if not bad.size:
+            tail = int(P2[-1] + sz[-1] + 3) if P2.size else r
+            if tail < arr.size:  # stray bytes or a cut message at the very end
+                skipped.append((tail, arr.size))
+            break
+        pos = int(P2[-1] + sz[-1] + 3) if P2.size else r
+    return Resumed(tuple(ranges), tuple(skipped), stale)
 
 
 def _last_timestamp(H: np.ndarray) -> int | None:
@@ -432,18 +563,33 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
             meta.corruption.append(f"format definition of {name} at byte {at} has no uint64_t timestamp field: "
                                    "topic skipped")
     if scan.damage_offset is not None:
-        pct = 100.0 * scan.damage_offset / scan.size_bytes
-        text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
+        resumed = None
+        if scan.damage_reason.startswith("garbled") and not scan.appended_offsets:
+            resumed = resume_after_damage(path, scan)
+        if resumed is not None and len(resumed.ranges) > 1:
+            with path.open("rb") as f:
+                buf = f.read()
+            data = b"".join(buf[a:b] for a, b in resumed.ranges)
+            lost = sum(b - a for a, b in resumed.skipped)
+            regions = ", ".join(f"[{a}, {b})" for a, b in resumed.skipped[:5])
+            text = (f"{scan.damage_reason}; {len(resumed.skipped)} damaged region(s) skipped ({lost} bytes: "
+                    f"{regions}{', ...' if len(resumed.skipped) > 5 else ''}), the rest read"
+                    + (f"; {resumed.stale_messages} stale data messages after a resync left out"
+                       if resumed.stale_messages else ""))
+        else:
+            with path.open("rb") as f:
+                data = f.read(scan.damage_offset)
+            pct = 100.0 * scan.damage_offset / scan.size_bytes
+            text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
-        with path.open("rb") as f:
-            damaged = f.read(scan.damage_offset)
-        u = _parse(path, io.BytesIO(damaged), topics_wanted)
+        u = _parse(path, io.BytesIO(data), topics_wanted)
     else:
         with path.open("rb") as f:
             u = _parse(path, f, topics_wanted)
     if u.file_corruption and scan.damage_offset is None:
-        meta.corruption.append("pyulog reported corruption that the framing check did not locate")
+        meta.corruption.append(f"pyulog reported corruption somewhere in bytes {HEADER_SIZE}..{scan.size_bytes} "
+                               "that the framing check did not locate")
     data_list = _timed_data(path, u, meta)
     t0_us = _time_base(data_list, int(u.start_timestamp))
     topics = _topics(path, data_list, t0_us, meta)
