@@ -4,11 +4,15 @@ Reading steps
 1. The file is read once in chunks and its message framing walked (``scan_frames``): every message header
    (uint16 size, uint8 type) must chain to the next one; data messages must name a msg_id declared by a
    subscription ('A') and keep one size per msg_id; other types must have their fixed sizes and valid
-   level/key bytes. Reading stops two messages before the first message that breaks these rules (random
-   bytes occasionally frame as one valid message, and the message ahead of them holds the start of the
-   damage); a file that ends inside a message is truncated there. Damaged files are parsed up to the damage (a ULogDamageWarning names the byte
-   offset); damage inside the definitions section is a LogFormatError. Appended-data sections (FLAG_BITS
-   appended offsets) are walked as pyulog reads them.
+   level/key bytes. A damaged region starts two messages before the first message that breaks these rules
+   (random bytes occasionally frame as one valid message, and the message ahead of them holds the start of
+   the damage); a file that ends inside a message is truncated there. In the data section a damaged region
+   costs that region only (``resume_after_damage``): reading resumes at the first data message of a known
+   topic and size followed by RESYNC_CHAIN valid messages, resumed data messages not newer than their topic's
+   last sample (a duplicated range) are left out, and pyulog parses the kept byte ranges. A ULogDamageWarning
+   names the byte offsets. Damage inside the definitions section is a LogFormatError. Appended-data sections
+   (FLAG_BITS appended offsets) are walked as pyulog reads them; a damaged file with them is read up to the
+   damage.
 2. pyulog parses only the topics in px4_topics.TOPICS (its console output is captured and logged at debug).
 3. Time base: ``t_s = (timestamp_us - t0_us) * 1e-6`` where ``t0_us`` is the first timestamp, over the mapped
    topics, at or after the header's start timestamp (the earliest one if none is). Samples published before
@@ -120,14 +124,18 @@ def _u16(H: np.ndarray, j: int) -> np.ndarray:
     return H[:, j].astype(np.int64) | (H[:, j + 1].astype(np.int64) << 8)
 
 
-def _invalid(H: np.ndarray) -> np.ndarray:
-    """Per message: True if it cannot be a real ULog message at this place (see module docstring)."""
+def _invalid(H: np.ndarray, sizes_before: np.ndarray | None = None) -> np.ndarray:
+    """Per message: True if it cannot be a real ULog message at this place (see module docstring).
+    ``sizes_before`` (resuming after damage, all in the data section): per msg_id, -2 undeclared, -1 declared by
+    an earlier subscription, else the size its data messages had before the damage."""
     size, typ, byte3 = _u16(H, 0), H[:, 2], H[:, 3]
     bad = ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
     for t, cap in _SIZE_CAPS.items():
         bad |= (typ == t) & (size > cap)
     first_data = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
-    if first_data.size:
+    if sizes_before is not None:
+        bad |= np.isin(typ, np.frombuffer(b"BF", dtype=np.uint8))
+    elif first_data.size:
         bad[first_data[0]:] |= np.isin(typ[first_data[0]:], np.frombuffer(b"BF", dtype=np.uint8))
     bad |= (typ == ord("L")) & ((size < 9) | (byte3 < ord("0")) | (byte3 > ord("7")))
     bad |= (typ == ord("C")) & ((size < 11) | (byte3 < ord("0")) | (byte3 > ord("7")))
@@ -140,7 +148,12 @@ def _invalid(H: np.ndarray) -> np.ndarray:
     bad |= is_d & (size < 10)
     d_idx = np.flatnonzero(is_d & (size >= 10))
     msg_id = _u16(H[d_idx], 3)  # 'D': msg_id (2), then the topic's fields
-    bad[d_idx[~np.isin(msg_id, declared)]] = True
+    known = np.isin(msg_id, declared)
+    if sizes_before is not None:
+        before = sizes_before[msg_id]
+        known |= before > -2
+        bad[d_idx[(before >= 0) & (size[d_idx] != before)]] = True
+    bad[d_idx[~known]] = True
     if d_idx.size:
         _, first, inverse = np.unique(msg_id, return_index=True, return_inverse=True)
         bad[d_idx[size[d_idx] != size[d_idx][first][inverse]]] = True
@@ -192,6 +205,124 @@ def _scan(f, n: int) -> FrameScan:
     return FrameScan(n, P[:keep_n], damage, reason, data_start, _last_timestamp(H[:keep_n]), appended)
 
 
+RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
+MAX_RESYNCS = 64  # damaged regions skipped in one file before the rest is given up
+RESYNC_CHUNK = 1 << 18
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """What is read of a file damaged in its data section: byte ranges in file order and what was skipped."""
+
+    ranges: tuple[tuple[int, int], ...]  # [start, end) byte ranges handed to pyulog, the header first
+    skipped: tuple[tuple[int, int], ...]  # [start, end) of each damaged region left out
+    stale_messages: int  # data messages after a resync whose timestamp is not newer than the topic's last
+
+
+def _data_heads(P: np.ndarray, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """msg_id, size and timestamp of the data messages at offsets P (the file as a uint8 array)."""
+    size = arr[P].astype(np.int64) | (arr[P + 1].astype(np.int64) << 8)
+    mid = arr[P + 3].astype(np.int64) | (arr[P + 4].astype(np.int64) << 8)
+    ts = np.zeros(P.size, dtype=np.uint64)
+    for j in range(8):
+        ts |= arr[np.minimum(P + 5 + j, arr.size - 1)].astype(np.uint64) << np.uint64(8 * j)
+    return mid, size, ts
+
+
+def _find_resume(arr: np.ndarray, start: int, sizes: np.ndarray) -> int | None:
+    """First offset >= start where a data message of a known topic and size begins and RESYNC_CHAIN valid
+    messages follow (or the file ends cleanly after at least one)."""
+    n = arr.size
+    for c0 in range(start, n - 13, RESYNC_CHUNK):
+        c1 = min(n - 13, c0 + RESYNC_CHUNK)
+        o = np.arange(c0, c1)
+        o = o[arr[o + 2] == ord("D")]
+        if not o.size:
+            continue
+        mid, size, _ = _data_heads(o, arr)
+        o = o[(sizes[mid] >= 10) & (sizes[mid] == size)]
+        for cand in o:
+            if _chain_ok(arr, int(cand), sizes):
+                return int(cand)
+    return None
+
+
+def _chain_ok(arr: np.ndarray, o: int, sizes: np.ndarray) -> bool:
+    n, p, heads = arr.size, o, []
+    while len(heads) < RESYNC_CHAIN and p + 3 <= n:
+        size = int(arr[p]) | (int(arr[p + 1]) << 8)
+        if p + 3 + size > n:
+            break
+        heads.append(arr[np.minimum(np.arange(p, p + HEAD), n - 1)])
+        p += size + 3
+    if not heads or (len(heads) < RESYNC_CHAIN and p + 3 <= n):
+        return False
+    return not _invalid(np.stack(heads), sizes).any()
+
+
+def resume_after_damage(path: Path, scan: FrameScan) -> Resumed:
+    """The data section after each garbled region: find where the framing resumes (``_find_resume``), keep the
+    valid run from there, repeat. A resumed data message whose timestamp is not newer than its topic's last one
+    before the damage is stale (a duplicated range) and is left out, so damage never adds samples."""
+    with path.open("rb") as f:
+        buf = f.read()
+    arr = np.frombuffer(buf, dtype=np.uint8)
+    f = io.BytesIO(buf)
+    P = scan.positions
+    del buf
+    typ = arr[P + 2]
+    sizes = np.full(1 << 16, -2, dtype=np.int64)
+    A = P[typ == ord("A")]
+    sizes[arr[A + 4].astype(np.int64) | (arr[A + 5].astype(np.int64) << 8)] = -1
+    last_ts = np.zeros(1 << 16, dtype=np.uint64)
+    D = P[typ == ord("D")]
+    if D.size:
+        mid, size, ts = _data_heads(D, arr)
+        sizes[mid] = size
+        np.maximum.at(last_ts, mid, ts)
+    ranges, skipped, stale = [(0, int(scan.damage_offset))], [], 0
+    pos = int(scan.damage_offset)
+    for _ in range(MAX_RESYNCS):
+        r = _find_resume(arr, pos + 1, sizes)
+        if r is None:
+            skipped.append((pos, arr.size))
+            break
+        P2, H2, end = _heads(f, arr.size, [r, arr.size])
+        if end > arr.size:  # the file ends inside the last message
+            P2, H2 = P2[:-1], H2[:-1]
+        bad = np.flatnonzero(_invalid(H2, sizes))
+        k = max(0, int(bad[0]) - SUSPECT_BEFORE_DAMAGE) if bad.size else P2.size
+        P2, H2 = P2[:k], H2[:k]
+        skipped.append((pos, r))
+        is_d = H2[:, 2] == ord("D")
+        keep = np.ones(P2.size, dtype=bool)
+        if is_d.any():
+            mid, size, ts = _data_heads(P2[is_d], arr)
+            fresh = ts > last_ts[mid]  # the first resumed sample of a topic must be newer than its last one
+            keep[np.flatnonzero(is_d)[~fresh]] = False
+            stale += int((~fresh).sum())
+            sizes[mid[sizes[mid] < 0]] = size[sizes[mid] < 0]
+            np.maximum.at(last_ts, mid[fresh], ts[fresh])
+        is_a = H2[:, 2] == ord("A")
+        if is_a.any():
+            new = _u16(H2[is_a], 4)
+            sizes[new[sizes[new] == -2]] = -1
+        sz = _u16(H2, 0)
+        for i in np.flatnonzero(keep):  # contiguous runs of kept messages
+            a, b = int(P2[i]), int(P2[i] + sz[i] + 3)
+            if ranges and ranges[-1][1] == a:
+                ranges[-1] = (ranges[-1][0], b)
+            else:
+                ranges.append((a, b))
+        if not bad.size:
+            tail = int(P2[-1] + sz[-1] + 3) if P2.size else r
+            if tail < arr.size:  # stray bytes or a cut message at the very end
+                skipped.append((tail, arr.size))
+            break
+        pos = int(P2[-1] + sz[-1] + 3) if P2.size else r
+    return Resumed(tuple(ranges), tuple(skipped), stale)
+
+
 def _last_timestamp(H: np.ndarray) -> int | None:
     """Largest timestamp among the last data message of each msg_id (PX4 topics start with uint64 timestamp)."""
     D = H[H[:, 2] == ord("D")]
@@ -231,18 +362,118 @@ def _parse(path: Path, source, topics, header_only: bool = False):
     return u
 
 
+def _definition_offsets(path: Path, kind: bytes, names: set[str], limit: int = 1 << 24) -> dict[str, int]:
+    """Byte offsets of the definition messages of type ``kind`` ('P' parameter, 'F' format) naming ``names``:
+    the framing is walked from the header (only called for damaged entries, so the cost does not matter)."""
+    found: dict[str, int] = {}
+    with path.open("rb") as f:
+        buf = f.read(limit)
+    p = HEADER_SIZE
+    while p + 3 <= len(buf) and len(found) < len(names):
+        size, typ = buf[p] | (buf[p + 1] << 8), buf[p + 2]
+        body = buf[p + 3: p + 3 + size]
+        if typ == kind[0]:
+            if kind == b"F":
+                name = body.split(b":", 1)[0].decode("utf-8", "replace")
+            else:
+                klen = body[0] if body else 0
+                name = body[1: 1 + klen].decode("utf-8", "replace").partition(" ")[2]
+            if name in names and name not in found:
+                found[name] = p
+        elif typ in b"ADL":
+            break
+        p += size + 3
+    return found
+
+
+def _param_float(value) -> float | None:
+    """A parameter value as pyulog hands it back, as a float; None if it is not a finite number. pyulog returns
+    the raw bytes for a type it does not know and a str for char[] types: a damaged type byte ends up there."""
+    if isinstance(value, (bool, int, float, np.integer, np.floating)):
+        v = float(value)
+        return v if np.isfinite(v) else None
+    return None
+
+
+def numeric_params(path: Path, raw: dict, notes: list[str] | None = None) -> dict[str, float]:
+    """The parameters whose values are finite numbers; each damaged one is named with its message's byte offset
+    in ``notes`` (and logged), so one flipped byte costs that parameter only."""
+    params, bad = {}, {}
+    for k, v in raw.items():
+        f = _param_float(v)
+        if f is None:
+            bad[k] = v
+        else:
+            params[k] = f
+    if bad:
+        offs = _definition_offsets(path, b"P", set(bad))
+        texts = [f"parameter {k}{f' (message at byte {offs[k]})' if k in offs else ''}: value {v!r:.40} is not a "
+                 "number (damaged type); ignored" for k, v in bad.items()]
+        log.warning("%s: %d damaged parameter(s) ignored, first: %s", path, len(texts), texts[0])
+        if notes is not None:
+            notes.extend(texts)
+    return params
+
+
 def read_ulog_params(path: str | Path) -> dict[str, float]:
-    """Initial parameters of a ULog (the definitions section only; fast)."""
+    """Initial parameters of a ULog (the definitions section only; fast). Damaged parameters are left out."""
     path = check_input_file(path)
     _check_header(path)
+    scan = scan_frames(path)  # pyulog's definitions parser can loop forever on a damaged message: cut it off first
+    if scan.positions.size == 0:
+        raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
+    end = scan.data_start if scan.data_start is not None else scan.size_bytes
+    if scan.damage_offset is not None and scan.damage_offset < end:
+        end = scan.damage_offset
+        log.warning("%s: ULog definitions damaged at byte %d (%s); parameters read up to there", path, end,
+                    scan.damage_reason)
     with path.open("rb") as f:
-        u = _parse(path, f, [], header_only=True)
-    return {k: float(v) for k, v in u.initial_parameters.items()}
+        head = f.read(end)
+    u = _parse(path, io.BytesIO(head), [], header_only=True)
+    return numeric_params(path, u.initial_parameters)
 
 
-def _time_base(u, header_start_us: int) -> int:
-    firsts, firsts_after = [], []
+def untimed_formats(path: Path, scan: FrameScan) -> dict[str, int]:
+    """Formats in the definitions section without a ``uint64_t timestamp`` field, with their byte offsets.
+    pyulog reads a topic's sample times at the timestamp field's offset; without one it reads past the message
+    and stops parsing the whole file there. Such a topic is left out of the parse, so it alone is lost."""
+    end = scan.data_start if scan.data_start is not None else scan.size_bytes
+    with path.open("rb") as f:
+        head = f.read(end)
+    out: dict[str, int] = {}
+    for p in scan.positions[scan.positions < end]:
+        p = int(p)
+        if head[p + 2] != ord("F"):
+            continue
+        size = head[p] | (head[p + 1] << 8)
+        name, _, fields = head[p + 3: p + 3 + size].decode("utf-8", "replace").partition(":")
+        if "uint64_t timestamp" not in fields.split(";"):
+            out.setdefault(name, p)
+    return out
+
+
+def _timed_data(path: Path, u, meta: LogMetadata) -> list:
+    """The parsed topics that have a time base. A topic's samples are placed in time by its ``timestamp`` field;
+    a format definition without one (a damaged 'F' message) costs that topic only: it is skipped and named
+    with the byte offset of its definition."""
+    keep, untimed = [], []
     for d in u.data_list:
+        t = d.data.get("timestamp")
+        if t is None or t.ndim != 1 or not np.issubdtype(t.dtype, np.number):
+            untimed.append(d.name)
+        else:
+            keep.append(d)
+    if untimed:
+        offs = _definition_offsets(path, b"F", set(untimed))
+        for name in sorted(set(untimed)):
+            at = f" at byte {offs[name]}" if name in offs else ""
+            meta.corruption.append(f"format definition of {name}{at} has no numeric timestamp field: topic skipped")
+    return keep
+
+
+def _time_base(data_list, header_start_us: int) -> int:
+    firsts, firsts_after = [], []
+    for d in data_list:
         t = d.data["timestamp"]
         t = t[t > 0]
         if t.size:
@@ -257,9 +488,9 @@ def _time_base(u, header_start_us: int) -> int:
     return header_start_us
 
 
-def _topics(path: Path, u, t0_us: int, meta: LogMetadata) -> Topics:
+def _topics(path: Path, data_list, t0_us: int, meta: LogMetadata) -> Topics:
     topics: Topics = {}
-    for d in u.data_list:
+    for d in data_list:
         raw_t = d.data["timestamp"].astype(np.int64)
         keep = raw_t > 0
         label = f"{d.name}[{d.multi_id}]"
@@ -322,25 +553,47 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     meta = LogMetadata(path=str(path), source_format="ulog", autopilot="px4")
     if scan.positions.size == 0:
         raise LogFormatError(f"{path}: ULog header but no messages ({scan.size_bytes} bytes)")
+    if scan.damage_offset is not None and (scan.data_start is None or scan.damage_offset <= scan.data_start):
+        raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
+                             f"({scan.damage_reason}): no data can be read")
+    untimed = untimed_formats(path, scan)
+    topics_wanted = [t for t in TOPICS if t not in untimed]
+    for name, at in sorted(untimed.items(), key=lambda kv: kv[1]):
+        if name in TOPICS:
+            meta.corruption.append(f"format definition of {name} at byte {at} has no uint64_t timestamp field: "
+                                   "topic skipped")
     if scan.damage_offset is not None:
-        if scan.data_start is None or scan.damage_offset <= scan.data_start:
-            raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
-                                 f"({scan.damage_reason}): no data can be read")
-        pct = 100.0 * scan.damage_offset / scan.size_bytes
-        text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
+        resumed = None
+        if scan.damage_reason.startswith("garbled") and not scan.appended_offsets:
+            resumed = resume_after_damage(path, scan)
+        if resumed is not None and len(resumed.ranges) > 1:
+            with path.open("rb") as f:
+                buf = f.read()
+            data = b"".join(buf[a:b] for a, b in resumed.ranges)
+            lost = sum(b - a for a, b in resumed.skipped)
+            regions = ", ".join(f"[{a}, {b})" for a, b in resumed.skipped[:5])
+            text = (f"{scan.damage_reason}; {len(resumed.skipped)} damaged region(s) skipped ({lost} bytes: "
+                    f"{regions}{', ...' if len(resumed.skipped) > 5 else ''}), the rest read"
+                    + (f"; {resumed.stale_messages} stale data messages after a resync left out"
+                       if resumed.stale_messages else ""))
+        else:
+            with path.open("rb") as f:
+                data = f.read(scan.damage_offset)
+            pct = 100.0 * scan.damage_offset / scan.size_bytes
+            text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
-        with path.open("rb") as f:
-            damaged = f.read(scan.damage_offset)
-        u = _parse(path, io.BytesIO(damaged), TOPICS)
+        u = _parse(path, io.BytesIO(data), topics_wanted)
     else:
         with path.open("rb") as f:
-            u = _parse(path, f, TOPICS)
+            u = _parse(path, f, topics_wanted)
     if u.file_corruption and scan.damage_offset is None:
-        meta.corruption.append("pyulog reported corruption that the framing check did not locate")
-    t0_us = _time_base(u, int(u.start_timestamp))
-    topics = _topics(path, u, t0_us, meta)
-    params = {k: float(v) for k, v in u.initial_parameters.items()}
+        meta.corruption.append(f"pyulog reported corruption somewhere in bytes {HEADER_SIZE}..{scan.size_bytes} "
+                               "that the framing check did not locate")
+    data_list = _timed_data(path, u, meta)
+    t0_us = _time_base(data_list, int(u.start_timestamp))
+    topics = _topics(path, data_list, t0_us, meta)
+    params = numeric_params(path, u.initial_parameters, meta.corruption)
     t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
     mapped = map_px4(topics, params, t_end)
     _fill_metadata(meta, u, scan, mapped, params, t0_us)
@@ -366,8 +619,7 @@ def _logged_signals(signals, meta: LogMetadata):
 def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, t0_us: int) -> None:
     header_start = int(u.start_timestamp)
     meta.autopilot_version = _version(u)
-    hw = u.msg_info_dict.get("ver_hw")
-    sub = u.msg_info_dict.get("ver_hw_subtype")
+    hw, sub = (v if isinstance(v, str) else None for v in (u.msg_info_dict.get(k) for k in ("ver_hw", "ver_hw_subtype")))
     meta.hardware = f"{hw} ({sub})" if hw and sub else hw
     meta.vehicle_type = mapped.vehicle_type
     meta.rotor_count = mapped.rotor_count
@@ -384,10 +636,14 @@ def _fill_metadata(meta: LogMetadata, u, scan: FrameScan, mapped, params: dict, 
         meta.extra["appended_offsets"] = list(scan.appended_offsets)
         meta.assumptions.append(f"log has {len(scan.appended_offsets)} appended data section(s) at bytes "
                                 f"{', '.join(map(str, scan.appended_offsets))}; read in file order")
-    if u.changed_parameters:
-        meta.extra["changed_params"] = [
-            {"t_s": round((t - t0_us) * 1e-6, 6), "name": k, "value": float(v)} for t, k, v in u.changed_parameters
-        ]
+    changed = [(t, k, _param_float(v)) for t, k, v in u.changed_parameters]
+    if any(v is None for _, _, v in changed):
+        meta.corruption.append(f"{sum(v is None for _, _, v in changed)} parameter change(s) in the data section "
+                               "are not numbers (damaged type); ignored")
+    changed = [c for c in changed if c[2] is not None]
+    if changed:
+        meta.extra["changed_params"] = [{"t_s": round((t - t0_us) * 1e-6, 6), "name": k, "value": v}
+                                        for t, k, v in changed]
     if scan.last_timestamp_us is not None:
         meta.header_duration_s = round((scan.last_timestamp_us - header_start) * 1e-6, 6)
 
