@@ -66,13 +66,18 @@ def test_every_command_long_is_acked_and_unknown_ones_are_unsupported(setup):
     client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     client.command(mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION)
-    client.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    client.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)  # on the ground: refused with a reason
     client.command(mav.MAV_CMD_DO_REPOSITION, -1, 1, 0, 0, 47.0, 8.0, 500.0)
+    client.command(mav.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 5.0)  # not a vehicle command here
     run(veh, 0.004, client)  # one tick: answers must come in the same tick (well within 0.5 s)
     assert client.acks(mav.MAV_CMD_REQUEST_MESSAGE) == [0, 0]
     assert client.acks(mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) == [0]
-    assert client.acks(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == [mav.MAV_RESULT_UNSUPPORTED]
-    assert client.acks(mav.MAV_CMD_DO_REPOSITION) == [mav.MAV_RESULT_UNSUPPORTED]
+    assert client.acks(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == [mav.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert client.acks(mav.MAV_CMD_DO_REPOSITION) == [mav.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert client.acks(mav.MAV_CMD_DO_SET_CAM_TRIGG_DIST) == [mav.MAV_RESULT_UNSUPPORTED]
+    texts = client.statustexts()
+    assert "RTL rejected: not armed" in texts and "Reposition rejected: not flying" in texts
+    assert f"Command {mav.MAV_CMD_DO_SET_CAM_TRIGG_DIST} unsupported" in texts
     av = client.of_type("AUTOPILOT_VERSION")
     assert len(av) == 2 and av[0].capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert av[0].capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2

@@ -116,6 +116,20 @@ class Client:
         p = list(params) + [0.0] * (7 - len(params))
         self.send(mav.MAVLink_command_long_message(target_system, target_component, cmd, 0, *p))
 
+    def statustexts(self) -> list[str]:
+        """STATUSTEXTs received, chunks of one text (same non-zero id) joined back together."""
+        out, parts = [], {}
+        for m in self.of_type("STATUSTEXT"):
+            text = m.text if isinstance(m.text, str) else m.text.decode("ascii", "replace")
+            if m.id == 0:
+                out.append(text)
+            else:
+                if m.chunk_seq == 0:
+                    parts[m.id] = len(out)
+                    out.append("")
+                out[parts.get(m.id, len(out) - 1)] += text
+        return out
+
     def acks(self, cmd: int) -> list[int]:
         return [m.result for m in self.of_type("COMMAND_ACK") if m.command == cmd]
 

@@ -249,6 +249,8 @@ class MissionClient:
             self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz if hz > 0 else -1)
         home_down = self.lpos.z
         self.phase = "takeoff"
+        # PX4 climbs to at least MIS_TAKEOFF_ALT: lower it first when the mission takes off lower than that
+        self.enc.send(mav.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", min(m.takeoff_alt_m, 2.5), 9))
         self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         yield from self._wait(lambda: self.acks.get(mav.MAV_CMD_COMPONENT_ARM_DISARM) == 0, 1.0, "arm ACK")
         self._command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,

@@ -36,11 +36,26 @@ class Px4AutoSubMode(enum.IntEnum):
 class FlightMode(enum.Enum):
     """The modes this vehicle flies. Value: (PX4 main mode, PX4 auto sub mode)."""
 
+    MANUAL = (Px4MainMode.MANUAL, Px4AutoSubMode.NONE)
+    STABILIZED = (Px4MainMode.STABILIZED, Px4AutoSubMode.NONE)
+    ALTCTL = (Px4MainMode.ALTCTL, Px4AutoSubMode.NONE)
     POSCTL = (Px4MainMode.POSCTL, Px4AutoSubMode.NONE)
     HOLD = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
     TAKEOFF = (Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
     LAND = (Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+    MISSION = (Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
+    RTL = (Px4MainMode.AUTO, Px4AutoSubMode.RTL)
     OFFBOARD = (Px4MainMode.OFFBOARD, Px4AutoSubMode.NONE)
+    ORBIT = (Px4MainMode.POSCTL, 1)  # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT
+
+    @property
+    def is_auto(self) -> bool:
+        return self.value[0] == Px4MainMode.AUTO
+
+    @property
+    def is_manual(self) -> bool:
+        """Modes flown from MANUAL_CONTROL sticks (PX4 manual_control_setpoint)."""
+        return self in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
 
     @property
     def custom_mode(self) -> int:
@@ -56,6 +71,9 @@ class FlightMode(enum.Enum):
     @classmethod
     def from_main_sub(cls, main: int, sub: int) -> "FlightMode | None":
         """The mode a DO_SET_MODE (main, sub) asks for; None if this vehicle does not fly that mode."""
+        for mode in cls:
+            if (int(mode.value[0]), int(mode.value[1])) == (main, sub):
+                return mode
         for mode in cls:
             m, s = mode.value
             if int(m) == main and (int(s) == sub or (s == Px4AutoSubMode.NONE and main != Px4MainMode.AUTO)):
@@ -82,6 +100,27 @@ class LandedState(enum.IntEnum):
     IN_AIR = 2
     TAKEOFF = 3
     LANDING = 4
+
+
+class MissionType(enum.IntEnum):
+    """MAV_MISSION_TYPE: the three plans the mission protocol carries."""
+
+    MISSION = 0
+    FENCE = 1
+    RALLY = 2
+
+
+class Severity(enum.IntEnum):
+    """MAV_SEVERITY of a STATUSTEXT."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
 
 
 class ClockMode(enum.Enum):

@@ -36,6 +36,37 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
     "COM_OBL_RC_ACT": 0,  # failsafe after offboard loss: 0..2,5 hold here (no RC in SITL), 4 land
     "COM_DISARM_LAND": 2.0,  # s on the ground before auto-disarm after landing
     "COM_DISARM_PRFLT": 10.0,  # s armed on the ground without takeoff before auto-disarm (< 0 off)
+    # navigator: mission, RTL (navigator/mission_params.c, rtl_params.c; PX4 v1.15 defaults)
+    "NAV_ACC_RAD": 10.0,  # m, default waypoint acceptance radius
+    "NAV_MC_ALT_RAD": 0.8,  # m, altitude acceptance
+    "MIS_YAW_ERR": 12.0,  # deg, heading acceptance at a waypoint with a yaw
+    "RTL_RETURN_ALT": 60.0,  # m above the destination
+    "RTL_DESCEND_ALT": 30.0,  # m above the destination before the landing
+    "RTL_LAND_DELAY": 0.0,  # s hovering at RTL_DESCEND_ALT before landing; < 0 hover forever
+    "MPC_ACC_HOR": 3.0,  # m/s^2, auto-mode horizontal acceleration
+    "MPC_Z_V_AUTO_UP": 3.0,  # m/s
+    "MPC_Z_V_AUTO_DN": 1.5,  # m/s
+    "MPC_LAND_ALT1": 10.0,  # m: above, descend at MPC_Z_V_AUTO_DN
+    "MPC_LAND_ALT2": 5.0,  # m: below, descend at MPC_LAND_SPEED
+    "MPC_YAWRAUTO_MAX": 45.0,  # deg/s
+    # manual control (MANUAL_CONTROL sticks)
+    "MAN_DEADZONE": 0.1,
+    "MPC_VEL_MANUAL": 10.0,  # m/s
+    "MPC_MAN_TILT_MAX": 35.0,  # deg
+    "MPC_MAN_Y_MAX": 150.0,  # deg/s
+    "MPC_THR_MAX": 1.0,
+    # failsafes (commander_params.c, battery_params.c, geofence_params.c)
+    "NAV_DLL_ACT": 0,  # data-link loss: 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
+    "COM_DL_LOSS_T": 10.0,  # s
+    "NAV_RCL_ACT": 2,  # manual-control loss: same codes
+    "COM_RC_LOSS_T": 0.5,  # s
+    "BAT_LOW_THR": 0.15,
+    "BAT_CRIT_THR": 0.07,
+    "BAT_EMERGEN_THR": 0.05,
+    "COM_LOW_BAT_ACT": 0,  # 0 warn, 2 land at critical, 3 return at critical / land at emergency
+    "GF_ACTION": 2,  # 0 none, 1 warn, 2 hold, 3 return, 4 terminate, 5 land
+    "GF_MAX_HOR_DIST": 0.0,  # m from home, 0 = off
+    "GF_MAX_VER_DIST": 0.0,  # m above home, 0 = off
     "MAV_SYS_ID": 1,
     "MAV_COMP_ID": 1,
     "MAV_TYPE": 2,  # MAV_TYPE_QUADROTOR
@@ -45,7 +76,7 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
 INT_PARAM_NAMES = frozenset(
     {"CA_AIRFRAME", "CA_ROTOR_COUNT", "CA_METHOD", "MC_AIRMODE", "MC_BAT_SCALE_EN", "BAT1_N_CELLS", "MAV_TYPE",
      "MAV_SYS_ID", "MAV_COMP_ID", "SYS_AUTOSTART", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "NAV_DLL_ACT",
-     "NAV_RCL_ACT", "SYS_HITL", "PXM_MIXER_KIND"}
+     "NAV_RCL_ACT", "SYS_HITL", "PXM_MIXER_KIND", "COM_LOW_BAT_ACT", "GF_ACTION"}
 )
 INT_PARAM_PREFIXES = ("PWM_MAIN_", "PWM_AUX_")
 
@@ -169,6 +200,13 @@ PARAM_RANGES = {
     "THR_MDL_FAC": (0.0, 1.0, False), "MPC_THR_HOVER": (0.0, 1.0, True), "MIS_TAKEOFF_ALT": (0.0, 500.0, True),
     "MPC_TKO_SPEED": (0.0, 5.0, True), "MPC_LAND_SPEED": (0.0, 3.0, True), "COM_OF_LOSS_T": (0.0, 60.0, True),
     "COM_OBL_RC_ACT": (0, 6, False), "MC_AIRMODE": (0, 2, False), "SIH_MASS": (0.0, 1e3, True),
+    "RTL_RETURN_ALT": (0.0, 150.0, False), "RTL_DESCEND_ALT": (2.0, 500.0, False), "RTL_LAND_DELAY": (-1.0, 300.0, False),
+    "NAV_ACC_RAD": (0.05, 200.0, False), "NAV_MC_ALT_RAD": (0.05, 200.0, False), "MPC_XY_CRUISE": (0.0, 20.0, True),
+    "NAV_DLL_ACT": (0, 6, False), "NAV_RCL_ACT": (0, 6, False), "COM_DL_LOSS_T": (5.0, 300.0, False),
+    "COM_RC_LOSS_T": (0.0, 35.0, False), "BAT_LOW_THR": (0.12, 0.5, False), "BAT_CRIT_THR": (0.05, 0.25, False),
+    "BAT_EMERGEN_THR": (0.03, 0.1, False), "COM_LOW_BAT_ACT": (0, 3, False), "GF_ACTION": (0, 5, False),
+    "GF_MAX_HOR_DIST": (0.0, 10000.0, False), "GF_MAX_VER_DIST": (0.0, 10000.0, False),
+    "BAT1_CAPACITY": (-1.0, 100000.0, False),
 }
 
 

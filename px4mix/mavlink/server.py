@@ -84,7 +84,8 @@ def make_clock(realtime: bool, speed: float | None, rate_hz: float = CONTROL_RAT
 def serve(backend: VehicleBackend, links: Sequence[Link], *, clock=None, duration_s: float | None = None,
           signer: MessageSigner | None = None, recorder: Recorder | None = None,
           on_tick: Callable[[MavlinkVehicle, float], None] | None = None, stop: threading.Event | None = None,
-          vehicle: MavlinkVehicle | None = None, on_start: Callable[[MavlinkVehicle], None] | None = None) -> ServeReport:
+          vehicle: MavlinkVehicle | None = None, on_start: Callable[[MavlinkVehicle], None] | None = None,
+          log_store=None) -> ServeReport:
     """Run the vehicle until ``duration_s`` simulated seconds, ``stop`` or KeyboardInterrupt.
 
     UDP links are opened here (and closed at the end) if they are not open yet. ``on_tick(vehicle, t_s)`` runs
@@ -96,7 +97,7 @@ def serve(backend: VehicleBackend, links: Sequence[Link], *, clock=None, duratio
         if isinstance(link, UdpLink) and link.fileno() < 0:
             link.open()
             opened.append(link)
-    veh = vehicle or MavlinkVehicle(backend, links, signer=signer, recorder=recorder)
+    veh = vehicle or MavlinkVehicle(backend, links, signer=signer, recorder=recorder, log_store=log_store)
     if on_start is not None:
         on_start(veh)
     dt = clock.period_s
@@ -115,6 +116,10 @@ def serve(backend: VehicleBackend, links: Sequence[Link], *, clock=None, duratio
     except KeyboardInterrupt:
         log.info("interrupted at t=%.2f s", clock.now_s)
     finally:
+        if veh.commander.armed and veh.log_store is not None:  # the armed period ends with the session
+            veh.log_store.close_period(veh, clock.now_s)
+        if veh.log_store is not None:
+            veh.log_store.wait()
         for link in opened:
             link.close()
     return ServeReport(clock.stats(), veh.stats, {ln.name: ln.stats for ln in links})
@@ -172,14 +177,14 @@ class SessionRecorder:
         self._ctx.__exit__(*exc)
 
 
-def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=None) -> dict:
-    """The session's simulator trace as a PX4 ULog (plus truth sidecar) through the simulator's own recorder
-    (px4mix.sim.recorder.write_outputs); returns the written paths."""
+def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=None, trace=None) -> dict:
+    """The session's simulator trace (or ``trace``, a slice of it) as a PX4 ULog (plus truth sidecar) through the
+    simulator's own recorder (px4mix.sim.recorder.write_outputs); returns the written paths."""
     from px4mix.sim.recorder import write_outputs
     from px4mix.sim.scenario import Scenario
     from px4mix.sim.simulator import SimResult, truth_dict
 
-    trace = backend.trace_arrays()
+    trace = backend.trace_arrays() if trace is None else trace
     if not trace or len(trace.get("t_s", ())) < 2:
         raise ConfigError("no recorded trace: create the SimBackend with record=True and run it")
     vehicle = backend.vehicle if params is None else backend.vehicle.with_params(**params)
@@ -188,6 +193,31 @@ def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=N
                   description="px4mix serve / loopback-test session", source="px4mix.mavlink")
     result = SimResult(sc, trace, truth_dict(sc, backend.effects, backend.seed, backend.mixer_name), track=None)
     return write_outputs(result, path, tlog_path=tlog_path)
+
+
+LOG_ROOT_HINT = "/fs/microsd/log"
+
+
+def _install_stop_signals(stop: threading.Event) -> Callable[[], None]:
+    """SIGTERM and SIGINT end the loop cleanly (recordings completed), also when SIGINT was ignored because the
+    process was started in the background; returns the function restoring the previous handlers."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {}
+
+    def handler(signum, frame):
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        old[sig] = signal.signal(sig, handler)
+
+    def restore():
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    return restore
 
 
 @dataclass(frozen=True)
@@ -220,8 +250,8 @@ def serve_session(opts: SessionOptions, announce: Callable[[str], None] = lambda
         raise ConfigError(f"--mixer takes a kind and at most one directory, got {' '.join(opts.mixer)}")
     mixer, mk = make_mixer(kind, path, vehicle)
     effects = parse_effects(opts.effects) if opts.effects else []
-    backend = SimBackend(vehicle, mixer=mixer, effects=effects, mixer_kind=mk, seed=opts.seed,
-                         record=opts.record_dir is not None)
+    # always recorded: every armed period becomes a ULog served over MAVLink (log protocol and FTP)
+    backend = SimBackend(vehicle, mixer=mixer, effects=effects, mixer_kind=mk, seed=opts.seed, record=True)
     if not opts.realtime and opts.duration_s is None:
         log.info("lockstep without --duration runs until interrupted")
     links = make_udp_links(opts.links)
@@ -240,15 +270,34 @@ def serve_session(opts: SessionOptions, announce: Callable[[str], None] = lambda
              f"QGroundControl on udp port {opts.links.gcs_port}")
     record_dir = Path(opts.record_dir) if opts.record_dir else None
     recorder = SessionRecorder(record_dir / "session.tlog") if record_dir else None
+    tmp = None
+    if record_dir is not None:
+        log_dir = record_dir / "log"
+    else:
+        import tempfile
+
+        tmp = tempfile.TemporaryDirectory(prefix="px4mix-serve-logs-")
+        log_dir = Path(tmp.name)
+    from px4mix.mavlink.logfiles import LogStore
+
+    log_store = LogStore(log_dir, keep_trace=record_dir is not None)
+    announce(f"armed-period logs in {log_dir} (MAVLink log protocol and FTP {LOG_ROOT_HINT})")
+    stop = threading.Event()
+    restore = _install_stop_signals(stop)
     try:
         if recorder is not None:
             with recorder:
-                report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer, recorder=recorder)
+                report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer,
+                               recorder=recorder, stop=stop, log_store=log_store)
         else:
-            report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer)
+            report = serve(backend, links, clock=clock, duration_s=opts.duration_s, signer=signer, stop=stop,
+                           log_store=log_store)
     finally:
+        restore()
         for ln in links:
             ln.close()
+        if tmp is not None:
+            tmp.cleanup()
     if record_dir is not None:
         paths = write_session_ulog(record_dir / "session.ulg", backend)
         announce("recorded " + ", ".join(str(p) for p in [record_dir / "session.tlog", *paths.values()]))

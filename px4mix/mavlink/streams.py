@@ -25,6 +25,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mav.MAVLINK_MSG_ID_ALTITUDE: 10.0,
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     mav.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 MAX_RATE_HZ = 500.0  # faster requests are clamped (the control loop itself runs at 250 Hz)
 

@@ -16,10 +16,8 @@ from px4mix.mavlink.modes import FlightMode
 from px4mix.mavlink.params import ParameterStore
 from px4mix.vehicle import VehicleDescription
 
-# PX4 SITL default home (PX4_HOME_LAT/LON/ALT in ROMFS/px4fmu_common/init.d-posix/rcS): Zurich Irchel park.
-HOME_LAT_DEG = 47.397742
-HOME_LON_DEG = 8.545594
-HOME_ALT_AMSL_M = 488.0
+from px4mix.mavlink.geo import HOME_ALT_AMSL_M, HOME_LAT_DEG, HOME_LON_DEG  # noqa: E402,F401 (re-exported)
+
 # Earth magnetic field at the SITL home, NED, gauss (WMM 2020 for 47.4 N 8.5 E: 0.216 N, 0.018 E, 0.424 D).
 MAG_NED_GAUSS = np.array([0.216, 0.018, 0.424])
 # ISA troposphere: p = 101325 (1 - 2.25577e-5 h)^5.25588 Pa, h in m (ICAO standard atmosphere).
@@ -39,7 +37,9 @@ CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAP
                 | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+                | mav.MAV_PROTOCOL_CAPABILITY_FTP | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
 
 _MAV_TYPE_BY_ROTORS = {3: mav.MAV_TYPE_TRICOPTER, 4: mav.MAV_TYPE_QUADROTOR, 6: mav.MAV_TYPE_HEXAROTOR,
                        8: mav.MAV_TYPE_OCTOROTOR}
@@ -128,13 +128,19 @@ class TelemetryBuilder:
     def heartbeat(self, s: BackendState):
         c = self.ctx.commander
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if c.mode in (FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.LAND):
+        if c.mode.is_auto:
             base |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif c.mode == FlightMode.OFFBOARD:
+        elif c.mode in (FlightMode.OFFBOARD, FlightMode.ORBIT):
             base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
+        if c.mode in (FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.STABILIZED, FlightMode.MANUAL):
+            base |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if c.armed:
             base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
         status = mav.MAV_STATE_ACTIVE if c.armed else mav.MAV_STATE_STANDBY
+        if c.failsafes.crashed:
+            status = mav.MAV_STATE_EMERGENCY
+        elif c.failsafes.active:
+            status = mav.MAV_STATE_CRITICAL
         return mav.MAVLink_heartbeat_message(self.mav_type, mav.MAV_AUTOPILOT_PX4, base, c.mode.custom_mode, status, 3)
 
     def sys_status(self, s: BackendState):
@@ -220,6 +226,34 @@ class TelemetryBuilder:
         return mav.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms(s))
 
     def autopilot_version(self, s: BackendState):
+        uid2 = list(self.ctx.uid.to_bytes(8, "little")) + [0] * 10
         return mav.MAVLink_autopilot_version_message(
-            CAPABILITIES, PX4_FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.ctx.uid)
+            CAPABILITIES, PX4_FLIGHT_SW_VERSION, 0, 0, 0, list(software_hash()), [0] * 8, [0] * 8, 0, 0, self.ctx.uid,
+            uid2)
+
+
+_SOFTWARE_HASH: bytes | None = None
+
+
+def software_hash() -> bytes:
+    """AUTOPILOT_VERSION.flight_custom_version: the first 8 bytes of px4mix's git commit (PX4 sends its own git
+    hash there), or of SHA-256 over px4mix's version when not run from a git checkout."""
+    global _SOFTWARE_HASH
+    if _SOFTWARE_HASH is None:
+        import hashlib
+        import subprocess
+        from pathlib import Path
+
+        try:
+            out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                                 text=True, timeout=2.0)
+            raw = bytes.fromhex(out.stdout.strip()[:16]) if out.returncode == 0 else b""
+        except (OSError, subprocess.SubprocessError, ValueError):
+            raw = b""
+        if len(raw) != 8:
+            from px4mix import __version__
+
+            raw = hashlib.sha256(f"px4mix {__version__}".encode()).digest()[:8]
+        _SOFTWARE_HASH = raw
+    return _SOFTWARE_HASH
 

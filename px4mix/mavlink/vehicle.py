@@ -21,7 +21,10 @@ from pymavlink.dialects.v20 import common as mav
 from px4mix.mavlink import offboard
 from px4mix.mavlink.backend import VehicleBackend
 from px4mix.mavlink.commander import ACCEPTED, Commander, CommandOutcome, FORCE_DISARM_MAGIC
-from px4mix.mavlink.modes import FlightMode
+from px4mix.mavlink.failsafe import BatteryEstimator
+from px4mix.mavlink.mission_protocol import MissionProtocol
+from px4mix.mavlink.modes import FlightMode, MissionType, Severity
+from px4mix.mavlink.vehicle_commands import NavigationCommands
 from px4mix.mavlink.params import build_parameter_store, decode_wire_value, encode_wire_value, wire_name
 from px4mix.mavlink.signing import MessageSigner
 from px4mix.mavlink.streams import StreamTable
@@ -72,10 +75,15 @@ class _LinkState:
     param_queues: dict = field(default_factory=dict)  # peer -> deque of parameter indices
 
 
-class MavlinkVehicle:
+STATUSTEXT_LEN = 50
+MAX_INTERVAL_US = 100e6  # SET_MESSAGE_INTERVAL above 100 s is refused (MESSAGE_INTERVAL carries an int32)
+
+
+class MavlinkVehicle(NavigationCommands):
     def __init__(self, backend: VehicleBackend, links: Sequence[Link], *, sysid: int = 1, compid: int = 1,
                  signer: MessageSigner | None = None, recorder: Recorder | None = None,
-                 extra_params: dict[str, float] | None = None, rx_budget: int = RX_BUDGET_PER_TICK):
+                 extra_params: dict[str, float] | None = None, rx_budget: int = RX_BUDGET_PER_TICK,
+                 log_store=None):
         if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
             raise ConfigError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
         self.backend = backend
@@ -86,8 +94,17 @@ class MavlinkVehicle:
         self.stats = VehicleStats()
         self.params = build_parameter_store(backend, extra_params)
         self.params.listeners.append(self._on_param_changed)
-        self.commander = Commander(self.params)
-        self.telemetry = TelemetryBuilder(TelemetryContext(backend.vehicle, self.commander, self.params, sysid))
+        self.statustexts: collections.deque = collections.deque(maxlen=500)  # (t_s, severity, text) sent
+        self._statustext_id = 0
+        self.commander = Commander(self.params, notify=self.notify)
+        self.commander.failsafes.battery = BatteryEstimator(self.params, backend.vehicle.battery.capacity_mah)
+        self.commander.on_mission_reached = self._on_mission_reached
+        self.commander.on_mission_current = self._on_mission_current
+        self.missions = MissionProtocol(self._send, self.notify, self._on_plan_changed)
+        self.log_store = log_store
+        self.telemetry = TelemetryBuilder(TelemetryContext(backend.vehicle, self.commander, self.params, sysid,
+                                                           uid=hardware_uid(backend.vehicle.name, sysid)))
+        self.telemetry.builders[mav.MAVLINK_MSG_ID_MISSION_CURRENT] = self._mission_current_message
         self._links = [self._make_link_state(link) for link in links]
         self._state = backend.state()
         self.commander.home_ned_m = np.array(self._state.position_ned_m, dtype=float)  # until arming sets it
@@ -104,8 +121,23 @@ class MavlinkVehicle:
             "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
             "SET_ACTUATOR_CONTROL_TARGET": self._on_set_actuator_control_target,
             "TIMESYNC": self._on_timesync,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "PING": self._on_ping,
+            "MANUAL_CONTROL": self._on_manual_control,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
+            "MISSION_COUNT": lambda ls, peer, m: self.missions.on_count(ls, peer, m, self._t_s),
+            "MISSION_WRITE_PARTIAL_LIST": lambda ls, peer, m: self.missions.on_partial_list(ls, peer, m, self._t_s),
+            "MISSION_ITEM_INT": lambda ls, peer, m: self.missions.on_item(ls, peer, m, self._t_s),
+            "MISSION_ITEM": lambda ls, peer, m: self.missions.on_item(ls, peer, m, self._t_s),
+            "MISSION_REQUEST_LIST": lambda ls, peer, m: self.missions.on_request_list(ls, peer, m, self._t_s),
+            "MISSION_REQUEST_INT": lambda ls, peer, m: self.missions.on_request(ls, peer, m, self._t_s, True),
+            "MISSION_REQUEST": lambda ls, peer, m: self.missions.on_request(ls, peer, m, self._t_s, False),
+            "MISSION_ACK": lambda ls, peer, m: self.missions.on_ack(ls, peer, m, self._t_s),
+            "MISSION_CLEAR_ALL": lambda ls, peer, m: self.missions.on_clear_all(ls, peer, m, self._t_s),
+            "MISSION_SET_CURRENT": self._on_mission_set_current,
         }
+        self._handlers["HEARTBEAT"] = self._on_heartbeat
+        if log_store is not None:
+            self._handlers.update(log_store.handlers(self))
         self._commands = {
             mav.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
@@ -116,6 +148,8 @@ class MavlinkVehicle:
             mav.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
             mav.MAV_CMD_NAV_LAND: self._cmd_land,
         }
+        self._commands.update(self.navigation_commands())
+        self.commander.disarm_listener = self._on_disarmed
 
     # --- links -------------------------------------------------------------------------------------------------
 
@@ -140,7 +174,10 @@ class MavlinkVehicle:
     def tick(self, t_s: float, dt_s: float) -> None:
         self.receive(t_s)
         self.control(t_s, dt_s)
+        self.missions.update(t_s)
         self.transmit(t_s)
+        if self.log_store is not None:
+            self.log_store.update(self, t_s)
 
     def receive(self, t_s: float) -> None:
         self._t_s = t_s
@@ -163,6 +200,9 @@ class MavlinkVehicle:
         self.backend.step(dt_s)
         self._state = self.backend.state()
         self._state.armed = self.commander.armed
+        battery = self.commander.failsafes.battery
+        if battery is not None:
+            self._state.battery_remaining = battery.remaining
         if (self.commander.mode, self.commander.armed) != before:
             self._broadcast(mav.MAVLINK_MSG_ID_HEARTBEAT)
 
@@ -197,7 +237,7 @@ class MavlinkVehicle:
     def _send_built(self, ls: _LinkState, msg_id: int, peer: Peer | None) -> bool:
         # one message object per (id, state) however many links stream it; each link packs it with its own seq
         key = (msg_id, id(self._state), self._state.t_s, self.commander.mode, self.commander.armed)
-        msg = self._built.get(key)
+        msg = self._built.get(key) if msg_id != mav.MAVLINK_MSG_ID_MISSION_CURRENT else None
         if msg is None:
             msg = self.telemetry.build(msg_id, self._state)
             if len(self._built) > 64:
@@ -260,7 +300,7 @@ class MavlinkVehicle:
             self.stats.other_target += 1
             return
         tc = getattr(m, "target_component", None)
-        if tc is not None and name.startswith(("COMMAND_", "PARAM_")) and tc not in (0, self.compid):
+        if tc is not None and name.startswith(("COMMAND_", "PARAM_", "MISSION_", "LOG_", "FILE_")) and tc not in (0, self.compid):
             self.stats.other_target += 1
             return
         self.stats.handled[name] += 1
@@ -278,14 +318,20 @@ class MavlinkVehicle:
 
     def _on_command_int(self, ls, peer, m) -> None:
         params = (m.param1, m.param2, m.param3, m.param4, m.x * 1e-7, m.y * 1e-7, m.z)
-        self._run_command(ls, peer, m, m.command, params)
+        self._command_frame = int(m.frame)
+        try:
+            self._run_command(ls, peer, m, m.command, params)
+        finally:
+            self._command_frame = mav.MAV_FRAME_GLOBAL
+
+    _command_frame = mav.MAV_FRAME_GLOBAL  # COMMAND_LONG: positions are AMSL (PX4)
 
     def _run_command(self, ls, peer, m, command: int, params: tuple) -> None:
         fn = self._commands.get(command)
         followups: list = []
         if fn is None:
             self.stats.unsupported_commands += 1
-            outcome = CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, "unsupported command")
+            outcome = CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, f"Command {command} unsupported")
         else:
             try:
                 outcome = fn(params, ls, followups)
@@ -297,6 +343,7 @@ class MavlinkVehicle:
         if outcome.reason and not outcome.accepted:
             log.info("command %d from %d/%d: result %d (%s)", command, m.get_srcSystem(), m.get_srcComponent(),
                      outcome.result, outcome.reason)
+            self.notify(Severity.CRITICAL, outcome.reason)
         ack = mav.MAVLink_command_ack_message(command, outcome.result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
         self._send(ls, ack, peer)
         for item in followups:  # a message id to build now, or a ready message
@@ -318,6 +365,8 @@ class MavlinkVehicle:
 
     def _cmd_set_message_interval(self, p, ls, followups) -> CommandOutcome:
         msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        if not (math.isfinite(p[1]) and p[1] <= MAX_INTERVAL_US):
+            return CommandOutcome(mav.MAV_RESULT_DENIED, f"message interval {p[1]:g} us above {MAX_INTERVAL_US:g} us")
         changed = ls.streams.set_interval_us(msg_id, p[1])  # per link, as PX4 does
         return ACCEPTED if changed else CommandOutcome(mav.MAV_RESULT_UNSUPPORTED, f"message {msg_id} not streamable")
 
@@ -345,11 +394,13 @@ class MavlinkVehicle:
         return self.commander.set_mode(mode, self._state, self._t_s)
 
     def _cmd_takeoff(self, p, ls, followups) -> CommandOutcome:
-        alt_amsl = p[6]
+        alt = p[6]
         rel = math.nan
-        if math.isfinite(alt_amsl):  # PX4: param7 is AMSL altitude
-            home_amsl = self.telemetry._geo(self.commander.home_ned_m)[2]
-            rel = alt_amsl - home_amsl
+        if math.isfinite(alt):  # PX4: param7 is AMSL altitude (COMMAND_INT: by frame)
+            if self._command_frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                rel = alt
+            else:
+                rel = alt - self.telemetry._geo(self.commander.home_ned_m)[2]
         return self.commander.takeoff(self._state, self._t_s, rel)
 
     def _cmd_land(self, p, ls, followups) -> CommandOutcome:
@@ -371,12 +422,14 @@ class MavlinkVehicle:
         entry = self.params.entry(name)
         if entry is None:
             log.info("PARAM_SET %s: no such parameter", name)
+            self.notify(Severity.WARNING, f"Param set refused: no parameter {name}")
             return
         value = decode_wire_value(m.param_value, m.param_type)
         try:
             self.params.set(name, value)
         except ConfigError as e:
             log.info("PARAM_SET %s=%s refused: %s", name, value, e)
+            self.notify(Severity.CRITICAL, f"Param set refused: {e}")
         self._send_param(ls, peer, entry)  # the current value: a refused set answers with the old one
 
     def _on_param_changed(self, name: str, value: float) -> None:
@@ -406,6 +459,71 @@ class MavlinkVehicle:
         if m.tc1 == 0:
             self._send(ls, mav.MAVLink_timesync_message(int(self._t_s * 1e9), m.ts1), peer)
 
-    def _on_mission_request_list(self, ls, peer, m) -> None:
-        self._send(ls, mav.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
-                                                         getattr(m, "mission_type", 0)), peer)
+    def _on_ping(self, ls, peer, m) -> None:
+        if m.target_system == 0 and m.target_component == 0:  # a request (a reply names its target)
+            self._send(ls, mav.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()), peer)
+
+    def _on_heartbeat(self, ls, peer, m) -> None:
+        if m.type == mav.MAV_TYPE_GCS:
+            self.commander.failsafes.gcs_heartbeat_s = self._t_s
+
+    # --- STATUSTEXT ------------------------------------------------------------------------------------------
+
+    def notify(self, severity: Severity, text: str) -> None:
+        """Send ``text`` as STATUSTEXT on every link (chunked by 50 characters with a shared id when longer)."""
+        self.statustexts.append((self._t_s, Severity(severity), text))
+        log.info("STATUSTEXT %s: %s", Severity(severity).name, text)
+        data = text.encode("ascii", "replace")
+        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, max(len(data), 1), STATUSTEXT_LEN)]
+        sid = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % 65535 + 1
+            sid = self._statustext_id
+        for i, chunk in enumerate(chunks):
+            msg = mav.MAVLink_statustext_message(int(severity), chunk, sid, i)
+            for ls in self._links:
+                self._send(ls, msg, None)
+
+    # --- missions ------------------------------------------------------------------------------------------
+
+    def _on_plan_changed(self, mission_type: MissionType, current) -> None:
+        items = self.missions.plans[mission_type]
+        c = self.commander
+        if mission_type == MissionType.MISSION:
+            c.mission.set_items(items, current)
+        elif mission_type == MissionType.FENCE:
+            c.failsafes.set_fence(items)
+        else:
+            c.rally_ned = [it.target_ned(c.home_ned_m) for it in items]
+
+    def _mission_current_message(self, s):
+        r = self.commander.mission
+        total = len(r.items)
+        mode = 1 if self.commander.mode == FlightMode.MISSION else 2
+        return mav.MAVLink_mission_current_message(min(r.current, 0xFFFF), total, int(r.state), mode)
+
+    def _on_mission_current(self) -> None:
+        self.missions.current_seq = self.commander.mission.current
+        self._broadcast(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
+
+    def _on_mission_reached(self, seq: int) -> None:
+        for ls in self._links:
+            self._send(ls, mav.MAVLink_mission_item_reached_message(seq), None)
+
+    def _on_mission_set_current(self, ls, peer, m) -> None:
+        if not self.commander.mission.set_current(int(m.seq)):
+            self.notify(Severity.CRITICAL, f"Mission set current rejected: item {m.seq} not in the mission "
+                                           f"({len(self.commander.mission.items)} items)")
+            self._send_built(ls, mav.MAVLINK_MSG_ID_MISSION_CURRENT, peer)
+
+    def _on_disarmed(self) -> None:
+        if self.log_store is not None:
+            self.log_store.close_period(self, self._t_s)
+
+
+def hardware_uid(vehicle_name: str, sysid: int) -> int:
+    """AUTOPILOT_VERSION.uid: 64 bits of SHA-256("px4mix/<vehicle>/<sysid>"), the same every run of that vehicle."""
+    import hashlib
+
+    digest = hashlib.sha256(f"px4mix/{vehicle_name}/{sysid}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") or 1
