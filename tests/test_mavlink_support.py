@@ -162,7 +162,7 @@ def free_udp_port() -> int:
 
 @contextlib.contextmanager
 def served_vehicle(speed: float | None = 2.0, vehicle_name: str = "sih_quadx", realtime: bool = False,
-                   signer=None, max_wall_s: float = 120.0, **backend_kwargs):
+                   signer=None, max_wall_s: float = 120.0, log_dir=None, **backend_kwargs):
     """Yield (client_port, holder) with holder['vehicle'] the MavlinkVehicle once it starts; the vehicle sends to
     127.0.0.1:client_port (the client listens there, as MAVSDK's udpin does)."""
     from px4mix.mavlink.server import make_clock, serve
@@ -171,9 +171,15 @@ def served_vehicle(speed: float | None = 2.0, vehicle_name: str = "sih_quadx", r
 
     port = free_udp_port()
     link = UdpLink("api", "127.0.0.1", 0, ("127.0.0.1", port)).open()
+    log_store = None
+    if log_dir is not None:  # armed-period ULogs served over MAVLink, as `px4mix serve` does
+        from px4mix.mavlink.logfiles import LogStore
+
+        log_store = LogStore(log_dir)
+        backend_kwargs["record"] = True
     backend = SimBackend(preset(vehicle_name), **backend_kwargs)
     stop = threading.Event()
-    holder: dict = {"link": link, "backend": backend, "port": port}
+    holder: dict = {"link": link, "backend": backend, "port": port, "log_store": log_store}
     started = threading.Event()
 
     def on_start(v):
@@ -182,7 +188,7 @@ def served_vehicle(speed: float | None = 2.0, vehicle_name: str = "sih_quadx", r
 
     def target():
         holder["report"] = serve(backend, [link], clock=make_clock(realtime, speed), stop=stop, signer=signer,
-                                 on_start=on_start)
+                                 on_start=on_start, log_store=log_store)
 
     th = threading.Thread(target=target, daemon=True)
     th.start()

@@ -3,6 +3,7 @@
   python tools/bench_mavlink.py realtime --duration 60 [--flood-hz 1000]   deadline misses of the 250 Hz loop
   python tools/bench_mavlink.py lockstep --duration 30                      speed with MAVLink on vs backend alone
   python tools/bench_mavlink.py latency --n 200                             command -> ACK / heartbeat latency
+  python tools/bench_mavlink.py mission                                     lockstep speed flying a mission
 
 The vehicle loop runs in this process; clients (telemetry counter, latency probe, flooder) run in separate
 processes so they do not share the interpreter lock with the loop. All traffic is UDP on 127.0.0.1.
@@ -212,6 +213,108 @@ def bench_lockstep(args) -> dict:
     return out
 
 
+MISSION_NE_M = [(0, 0, 6), (30, 0, 6), None, (30, 25, 6), "loiter", (5, 10, 7), (2, 2, 7), "rtl"]
+
+
+def _mission_client(listen_port: int, duration_s: float, out_q) -> None:
+    """A ground station in its own process: uploads takeoff, 4 waypoints, a speed change, a 3 s loiter and RTL with
+    the mission protocol, switches to AUTO.MISSION and arms; then drains telemetry until the vehicle stops."""
+    from pymavlink import mavutil
+
+    from px4mix.mavlink.geo import global_from_ned
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{listen_port}", source_system=255, source_component=190)
+    conn.wait_heartbeat(timeout=30)
+    m = mavutil.mavlink
+    items = []
+    for seq, it in enumerate(MISSION_NE_M):
+        if it is None:
+            items.append((m.MAV_CMD_DO_CHANGE_SPEED, m.MAV_FRAME_MISSION, 1, 3.0, 0, 0, 0, 0))
+        elif it == "loiter":
+            lat, lon, _ = global_from_ned([15, 25, 0])
+            items.append((m.MAV_CMD_NAV_LOITER_TIME, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3.0, 0, lat, lon, 6, 0))
+        elif it == "rtl":
+            items.append((m.MAV_CMD_NAV_RETURN_TO_LAUNCH, m.MAV_FRAME_MISSION, 0, 0, 0, 0, 0, 0))
+        else:
+            lat, lon, _ = global_from_ned([it[0], it[1], 0])
+            cmd = m.MAV_CMD_NAV_TAKEOFF if seq == 0 else m.MAV_CMD_NAV_WAYPOINT
+            items.append((cmd, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0, 1.5, lat, lon, it[2], 0))
+    for name, value in (("RTL_RETURN_ALT", 10.0), ("RTL_DESCEND_ALT", 5.0), ("NAV_ACC_RAD", 2.0)):
+        conn.mav.param_set_send(1, 1, name.encode(), value, m.MAV_PARAM_TYPE_REAL32)
+    conn.mav.mission_count_send(1, 1, len(items), 0)
+    t_end = time.perf_counter() + 30
+    acked = False
+    while time.perf_counter() < t_end and not acked:
+        r = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=0.5)
+        if r is None:
+            continue
+        if r.get_type() == "MISSION_ACK":
+            acked = r.type == 0
+            break
+        cmd, frame, p1, p2, lat, lon, alt, _ = items[r.seq]
+        conn.mav.mission_item_int_send(1, 1, r.seq, frame, cmd, int(r.seq == 0), 1, p1, p2, 0, float("nan"),
+                                       int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0)
+    conn.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
+    conn.mav.command_long_send(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    reached = []
+    t_end = time.perf_counter() + duration_s
+    while time.perf_counter() < t_end:
+        r = conn.recv_match(blocking=True, timeout=0.5)
+        if r is not None and r.get_type() == "MISSION_ITEM_REACHED":
+            reached.append(r.seq)
+    out_q.put({"mission_acked": acked, "items_reached": reached})
+
+
+def bench_mission(args) -> dict:
+    """Lockstep as fast as possible while a mission flies: ground station (uploads, starts) and a GCS-link telemetry
+    client in separate processes, the vehicle recording its armed-period ULog as `px4mix serve` does."""
+    import tempfile
+    import threading
+
+    from px4mix.mavlink.logfiles import LogStore
+    from px4mix.mavlink.server import make_clock, serve
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.sim.scenario import PhysicsConfig
+    from px4mix.vehicle import preset
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    api, gcs = _free_port(), _free_port()
+    procs = [ctx.Process(target=_mission_client, args=(api, 120.0, q)),
+             ctx.Process(target=_client, args=(gcs, 120.0, q, False))]
+    for p in procs:
+        p.start()
+    time.sleep(3.0)
+    backend = SimBackend(preset(args.vehicle), physics=PhysicsConfig(rate_hz=args.physics_rate), record=True)
+    stop = threading.Event()
+    state = {"t_armed": None, "t_done": None, "wall_armed": None}
+
+    def on_tick(veh, t_s):
+        c = veh.commander
+        if c.armed and state["t_armed"] is None:
+            state["t_armed"], state["wall_armed"] = t_s, time.perf_counter()
+        if state["t_armed"] is not None and not c.armed and state["t_done"] is None:
+            state["t_done"], state["wall_done"] = t_s, time.perf_counter()
+            stop.set()
+
+    with tempfile.TemporaryDirectory() as d:
+        c0 = time.process_time()
+        rep = serve(backend, _links(api, gcs), clock=make_clock(False, None), duration_s=300.0, stop=stop,
+                    on_tick=on_tick, log_store=LogStore(d))
+        cpu = time.process_time() - c0
+    for p in procs:
+        p.join(150)
+    res = [q.get(timeout=10) for _ in procs]
+    mission = next(r for r in res if "items_reached" in r)
+    flight_sim = (state["t_done"] or 0.0) - (state["t_armed"] or 0.0)
+    flight_wall = (state.get("wall_done") or 0.0) - (state["wall_armed"] or 0.0)
+    return {"mode": "lockstep, mission flying", "session_sim_s": rep.clock.sim_s, "session_wall_s": rep.clock.wall_s,
+            "session_speed_x": rep.clock.speed, "session_speed_per_cpu_s": rep.clock.sim_s / cpu,
+            "flight_sim_s": flight_sim, "flight_wall_s": flight_wall,
+            "flight_speed_x": flight_sim / flight_wall if flight_wall > 0 else None,
+            "mission": mission, "telemetry_sent": int(sum(rep.vehicle.sent.values()))}
+
+
 def bench_latency(args) -> dict:
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
@@ -236,7 +339,7 @@ def bench_latency(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["realtime", "lockstep", "latency", "all"])
+    ap.add_argument("what", choices=["realtime", "lockstep", "latency", "mission", "all"])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds (wall for realtime, simulated for lockstep)")
     ap.add_argument("--flood-hz", type=float, default=0.0, help="realtime: COMMAND_LONG flood rate from a 3rd process")
     ap.add_argument("--n", type=int, default=200, help="latency: number of probes")
@@ -246,7 +349,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = {"date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()}
-    fns = {"realtime": bench_realtime, "lockstep": bench_lockstep, "latency": bench_latency}
+    fns = {"realtime": bench_realtime, "lockstep": bench_lockstep, "latency": bench_latency, "mission": bench_mission}
     for name in (fns if args.what == "all" else [args.what]):
         out[name] = fns[name](args)
     out["loadavg_end"] = os.getloadavg()

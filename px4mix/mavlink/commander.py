@@ -401,13 +401,13 @@ class Commander:
         self.mode = mode
 
     def _disarm(self) -> None:
+        if self.disarm_listener is not None:  # before the flag drops: who sees "disarmed" finds the log started
+            self.disarm_listener()
         self.armed = False
         self.events.disarms += 1
         self.notify(Severity.INFO, "Disarmed")
         if self.mode in (FlightMode.LAND, FlightMode.TAKEOFF, FlightMode.RTL, FlightMode.ORBIT):
             self._switch(FlightMode.HOLD)
-        if self.disarm_listener is not None:
-            self.disarm_listener()
 
     disarm_listener = None  # called after every disarm (the vehicle closes the armed period's ULog)
 

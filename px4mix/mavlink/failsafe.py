@@ -149,6 +149,10 @@ class Failsafes:
         """A failsafe is in effect (HEARTBEAT system_status CRITICAL)."""
         return bool(self._latched & {"dll", "rcl", "fence", "bat_critical", "bat_emergency"})
 
+    @property
+    def fence_breached(self) -> bool:
+        return "fence" in self._latched
+
     def set_fence(self, items: list[MissionItem]) -> None:
         self.fence = Fence(items) if items else None
 

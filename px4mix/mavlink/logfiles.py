@@ -5,6 +5,8 @@ with the log protocol (LOG_REQUEST_LIST -> LOG_ENTRY, LOG_REQUEST_DATA -> LOG_DA
 mavlink.io/en/services/log.html) and MAVLink FTP (mavlink.io/en/services/ftp.html). Here the ULog of an
 armed period is the simulator's trace over that period written by px4mix.sim's recorder (the same writer as
 ``serve --record``), in a background thread so the control loop does not stall; a log is listed once written.
+SDLOG_PROFILE picks the topic rates as on PX4: the default set (1) caps every topic at 50 Hz; set the high-rate
+(16) or system-identification (8) bit for the 250 Hz logs mixer fitting wants.
 FTP is read-only: list, open, read, burst read, CRC32, sessions; writes are refused (FileProtected).
 """
 
@@ -24,8 +26,8 @@ from pymavlink.dialects.v20 import common as mav
 log = logging.getLogger(__name__)
 
 LOG_DATA_LEN = 90
-LOG_DATA_PER_TICK = 24  # LOG_DATA messages sent per tick (250 Hz: ~540 kB/s of log per simulated second)
-FTP_PER_TICK = 24  # burst-read packets per tick
+LOG_DATA_PER_TICK = 8  # LOG_DATA messages sent per tick (250 Hz: 180 kB/s of log per simulated second)
+FTP_BURST_PER_TICK = 8  # FTP burst packets per tick (480 kB/s per simulated s)
 FTP_DATA_LEN = 239
 FTP_MAX_SESSIONS = 4
 LOG_ROOT = "/fs/microsd/log"
@@ -40,6 +42,11 @@ class FtpOp:
 class FtpErr:
     FAIL, FAIL_ERRNO, INVALID_DATA_SIZE, INVALID_SESSION, NO_SESSIONS, EOF, UNKNOWN_COMMAND, FILE_EXISTS, \
         FILE_PROTECTED, FILE_NOT_FOUND = range(1, 11)
+
+
+def px4_crc32(data: bytes) -> int:
+    """PX4's crc32part(data, len, 0): the reflected IEEE table without zlib's pre- and post-inversion."""
+    return (zlib.crc32(data, 0xFFFFFFFF) ^ 0xFFFFFFFF) & 0xFFFFFFFF
 
 
 @dataclass
@@ -104,17 +111,19 @@ class LogStore:
             return
         log_id = len(self.entries) + len(self._threads)
         path = self.directory / f"log_{log_id:03d}.ulg"
-        params = vehicle.params.as_dict()
-        th = threading.Thread(target=self._write, args=(path, backend, arrays, params, log_id, self._start_wall),
+        from px4mix.mavlink.server import log_rates_for_profile
+
+        rates = log_rates_for_profile(vehicle.params.get("SDLOG_PROFILE", 1))
+        th = threading.Thread(target=self._write, args=(path, backend, arrays, rates, log_id, self._start_wall),
                               daemon=True, name=f"ulog-{log_id}")
         self._threads.append(th)
         th.start()
 
-    def _write(self, path, backend, arrays, params, log_id, wall) -> None:
+    def _write(self, path, backend, arrays, rates, log_id, wall) -> None:
         from px4mix.mavlink.server import write_session_ulog
 
         try:
-            write_session_ulog(path, backend, trace=arrays)
+            write_session_ulog(path, backend, trace=arrays, log_rates_hz=rates)
             entry = LogEntry(log_id, path, wall, path.stat().st_size)
             with self._lock:
                 self.entries.append(entry)
@@ -140,18 +149,18 @@ class LogStore:
         return {
             "LOG_REQUEST_LIST": lambda ls, peer, m: self._on_list(vehicle, ls, peer, m),
             "LOG_REQUEST_DATA": lambda ls, peer, m: self._on_data(vehicle, ls, peer, m),
-            "LOG_REQUEST_END": lambda ls, peer, m: self._queues.pop((id(ls), peer), None),
+            "LOG_REQUEST_END": lambda ls, peer, m: self._queues.pop((id(ls), peer, "log"), None),
             "LOG_ERASE": lambda ls, peer, m: self._on_erase(),
             "FILE_TRANSFER_PROTOCOL": lambda ls, peer, m: self._on_ftp(vehicle, ls, peer, m),
         }
 
-    def _queue(self, ls, peer) -> collections.deque:
-        return self._queues.setdefault((id(ls), peer), collections.deque())
+    def _queue(self, ls, peer, kind: str = "log") -> collections.deque:
+        return self._queues.setdefault((id(ls), peer, kind), collections.deque())
 
     def _pump(self, vehicle) -> None:
         for key, q in list(self._queues.items()):
             ls, peer = None, key[1]
-            budget = LOG_DATA_PER_TICK
+            budget = LOG_DATA_PER_TICK if key[2] == "log" else FTP_BURST_PER_TICK
             while q and budget > 0:
                 ls, item = q.popleft()
                 msg = item() if callable(item) else item
@@ -176,7 +185,8 @@ class LogStore:
     def _on_data(self, vehicle, ls, peer, m) -> None:
         e = self.entry(int(m.id))
         q = self._queue(ls, peer)
-        q.clear()  # a new request replaces what was still queued
+        if e is None or int(m.ofs) + int(m.count) >= e.size:
+            q.clear()  # a request to the end of the file supersedes what is queued; gap requests queue up
         if e is None:
             q.append((ls, mav.MAVLink_log_data_message(int(m.id) & 0xFFFF, int(m.ofs), 0, [0] * LOG_DATA_LEN)))
             return
@@ -233,6 +243,7 @@ class LogStore:
         if op == FtpOp.NONE:
             return
         if op == FtpOp.TERMINATE:
+            self._queues.pop((id(ls), peer, "ftp"), None)
             if self._sessions.pop(session, None) is None:
                 return nak(FtpErr.INVALID_SESSION)
             return ack()
@@ -259,7 +270,7 @@ class LogStore:
                 return nak(FtpErr.FILE_NOT_FOUND)
             content = e.path.read_bytes()
             if op == FtpOp.CRC32:
-                return ack(struct.pack("<I", zlib.crc32(content) & 0xFFFFFFFF))
+                return ack(struct.pack("<I", px4_crc32(content)))
             if len(self._sessions) >= FTP_MAX_SESSIONS:
                 return nak(FtpErr.NO_SESSIONS)
             sid = next(i for i in range(FTP_MAX_SESSIONS) if i not in self._sessions)
@@ -274,7 +285,8 @@ class LogStore:
             n = min(FTP_DATA_LEN, size or FTP_DATA_LEN)
             if op == FtpOp.READ:
                 return ack(content[offset:offset + n])
-            q = self._queue(ls, peer)
+            q = self._queue(ls, peer, "ftp")
+            q.clear()  # a new burst (e.g. from a gap the client saw) replaces the one still being sent
             for i, ofs in enumerate(range(offset, len(content), n)):
                 last = ofs + n >= len(content)
                 q.append((ls, mav.MAVLink_file_transfer_protocol_message(

@@ -230,9 +230,11 @@ class MissionRunner(Flight):
         if c == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.wants_rtl = True
             self._record(it.seq, t_s, state)
-            self.current = min(self.current + 1, len(self.items))
+            if self.current + 1 >= len(self.items):  # the last item: the mission is complete, RTL takes over
+                self.state = MissionState.COMPLETE
+            else:
+                self.current += 1
             self.phase = Phase.DONE
-            self.state = MissionState.COMPLETE if self.current >= len(self.items) else self.state
             self._on_current()
             return
         if c == mav.MAV_CMD_NAV_DELAY:

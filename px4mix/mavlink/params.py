@@ -67,6 +67,7 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
     "GF_ACTION": 2,  # 0 none, 1 warn, 2 hold, 3 return, 4 terminate, 5 land
     "GF_MAX_HOR_DIST": 0.0,  # m from home, 0 = off
     "GF_MAX_VER_DIST": 0.0,  # m above home, 0 = off
+    "SDLOG_PROFILE": 1,  # on-board log topics: 1 default set (<= 50 Hz), +8 system identification, +16 high rate
     "MAV_SYS_ID": 1,
     "MAV_COMP_ID": 1,
     "MAV_TYPE": 2,  # MAV_TYPE_QUADROTOR
@@ -76,7 +77,7 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
 INT_PARAM_NAMES = frozenset(
     {"CA_AIRFRAME", "CA_ROTOR_COUNT", "CA_METHOD", "MC_AIRMODE", "MC_BAT_SCALE_EN", "BAT1_N_CELLS", "MAV_TYPE",
      "MAV_SYS_ID", "MAV_COMP_ID", "SYS_AUTOSTART", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "NAV_DLL_ACT",
-     "NAV_RCL_ACT", "SYS_HITL", "PXM_MIXER_KIND", "COM_LOW_BAT_ACT", "GF_ACTION"}
+     "NAV_RCL_ACT", "SYS_HITL", "PXM_MIXER_KIND", "COM_LOW_BAT_ACT", "GF_ACTION", "SDLOG_PROFILE"}
 )
 INT_PARAM_PREFIXES = ("PWM_MAIN_", "PWM_AUX_")
 

@@ -7,6 +7,7 @@ because of what arrives on a link.
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import logging
 import threading
@@ -177,7 +178,22 @@ class SessionRecorder:
         self._ctx.__exit__(*exc)
 
 
-def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=None, trace=None) -> dict:
+SDLOG_HIGH_RATE = (1 << 3) | (1 << 4)  # SDLOG_PROFILE bits: system identification, high rate
+DEFAULT_PROFILE_MAX_HZ = 50.0  # SDLOG_PROFILE's default set: no topic above 50 Hz (PX4 logged_topics.cpp)
+
+
+def log_rates_for_profile(profile: int | None) -> dict | None:
+    """Topic rates of an on-board log: the simulator's high-rate set (fit for mixer fitting) with SDLOG_PROFILE's
+    high-rate or system-identification bit (or no profile given), else every topic capped at 50 Hz."""
+    from px4mix.sim.scenario import DEFAULT_LOG_RATES_HZ
+
+    if profile is None or int(profile) & SDLOG_HIGH_RATE:
+        return None
+    return {k: min(v, DEFAULT_PROFILE_MAX_HZ) for k, v in DEFAULT_LOG_RATES_HZ.items()}
+
+
+def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=None, trace=None,
+                       log_rates_hz: dict | None = None) -> dict:
     """The session's simulator trace (or ``trace``, a slice of it) as a PX4 ULog (plus truth sidecar) through the
     simulator's own recorder (px4mix.sim.recorder.write_outputs); returns the written paths."""
     from px4mix.sim.recorder import write_outputs
@@ -191,6 +207,8 @@ def write_session_ulog(path, backend, params: dict | None = None, *, tlog_path=N
     sc = Scenario(name="mavlink_session", vehicle=vehicle, mission=({"type": "hover", "duration_s": 1.0},),
                   effects=tuple(backend.effects), seed=backend.seed, physics=backend.physics,
                   description="px4mix serve / loopback-test session", source="px4mix.mavlink")
+    if log_rates_hz is not None:
+        sc = dataclasses.replace(sc, log_rates_hz=dict(log_rates_hz))
     result = SimResult(sc, trace, truth_dict(sc, backend.effects, backend.seed, backend.mixer_name), track=None)
     return write_outputs(result, path, tlog_path=tlog_path)
 

@@ -144,8 +144,13 @@ class TelemetryBuilder:
         return mav.MAVLink_heartbeat_message(self.mav_type, mav.MAV_AUTOPILOT_PX4, base, c.mode.custom_mode, status, 3)
 
     def sys_status(self, s: BackendState):
+        fs = self.ctx.commander.failsafes
+        gf = mav.MAV_SYS_STATUS_GEOFENCE
+        present = SENSORS | gf
+        enabled = SENSORS | (gf if fs.fence_enabled else 0)
+        health = SENSORS | (0 if fs.fence_breached else gf)
         return mav.MAVLink_sys_status_message(
-            SENSORS, SENSORS, SENSORS, 100, int(round(s.battery_voltage_v * 1000)) & 0xFFFF,
+            present, enabled, health, 100, int(round(s.battery_voltage_v * 1000)) & 0xFFFF,
             int(np.clip(round(s.battery_current_a * 100), -1, 32767)), int(np.clip(round(s.battery_remaining * 100), 0, 100)),
             0, 0, 0, 0, 0, 0)
 
