@@ -23,16 +23,16 @@ from test_mavlink_support import served_vehicle
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(__import__("sys").executable).parent / "mavproxy.py")
 pytestmark = pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed (pip install MAVProxy)")
-SPEED = 3.0
+SPEED = 5.0
 
 
 def _wpl(path: Path) -> int:
     """A QGC WPL 110 file: takeoff, 4 waypoints, a speed change, a 2 s loiter, RTL."""
     rows = [(mav.MAV_CMD_NAV_TAKEOFF, 3, 0, 0, 0, 0, 0, 6),
-            (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 12, 0, 6),
+            (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 10, 0, 6),
             (mav.MAV_CMD_DO_CHANGE_SPEED, 2, 1, 3.0, -1, 0, None, None, 0),
-            (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 12, 10, 6),
-            (mav.MAV_CMD_NAV_LOITER_TIME, 3, 2.0, 0, 0, 0, 4, 10, 6),
+            (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 10, 8, 6),
+            (mav.MAV_CMD_NAV_LOITER_TIME, 3, 2.0, 0, 0, 0, 4, 8, 6),
             (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 4, 2, 6),
             (mav.MAV_CMD_NAV_WAYPOINT, 3, 0, 1.5, 0, 0, 1, 1, 6),
             (mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, 2, 0, 0, 0, 0, None, None, 0)]
@@ -115,7 +115,7 @@ def test_mavproxy_mission_log_download_and_data_link_failsafe(tmp_path):
         try:
             mp.expect("online system 1", 30)
             mp.expect("parameters", 30)  # "Received N parameters": MAVProxy sets only names it has fetched
-            for name, value in (("RTL_RETURN_ALT", 8), ("RTL_DESCEND_ALT", 4), ("NAV_ACC_RAD", 2),
+            for name, value in (("RTL_RETURN_ALT", 7), ("RTL_DESCEND_ALT", 3), ("NAV_ACC_RAD", 2),
                                 ("NAV_DLL_ACT", 2), ("COM_DL_LOSS_T", 5)):
                 mp.send(f"param set {name} {value}")
             _until(lambda: veh.params["COM_DL_LOSS_T"] == 5 and veh.params["NAV_DLL_ACT"] == 2, 20, "params")
@@ -167,5 +167,5 @@ def test_mavproxy_mission_log_download_and_data_link_failsafe(tmp_path):
 
     ulog = ULog(str(tmp_path / "flight.ulg"), ["vehicle_local_position"])
     lp = ulog.get_dataset("vehicle_local_position").data
-    assert (-(lp["z"] - lp["z"][0])).max() == pytest.approx(8.0, abs=0.5)  # RTL_RETURN_ALT
-    assert lp["x"].max() == pytest.approx(12.0, abs=1.5) and lp["y"].max() == pytest.approx(10.0, abs=1.5)
+    assert (-(lp["z"] - lp["z"][0])).max() == pytest.approx(7.0, abs=0.5)  # RTL_RETURN_ALT
+    assert lp["x"].max() == pytest.approx(10.0, abs=1.5) and lp["y"].max() == pytest.approx(8.0, abs=1.5)

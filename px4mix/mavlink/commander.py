@@ -322,7 +322,7 @@ class Commander:
         if mode == FlightMode.OFFBOARD:
             return self._offboard_sp
         if mode == FlightMode.MISSION:
-            if self.mission.state != MissionState.ACTIVE:
+            if self.mission.state in (MissionState.NOT_STARTED, MissionState.PAUSED):
                 self.mission.activate(state, self.home_ned_m, t_s)
             sp = self.mission.update(state, self.home_ned_m, landed, t_s, dt_s)
             if self.mission.wants_rtl:
