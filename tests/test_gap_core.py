@@ -182,7 +182,11 @@ def test_vehicle_file_overrides_the_log_and_bad_vehicle_is_a_config_error(tmp_pa
     flog = synthetic_flight("thrust_scale", {"eps": 0.06}, seed=8, duration_s=40.0, rate_hz=100.0)
     flog.meta.params.clear()  # the log itself carries no parameters
     r = diagnose_gap(flog, str(path), n_boot=20)
-    assert r["nominal"]["source"].startswith("vehicle file") and r["nominal"]["identified"] == []
+    assert r["nominal"]["source"].startswith("vehicle file")
+    # the file's SIH_KDV is PX4's default, so it describes no drag: a linear drag is identified as a nuisance
+    # term; the synthetic flight has none
+    (drag,) = r["nominal"]["identified"]
+    assert drag["name"].startswith("nuisance: linear body drag") and drag["value"] < 0.005
     assert r["verdict"]["effect"] == "thrust_scale"
     assert r["effects"][0]["params"]["thrust_scale"] == pytest.approx(1.06, abs=0.005)
     with pytest.raises(ConfigError, match="neither a vehicle preset"):

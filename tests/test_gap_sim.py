@@ -106,9 +106,8 @@ def _real(name: str) -> Path:
 
 
 @pytest.mark.parametrize("name,why", [
-    ("px4/sample_px4_events.ulg", "10.0 Hz"),       # default logger profile: actuator_motors at 10 Hz
-    ("px4/esc_status_log.ulg", "9.6 Hz"),           # real flight, UAVCAN ESC commands at ~9 Hz
-    ("px4/robologs_short_hops.ulg", "10.0 Hz"),     # 9 s of hops
+    ("px4/esc_status_log.ulg", "0.59 g RMS"),      # UAVCAN ESC commands at ~9 Hz: the identified thrust model misses
+    ("px4/robologs_short_hops.ulg", "need >= 8 s"),  # 9 s of hops, 2.7 s in the air
     ("px4/sample.ulg", "in the air"),               # never armed
     ("ardupilot/log171.bin", "R^2"),                # 49 Hz outputs, but no mass/thrust/geometry: model unidentifiable
 ])
@@ -122,7 +121,7 @@ def test_real_logs_that_cannot_support_a_verdict_say_so(name, why):
 
 
 def test_cli_exit_code_5_when_the_log_cannot_support_a_verdict(tmp_path, capsys):
-    rc = cli_main(["gap", str(_real("px4/sample_px4_events.ulg")), "--json", str(tmp_path / "g.json")])
+    rc = cli_main(["gap", str(_real("px4/robologs_short_hops.ulg")), "--json", str(tmp_path / "g.json")])
     assert rc == 5
     assert json.loads((tmp_path / "g.json").read_text())["verdict"]["supported"] is False
     assert "cannot support a verdict" in capsys.readouterr().out

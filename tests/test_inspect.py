@@ -128,7 +128,9 @@ def test_a_fast_long_flight_supports_everything():
 def test_too_short_or_too_slow_flights_say_why():
     r = inspect_log(fit_capable_log(flight_s=8.0))
     assert r["supports"]["fit"]["missing"] == ["8.0 s of multicopter flight, need >= 10 s"]
-    assert r["supports"]["gap"]["supported"]
+    assert r["supports"]["gap"]["missing"] == ["only 6.0 s usable in the air (8.0 s in the air before trimming "
+                                               "takeoff/landing transients); need >= 8 s"]
+    assert inspect_log(fit_capable_log(flight_s=10.5))["supports"]["gap"]["supported"]
     r = inspect_log(fit_capable_log(rate_hz=12.5))
     assert r["supports"]["fit"]["missing"] == ["motor commands at 12 Hz, need >= 20 Hz"]
     assert any(w.startswith("motor outputs logged at 12 Hz: too sparse") for w in r["warnings"])
@@ -171,7 +173,7 @@ def test_require_support_is_a_one_line_error_naming_the_file():
     with pytest.raises(InsufficientDataError, match=r"^/somewhere/sim\.ulg: cannot serve 'fit': 8\.0 s of multicopter "
                                                     r"flight, need >= 10 s$"):
         require_support(log, "fit")
-    require_support(log, "gap")  # enough for a replay window
+    require_support(fit_capable_log(flight_s=10.5), "gap")  # 8 s usable after the takeoff/landing guards
     with pytest.raises(ConfigError, match="unknown command 'fly'"):
         require_support(log, "fly")
 

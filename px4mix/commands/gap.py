@@ -1,43 +1,44 @@
-"""`px4mix gap LOG`: diagnose the sim-to-real gap of a log (issue 7)."""
+"""`px4mix gap LOG...`: diagnose the sim-to-real gap of one or several logs of one vehicle (issues 7, 11)."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
+
+LOG_SUFFIXES = (".ulg", ".tlog", ".bin", ".log", ".csv")
 
 
 def register(sub) -> None:
     p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks")
-    p.add_argument("log", help="flight log (ULog, tlog, DataFlash, CSV)")
-    p.add_argument("--vehicle", help="vehicle description: .params, .toml, .ulg or preset (default: the log's params)")
-    p.add_argument("--json", dest="json_out", help="write the full result JSON here")
-    p.add_argument("--report", help="write an HTML report with plots into this directory")
+    p.add_argument("log", nargs="+", help="flight log(s) (ULog, tlog, DataFlash, CSV); several logs of one vehicle "
+                   "share one nominal model (thrust curve, thrust-to-weight, drag identified once across them)")
+    p.add_argument("--vehicle", help="vehicle description: .params, .toml or preset; or a reference flight log of "
+                   "the same vehicle, on which the nominal model is identified (default: the log's own params)")
+    p.add_argument("--json", dest="json_out", help="write the full result JSON here (a list for several logs)")
+    p.add_argument("--report", help="write an HTML report with plots into this directory (one subdirectory per log "
+                   "for several logs)")
     p.add_argument("--boot", type=int, default=200, help="bootstrap resamples (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
-    from px4mix.errors import ConfigError
-    from px4mix.gap.diagnose import diagnose_gap
-    from px4mix.gap.report import write_report
-    from px4mix.io import atomic_write_text
-    from px4mix.logs import read_log
-
-    if args.boot < 10:
-        raise ConfigError(f"--boot must be >= 10, got {args.boot}")
-    flog = read_log(args.log)
-    keep = {} if args.report else None
-    result = diagnose_gap(flog, args.vehicle, n_boot=args.boot, seed=args.seed, keep=keep)
-    if args.json_out:
-        atomic_write_text(args.json_out, json.dumps(result, indent=2))
-    if args.report:
-        write_report(result, args.report, keep)
+def _print_result(result: dict, header: str | None = None) -> None:
+    if header:
+        print(header)
     v = result["verdict"]
     print(f"verdict: {v['effect']}" + (f" (motor {v['motor']})" if v.get("motor") is not None else "")
           + f"  confidence {v['confidence']:.2f}")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):
         print(f"  separate them with: {v['separating_manoeuvre']}")
+    nominal = result.get("nominal") or {}
+    for i in nominal.get("nuisance", []):
+        print(f"  nominal {i['name']}: {i['value']:.3g} +- {i['std']:.2g} (part of the nominal model, not an effect)")
+    d = result.get("data") or {}
+    if d.get("mode") == "averaged":
+        print(f"  averaged data: motor outputs at {d['motor_rate_hz']:.1f} Hz; only quasi-static effects tested")
+    if d.get("channels_left_out"):
+        print(f"  channels left out: {', '.join(d['channels_left_out'])}")
     for e in result["effects"]:
         if e.get("heldout_reduction") is None:
             print(f"  {e['name']:<15} not testable: {e['reason']}")
@@ -56,8 +57,41 @@ def run(args) -> int:
     conc = (result.get("where_detail") or {}).get("concentrated", [])
     if conc:
         print("gap concentrates in: " + "; ".join(conc[:5]))
-    if v.get("supported") is False:  # outputs are written, but the data cannot support a verdict (exit code 5)
-        from px4mix.errors import InsufficientDataError
 
-        return InsufficientDataError.exit_code
+
+def run(args) -> int:
+    from px4mix.errors import ConfigError, InsufficientDataError
+    from px4mix.gap.diagnose import diagnose_gap, identify_vehicle
+    from px4mix.gap.report import write_report
+    from px4mix.gap.segments import gap_plan
+    from px4mix.io import atomic_write_text
+    from px4mix.logs import read_log
+
+    if args.boot < 10:
+        raise ConfigError(f"--boot must be >= 10, got {args.boot}")
+    flogs = [read_log(p) for p in args.log]
+    vehicle, nominal = args.vehicle, None
+    if vehicle and Path(vehicle).suffix.lower() in LOG_SUFFIXES and Path(vehicle).is_file():
+        ref = read_log(vehicle)
+        if gap_plan(ref).supported:  # a reference flight: the nominal model is identified on it
+            nominal = identify_vehicle([ref])
+            vehicle = None
+    if nominal is None and len(flogs) > 1:
+        try:
+            nominal = identify_vehicle(flogs, vehicle)
+        except InsufficientDataError:
+            nominal = None  # each log says why on its own
+    results = []
+    for k, flog in enumerate(flogs):
+        keep = {} if args.report else None
+        r = diagnose_gap(flog, vehicle, n_boot=args.boot, seed=args.seed, keep=keep, nominal=nominal)
+        results.append(r)
+        if args.report:
+            out = args.report if len(flogs) == 1 else str(Path(args.report) / f"{k:02d}_{Path(flog.meta.path).stem}")
+            write_report(r, out, keep)
+        _print_result(r, header=f"== {flog.meta.path}" if len(flogs) > 1 else None)
+    if args.json_out:
+        atomic_write_text(args.json_out, json.dumps(results[0] if len(results) == 1 else results, indent=2))
+    if any(r["verdict"].get("supported") is False for r in results):
+        return InsufficientDataError.exit_code  # outputs are written, but a log cannot support a verdict (exit 5)
     return 0

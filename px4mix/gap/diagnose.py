@@ -5,68 +5,174 @@ from __future__ import annotations
 import logging
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from px4mix.errors import InsufficientDataError
+from px4mix.errors import InsufficientDataError, Px4mixError
 from px4mix.flightlog import FlightLog
 from px4mix.gap.effects import EffectName, build_candidates
-from px4mix.gap.nominal import identify_missing, missing_parameters, nominal_from_vehicle
+from px4mix.gap.nominal import IdentSet, NominalModel, PhysicsSource, classify_physics, identify_missing_multi, nominal_for
+from px4mix.gap.segments import GapMode, gap_plan
 from px4mix.gap.regimes import where as where_gap
-from px4mix.gap.residuals import prepare
+from px4mix.gap.residuals import CHANNELS, prepare
 from px4mix.gap.select import VerdictRule, decide, prepare_stats, residual_checks, score_effects
 from px4mix.gap.shrink import shrink as shrink_gap
 from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params
 
 log = logging.getLogger(__name__)
 
-MIN_IDENTIFIED_R2 = 0.5  # an identified thrust model explaining less than this cannot anchor a verdict
+MIN_IDENTIFIED_R2 = 0.5  # an identified thrust model explaining less than this of the body-z variation ...
+MAX_IDENTIFIED_Z_RMS_G = 0.25  # ... while missing it by more than this (in g) cannot anchor a verdict
 
 
-def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str]:
+def weak_nominal(data, model) -> str | None:
+    """Why an identified thrust model cannot anchor a verdict, or None. A hover flight varies little, so R^2
+    alone would refuse every log with an effect that dominates that little variation (a battery sag of 14 % of
+    thrust on a real quad with 8S cells): refuse only where the model also misses by more than any library
+    effect would (a quarter of g)."""
+    weak = [i for i in model.identified if i.name == "SIH_T_MAX/SIH_MASS" and i.r2 < MIN_IDENTIFIED_R2]
+    if not weak:
+        return None
+    rz = data.resid[data.ok, 2]
+    rms_g = float(np.sqrt(np.mean(rz * rz))) / 9.80665
+    if rms_g <= MAX_IDENTIFIED_Z_RMS_G:
+        data.notes.append(f"identified thrust model: R^2 {weak[0].r2:.2f} on body z (little variation to explain), "
+                          f"residual {rms_g:.3f} g RMS: kept")
+        return None
+    return (f"the nominal thrust model identified from the log explains only {100 * max(weak[0].r2, 0):.0f} % of the "
+            f"body-z specific-force variation (R^2 {weak[0].r2:.2f} < {MIN_IDENTIFIED_R2}) and misses it by "
+            f"{rms_g:.2f} g RMS (> {MAX_IDENTIFIED_Z_RMS_G} g); without the vehicle's mass, thrust and geometry "
+            f"(--vehicle) the residual is the nominal model's own error, not an effect")
+
+
+LOG_SUFFIXES = (".ulg", ".tlog", ".bin", ".log", ".csv")
+
+
+def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str, PhysicsSource, str]:
+    """The vehicle description, where it came from, and whether its parameters describe the physics."""
     if isinstance(vehicle, VehicleDescription):
-        return vehicle, f"vehicle description '{vehicle.name}'"
+        return vehicle, f"vehicle description '{vehicle.name}'", PhysicsSource.DESCRIPTION, "given by the caller"
     if vehicle is not None:
-        return load_vehicle(vehicle), f"vehicle file {vehicle}"
+        return load_vehicle(vehicle), f"vehicle file {vehicle}", PhysicsSource.DESCRIPTION, f"--vehicle {vehicle}"
     params = dict(flog.meta.params)
     source = "the log's own PX4 parameters"
     if "THR_MDL_FAC" not in params and "MOT_THST_EXPO" in params:
         # ArduPilot's thrust expo is the same curve, thrust = (1 - e) u + e u^2 (REFERENCE.md section 3)
         params["THR_MDL_FAC"] = float(params["MOT_THST_EXPO"])
         source += " (THR_MDL_FAC from ArduPilot MOT_THST_EXPO)"
-    return vehicle_from_params(params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}"), source
+    physics, why = classify_physics(params, flog.meta.hardware, flog.meta.source_format, flog.meta.autopilot_version)
+    veh = vehicle_from_params(params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}")
+    return veh, source, physics, why
+
+
+def nominal_model(flog: FlightLog, vehicle=None, *, rate_hz: float | None = None):
+    """(model, missing groups, plan) for one log before identification."""
+    veh, source, physics, why = resolve_vehicle(flog, vehicle)
+    model, missing = nominal_for(veh, source, physics, why)
+    plan = gap_plan(flog)
+    if plan.mode == GapMode.AVERAGED:
+        model = replace(model, interval_average=False)
+    return model, missing, plan
+
+
+def identify_vehicle(flogs: list[FlightLog], vehicle=None, *, rate_hz: float | None = None) -> NominalModel:
+    """One vehicle's nominal model identified once across its flights (the first log's parameters describe the
+    vehicle). Raises InsufficientDataError when none of the logs can serve."""
+    model, missing, _ = nominal_model(flogs[0], vehicle)
+    sets, reasons = [], []
+    for fl in flogs:
+        try:
+            sets.append(IdentSet.from_data(prepare(fl, model, rate_hz=rate_hz)))
+        except InsufficientDataError as e:
+            reasons.append(str(e))
+    if not sets:
+        raise InsufficientDataError("; ".join(reasons))
+    if missing:
+        model = identify_missing_multi(model, sets, missing)
+    names = ", ".join(Path(f.meta.path).name for f in flogs)
+    return replace(model, source=f"{model.source}; identified once across {len(sets)} flight(s): {names}")
+
+
+def diagnose_gaps(flogs: list[FlightLog], vehicle=None, **kw) -> list[dict]:
+    """Several flights of one vehicle: thrust curve, mass ratio and drag identified once across all of them, then
+    each flight diagnosed against that one nominal model, so their gap sizes are comparable."""
+    try:
+        model = identify_vehicle(flogs, vehicle, rate_hz=kw.get("rate_hz"))
+    except InsufficientDataError:
+        model = None  # each log then says why on its own
+    return [diagnose_gap(fl, vehicle, nominal=model, **kw) for fl in flogs]
+
+
+def fitted_nominal(flog: FlightLog, vehicle=None, *, rate_hz: float | None = None,
+                   nominal: NominalModel | None = None):
+    """The steps before any effect: plan, nominal model, resampled data, identification, the nominal's check.
+    Returns (plan, model, data, missing, reason); ``reason`` is None when a verdict can follow. Used by
+    ``diagnose_gap`` and by ``px4mix inspect`` (``supports_gap``), so both say the same."""
+    plan = gap_plan(flog)
+    if not plan.supported:
+        try:
+            model = nominal_model(flog, vehicle)[0] if nominal is None else nominal
+        except Px4mixError:
+            model = None
+        return plan, model, None, [], f"{flog.meta.path}: " + "; ".join(plan.reasons)
+    model, missing, plan = nominal_model(flog, vehicle)
+    if nominal is not None:
+        model = replace(nominal, interval_average=model.interval_average)
+        missing = []
+    try:
+        data = prepare(flog, model, rate_hz=rate_hz, plan=plan)
+        if missing:
+            model = identify_missing_multi(model, [IdentSet.from_data(data)], missing)
+            data = prepare(flog, model, rate_hz=rate_hz, plan=plan)
+    except InsufficientDataError as e:
+        return plan, model, None, missing, str(e)
+    reason = weak_nominal(data, model)
+    return plan, model, data, missing, (f"{flog.meta.path}: {reason}" if reason else None)
+
+
+def supports_gap(flog: FlightLog) -> dict:
+    """``inspect``'s supports.gap: the plan (mode, rates, effects not testable, channels left out) and whether
+    ``px4mix gap`` on this log (its own parameters) will give a verdict, with the reasons if not."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            plan, model, data, _, reason = fitted_nominal(flog)
+        except Px4mixError as e:  # gap itself stops with this error
+            return {**gap_plan(flog).as_dict(), "supported": False, "missing": [str(e)], "physics": None}
+    out = plan.as_dict()
+    if reason and plan.supported:
+        out["missing"] = [reason.removeprefix(f"{flog.meta.path}: ")]
+    out["supported"] = reason is None
+    out["physics"] = model.physics.value if model is not None else None
+    return out
 
 
 def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: float | None = None, seed: int = 0,
-                 window_s: float = 1.0, rule: VerdictRule = VerdictRule(), keep: dict | None = None) -> dict:
+                 window_s: float = 1.0, rule: VerdictRule = VerdictRule(), keep: dict | None = None,
+                 nominal: NominalModel | None = None, reference: FlightLog | None = None) -> dict:
     """Diagnose the sim-to-real gap of one log. ``vehicle``: a VehicleDescription, preset name or file; default
-    the log's own parameters. ``keep``: if a dict, intermediate objects (data, model, prep, scores) are put in it
-    for plotting."""
+    the log's own parameters. ``nominal``: a model already identified (``identify_vehicle``, several flights);
+    ``reference``: a reference flight of the same vehicle to identify it on. ``keep``: if a dict, intermediate
+    objects (data, model, prep, scores) are put in it for plotting."""
     t_start = time.perf_counter()
-    veh, source = resolve_vehicle(flog, vehicle)
-    model = nominal_from_vehicle(veh, source)
-    missing = missing_parameters(veh)
-    base = {"log": {"path": flog.meta.path, "duration_s": flog.duration_s}}
-    try:
-        data = prepare(flog, model, rate_hz=rate_hz)
-        if missing:
-            model = identify_missing(model, data.u, data.dt_s, data.lowpass(data.meas), data.vel_ned_mps,
-                                     data.R_frd2ned, data.w_frd_radps, data.ok, missing)
-            data = prepare(flog, model, rate_hz=rate_hz)
-    except InsufficientDataError as e:
-        return sanitize({**base, **unsupported(str(e), model)})
-    weak = [i for i in model.identified if i.name == "SIH_T_MAX/SIH_MASS" and i.r2 < MIN_IDENTIFIED_R2]
-    if weak:
-        reason = (f"{flog.meta.path}: the nominal thrust model identified from the log explains only "
-                  f"{100 * weak[0].r2:.0f} % of the body-z specific-force variation (R^2 {weak[0].r2:.2f} < "
-                  f"{MIN_IDENTIFIED_R2}); without the vehicle's mass, thrust and geometry (--vehicle) the residual "
-                  f"is the nominal model's own error, not an effect")
+    if nominal is None and reference is not None:
+        try:
+            nominal = identify_vehicle([reference], vehicle, rate_hz=rate_hz)
+        except InsufficientDataError as e:
+            raise InsufficientDataError(f"reference flight {reference.meta.path}: {e}") from None
+    plan, model, data, missing, reason = fitted_nominal(flog, vehicle, rate_hz=rate_hz, nominal=nominal)
+    base = {"log": {"path": flog.meta.path, "duration_s": flog.duration_s}, "plan": plan.as_dict()}
+    if reason:
         out = unsupported(reason, model)
-        out["nominal"]["notes"] = data.notes
+        if data is not None:
+            out["nominal"]["notes"] = data.notes
         return sanitize({**base, **out})
-    exclude = {}
-    if "thrust_to_weight" in missing:
+    exclude = {EffectName(k): why for k, why in data.not_testable.items() if k in EffectName._value2member_map_}
+    if any(i.name == "SIH_T_MAX/SIH_MASS" for i in model.identified):
         exclude[EffectName.THRUST_SCALE] = "absorbed by the identified thrust-to-weight ratio (no SIH_MASS/SIH_T_MAX)"
     cands, unavailable = build_candidates(data, model, exclude)
     prep = prepare_stats(data, cands)
@@ -114,7 +220,8 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
         "nominal": {**model.summary(), "missing_in_description": missing, "notes": data.notes},
         "residual_checks": checks,
         "selection": info,
-        "data": {"grid_rate_hz": 1.0 / data.dt_s, "motor_rate_hz": data.motor_rate_hz, "lowpass_hz": data.fc_hz,
+        "data": {"mode": data.mode.value, "channels_left_out": [c for c, k in zip(CHANNELS, data.channel_ok) if not k],
+                 "grid_rate_hz": 1.0 / data.dt_s, "motor_rate_hz": data.motor_rate_hz, "lowpass_hz": data.fc_hz,
                  "seconds_used": float(len(prep.rows) * data.dt_s), "blocks": prep.n_blocks},
         "runtime_s": time.perf_counter() - t_start,
     }
@@ -130,7 +237,7 @@ def unsupported(reason: str, model) -> dict:
         "effects": [],
         "where": [],
         "shrink": {"metric": None, "before": None, "after": None, "fraction": None},
-        "nominal": model.summary(),
+        "nominal": model.summary() if model is not None else {},
     }
 
 

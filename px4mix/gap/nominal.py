@@ -5,14 +5,22 @@ Predicts body specific force (FRD, m/s^2) and angular acceleration (FRD, rad/s^2
   T_i   = T_max * lag_tau(rel_i)                    SIH_T_MAX per rotor (N), first-order lag SIH_T_TAU (s)
   f_frd = (sum_i T_i a_i + R^T(-K_dv v_ned)) / m    K_dv linear drag N/(m/s)
   w_dot = I^-1 (sum_i T_i (p_i x a_i - km_i a_i) - K_dw w - w x I w)   K_dw angular drag N m/(rad/s)
-K_dv = K_dw = 0 by default: px4mix.sim's nominal plant has no drag (rotor and frame drag are effects there), so
-the nominal model is that simulator configured from the description; ``with_sih_drag=True`` uses SIH_KDV/SIH_KDW.
-Parameters the description only has as PX4 defaults (a real vehicle has no SIH_* params) are identified from
-the log by least squares; each identification is reported with its standard error and fit.
+Which parameters describe the physics depends on where the log comes from (``classify_physics``):
+- PX4 SIH / SIH-as-HITL (SIH airframe, SYS_HITL = 2, or SIH_* changed from PX4's defaults): every SIH_* value is
+  the simulated vehicle, SIH_KDV/SIH_KDW included;
+- px4mix.sim (and px4mix.gap.synthetic): SIH_* as logged, but its nominal plant has no drag (rotor and frame drag
+  are effects there), so K_dv = K_dw = 0;
+- a vehicle description given with --vehicle: as written; a drag at PX4's default counts as not given;
+- a real vehicle: SIH_* (absent, or PX4 defaults) describe nothing. Thrust-to-weight, inertia gains and a linear
+  body drag (a nuisance term, always present on real vehicles: reported, never called an effect) are identified
+  from the log, or once across several flights of the vehicle (``identify_missing_multi``), so gap sizes of one
+  vehicle's flights are comparable.
+Each identification is reported with its standard error and fit.
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 from dataclasses import dataclass, field, replace
 
@@ -20,9 +28,57 @@ import numpy as np
 from scipy.signal import lfilter
 
 from px4mix.sim.motors import thrust_curve
-from px4mix.vehicle import VehicleDescription
+from px4mix.vehicle import PX4_DEFAULTS, VehicleDescription
 
 log = logging.getLogger(__name__)
+
+
+class PhysicsSource(str, enum.Enum):
+    PX4_SIH = "px4_sih"  # PX4's SIH simulator: SIH_* are the physics
+    PX4MIX_SIM = "px4mix_sim"  # px4mix's simulator: SIH_* are the physics, without drag
+    DESCRIPTION = "vehicle_description"  # a description the user gave
+    REAL_VEHICLE = "real_vehicle"  # SIH_* describe nothing
+
+    def __str__(self) -> str:
+        return self.value
+
+
+# PX4 airframes that run SIH: HITL 1100 quad X, 1101 plane, 1102 tailsitter, 1103 standard VTOL; SITL 10040-10043
+SIH_AIRFRAMES = frozenset({1100, 1101, 1102, 1103, 10040, 10041, 10042, 10043})
+SIH_KEYS = ("SIH_MASS", "SIH_IXX", "SIH_IYY", "SIH_IZZ", "SIH_T_MAX", "SIH_Q_MAX", "SIH_L_ROLL", "SIH_L_PITCH",
+            "SIH_KDV", "SIH_KDW", "SIH_T_TAU")
+PX4MIX_FORMATS = ("synthetic",)
+
+
+def is_px4mix_sim(hardware: str | None, version: str | None, source_format: str | None) -> bool:
+    """px4mix.sim's recorder: hardware 'px4mix.sim' in memory, ULog ver_hw 'SIM' with ver_sw 'px4mix-<version>'."""
+    hw = hardware or ""
+    return (hw == "px4mix.sim" or (hw == "SIM" and "px4mix" in (version or ""))
+            or (source_format or "") in PX4MIX_FORMATS)
+
+
+def classify_physics(params: dict, hardware: str | None = None, source_format: str | None = None,
+                     version: str | None = None) -> tuple[PhysicsSource, str]:
+    """Whether the log's SIH_* parameters describe the vehicle that flew, and why."""
+    if is_px4mix_sim(hardware, version, source_format):
+        return PhysicsSource.PX4MIX_SIM, (f"px4mix simulator log ({hardware or source_format}, {version or ''}): SIH_* "
+                                          f"as logged; its nominal plant has no SIH_KDV/SIH_KDW drag")
+    hitl = int(params.get("SYS_HITL", 0) or 0)
+    autostart = int(params.get("SYS_AUTOSTART", 0) or 0)
+    if hitl == 2:
+        return PhysicsSource.PX4_SIH, "SYS_HITL = 2 (SIH): the SIH_* parameters are the simulated vehicle"
+    if autostart in SIH_AIRFRAMES:
+        return PhysicsSource.PX4_SIH, f"SIH airframe SYS_AUTOSTART = {autostart}: the SIH_* parameters are the vehicle"
+    changed = [k for k in SIH_KEYS if k in params and abs(float(params[k]) - PX4_DEFAULTS[k]) > 1e-6 * max(1.0, abs(PX4_DEFAULTS[k]))]
+    if changed:
+        return PhysicsSource.PX4_SIH, (f"SIH_* changed from PX4 defaults ({', '.join(changed[:4])}"
+                                       f"{'...' if len(changed) > 4 else ''}): they describe the simulated vehicle")
+    if any(k in params for k in SIH_KEYS) and "SYS_AUTOSTART" not in params:
+        return PhysicsSource.PX4_SIH, "SIH_* given without a flight controller's parameter set: a simulator's description"
+    why = "SIH_* at PX4 defaults" if any(k in params for k in SIH_KEYS) else "no SIH_* parameters"
+    tag = f"SYS_HITL = {hitl}" if hitl else "not SIH/HITL"
+    return PhysicsSource.REAL_VEHICLE, (f"real vehicle ({tag}, SYS_AUTOSTART = {autostart or '?'}, {why}): "
+                                        f"mass, thrust, inertia and drag are not in the log")
 
 
 @dataclass(frozen=True)
@@ -55,6 +111,8 @@ class NominalModel:
     assumed: tuple[str, ...] = ()
     # per-axis gain on the thrust-to-angular-acceleration map, identified when inertia is unknown
     moment_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    physics: PhysicsSource = PhysicsSource.DESCRIPTION
+    physics_reason: str = ""
     # logged specific force and angular acceleration are means over a sample interval (delta-v / delta-omega over
     # the interval, as PX4's integrated IMU data and px4mix.sim's recorder give them), so the thrust that explains
     # sample k is the mean of the lagged thrust over that interval, not its end value
@@ -104,9 +162,18 @@ class NominalModel:
             "motor_tau_s": self.motor_tau_s,
             "inertia_diag_kgm2": [float(x) for x in np.diag(self.inertia_kgm2)],
             "rotor_radius_m": self.rotor_radius_m,
+            "drag_linear_n_per_mps": self.drag_linear_n_per_mps,
+            "drag_angular_nm_per_radps": self.drag_angular_nm_per_radps,
+            "physics": self.physics.value,
+            "physics_reason": self.physics_reason,
             "identified": [i.as_dict() for i in self.identified],
+            "nuisance": [i.as_dict() for i in self.identified if i.name.startswith(NUISANCE_PREFIX)],
             "assumed": list(self.assumed),
         }
+
+
+NUISANCE_PREFIX = "nuisance: "
+DRAG_NAME = NUISANCE_PREFIX + "linear body drag K_dv/SIH_MASS (1/s)"
 
 
 def rel_thrust(u: np.ndarray, thr_mdl_fac: float) -> np.ndarray:
@@ -157,6 +224,33 @@ def nominal_from_vehicle(vehicle: VehicleDescription, source: str, *, with_sih_d
     )
 
 
+def nominal_for(vehicle: VehicleDescription, source: str, physics: PhysicsSource, reason: str = ""
+                ) -> tuple[NominalModel, list[str]]:
+    """The nominal model and the groups to identify, by where the parameters come from (module docstring)."""
+    if physics == PhysicsSource.PX4_SIH:
+        model = nominal_from_vehicle(vehicle, source, with_sih_drag=True)
+        missing = missing_parameters(vehicle)
+        if _is_default(vehicle, "SIH_KDV"):
+            missing.append("drag")
+    elif physics == PhysicsSource.PX4MIX_SIM:
+        model = nominal_from_vehicle(vehicle, source)
+        missing = missing_parameters(vehicle)
+    elif physics == PhysicsSource.DESCRIPTION:
+        given = not _is_default(vehicle, "SIH_KDV") and vehicle.drag_linear_n_per_mps != PX4_DEFAULTS["SIH_KDV"]
+        model = nominal_from_vehicle(vehicle, source, with_sih_drag=given)
+        missing = missing_parameters(vehicle) + ([] if given else ["drag"])
+    else:
+        model = nominal_from_vehicle(vehicle, source)
+        missing = ["thrust_to_weight", "inertia", "drag"]
+        if _is_default(vehicle, "THR_MDL_FAC"):
+            missing.insert(1, "thrust_curve")
+    assumed = tuple(a for a in model.assumed if not a.startswith("no drag")) if "drag" in missing else model.assumed
+    if physics == PhysicsSource.PX4MIX_SIM:
+        assumed = tuple(a.replace("(as px4mix.sim's nominal plant)", "(px4mix.sim's nominal plant has none)")
+                        for a in assumed)
+    return replace(model, physics=physics, physics_reason=reason, assumed=assumed), missing
+
+
 def missing_parameters(vehicle: VehicleDescription) -> list[str]:
     """Which identifiable groups the description only has as PX4 defaults."""
     missing = []
@@ -169,25 +263,101 @@ def missing_parameters(vehicle: VehicleDescription) -> list[str]:
     return missing
 
 
+@dataclass
+class IdentSet:
+    """One flight's rows for identification: ESC commands, low-pass, measured channels and state."""
+
+    u: np.ndarray
+    dt_s: float
+    meas: np.ndarray  # (N, 6), already low-passed like ``lowpass``
+    vel_ned_mps: np.ndarray
+    R_frd2ned: np.ndarray
+    w_frd: np.ndarray
+    ok: np.ndarray
+    lowpass: object = None  # callable (N, k) -> (N, k); identity if None
+    interval_means: bool = False  # rows are interval means: angular dynamics (inertia) not identifiable
+    horizontal_velocity: bool = True
+    channel_ok: np.ndarray | None = None
+
+    def lp(self, x: np.ndarray) -> np.ndarray:
+        return x if self.lowpass is None else self.lowpass(x)
+
+    @classmethod
+    def from_data(cls, data) -> "IdentSet":
+        """From a px4mix.gap.residuals.GapData."""
+        return cls(data.u, data.dt_s, data.lowpass(data.meas), data.vel_ned_mps, data.R_frd2ned, data.w_frd_radps,
+                   data.ok, data.lowpass, data.mode.value == "averaged", data.horizontal_velocity_known,
+                   data.channel_ok)
+
+
 def identify_missing(model: NominalModel, u: np.ndarray, dt_s: float, meas: np.ndarray, vel_ned_mps: np.ndarray,
                      R_frd2ned: np.ndarray, w_frd: np.ndarray, ok: np.ndarray, missing: list[str]) -> NominalModel:
-    """Identify the missing groups from the log (rows ``ok``): thrust-to-weight (T_max/m, i.e. hover thrust),
-    THR_MDL_FAC (grid over [0, 1], needs a throttle range) and per-axis thrust-to-angular-acceleration gains
-    (inertia ratios). Identified parameters absorb any constant thrust error: the caller must say so."""
+    """One flight, arrays as in ``IdentSet`` (``meas`` low-passed, regressors used as they are)."""
+    return identify_missing_multi(model, [IdentSet(u, dt_s, meas, vel_ned_mps, R_frd2ned, w_frd, ok)], missing)
+
+
+def _fit1(x: np.ndarray, y: np.ndarray, n_fit: int = 1) -> tuple[float, float, float]:
+    """Least squares y ~ k x through the origin: (k, std, r2 about the mean of y)."""
+    xx = float(x @ x)
+    if xx <= 0:
+        return 0.0, float("inf"), 0.0
+    k = float(x @ y) / xx
+    res = y - k * x
+    sse = float(res @ res)
+    sst = float(np.sum((y - y.mean()) ** 2)) or 1.0
+    return k, float(np.sqrt(sse / max(len(y) - n_fit, 1) / xx)), 1.0 - sse / sst
+
+
+def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: list[str]) -> NominalModel:
+    """Identify the missing groups once from all ``sets`` (one vehicle's flights, rows ``ok``):
+    - drag: a linear body drag K_dv/m on the body x/y specific force (jointly with a constant north/east force,
+      so a steady wind does not leak into it; that force is left to the effect library), K_dv >= 0;
+    - thrust_to_weight (T_max/m, i.e. hover thrust) and thrust_curve (THR_MDL_FAC, grid over [0, 1]) on body z;
+    - inertia: per-axis thrust-to-angular-acceleration gains (not from interval means: they hold no dynamics).
+    Identified parameters absorb any constant thrust error: the caller must say so."""
     ident = list(model.identified)
+    if "drag" in missing:
+        X, Y = [], []
+        for d in sets:
+            if not d.horizontal_velocity:
+                continue
+            m0 = replace(model, drag_linear_n_per_mps=0.0)
+            pred = m0.predict(m0.rotor_thrust_n(d.u, d.dt_s), d.vel_ned_mps, d.R_frd2ned, d.w_frd)
+            vb = np.einsum("nji,nj->ni", d.R_frd2ned, d.vel_ned_mps)
+            cols = [-vb, d.R_frd2ned[:, 0, :], d.R_frd2ned[:, 1, :]]  # drag, north force, east force (body axes)
+            ok = d.ok
+            X.append(np.stack([d.lp(c)[ok, :2].ravel() for c in cols], axis=1))
+            Y.append((d.meas - d.lp(pred))[ok, :2].ravel())
+        if X:
+            X, Y = np.vstack(X), np.concatenate(Y)
+            G = X.T @ X
+            th = np.linalg.lstsq(X, Y, rcond=None)[0]  # a hover without horizontal motion leaves G singular
+            k = max(float(th[0]), 0.0)
+            res = Y - X @ th
+            sse = float(res @ res)
+            std = float(np.sqrt(sse / max(len(Y) - 3, 1) * max(np.linalg.pinv(G)[0, 0], 0.0)))
+            sst = float(np.sum((Y - Y.mean()) ** 2)) or 1.0
+            ident.append(Identified(DRAG_NAME, k, std, "least squares of body x/y specific force on -v_body, with "
+                                    "a constant north/east force (left to the effects); a nuisance term of the "
+                                    "nominal model, never an effect", 1.0 - sse / sst))
+            model = replace(model, drag_linear_n_per_mps=k * model.mass_kg)
+        else:
+            model = replace(model, drag_linear_n_per_mps=0.0,
+                            assumed=model.assumed + ("no drag: horizontal velocity not logged, drag not identified",))
     if "thrust_curve" in missing or "thrust_to_weight" in missing:
         facs = np.linspace(0.0, 1.0, 21) if "thrust_curve" in missing else np.array([model.thr_mdl_fac])
         best = None
         for fac in facs:
             m = replace(model, thr_mdl_fac=float(fac))
-            T = m.rotor_thrust_n(u, dt_s)
-            pred = m.predict(T, vel_ned_mps, R_frd2ned, w_frd)
-            x = (T @ m.thrust_jacobian.T)[ok, 2]
-            y = meas[ok, 2] - (pred[ok, 2] - x)
-            if "thrust_to_weight" in missing:
-                k = float(x @ y / (x @ x))
-            else:
-                k = 1.0
+            xs, ys = [], []
+            for d in sets:
+                T = m.rotor_thrust_n(d.u, d.dt_s)
+                pred = d.lp(m.predict(T, d.vel_ned_mps, d.R_frd2ned, d.w_frd))
+                x = d.lp(T @ m.thrust_jacobian.T)
+                xs.append(x[d.ok, 2])
+                ys.append(d.meas[d.ok, 2] - (pred[d.ok, 2] - x[d.ok, 2]))
+            x, y = np.concatenate(xs), np.concatenate(ys)
+            k = float(x @ y / (x @ x)) if "thrust_to_weight" in missing else 1.0
             sse = float(np.sum((y - k * x) ** 2))
             if best is None or sse < best[0]:
                 best = (sse, fac, k, x, y)
@@ -206,27 +376,28 @@ def identify_missing(model: NominalModel, u: np.ndarray, dt_s: float, meas: np.n
                                     "grid search 0..1 in steps of 0.05 on the body-z fit (std: half a step)", r2))
             model = replace(model, thr_mdl_fac=float(fac))
     if "inertia" in missing:
-        T = model.rotor_thrust_n(u, dt_s)
-        J = model.thrust_jacobian
-        x_all = T @ J.T
-        pred = model.predict(T, vel_ned_mps, R_frd2ned, w_frd)
-        gains = np.ones(3)
-        for ax in range(3):
-            x = x_all[ok, 3 + ax]
-            y = meas[ok, 3 + ax] - (pred[ok, 3 + ax] - x)
-            xx = float(x @ x)
-            if xx <= 0:
-                continue
-            g = float(x @ y / xx)
-            res = y - g * x
-            sst = float(np.sum((y - y.mean()) ** 2)) or 1.0
-            r2 = 1.0 - float(res @ res) / sst
-            std = float(np.sqrt(float(res @ res) / max(len(y) - 1, 1) / xx))
-            if g > 0 and r2 > 0.05:
-                gains[ax] = g
-                ident.append(Identified(f"thrust-to-angular-acceleration gain {'xyz'[ax]} (1/inertia ratio)", g, std,
-                                        "least squares of angular acceleration on rotor moments", r2))
-            else:
-                log.info("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
-        model = replace(model, moment_gain=gains)
+        dyn = [d for d in sets if not d.interval_means]
+        if not dyn:
+            model = replace(model, assumed=model.assumed + (
+                "inertia: PX4 defaults, not identifiable from interval means (no angular dynamics at this rate); "
+                "the quasi-static moment balance the effects are tested on does not depend on it",))
+        else:
+            gains = np.ones(3)
+            parts = []
+            for d in dyn:
+                T = model.rotor_thrust_n(d.u, d.dt_s)
+                x_all = d.lp(T @ model.thrust_jacobian.T)
+                pred = d.lp(model.predict(T, d.vel_ned_mps, d.R_frd2ned, d.w_frd))
+                parts.append((x_all[d.ok], d.meas[d.ok] - (pred[d.ok] - x_all[d.ok])))
+            for ax in range(3):
+                x = np.concatenate([p[0][:, 3 + ax] for p in parts])
+                y = np.concatenate([p[1][:, 3 + ax] for p in parts])
+                g, std, r2 = _fit1(x, y)
+                if g > 0 and r2 > 0.05:
+                    gains[ax] = g
+                    ident.append(Identified(f"thrust-to-angular-acceleration gain {'xyz'[ax]} (1/inertia ratio)", g,
+                                            std, "least squares of angular acceleration on rotor moments", r2))
+                else:
+                    log.info("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
+            model = replace(model, moment_gain=gains)
     return replace(model, identified=tuple(ident))

@@ -8,27 +8,23 @@ FRD x, y, z (rad/s^2).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.signal import butter, filtfilt
 
 from px4mix.errors import InsufficientDataError
 from px4mix.flightlog import FlightLog, SignalName
-from px4mix.frames import R_frd2ned_from_quat, quat_normalize
+from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat, quat_normalize
 from px4mix.gap.nominal import NominalModel
+from px4mix.gap.segments import EDGE_GUARD_S, GapMode, GapPlan, gap_plan
 from px4mix.sim.rigid_body import RigidBody
 
 log = logging.getLogger(__name__)
 
 CHANNELS = ("f_x", "f_y", "f_z", "wdot_x", "wdot_y", "wdot_z")
 CHANNEL_UNITS = ("m/s^2",) * 3 + ("rad/s^2",) * 3
-REQUIRED = (SignalName.MOTOR_OUTPUT, SignalName.SPECIFIC_FORCE, SignalName.ANGULAR_VELOCITY, SignalName.ATTITUDE_Q,
-            SignalName.VELOCITY_NED)
-MIN_MOTOR_RATE_HZ = 20.0  # below this the motor lag (tau ~ 0.03-0.07 s, REFERENCE.md s6) is not resolved
-MAX_GRID_RATE_HZ = 250.0
-MIN_IN_AIR_S = 20.0
-EDGE_GUARD_S = 1.0  # takeoff/landing transients (ground contact) excluded on each side of an in-air interval
+REQUIRED = (SignalName.MOTOR_OUTPUT, SignalName.ANGULAR_VELOCITY, SignalName.ATTITUDE_Q, SignalName.VELOCITY_NED)
 GROUND_CLEARANCE_M = 0.03  # rows closer than this to the resting height may be in ground contact
 HEIGHT_LOWPASS_HZ = 2.0  # height changes slowly; logged height carries position noise
 MODEL_TOLERANCE = 0.02  # of a channel's variation: the weight floor (see noise_scale)
@@ -57,8 +53,12 @@ class GapData:
     t_flight_s: np.ndarray  # time since the first takeoff
     fc_hz: float  # zero-phase low-pass applied to residuals and regressors alike
     motor_rate_hz: float
-    noise_sigma: np.ndarray  # (6,) per-channel noise scale used to weight channels
+    noise_sigma: np.ndarray  # (6,) per-channel noise scale used to weight channels (inf: channel left out)
     notes: list
+    mode: GapMode = GapMode.FULL_RATE  # averaged: every row is a mean over its grid interval (default profile)
+    channel_ok: np.ndarray = field(default_factory=lambda: np.ones(6, dtype=bool))
+    not_testable: dict = field(default_factory=dict)  # effect name -> why this log cannot test it
+    horizontal_velocity_known: bool = True  # False: vel_ned_mps[:, :2] are 0 placeholders (no position fix)
 
     @property
     def n(self) -> int:
@@ -110,63 +110,96 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def in_air_intervals(flog: FlightLog) -> list[tuple[float, float]]:
-    if flog.segments.in_air:
-        return list(flog.segments.in_air)
-    # no land detector: in air where the mean ESC command is well above idle
-    s = flog[SignalName.MOTOR_OUTPUT]
-    busy = np.nanmean(s.values, axis=1) > 0.15
-    out, start = [], None
-    for t, b in zip(s.t_s, busy):
-        if b and start is None:
-            start = t
-        elif not b and start is not None:
-            out.append((start, t))
-            start = None
-    if start is not None:
-        out.append((start, float(s.t_s[-1])))
+def interval_mean(t_src: np.ndarray, x: np.ndarray, t_s: np.ndarray, half_s: float) -> np.ndarray:
+    """Mean of the samples of x (n, c) in (t - half_s, t + half_s] for each t in t_s; NaN where none."""
+    x = np.asarray(x, dtype=float)
+    good = np.all(np.isfinite(x), axis=1)
+    ts, xs = t_src[good], x[good]
+    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(xs, axis=0)])
+    lo = np.searchsorted(ts, t_s - half_s, side="right")
+    hi = np.searchsorted(ts, t_s + half_s, side="right")
+    n = (hi - lo)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (c[hi] - c[lo]) / n
+    out[n[:, 0] == 0] = np.nan
     return out
 
 
-def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = None, fc_hz: float = 15.0) -> GapData:
-    """Resample the log, predict with the nominal model, compute one-step residuals."""
-    missing = [n.value for n in REQUIRED if not flog.has(n)]
-    if missing:
-        raise InsufficientDataError(f"{flog.meta.path}: gap diagnosis needs signals {', '.join(missing)}")
+def interval_change(t_src: np.ndarray, x: np.ndarray, t_s: np.ndarray, half_s: float) -> np.ndarray:
+    """(x(t + half_s) - x(t - half_s)) / (2 half_s), x linearly interpolated: the mean derivative over the interval."""
+    out = np.empty((len(t_s), x.shape[1]))
+    for j in range(x.shape[1]):
+        xi = np.interp(np.r_[t_s - half_s, t_s + half_s], t_src, x[:, j], left=np.nan, right=np.nan)
+        out[:, j] = (xi[len(t_s):] - xi[:len(t_s)]) / (2 * half_s)
+    return out
+
+
+def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = None, fc_hz: float = 15.0,
+            plan: GapPlan | None = None) -> GapData:
+    """Resample the log as ``plan`` (default: segments.gap_plan) says, predict with the nominal model, compute
+    one-step residuals (full rate) or residuals of interval means (averaged)."""
+    plan = plan or gap_plan(flog)
+    if not plan.supported:
+        raise InsufficientDataError(f"{flog.meta.path}: " + "; ".join(plan.reasons))
     motor = flog[SignalName.MOTOR_OUTPUT]
     if motor.values.shape[1] != model.n_motors:
         raise InsufficientDataError(
             f"{flog.meta.path}: motor_output has {motor.values.shape[1]} motors, vehicle has {model.n_motors}")
-    motor_rate = motor.rate_hz
-    if motor_rate < MIN_MOTOR_RATE_HZ:
-        raise InsufficientDataError(
-            f"{flog.meta.path}: motor_output logged at {motor_rate:.1f} Hz; one-step residuals need >= "
-            f"{MIN_MOTOR_RATE_HZ:.0f} Hz (use the high-rate or system-identification logger profile, SDLOG_PROFILE)")
-    intervals = [(a + EDGE_GUARD_S, b - EDGE_GUARD_S) for a, b in in_air_intervals(flog) if b - a > 2 * EDGE_GUARD_S + 1]
-    total = sum(b - a for a, b in intervals)
-    if total < MIN_IN_AIR_S:
-        raise InsufficientDataError(
-            f"{flog.meta.path}: only {total:.1f} s in the air away from takeoff/landing; need >= {MIN_IN_AIR_S:.0f} s")
-    rate = float(rate_hz or min(max(motor_rate, 50.0), MAX_GRID_RATE_HZ))
+    motor_rate = plan.motor_rate_hz
+    averaged = plan.mode == GapMode.AVERAGED
+    intervals = list(plan.intervals)
+    rate = float(rate_hz or plan.grid_rate_hz)
+    dt = 1.0 / rate
     t0, t1 = intervals[0][0], intervals[-1][1]
     t = t0 + np.arange(int((t1 - t0) * rate) + 1) / rate
     names = list(REQUIRED)
     optional = [SignalName.POSITION_NED, SignalName.BATTERY_VOLTAGE, SignalName.DISTANCE_TO_GROUND,
-                SignalName.ANGULAR_ACCELERATION]
+                SignalName.ANGULAR_ACCELERATION, SignalName.SPECIFIC_FORCE]
     names += [n for n in optional if flog.has(n)]
     rs = flog.resample(names, t_s=t, max_gap_s=max(0.25, 3.0 / motor_rate))
     ok = np.zeros(t.shape, dtype=bool)
     for a, b in intervals:
         ok |= (t >= a) & (t <= b)
-    ok &= rs.valid_rows(REQUIRED)
-    notes = []
+    ok &= rs.valid_rows([n for n in REQUIRED if n != SignalName.VELOCITY_NED])
+    vel_raw = rs.data[SignalName.VELOCITY_NED]
+    horizontal_known = "wind" not in plan.not_testable or "horizontal velocity" not in plan.not_testable["wind"]
+    if horizontal_known:
+        ok &= np.all(np.isfinite(vel_raw), axis=1)
+    else:
+        vel_raw = vel_raw.copy()
+        vel_raw[:, :2] = 0.0
+        ok &= np.isfinite(vel_raw[:, 2])
+    notes = list(plan.notes)
     u = _fill_nan(rs.data[SignalName.MOTOR_OUTPUT])
     q = quat_normalize(_fill_nan(rs.data[SignalName.ATTITUDE_Q]))
     R = R_frd2ned_from_quat(q)
     w = _fill_nan(rs.data[SignalName.ANGULAR_VELOCITY])
-    vel = _fill_nan(rs.data[SignalName.VELOCITY_NED])
-    f_meas = _fill_nan(rs.data[SignalName.SPECIFIC_FORCE])
-    if SignalName.ANGULAR_ACCELERATION in rs.data and rs.valid_rows([SignalName.ANGULAR_ACCELERATION])[ok].mean() > 0.9:
+    vel = _fill_nan(vel_raw)
+    if plan.force_source == "imu":
+        if averaged:
+            s = flog[SignalName.SPECIFIC_FORCE]
+            f_raw = interval_mean(s.t_s, s.values, t, 0.5 * dt)
+            notes.append("specific force: mean of the IMU samples in each grid interval")
+        else:
+            f_raw = rs.data[SignalName.SPECIFIC_FORCE]
+    else:  # no IMU: f = R^T (dv/dt - g), the mean over the grid interval from the velocity
+        s = flog[SignalName.VELOCITY_NED]
+        a_ned = interval_change(s.t_s, s.values, t, 0.5 * dt)
+        f_raw = np.einsum("nji,nj->ni", R, a_ned - np.array([0.0, 0.0, GRAVITY_MPS2]))
+        notes.append("specific force: derivative of the logged velocity over each grid interval (no IMU)")
+    ok &= np.all(np.isfinite(f_raw), axis=1)
+    f_meas = _fill_nan(f_raw)
+    if averaged and flog.has(SignalName.ANGULAR_ACCELERATION):
+        s = flog[SignalName.ANGULAR_ACCELERATION]
+        wdot_raw = interval_mean(s.t_s, s.values, t, 0.5 * dt)
+        ok &= np.all(np.isfinite(wdot_raw), axis=1)
+        wdot = _fill_nan(wdot_raw)
+        notes.append("angular acceleration: mean of the logged angular acceleration in each grid interval")
+    elif averaged:
+        s = flog[SignalName.ANGULAR_VELOCITY]
+        wdot = _fill_nan(interval_change(s.t_s, s.values, t, 0.5 * dt))
+        notes.append("angular acceleration: change of the body rates over each grid interval")
+    elif SignalName.ANGULAR_ACCELERATION in rs.data and rs.valid_rows([SignalName.ANGULAR_ACCELERATION])[ok].mean() > 0.9:
         wdot = _fill_nan(rs.data[SignalName.ANGULAR_ACCELERATION])
         notes.append("angular acceleration: logged signal")
     else:
@@ -197,14 +230,20 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
         height = lowpass(_fill_nan(height[:, None]), HEIGHT_LOWPASS_HZ, rate)[:, 0]
         height[bad] = np.nan
     vb = rs.data[SignalName.BATTERY_VOLTAGE][:, 0] if SignalName.BATTERY_VOLTAGE in rs.data else np.full(len(t), np.nan)
+    if averaged and model.interval_average:  # rows are centred interval means already, not end-of-interval values
+        model = replace(model, interval_average=False)
     thrust = model.rotor_thrust_n(u, 1.0 / rate)
     meas = np.hstack([f_meas, wdot])
     pred = model.predict(thrust, vel, R, w)
-    noise = noise_scale(meas - pred, ok, lowpass(meas, min(fc_hz, 0.4 * rate / 2), rate))
+    fc = min(fc_hz, 0.4 * rate / 2)
+    noise = noise_scale(meas - pred, ok, lowpass(meas, fc, rate))
+    channel_ok = np.array(plan.channel_ok, dtype=bool)
+    noise[~channel_ok] = np.inf  # weight 0 in every fit and score
     block = make_blocks(t, ok, BLOCK_S)
     takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
     return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
-                   min(fc_hz, 0.4 * rate / 2), motor_rate, noise, notes)
+                   fc, motor_rate, noise, notes, mode=plan.mode, channel_ok=channel_ok,
+                   not_testable=dict(plan.not_testable), horizontal_velocity_known=horizontal_known)
 
 
 def _rest_height_m(flog: FlightLog, height_source: str) -> float:

@@ -5,8 +5,9 @@
   fit     multicopter, >= MIN_FIT_IN_AIR_S in the air, motor commands (motor_output or motor_demand) logged
           at >= MIN_FIT_MOTOR_RATE_HZ, attitude, body rates and a translational signal (velocity,
           acceleration or specific force) for the kinematic wrench.
-  gap     multicopter, >= MIN_GAP_IN_AIR_S in the air, attitude + body rates + velocity or position, and a
-          command to replay (motor_output, motor_demand, or thrust and torque setpoints).
+  gap     exactly what ``px4mix gap`` will do: px4mix.gap.segments.gap_plan (>= 8 s usable in the air, motor
+          outputs at >= 4 Hz, attitude, body rates, velocity), with its mode (full_rate / averaged), the effects
+          not testable at this rate and the channels left out.
   sim     a multicopter vehicle description can be built from the log's PX4 parameters.
   export  a mixer fitted from this log (so: fit is supported).
 """
@@ -24,7 +25,6 @@ from px4mix.flightlog import FlightLog, SignalName
 # command sampled below 20 Hz aliases the very corrections a mixer fit is about (REFERENCE.md section 3).
 MIN_FIT_MOTOR_RATE_HZ = 20.0
 MIN_FIT_IN_AIR_S = 10.0  # s: at least a few hundred samples at the minimum rate, several manoeuvres
-MIN_GAP_IN_AIR_S = 5.0  # s: enough for one open-loop replay window
 MAX_LISTED_MESSAGES = 20
 
 PARAMS_OF_INTEREST = (
@@ -101,14 +101,9 @@ def _supports(log: FlightLog, warnings: list[str]) -> dict:
     if not meta.rotor_count:
         fit.append("rotor count unknown")
 
-    gap = list(base)
-    if mc_air < MIN_GAP_IN_AIR_S:
-        gap.append(f"{mc_air:.1f} s of multicopter flight, need >= {MIN_GAP_IN_AIR_S:.0f} s")
-    gap += [f"no {m}" for m in state_missing]
-    if not (log.has(SignalName.VELOCITY_NED) or log.has(SignalName.POSITION_NED)):
-        gap.append("no velocity or position")
-    if motor is None and not (log.has(SignalName.THRUST_SETPOINT) and log.has(SignalName.TORQUE_SETPOINT)):
-        gap.append("no command to replay (motor commands or thrust and torque setpoints)")
+    from px4mix.gap.diagnose import supports_gap  # the very steps `px4mix gap` takes: the two always agree
+
+    gap = supports_gap(log)
 
     sim, sim_notes = [], []
     if meta.vehicle_type not in ("multicopter", "vtol"):
@@ -129,7 +124,7 @@ def _supports(log: FlightLog, warnings: list[str]) -> dict:
     export = [] if not fit else ["needs a mixer fitted from this log, and fit is not supported"]
     return {
         "fit": {"supported": not fit, "missing": fit},
-        "gap": {"supported": not gap, "missing": gap},
+        "gap": gap,
         "sim": {"supported": not sim, "missing": sim, "notes": sim_notes},
         "export": {"supported": not export, "missing": export},
     }
