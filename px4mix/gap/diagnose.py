@@ -172,7 +172,7 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
             out["nominal"]["notes"] = data.notes
         return sanitize({**base, **out})
     exclude = {EffectName(k): why for k, why in data.not_testable.items() if k in EffectName._value2member_map_}
-    if any(i.name == "SIH_T_MAX/SIH_MASS" for i in model.identified):
+    if "thrust_to_weight" in missing:  # identified on this very flight (not on a reference flight or a fleet)
         exclude[EffectName.THRUST_SCALE] = "absorbed by the identified thrust-to-weight ratio (no SIH_MASS/SIH_T_MAX)"
     cands, unavailable = build_candidates(data, model, exclude)
     prep = prepare_stats(data, cands)

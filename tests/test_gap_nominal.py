@@ -1,0 +1,255 @@
+"""Issue 11 part A: the nominal model from everything the log says (SIH vs real vehicle, logged vs identified
+drag, one vehicle's flights identified once) and the logs real users have (default logger profile, flights
+airborne throughout, crashes at the end), with inspect's supports.gap agreeing with gap."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from px4mix.flightlog import FlightLog, FlightSegments, Signal, SignalName
+from px4mix.frames import R_frd2ned_from_quat
+from px4mix.gap import diagnose_gap
+from px4mix.gap.diagnose import diagnose_gaps, identify_vehicle
+from px4mix.gap.nominal import PhysicsSource, classify_physics
+from px4mix.gap.segments import GapMode, gap_plan
+from px4mix.gap.synthetic import synthetic_flight
+from px4mix.vehicle import PX4_DEFAULTS
+
+S = SignalName
+DEFAULT_PROFILE_HZ = {S.MOTOR_OUTPUT: 10.0, S.ANGULAR_VELOCITY: 50.0, S.ANGULAR_ACCELERATION: 50.0,
+                      S.SPECIFIC_FORCE: 200.0, S.ATTITUDE_Q: 20.0, S.VELOCITY_NED: 10.0, S.POSITION_NED: 10.0,
+                      S.DISTANCE_TO_GROUND: 10.0, S.BATTERY_VOLTAGE: 5.0}
+
+
+def _replace(flog: FlightLog, name: SignalName, values: np.ndarray) -> None:
+    s = flog[name]
+    flog.signals[name] = Signal.make(name, s.t_s, values, s.source)
+
+
+def with_linear_drag(flog: FlightLog, kdv: float, mass_kg: float = 1.0) -> FlightLog:
+    """Add SIH's linear drag F = -K_dv v (world) to the measured specific force; make the log look like a PX4
+    ULog (not px4mix's synthetic format, whose nominal has no drag)."""
+    R = R_frd2ned_from_quat(flog[S.ATTITUDE_Q].values)
+    v = flog[S.VELOCITY_NED].values
+    f = flog[S.SPECIFIC_FORCE].values + np.einsum("nji,nj->ni", R, -kdv * v) / mass_kg
+    _replace(flog, S.SPECIFIC_FORCE, f)
+    flog.meta.source_format = "ulog"
+    return flog
+
+
+def default_profile(flog: FlightLog, phase_s: float = 0.0037) -> FlightLog:
+    """PX4's default logger profile: point samples of each topic at its default-profile rate."""
+    sig = {}
+    for name, s in flog.signals.items():
+        if name in DEFAULT_PROFILE_HZ:
+            step = max(1, int(round(s.rate_hz / DEFAULT_PROFILE_HZ[name])))
+            idx = np.arange(int(round(phase_s * s.rate_hz)) % step, len(s), step)
+            sig[name] = Signal.make(name, s.t_s[idx], s.values[idx], s.source)
+    return FlightLog(sig, flog.meta, flog.segments)
+
+
+def real_params(flog: FlightLog) -> FlightLog:
+    """Parameters as a real vehicle's log has them: no SIH_*, a flight controller's SYS_AUTOSTART."""
+    p = {k: v for k, v in flog.meta.params.items() if not k.startswith("SIH_")}
+    p.update({"SYS_AUTOSTART": 4001, "SYS_HITL": 0})
+    flog.meta.params.clear()
+    flog.meta.params.update(p)
+    flog.meta.source_format = "ulog"
+    return flog
+
+
+def test_classify_physics_tells_sih_from_real_vehicles():
+    sih = {k: PX4_DEFAULTS[k] for k in ("SIH_MASS", "SIH_KDV", "SIH_T_MAX")}
+    assert classify_physics({**sih, "SYS_HITL": 2, "SYS_AUTOSTART": 4001})[0] == PhysicsSource.PX4_SIH
+    assert classify_physics({**sih, "SYS_HITL": 0, "SYS_AUTOSTART": 10040})[0] == PhysicsSource.PX4_SIH
+    assert classify_physics({**sih, "SYS_HITL": 0, "SYS_AUTOSTART": 1100})[0] == PhysicsSource.PX4_SIH
+    kind, why = classify_physics({**sih, "SIH_MASS": 1.6, "SYS_AUTOSTART": 4001})
+    assert kind == PhysicsSource.PX4_SIH and "SIH_MASS" in why
+    # SIH_* at PX4 defaults on a flight controller's parameter set (a real vehicle whose build has SIH)
+    kind, why = classify_physics({**sih, "SYS_HITL": 0, "SYS_AUTOSTART": 4001})
+    assert kind == PhysicsSource.REAL_VEHICLE and "PX4 defaults" in why
+    assert classify_physics({"SYS_HITL": 1, "SYS_AUTOSTART": 4001})[0] == PhysicsSource.REAL_VEHICLE
+    assert classify_physics(sih, "SIM", "ulog", "v1.15.0 dev (px4mix-0.1.0)")[0] == PhysicsSource.PX4MIX_SIM
+    assert classify_physics(sih, "PX4_SITL", "ulog", "v1.15.0 dev (px4mix-0.1.0)")[0] == PhysicsSource.PX4_SIH
+
+
+@pytest.fixture(scope="module")
+def drag_flight():
+    """A clean synthetic flight with SIH's linear drag K_dv = 0.15 N/(m/s) on a 1 kg vehicle, logged as SIH."""
+    flog = with_linear_drag(synthetic_flight(None, seed=21, duration_s=48.0, rate_hz=100.0), 0.15)
+    flog.meta.params.update({"SYS_HITL": 2, "SIH_KDV": 0.15, "SIH_KDW": 0.0})
+    return flog
+
+
+def test_logged_sih_drag_is_the_nominal_and_a_clean_flight_gives_none(drag_flight):
+    r = diagnose_gap(drag_flight, n_boot=30)
+    assert r["nominal"]["physics"] == "px4_sih"
+    assert r["nominal"]["drag_linear_n_per_mps"] == pytest.approx(0.15)
+    assert r["nominal"]["identified"] == [] and r["nominal"]["nuisance"] == []
+    assert r["verdict"]["effect"] == "none", r["verdict"]
+    assert all(e.get("heldout_reduction", 0) < 0.05 for e in r["effects"])
+
+
+def test_unlogged_drag_is_identified_as_a_nuisance_term_not_an_effect(drag_flight):
+    flog = drag_flight
+    saved = {k: flog.meta.params.pop(k) for k in ("SIH_KDV", "SIH_KDW")}
+    try:
+        r = diagnose_gap(flog, n_boot=30)
+    finally:
+        flog.meta.params.update(saved)
+    (drag,) = r["nominal"]["nuisance"]
+    assert drag["value"] == pytest.approx(0.15, rel=0.03)  # K_dv / m, 1/s
+    assert r["nominal"]["drag_linear_n_per_mps"] == pytest.approx(0.15, rel=0.03)
+    assert r["verdict"]["effect"] == "none", r["verdict"]
+
+
+def test_ignoring_the_logged_drag_would_invent_an_effect(drag_flight):
+    """The issue's failure, reproduced: a nominal without the drag the log describes 'finds' wind/rotor_drag."""
+    drag_flight.meta.source_format = "synthetic"  # px4mix's own generator: nominal without drag
+    try:
+        r = diagnose_gap(drag_flight, n_boot=30)
+    finally:
+        drag_flight.meta.source_format = "ulog"
+    assert r["verdict"]["effect"] in ("wind", "rotor_drag")
+
+
+@pytest.mark.parametrize("effect,params,check", [
+    (None, {}, None),
+    ("com_offset", {"x": 0.02}, lambda p: p["com_x_m"] == pytest.approx(0.02, abs=0.002)),
+    ("motor_weak", {"motor": 2, "eta": 0.8}, lambda p: p["efficiency"] == pytest.approx(0.8, abs=0.02)),
+    ("wind", {}, None),
+])
+def test_default_logger_profile_is_diagnosed_on_interval_means(effect, params, check):
+    flog = default_profile(synthetic_flight(effect, params, seed=11, duration_s=60.0, rate_hz=200.0))
+    plan = gap_plan(flog)
+    assert plan.mode == GapMode.AVERAGED and plan.grid_rate_hz == pytest.approx(10.0, rel=0.01)
+    assert set(plan.not_testable) == {"motor_lag", "actuator_delay"}
+    assert "SDLOG_PROFILE" in plan.not_testable["motor_lag"]
+    r = diagnose_gap(flog, n_boot=30)
+    assert r["data"]["mode"] == "averaged"
+    assert r["verdict"]["effect"] == (effect or "none"), r["verdict"]
+    untestable = {e["name"] for e in r["effects"] if e.get("testable") is False}
+    assert {"motor_lag", "actuator_delay"} <= untestable
+    if check:
+        check(r["effects"][0]["params"])
+
+
+def _flight(seconds: float, airborne_from_start: bool = False, crash: bool = False) -> FlightLog:
+    flog = synthetic_flight(None, seed=3, duration_s=seconds, rate_hz=100.0)
+    t = flog[S.MOTOR_OUTPUT].t_s
+    a = 0.0 if airborne_from_start else 2.0
+    b = t[-1] if crash else t[-1] - 2.0
+    if crash:  # falling at 6 m/s, then a 12 g impact 0.3 s before the log ends
+        v = flog[S.VELOCITY_NED].values.copy()
+        fall = t > t[-1] - 1.5
+        v[fall, 2] = 6.0
+        _replace(flog, S.VELOCITY_NED, v)
+        f = flog[S.SPECIFIC_FORCE].values.copy()
+        f[np.abs(t - (t[-1] - 0.3)) < 0.02, 2] = -120.0
+        _replace(flog, S.SPECIFIC_FORCE, f)
+    flog.segments = FlightSegments(armed=[(0.0, t[-1])], in_air=[(a, b)], in_air_source="land_detector")
+    return flog
+
+
+def test_segments_trim_only_real_takeoffs_and_landings_and_keep_a_crash():
+    plan = gap_plan(_flight(14.5))
+    assert list(plan.intervals[0]) == pytest.approx([3.0, 11.5], abs=0.02)  # takeoff at 2 s, landing 2 s before end
+    assert plan.supported
+    plan = gap_plan(_flight(12.0, airborne_from_start=True))
+    assert plan.intervals[0][0] == 0.0 and any("airborne from the log's start" in n for n in plan.notes)
+    assert plan.in_air_s == pytest.approx(9.0, abs=0.02) and plan.supported
+    flog = _flight(12.0, airborne_from_start=True, crash=True)
+    plan = gap_plan(flog)
+    t_end = flog[S.MOTOR_OUTPUT].t_s[-1]
+    assert plan.intervals[-1][1] == pytest.approx(t_end - 0.3 - 0.02 - 0.2, abs=0.02)
+    assert any(n.startswith("crash at") for n in plan.notes) and plan.supported
+    short = gap_plan(_flight(11.0))  # 7 s in the air after the guards
+    assert not short.supported and "need >= 8 s" in short.reasons[0]
+
+
+def test_one_vehicles_flights_share_one_identified_nominal():
+    """A reference flight fixes the thrust-to-weight ratio; a heavier flight of the same vehicle then shows its
+    thrust deficit instead of having it absorbed by a per-flight identification."""
+    ref = real_params(synthetic_flight(None, seed=31, duration_s=40.0, rate_hz=100.0))
+    heavy = real_params(synthetic_flight("thrust_scale", {"eps": -0.08}, seed=32, duration_s=40.0, rate_hz=100.0))
+    alone = diagnose_gap(heavy, n_boot=30)
+    assert alone["nominal"]["physics"] == "real_vehicle"
+    assert alone["verdict"]["effect"] == "none"  # absorbed: thrust-to-weight identified on this flight alone
+    r = diagnose_gap(heavy, n_boot=30, reference=ref)
+    assert r["verdict"]["effect"] == "thrust_scale", r["verdict"]
+    assert r["effects"][0]["params"]["thrust_scale"] == pytest.approx(0.92, abs=0.01)
+    model = identify_vehicle([ref, heavy])
+    both = diagnose_gaps([ref, heavy], n_boot=30)
+    ratios = {i["name"]: i["value"] for i in model.summary()["identified"]}
+    assert ratios["SIH_T_MAX/SIH_MASS"] == pytest.approx(5.0 * 0.96, rel=0.01)  # between the two flights
+    assert [b["nominal"]["t_max_n"] for b in both] == [pytest.approx(model.t_max_n)] * 2
+    scales = [next(e for e in b["effects"] if e["name"] == "thrust_scale")["params"]["thrust_scale"] for b in both]
+    assert scales[0] - scales[1] == pytest.approx(1.0 / 0.96 - 0.92 / 0.96, abs=0.01)
+
+
+# --- the real logs in ../shared/logs -----------------------------------------------------------------------------
+
+from pathlib import Path  # noqa: E402
+
+SHARED_LOGS = Path(__file__).parents[1].parent / "shared" / "logs"
+REAL = ["px4/quadrotor_local.ulg", "px4/octo_log_61.ulg", "px4/octo_log_123.ulg", "px4/sample_px4_events.ulg",
+        "px4/esc_status_log.ulg", "px4/robologs_short_hops.ulg", "px4/sample.ulg", "ardupilot/log171.bin"]
+
+
+@pytest.fixture(scope="module")
+def real_results():
+    if not SHARED_LOGS.is_dir():
+        pytest.skip(f"real logs not found at {SHARED_LOGS}")
+    from px4mix.logs import read_log
+    from px4mix.logs.inspect import inspect_log
+
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name in REAL:
+            flog = read_log(SHARED_LOGS / name)
+            out[name] = (inspect_log(flog)["supports"]["gap"], diagnose_gap(flog, n_boot=30))
+    return out
+
+
+def test_inspect_supports_gap_says_exactly_what_gap_does(real_results):
+    for name, (sup, r) in real_results.items():
+        assert sup["supported"] == r["verdict"]["supported"], name
+        if not sup["supported"]:
+            assert all(m in r["verdict"]["reason"] for m in sup["missing"]), name
+
+
+def test_real_default_profile_logs_are_diagnosed(real_results):
+    """The numbers BENCHMARKS.md reports (issue 11 part A): every default-profile PX4 log is now served."""
+    for name in ("px4/quadrotor_local.ulg", "px4/octo_log_61.ulg", "px4/octo_log_123.ulg", "px4/sample_px4_events.ulg"):
+        sup, r = real_results[name]
+        assert sup["supported"] and sup["mode"] == "averaged" and r["data"]["mode"] == "averaged", name
+        assert r["nominal"]["physics"] == "real_vehicle", name
+        assert {"motor_lag", "actuator_delay"} <= set(sup["not_testable"]), name
+    nuis = {n: real_results[n][1]["nominal"]["nuisance"] for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg")}
+    assert nuis["px4/octo_log_123.ulg"][0]["value"] == pytest.approx(0.187, abs=0.02)  # K_dv/m, 1/s
+    assert nuis["px4/octo_log_61.ulg"][0]["value"] == pytest.approx(0.062, abs=0.02)
+    q = real_results["px4/quadrotor_local.ulg"]
+    assert q[1]["nominal"]["nuisance"] == []  # no horizontal velocity (no position fix): no drag identified
+    assert "wind" in q[0]["not_testable"] and "no GPS" in q[0]["not_testable"]["wind"]
+    ratio = {n: next(i["value"] for i in real_results[n][1]["nominal"]["identified"] if i["name"] == "SIH_T_MAX/SIH_MASS")
+             for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg", "px4/quadrotor_local.ulg")}
+    assert ratio["px4/octo_log_61.ulg"] == pytest.approx(1.95, abs=0.05)  # per-rotor T_max/m of an octocopter
+    assert ratio["px4/octo_log_123.ulg"] == pytest.approx(1.88, abs=0.05)
+    assert ratio["px4/quadrotor_local.ulg"] == pytest.approx(3.83, abs=0.1)
+    # PX4 SITL (Gazebo, SYS_AUTOSTART 10017): a clean simulated flight, physics unknown to the log
+    assert real_results["px4/sample_px4_events.ulg"][1]["verdict"]["effect"] == "none"
+
+
+@pytest.mark.parametrize("name,why", [
+    ("px4/robologs_short_hops.ulg", "only 0.0 s usable in the air (2.7 s in the air"),
+    ("px4/sample.ulg", "only 0.0 s usable in the air"),
+    ("px4/esc_status_log.ulg", "misses it by 0.59 g RMS"),
+    ("ardupilot/log171.bin", "misses it by 0.41 g RMS"),
+])
+def test_real_logs_refused_say_why(real_results, name, why):
+    sup, r = real_results[name]
+    assert not sup["supported"] and why in sup["missing"][0] and why in r["verdict"]["reason"]
