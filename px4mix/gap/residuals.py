@@ -317,6 +317,10 @@ def replay_error(data: GapData, model: NominalModel, correction: np.ndarray | No
     ``correction`` (N, 6) is an effect's extra specific force / angular acceleration evaluated on the logged
     state (the effect added to the model). ``rows`` limits the windows to those starting in these rows.
     """
+    if data.mode == GapMode.AVERAGED:  # 10 Hz point samples of the commands cannot drive the rigid body open loop
+        return {"windows": 0, "vel_rmse_mps": float("nan"), "rate_rmse_radps": float("nan"), "window_s": window_s,
+                "note": "no open-loop replay on interval means: the attitude dynamics need motor commands at >= "
+                        "20 Hz (a high-rate log)"}
     n_win = max(2, int(round(window_s / data.dt_s)))
     dt = data.dt_s
     starts = []

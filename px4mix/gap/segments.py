@@ -191,7 +191,8 @@ def gap_plan(flog: FlightLog) -> GapPlan:
         not_testable = {"motor_lag": why.format(what="a motor time constant of 10-190 ms"),
                         "actuator_delay": why.format(what="an actuator delay of 4-140 ms")}
         notes.append(f"averaged mode: {motor_rate:.1f} Hz motor outputs; residuals are means over each "
-                     f"{1000 / motor_rate:.0f} ms interval, so only quasi-static effects are tested")
+                     f"{1000 / motor_rate:.0f} ms interval, so only quasi-static effects are tested; no open-loop replay "
+                     f"(it needs the attitude dynamics)")
     else:
         mode, grid = None, 0.0
         reasons.append(f"motor_output logged at {motor_rate:.1f} Hz; gap diagnosis needs >= "
