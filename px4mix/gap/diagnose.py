@@ -48,6 +48,7 @@ def weak_nominal(data, model) -> str | None:
 
 
 LOG_SUFFIXES = (".ulg", ".tlog", ".bin", ".log", ".csv")
+MAV_TYPE_BY_ROTORS = {4: 2, 6: 13, 8: 14}  # MAVLink MAV_TYPE quadrotor, hexarotor, octorotor
 
 
 def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str, PhysicsSource, str]:
@@ -62,6 +63,10 @@ def resolve_vehicle(flog: FlightLog, vehicle) -> tuple[VehicleDescription, str, 
         # ArduPilot's thrust expo is the same curve, thrust = (1 - e) u + e u^2 (REFERENCE.md section 3)
         params["THR_MDL_FAC"] = float(params["MOT_THST_EXPO"])
         source += " (THR_MDL_FAC from ArduPilot MOT_THST_EXPO)"
+    n_log = flog.meta.rotor_count or 0
+    if not any(k in params for k in ("CA_ROTOR_COUNT", "MAV_TYPE")) and n_log in MAV_TYPE_BY_ROTORS:
+        params["MAV_TYPE"] = MAV_TYPE_BY_ROTORS[n_log]  # no geometry in the log: a standard frame of its rotor count
+        source += f" (standard {n_log}-rotor X frame: the log has {n_log} motors and no geometry)"
     physics, why = classify_physics(params, flog.meta.hardware, flog.meta.source_format, flog.meta.autopilot_version)
     veh = vehicle_from_params(params, name=Path(flog.meta.path).stem, origin=f"log {flog.meta.path}")
     return veh, source, physics, why
