@@ -253,3 +253,28 @@ def test_real_default_profile_logs_are_diagnosed(real_results):
 def test_real_logs_refused_say_why(real_results, name, why):
     sup, r = real_results[name]
     assert not sup["supported"] and why in sup["missing"][0] and why in r["verdict"]["reason"]
+
+
+def test_a_log_without_imu_uses_the_velocity_or_leaves_the_force_channels_out():
+    flog = default_profile(synthetic_flight(None, seed=5, duration_s=20.0, rate_hz=200.0))
+    del flog.signals[S.SPECIFIC_FORCE]
+    plan = gap_plan(flog)  # velocity at 10 Hz on a 10 Hz grid: its change over each interval is the mean force
+    assert plan.supported and plan.force_source == "velocity" and all(plan.channel_ok)
+    assert any("no IMU" in n for n in plan.notes)
+    v = flog[S.VELOCITY_NED]
+    flog.signals[S.VELOCITY_NED] = Signal.make(S.VELOCITY_NED, v.t_s[::5], v.values[::5], v.source)  # 2 Hz
+    plan = gap_plan(flog)
+    assert plan.channel_ok == (False, False, False, True, True, True)
+    assert plan.as_dict()["channels_left_out"] == ["f_x", "f_y", "f_z"]
+    assert any(n.startswith("force channels left out") for n in plan.notes)
+
+
+def test_channels_left_out_are_not_used_and_the_rest_still_names_the_effect():
+    flog = default_profile(synthetic_flight("com_offset", {"x": 0.02}, seed=5, duration_s=30.0, rate_hz=200.0))
+    del flog.signals[S.SPECIFIC_FORCE]
+    v = flog[S.VELOCITY_NED]
+    flog.signals[S.VELOCITY_NED] = Signal.make(S.VELOCITY_NED, v.t_s[::5], v.values[::5], v.source)  # 2 Hz
+    r = diagnose_gap(flog, n_boot=20)
+    assert r["data"]["channels_left_out"] == ["f_x", "f_y", "f_z"]
+    assert r["verdict"]["effect"] == "com_offset"
+    assert r["effects"][0]["params"]["com_x_m"] == pytest.approx(0.02, abs=0.002)

@@ -17,7 +17,7 @@ from px4mix.errors import InsufficientDataError
 from px4mix.flightlog import FlightLog, SignalName
 from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat, quat_normalize
 from px4mix.gap.nominal import NominalModel
-from px4mix.gap.segments import EDGE_GUARD_S, GapMode, GapPlan, gap_plan
+from px4mix.gap.segments import EDGE_GUARD_S, MIN_IN_AIR_S, GapMode, GapPlan, gap_plan
 from px4mix.sim.rigid_body import RigidBody
 
 log = logging.getLogger(__name__)
@@ -156,7 +156,8 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     optional = [SignalName.POSITION_NED, SignalName.BATTERY_VOLTAGE, SignalName.DISTANCE_TO_GROUND,
                 SignalName.ANGULAR_ACCELERATION, SignalName.SPECIFIC_FORCE]
     names += [n for n in optional if flog.has(n)]
-    rs = flog.resample(names, t_s=t, max_gap_s=max(0.25, 3.0 / motor_rate))
+    slowest = min(flog[n].rate_hz for n in REQUIRED)  # a slow signal is interpolated across its own sample gaps
+    rs = flog.resample(names, t_s=t, max_gap_s=max(0.25, 3.0 / motor_rate, 1.5 / max(slowest, 1e-3)))
     ok = np.zeros(t.shape, dtype=bool)
     for a, b in intervals:
         ok |= (t >= a) & (t <= b)
@@ -239,6 +240,9 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     noise = noise_scale(meas - pred, ok, lowpass(meas, fc, rate))
     channel_ok = np.array(plan.channel_ok, dtype=bool)
     noise[~channel_ok] = np.inf  # weight 0 in every fit and score
+    if ok.sum() / rate < MIN_IN_AIR_S - 1e-6:
+        raise InsufficientDataError(f"{flog.meta.path}: only {ok.sum() / rate:.1f} s of the {plan.in_air_s:.1f} s in "
+                                    f"the air have every signal gap diagnosis needs; need >= {MIN_IN_AIR_S:.0f} s")
     block = make_blocks(t, ok, BLOCK_S)
     takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
     return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
