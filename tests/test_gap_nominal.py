@@ -278,3 +278,25 @@ def test_channels_left_out_are_not_used_and_the_rest_still_names_the_effect():
     assert r["data"]["channels_left_out"] == ["f_x", "f_y", "f_z"]
     assert r["verdict"]["effect"] == "com_offset"
     assert r["effects"][0]["params"]["com_x_m"] == pytest.approx(0.02, abs=0.002)
+
+
+def test_cli_several_logs_of_one_vehicle_and_a_reference_flight(tmp_path, capsys):
+    import json
+
+    from px4mix.cli import main as cli_main
+
+    if not SHARED_LOGS.is_dir():
+        pytest.skip(f"real logs not found at {SHARED_LOGS}")
+    a, b = (str(SHARED_LOGS / "px4" / n) for n in ("octo_log_61.ulg", "octo_log_123.ulg"))
+    assert cli_main(["gap", a, b, "--json", str(tmp_path / "both.json"), "--boot", "20"]) == 0
+    both = json.loads((tmp_path / "both.json").read_text())
+    assert len(both) == 2
+    (d0,), (d1,) = (r["nominal"]["nuisance"] for r in both)
+    assert d0 == d1 and 0.062 < d0["value"] < 0.187  # one drag for the vehicle, between the per-flight values
+    assert both[0]["nominal"]["t_max_n"] == both[1]["nominal"]["t_max_n"]
+    out = capsys.readouterr().out
+    assert out.count("== ") == 2 and "part of the nominal model, not an effect" in out
+    assert cli_main(["gap", b, "--vehicle", a, "--json", str(tmp_path / "ref.json"), "--boot", "20"]) == 0
+    ref = json.loads((tmp_path / "ref.json").read_text())
+    assert ref["nominal"]["nuisance"][0]["value"] == pytest.approx(0.062, abs=0.02)  # identified on the reference
+    assert "identified once across 1 flight(s): octo_log_61.ulg" in ref["nominal"]["source"]
