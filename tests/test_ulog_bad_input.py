@@ -247,7 +247,9 @@ def test_log_without_motor_outputs(tmp_path):
     report = inspect_log(log)
     assert "no motor outputs in the log: a mixer cannot be fitted from it" in report["warnings"]
     assert "no motor commands (actuator_outputs / actuator_motors or equivalent)" in report["supports"]["fit"]["missing"]
-    assert report["supports"]["gap"]["supported"] is True  # legacy setpoints can still be replayed
+    # gap needs the motor outputs (its residuals are per-rotor thrusts): inspect says what gap will do
+    assert report["supports"]["gap"]["supported"] is False
+    assert "motor_output" in report["supports"]["gap"]["missing"][0]
 
 
 def test_input_is_never_modified(tmp_path):

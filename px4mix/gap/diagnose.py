@@ -142,6 +142,9 @@ def supports_gap(flog: FlightLog) -> dict:
     ``px4mix gap`` on this log (its own parameters) will give a verdict, with the reasons if not."""
     import warnings
 
+    plan = gap_plan(flog)
+    if not plan.supported:
+        return {**plan.as_dict(), "physics": None}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

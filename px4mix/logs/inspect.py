@@ -101,9 +101,15 @@ def _supports(log: FlightLog, warnings: list[str]) -> dict:
     if not meta.rotor_count:
         fit.append("rotor count unknown")
 
-    from px4mix.gap.diagnose import supports_gap  # the very steps `px4mix gap` takes: the two always agree
+    from px4mix.gap.segments import gap_plan  # numpy only; the nominal check below needs scipy
 
-    gap = supports_gap(log)
+    plan = gap_plan(log)
+    if plan.supported:
+        from px4mix.gap.diagnose import supports_gap  # the very steps `px4mix gap` takes: the two always agree
+
+        gap = supports_gap(log)
+    else:
+        gap = {**plan.as_dict(), "physics": None}
 
     sim, sim_notes = [], []
     if meta.vehicle_type not in ("multicopter", "vtol"):
