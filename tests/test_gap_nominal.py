@@ -300,3 +300,22 @@ def test_cli_several_logs_of_one_vehicle_and_a_reference_flight(tmp_path, capsys
     ref = json.loads((tmp_path / "ref.json").read_text())
     assert ref["nominal"]["nuisance"][0]["value"] == pytest.approx(0.062, abs=0.02)  # identified on the reference
     assert "identified once across 1 flight(s): octo_log_61.ulg" in ref["nominal"]["source"]
+
+
+def test_sih_logs_take_the_geometry_from_sih_l_and_q_max_not_the_allocation():
+    from px4mix.gap.nominal import nominal_for
+    from px4mix.vehicle import preset, vehicle_from_params
+
+    p = dict(preset("sih_quadx").params)
+    for i in range(4):  # an allocation that differs from SIH's physics (as PX4's 1100 airframe: CA 0.1 m, SIH 0.2 m)
+        p[f"CA_ROTOR{i}_PX"] *= 0.5
+        p[f"CA_ROTOR{i}_PY"] *= 0.5
+        p[f"CA_ROTOR{i}_KM"] *= 0.5
+    v = vehicle_from_params({**p, "SYS_HITL": 2}, name="sih")
+    model, _ = nominal_for(v, "log", PhysicsSource.PX4_SIH, "SYS_HITL = 2")
+    pos = model.vehicle.rotor_positions_frd_m
+    assert np.allclose(np.abs(pos[:, :2]), 0.2) and np.allclose(np.sign(pos), np.sign(v.rotor_positions_frd_m))
+    assert np.allclose(np.abs(model.vehicle.km_m), 0.1 / 5.0) and np.allclose(np.sign(model.vehicle.km_m), np.sign(v.km_m))
+    assert "SIH_L_PITCH" in model.physics_reason
+    real, _ = nominal_for(v, "log", PhysicsSource.REAL_VEHICLE, "real")
+    assert np.allclose(np.abs(real.vehicle.rotor_positions_frd_m[:, :2]), 0.1)  # a real vehicle keeps CA_ROTOR*

@@ -224,10 +224,35 @@ def nominal_from_vehicle(vehicle: VehicleDescription, source: str, *, with_sih_d
     )
 
 
+def sih_geometry(vehicle: VehicleDescription) -> tuple[VehicleDescription, str]:
+    """PX4 SIH's quad-X physics takes its arms from SIH_L_PITCH/SIH_L_ROLL and the reaction torque from
+    SIH_Q_MAX/SIH_T_MAX, whatever CA_ROTOR* (the controller's allocation) says; CA_ROTOR* keep the order and
+    spin directions. Other frames, or a quad whose CA_ROTOR* is not an X, are returned unchanged."""
+    p = vehicle.params
+    pos = vehicle.rotor_positions_frd_m
+    if vehicle.rotor_count != 4 or not all(k in p for k in ("SIH_L_PITCH", "SIH_L_ROLL", "SIH_Q_MAX", "SIH_T_MAX")) \
+            or np.any(np.abs(pos[:, :2]) < 1e-6):
+        return vehicle, ""
+    lx, ly, km = float(p["SIH_L_PITCH"]), float(p["SIH_L_ROLL"]), float(p["SIH_Q_MAX"]) / float(p["SIH_T_MAX"])
+    rotors = tuple(replace(r, position_frd_m=(float(np.sign(r.position_frd_m[0])) * lx,
+                                              float(np.sign(r.position_frd_m[1])) * ly, r.position_frd_m[2]),
+                           km=float(np.sign(r.km) or 1.0) * km) for r in vehicle.rotors)
+    if all(np.allclose(a.position_frd_m, b.position_frd_m) and np.isclose(a.km, b.km)
+           for a, b in zip(rotors, vehicle.rotors)):
+        return vehicle, ""
+    sources = dict(vehicle.sources)
+    sources["rotors"] = "SIH_L_PITCH/SIH_L_ROLL/SIH_Q_MAX (PX4 SIH's quad-X physics); order and spin from CA_ROTOR*"
+    return replace(vehicle, rotors=rotors, sources=sources), (
+        f"rotor geometry from SIH_L_PITCH {lx:g} m, SIH_L_ROLL {ly:g} m, SIH_Q_MAX/SIH_T_MAX {km:.3g} m "
+        f"(the simulated physics), not CA_ROTOR* (the allocation)")
+
+
 def nominal_for(vehicle: VehicleDescription, source: str, physics: PhysicsSource, reason: str = ""
                 ) -> tuple[NominalModel, list[str]]:
     """The nominal model and the groups to identify, by where the parameters come from (module docstring)."""
     if physics == PhysicsSource.PX4_SIH:
+        vehicle, note = sih_geometry(vehicle)
+        reason = f"{reason}; {note}" if note else reason
         model = nominal_from_vehicle(vehicle, source, with_sih_drag=True)
         missing = missing_parameters(vehicle)
         if _is_default(vehicle, "SIH_KDV"):
