@@ -25,6 +25,7 @@ COMMAND_MODULES = [  # in the order of the data path; help lists them so
     "px4mix.commands.export",
     "px4mix.commands.mavlink",
     "px4mix.commands.gap",
+    "px4mix.commands.fleet",
 ]
 
 # Every command with its module and one-line help, so `px4mix --help` and `px4mix CMD ...` import only the module of
@@ -47,6 +48,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                       "pass/fail against tolerances"),
     "gap": ("px4mix.commands.gap",
             "diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks"),
+    "fleet": ("px4mix.commands.fleet", "fleet scale: scan thousands of logs, per-vehicle trends, alerts, HTML report"),
 }
 
 log = logging.getLogger("px4mix")
