@@ -33,6 +33,7 @@ def register(sub) -> None:
                    help="at most this many flights vectorised together per worker task (default 64; larger "
                    "batches amortise numpy call overhead: ~3x the throughput of 8)")
     b.add_argument("--duration", type=float, default=None, metavar="S")
+    b.add_argument("--ray", default=None, metavar="auto|ADDRESS", help="run the chunks on a Ray cluster (px4mix[fleet])")
     b.set_defaults(func=run_batch_cmd)
 
 
@@ -95,7 +96,8 @@ def run_batch_cmd(args) -> int:
     bar = _bar("sim-batch", total=args.n)
     index = run_batch(args.scenario, args.n, out_dir=args.out_dir, seed0=args.seed, effects=parse_effects(args.effects),
                       randomize=not args.no_randomize, workers=args.workers, chunk=args.chunk,
-                      duration_s=args.duration, progress=(lambda k, n: bar.update(k - bar.n)) if bar else None)
+                      duration_s=args.duration, progress=(lambda k, n: bar.update(k - bar.n)) if bar else None,
+                      ray=args.ray)
     if bar:
         bar.close()
     ok = sum(1 for r in index["flights"] if r.get("landed_disarmed"))

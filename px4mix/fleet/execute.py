@@ -6,10 +6,11 @@ bit; the caller orders results by task, never by completion. Guarantees:
   * worker loss (a crashed or killed worker process) is retried: the pool is rebuilt and the tasks that were in
     flight run again one at a time, so the task that kills its worker is found and marked failed after
     ``retries`` further losses while the others complete; Ray retries lost tasks itself (``max_retries``);
-  * memory per task is bounded: pool workers run under RLIMIT_AS = ``task_memory_mb`` (a task over it gets a
-    MemoryError and a failure record); Ray tasks request ``memory=task_memory_mb`` from the scheduler, and Ray's
-    memory monitor kills and retries the task using the most memory when a node runs short (a Ray worker maps
-    the object store into its address space, so an address-space limit cannot be set there).
+  * memory per task is bounded: pool workers run under RLIMIT_DATA = ``task_memory_mb`` (heap and private
+    writable mappings, i.e. what numpy allocates; not RLIMIT_AS, which torch's address-space reservations alone
+    exceed): a task over it gets a MemoryError and a failure record. Ray tasks request ``memory=task_memory_mb``
+    from the scheduler, and Ray's memory monitor kills and retries the task using the most memory when a node
+    runs short (Ray reuses worker processes for many tasks, so a process limit is not set there).
 """
 
 from __future__ import annotations
@@ -77,10 +78,10 @@ def _init_worker(task_memory_mb: int | None) -> None:
         import resource
 
         limit = int(task_memory_mb) * 2**20
-        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
         if hard != resource.RLIM_INFINITY:
             limit = min(limit, hard)
-        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+        resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
 
 
 def run_tasks(fn: Callable, tasks: Sequence, cfg: ExecConfig = ExecConfig(),
@@ -123,7 +124,7 @@ def _run_pool(fn, tasks, cfg: ExecConfig) -> Iterator[tuple[int, Any]]:
                         yield j, TaskFailure("WorkerLost", f"worker process died {losses[j]} times running this task")
                     else:
                         suspects.append(j)
-                todo = list(item[2])
+                todo = list(item[2]) + todo  # a suspect's pass has no queue: the main queue stays
                 log.warning("fleet: a worker process died; %d task(s) retried alone", len(item[1]))
                 break
             yield item[1], item[2]

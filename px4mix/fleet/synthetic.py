@@ -44,6 +44,15 @@ FLEET_MISSION = (
     {"type": "land", "speed_mps": 0.8},
 )
 
+# ~19 s: the same elements, shorter (the tests' fleet)
+SHORT_MISSION = (
+    {"type": "takeoff", "height_m": 2.0, "duration_s": 2.5},
+    {"type": "hover", "duration_s": 4.5},
+    {"type": "doublet", "axis": "thrust", "amplitude": 0.12, "period_s": 1.0, "repeats": 1, "pause_s": 0.5},
+    {"type": "hover", "duration_s": 4.5},
+    {"type": "land", "speed_mps": 1.0},
+)
+
 
 @dataclass(frozen=True)
 class VehicleSpec:

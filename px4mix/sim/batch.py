@@ -90,6 +90,11 @@ def _run_chunk(scenario_spec, duration_s, jobs: list[FlightJob], out_dir: str | 
     return rows
 
 
+def _chunk_task(arg) -> list[dict]:
+    """One chunk as a single-argument task (for px4mix.fleet.execute on Ray)."""
+    return _run_chunk(*arg)
+
+
 def _preload_worker_modules(write_logs: bool) -> None:
     """Import what the workers run before they are forked, so each does not import it again (~0.5 s each:
     pandas through the FlightLog, the ULog writer, segmentation)."""
@@ -124,9 +129,11 @@ def split_chunks(jobs: list, chunk: int, workers: int) -> list[list]:
 def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = None, seed0: int = 0,
               effects: Sequence[Effect] = (), randomize: bool = True, workers: int = 2, chunk: int = 16,
               duration_s: float | None = None, write_logs: bool = True,
-              progress: Callable[[int, int], None] | None = None) -> dict:
+              progress: Callable[[int, int], None] | None = None, ray: str | None = None) -> dict:
     """Simulate ``n_flights`` flights; writes ``flight_NNNN.ulg`` + truth sidecars and ``index.json`` into
-    ``out_dir`` (if given). Returns the index dict (per-flight rows and throughput)."""
+    ``out_dir`` (if given). Returns the index dict (per-flight rows and throughput). ``ray``: run the chunks on a
+    Ray cluster ('auto' or an address, as ``px4mix fleet --ray``) instead of the local process pool; the flights
+    are the same (each is seeded on its own), and out_dir must be a path every Ray node can write."""
     import time
 
     from px4mix.sim.scenario import load_scenario
@@ -149,7 +156,17 @@ def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = Non
     out = None if out_dir is None else str(out_dir)
     rows: list[dict] = []
     t0 = time.perf_counter()
-    if workers == 1 or len(chunks) == 1:
+    if ray is not None:
+        from px4mix.fleet.execute import ExecConfig, TaskFailure, run_tasks
+
+        args = [(sc, duration_s, c, out, write_logs) for c in chunks]
+        for _, r in run_tasks(_chunk_task, args, ExecConfig(workers=workers, ray=ray, task_memory_mb=None)):
+            if isinstance(r, TaskFailure):
+                raise RuntimeError(f"sim-batch: a chunk failed on Ray: {r}")
+            rows.extend(r)
+            if progress:
+                progress(len(rows), n_flights)
+    elif workers == 1 or len(chunks) == 1:
         for c in chunks:
             rows.extend(_run_chunk(sc, duration_s, c, out, write_logs))
             if progress:
@@ -166,7 +183,7 @@ def run_batch(scenario_spec, n_flights: int, *, out_dir: str | Path | None = Non
     rows.sort(key=lambda r: r["index"])
     sim_total = float(sum(r["sim_s"] for r in rows))
     index = {"scenario": sc.name, "n_flights": n_flights, "seed0": seed0, "randomized": randomize,
-             "workers": workers, "chunk": chunk, "chunk_sizes": [len(c) for c in chunks], "wall_s": wall, "vehicle_seconds": sim_total,
+             "workers": workers, "backend": "process_pool" if ray is None else "ray", "chunk": chunk, "chunk_sizes": [len(c) for c in chunks], "wall_s": wall, "vehicle_seconds": sim_total,
              "vehicle_seconds_per_wall_second": sim_total / max(wall, 1e-9), "flights": rows}
     if out_dir is not None:
         atomic_write_text(Path(out_dir) / "index.json", json.dumps(index, indent=1))
