@@ -1,0 +1,198 @@
+"""Fleet benchmark (BENCHMARKS.md "fleet"): scan and gap throughput on 1 and 2 workers, process pool vs Ray, peak
+memory of a scan against fleet size, and the alert check on a >= 20 x 50 generated fleet.
+
+    PYTHONPATH=$PWD python tools/bench_fleet.py generate --out /tmp/fleetbench/fleet      # 20 x 50 (px4mix.sim)
+    PYTHONPATH=$PWD python tools/bench_fleet.py throughput --fleet /tmp/fleetbench/fleet --work /tmp/fleetbench/w
+    PYTHONPATH=$PWD python tools/bench_fleet.py memory --fleet /tmp/fleetbench/fleet --work /tmp/fleetbench/w
+    PYTHONPATH=$PWD python tools/bench_fleet.py alerts --fleet /tmp/fleetbench/fleet --work /tmp/fleetbench/w
+
+Each prints one JSON line per measurement (with the load average beside it) and appends it to WORK/results.jsonl.
+Peak memory is the maximum RSS of the scanning process and of its largest worker (getrusage), measured in a fresh
+process per fleet size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _emit(work: Path, rec: dict) -> None:
+    rec = {**rec, "load_1min": round(os.getloadavg()[0], 2), "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    line = json.dumps(rec)
+    print(line, flush=True)
+    work.mkdir(parents=True, exist_ok=True)
+    with open(work / "results.jsonl", "a") as f:
+        f.write(line + "\n")
+
+
+def _subset_manifest(fleet: Path, out: Path, n: int, per_vehicle: int | None = None) -> Path:
+    rows = list(csv.DictReader((fleet / "manifest.csv").read_text().splitlines()))
+    if per_vehicle is not None:
+        seen: dict[str, int] = {}
+        keep = []
+        for r in rows:
+            if seen.get(r["vehicle_id"], 0) < per_vehicle:
+                keep.append(r)
+                seen[r["vehicle_id"]] = seen.get(r["vehicle_id"], 0) + 1
+        rows = keep
+    rows = rows[:n]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["path", "vehicle_id", "start_utc"])
+        w.writeheader()
+        for r in rows:
+            w.writerow({**r, "path": str((fleet / r["path"]).resolve())})
+    return out
+
+
+def cmd_generate(a) -> None:
+    from px4mix.fleet.execute import ExecConfig
+    from px4mix.fleet.synthetic import default_fleet, generate_fleet
+
+    t = time.perf_counter()
+    truth = generate_fleet(default_fleet(a.vehicles, a.flights, a.seed), a.out, exec_cfg=ExecConfig(workers=2), chunk=50)
+    _emit(Path(a.out).parent / "w", {"what": "generate", "vehicles": a.vehicles, "flights": a.flights,
+                                     "wall_s": time.perf_counter() - t, "expected_alerts": truth["expected_alerts"]})
+
+
+def cmd_throughput(a) -> None:
+    import shutil
+
+    from px4mix.fleet.analyses import GapParams, fleet_gap
+    from px4mix.fleet.execute import ExecConfig
+    from px4mix.fleet.scan import scan_fleet
+
+    fleet, work = Path(a.fleet), Path(a.work)
+    man = _subset_manifest(fleet, work / "tp" / "manifest.csv", a.n_scan, per_vehicle=a.n_scan // 20 or 1)
+    for backend in a.backends.split(","):
+        for workers in (1, 2):
+            ray = None
+            if backend == "ray":
+                import ray as ray_mod
+
+                ray_mod.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+                ray = "auto"
+            try:
+                cfg = ExecConfig(workers=workers, ray=ray)
+                db = work / "tp" / f"db_{backend}_{workers}"
+                shutil.rmtree(db, ignore_errors=True)
+                s = scan_fleet(man, db, exec_cfg=cfg)
+                _emit(work, {"what": "scan", "backend": backend, "workers": workers, "logs": s["scanned"],
+                             "errors": s["errors"], "wall_s": s["wall_s"], "logs_per_s": s["logs_per_s"]})
+                g = fleet_gap(db, params=GapParams(n_boot=a.n_boot), exec_cfg=cfg, limit=a.n_gap)
+                _emit(work, {"what": "gap", "backend": backend, "workers": workers, "logs": g["run"],
+                             "errors": g["errors"], "wall_s": g["wall_s"], "logs_per_s": g["per_s"], "n_boot": a.n_boot})
+            finally:
+                if backend == "ray":
+                    ray_mod.shutdown()
+
+
+def cmd_memory(a) -> None:
+    """Peak RSS of a fresh scanning process for each fleet size (the store grows, a task's memory does not)."""
+    fleet, work = Path(a.fleet), Path(a.work)
+    for n in [int(x) for x in a.sizes.split(",")]:
+        man = _subset_manifest(fleet, work / "mem" / f"m{n}.csv", n)
+        db = work / "mem" / f"db{n}"
+        code = ("import json, resource, sys, time\n"
+                "from px4mix.fleet.scan import scan_fleet\nfrom px4mix.fleet.execute import ExecConfig\n"
+                f"s = scan_fleet({str(man)!r}, {str(db)!r}, exec_cfg=ExecConfig(workers=2))\n"
+                "s['parent_max_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
+                "s['worker_max_rss_mb'] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024\n"
+                "print(json.dumps(s))\n")
+        import shutil
+
+        shutil.rmtree(db, ignore_errors=True)
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                             env={**os.environ, "PYTHONPATH": os.environ.get("PYTHONPATH", os.getcwd())})
+        s = json.loads(out.stdout.strip().splitlines()[-1])
+        _emit(work, {"what": "scan_memory", "logs": n, "scanned": s["scanned"], "errors": s["errors"],
+                     "wall_s": s["wall_s"], "logs_per_s": s["logs_per_s"], "parent_max_rss_mb": s["parent_max_rss_mb"],
+                     "worker_max_rss_mb": s["worker_max_rss_mb"],
+                     "mean_log_mb": sum(os.path.getsize(r) for r in _paths(man)) / max(n, 1) / 2**20})
+
+
+def _paths(man: Path) -> list[str]:
+    return [r["path"] for r in csv.DictReader(man.read_text().splitlines())]
+
+
+def cmd_alerts(a) -> None:
+    """Scan the whole fleet (pool, 2 workers), report, compare the alerts with the generator's truth, and measure
+    the coverage of the per-flight 95 % intervals of the battery resistance against the simulated truth."""
+    import numpy as np
+
+    from px4mix.fleet.execute import ExecConfig
+    from px4mix.fleet.report import write_report
+    from px4mix.fleet.scan import scan_fleet
+    from px4mix.fleet.store import read_rows
+    from px4mix.fleet.trends import fleet_trends
+
+    fleet, work = Path(a.fleet), Path(a.work)
+    db = Path(a.db) if a.db else work / "full"  # memory's db1000 is the same scan: given here, nothing is rescanned
+    s = scan_fleet(fleet / "manifest.csv", db, exec_cfg=ExecConfig(workers=2))
+    _emit(work, {"what": "scan_full", "logs": s["scanned"], "skipped": s["skipped_unchanged"], "errors": s["errors"],
+                 "wall_s": s["wall_s"], "logs_per_s": s["logs_per_s"]})
+    rows = read_rows(db / "logs.parquet")
+    t = time.perf_counter()
+    tr = fleet_trends(rows)
+    write_report(db, rows, tr)
+    truth = json.loads((fleet / "fleet_truth.json").read_text())
+    want = {(e["vehicle_id"], e["kind"], e["motor"]): e["onset_flight"] for e in truth["expected_alerts"]}
+    got = {(x["vehicle_id"], x["kind"], x["motor"]): x["evidence"] for x in tr["alerts"]}
+    onset_err = {f"{k[0]}/{k[1]}/{k[2]}": got[k]["onset_flight"] - want[k] for k in want if k in got}
+    # interval coverage: r_int truth = 4 cells x r_cell of that flight (from the truth sidecar)
+    cover, z = [], []
+    for r in rows:
+        if r.get("r_int_ohm") is None:
+            continue
+        sp = Path(r["path"]).with_suffix(".truth.json")
+        side = json.loads(sp.read_text()) if sp.exists() else {}
+        effs = (side.get("truth") or {}).get("effects") or []
+        rc = [e["params"]["r_cell_ohm"] for e in effs if e.get("name") == "battery_sag"]
+        if rc and r.get("r_int_se"):
+            true_r = 4 * rc[0]
+            z.append((r["r_int_ohm"] - true_r) / r["r_int_se"])
+            cover.append(abs(z[-1]) <= 1.96)
+    _emit(work, {"what": "alerts", "vehicles": len(tr["vehicles"]), "logs": len(rows),
+                 "series_tested": tr["config"]["series_tested"], "alpha_per_series": tr["config"]["alpha_per_series"],
+                 "expected": len(want), "raised": len(got), "missed": [list(k) for k in want if k not in got],
+                 "extra": [list(k) for k in got if k not in want], "onset_error_flights": onset_err,
+                 "trends_report_s": time.perf_counter() - t,
+                 "r_int_95_coverage": float(np.mean(cover)) if cover else None, "r_int_n": len(cover),
+                 "r_int_z_median": float(np.median(z)) if z else None})
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("generate")
+    g.add_argument("--out", required=True)
+    g.add_argument("--vehicles", type=int, default=20)
+    g.add_argument("--flights", type=int, default=50)
+    g.add_argument("--seed", type=int, default=0)
+    for name in ("throughput", "memory", "alerts"):
+        q = sub.add_parser(name)
+        q.add_argument("--fleet", required=True)
+        q.add_argument("--work", required=True)
+        if name == "throughput":
+            q.add_argument("--n-scan", type=int, default=60)
+            q.add_argument("--n-gap", type=int, default=6)
+            q.add_argument("--n-boot", type=int, default=50)
+            q.add_argument("--backends", default="pool,ray")
+        if name == "alerts":
+            q.add_argument("--db", default=None)
+        if name == "memory":
+            q.add_argument("--sizes", default="100,1000")
+    a = p.parse_args()
+    {"generate": cmd_generate, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts}[a.cmd](a)
+
+
+if __name__ == "__main__":
+    main()
