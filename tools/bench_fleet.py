@@ -63,6 +63,72 @@ def cmd_generate(a) -> None:
                                      "wall_s": time.perf_counter() - t, "expected_alerts": truth["expected_alerts"]})
 
 
+# RotorPy vehicles (an independent simulator, tools/rotorpy_gen): ~22 s flights with a hover, a climb and a descent
+# (current steps for the battery), on RotorPy's PX4 SIH quad X; manufacturing spread and wear as in the px4mix fleet
+RP_MISSION = ({"type": "takeoff", "height_m": 2.0, "speed_mps": 1.0}, {"type": "hover", "duration_s": 4.5},
+              {"type": "climb", "dz_m": 1.5, "speed_mps": 1.5}, {"type": "climb", "dz_m": -1.5, "speed_mps": 1.5},
+              {"type": "hover", "duration_s": 4.5}, {"type": "land", "speed_mps": 0.8})
+RP_VEHICLES = (("rp-healthy", None, None, 0.0), ("rp-motor", 1, 8, 0.02))  # id, worn motor (0-based), onset, rate
+
+
+def _rp_flight(arg) -> str:
+    from tools.rotorpy_gen.fly import FlightConfig
+    from tools.rotorpy_gen.suites import generate_flight
+
+    path, seed, effects, start_ts = arg
+    generate_flight(FlightConfig(Path(path).stem, seed=seed, mission=RP_MISSION, effects=tuple(effects)), path,
+                    cache_dir=None)
+    os.utime(path, (start_ts, start_ts))
+    return path
+
+
+def cmd_rotorpy(a) -> None:
+    """Add the RotorPy vehicles to a generated fleet: FLEET/rp-*/..., manifest_rotorpy.csv, manifest_all.csv and
+    fleet_truth_all.json (their sys_uuid is the generator's constant, so the manifest names the vehicle)."""
+    import numpy as np
+
+    from px4mix.fleet.execute import ExecConfig, TaskFailure, run_tasks
+
+    fleet = Path(a.fleet)
+    epoch = 1772438400.0  # 2026-03-02T08:00:00Z
+    tasks, rows, expected = [], [], []
+    for vi, (vid, motor, onset, rate) in enumerate(RP_VEHICLES):
+        rng = np.random.default_rng([a.seed, 77, vi])
+        base = [{"name": "motor_weak", "params": {"motor": m + 1, "eta": float(rng.uniform(0.97, 1.0))}} for m in range(4)]
+        t = epoch + 3600 * (100 + 3 * vi)
+        for k in range(a.flights):
+            fr = np.random.default_rng([a.seed, 77, vi, k])
+            t += 3600 * float(fr.uniform(6, 42))
+            effs = [dict(e) for e in base]
+            effs.append({"name": "battery_sag", "params": {"soc0": float(fr.uniform(0.85, 1.0)), "r_cell_ohm": 0.012,
+                                                           "capacity_mah": 5000.0}})
+            if motor is not None and k > onset:  # PX4 Motor N numbering in the RotorPy generator: N = index + 1
+                effs.append({"name": "motor_weak", "params": {"motor": motor + 1, "eta": 1.0 - rate * (k - onset) / 10}})
+            path = fleet / vid / f"flight_{k:03d}.ulg"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tasks.append((str(path), int(fr.integers(2**31)), effs, t))
+            rows.append((f"{vid}/flight_{k:03d}.ulg", vid, time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))))
+        if motor is not None:
+            expected.append({"vehicle_id": vid, "kind": "motor_efficiency", "motor": motor, "onset_flight": onset})
+    t0 = time.perf_counter()
+    todo = [x for x in tasks if not Path(x[0]).exists()]
+    for _, r in run_tasks(_rp_flight, todo, ExecConfig(workers=2, task_memory_mb=None)):
+        if isinstance(r, TaskFailure):
+            raise RuntimeError(f"RotorPy flight failed: {r}")
+    with open(fleet / "manifest_rotorpy.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["path", "vehicle_id", "start_utc"])
+        w.writerows(rows)
+    base_rows = (fleet / "manifest.csv").read_text().splitlines()
+    (fleet / "manifest_all.csv").write_text("\n".join(base_rows + [",".join(r) for r in rows]) + "\n")
+    truth = json.loads((fleet / "fleet_truth.json").read_text())
+    truth["expected_alerts"] += expected
+    truth["rotorpy_vehicles"] = [v[0] for v in RP_VEHICLES]
+    (fleet / "fleet_truth_all.json").write_text(json.dumps(truth, indent=1))
+    _emit(Path(a.work), {"what": "generate_rotorpy", "vehicles": len(RP_VEHICLES), "flights": a.flights,
+                         "generated": len(todo), "wall_s": time.perf_counter() - t0})
+
+
 def cmd_throughput(a) -> None:
     import shutil
 
@@ -136,14 +202,14 @@ def cmd_alerts(a) -> None:
 
     fleet, work = Path(a.fleet), Path(a.work)
     db = Path(a.db) if a.db else work / "full"  # memory's db1000 is the same scan: given here, nothing is rescanned
-    s = scan_fleet(fleet / "manifest.csv", db, exec_cfg=ExecConfig(workers=2))
+    s = scan_fleet(fleet / a.manifest, db, exec_cfg=ExecConfig(workers=2))
     _emit(work, {"what": "scan_full", "logs": s["scanned"], "skipped": s["skipped_unchanged"], "errors": s["errors"],
                  "wall_s": s["wall_s"], "logs_per_s": s["logs_per_s"]})
     rows = read_rows(db / "logs.parquet")
     t = time.perf_counter()
     tr = fleet_trends(rows)
     write_report(db, rows, tr)
-    truth = json.loads((fleet / "fleet_truth.json").read_text())
+    truth = json.loads((fleet / a.truth).read_text())
     want = {(e["vehicle_id"], e["kind"], e["motor"]): e["onset_flight"] for e in truth["expected_alerts"]}
     got = {(x["vehicle_id"], x["kind"], x["motor"]): x["evidence"] for x in tr["alerts"]}
     onset_err = {f"{k[0]}/{k[1]}/{k[2]}": got[k]["onset_flight"] - want[k] for k in want if k in got}
@@ -188,10 +254,17 @@ def main() -> None:
             q.add_argument("--backends", default="pool,ray")
         if name == "alerts":
             q.add_argument("--db", default=None)
+            q.add_argument("--manifest", default="manifest.csv")
+            q.add_argument("--truth", default="fleet_truth.json")
         if name == "memory":
             q.add_argument("--sizes", default="100,1000")
+    r = sub.add_parser("rotorpy")
+    r.add_argument("--fleet", required=True)
+    r.add_argument("--work", required=True)
+    r.add_argument("--flights", type=int, default=20)
+    r.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
-    {"generate": cmd_generate, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts}[a.cmd](a)
+    {"generate": cmd_generate, "rotorpy": cmd_rotorpy, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts}[a.cmd](a)
 
 
 if __name__ == "__main__":
