@@ -226,7 +226,18 @@ def cmd_alerts(a) -> None:
             true_r = 4 * rc[0]
             z.append((r["r_int_ohm"] - true_r) / r["r_int_se"])
             cover.append(abs(z[-1]) <= 1.96)
-    _emit(work, {"what": "alerts", "vehicles": len(tr["vehicles"]), "logs": len(rows),
+    # calibration of the per-flight standard errors without truth: on series with no alert the quantity is constant,
+    # so consecutive differences over their combined SE should have a spread of ~1 (> 1: SEs too small)
+    spread: dict[str, list] = {}
+    flagged = {(x["vehicle_id"], x["evidence"]["series"]) for x in tr["alerts"]}
+    for vid, v in tr["vehicles"].items():
+        for name, ser in v["series"].items():
+            if (vid, name) in flagged or ser["y"].size < 3 or not np.all(np.isfinite(ser["se"])):
+                continue
+            zz = np.diff(ser["y"]) / np.sqrt(ser["se"][1:] ** 2 + ser["se"][:-1] ** 2)
+            spread.setdefault(ser["kind"], []).extend(zz.tolist())
+    se_spread = {k: round(float(1.4826 * np.median(np.abs(np.array(v) - np.median(v)))), 3) for k, v in spread.items()}
+    _emit(work, {"what": "alerts", "vehicles": len(tr["vehicles"]), "logs": len(rows), "se_spread_robust": se_spread,
                  "series_tested": tr["config"]["series_tested"], "alpha_per_series": tr["config"]["alpha_per_series"],
                  "expected": len(want), "raised": len(got), "missed": [list(k) for k in want if k not in got],
                  "extra": [list(k) for k in got if k not in want], "onset_error_flights": onset_err,

@@ -12,7 +12,9 @@ t2w            thrust-to-weight with every motor at the median motor's efficienc
                hover specific force -f_z = k (V / V_full) sum_i r_i d_i  ->  t2w = k n / g (thrust at a fixed
                command ~ V/V_full, REFERENCE.md section 6). A heavier frame lowers it; one worn motor does not.
 r_int_ohm      pack internal resistance: V = OCV(q) - R I over the armed part of the flight, OCV a quadratic in
-               the charge drawn q (A s); OLS with SE from 2 s blocks (residuals are autocorrelated).
+               the charge drawn q (A s); OLS with a block (2 s) sandwich SE times R_INT_SE_INFLATION: on a
+               calibration fleet (px4mix.sim, 5 vehicles x 30 flights, truth R known) the sandwich SE alone gave
+               75 % coverage of 95 % intervals (z spread 1.8); coverage on other fleets: BENCHMARKS.md "fleet".
 thr_mdl_fac    THR_MDL_FAC identified from in-air data: -f_z = k (V / V_full) sum_i r_i ((1-F) u_i + F u_i^2),
                u_i the ESC command (motor_output, [0, 1]); F on a grid over [-0.5, 1.5] (PX4 allows [0, 1]; the wider
                grid keeps the estimate unbiased at the bounds), SE from the curvature of the fit.
@@ -33,6 +35,7 @@ HOVER_MAX_TILT_RAD = np.radians(8.0)
 HOVER_BLOCK_S = 1.0
 MIN_HOVER_BLOCKS = 3
 BATTERY_BLOCK_S = 2.0
+R_INT_SE_INFLATION = 2.0  # see the module docstring: calibrated on one fleet, checked on others
 
 
 def _nan_result(n: int | None = None) -> dict:
@@ -208,4 +211,4 @@ def _battery_resistance(flog: FlightLog, out: dict) -> None:
         meat += np.outer(g, g)
     cov = XtX_inv @ meat @ XtX_inv
     out["r_int_ohm"] = float(beta[3])
-    out["r_int_se"] = float(np.sqrt(max(cov[3, 3], 0.0)))
+    out["r_int_se"] = R_INT_SE_INFLATION * float(np.sqrt(max(cov[3, 3], 0.0)))
