@@ -176,12 +176,15 @@ def _ray_connect(cfg: ExecConfig):
 def _run_ray(fn, tasks, cfg: ExecConfig) -> Iterator[tuple[int, Any]]:
     ray = _ray_connect(cfg)
     opts: dict = {"max_retries": cfg.retries, "num_cpus": 1}
+    res = ray.cluster_resources()
     if cfg.task_memory_mb is not None:
-        opts["memory"] = int(cfg.task_memory_mb) * 2**20
+        # never more than a CPU's share of the cluster's memory: a request no node can meet would wait forever
+        share = res.get("memory", 0.0) / max(res.get("CPU", 1.0), 1.0)
+        opts["memory"] = int(min(cfg.task_memory_mb * 2**20, share)) if share > 0 else int(cfg.task_memory_mb * 2**20)
     remote = ray.remote(**opts)(call_task)
     fn_ref = ray.put(fn)
     # bounded submission: at most 4 tasks per CPU queued, so a huge fleet never sits in the object store at once
-    window = max(4 * int(ray.cluster_resources().get("CPU", cfg.workers)), 1)
+    window = max(4 * int(res.get("CPU", cfg.workers)), 1)
     refs: dict = {}
     nxt = 0
     t0 = time.perf_counter()
