@@ -70,8 +70,11 @@ def _motor_terms(flog: FlightLog, out: dict) -> None:
     from px4mix.vehicle import vehicle_from_params
 
     notes = out["notes"]
-    need = [S.MOTOR_DEMAND, S.ANGULAR_VELOCITY, S.SPECIFIC_FORCE, S.ATTITUDE_Q]
+    demand = S.MOTOR_DEMAND if flog.has(S.MOTOR_DEMAND) else S.MOTOR_OUTPUT
+    need = [demand, S.ANGULAR_VELOCITY, S.SPECIFIC_FORCE, S.ATTITUDE_Q]
     missing = [n.value for n in need if not flog.has(n)]
+    if missing and demand == S.MOTOR_OUTPUT:
+        missing[0] = "motor_demand or motor_output"
     if missing:
         raise InsufficientDataError(f"no {', '.join(missing)}")
     if not flog.segments.in_air:
@@ -86,13 +89,19 @@ def _motor_terms(flog: FlightLog, out: dict) -> None:
     have_v = flog.has(S.BATTERY_VOLTAGE)
     if have_v:
         names.append(S.BATTERY_VOLTAGE)
-    have_u = flog.has(S.MOTOR_OUTPUT)
+    have_u = flog.has(S.MOTOR_OUTPUT) and demand != S.MOTOR_OUTPUT
     if have_u:
         names.append(S.MOTOR_OUTPUT)
     a, b = flog.segments.in_air[0][0], flog.segments.in_air[-1][1]
     rs = flog.resample(names, rate_hz=GRID_HZ, t_range_s=(a, b), max_gap_s=0.5)
     t = rs.t_s
-    d = rs.data[S.MOTOR_DEMAND]
+    d = rs.data[demand]
+    if demand == S.MOTOR_OUTPUT:  # no thrust-linear demand logged: the ESC command through the logged thrust curve
+        fac = float(flog.meta.params.get("THR_MDL_FAC", flog.meta.params.get("MOT_THST_EXPO", 0.0)))
+        if np.nanmax(d) > 1.5:
+            raise InsufficientDataError("motor outputs not normalised to [0, 1]")
+        d = (1.0 - fac) * d + fac * d * d
+        notes.append(f"no motor_demand: motor_output through THR_MDL_FAC {fac:g} used as the thrust-linear demand")
     if d.shape[1] != n:
         raise InsufficientDataError(f"{d.shape[1]} motor demands but {n} rotors in the parameters")
     w = rs.data[S.ANGULAR_VELOCITY]
@@ -172,6 +181,9 @@ def _thr_mdl_fac(u: np.ndarray, fz: np.ndarray, vs: np.ndarray, r: np.ndarray, o
             # residuals are correlated over ~0.5 s: inflate the iid variance by the samples per 0.5 s
             sigma2 = sse[j] / (y.size - 2) * (0.5 * GRID_HZ)
             se = float(np.sqrt(2 * sigma2 / c))
+    if j in (0, grid.size - 1):
+        out["notes"].append(f"thr_mdl_fac: the fit runs to the end of the search grid ({F:g}): not identified")
+        return
     out["thr_mdl_fac"] = float(F)
     out["thr_mdl_fac_se"] = se
 
