@@ -35,8 +35,8 @@ class ScanTask:
 
 
 def collect_inputs(source: str | Path) -> list[tuple[Path, dict]]:
-    """A directory (recursively, log suffixes only; manifest.csv in it is not used unless given) or a manifest
-    CSV: [(path, override)]."""
+    """A directory (recursively, log suffixes only; hidden entries and manifest*.csv skipped: a manifest is used
+    only when it is given) or a manifest CSV: [(path, override)]."""
     from px4mix.fleet.identity import read_manifest
 
     src = Path(source)
@@ -44,7 +44,8 @@ def collect_inputs(source: str | Path) -> list[tuple[Path, dict]]:
         raise InputFileError(f"{src}: no such file or directory")
     if src.is_dir():
         found = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in LOG_SUFFIXES
-                       and not any(part.startswith(".") for part in p.relative_to(src).parts))
+                       and not any(part.startswith(".") for part in p.relative_to(src).parts)
+                       and not p.name.lower().startswith("manifest"))  # a manifest beside the logs is not a log
         if not found:
             raise InputFileError(f"{src}: directory holds no logs ({', '.join(LOG_SUFFIXES)})")
         return [(p.resolve(), {}) for p in found]
