@@ -68,7 +68,7 @@ def cmd_generate(a) -> None:
 RP_MISSION = ({"type": "takeoff", "height_m": 2.0, "speed_mps": 1.0}, {"type": "hover", "duration_s": 4.5},
               {"type": "climb", "dz_m": 1.5, "speed_mps": 1.5}, {"type": "climb", "dz_m": -1.5, "speed_mps": 1.5},
               {"type": "hover", "duration_s": 4.5}, {"type": "land", "speed_mps": 0.8})
-RP_VEHICLES = (("rp-healthy", None, None, 0.0), ("rp-motor", 1, 8, 0.02))  # id, worn motor (0-based), onset, rate
+RP_VEHICLES = (("rp-healthy", None, None, 0.0), ("rp-motor", 1, 5, 0.02))  # id, worn motor (0-based), onset, rate
 
 
 def _rp_flight(arg) -> str:
@@ -272,7 +272,7 @@ def main() -> None:
     r = sub.add_parser("rotorpy")
     r.add_argument("--fleet", required=True)
     r.add_argument("--work", required=True)
-    r.add_argument("--flights", type=int, default=20)
+    r.add_argument("--flights", type=int, default=14)
     r.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
     {"generate": cmd_generate, "rotorpy": cmd_rotorpy, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts}[a.cmd](a)
