@@ -25,6 +25,7 @@ COMMAND_MODULES = [  # in the order of the data path; help lists them so
     "px4mix.commands.export",
     "px4mix.commands.mavlink",
     "px4mix.commands.gap",
+    "px4mix.commands.ident",
 ]
 
 log = logging.getLogger("px4mix")

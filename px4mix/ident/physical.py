@@ -1,0 +1,253 @@
+"""Physical parameters of the rate plant (grey box) and frequency-domain summaries of identified models.
+
+Rate plant, per axis (continuous time, input u = normalised torque setpoint held over each sample period T):
+    omega_dot = -c omega + K (m + d0),    tau m_dot = -m + u(t - delay)
+K (rad/s^2 per unit) is control effectiveness / inertia, tau the motor time constant, ``delay`` the transport
+delay between the logged setpoint and the logged rate (it may be down to -T: a log whose rate sample already
+reflects the setpoint of the same time stamp), c a rate damping (1/s), d0 a constant input disturbance.
+The discretisation is exact for a zero-order-hold input with a fractional delay: omega(k+1) = a omega(k) +
+K z(k) + K d0 T with z(k) the integral of the unit-gain lag output over the period (a = exp(-c T)); (a, K, K d0 T)
+are linear least squares given (tau, delay), which a grid plus Nelder-Mead search finds. Inertia follows from K and
+the moment per unit setpoint of the log's allocation (PX4: M = s / scale, scale from CA_ROTORn_*):
+I = 1 / (scale K). Intervals: delete-one-block jackknife over the training blocks (t quantile, n - 1 dof).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from px4mix.ident.data import AxisData, Block
+
+log = logging.getLogger(__name__)
+
+TAU_GRID_S = np.geomspace(0.005, 0.25, 12)
+TRANSIENT_S = 0.3  # s dropped at each block start (lag state and shifted input cross the join)
+
+
+@dataclass(frozen=True)
+class GreyBox:
+    K: float  # rad/s^2 per unit input
+    tau_s: float
+    delay_s: float
+    damping_per_s: float
+    offset: float  # constant input disturbance d0 (input units) at the mean collective thrust
+    sse: float
+    n: int
+    thrust_coupling: float | None = None  # input units per unit of collective thrust setpoint (CoM offset)
+
+    def to_dict(self) -> dict:
+        return {"K": self.K, "tau_s": self.tau_s, "delay_s": self.delay_s, "damping_per_s": self.damping_per_s,
+                "input_offset": self.offset, "thrust_coupling": self.thrust_coupling}
+
+
+@dataclass
+class Stacked:
+    """Blocks concatenated once: input, output and the rows usable as regression targets (away from joins)."""
+
+    u: np.ndarray
+    y: np.ndarray
+    f: np.ndarray | None  # collective thrust setpoint (None: not in every block)
+    start: np.ndarray  # index of each block's first sample
+    group: np.ndarray  # (N,) block index of each sample
+
+    @classmethod
+    def of(cls, blocks: list[Block]) -> "Stacked":
+        sizes = [b.u.size for b in blocks]
+        start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+        f = np.concatenate([b.aux for b in blocks]) if all(b.aux is not None for b in blocks) else None
+        return cls(np.concatenate([b.u for b in blocks]), np.concatenate([b.y for b in blocks]), f, start,
+                   np.repeat(np.arange(len(blocks)), sizes))
+
+    def rows(self, T: float, keep_groups: np.ndarray | None = None) -> np.ndarray:
+        """Rows k whose target y(k+1), lags and lag state lie well inside one block."""
+        n = self.u.size
+        ok = np.ones(n, dtype=bool)
+        skip = int(math.ceil(TRANSIENT_S / T))
+        ends = np.concatenate([self.start[1:], [n]])
+        for s, e in zip(self.start, ends):
+            ok[s: min(s + skip, e)] = False
+            ok[max(e - 2 - int(math.ceil(0.1 / T)), s): e] = False  # y(k+1) and a negative delay stay inside
+        if keep_groups is not None:
+            ok &= np.isin(self.group, keep_groups)
+        return ok
+
+
+def _z_series(u: np.ndarray, T: float, tau: float, delay: float) -> np.ndarray:
+    """z(k), k = 0..N-1: integral over [kT, (k+1)T) of the unit-gain lag of u(t - delay) (edges clamped; the
+    caller masks rows near block joins, where the lag state and the shifted input come from another block)."""
+    from scipy.signal import lfilter
+
+    tau = max(tau, 1e-4)
+    n = int(math.floor(delay / T + 1e-9))
+    f = delay / T - n
+    h1, h2 = f * T, (1.0 - f) * T
+    a1, a2 = math.exp(-h1 / tau), math.exp(-h2 / tau)
+    N = u.size
+    ks = np.arange(N)
+    v1, v0 = u[np.clip(ks - n - 1, 0, N - 1)], u[np.clip(ks - n, 0, N - 1)]
+    w = a2 * (1 - a1) * v1 + (1 - a2) * v0
+    m = lfilter([0.0, 1.0], [1.0, -a1 * a2], w)  # m(k) = alpha m(k-1) + w(k-1)
+    return (tau * (1 - a1) + tau * (1 - a2) * a1) * m + (h1 - tau * (1 - a1) + tau * (1 - a2) * (1 - a1)) * v1 \
+        + (h2 - tau * (1 - a2)) * v0
+
+
+def _solve(st: Stacked, rows: np.ndarray, T: float, tau: float, delay: float, offset: bool):
+    """(SSE, theta, n) of omega(k+1) = a omega(k) + K z(k) [+ c T + kf zf(k)] on the given rows; zf is the same
+    lag and delay applied to the collective thrust setpoint (a CoM offset turns thrust into torque)."""
+    z = _z_series(st.u, T, tau, delay)
+    idx = rows if rows.dtype != bool else np.flatnonzero(rows)
+    cols = [st.y[idx], z[idx]] + ([np.full(idx.size, T)] if offset else [])
+    if offset and st.f is not None:
+        cols.append(_z_series(st.f - float(st.f.mean()), T, tau, delay)[idx])
+    Y = st.y[idx + 1]
+    p = len(cols)
+    G, h = np.empty((p, p)), np.empty(p)
+    for i in range(p):  # einsum, not BLAS: OpenBLAS threads its dot products and contends on a loaded machine
+        h[i] = np.einsum("i,i->", cols[i], Y)  # (33 ms vs 0.03 ms per 40k-sample dot at load 12 on 2 cores)
+        for j in range(i, p):
+            G[i, j] = G[j, i] = np.einsum("i,i->", cols[i], cols[j])
+    try:
+        theta = np.linalg.solve(G, h)
+    except np.linalg.LinAlgError:
+        return math.inf, None, 0
+    return float(np.einsum("i,i->", Y, Y) - theta @ h), theta, idx.size
+
+
+def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: bool = True, max_delay_s: float = 0.08,
+                   start: tuple[float, float] | None = None, max_iter: int = 120,
+                   keep_groups: np.ndarray | None = None) -> GreyBox:
+    """Grey-box (K, tau, delay, damping, offset) of the rate plant on ``blocks``."""
+    from scipy.optimize import minimize
+
+    T = 1.0 / rate_hz
+    st = blocks if isinstance(blocks, Stacked) else Stacked.of(blocks)
+    rows = np.flatnonzero(st.rows(T, keep_groups))
+    if rows.size < 50:
+        from px4mix.errors import InsufficientDataError
+
+        raise InsufficientDataError(f"{rows.size} usable samples for the rate-plant fit")
+    if start is None:
+        best = (math.inf, TAU_GRID_S[0], 0.0)
+        for d in np.arange(-1.5 * T, max_delay_s + 1e-9, max(T / 2, 0.002)):
+            for tau in TAU_GRID_S:
+                sse = _solve(st, rows, T, tau, d, offset)[0]
+                if sse < best[0]:
+                    best = (sse, tau, d)
+        start = (best[1], best[2])
+
+    def obj(p):
+        tau, d = math.exp(p[0]), p[1]
+        if d < -2 * T or d > max_delay_s + T or tau > 1.0:
+            return 1e300
+        return _solve(st, rows, T, tau, d, offset)[0]
+
+    res = minimize(obj, [math.log(start[0]), start[1]], method="Nelder-Mead",
+                   options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": max_iter,
+                            "initial_simplex": [[math.log(start[0]), start[1]], [math.log(start[0]) + 0.3, start[1]],
+                                                [math.log(start[0]), start[1] + T / 2]]})
+    tau, d = math.exp(res.x[0]), float(res.x[1])
+    sse, theta, n = _solve(st, rows, T, tau, d, offset)
+    a, K = float(theta[0]), float(theta[1])
+    d0 = float(theta[2]) / K if offset and abs(K) > 1e-12 else 0.0
+    kf = float(theta[3]) / K if offset and st.f is not None and abs(K) > 1e-12 else None
+    return GreyBox(K, tau, d, -math.log(max(a, 1e-9)) / T, d0, sse, n, kf)
+
+
+def inertia_from_gain(K: float, moment_per_unit_nm: float) -> float:
+    return moment_per_unit_nm / K if K > 0 else float("nan")
+
+
+def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True,
+              moment_per_unit_nm: float | None = None, max_blocks: int = 10) -> dict:
+    """95 % intervals of K, tau, delay, offset (and inertia) by deleting one group of blocks at a time."""
+    from scipy.stats import t as student_t
+
+    st = Stacked.of(blocks)
+    g = min(max_blocks, len(blocks))
+    if g < 3:
+        return {}
+    group_of_block = np.arange(len(blocks)) % g
+    ests = []
+    for i in range(g):
+        keep = np.flatnonzero(group_of_block != i)
+        ests.append(fit_rate_plant(st, rate_hz, offset=offset, start=(full.tau_s, full.delay_s), max_iter=30,
+                                   keep_groups=keep))
+    names = ["K", "tau_s", "delay_s", "offset"]
+    out = {}
+    q = float(student_t.ppf(0.975, g - 1))
+    for nm in names + (["inertia_kgm2"] if moment_per_unit_nm else []):
+        if nm == "inertia_kgm2":
+            vals = np.array([inertia_from_gain(e.K, moment_per_unit_nm) for e in ests])
+            theta = inertia_from_gain(full.K, moment_per_unit_nm)
+        else:
+            vals = np.array([getattr(e, nm) for e in ests])
+            theta = getattr(full, nm)
+        pseudo = g * theta - (g - 1) * vals
+        se = float(np.std(pseudo, ddof=1) / math.sqrt(g))
+        out[nm] = {"estimate": float(theta), "se": se, "ci95": [float(theta - q * se), float(theta + q * se)]}
+    out["method"] = f"delete-one-group jackknife over {g} groups of training blocks"
+    return out
+
+
+# --- frequency-domain summaries (python-control) --------------------------------------------------------------
+
+def transfer_function(model):
+    """python-control discrete TransferFunction of a LinearModel (z-domain, dt = model.dt_s)."""
+    import control
+
+    bf, a = model.b_full, model.a
+    n = max(len(bf), len(a)) - 1
+    num = np.concatenate([bf, np.zeros(n + 1 - len(bf))])
+    den = np.concatenate([a, np.zeros(n + 1 - len(a))])
+    return control.tf(num, den, model.dt_s)
+
+
+def characterise(model, *, step_s: float = 1.0) -> dict:
+    """Poles (z and s-equivalent), integrating?, DC gain, bandwidth, Bode samples, step response (python-control)."""
+    import control
+
+    sys = transfer_function(model)
+    pz = np.atleast_1d(control.poles(sys))
+    dt = model.dt_s
+    integrating = bool(np.any(np.abs(pz - 1.0) < 2e-3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ps = np.log(pz.astype(complex)) / dt
+    nyq = 0.5 / dt
+    f = np.geomspace(0.05, 0.98 * nyq, 200)
+    resp = control.frequency_response(sys, 2 * np.pi * f)
+    mag = np.abs(np.asarray(resp.complex).reshape(-1))
+    phase = np.unwrap(np.angle(np.asarray(resp.complex).reshape(-1)))
+    stable = bool(np.all(np.abs(pz) < 1.0 + 1e-9))
+    if integrating:
+        dc = float("inf")
+        below = np.flatnonzero(np.degrees(phase) < -135.0)
+        bw = float(f[below[0]]) if below.size else None
+        bw_def = "first frequency where the phase passes -135 deg (integrator + 45 deg of lag)"
+    else:
+        dc = float(np.real(control.dcgain(sys)))
+        below = np.flatnonzero(mag < abs(dc) / math.sqrt(2.0)) if np.isfinite(dc) and dc != 0 else np.zeros(0, int)
+        bw = float(f[below[0]]) if below.size else None
+        bw_def = "-3 dB below the DC gain"
+    step = None
+    if stable or integrating:
+        n = int(round(step_s / dt)) + 1
+        tt = np.arange(n) * dt
+        with np.errstate(all="ignore"):
+            sr = control.step_response(sys, T=tt)
+        step = {"t_s": tt.tolist(), "y": np.asarray(sr.outputs).reshape(-1).tolist()}
+    return {
+        "poles": [[float(p.real), float(p.imag)] for p in pz],
+        "poles_s": [[float(p.real), float(p.imag)] for p in ps],
+        "stable": stable,
+        "integrating": integrating,
+        "dc_gain": dc if np.isfinite(dc) else None,
+        "bandwidth_hz": bw,
+        "bandwidth_definition": bw_def,
+        "delay_s": model.orders.nk * dt,
+        "bode": {"f_hz": f.tolist(), "mag": mag.tolist(), "phase_deg": np.degrees(phase).tolist()},
+        "step": step,
+    }

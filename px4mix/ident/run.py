@@ -1,0 +1,258 @@
+"""``identify``: logs -> per-axis ARX / ARMAX / NARX models, held-out validation and the rate plant's physics.
+
+Flow per axis: prepare (data.py) -> select orders and delay on validation blocks (linear.py) -> fit NARX with the
+selected delay (narx.py) -> score every model on the held-out test blocks, which no choice ever looks at ->
+"best" = highest VALIDATION free-run fit (never the test fit) -> for the rate loop, the grey-box physical
+parameters at the source rate with jackknife intervals (physical.py).
+The constant input disturbance term is an experiment per model: fitted without and with it; it is kept when it
+raises the validation free-run fit by more than ``OFFSET_MIN_GAIN`` points.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from px4mix.errors import ConfigError, InsufficientDataError
+from px4mix.flightlog import FlightLog
+from px4mix.ident.data import AXES, AxisData, Loop, PrepConfig, Split, prepare_axis
+from px4mix.ident.linear import evaluate, select_armax, select_arx
+from px4mix.ident.validate import correlations
+
+log = logging.getLogger(__name__)
+
+MODELS = ("arx", "armax", "narx_poly", "narx_net")
+OFFSET_MIN_GAIN = 1.0  # fit points on validation data
+BLACKBOX_RATE_HZ = 50.0  # default rate of the black-box models (the ARMAX study downsampled 100 -> 50 Hz)
+
+
+@dataclass(frozen=True)
+class IdentConfig:
+    axes: tuple[str, ...] = AXES
+    models: tuple[str, ...] = MODELS
+    loop: Loop = Loop.RATE
+    split: Split = Split.SEGMENT
+    rate_hz: float = BLACKBOX_RATE_HZ  # black-box models
+    physical: bool = True  # rate loop: grey-box K, tau, delay, inertia at the source rate
+    intervals: bool = True  # jackknife intervals of the physical parameters
+    offset: str = "auto"  # "auto" (experiment, keep if it helps), "on", "off"
+    block_s: float = 10.0
+    seed: int = 0
+
+
+def _clean(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.floating):
+        return _clean(float(x))
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _score(model, data: AxisData) -> dict:
+    tr, va, te = (evaluate(model, data.role(r)) for r in ("train", "val", "test"))
+    return {"train": tr["free_run"], "train_one_step": tr["one_step"], "val_one_step": va["one_step"],
+            "val_free_run": va["free_run"], "heldout_one_step": te["one_step"], "heldout_free_run": te["free_run"]}
+
+
+def _residual_tests(model, data: AxisData) -> dict:
+    m = model.orders.start if hasattr(model, "orders") else model.start
+    blocks = [b for b in data.role("test") if b.y.size > m + 2]
+    e = [b.y[m:] - model.one_step(b.u, b.y) for b in blocks]
+    u = [b.u[m:] for b in blocks]
+    return correlations(e, u)
+
+
+def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
+    """(chosen model, experiment dict): fit without and with the constant input term per ``cfg.offset``."""
+    if cfg.offset == "off":
+        m = fit_fn(False)
+        return m, None
+    if cfg.offset == "on":
+        return fit_fn(True), None
+    m0, m1 = fit_fn(False), fit_fn(True)
+    s0, s1 = _score(m0, data), _score(m1, data)
+    v0 = s0["val_free_run"] if s0["val_free_run"] is not None and math.isfinite(s0["val_free_run"]) else -math.inf
+    v1 = s1["val_free_run"] if s1["val_free_run"] is not None and math.isfinite(s1["val_free_run"]) else -math.inf
+    keep = v1 > v0 + OFFSET_MIN_GAIN
+    exp = {"without": s0, "with": s1, "input_offset": getattr(m1, "offset", None), "kept": bool(keep),
+           "rule": f"kept if the validation free-run fit rises by > {OFFSET_MIN_GAIN} points"}
+    return (m1 if keep else m0), exp
+
+
+def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict | None = None) -> dict:
+    from px4mix.ident.narx import NetNarx, PolyNarx
+    from px4mix.ident.physical import characterise
+
+    t0 = time.perf_counter()
+    pcfg = PrepConfig(rate_hz=cfg.rate_hz, split=cfg.split, block_s=cfg.block_s)
+    data = prepare_axis(logs, axis, cfg.loop, pcfg)
+    out: dict = {"loop": cfg.loop.value, "input": data.input_desc, "output": data.output_desc,
+                 "rate_hz": data.rate_hz, "source_rate_hz": data.source_rate_hz, "split": data.split_summary(),
+                 "closed_loop": data.closed_loop, "notes": list(data.notes), "models": {}}
+    fitted = {}
+    arx, arx_table = None, []
+    if {"arx", "armax", "narx_poly", "narx_net"} & set(cfg.models):
+        def fit_arx(off):
+            nonlocal arx_table
+            m, arx_table = select_arx(data, offset=off)
+            return m
+
+        arx, arx_exp = _with_offset_experiment(fit_arx, cfg, data)
+        if "arx" in cfg.models:
+            fitted["arx"] = (arx, arx_exp, {"candidates": arx_table})
+    nk = arx.orders.nk if arx is not None else 1
+    if "armax" in cfg.models:
+        def fit_armax(off):
+            base = replace(arx, offset=0.0)
+            return select_armax(data, base, offset=off)[0]
+
+        m, exp = _with_offset_experiment(fit_armax, cfg, data)
+        fitted["armax"] = (m, exp, {})
+    if "narx_poly" in cfg.models:
+        m = PolyNarx(ny=3, nu=2, nk=nk).fit(data.role("train"))
+        fitted["narx_poly"] = (m, None, {"terms": m.terms()})
+    if "narx_net" in cfg.models:
+        m = NetNarx(ny=3, nk=max(nk, 0), seed=cfg.seed).fit(data.role("train"))
+        fitted["narx_net"] = (m, None, {"hidden_units": m.hidden, "input_lags": 1, "output_lags": m.ny})
+    best, best_val = None, -math.inf
+    for name, (m, exp, extra) in fitted.items():
+        s = _score(m, data)
+        tests = _residual_tests(m, data)
+        entry = {"fit_percent": {"train": s["train"], "train_one_step": s["train_one_step"],
+                                 "val_one_step": s["val_one_step"], "val_free_run": s["val_free_run"],
+                                 "heldout_one_step": s["heldout_one_step"],
+                                 "heldout_free_run": s["heldout_free_run"]},
+                 "whiteness_ok": tests["whiteness_ok"], "independence_ok": tests["independence_ok"],
+                 "correlations": tests}
+        if hasattr(m, "orders"):
+            ch = characterise(m)
+            entry.update({"orders": m.orders.to_dict(), "delay_s": m.orders.nk / data.rate_hz,
+                          "input_offset": m.offset if m.has_offset else None,
+                          "a": m.a.tolist(), "b": m.b.tolist(), "c": m.c.tolist(),
+                          "poles": ch["poles"], "poles_s": ch["poles_s"], "stable": ch["stable"],
+                          "integrating": ch["integrating"], "dc_gain": ch["dc_gain"],
+                          "bandwidth_hz": ch["bandwidth_hz"], "bandwidth_definition": ch["bandwidth_definition"],
+                          "bode": ch["bode"], "step": ch["step"]})
+        else:
+            entry.update({"orders": {"ny": m.ny, "nk": m.nk, **({"nu": m.nu} if hasattr(m, "nu") else {})},
+                          "delay_s": m.nk / data.rate_hz})
+        if exp is not None:
+            entry["offset_experiment"] = exp
+        entry.update(extra)
+        out["models"][name] = entry
+        v = s["val_free_run"]
+        if v is not None and math.isfinite(v) and v > best_val:
+            best, best_val = name, v
+    out["best"] = best
+    out["best_rule"] = "highest validation free-run fit (the held-out test blocks are never used for a choice)"
+    if cfg.physical and cfg.loop == Loop.RATE:
+        try:
+            out["physical"] = physical_parameters(logs, axis, cfg)
+        except InsufficientDataError as e:
+            out["physical"] = {"error": str(e)}
+    out["seconds"] = time.perf_counter() - t0
+    if keep is not None:
+        keep[axis] = {"data": data, "models": {k: v[0] for k, v in fitted.items()}}
+    return out
+
+
+def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
+    """N m per unit of normalised torque setpoint under the log's allocation params (PX4: 1 / scale)."""
+    from px4mix.sim.mixer_px4 import effectiveness_matrix, normalised_mix
+    from px4mix.vehicle import vehicle_from_params
+
+    v = vehicle_from_params(flog.meta.params, name="log", origin=flog.meta.path)
+    _, scale = normalised_mix(effectiveness_matrix(v))
+    return 1.0 / float(scale[1 + AXES.index(axis)]), v.sources.get("rotors", "rotors")
+
+
+def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> dict:
+    """Grey-box rate plant at the source rate (<= 250 Hz) on training blocks, scored on held-out blocks."""
+    from px4mix.ident.physical import fit_rate_plant, jackknife
+
+    pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
+    data = prepare_axis(logs, axis, Loop.RATE, pcfg)
+    resampled = data.source_rate_hz > data.rate_hz * 1.05
+    gb = fit_rate_plant(data.role("train"), data.rate_hz)
+    shift = 0.5 / data.rate_hz if resampled else 0.0
+    mpu, src = moment_per_unit(logs[0], axis)
+    inertia = mpu / gb.K if gb.K > 0 else None
+    com = None
+    if gb.thrust_coupling is not None and axis != "yaw":
+        # a CoM offset c adds -c x F, F = (0, 0, -T) FRD: M_x = +c_y T, M_y = -c_x T; in normalised units
+        # coupling = +-c * scale_axis / scale_thrust
+        from px4mix.sim.mixer_px4 import effectiveness_matrix, normalised_mix
+        from px4mix.vehicle import vehicle_from_params
+
+        _, scale = normalised_mix(effectiveness_matrix(vehicle_from_params(logs[0].meta.params)))
+        sign = 1.0 if axis == "roll" else -1.0
+        com = sign * gb.thrust_coupling * float(scale[0]) / float(scale[1 + AXES.index(axis)])
+    out = {"rate_hz": data.rate_hz, "model": "omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0)",
+           **gb.to_dict(), "delay_s": gb.delay_s + shift,
+           "inertia_kgm2": inertia, "moment_per_unit_nm": mpu,
+           "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
+           "inertia_basis": f"I = M_per_unit / K with M_per_unit = 1/scale of the log's allocation ({src}); "
+                            "a wrong CA_ROTORn_CT or geometry scales it",
+           "motor_bandwidth_hz": 1.0 / (2 * math.pi * gb.tau_s) if gb.tau_s > 0 else None}
+    if resampled:
+        out["notes"] = [f"resampled {data.source_rate_hz:.0f} -> {data.rate_hz:.0f} Hz: delay corrected by +T/2 "
+                        "for the smoothed (not held) input"]
+    if data.rate_hz < 100:
+        out.setdefault("notes", []).append(f"{data.rate_hz:.0f} Hz: a motor lag or delay shorter than "
+                                           f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
+                                           "as upper bounds and their trade-off as unresolved")
+    if cfg.intervals:
+        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu)
+        if "delay_s" in ci:
+            ci["delay_s"]["estimate"] += shift
+            ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
+        out["intervals"] = ci
+    return out
+
+
+def identify(logs: list[FlightLog], cfg: IdentConfig | None = None, keep: dict | None = None,
+             progress=None) -> dict:
+    """Identify every requested axis; returns the JSON-ready result (issue 16's shape, more fields)."""
+    cfg = cfg or IdentConfig()
+    bad = set(cfg.models) - set(MODELS)
+    if bad:
+        raise ConfigError(f"unknown model(s) {sorted(bad)} (known: {', '.join(MODELS)})")
+    if not logs:
+        raise ConfigError("no logs to identify")
+    t0 = time.perf_counter()
+    axes = {}
+    for i, ax in enumerate(cfg.axes):
+        try:
+            axes[ax] = identify_axis(logs, ax, cfg, keep)
+        except InsufficientDataError as e:
+            if len(cfg.axes) == 1:
+                raise
+            log.warning("%s: %s", ax, e)
+            axes[ax] = {"error": str(e)}
+        if progress:
+            progress(i + 1, len(cfg.axes))
+    if all("error" in a for a in axes.values()):
+        raise InsufficientDataError("; ".join(a["error"] for a in axes.values()))
+    first = next(a for a in axes.values() if "error" not in a)
+    result = {
+        "logs": [lg.meta.path for lg in logs],
+        "loop": cfg.loop.value,
+        "rate_hz": first["rate_hz"],
+        "split": {"method": cfg.split.value, "block_s": cfg.block_s,
+                  "pattern": "train, val, test, train, train (cycling over blocks)" if cfg.split == Split.SEGMENT
+                  else "last flight test, second last validation, rest train", "per_axis": {
+                      a: v.get("split") for a, v in axes.items()}},
+        "axes": axes,
+        "seconds": time.perf_counter() - t0,
+    }
+    return _clean(result)

@@ -1,0 +1,225 @@
+"""`px4mix ident`: ARX/ARMAX/NARX identification, validation statistics, the rate plant's physics (issue 16).
+
+Known-plant recovery is tested three ways: synthetic ARX data (exact orders and parameters), an independent
+fine-step simulation of the continuous rate plant (not px4mix's simulator), and a px4mix simulator flight written
+to a ULog and read back, with a motor lag, an actuator delay and a centre-of-mass offset switched on.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from px4mix.cli import main
+from px4mix.ident.data import Block, Loop, PrepConfig, prepare_axis
+from px4mix.ident.linear import Orders, evaluate, fit_linear
+from px4mix.ident.physical import fit_rate_plant
+from px4mix.ident.validate import correlations, nrmse_fit
+
+TAU_S, DELAY_S, COM_X_M = 0.03, 0.02, 0.03
+
+
+def _arx_blocks(rng, n_blocks=6, n=600, noise=0.01):
+    a1, a2, b0, b1, nk = -1.2, 0.5, 0.4, 0.25, 2  # stable (poles 0.6 +- 0.37j), delay 2 samples
+    out = []
+    for _ in range(n_blocks):
+        u = rng.normal(size=n)
+        y = np.zeros(n)
+        e = noise * rng.normal(size=n)
+        for k in range(3, n):
+            y[k] = -a1 * y[k - 1] - a2 * y[k - 2] + b0 * u[k - nk] + b1 * u[k - nk - 1] + e[k]
+        out.append(Block(0, 0.0, u, y))
+    return out, (a1, a2, b0, b1, nk)
+
+
+def test_arx_recovers_known_parameters_and_fits_held_out_data():
+    rng = np.random.default_rng(1)
+    blocks, (a1, a2, b0, b1, nk) = _arx_blocks(rng)
+    m = fit_linear(blocks[:4], Orders(2, 2, nk), 0.02)
+    assert m.a[1:] == pytest.approx([a1, a2], abs=0.01)
+    assert m.b == pytest.approx([b0, b1], abs=0.01)
+    ev = evaluate(m, blocks[4:])
+    assert ev["one_step"] > 95 and ev["free_run"] > 95
+    wrong = fit_linear(blocks[:4], Orders(2, 2, nk + 1), 0.02)  # one sample too late: clearly worse
+    assert evaluate(wrong, blocks[4:])["free_run"] < ev["free_run"] - 20
+
+
+def test_armax_estimates_the_noise_model():
+    rng = np.random.default_rng(2)
+    n, c1 = 4000, 0.7
+    u = rng.normal(size=n)
+    e = 0.3 * rng.normal(size=n)
+    y = np.zeros(n)
+    for k in range(2, n):
+        y[k] = 0.8 * y[k - 1] + 0.5 * u[k - 1] + e[k] + c1 * e[k - 1]
+    blk = [Block(0, 0.0, u, y)]
+    m = fit_linear(blk, Orders(1, 1, 1, 1), 0.01)
+    assert m.a[1] == pytest.approx(-0.8, abs=0.03) and m.b[0] == pytest.approx(0.5, abs=0.03)
+    assert m.c[1] == pytest.approx(c1, abs=0.06)
+    arx = fit_linear(blk, Orders(1, 1, 1), 0.01)
+    assert abs(arx.a[1] + 0.8) > abs(m.a[1] + 0.8)  # ARX is biased by the coloured noise, ARMAX is not
+
+
+def test_whiteness_test_rejects_a_correct_model_about_5_percent_of_the_time():
+    rng = np.random.default_rng(3)
+    rejected_white = rejected_indep = 0
+    reps = 300
+    for _ in range(reps):
+        e, u = rng.normal(size=800), rng.normal(size=800)
+        c = correlations([e], [u])
+        rejected_white += not c["whiteness_ok"]
+        rejected_indep += not c["independence_ok"]
+    assert 0.02 <= rejected_white / reps <= 0.09
+    assert 0.02 <= rejected_indep / reps <= 0.09
+    ar = np.zeros(800)
+    w = rng.normal(size=800)
+    for k in range(1, 800):
+        ar[k] = 0.3 * ar[k - 1] + w[k]
+    assert not correlations([ar], [rng.normal(size=800)])["whiteness_ok"]
+
+
+def test_nrmse_fit_definition():
+    y = np.array([0.0, 1.0, 2.0, 3.0])
+    assert nrmse_fit([y], [y]) == pytest.approx(100.0)
+    assert nrmse_fit([y], [np.full(4, y.mean())]) == pytest.approx(0.0)
+
+
+def _continuous_rate_plant(rng, K=120.0, tau=0.04, delay=0.0114, d0=0.01, T=0.004, n=6000, sub=40, noise=0.003):
+    """Fine-step (T/sub) Euler simulation of omega_dot = K (m + d0), tau m_dot = -m + u(t - delay), u held over T,
+    under a P feedback on the sampled rate plus random excitation (closed loop, like a flight). Sample k is taken
+    at kT before input k acts."""
+    h = T / sub
+    m = w = 0.0
+    u_log, y_log = np.zeros(n), np.zeros(n)
+    exc = np.repeat(rng.normal(size=n // 25 + 1) * 0.15, 25)[:n]
+    meas = noise * rng.normal(size=n)
+    for k in range(n):
+        y_log[k] = w + meas[k]
+        u_log[k] = exc[k] - 0.08 * y_log[k]
+        for j in range(sub):
+            i = math.floor(k + (j + 0.5) / sub - delay / T)  # input index acting at the sub-step's midpoint
+            ud = u_log[i] if i >= 0 else 0.0
+            m += h * (ud - m) / tau
+            w += h * K * (m + d0)
+    return u_log, y_log
+
+
+def test_rate_plant_grey_box_recovers_an_independent_continuous_plant():
+    rng = np.random.default_rng(4)
+    u, y = _continuous_rate_plant(rng)
+    blocks = [Block(0, 0.0, u[i:i + 1500], y[i:i + 1500]) for i in range(0, 6000, 1500)]
+    gb = fit_rate_plant(blocks, 250.0)
+    assert gb.K == pytest.approx(120.0, rel=0.03)
+    assert gb.tau_s == pytest.approx(0.04, rel=0.05)
+    # 11.4 ms (2.85 samples: a fractional delay), +- the Euler sub-step (0.1 ms)
+    assert gb.delay_s == pytest.approx(0.0114, abs=0.0005)
+    assert gb.offset == pytest.approx(0.01, abs=0.002)
+
+
+@pytest.fixture(scope="module")
+def sim_flight(tmp_path_factory):
+    """A 50 s px4mix flight with roll and pitch chirps, a motor lag, an actuator delay and a CoM offset."""
+    from px4mix.sim.effects import parse_effects
+    from px4mix.sim.recorder import write_outputs
+    from px4mix.sim.scenario import scenario_from_dict
+    from px4mix.sim.simulator import simulate
+
+    chirps = []
+    for _ in range(3):  # each axis excited in every 6 s block, so training, validation and test blocks all see it
+        chirps += [{"type": "chirp", "axis": ax, "amplitude": 0.8, "f0_hz": 0.5, "f1_hz": 6.0, "duration_s": 6.0}
+                   for ax in ("roll", "pitch")]
+    doc = {"name": "ident_test", "vehicle": "sih_quadx", "seed": 11, "mission": [
+        {"type": "takeoff", "height_m": 4.0, "duration_s": 3.0}, {"type": "hover", "duration_s": 1.0},
+        *chirps, {"type": "land"}]}
+    sc = scenario_from_dict(doc)
+    effects = parse_effects(f"motor_lag:tau_s={TAU_S},actuator_delay:delay_s={DELAY_S},com_offset:x={COM_X_M}")
+    res = simulate(sc, effects=effects)
+    path = tmp_path_factory.mktemp("ident") / "flight.ulg"
+    write_outputs(res, path)
+    return path, sc
+
+
+def _logged_delay_truth(sc) -> float:
+    """The delay the log shows: the configured actuator delay, minus one controller period (the recorder stamps the
+    rate sample after a step with the time the step began), minus half a physics step (the motor lag is applied at
+    the end of each RK4 step)."""
+    return DELAY_S - 1.0 / sc.physics.controller_rate_hz - 0.5 / sc.physics.rate_hz
+
+
+def test_sim_flight_recovers_inertia_motor_lag_and_delay_within_10_percent(sim_flight):
+    from px4mix.ident.run import IdentConfig, identify
+    from px4mix.logs import read_log
+
+    path, sc = sim_flight
+    res = identify([read_log(path)], IdentConfig(axes=("roll", "pitch"), models=("arx",), block_s=6.0))
+    truth_delay = _logged_delay_truth(sc)
+    inertia = sc.vehicle.inertia_kgm2
+    for i, ax in enumerate(("roll", "pitch")):
+        p = res["axes"][ax]["physical"]
+        assert p["inertia_kgm2"] == pytest.approx(inertia[i], rel=0.10)
+        assert p["tau_s"] == pytest.approx(TAU_S, rel=0.10)
+        assert p["delay_s"] == pytest.approx(truth_delay, rel=0.10)
+        ci = p["intervals"]["inertia_kgm2"]["ci95"]
+        assert ci[0] < ci[1] and ci[1] - ci[0] < 0.2 * inertia[i]
+    # roll is untouched by the CoM offset along x: the black-box fit meets the study's 89 %; pitch carries the
+    # collective-thrust -> torque coupling an ARX on the torque setpoint alone cannot represent (see the next test)
+    fit = res["axes"]["roll"]["models"]["arx"]["fit_percent"]
+    assert fit["heldout_one_step"] > 89 and fit["heldout_free_run"] > 89
+
+
+def test_com_offset_shows_as_a_constant_input_disturbance(sim_flight):
+    """The ARMAX study's experiment: the pitch model's fit without vs with the constant input term. A CoM offset x
+    along body x makes a pitch moment -x F_z that the rate loop's integrator cancels: an input offset of
+    scale_pitch * x * m g in normalised torque units."""
+    from px4mix.ident.run import IdentConfig, identify
+    from px4mix.logs import read_log
+    from px4mix.sim.mixer_px4 import Px4Mixer
+
+    path, sc = sim_flight
+    res = identify([read_log(path)], IdentConfig(axes=("pitch",), models=("arx",), intervals=False, block_s=6.0))
+    a = res["axes"]["pitch"]
+    exp = a["models"]["arx"]["offset_experiment"]
+    v = sc.vehicle
+    expected = Px4Mixer(v).scale[2] * COM_X_M * v.mass_kg * 9.80665
+    assert exp["kept"] is True
+    assert exp["with"]["heldout_free_run"] > exp["without"]["heldout_free_run"] + 20
+    assert abs(exp["input_offset"]) == pytest.approx(expected, rel=0.15)
+    assert abs(a["physical"]["input_offset"]) == pytest.approx(expected, rel=0.10)
+    assert a["physical"]["com_offset_m"] == pytest.approx(COM_X_M, rel=0.10)  # from the thrust -> torque coupling
+
+
+def test_cli_json_shape_and_report(sim_flight, tmp_path, capsys):
+    path, _ = sim_flight
+    out = tmp_path / "rep"
+    rc = main(["ident", str(path), "--axis", "roll", "--model", "all", "--no-intervals", "--json", "--out", str(out)])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    roll = res["axes"]["roll"]
+    assert set(roll["models"]) == {"arx", "armax", "narx_poly", "narx_net"}
+    assert roll["best"] in roll["models"]
+    arx = roll["models"]["arx"]
+    assert {"na", "nb", "nk"} <= set(arx["orders"]) and isinstance(arx["delay_s"], float)
+    assert {"train", "heldout_one_step", "heldout_free_run"} <= set(arx["fit_percent"])
+    assert isinstance(arx["whiteness_ok"], bool) and len(arx["poles"]) == arx["orders"]["na"]
+    assert res["rate_hz"] == 50.0 and res["split"]["method"] == "segment"
+    assert roll["models"]["narx_poly"]["terms"] and roll["models"]["narx_net"]["hidden_units"] == 5
+    for f in ("ident.json", "report.html", "roll_overlay.png", "roll_correlations.png", "roll_bode_step.png"):
+        assert (out / f).stat().st_size > 0
+    assert json.loads((out / "ident.json").read_text())["axes"]["roll"]["best"] == roll["best"]
+
+
+def test_cli_bad_input_is_one_line(tmp_path, capsys, sim_flight):
+    assert main(["ident", str(tmp_path / "missing.ulg")]) == 3
+    assert main(["ident", str(sim_flight[0]), "--split", "flight"]) == 6
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--split flight needs at least 2 logs" in err[1]
+
+
+def test_attitude_loop_needs_a_setpoint(sim_flight):
+    from px4mix.errors import InsufficientDataError
+    from px4mix.logs import read_log
+
+    with pytest.raises(InsufficientDataError, match="vehicle_attitude_setpoint"):
+        prepare_axis([read_log(sim_flight[0])], "roll", Loop.ATTITUDE, PrepConfig())
+    assert math.isfinite(TAU_S)
