@@ -223,3 +223,49 @@ def test_attitude_loop_needs_a_setpoint(sim_flight):
     with pytest.raises(InsufficientDataError, match="vehicle_attitude_setpoint"):
         prepare_axis([read_log(sim_flight[0])], "roll", Loop.ATTITUDE, PrepConfig())
     assert math.isfinite(TAU_S)
+
+
+def test_sim_replay_flies_the_logs_mission_on_its_clock(sim_flight, tmp_path, capsys):
+    from px4mix.logs import read_log
+
+    path, _ = sim_flight
+    out = tmp_path / "replay.ulg"
+    assert main(["sim", "--replay", str(path), "--out", str(out), "--vehicle", "sih_quadx"]) == 0
+    real, sim = read_log(path), read_log(out)
+    assert sim.duration_s == pytest.approx(real.duration_s, abs=0.05)
+    assert sim.segments.in_air[0][0] == pytest.approx(real.segments.in_air[0][0], abs=0.5)
+    rep = json.loads((tmp_path / "replay.replay" / "replay.json").read_text())
+    assert max(rep["rms_real_minus_sim"]["position"].values()) < 0.5  # m: the same path
+    assert (tmp_path / "replay.replay" / "replay.html").stat().st_size > 0
+    assert main(["sim", "hover", "--replay", str(path), "--out", str(out)]) == 6  # one mission source only
+
+
+def test_against_locates_motor_lag_and_delay_in_the_phase(sim_flight):
+    """Real = a flight with motor_lag 30 ms and actuator_delay 20 ms; sim = the nominal vehicle (SIH_T_TAU 50 ms,
+    no delay) replaying it: ident --against must flag tau and delay (phase), not the gain."""
+    from px4mix.ident.against import compare_against
+    from px4mix.ident.run import IdentConfig
+    from px4mix.logs import read_log
+
+    path, sc = sim_flight
+    cmp = compare_against([read_log(path)], "sih_quadx", IdentConfig(axes=("roll",), block_s=6.0))
+    roll = cmp["axes"]["roll"]["parameters"]
+    assert roll["tau_s"]["differs"] and roll["tau_s"]["sim"] == pytest.approx(sc.vehicle.motor_tau_s, rel=0.1)
+    assert roll["delay_s"]["differs"] and roll["delay_s"]["diff"] == pytest.approx(DELAY_S, abs=0.003)
+    assert not roll["K"]["differs"]
+    effects = {e for ev in cmp["gap_evidence"] for e in ev["effects"]}
+    assert {"motor_lag", "actuator_delay"} <= effects and "thrust_scale" not in effects
+
+
+def test_gain_suggestion_keeps_the_stated_margins(tmp_path):
+    from px4mix.ident.gains import suggest_axis, write_params_snippet
+    from px4mix.vehicle import read_qgc_params
+
+    s = suggest_axis({"K": 113.0, "tau_s": 0.03, "delay_s": 0.015, "rate_hz": 250.0}, {"P": 0.15, "I": 0.2, "D": 0.003})
+    assert s["phase_margin_deg"] >= 45 and s["gain_margin_db"] >= 6
+    slower = suggest_axis({"K": 113.0, "tau_s": 0.06, "delay_s": 0.03, "rate_hz": 250.0}, {"P": 0.15, "I": 0.2, "D": 0.003})
+    assert slower["crossover_hz"] < s["crossover_hz"]  # more lag and delay: a lower safe bandwidth
+    write_params_snippet(tmp_path / "g.params", {"method": "test", "axes": {"roll": s}})
+    p = read_qgc_params(tmp_path / "g.params")
+    assert p["MC_ROLLRATE_P"] == pytest.approx(s["P"], rel=1e-3) and p["MC_ROLLRATE_D"] / p["MC_ROLLRATE_P"] == \
+        pytest.approx(0.02, rel=1e-2)

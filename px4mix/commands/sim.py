@@ -10,7 +10,7 @@ from px4mix.errors import ConfigError
 
 def register(sub) -> None:
     p = sub.add_parser("sim", help="simulate a flight and write a PX4 ULog (+ truth sidecar, optional tlog)")
-    p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or scenario .toml")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", help="bundled scenario name or scenario .toml")
     p.add_argument("--out", required=True, metavar="ULG", help="output ULog path (sidecar: <name>.truth.json)")
     p.add_argument("--effects", default="", help="extra effects, e.g. ground_effect,motor_weak:motor=2:eta=0.8,"
                    "wind:speed=5:start=10:end=20 (added to the scenario's own)")
@@ -19,6 +19,9 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="cut or extend the mission to S seconds")
     p.add_argument("--tlog", default=None, metavar="PATH", help="also write a MAVLink .tlog")
     p.add_argument("--mixer", default="px4", help="'px4' (PX4 allocation), a model artifact dir or an export dir")
+    p.add_argument("--replay", metavar="LOG", help="fly LOG's own mission (setpoints, on its clock) instead of a "
+                   "scenario; writes the ULog and an overlay report (<out>.replay/replay.html)")
+    p.add_argument("--vehicle", help="with --replay: preset, .params, .toml or .ulg (default: the log's parameters)")
     p.set_defaults(func=run_sim)
 
     b = sub.add_parser("sim-batch", help="simulate many randomised flights across worker processes")
@@ -52,6 +55,12 @@ def _mixer(spec: str, vehicle):
 
 
 def run_sim(args) -> int:
+    if args.replay:
+        from px4mix.sim.replay import run_replay_cmd
+
+        return run_replay_cmd(args)
+    if not args.scenario:
+        raise ConfigError("sim needs a SCENARIO (or --replay LOG)")
     from px4mix.sim.effects import check_effect_list, parse_effects
     from px4mix.sim.recorder import write_outputs
     from px4mix.sim.scenario import load_scenario

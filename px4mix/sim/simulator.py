@@ -96,11 +96,13 @@ def truth_dict(sc: Scenario, effects: Sequence[Effect], seed: int, mixer_name: s
 
 def simulate(scenario: Scenario, *, mixer: Mixer | None = None, seed: int | None = None,
              effects: Sequence[Effect] | None = None, gains: ControllerGains | None = None,
-             record_log: bool = True, progress: Callable[[float], None] | None = None) -> SimResult:
-    """Fly one vehicle. ``effects`` replaces the scenario's effect list when given; ``seed`` its seed."""
+             record_log: bool = True, progress: Callable[[float], None] | None = None,
+             track: MissionTrack | None = None) -> SimResult:
+    """Fly one vehicle. ``effects`` replaces the scenario's effect list when given; ``seed`` its seed; ``track``
+    (setpoints at the controller rate, e.g. a log's own mission: px4mix.sim.replay) replaces the compiled mission."""
     seed = scenario.seed if seed is None else int(seed)
     effects = list(scenario.effects if effects is None else effects)
-    res = simulate_batch(scenario, [effects], [seed], mixer=mixer, gains=gains, progress=progress)
+    res = simulate_batch(scenario, [effects], [seed], mixer=mixer, gains=gains, progress=progress, track=track)
     single = res.vehicle(0)
     single.wall_s = res.wall_s
     if record_log:
@@ -112,7 +114,8 @@ def simulate(scenario: Scenario, *, mixer: Mixer | None = None, seed: int | None
 
 def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Effect]], seeds: Sequence[int], *,
                    mixer: Mixer | None = None, gains: ControllerGains | None = None, record: bool = True,
-                   trace_every: int = 1, progress: Callable[[float], None] | None = None) -> SimResult:
+                   trace_every: int = 1, progress: Callable[[float], None] | None = None,
+                   track: MissionTrack | None = None) -> SimResult:
     """Fly B = len(seeds) vehicles of ``scenario`` at once; vehicle b has ``effects_per_vehicle[b]``.
 
     ``mixer`` is any px4mix.mixing.Mixer (default PX4's allocation, vectorised); a stateful foreign mixer is
@@ -132,7 +135,10 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
                                   f"0..{v.rotor_count - 1}")
     sub = int(round(phys.rate_hz / phys.controller_rate_hz))
     dt_c = 1.0 / phys.controller_rate_hz
-    track = compile_mission(sc, dt_c)
+    if track is None:
+        track = compile_mission(sc, dt_c)
+    elif abs(track.dt_s - dt_c) > 1e-12:
+        raise ConfigError(f"simulate_batch: track step {track.dt_s} s differs from the controller period {dt_c} s")
     N = track.pos_ned_m.shape[0]
     px4 = Px4Mixer(v)
     mixer = px4 if mixer is None else mixer
