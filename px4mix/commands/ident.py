@@ -73,7 +73,10 @@ def _summary(result: dict) -> list[str]:
             lines.append(f"   physical ({p['rate_hz']:g} Hz): K {p['K']:.4g}{iv('K')} rad/s^2/unit, tau "
                          f"{p['tau_s'] * 1e3:.1f}{iv('tau_s', 1e3)} ms, delay {p['delay_s'] * 1e3:.1f}"
                          f"{iv('delay_s', 1e3)} ms, inertia {_fmt(inertia, '.4g')}{iv('inertia_kgm2')} kg m^2, "
-                         f"offset {p['input_offset']:+.4f}")
+                         f"offset {p['input_offset']:+.4f}" + (
+                             f"  (unresolved: {', '.join(k for k, v in p['resolved'].items() if not v)}; delay + tau "
+                             f"= {p['effective_lag_s'] * 1e3:.1f} ms)" if not all(p.get('resolved', {}).values())
+                             else ""))
     return lines
 
 

@@ -25,6 +25,7 @@ from px4mix.ident.data import AxisData, Block
 log = logging.getLogger(__name__)
 
 TAU_GRID_S = np.geomspace(0.005, 0.25, 12)
+TAU_MAX_S = 0.3  # s: slower motor/ESC lags are not physical for a multicopter (typical 0.005..0.1 s)
 TRANSIENT_S = 0.3  # s dropped at each block start (lag state and shifted input cross the join)
 
 
@@ -141,7 +142,7 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
 
     def obj(p):
         tau, d = math.exp(p[0]), p[1]
-        if d < -2 * T or d > max_delay_s + T or tau > 1.0:
+        if d < -2 * T or d > max_delay_s + T or tau > TAU_MAX_S:
             return 1e300
         return _solve(st, rows, T, tau, d, offset)[0]
 

@@ -178,7 +178,7 @@ def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
 
 def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> dict:
     """Grey-box rate plant at the source rate (<= 250 Hz) on training blocks, scored on held-out blocks."""
-    from px4mix.ident.physical import fit_rate_plant, jackknife
+    from px4mix.ident.physical import TAU_MAX_S, fit_rate_plant, jackknife
 
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
@@ -203,7 +203,12 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
            "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
            "inertia_basis": f"I = M_per_unit / K with M_per_unit = 1/scale of the log's allocation ({src}); "
                             "a wrong CA_ROTORn_CT or geometry scales it",
-           "motor_bandwidth_hz": 1.0 / (2 * math.pi * gb.tau_s) if gb.tau_s > 0 else None}
+           "motor_bandwidth_hz": 1.0 / (2 * math.pi * gb.tau_s) if gb.tau_s > 0 else None,
+           # at frequencies well below 1/tau, lag and delay are one phase: delay + tau is what the data pins down
+           "effective_lag_s": gb.delay_s + shift + gb.tau_s}
+    T = 1.0 / data.rate_hz
+    out["resolved"] = {"tau_s": bool(0.25 * T < gb.tau_s < 0.97 * TAU_MAX_S),
+                       "delay_s": bool(-1.9 * T < gb.delay_s < 0.08 + 0.9 * T)}
     if resampled:
         out["notes"] = [f"resampled {data.source_rate_hz:.0f} -> {data.rate_hz:.0f} Hz: delay corrected by +T/2 "
                         "for the smoothed (not held) input"]
@@ -217,6 +222,12 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
             ci["delay_s"]["estimate"] += shift
             ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
         out["intervals"] = ci
+        k_ci = ci.get("K", {}).get("ci95")
+        out["resolved"]["K"] = bool(k_ci and k_ci[0] > 0)
+    if not all(out["resolved"].values()):
+        bad = [k for k, v in out["resolved"].items() if not v]
+        out.setdefault("notes", []).append(f"not resolved by this data: {', '.join(bad)} (at a search bound or an "
+                                           "interval through zero); effective_lag_s = delay + tau is the robust part")
     return out
 
 
