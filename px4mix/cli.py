@@ -26,6 +26,7 @@ COMMAND_MODULES = [  # in the order of the data path; help lists them so
     "px4mix.commands.mavlink",
     "px4mix.commands.gap",
     "px4mix.commands.fleet",
+    "px4mix.commands.ident",
 ]
 
 # Every command with its module and one-line help, so `px4mix --help` and `px4mix CMD ...` import only the module of
@@ -49,6 +50,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gap": ("px4mix.commands.gap",
             "diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks"),
     "fleet": ("px4mix.commands.fleet", "fleet scale: scan thousands of logs, per-vehicle trends, alerts, HTML report"),
+    "ident": ("px4mix.commands.ident", "identify attitude dynamics (ARX, ARMAX, NARX) from logs; --against locates the "
+              "sim-to-real gap in the dynamics"),
 }
 
 log = logging.getLogger("px4mix")
