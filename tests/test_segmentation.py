@@ -88,6 +88,24 @@ def test_idle_motors_on_the_ground_are_not_flight():
     assert segs.armed == [(1.0, 20.0)] and segs.in_air == [] and segs.in_air_source == "inferred"
 
 
+@pytest.mark.parametrize("cmd_lo, cmd_hi, climb_m", [(0.38, 0.45, 0.2), (0.30, 0.60, 4.0)])
+def test_a_log_airborne_from_start_to_end_is_one_flight(cmd_lo, cmd_hi, climb_m):
+    """Armed and flying over the whole log (a log started in the air, a simulator flight): steady hover found no
+    in-air interval, climbs and descents were cut into fake flights at the midpoint of the flight commands."""
+    t = np.arange(0.0, 30.0, 0.02)
+    rng = np.random.default_rng(1)
+    wave = 0.5 + 0.5 * np.sin(2 * np.pi * t / 7.0)
+    cmd = cmd_lo + (cmd_hi - cmd_lo) * wave + rng.normal(0.0, 0.01, t.size)  # rate-controller activity
+    height = 5.0 + climb_m * wave + 0.1 * np.sin(2 * np.pi * t / 1.3)  # position hold wanders by +-10 cm
+    pos = np.column_stack([np.zeros_like(t), np.zeros_like(t), -height])
+    sig = {S.MOTOR_OUTPUT: Signal.make(S.MOTOR_OUTPUT, t, np.repeat(cmd[:, None], 4, axis=1), "test"),
+           S.POSITION_NED: Signal.make(S.POSITION_NED, t, pos, "test"),
+           S.ARMED: Signal.make(S.ARMED, [0.0], [1.0], "test")}
+    segs = segment_flight(FlightLog(sig, LogMetadata(path="airborne", source_format="csv")))
+    assert segs.in_air_source == "inferred"
+    assert segs.in_air == [(0.0, pytest.approx(t[-1], abs=1e-9))]
+
+
 def test_never_armed_and_no_evidence():
     segs = segment_flight(synthetic(motors=False, height=False))
     assert segs.in_air == [] and segs.in_air_source == "none"

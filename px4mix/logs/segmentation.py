@@ -12,7 +12,11 @@ In air, in order of preference
      interval's ground level (its 2nd percentile: the vehicle stands on the ground at takeoff or landing);
    - motors: the collective command (mean motor_output, else mean motor_demand, else -thrust_setpoint z)
      above the midpoint between its armed idle (5th percentile) and its flight level (95th percentile), when
-     the two differ by at least ``MOTOR_SPAN_MIN`` (a vehicle that only idled never took off).
+     the two differ by at least ``MOTOR_SPAN_MIN`` (a vehicle that only idled never took off). Motors that
+     never rest at an idle level while armed (no ``IDLE_REST_S`` run flat at the lowest commands, well below
+     the flight level) mean the log is airborne from start to end (started in flight, a simulator run): the
+     whole armed time counts, instead of cutting the lowest flight commands off as "ground" (fake flights) or
+     finding no flight at all in a steady hover. Idle is not an absolute level (UAVCAN ESCs idle at 0.3).
    Near-ground hops barely change the height estimate, so motors are needed; height alone catches logs
    without motor topics. Accelerometer data are not used: vibration on the ground with spinning props looks
    like flight, and free fall is the only unambiguous in-air signature.
@@ -33,6 +37,9 @@ MOTOR_SPAN_MIN = 0.08  # normalised command between idle and flight level below 
 MIN_IN_AIR_S = 0.5  # s: shorter "flights" are ground bounces or estimator noise
 LOG_START_S = 0.0  # FlightLog time of the log's start (readers count time from the first data sample)
 MERGE_GAP_S = 0.5  # s: shorter touch-downs inside one flight are closed
+IDLE_REST_S = 0.5  # s: motors on the ground sit flat at idle at least this long before takeoff or after landing
+IDLE_FLAT = 0.003  # normalised command: idle is one exact output value; flight commands never stay this close
+GROUND_REST_M, GROUND_REST_S = 0.05, 1.0  # height within this of its lowest level this long: on the ground
 GROUND_PERCENTILE = 2.0  # % of an armed interval's heights taken as its ground level (robust minimum)
 
 
@@ -122,13 +129,40 @@ def _height_evidence(h: Series, armed: list[Interval]) -> list[Interval]:
     return out
 
 
-def _motor_evidence(c: Series, armed: list[Interval]) -> list[Interval]:
+def _rests_at_idle(t: np.ndarray, v: np.ndarray) -> bool:
+    """True when the collective rests at its lowest level (within IDLE_FLAT, as idle on the ground does) for
+    IDLE_REST_S somewhere; False when it never rests there (airborne throughout: flight commands always move)."""
+    ok = np.isfinite(v)
+    t, v = t[ok], v[ok]
+    if v.size < 5:
+        return True
+    rest = np.abs(v - np.percentile(v, 1)) < IDLE_FLAT
+    return any(b - a >= IDLE_REST_S for a, b in _mask_to_intervals(t, rest))
+
+
+def _rests_on_ground(h: Series, armed: list[Interval]) -> bool:
+    """The height sits within GROUND_REST_M of its lowest level for GROUND_REST_S while armed (standing on the
+    ground with the motors at flight level, as some flight stacks do before takeoff and after landing)."""
+    for a, b in armed:
+        sel = (h[0] >= a) & (h[0] <= b) & np.isfinite(h[1])
+        if sel.sum() >= 5:
+            t, v = h[0][sel], h[1][sel]
+            rest = np.abs(v - np.percentile(v, 1)) < GROUND_REST_M
+            if any(d - c >= GROUND_REST_S for c, d in _mask_to_intervals(t, rest)):
+                return True
+    return False
+
+
+def _motor_evidence(c: Series, armed: list[Interval], h: Series | None = None) -> list[Interval]:
     t, v = c[0], c[1]
     sel = np.zeros(t.shape, dtype=bool)
     for a, b in armed:
         sel |= (t >= a) & (t <= b)
     if sel.sum() < 5:
         return []
+    if not _rests_at_idle(t[sel], v[sel]) and not (h is not None and _rests_on_ground(h, armed)):
+        t_on = t[sel & np.isfinite(v)]  # airborne throughout
+        return intersect(armed, [(float(t_on[0]), float(t_on[-1]))])
     idle, flight = np.nanpercentile(v[sel], 5), np.nanpercentile(v[sel], 95)
     if flight - idle < MOTOR_SPAN_MIN:
         return []
@@ -150,7 +184,7 @@ def infer_in_air(log: FlightLog, armed: list[Interval]) -> tuple[list[Interval],
         used.append(f"height ({h[2]})")
     c = _collective(log)
     if c is not None:
-        evidence += _motor_evidence(c, armed)
+        evidence += _motor_evidence(c, armed, h)
         used.append(f"motor command ({c[2]})")
     return clean(intersect(clean(evidence, 0.0), armed)), used
 
