@@ -139,6 +139,20 @@ class VehicleDescription:
     def hover_thrust_per_rotor_n(self, gravity_mps2: float = 9.80665) -> float:
         return self.mass_kg * gravity_mps2 / float(np.sum(-self.rotor_axes_frd[:, 2]))
 
+    def stated(self, key: str) -> bool:
+        """True when parameter ``key`` is somebody's statement about this vehicle: given in a vehicle file
+        (.toml/.params), a chosen preset or an override, or logged with a value other than PX4's default (every PX4 log carries
+        the SIH_* parameters at their defaults whether or not anyone measured them)."""
+        src = str(self.sources.get(key, "PX4 default"))
+        if src.startswith(("PX4 default", "assumed")):
+            return False
+        default = PX4_DEFAULTS.get(key)
+        if " from preset " in src and key in ("SIH_T_TAU", "SIH_KDV", "SIH_KDW"):  # a preset's PX4 SIH defaults
+            return default is None or float(self.params.get(key, default)) != float(default)
+        if src.endswith((".toml", ".params")) or src.endswith("overridden") or " from preset " in src:
+            return True
+        return default is None or key not in self.params or float(self.params[key]) != float(default)
+
     def with_params(self, **overrides: float) -> "VehicleDescription":
         """A copy with PX4 parameters overridden, e.g. ``with_params(THR_MDL_FAC=0.3)``."""
         merged = dict(self.params)
@@ -301,11 +315,27 @@ def validate_vehicle(v: VehicleDescription) -> None:
             raise ConfigError(f"vehicle '{v.name}': {msg}")
     if np.linalg.matrix_rank(v.wrench_matrix()) < 4:
         raise ConfigError(f"vehicle '{v.name}': rotor geometry cannot produce all of thrust, roll, pitch and yaw")
-    if v.hover_thrust_per_rotor_n() >= v.max_thrust_n:
+    t_max_set = not str(v.sources.get("SIH_T_MAX", "PX4 default")).startswith("PX4 default")
+    if t_max_set and v.hover_thrust_per_rotor_n() >= v.max_thrust_n:  # a default the user never set proves nothing
         raise ConfigError(
             f"vehicle '{v.name}': cannot hover: needs {v.hover_thrust_per_rotor_n():.2f} N per rotor, "
             f"SIH_T_MAX is {v.max_thrust_n:.2f} N"
         )
+
+
+def complete_from(vehicle: VehicleDescription, params: Mapping[str, float], origin: str) -> VehicleDescription:
+    """``vehicle`` with every parameter it did not state taken from ``params`` (e.g. the log's): a partial
+    vehicle file (only the mass, say) is completed from the log, not from PX4 defaults the user never set."""
+    if not params:
+        return vehicle
+    stated = {k: v for k, v in vehicle.params.items()}
+    merged = {**{k: v for k, v in params.items() if _is_number(v)}, **stated}
+    sources = {k: src for k, src in vehicle.sources.items() if not str(src).startswith(("PX4 default", "assumed"))}
+    if not any(k.startswith("CA_ROTOR") for k in stated):
+        sources.pop("rotors", None)
+    done = vehicle_from_params(merged, name=vehicle.name, origin=origin, base_sources=sources,
+                               extra={"rotor_radius_m": vehicle.rotor_radius_m})
+    return done
 
 
 def _is_number(v) -> bool:

@@ -33,7 +33,7 @@ def test_noise_free_thrust_curve_is_recovered_exactly_although_the_log_says_0():
     assert fit.thr_mdl_fac.value == pytest.approx(0.4, abs=5e-3)
     np.testing.assert_allclose([e.value for e in fit.t_max_n], T_MAX, rtol=2e-3)
     lo, hi = fit.thr_mdl_fac.ci95
-    assert lo <= fit.thr_mdl_fac.value <= hi and hi - lo < 0.02
+    assert lo <= fit.thr_mdl_fac.value <= hi and hi - lo < 0.04  # noise-free: the width is the +-20 % lag assumption
     assert fit.identified
     # MPC_THR_HOVER = m g / sum T_max (thrust-linear collective at hover)
     assert fit.hover_thrust.value == pytest.approx(VEH.mass_kg * 9.80665 / sum(T_MAX), rel=2e-3)
@@ -43,9 +43,10 @@ def test_with_exact_accelerations_recovery_is_exact():
     fl = _logs(1, thr_mdl_fac=0.25, t_max_n=T_MAX)
     ds = build_dataset([f.log for f in fl], VEH)
     t = fl[0].extra["t_s"]
-    ds.u[:] = (fl[0].extra["thrust_cmd_n"] @ VEH.wrench_matrix().T)[np.searchsorted(t, ds.t_s)]  # commanded wrench
+    exact = (fl[0].extra["thrust_cmd_n"] @ VEH.wrench_matrix().T)[np.searchsorted(t, ds.t_s)]  # commanded wrench
+    ds.wrenches["kinematic_lagged"] = exact  # what the rotors would produce without lag
     ds.y_smoothed = None
-    fit = fit_thrust_curve(ds, VEH, n_boot=0)
+    fit = fit_thrust_curve(ds, VEH, n_boot=0, tau_s=0.0, use_priors=False)
     assert fit.thr_mdl_fac.value == pytest.approx(0.25, abs=1e-9)
     np.testing.assert_allclose([e.value for e in fit.t_max_n], T_MAX, rtol=1e-9)
 
@@ -175,7 +176,7 @@ def test_cli_fit_and_evaluate(tmp_path, capsys, monkeypatch):
     import px4mix.models.pipeline as pl
 
     logs = [f.log for f in _logs(3, duration_s=15, thr_mdl_fac=0.4)]
-    monkeypatch.setattr(pl, "load_logs", lambda inputs: logs)
+    monkeypatch.setattr(pl, "load_logs", lambda inputs, mapping=None: logs)
     rc = main(["fit", "a.ulg", "b.ulg", "--model", "baseline", "--split", "random", "--out", str(tmp_path / "o"),
                "--json", "--vehicle", "sih_quadx", "--epochs", "3", "--ensemble", "2", "--compare-splits"])
     assert rc == 0

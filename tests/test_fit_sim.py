@@ -9,7 +9,7 @@ import pytest
 
 import px4mix.sim as sim  # noqa: E402  (the simulator is part of the product: never skipped)
 
-from px4mix.models.dataset import build_dataset, split_indices  # noqa: E402
+from px4mix.models.dataset import DatasetConfig, build_dataset, split_indices  # noqa: E402
 from px4mix.models.pipeline import FitConfig, fit_logs  # noqa: E402
 from px4mix.models.artifact import forward  # noqa: E402
 from px4mix.models.px4_params import curve_from_baseline, fit_thrust_curve  # noqa: E402
@@ -19,18 +19,39 @@ from px4mix.models.train import default_train_config, fit_model  # noqa: E402
 from px4mix.vehicle import preset  # noqa: E402
 
 
+SWEEP = {"name": "sweep", "vehicle": "quad500", "seed": 3, "mission": [
+    {"type": "takeoff", "height_m": 8.0, "duration_s": 6.0}, {"type": "hover", "height_m": 8.0, "duration_s": 2.0},
+    {"type": "chirp", "axis": "thrust", "amplitude": 0.3, "f0_hz": 0.2, "f1_hz": 1.5, "duration_s": 16.0},
+    {"type": "doublet", "axis": "thrust", "amplitude": 0.3, "period_s": 1.5, "repeats": 3},
+    {"type": "hover", "height_m": 8.0, "duration_s": 2.0}]}
+
+
 def test_baseline_recovers_the_simulators_thrust_curve_when_the_logged_value_is_wrong():
-    """quad500: true THR_MDL_FAC 0.3, T_max 8.55 N, motor lag 33 ms; the mixer flies with THR_MDL_FAC = 0."""
+    """quad500: true THR_MDL_FAC 0.3, T_max 8.55 N, motor lag 33 ms; the mixer flies with THR_MDL_FAC = 0.
+
+    Waypoint legs keep the commands within 0.58-0.70: the curvature is then not identified (the lag assumption
+    alone moves it by +-0.04), so the tool leaves it null with the reason and the manoeuvre; a throttle sweep
+    (thrust chirp and doublets, commands 0.23-0.97) identifies it to a few hundredths."""
+    from px4mix.sim.scenario import scenario_from_dict
+
     v = preset("quad500")
     sc = dataclasses.replace(sim.load_scenario("waypoints"), vehicle=v)
     res = sim.simulate(sc, mixer=sim.Px4Mixer(v, thr_mdl_fac=0.0))
-    ds = build_dataset([res.flightlog], v)
+    # the kinematic wrench: the setpoint one (auto's pick for a PX4 log) is mapped to the commands by the very mixer
+    # flying with the wrong THR_MDL_FAC, so a baseline fitted on it learns 0
+    ds = build_dataset([res.flightlog], v, DatasetConfig(wrench_source="kinematic"))
     fit = fit_thrust_curve(ds, v)
-    assert fit.identified
-    assert fit.thr_mdl_fac.value == pytest.approx(0.3, rel=0.02)
-    lo, hi = fit.thr_mdl_fac.ci95
-    assert lo <= 0.3 <= hi + 0.005
-    np.testing.assert_allclose([e.value for e in fit.t_max_n], v.max_thrust_n, rtol=0.02)
+    assert not fit.identified and fit.thr_mdl_fac.value is None and fit.t_max_n[0].value is None
+    assert "commands span 0.5" in fit.reason and "throttle sweep" in fit.reason
+    lo, hi = fit.diagnostics["thr_mdl_fac_ci95_if_forced"]
+    assert 0.0 <= lo <= 0.3 <= hi <= 1.0
+    sweep = sim.simulate(scenario_from_dict(SWEEP), mixer=sim.Px4Mixer(v, thr_mdl_fac=0.0))
+    fit_sweep = fit_thrust_curve(build_dataset([sweep.flightlog], v), v)
+    assert fit_sweep.identified
+    assert fit_sweep.thr_mdl_fac.value == pytest.approx(0.3, abs=0.03)
+    lo, hi = fit_sweep.thr_mdl_fac.ci95
+    assert lo <= 0.3 <= hi and hi - lo < 0.12
+    np.testing.assert_allclose([e.value for e in fit_sweep.t_max_n], v.max_thrust_n, rtol=0.02)
     # The sqrt baseline trained as the paper does (command from wrench, MSE on the command) sees the input noise
     # of the lag-inverted 250 Hz wrench (errors-in-variables), which biases its curvature (f ~ 0.36 here); the
     # forward fit above is the estimator the tool reports. The trained model still reproduces the command at
@@ -54,7 +75,8 @@ def test_effects_ordering_on_held_out_simulated_flights(tmp_path):
     from px4mix.sim.recorder import build_flightlog
 
     logs = [build_flightlog(res.vehicle(b), seed=b) for b in range(5)]
-    s = fit_logs(logs, FitConfig(split="flight", progress=False), vehicle=sc.vehicle, out_dir=tmp_path)
+    cfg = FitConfig(split="flight", progress=False, dataset=DatasetConfig(wrench_source="kinematic"))
+    s = fit_logs(logs, cfg, vehicle=sc.vehicle, out_dir=tmp_path)
     mse = {k: m["mse"]["test"] for k, m in s["models"].items()}
     assert s["split_info"]["unit"] == "flight"
     assert mse["nn"] < mse["baseline_features"] <= mse["baseline"]

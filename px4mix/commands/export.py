@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import sys
 
+from px4mix.commands import add_mapping_option
 from px4mix.errors import ConfigError, VerificationError
 
 
 def register(sub) -> None:
     p = sub.add_parser("export", help="export a fitted mixer as fixed-point C (+ integer reference, ONNX)")
-    p.add_argument("model_dir", metavar="MODEL_DIR", help="model artifact directory (model.json + weights.npz)")
+    p.add_argument("model_dir", metavar="MODEL_OR_FIT_DIR",
+                   help="model artifact directory (model.json + weights.npz), or a `px4mix fit` output directory "
+                        "(its recommended model is taken, and the command says which)")
     p.add_argument("--out", required=True, metavar="EXPORT_DIR", help="export directory (replaced atomically)")
     p.add_argument("--target", default="portable", choices=["portable", "cortex-m4", "cortex-m7"],
                    help="deployment target, recorded in export.json with its compiler flags; `verify` checks it "
@@ -22,6 +25,7 @@ def register(sub) -> None:
     p.add_argument("--vehicle", metavar="SPEC", help="vehicle (preset, .ulg, .params, .toml): setpoint -> wrench "
                    "matrix for the PX4 module")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX export")
+    add_mapping_option(p)
     p.set_defaults(func=run_export)
 
     v = sub.add_parser("verify", help="verify an export: host bit-exactness, accuracy, Cortex-M cost")
@@ -41,9 +45,20 @@ def register(sub) -> None:
 def run_export(args) -> int:
     from px4mix.export import QuantOptions, export_model
 
+    from px4mix.models.artifact import resolve_model_dir
+
     if not 0 <= args.margin <= 10:
         raise ConfigError(f"--margin {args.margin}: must be in [0, 10]")
-    info = export_model(args.model_dir, args.out, target=args.target, calibration=args.calibration,
+    model_dir, which = resolve_model_dir(args.model_dir)
+    if which:
+        print(f"export: {which}")
+    calibration = args.calibration
+    if calibration is not None and args.mapping is not None:
+        from px4mix.models.artifact import load_artifact
+        from px4mix.models.pipeline import dataset_inputs
+
+        calibration = dataset_inputs([calibration], load_artifact(model_dir), vehicle=args.vehicle, mapping=args.mapping)
+    info = export_model(model_dir, args.out, target=args.target, calibration=calibration,
                         prefix=args.prefix, opts=QuantOptions(margin=args.margin), onnx=not args.no_onnx,
                         vehicle=args.vehicle)
     plan = info.plan

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
+from px4mix.commands import add_mapping_option
 from px4mix.dynamics import Smoother
 from px4mix.errors import ConfigError
 from px4mix.features import FEATURE_SETS, FEATURES
@@ -33,7 +34,12 @@ def register(sub) -> None:
     p.add_argument("--hidden", default="10", help="NN hidden layer sizes, comma separated (default 10)")
     p.add_argument("--vehicle", default=None, help="vehicle preset or .params/.toml/.ulg (default: the log's params)")
     p.add_argument("--target", default="motor_output", choices=[t.value for t in Target])
-    p.add_argument("--wrench", default="kinematic", choices=[w.value for w in WrenchSource])
+    p.add_argument("--wrench", default="auto", choices=[w.value for w in WrenchSource],
+                   help="desired wrench the mixer maps: kinematic (what the vehicle did: eq. 5/3 with logged drag and "
+                        "motor lag), setpoint (SI wrench_setpoint_frd, else PX4's normalised setpoints through the "
+                        "allocation and CA_ROTORn_CT), accelerometer, or auto (default: setpoint where every log "
+                        "has one, else kinematic; both are compared in fit.json where both exist)")
+    add_mapping_option(p)
     p.add_argument("--smoother", default="loess", choices=["loess", "savgol"])
     p.add_argument("--window", type=float, default=0.2, help="smoothing window, s (default 0.2)")
     p.set_defaults(func=run_fit)
@@ -42,6 +48,7 @@ def register(sub) -> None:
     e.add_argument("inputs", nargs="+", metavar="LOG")
     e.add_argument("--vehicle", default=None)
     e.add_argument("--json", action="store_true")
+    add_mapping_option(e)
     e.set_defaults(func=run_evaluate)
 
 
@@ -79,7 +86,7 @@ def run_fit(args) -> int:
         features=_features(args.features), hidden=hidden, feature_map=args.feature_map,
         compare_splits=args.compare_splits,
     )
-    summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out)
+    summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out, mapping=args.mapping)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:
@@ -103,7 +110,7 @@ def run_fit(args) -> int:
 
 
 def run_evaluate(args) -> int:
-    res = evaluate_model(args.model, args.inputs, vehicle=_vehicle(args.vehicle))
+    res = evaluate_model(args.model, args.inputs, vehicle=_vehicle(args.vehicle), mapping=args.mapping)
     if args.json:
         print(json.dumps(res, indent=2, default=str))
     else:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from px4mix.commands import add_mapping_option
+
 
 def register(sub) -> None:
     p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks")
@@ -13,6 +15,7 @@ def register(sub) -> None:
     p.add_argument("--report", help="write an HTML report with plots into this directory")
     p.add_argument("--boot", type=int, default=200, help="bootstrap resamples (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    add_mapping_option(p)
     p.set_defaults(func=run)
 
 
@@ -25,7 +28,7 @@ def run(args) -> int:
 
     if args.boot < 10:
         raise ConfigError(f"--boot must be >= 10, got {args.boot}")
-    flog = read_log(args.log)
+    flog = read_log(args.log, mapping=args.mapping)
     keep = {} if args.report else None
     result = diagnose_gap(flog, args.vehicle, n_boot=args.boot, seed=args.seed, keep=keep)
     if args.json_out:

@@ -8,6 +8,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from px4mix.commands import add_mapping_option
+
 
 @contextlib.contextmanager
 def _one_line_warnings(command: str):
@@ -48,7 +50,7 @@ def _common(p) -> None:
     p.add_argument("log", help="flight log: ULog (.ulg), MAVLink tlog, ArduPilot DataFlash (.bin) or CSV")
     p.add_argument("--format", choices=("ulog", "tlog", "dataflash", "csv"), default=None,
                    help="override format detection")
-    p.add_argument("--mapping", default=None, help="column mapping file for a foreign CSV/text log")
+    add_mapping_option(p)
 
 
 def register(sub) -> None:

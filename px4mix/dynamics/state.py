@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from px4mix.dynamics.smoothing import Smoother, smooth_derivative
-from px4mix.dynamics.wrench import kinematic_wrench, setpoint_wrench, specific_force_thrust_n
+from px4mix.dynamics.wrench import kinematic_wrench, setpoint_wrench, si_setpoint_wrench, specific_force_thrust_n
 from px4mix.errors import InsufficientDataError
 from px4mix.flightlog import FlightLog, SignalName as S, interpolate_signal
 from px4mix.frames import euler_from_quat
@@ -28,7 +28,7 @@ class DynamicsGrid:
 
     t_s: np.ndarray
     state: dict[str, np.ndarray]
-    wrench: dict[str, np.ndarray]  # "kinematic", "accelerometer" and, if logged, "setpoint"
+    wrench: dict[str, np.ndarray]  # "kinematic" (lag undone), "kinematic_lagged", "accelerometer", "setpoint"
     rate_hz: float
     notes: list[str] = field(default_factory=list)
 
@@ -159,21 +159,34 @@ def build_dynamics(
         "battery_voltage_v": volt,
     }
     assert set(state) == set(STATE_FIELDS), "state arrays out of sync with px4mix.mixing.MixerState"
-    wrench = {"kinematic": kinematic_wrench(acc, q, omega, omega_dot, vehicle)}
+    wrench = {"kinematic": kinematic_wrench(acc, q, omega, omega_dot, vehicle, vel, drag=True)}
+    drag = [k for k in ("SIH_KDV", "SIH_KDW") if vehicle.stated(k)]
+    if drag:
+        notes.append(f"kinematic wrench: logged drag {', '.join(drag)} added back (the rotors carried it)")
     if log.has(S.SPECIFIC_FORCE):
         sf = log[S.SPECIFIC_FORCE]
         f, _ = interpolate_signal(sf.t_s, sf.values, t, "linear", max_gap_s)
         f = smooth_derivative(t, f, smoother, deriv_max=0)[0]
         wrench["accelerometer"] = np.column_stack([specific_force_thrust_n(f, vehicle.mass_kg), wrench["kinematic"][:, 1:]])
-    if log.has(S.THRUST_SETPOINT) and log.has(S.TORQUE_SETPOINT):
+    if log.has(S.WRENCH_SETPOINT):
+        ws = log[S.WRENCH_SETPOINT]
+        gap = max(0.25, 3.0 / max(ws.rate_hz, 1e-3))
+        w_v, _ = interpolate_signal(ws.t_s, ws.values, t, "linear", gap)
+        wrench["setpoint"] = si_setpoint_wrench(w_v)
+        notes.append(f"setpoint wrench: logged SI {S.WRENCH_SETPOINT.value} ({ws.source})")
+    elif log.has(S.THRUST_SETPOINT) and log.has(S.TORQUE_SETPOINT):
         th, to = log[S.THRUST_SETPOINT], log[S.TORQUE_SETPOINT]
         gap = max(0.25, 3.0 / max(min(th.rate_hz, to.rate_hz), 1e-3))
         th_v, _ = interpolate_signal(th.t_s, th.values, t, "linear", gap)
         to_v, _ = interpolate_signal(to.t_s, to.values, t, "linear", gap)
         wrench["setpoint"] = setpoint_wrench(th_v, to_v, vehicle)
+        ct = "stated" if any(k.startswith("CA_ROTOR") and k.endswith("_CT") for k in vehicle.params) else "default"
+        notes.append(f"setpoint wrench: PX4 normalised thrust/torque setpoints through the allocation and the {ct} "
+                     "CA_ROTORn_CT")
+    wrench["kinematic_lagged"] = wrench["kinematic"]  # as the rotors produced it (the thrust-curve fit lags the command)
     if motor_tau_s > 0:
         a = float(np.exp(-(t[1] - t[0]) / motor_tau_s))
-        for key in [k for k in wrench if k != "setpoint"]:
+        for key in [k for k in wrench if k not in ("setpoint", "kinematic_lagged")]:
             wrench[key] = undo_motor_lag(wrench[key], a)
         notes.append(f"wrench: motor lag {motor_tau_s * 1000:.0f} ms undone (exact discrete first-order inverse)")
     return DynamicsGrid(t, state, wrench, float(rate_hz), notes)

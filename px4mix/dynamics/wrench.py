@@ -14,10 +14,17 @@ from px4mix.vehicle import VehicleDescription
 E_DOWN_NED = np.array([0.0, 0.0, 1.0])
 
 
-def kinematic_thrust_n(acc_ned_mps2: np.ndarray, q_wxyz: np.ndarray, mass_kg: float) -> np.ndarray:
-    """Eq. 5: F_z = (m r_ddot + m g z_W) . z_B with z_W, z_B up. In NED: F_z = m (a - g e_down) . up_B."""
+def kinematic_thrust_n(acc_ned_mps2: np.ndarray, q_wxyz: np.ndarray, mass_kg: float,
+                       vel_ned_mps: np.ndarray | None = None, drag_n_per_mps: float = 0.0) -> np.ndarray:
+    """Eq. 5: F_z = (m r_ddot + m g z_W) . z_B with z_W, z_B up. In NED: F_z = m (a - g e_down) . up_B.
+
+    With a linear drag force -k v (SIH_KDV, world frame) the rotors also carry it: F_z = (m (a - g e_down) + k v) . up_B.
+    """
     up_b_ned = -R_frd2ned_from_quat(q_wxyz)[..., :, 2]
-    return mass_kg * np.einsum("ij,ij->i", acc_ned_mps2 - GRAVITY_MPS2 * E_DOWN_NED, up_b_ned)
+    f = mass_kg * (acc_ned_mps2 - GRAVITY_MPS2 * E_DOWN_NED)
+    if drag_n_per_mps and vel_ned_mps is not None:
+        f = f + drag_n_per_mps * vel_ned_mps
+    return np.einsum("ij,ij->i", f, up_b_ned)
 
 
 def specific_force_thrust_n(specific_force_frd_mps2: np.ndarray, mass_kg: float) -> np.ndarray:
@@ -25,11 +32,13 @@ def specific_force_thrust_n(specific_force_frd_mps2: np.ndarray, mass_kg: float)
     return -mass_kg * specific_force_frd_mps2[:, 2]
 
 
-def kinematic_moment_nm(omega_frd_radps: np.ndarray, omega_dot_frd_radps2: np.ndarray, inertia_kgm2: np.ndarray):
-    """Eq. 3 solved for M: M = I w_dot + w x (I w)."""
+def kinematic_moment_nm(omega_frd_radps: np.ndarray, omega_dot_frd_radps2: np.ndarray, inertia_kgm2: np.ndarray,
+                        drag_nm_per_radps: float = 0.0):
+    """Eq. 3 solved for M: M = I w_dot + w x (I w) (+ k_w w against a linear angular drag -k_w w, SIH_KDW)."""
     I = np.asarray(inertia_kgm2, dtype=float)
     Iw = omega_frd_radps @ I.T
-    return omega_dot_frd_radps2 @ I.T + np.cross(omega_frd_radps, Iw)
+    m = omega_dot_frd_radps2 @ I.T + np.cross(omega_frd_radps, Iw)
+    return m + drag_nm_per_radps * omega_frd_radps if drag_nm_per_radps else m
 
 
 def kinematic_wrench(
@@ -38,11 +47,24 @@ def kinematic_wrench(
     omega_frd_radps: np.ndarray,
     omega_dot_frd_radps2: np.ndarray,
     vehicle: VehicleDescription,
+    vel_ned_mps: np.ndarray | None = None,
+    drag: bool = False,
 ) -> np.ndarray:
-    """(N, 4) [F_z N, M_x, M_y, M_z N m] from kinematics with the vehicle's mass and inertia."""
-    fz = kinematic_thrust_n(acc_ned_mps2, q_wxyz, vehicle.mass_kg)
-    m = kinematic_moment_nm(omega_frd_radps, omega_dot_frd_radps2, vehicle.inertia_matrix)
+    """(N, 4) [F_z N, M_x, M_y, M_z N m] from kinematics with the vehicle's mass and inertia.
+
+    ``drag``: add back the linear drag the rotors had to overcome (SIH_KDV on ``vel_ned_mps``, SIH_KDW on the body
+    rates), each only where the vehicle description states it (a PX4 default is nobody's measurement)."""
+    kdv = vehicle.drag_linear_n_per_mps if drag and vehicle.stated("SIH_KDV") else 0.0
+    kdw = vehicle.drag_angular_nm_per_radps if drag and vehicle.stated("SIH_KDW") else 0.0
+    fz = kinematic_thrust_n(acc_ned_mps2, q_wxyz, vehicle.mass_kg, vel_ned_mps, kdv)
+    m = kinematic_moment_nm(omega_frd_radps, omega_dot_frd_radps2, vehicle.inertia_matrix, kdw)
     return np.column_stack([fz, m])
+
+
+def si_setpoint_wrench(wrench_setpoint_frd: np.ndarray) -> np.ndarray:
+    """[F_z up, M_x, M_y, M_z] from the canonical SI ``wrench_setpoint_frd`` (fz along +z FRD, down)."""
+    w = np.asarray(wrench_setpoint_frd, dtype=float)
+    return np.column_stack([-w[:, 0], w[:, 1:4]])
 
 
 def effectiveness_matrix(vehicle: VehicleDescription) -> np.ndarray:

@@ -216,6 +216,28 @@ def save_artifact(directory: str | Path, art: MixerArtifact) -> Path:
     return directory
 
 
+def resolve_model_dir(path: str | Path) -> tuple[Path, str | None]:
+    """A model directory as is, or a ``px4mix fit`` output directory (fit.json + models/): the model fit.json
+    recommends. Returns (model directory, a sentence saying which model was taken, or None)."""
+    path = Path(path)
+    if (path / "model.json").exists() or not (path / "fit.json").exists():
+        return path, None
+    try:
+        summary = json.loads((path / "fit.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LogFormatError(f"{path / 'fit.json'}: invalid JSON: {e}") from None
+    rec = summary.get("recommended")
+    have = sorted(p.name for p in (path / "models").glob("*") if (p / "model.json").exists())
+    if not rec:
+        raise InputFileError(f"{path}: fit.json recommends no model ({'; '.join(summary.get('notes', [])[:1]) or 'see fit.json'}); "
+                             f"pass one of {path / 'models'}/{{{','.join(have)}}} to export it anyway")
+    model = path / "models" / str(rec)
+    if not (model / "model.json").exists():
+        raise InputFileError(f"{path}: fit.json recommends '{rec}' but {model} holds no model.json "
+                             f"(models present: {', '.join(have) or 'none'})")
+    return model, f"took '{rec}', the model {path / 'fit.json'} recommends"
+
+
 def load_artifact(directory: str | Path) -> MixerArtifact:
     directory = Path(directory)
     meta_path, weights_path = directory / "model.json", directory / "weights.npz"

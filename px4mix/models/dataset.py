@@ -32,7 +32,8 @@ class Target(str, enum.Enum):
 class WrenchSource(str, enum.Enum):
     KINEMATIC = "kinematic"  # eq. 5 / eq. 3 from differentiated kinematics
     ACCELEROMETER = "accelerometer"  # F_z from specific force, moments from eq. 3
-    SETPOINT = "setpoint"  # logged normalised setpoints scaled to SI by the PX4 allocation
+    SETPOINT = "setpoint"  # logged SI wrench_setpoint_frd, else PX4's normalised setpoints through allocation + CT
+    AUTO = "auto"  # the setpoint where every log has one, else the kinematic wrench (both reported where both exist)
 
 
 class SplitKind(str, enum.Enum):
@@ -46,7 +47,7 @@ ALL_FEATURES = FEATURE_SETS["x2_battery"] + tuple(n for n in FEATURE_SETS["x1"] 
 @dataclass(frozen=True)
 class DatasetConfig:
     target: Target = Target.MOTOR_OUTPUT
-    wrench_source: WrenchSource = WrenchSource.KINEMATIC
+    wrench_source: WrenchSource = WrenchSource.AUTO
     features: tuple[str, ...] = ALL_FEATURES
     smoother: Smoother = Smoother()
     min_samples: int = 100  # in-air, unsaturated, finite samples needed over all logs
@@ -75,6 +76,9 @@ class MixerDataset:
     # the same centred smoother as the wrench applied to x and x^2 ((N, 2n): [L(x), L(x^2)]): the thrust curve
     # T = alpha x^2 + beta x is linear in (x^2, x), so L(u) = B (alpha L(x^2) + beta L(x)) holds exactly
     y_smoothed: np.ndarray | None = None
+    # every wrench the logs allow, same rows: "kinematic" (lag undone), "kinematic_lagged" (what the rotors
+    # produced: the thrust-curve identification lags the command instead), "setpoint" where every log has one
+    wrenches: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return self.u.shape[0]
@@ -93,7 +97,8 @@ class MixerDataset:
     def subset(self, idx: np.ndarray) -> "MixerDataset":
         return replace(self, u=self.u[idx], x=self.x[idx], y=self.y[idx], t_s=self.t_s[idx], flight=self.flight[idx],
                        saturated=self.saturated[idx],
-                       y_smoothed=None if self.y_smoothed is None else self.y_smoothed[idx])
+                       y_smoothed=None if self.y_smoothed is None else self.y_smoothed[idx],
+                       wrenches={k: v[idx] for k, v in self.wrenches.items()})
 
     def fingerprint(self) -> str:
         h = hashlib.sha256()
@@ -152,10 +157,10 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
         raise InsufficientDataError(
             f"{path}: {target.value} logged at {sig.rate_hz:.1f} Hz, too sparse to fit (need >= "
             f"{cfg.min_target_rate_hz:g} Hz; log with SDLOG_PROFILE high-rate or system identification)")
-    if cfg.wrench_source is WrenchSource.SETPOINT:
-        missing = [s.value for s in (SignalName.THRUST_SETPOINT, SignalName.TORQUE_SETPOINT) if not flight_log.has(s)]
-        if missing:
-            raise InsufficientDataError(f"{path}: wrench_source=setpoint needs {', '.join(missing)}")
+    if cfg.wrench_source is WrenchSource.SETPOINT and not has_setpoint(flight_log):
+        raise InsufficientDataError(
+            f"{path}: wrench_source=setpoint needs {SignalName.WRENCH_SETPOINT.value} (SI) or both "
+            f"{SignalName.THRUST_SETPOINT.value} and {SignalName.TORQUE_SETPOINT.value}")
     if cfg.wrench_source is WrenchSource.ACCELEROMETER and not flight_log.has(SignalName.SPECIFIC_FORCE):
         raise InsufficientDataError(f"{path}: wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value}")
     grid = build_dynamics(flight_log, vehicle, cfg.smoother, motor_tau_s=motor_tau(vehicle, cfg))
@@ -174,10 +179,29 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
     if "battery_v" in names and not np.isfinite(state["battery_voltage_v"]).any():
         names.remove("battery_v")
     x = compute_features(names, state)
-    if cfg.wrench_source is WrenchSource.SETPOINT:
-        y_sm = np.concatenate([y, y**2], axis=1)  # setpoints are not smoothed
-    return {"t_s": t, "u": wrench[cfg.wrench_source.value], "x": x, "y": y, "y_sm": y_sm, "features": tuple(names),
+    return {"t_s": t, "wrenches": wrench, "x": x, "y": y, "y_sm": y_sm, "features": tuple(names),
             "notes": grid.notes, "rate_hz": sig.rate_hz, "grid_rate_hz": grid.rate_hz}
+
+
+def has_setpoint(flight_log: FlightLog) -> bool:
+    return flight_log.has(SignalName.WRENCH_SETPOINT) or (
+        flight_log.has(SignalName.THRUST_SETPOINT) and flight_log.has(SignalName.TORQUE_SETPOINT))
+
+
+def compare_wrenches(a: np.ndarray, b: np.ndarray, names=("F_z", "M_x", "M_y", "M_z")) -> dict:
+    """How far two wrench sources of the same samples disagree, per component: a gap measurement in itself
+    (the commanded wrench the vehicle did not achieve, or a mass/inertia/CT that is off)."""
+    ok = np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+    out = {}
+    for j, nm in enumerate(names):
+        x, y = a[ok, j], b[ok, j]
+        d = y - x
+        sd = float(np.std(x))
+        corr = float(np.corrcoef(x, y)[0, 1]) if sd > 0 and np.std(y) > 0 else float("nan")
+        out[nm] = {"bias": float(d.mean()), "rms_difference": float(np.sqrt(np.mean(d**2))),
+                   "relative_rms": float(np.sqrt(np.mean(d**2)) / sd) if sd > 0 else float("nan"),
+                   "correlation": corr, "ratio_of_means": float(y.mean() / x.mean()) if abs(x.mean()) > 1e-9 else None}
+    return out
 
 
 def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: DatasetConfig = DatasetConfig()) -> MixerDataset:
@@ -185,6 +209,15 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
     if not logs:
         raise InsufficientDataError("no logs given")
     parts = [log_samples(fl, vehicle, cfg) for fl in logs]
+    requested = cfg.wrench_source
+    if requested is WrenchSource.AUTO:
+        every = all("setpoint" in p["wrenches"] for p in parts)
+        cfg = replace(cfg, wrench_source=WrenchSource.SETPOINT if every else WrenchSource.KINEMATIC)
+    if cfg.wrench_source is WrenchSource.ACCELEROMETER and not all("accelerometer" in p["wrenches"] for p in parts):
+        raise InsufficientDataError(f"wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value} in every log")
+    keys = [k for k in ("kinematic", "kinematic_lagged", "setpoint") if all(k in p["wrenches"] for p in parts)]
+    for p in parts:
+        p["u"] = p["wrenches"][cfg.wrench_source.value]
     names = tuple(n for n in parts[0]["features"] if all(n in p["features"] for p in parts))
     us, xs, ys, ts, fl, info_logs, ysm = [], [], [], [], [], [], []
     for i, (flight_log, p) in enumerate(zip(logs, parts)):
@@ -195,6 +228,7 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
                           "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
                           "notes": p["notes"]})
     u, x, y, t, y_sm = (np.concatenate(a) for a in (us, xs, ys, ts, ysm))
+    wrenches = {k: np.concatenate([p["wrenches"][k] for p in parts]) for k in keys if k != cfg.wrench_source.value}
     flight = np.concatenate(fl)
     keep_f = [j for j in range(len(names)) if np.isfinite(x[:, j]).mean() >= 0.5]
     dropped = [names[j] for j in range(len(names)) if j not in keep_f]
@@ -202,11 +236,14 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
         log.warning("features %s dropped: finite in fewer than half the in-air samples (signals missing)", dropped)
         names, x = tuple(names[j] for j in keep_f), x[:, keep_f]
     ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1) & np.all(np.isfinite(y_sm), 1)
+    if "kinematic_lagged" in wrenches:  # the thrust-curve fit needs it on the same rows
+        ok &= np.all(np.isfinite(wrenches["kinematic_lagged"]), 1)
     if not np.all(np.isfinite(u), 1).any():
         raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
     for i, entry in enumerate(info_logs):
         entry["valid"] = int(np.sum(ok & (flight == i)))
     u, x, y, t, flight, y_sm = u[ok], x[ok], y[ok], t[ok], flight[ok], y_sm[ok]
+    wrenches = {k: v[ok] for k, v in wrenches.items()}
     m = cfg.saturation_margin
     saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
     n_ok = int((~saturated).sum())
@@ -215,8 +252,14 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
             f"only {n_ok} usable in-air samples ({len(u)} in air, {int(saturated.sum())} saturated) in "
             f"{len(logs)} log(s); need >= {cfg.min_samples}")
     info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
-            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum())}
-    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm)
+            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum()),
+            "wrench_source_requested": requested.value, "wrench_source": cfg.wrench_source.value}
+    wrenches[cfg.wrench_source.value] = u
+    if "kinematic" in wrenches and "setpoint" in wrenches:
+        info["wrench_comparison"] = {"a": "kinematic", "b": "setpoint",
+                                     **compare_wrenches(wrenches["kinematic"], wrenches["setpoint"])}
+    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm,
+                      wrenches)
     return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
 
 
@@ -252,7 +295,8 @@ def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fracti
         perm = rng.permutation(n)
         a, b = int(fractions[0] * n), int((fractions[0] + fractions[1]) * n)
         idx = {"train": np.sort(perm[:a]), "val": np.sort(perm[a:b]), "test": np.sort(perm[b:])}
-        return idx, {"kind": "random", "unit": "sample", "fractions": list(fractions)}
+        return idx, {"kind": "random", "unit": "sample", "fractions": list(fractions),
+                     "flights": {nm: [ds.flights[int(f)] for f in np.unique(ds.flight[v])] for nm, v in idx.items()}}
     flights = np.unique(ds.flight)
     if len(flights) >= 3:
         units = [np.flatnonzero(ds.flight == f) for f in flights]
@@ -290,4 +334,25 @@ def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fracti
             raise InsufficientDataError(f"blocked split left '{nm}' empty ({len(units)} {unit}s)")
     meta = {"kind": "flight", "unit": unit, "n_units": len(units), "guard_s": guard_s if unit == "segment" else 0.0,
             "units_per_split": {nm: int(sum(1 for lab in label if lab == i)) for i, nm in enumerate(names)}}
+    meta.update(describe_split(ds, idx))
     return idx, meta
+
+
+def describe_split(ds: MixerDataset, idx: dict[str, np.ndarray]) -> dict:
+    """Which flights (log paths) and which time segments [log, t_start_s, t_end_s] each split holds."""
+    flights, segments = {}, {}
+    for nm, sel in idx.items():
+        fl = np.unique(ds.flight[sel])
+        flights[nm] = [ds.flights[int(f)] for f in fl]
+        segs = []
+        for f in fl:
+            s = np.sort(sel[ds.flight[sel] == f])
+            t = ds.t_s[s]
+            if t.size == 0:
+                continue
+            step = np.median(np.diff(t)) if t.size > 1 else 0.0
+            cut = np.flatnonzero(np.diff(t) > max(5 * step, 0.05)) + 1  # a jump in time: the next segment
+            for a, b in zip(np.r_[0, cut], np.r_[cut, t.size]):
+                segs.append([ds.flights[int(f)], round(float(t[a]), 3), round(float(t[b - 1]), 3)])
+        segments[nm] = segs
+    return {"flights": flights, "segments": segments}

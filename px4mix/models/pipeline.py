@@ -67,17 +67,29 @@ def expand_inputs(paths) -> list[Path]:
     return out
 
 
-def load_logs(inputs) -> list[FlightLog]:
-    from px4mix.logs import read_log
+def load_logs(inputs, mapping=None) -> list[FlightLog]:
+    """FlightLogs from logs, directories of logs or FlightLog objects; ``mapping`` (a CSV column map) applies to
+    the files detected as CSV/text, so one directory may mix ULogs with foreign text logs."""
+    from px4mix.logs import detect_format, read_log
 
-    return [x if isinstance(x, FlightLog) else read_log(x) for x in
+    def read(p):
+        return read_log(p, mapping=mapping) if mapping is not None and detect_format(p) == "csv" else read_log(p)
+
+    return [x if isinstance(x, FlightLog) else read(x) for x in
             ([i for i in inputs if isinstance(i, FlightLog)] + expand_inputs([i for i in inputs if not isinstance(i, FlightLog)]))]
 
 
 def vehicle_for(logs: list[FlightLog], vehicle: VehicleDescription | None) -> tuple[VehicleDescription, str]:
-    if vehicle is not None:
-        return vehicle, f"given ({vehicle.name})"
     params = logs[0].meta.params
+    if vehicle is not None:
+        if params:
+            from px4mix.vehicle import complete_from
+
+            done = complete_from(vehicle, params, origin=f"log {logs[0].meta.path}")
+            n = sum(1 for k in done.params if k not in vehicle.params)
+            if n:
+                return done, f"given ({vehicle.name}), {n} parameters it does not state taken from the log"
+        return vehicle, f"given ({vehicle.name})"
     if params:
         return vehicle_from_params(params, name=Path(logs[0].meta.path).stem, origin=logs[0].meta.path), "log parameters"
     log.warning("no vehicle description and no parameters in the log: assuming preset sih_quadx")
@@ -119,9 +131,9 @@ def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str
 
 
 def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription | None = None,
-             out_dir: str | Path | None = None) -> dict:
+             out_dir: str | Path | None = None, mapping=None) -> dict:
     """Fit every requested model; returns the JSON summary (and writes artifacts + report when out_dir is given)."""
-    logs = load_logs(inputs)
+    logs = load_logs(inputs, mapping=mapping)
     if not logs:
         raise InsufficientDataError("no logs given")
     vehicle, vehicle_src = vehicle_for(logs, vehicle)
@@ -168,17 +180,22 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
     if autopilot == "ardupilot":
         px4_params.update(param_values(curve_all, "ardupilot"))
     if not curve_all.identified:
-        f = curve_all.thr_mdl_fac
-        narrow = np.all(np.isfinite(f.ci95)) and f.ci95[1] - f.ci95[0] <= 0.3
-        why = ("a static thrust curve does not explain these data (the estimate is outside [0, 1]: unmodelled "
-               "effects such as ground effect, drag or battery sag dominate)" if narrow else "the data do not pin it down")
-        notes.append(f"thrust curve not identified (factor {f.value:.3g}, 95% CI {f.ci95[0]:.3g}..{f.ci95[1]:.3g}): "
-                     f"{why}; keep the vehicle's current THR_MDL_FAC / MPC_THR_HOVER")
+        notes.append(f"thrust curve: {curve_all.reason}; keep the vehicle's current THR_MDL_FAC / MPC_THR_HOVER")
     elif "THR_MDL_FAC" in logged and abs(logged["THR_MDL_FAC"] - curve_all.thr_mdl_fac.value) > 0.05 \
             and ds.config.target.value == "motor_output":
         notes.append(f"logged THR_MDL_FAC={logged['THR_MDL_FAC']:g} but the flight data says "
                      f"{curve_all.thr_mdl_fac.value:.3f} (95% CI {curve_all.thr_mdl_fac.ci95[0]:.3f}.."
                      f"{curve_all.thr_mdl_fac.ci95[1]:.3f})")
+    if ds.config.wrench_source.value == "setpoint" and results.get("baseline", {}).get("fit_percent", 0) >= 99.0:
+        notes.append(f"the commands are a near-exact function of the commanded wrench (baseline held-out fit "
+                     f"{results['baseline']['fit_percent']:.2f} %): the autopilot's own allocation and thrust curve. "
+                     "These models reproduce it; --wrench kinematic fits what the vehicle did instead")
+    cmp_ = ds.info.get("wrench_comparison")
+    if cmp_:
+        fz = cmp_["F_z"]
+        notes.append(f"wrench: fitted on the {ds.config.wrench_source.value} wrench ({ds.info['wrench_source_requested']}"
+                     f" requested); setpoint vs kinematic F_z differ by {fz['rms_difference']:.3g} N RMS "
+                     f"(bias {fz['bias']:+.3g} N, correlation {fz['correlation']:.3f}): a gap measurement in itself")
     if ds.config.target.value == "motor_demand":
         notes.append("target motor_demand (actuator_motors) is thrust-linear: the fit re-learns the autopilot's "
                      "allocation, not the thrust curve (use target motor_output)")
@@ -194,6 +211,8 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
         "notes": notes,
         "vehicle": {"name": vehicle.name, "source": vehicle_src, "rotor_count": vehicle.rotor_count},
         "dataset": {"target": ds.config.target.value, "wrench_source": ds.config.wrench_source.value,
+                    "wrench_source_requested": ds.info.get("wrench_source_requested"),
+                    "wrench_comparison": ds.info.get("wrench_comparison"),
                     "features": list(ds.feature_names), "logs": ds.info["logs"], "fingerprint": ds.fingerprint()},
     }
     if cfg.compare_splits:
@@ -232,10 +251,10 @@ def write_outputs(out: Path, summary: dict, fitted: dict, ds: MixerDataset, spli
 
 
 def evaluate_model(model_dir, inputs, vehicle: VehicleDescription | None = None,
-                   dataset: DatasetConfig | None = None) -> dict:
+                   dataset: DatasetConfig | None = None, mapping=None) -> dict:
     """Metrics of a saved model on other logs (every sample is 'test')."""
     art = load_artifact(model_dir)
-    logs = load_logs(inputs)
+    logs = load_logs(inputs, mapping=mapping)
     vehicle, _ = vehicle_for(logs, vehicle)
     if vehicle.rotor_count != art.n_motors:
         raise ConfigError(f"{model_dir}: model drives {art.n_motors} motors, the log's vehicle has {vehicle.rotor_count}")
@@ -246,6 +265,18 @@ def evaluate_model(model_dir, inputs, vehicle: VehicleDescription | None = None,
     idx = {"test": np.arange(len(ds))}
     m = evaluate(art, ds, idx)
     return {"model": str(model_dir), "kind": art.kind, "n_samples": len(ds), **m}
+
+
+def dataset_inputs(inputs, art, vehicle=None, mapping=None) -> tuple[np.ndarray, np.ndarray]:
+    """(u, x) of logs as a saved model sees them: its wrench source and its features, in-air samples only."""
+    from px4mix.vehicle import load_vehicle
+
+    logs = load_logs(inputs, mapping=mapping)
+    veh, _ = vehicle_for(logs, load_vehicle(vehicle) if isinstance(vehicle, (str, Path)) else vehicle)
+    data = art.meta.get("data", {})
+    ds = build_dataset(logs, veh, DatasetConfig(target=data.get("target", "motor_output"),
+                                                wrench_source=data.get("wrench_source", "kinematic")))
+    return np.asarray(ds.u, dtype=np.float64), np.asarray(ds.features(art.features), dtype=np.float64).reshape(len(ds.u), -1)
 
 
 def _json_default(o):

@@ -93,14 +93,15 @@ def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dic
     k0 = -(1-f)/(2f), A = c P, c = 1 / (f T_max). Returns (init, output_offset, output_scale)."""
     n = vehicle.rotor_count
     rng = np.random.default_rng(seed)
-    if curve is not None and 0.02 <= curve.thr_mdl_fac.value <= 1.0:
-        f0 = float(curve.thr_mdl_fac.value)
-        tmax0 = np.array([e.value for e in curve.t_max_n])
-        if not np.all(tmax0 > 0):
-            tmax0 = np.array([r.ct for r in vehicle.rotors])
+    f_fit = None if curve is None else (curve.thr_mdl_fac.value if curve.identified
+                                        else curve.diagnostics.get("unconstrained_thr_mdl_fac"))
+    tmax_fit = None if curve is None else [e.value for e in curve.t_max_n]
+    tmax_known = tmax_fit is not None and all(t is not None and t > 0 for t in tmax_fit)
+    if f_fit is not None and 0.02 <= f_fit <= 1.0:
+        f0 = float(f_fit)
     else:
         f0 = float(np.clip(vehicle.thr_mdl_fac if vehicle.thr_mdl_fac >= 0.02 else 0.5, 0.02, 1.0))
-        tmax0 = np.array([r.ct for r in vehicle.rotors])
+    tmax0 = np.array(tmax_fit, dtype=float) if tmax_known and curve.identified else np.array([r.ct for r in vehicle.rotors])
     P = vehicle.allocation_matrix()
     mean = np.asarray(norm["wrench_mean"])
     f = np.clip(f0 * np.exp(spread * rng.standard_normal(K)), 0.02, 1.0)
@@ -109,7 +110,7 @@ def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dic
     tmax[0] = tmax0
     c = 1.0 / (f[:, None] * tmax)  # (K, n)
     k0 = np.repeat((-(1 - f) / (2 * f))[:, None], n, axis=1)
-    if curve is None or not curve.identified:
+    if curve is None or not curve.identified or not tmax_known:
         c = c * _calibrate_scale(k0[0], c[0], u_n_train, norm, P, y_train)[None, :]
     k1 = k0**2 + c * (P @ mean)[None, :]
     c_ref = c.mean(axis=1, keepdims=True)

@@ -21,7 +21,9 @@ Mapping file (TOML) for foreign CSV/text logs; ``mapping=`` takes a path or a bu
   sort = false                 # true: sort rows by time with a warning; false: a decreasing time is an error
   start_utc_column = "..."     # optional: Unix time of the log start, * start_utc_scale seconds
   [signals.<signal>]           # one table per canonical signal (SignalName value)
-  columns = ["a", "b", "c"]    # source columns, in the signal's column order (per-motor: one per motor)
+  columns = ["a", "b", "c"]    # source columns, in the signal's column order (per-motor: one per motor);
+                               # "acc[0]" is element 0 of a list-valued cell "[x, y, z]" in column "acc", and
+                               # one list-valued column may stand for a whole signal: columns = ["acc"]
   scale = 1.0                  # number or one per column; value = raw * scale + offset
   offset = 0.0                 # number or one per column
   units = "deg"                # optional source units, converted to the canonical ones (deg, deg/s, mm, cm, mV, mA, cA)
@@ -149,12 +151,46 @@ def _mapping_hint(path: Path) -> str:
     return "pass a mapping file for other CSV/text logs"
 
 
+_ELEMENT = re.compile(r"(.+)\[(\d+)\]")
+
+
+def _has_column(frame: pd.DataFrame, c: str) -> bool:
+    m = _ELEMENT.fullmatch(c)
+    return c in frame.columns or (m is not None and m[1] in frame.columns)
+
+
+def _list_elements(path: Path, frame: pd.DataFrame, c: str, lines: np.ndarray) -> pd.DataFrame:
+    """Elements of a list-valued column ("[x, y, z]", "(x y z)"; an empty cell is a row of NaN), as strings."""
+    text = frame[c].astype("string").str.strip().str.strip("[]()").str.strip()
+    parts = text.str.split(r"[,;\s]+", expand=True, regex=True)
+    if parts.shape[1]:
+        n = parts.notna().sum(axis=1).to_numpy()
+        filled = n[text.fillna("").to_numpy(dtype=str) != ""]
+        if filled.size and filled.min() != filled.max():
+            bad = np.flatnonzero((n != filled.max()) & (text.fillna("").to_numpy(dtype=str) != ""))[0]
+            raise LogFormatError(f"{path}: column '{c}' line {lines[bad]}: list of {n[bad]} elements, other rows "
+                                 f"have {filled.max()}")
+    return parts
+
+
 def _numeric(path: Path, frame: pd.DataFrame, cols: list[str], lines: np.ndarray | None = None) -> np.ndarray:
-    """Float matrix of ``cols``; a non-numeric cell is an error naming its column and file line (``lines``)."""
+    """Float matrix of ``cols``; a non-numeric cell is an error naming its column and file line (``lines``).
+    ``name[i]`` is element i of the list-valued cells of column ``name``."""
     lines = np.arange(len(frame)) + 2 if lines is None else lines
     out = np.empty((len(frame), len(cols)))
+    lists: dict[str, pd.DataFrame] = {}
     for j, c in enumerate(cols):
-        col = frame[c]
+        m = _ELEMENT.fullmatch(c)
+        if c not in frame.columns and m is not None and m[1] in frame.columns:
+            if m[1] not in lists:
+                lists[m[1]] = _list_elements(path, frame, m[1], lines)
+            k = int(m[2])
+            if k >= lists[m[1]].shape[1]:
+                raise LogFormatError(f"{path}: column '{m[1]}' holds lists of {lists[m[1]].shape[1]} elements, "
+                                     f"the mapping reads element {k}")
+            col = lists[m[1]][k]
+        else:
+            col = frame[c]
         if col.dtype.kind not in "fiub":
             num = pd.to_numeric(col, errors="coerce")
             bad = np.flatnonzero(num.isna().to_numpy() & col.notna().to_numpy() & (col.astype(str).str.strip() != ""))
@@ -325,11 +361,15 @@ def _mapped_signal(path, frame, t, sig, sspec, where, meta, lines) -> Signal:
                           f"({', '.join(s.value for s in SignalName)})") from None
     cols = list(sspec.get("columns", []))
     canon = SIGNAL_SPECS[name]
+    if len(cols) == 1 and cols[0] in frame.columns and frame[cols[0]].dtype.kind not in "fiub" \
+            and (canon.columns is None or len(canon.columns) > 1):  # one list-valued column for the whole signal
+        width = _list_elements(path, frame, cols[0], lines).shape[1]
+        cols = [f"{cols[0]}[{i}]" for i in range(width)]
     if not cols or (canon.columns is not None and len(cols) != len(canon.columns)):
         raise ConfigError(f"{where}: [signals.{sig}] columns needs {len(canon.columns) if canon.columns else '>= 1'} "
                           f"source columns, got {len(cols)}")
     for c in cols:
-        if c not in frame.columns:
+        if not _has_column(frame, c):
             raise ConfigError(f"{where}: [signals.{sig}] column '{c}' is not a column of {path.name}")
     v = _numeric(path, frame, cols, lines)
     src_units = sspec.get("units")
