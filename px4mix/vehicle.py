@@ -142,7 +142,8 @@ class VehicleDescription:
     def stated(self, key: str) -> bool:
         """True when parameter ``key`` is somebody's statement about this vehicle: given in a vehicle file
         (.toml/.params), a chosen preset or an override, or logged with a value other than PX4's default (every PX4 log carries
-        the SIH_* parameters at their defaults whether or not anyone measured them)."""
+        the SIH_* parameters at their defaults whether or not anyone measured them; under SYS_HITL = 2, PX4's
+        SIH, they are the simulated physics)."""
         src = str(self.sources.get(key, "PX4 default"))
         if src.startswith(("PX4 default", "assumed")):
             return False
@@ -151,6 +152,8 @@ class VehicleDescription:
             return default is None or float(self.params.get(key, default)) != float(default)
         if src.endswith((".toml", ".params")) or src.endswith("overridden") or " from preset " in src:
             return True
+        if key.startswith("SIH_") and float(self.params.get("SYS_HITL", 0)) == 2:
+            return True  # PX4 runs SIH: its SIH_* parameters are the simulated physics, default or not
         return default is None or key not in self.params or float(self.params[key]) != float(default)
 
     def with_params(self, **overrides: float) -> "VehicleDescription":

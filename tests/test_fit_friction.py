@@ -85,10 +85,9 @@ def test_list_cells_of_the_wrong_length_name_the_line(tmp_path):
 def test_every_log_reading_command_takes_mapping():
     from px4mix.cli import build_parser
 
-    parser = build_parser()
     for argv in (["fit", "a.csv", "--out", "o"], ["evaluate", "m", "a.csv"], ["gap", "a.csv"], ["inspect", "a.csv"],
                  ["convert", "a.csv", "--to", "csv"], ["export", "m", "--out", "o"]):
-        args = parser.parse_args(argv + ["--mapping", "acsl"])
+        args = build_parser(argv[0]).parse_args(argv + ["--mapping", "acsl"])
         assert args.mapping == "acsl", argv
 
 

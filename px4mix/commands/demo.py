@@ -47,8 +47,9 @@ def plan(out: Path, vectors: int) -> list[Step]:
               "--seed", "1"]),
         Step("inspect the simulated ULog", ["inspect", s(flight)]),
         Step("inspect the simulated tlog (same flight over MAVLink)", ["inspect", s(out / "flight.tlog")]),
-        Step("fit the sqrt baseline, its feature variants and the neural mixer (flight-blocked split)",
-             ["fit", s(flight), "--model", "all", "--split", "flight", "--out", s(out / "fit")]),
+        Step("fit the sqrt baseline, its feature variants and the neural mixer on what the vehicle did (kinematic "
+             "wrench; flight-blocked split)",
+             ["fit", s(flight), "--model", "all", "--split", "flight", "--wrench", "kinematic", "--out", s(out / "fit")]),
         Step("export the neural mixer as fixed-point C and ONNX",
              ["export", s(out / "fit" / "models" / "nn"), "--out", s(out / "export"), "--calibration", s(flight),
               "--vehicle", "sih_quadx"]),

@@ -75,6 +75,18 @@ def quadratic_features(x_n: np.ndarray) -> np.ndarray:
     return np.concatenate([x_n, x_n[..., iu] * x_n[..., ju]], axis=-1)
 
 
+def quadratic_term(x_n: np.ndarray, Wf: np.ndarray) -> np.ndarray:
+    """quadratic_features(x_n) @ Wf.T without forming phi: x W_lin^T + x^T U_k x, U_k upper-triangular (n, d, d)
+    holding motor k's weights of x_i x_j (i <= j). Same sum, no (N, d^2/2) temporary."""
+    d = x_n.shape[-1]
+    n = Wf.shape[0]
+    iu, ju = np.triu_indices(d)
+    U = np.zeros((n, d, d))
+    U[:, iu, ju] = Wf[:, d:]
+    M = (x_n @ U.transpose(1, 0, 2).reshape(d, n * d)).reshape(-1, n, d)  # (N, n, d): x^T U_k
+    return x_n @ Wf[:, :d].T + np.einsum("bkd,bd->bk", M, x_n)
+
+
 def feature_map(x_n: np.ndarray, kind: str) -> np.ndarray:
     if kind == "none":
         return x_n[..., :0]
@@ -115,17 +127,19 @@ def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, c
     if art.kind == "nn":
         o = u_n @ w["A"].T + w["b"]  # (N, n)
         N, n = o.shape
-        z = np.concatenate([o.reshape(N * n, 1), np.repeat(x_n, n, axis=0)], axis=1)
         layers = mlp_layers(art)
-        for i, (W, b) in enumerate(layers):
-            z = z @ W.T + b
-            if i < len(layers) - 1:
-                z = np.maximum(z, 0.0)
+        W1, b1 = layers[0]
+        # first layer on [o_i, x]: the state term x W1x^T + b1 once per sample, the o_i column per motor
+        z = o[:, :, None] * W1[:, 0] + (x_n @ W1[:, 1:].T + b1)[:, None, :]  # (N, n, H1)
+        for W, b in layers[1:]:
+            z = np.maximum(z, 0.0) @ W.T + b
         raw = z.reshape(N, n)
     else:
         s = w["k1"] + u_n @ w["A"].T
         fm = art.meta.get("feature_map", "none")
-        if fm != "none":
+        if fm == "quadratic":
+            s = s + quadratic_term(x_n, w["Wf"])
+        elif fm != "none":
             s = s + feature_map(x_n, fm) @ w["Wf"].T
         raw = w["k0"] + np.sqrt(np.maximum(s, 0.0))
     out = art.meta["output"]

@@ -87,12 +87,21 @@ class MixerDataset:
     def n_motors(self) -> int:
         return self.y.shape[1]
 
-    def features(self, names) -> np.ndarray:
+    def _columns(self, names) -> list[int] | None:
         missing = [n for n in names if n not in self.feature_names]
         if missing:
             raise InsufficientDataError(f"dataset lacks features {missing} (have: {', '.join(self.feature_names)})")
         idx = [self.feature_names.index(n) for n in names]
-        return self.x[:, idx]
+        return None if idx == list(range(self.x.shape[1])) else idx
+
+    def features(self, names) -> np.ndarray:
+        cols = self._columns(names)
+        return self.x if cols is None else self.x[:, cols]
+
+    def features_at(self, names, rows: np.ndarray) -> np.ndarray:
+        """features(names)[rows] with one copy of only those rows (a 1M x 25 gather per call adds up)."""
+        cols = self._columns(names)
+        return self.x[rows] if cols is None else self.x[np.ix_(np.asarray(rows), cols)]
 
     def subset(self, idx: np.ndarray) -> "MixerDataset":
         return replace(self, u=self.u[idx], x=self.x[idx], y=self.y[idx], t_s=self.t_s[idx], flight=self.flight[idx],
@@ -101,10 +110,15 @@ class MixerDataset:
                        wrenches={k: v[idx] for k, v in self.wrenches.items()})
 
     def fingerprint(self) -> str:
-        h = hashlib.sha256()
-        for a in (self.u, self.x, self.y, self.t_s):
-            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        return h.hexdigest()[:16]
+        """sha256 of u, x, y, t (computed once per dataset: every fitted model's metadata carries it)."""
+        key = (id(self.u), id(self.x), id(self.y), id(self.t_s), self.u.shape)
+        cached = self.__dict__.get("_fingerprint")  # not a field: subset() / replace() start without it
+        if cached is None or cached[0] != key:
+            h = hashlib.sha256()
+            for a in (self.u, self.x, self.y, self.t_s):
+                h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+            cached = self.__dict__["_fingerprint"] = (key, h.hexdigest()[:16])
+        return cached[1]
 
 
 def motor_tau(vehicle: VehicleDescription, cfg: DatasetConfig) -> float:
@@ -219,48 +233,59 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
     for p in parts:
         p["u"] = p["wrenches"][cfg.wrench_source.value]
     names = tuple(n for n in parts[0]["features"] if all(n in p["features"] for p in parts))
-    us, xs, ys, ts, fl, info_logs, ysm = [], [], [], [], [], [], []
-    for i, (flight_log, p) in enumerate(zip(logs, parts)):
-        x = p["x"][:, [p["features"].index(n) for n in names]]
-        us.append(p["u"]); xs.append(x); ys.append(p["y"]); ts.append(p["t_s"]); ysm.append(p["y_sm"])
-        fl.append(np.full(len(x), i))
-        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
-                          "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
-                          "notes": p["notes"]})
-    u, x, y, t, y_sm = (np.concatenate(a) for a in (us, xs, ys, ts, ysm))
-    wrenches = {k: np.concatenate([p["wrenches"][k] for p in parts]) for k in keys if k != cfg.wrench_source.value}
-    flight = np.concatenate(fl)
-    keep_f = [j for j in range(len(names)) if np.isfinite(x[:, j]).mean() >= 0.5]
+    # features finite in fewer than half the in-air samples are dropped (their signal is missing)
+    total = sum(len(p["y"]) for p in parts)
+    finite = sum(np.isfinite(p["x"][:, [p["features"].index(n) for n in names]]).sum(axis=0) for p in parts)
+    keep_f = [j for j in range(len(names)) if finite[j] >= 0.5 * total]
     dropped = [names[j] for j in range(len(names)) if j not in keep_f]
     if dropped:
         log.warning("features %s dropped: finite in fewer than half the in-air samples (signals missing)", dropped)
-        names, x = tuple(names[j] for j in keep_f), x[:, keep_f]
-    ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1) & np.all(np.isfinite(y_sm), 1)
-    if "kinematic_lagged" in wrenches:  # the thrust-curve fit needs it on the same rows
-        ok &= np.all(np.isfinite(wrenches["kinematic_lagged"]), 1)
-    if not np.all(np.isfinite(u), 1).any():
+        names = tuple(names[j] for j in keep_f)
+    if not any(np.all(np.isfinite(p["u"]), 1).any() for p in parts):
         raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
-    for i, entry in enumerate(info_logs):
-        entry["valid"] = int(np.sum(ok & (flight == i)))
-    u, x, y, t, flight, y_sm = u[ok], x[ok], y[ok], t[ok], flight[ok], y_sm[ok]
-    wrenches = {k: v[ok] for k, v in wrenches.items()}
+    # each log reduced to its finite, unsaturated rows before concatenating: one copy of the data, not three
     m = cfg.saturation_margin
-    saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
-    n_ok = int((~saturated).sum())
+    cols = {k: [] for k in ("u", "x", "y", "t_s", "y_sm", "flight")}
+    wcols = {k: [] for k in keys if k != cfg.wrench_source.value}
+    info_logs, n_in_air, n_sat, n_invalid = [], 0, 0, 0
+    for i, flight_log in enumerate(logs):
+        p = parts[i]
+        parts[i] = None  # free this log's arrays as soon as they are copied
+        x = p["x"][:, [p["features"].index(n) for n in names]]
+        ok = (np.all(np.isfinite(p["u"]), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(p["y"]), 1)
+              & np.all(np.isfinite(p["y_sm"]), 1))
+        if "kinematic_lagged" in wcols:  # the thrust-curve fit needs it on the same rows
+            ok &= np.all(np.isfinite(p["wrenches"]["kinematic_lagged"]), 1)
+        sat = ok & np.any((p["y"] <= m) | (p["y"] >= 1.0 - m), axis=1)
+        keep = ok & ~sat
+        n_in_air, n_sat, n_invalid = n_in_air + int(ok.sum()), n_sat + int(sat.sum()), n_invalid + int((~ok).sum())
+        for k, v in (("u", p["u"]), ("x", x), ("y", p["y"]), ("t_s", p["t_s"]), ("y_sm", p["y_sm"])):
+            cols[k].append(v[keep])
+        cols["flight"].append(np.full(int(keep.sum()), i))
+        for k in wcols:
+            wcols[k].append(p["wrenches"][k][keep])
+        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
+                          "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
+                          "notes": p["notes"], "valid": int(ok.sum())})
+        del p, x
+    u, x, y, t, y_sm, flight = (np.concatenate(cols[k]) for k in ("u", "x", "y", "t_s", "y_sm", "flight"))
+    del cols
+    wrenches = {k: np.concatenate(v) for k, v in wcols.items()}
+    n_ok = len(u)
     if n_ok < cfg.min_samples:
         raise InsufficientDataError(
-            f"only {n_ok} usable in-air samples ({len(u)} in air, {int(saturated.sum())} saturated) in "
+            f"only {n_ok} usable in-air samples ({n_in_air} in air, {n_sat} saturated) in "
             f"{len(logs)} log(s); need >= {cfg.min_samples}")
-    info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
-            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum()),
+    saturated = np.zeros(n_ok, dtype=bool)
+    info = {"logs": info_logs, "n_in_air": n_in_air, "n_saturated": n_sat, "n_usable": n_ok,
+            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": n_invalid,
             "wrench_source_requested": requested.value, "wrench_source": cfg.wrench_source.value}
     wrenches[cfg.wrench_source.value] = u
     if "kinematic" in wrenches and "setpoint" in wrenches:
         info["wrench_comparison"] = {"a": "kinematic", "b": "setpoint",
                                      **compare_wrenches(wrenches["kinematic"], wrenches["setpoint"])}
-    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm,
-                      wrenches)
-    return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
+    return MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm,
+                        wrenches)
 
 
 # --- splits ------------------------------------------------------------------------------------------------------

@@ -17,11 +17,10 @@ HIST_BINS = 41
 def predict(art: MixerArtifact, ds: MixerDataset, idx: np.ndarray | None = None, chunk: int = 50_000) -> np.ndarray:
     """Float64 reference predictions, in chunks (a quadratic feature map is n_features^2 wide)."""
     idx = np.arange(len(ds)) if idx is None else np.asarray(idx)
-    xall = ds.features(art.features) if art.features else None
     out = np.empty((len(idx), art.n_motors))
     for a in range(0, len(idx), chunk):
         sel = idx[a:a + chunk]
-        out[a:a + chunk] = forward(art, ds.u[sel], xall[sel] if xall is not None else None)
+        out[a:a + chunk] = forward(art, ds.u[sel], ds.features_at(art.features, sel) if art.features else None)
     return out
 
 

@@ -347,7 +347,7 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     # SIH_T_TAU (+-TAU_SPREAD); the lag variants below sit one standard error either side
     tau_alt = None  # a second lag the data or the description argue for: their disagreement is model-form error
     if tau_s is None:
-        tau_p, sd_p = profile_tau(lambda tau: point(Variant(tau, drag_free, have_bat), False), d)
+        tau_p, sd_p = profile_tau(lambda tau: point(Variant(tau, drag_free, have_bat), per_rotor), d)
         if vehicle.stated("SIH_T_TAU") and vehicle.motor_tau_s > 0:
             tau_s, tau_sd = float(vehicle.motor_tau_s), TAU_SPREAD * float(vehicle.motor_tau_s)
             tau_alt = tau_p

@@ -82,7 +82,7 @@ def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) 
         return mean, np.where(std > 1e-9, std, 1.0)  # a constant input gets std 1 (it then carries no signal)
 
     wm, ws = ms(ds.u[idx])
-    fm, fs = ms(ds.features(features)[idx]) if features else (np.zeros(0), np.zeros(0))
+    fm, fs = ms(ds.features_at(features, idx)) if features else (np.zeros(0), np.zeros(0))
     return {"wrench_mean": wm.tolist(), "wrench_std": ws.tolist(), "feature_mean": fm.tolist(),
             "feature_std": fs.tolist()}
 
@@ -145,7 +145,7 @@ def _calibrate_scale(k0, c, u_n, norm, P, y, iters: int = 40) -> np.ndarray:
 def _tensors(ds: MixerDataset, idx, norm, features):
     u_n = (ds.u[idx] - np.asarray(norm["wrench_mean"])) / np.asarray(norm["wrench_std"])
     if features:
-        x_n = (ds.features(features)[idx] - np.asarray(norm["feature_mean"])) / np.asarray(norm["feature_std"])
+        x_n = (ds.features_at(features, idx) - np.asarray(norm["feature_mean"])) / np.asarray(norm["feature_std"])
     else:
         x_n = np.zeros((len(idx), 0))
     f32 = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
