@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from px4mix.commands import add_mapping_option
+
 LOG_SUFFIXES = (".ulg", ".tlog", ".bin", ".log", ".csv")
 
 
@@ -19,6 +21,7 @@ def register(sub) -> None:
                    "for several logs)")
     p.add_argument("--boot", type=int, default=200, help="bootstrap resamples (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    add_mapping_option(p)
     p.set_defaults(func=run)
 
 
@@ -69,10 +72,10 @@ def run(args) -> int:
 
     if args.boot < 10:
         raise ConfigError(f"--boot must be >= 10, got {args.boot}")
-    flogs = [read_log(p) for p in args.log]
+    flogs = [read_log(p, mapping=args.mapping) for p in args.log]
     vehicle, nominal = args.vehicle, None
     if vehicle and Path(vehicle).suffix.lower() in LOG_SUFFIXES and Path(vehicle).is_file():
-        ref = read_log(vehicle)
+        ref = read_log(vehicle, mapping=args.mapping)
         if gap_plan(ref).supported:  # a reference flight: the nominal model is identified on it
             nominal = identify_vehicle([ref])
             vehicle = None

@@ -76,6 +76,18 @@ def quadratic_features(x_n: np.ndarray) -> np.ndarray:
     return np.concatenate([x_n, x_n[..., iu] * x_n[..., ju]], axis=-1)
 
 
+def quadratic_term(x_n: np.ndarray, Wf: np.ndarray) -> np.ndarray:
+    """quadratic_features(x_n) @ Wf.T without forming phi: x W_lin^T + x^T U_k x, U_k upper-triangular (n, d, d)
+    holding motor k's weights of x_i x_j (i <= j). Same sum, no (N, d^2/2) temporary."""
+    d = x_n.shape[-1]
+    n = Wf.shape[0]
+    iu, ju = np.triu_indices(d)
+    U = np.zeros((n, d, d))
+    U[:, iu, ju] = Wf[:, d:]
+    M = (x_n @ U.transpose(1, 0, 2).reshape(d, n * d)).reshape(-1, n, d)  # (N, n, d): x^T U_k
+    return x_n @ Wf[:, :d].T + np.einsum("bkd,bd->bk", M, x_n)
+
+
 def feature_map(x_n: np.ndarray, kind: str) -> np.ndarray:
     if kind == "none":
         return x_n[..., :0]
@@ -116,17 +128,19 @@ def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, c
     if art.kind == "nn":
         o = u_n @ w["A"].T + w["b"]  # (N, n)
         N, n = o.shape
-        z = np.concatenate([o.reshape(N * n, 1), np.repeat(x_n, n, axis=0)], axis=1)
         layers = mlp_layers(art)
-        for i, (W, b) in enumerate(layers):
-            z = z @ W.T + b
-            if i < len(layers) - 1:
-                z = np.maximum(z, 0.0)
+        W1, b1 = layers[0]
+        # first layer on [o_i, x]: the state term x W1x^T + b1 once per sample, the o_i column per motor
+        z = o[:, :, None] * W1[:, 0] + (x_n @ W1[:, 1:].T + b1)[:, None, :]  # (N, n, H1)
+        for W, b in layers[1:]:
+            z = np.maximum(z, 0.0) @ W.T + b
         raw = z.reshape(N, n)
     else:
         s = w["k1"] + u_n @ w["A"].T
         fm = art.meta.get("feature_map", "none")
-        if fm != "none":
+        if fm == "quadratic":
+            s = s + quadratic_term(x_n, w["Wf"])
+        elif fm != "none":
             s = s + feature_map(x_n, fm) @ w["Wf"].T
         raw = w["k0"] + np.sqrt(np.maximum(s, 0.0))
     out = art.meta["output"]
@@ -215,6 +229,28 @@ def save_artifact(directory: str | Path, art: MixerArtifact) -> Path:
         (tmp / "weights.npz").write_bytes(buf.getvalue())
         (tmp / "model.json").write_text(json.dumps(art.meta, indent=2, sort_keys=True, default=_json_default) + "\n")
     return directory
+
+
+def resolve_model_dir(path: str | Path) -> tuple[Path, str | None]:
+    """A model directory as is, or a ``px4mix fit`` output directory (fit.json + models/): the model fit.json
+    recommends. Returns (model directory, a sentence saying which model was taken, or None)."""
+    path = Path(path)
+    if (path / "model.json").exists() or not (path / "fit.json").exists():
+        return path, None
+    try:
+        summary = json.loads((path / "fit.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LogFormatError(f"{path / 'fit.json'}: invalid JSON: {e}") from None
+    rec = summary.get("recommended")
+    have = sorted(p.name for p in (path / "models").glob("*") if (p / "model.json").exists())
+    if not rec:
+        raise InputFileError(f"{path}: fit.json recommends no model ({'; '.join(summary.get('notes', [])[:1]) or 'see fit.json'}); "
+                             f"pass one of {path / 'models'}/{{{','.join(have)}}} to export it anyway")
+    model = path / "models" / str(rec)
+    if not (model / "model.json").exists():
+        raise InputFileError(f"{path}: fit.json recommends '{rec}' but {model} holds no model.json "
+                             f"(models present: {', '.join(have) or 'none'})")
+    return model, f"took '{rec}', the model {path / 'fit.json'} recommends"
 
 
 def load_artifact(directory: str | Path) -> MixerArtifact:

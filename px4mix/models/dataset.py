@@ -32,7 +32,8 @@ class Target(str, enum.Enum):
 class WrenchSource(str, enum.Enum):
     KINEMATIC = "kinematic"  # eq. 5 / eq. 3 from differentiated kinematics
     ACCELEROMETER = "accelerometer"  # F_z from specific force, moments from eq. 3
-    SETPOINT = "setpoint"  # logged normalised setpoints scaled to SI by the PX4 allocation
+    SETPOINT = "setpoint"  # logged SI wrench_setpoint_frd, else PX4's normalised setpoints through allocation + CT
+    AUTO = "auto"  # the setpoint where every log has one, else the kinematic wrench (both reported where both exist)
 
 
 class SplitKind(str, enum.Enum):
@@ -46,7 +47,7 @@ ALL_FEATURES = FEATURE_SETS["x2_battery"] + tuple(n for n in FEATURE_SETS["x1"] 
 @dataclass(frozen=True)
 class DatasetConfig:
     target: Target = Target.MOTOR_OUTPUT
-    wrench_source: WrenchSource = WrenchSource.KINEMATIC
+    wrench_source: WrenchSource = WrenchSource.AUTO
     features: tuple[str, ...] = ALL_FEATURES
     smoother: Smoother = Smoother()
     min_samples: int = 100  # in-air, unsaturated, finite samples needed over all logs
@@ -75,6 +76,9 @@ class MixerDataset:
     # the same centred smoother as the wrench applied to x and x^2 ((N, 2n): [L(x), L(x^2)]): the thrust curve
     # T = alpha x^2 + beta x is linear in (x^2, x), so L(u) = B (alpha L(x^2) + beta L(x)) holds exactly
     y_smoothed: np.ndarray | None = None
+    # every wrench the logs allow, same rows: "kinematic" (lag undone), "kinematic_lagged" (what the rotors
+    # produced: the thrust-curve identification lags the command instead), "setpoint" where every log has one
+    wrenches: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return self.u.shape[0]
@@ -83,23 +87,38 @@ class MixerDataset:
     def n_motors(self) -> int:
         return self.y.shape[1]
 
-    def features(self, names) -> np.ndarray:
+    def _columns(self, names) -> list[int] | None:
         missing = [n for n in names if n not in self.feature_names]
         if missing:
             raise InsufficientDataError(f"dataset lacks features {missing} (have: {', '.join(self.feature_names)})")
         idx = [self.feature_names.index(n) for n in names]
-        return self.x[:, idx]
+        return None if idx == list(range(self.x.shape[1])) else idx
+
+    def features(self, names) -> np.ndarray:
+        cols = self._columns(names)
+        return self.x if cols is None else self.x[:, cols]
+
+    def features_at(self, names, rows: np.ndarray) -> np.ndarray:
+        """features(names)[rows] with one copy of only those rows (a 1M x 25 gather per call adds up)."""
+        cols = self._columns(names)
+        return self.x[rows] if cols is None else self.x[np.ix_(np.asarray(rows), cols)]
 
     def subset(self, idx: np.ndarray) -> "MixerDataset":
         return replace(self, u=self.u[idx], x=self.x[idx], y=self.y[idx], t_s=self.t_s[idx], flight=self.flight[idx],
                        saturated=self.saturated[idx],
-                       y_smoothed=None if self.y_smoothed is None else self.y_smoothed[idx])
+                       y_smoothed=None if self.y_smoothed is None else self.y_smoothed[idx],
+                       wrenches={k: v[idx] for k, v in self.wrenches.items()})
 
     def fingerprint(self) -> str:
-        h = hashlib.sha256()
-        for a in (self.u, self.x, self.y, self.t_s):
-            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        return h.hexdigest()[:16]
+        """sha256 of u, x, y, t (computed once per dataset: every fitted model's metadata carries it)."""
+        key = (id(self.u), id(self.x), id(self.y), id(self.t_s), self.u.shape)
+        cached = self.__dict__.get("_fingerprint")  # not a field: subset() / replace() start without it
+        if cached is None or cached[0] != key:
+            h = hashlib.sha256()
+            for a in (self.u, self.x, self.y, self.t_s):
+                h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+            cached = self.__dict__["_fingerprint"] = (key, h.hexdigest()[:16])
+        return cached[1]
 
 
 def motor_tau(vehicle: VehicleDescription, cfg: DatasetConfig) -> float:
@@ -152,10 +171,10 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
         raise InsufficientDataError(
             f"{path}: {target.value} logged at {sig.rate_hz:.1f} Hz, too sparse to fit (need >= "
             f"{cfg.min_target_rate_hz:g} Hz; log with SDLOG_PROFILE high-rate or system identification)")
-    if cfg.wrench_source is WrenchSource.SETPOINT:
-        missing = [s.value for s in (SignalName.THRUST_SETPOINT, SignalName.TORQUE_SETPOINT) if not flight_log.has(s)]
-        if missing:
-            raise InsufficientDataError(f"{path}: wrench_source=setpoint needs {', '.join(missing)}")
+    if cfg.wrench_source is WrenchSource.SETPOINT and not has_setpoint(flight_log):
+        raise InsufficientDataError(
+            f"{path}: wrench_source=setpoint needs {SignalName.WRENCH_SETPOINT.value} (SI) or both "
+            f"{SignalName.THRUST_SETPOINT.value} and {SignalName.TORQUE_SETPOINT.value}")
     if cfg.wrench_source is WrenchSource.ACCELEROMETER and not flight_log.has(SignalName.SPECIFIC_FORCE):
         raise InsufficientDataError(f"{path}: wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value}")
     grid = build_dynamics(flight_log, vehicle, cfg.smoother, motor_tau_s=motor_tau(vehicle, cfg))
@@ -174,10 +193,29 @@ def log_samples(flight_log: FlightLog, vehicle: VehicleDescription, cfg: Dataset
     if "battery_v" in names and not np.isfinite(state["battery_voltage_v"]).any():
         names.remove("battery_v")
     x = compute_features(names, state)
-    if cfg.wrench_source is WrenchSource.SETPOINT:
-        y_sm = np.concatenate([y, y**2], axis=1)  # setpoints are not smoothed
-    return {"t_s": t, "u": wrench[cfg.wrench_source.value], "x": x, "y": y, "y_sm": y_sm, "features": tuple(names),
+    return {"t_s": t, "wrenches": wrench, "x": x, "y": y, "y_sm": y_sm, "features": tuple(names),
             "notes": grid.notes, "rate_hz": sig.rate_hz, "grid_rate_hz": grid.rate_hz}
+
+
+def has_setpoint(flight_log: FlightLog) -> bool:
+    return flight_log.has(SignalName.WRENCH_SETPOINT) or (
+        flight_log.has(SignalName.THRUST_SETPOINT) and flight_log.has(SignalName.TORQUE_SETPOINT))
+
+
+def compare_wrenches(a: np.ndarray, b: np.ndarray, names=("F_z", "M_x", "M_y", "M_z")) -> dict:
+    """How far two wrench sources of the same samples disagree, per component: a gap measurement in itself
+    (the commanded wrench the vehicle did not achieve, or a mass/inertia/CT that is off)."""
+    ok = np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+    out = {}
+    for j, nm in enumerate(names):
+        x, y = a[ok, j], b[ok, j]
+        d = y - x
+        sd = float(np.std(x))
+        corr = float(np.corrcoef(x, y)[0, 1]) if sd > 0 and np.std(y) > 0 else float("nan")
+        out[nm] = {"bias": float(d.mean()), "rms_difference": float(np.sqrt(np.mean(d**2))),
+                   "relative_rms": float(np.sqrt(np.mean(d**2)) / sd) if sd > 0 else float("nan"),
+                   "correlation": corr, "ratio_of_means": float(y.mean() / x.mean()) if abs(x.mean()) > 1e-9 else None}
+    return out
 
 
 def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: DatasetConfig = DatasetConfig()) -> MixerDataset:
@@ -185,39 +223,69 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
     if not logs:
         raise InsufficientDataError("no logs given")
     parts = [log_samples(fl, vehicle, cfg) for fl in logs]
+    requested = cfg.wrench_source
+    if requested is WrenchSource.AUTO:
+        every = all("setpoint" in p["wrenches"] for p in parts)
+        cfg = replace(cfg, wrench_source=WrenchSource.SETPOINT if every else WrenchSource.KINEMATIC)
+    if cfg.wrench_source is WrenchSource.ACCELEROMETER and not all("accelerometer" in p["wrenches"] for p in parts):
+        raise InsufficientDataError(f"wrench_source=accelerometer needs {SignalName.SPECIFIC_FORCE.value} in every log")
+    keys = [k for k in ("kinematic", "kinematic_lagged", "setpoint") if all(k in p["wrenches"] for p in parts)]
+    for p in parts:
+        p["u"] = p["wrenches"][cfg.wrench_source.value]
     names = tuple(n for n in parts[0]["features"] if all(n in p["features"] for p in parts))
-    us, xs, ys, ts, fl, info_logs, ysm = [], [], [], [], [], [], []
-    for i, (flight_log, p) in enumerate(zip(logs, parts)):
-        x = p["x"][:, [p["features"].index(n) for n in names]]
-        us.append(p["u"]); xs.append(x); ys.append(p["y"]); ts.append(p["t_s"]); ysm.append(p["y_sm"])
-        fl.append(np.full(len(x), i))
-        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
-                          "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
-                          "notes": p["notes"]})
-    u, x, y, t, y_sm = (np.concatenate(a) for a in (us, xs, ys, ts, ysm))
-    flight = np.concatenate(fl)
-    keep_f = [j for j in range(len(names)) if np.isfinite(x[:, j]).mean() >= 0.5]
+    # features finite in fewer than half the in-air samples are dropped (their signal is missing)
+    total = sum(len(p["y"]) for p in parts)
+    finite = sum(np.isfinite(p["x"][:, [p["features"].index(n) for n in names]]).sum(axis=0) for p in parts)
+    keep_f = [j for j in range(len(names)) if finite[j] >= 0.5 * total]
     dropped = [names[j] for j in range(len(names)) if j not in keep_f]
     if dropped:
         log.warning("features %s dropped: finite in fewer than half the in-air samples (signals missing)", dropped)
-        names, x = tuple(names[j] for j in keep_f), x[:, keep_f]
-    ok = np.all(np.isfinite(u), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(y), 1) & np.all(np.isfinite(y_sm), 1)
-    if not np.all(np.isfinite(u), 1).any():
+        names = tuple(names[j] for j in keep_f)
+    if not any(np.all(np.isfinite(p["u"]), 1).any() for p in parts):
         raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
-    for i, entry in enumerate(info_logs):
-        entry["valid"] = int(np.sum(ok & (flight == i)))
-    u, x, y, t, flight, y_sm = u[ok], x[ok], y[ok], t[ok], flight[ok], y_sm[ok]
+    # each log reduced to its finite, unsaturated rows before concatenating: one copy of the data, not three
     m = cfg.saturation_margin
-    saturated = np.any((y <= m) | (y >= 1.0 - m), axis=1)
-    n_ok = int((~saturated).sum())
+    cols = {k: [] for k in ("u", "x", "y", "t_s", "y_sm", "flight")}
+    wcols = {k: [] for k in keys if k != cfg.wrench_source.value}
+    info_logs, n_in_air, n_sat, n_invalid = [], 0, 0, 0
+    for i, flight_log in enumerate(logs):
+        p = parts[i]
+        parts[i] = None  # free this log's arrays as soon as they are copied
+        x = p["x"][:, [p["features"].index(n) for n in names]]
+        ok = (np.all(np.isfinite(p["u"]), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(p["y"]), 1)
+              & np.all(np.isfinite(p["y_sm"]), 1))
+        if "kinematic_lagged" in wcols:  # the thrust-curve fit needs it on the same rows
+            ok &= np.all(np.isfinite(p["wrenches"]["kinematic_lagged"]), 1)
+        sat = ok & np.any((p["y"] <= m) | (p["y"] >= 1.0 - m), axis=1)
+        keep = ok & ~sat
+        n_in_air, n_sat, n_invalid = n_in_air + int(ok.sum()), n_sat + int(sat.sum()), n_invalid + int((~ok).sum())
+        for k, v in (("u", p["u"]), ("x", x), ("y", p["y"]), ("t_s", p["t_s"]), ("y_sm", p["y_sm"])):
+            cols[k].append(v[keep])
+        cols["flight"].append(np.full(int(keep.sum()), i))
+        for k in wcols:
+            wcols[k].append(p["wrenches"][k][keep])
+        info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
+                          "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
+                          "notes": p["notes"], "valid": int(ok.sum())})
+        del p, x
+    u, x, y, t, y_sm, flight = (np.concatenate(cols[k]) for k in ("u", "x", "y", "t_s", "y_sm", "flight"))
+    del cols
+    wrenches = {k: np.concatenate(v) for k, v in wcols.items()}
+    n_ok = len(u)
     if n_ok < cfg.min_samples:
         raise InsufficientDataError(
-            f"only {n_ok} usable in-air samples ({len(u)} in air, {int(saturated.sum())} saturated) in "
+            f"only {n_ok} usable in-air samples ({n_in_air} in air, {n_sat} saturated) in "
             f"{len(logs)} log(s); need >= {cfg.min_samples}")
-    info = {"logs": info_logs, "n_in_air": int(len(u)), "n_saturated": int(saturated.sum()), "n_usable": n_ok,
-            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": int((~ok).sum())}
-    ds = MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm)
-    return ds.subset(np.flatnonzero(~saturated)) if n_ok < len(u) else ds
+    saturated = np.zeros(n_ok, dtype=bool)
+    info = {"logs": info_logs, "n_in_air": n_in_air, "n_saturated": n_sat, "n_usable": n_ok,
+            "dropped_features": sorted(set(cfg.features) - set(names)), "n_invalid": n_invalid,
+            "wrench_source_requested": requested.value, "wrench_source": cfg.wrench_source.value}
+    wrenches[cfg.wrench_source.value] = u
+    if "kinematic" in wrenches and "setpoint" in wrenches:
+        info["wrench_comparison"] = {"a": "kinematic", "b": "setpoint",
+                                     **compare_wrenches(wrenches["kinematic"], wrenches["setpoint"])}
+    return MixerDataset(u, x, y, t, flight, saturated, names, [fl_.meta.path for fl_ in logs], cfg, info, y_sm,
+                        wrenches)
 
 
 # --- splits ------------------------------------------------------------------------------------------------------
@@ -252,7 +320,8 @@ def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fracti
         perm = rng.permutation(n)
         a, b = int(fractions[0] * n), int((fractions[0] + fractions[1]) * n)
         idx = {"train": np.sort(perm[:a]), "val": np.sort(perm[a:b]), "test": np.sort(perm[b:])}
-        return idx, {"kind": "random", "unit": "sample", "fractions": list(fractions)}
+        return idx, {"kind": "random", "unit": "sample", "fractions": list(fractions),
+                     "flights": {nm: [ds.flights[int(f)] for f in np.unique(ds.flight[v])] for nm, v in idx.items()}}
     flights = np.unique(ds.flight)
     if len(flights) >= 3:
         units = [np.flatnonzero(ds.flight == f) for f in flights]
@@ -290,4 +359,25 @@ def split_indices(ds: MixerDataset, kind: SplitKind | str, seed: int = 0, fracti
             raise InsufficientDataError(f"blocked split left '{nm}' empty ({len(units)} {unit}s)")
     meta = {"kind": "flight", "unit": unit, "n_units": len(units), "guard_s": guard_s if unit == "segment" else 0.0,
             "units_per_split": {nm: int(sum(1 for lab in label if lab == i)) for i, nm in enumerate(names)}}
+    meta.update(describe_split(ds, idx))
     return idx, meta
+
+
+def describe_split(ds: MixerDataset, idx: dict[str, np.ndarray]) -> dict:
+    """Which flights (log paths) and which time segments [log, t_start_s, t_end_s] each split holds."""
+    flights, segments = {}, {}
+    for nm, sel in idx.items():
+        fl = np.unique(ds.flight[sel])
+        flights[nm] = [ds.flights[int(f)] for f in fl]
+        segs = []
+        for f in fl:
+            s = np.sort(sel[ds.flight[sel] == f])
+            t = ds.t_s[s]
+            if t.size == 0:
+                continue
+            step = np.median(np.diff(t)) if t.size > 1 else 0.0
+            cut = np.flatnonzero(np.diff(t) > max(5 * step, 0.05)) + 1  # a jump in time: the next segment
+            for a, b in zip(np.r_[0, cut], np.r_[cut, t.size]):
+                segs.append([ds.flights[int(f)], round(float(t[a]), 3), round(float(t[b - 1]), 3)])
+        segments[nm] = segs
+    return {"flights": flights, "segments": segments}
