@@ -66,7 +66,7 @@ def test_effective_sample_size_of_ar1_noise():
 
 CASES = [
     ("thrust_scale", {"eps": -0.08}, None, ("thrust_scale", 0.92, 0.01)),
-    ("motor_weak", {"motor": 2, "eta": 0.8}, 2, ("efficiency", 0.80, 0.01)),
+    ("motor_weak", {"motor": 3, "eta": 0.8}, 3, ("efficiency", 0.80, 0.01)),  # PX4 Motor 3 = CA_ROTOR2
     ("com_offset", {"x": 0.02}, None, ("com_x_m", 0.02, 0.002)),
     ("ground_effect", {"model": "sanchez_cuevas"}, None, None),
     ("ground_effect", {"model": "cheeseman_bennett"}, None, None),

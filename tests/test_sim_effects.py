@@ -21,7 +21,7 @@ from px4mix.vehicle import preset
 def test_effect_names_are_exactly_the_diagnoser_vocabulary():
     assert {e.value for e in EffectName} == {
         "ground_effect", "rotor_drag", "frame_drag", "translational_lift", "wind", "battery_sag", "motor_lag",
-        "motor_weak", "com_offset", "thrust_scale", "actuator_delay", "payload_drop"}
+        "motor_weak", "com_offset", "thrust_scale", "actuator_delay", "payload_drop", "blade_flapping"}
 
 
 def test_cheeseman_bennett_known_points():
@@ -179,7 +179,9 @@ def test_effect_parsing_and_errors():
         parse_effects("wind:start=10:end=5")
     with pytest.raises(ConfigError, match="expected key=value"):
         parse_effects("wind:speed")
-    assert len(parse_effects("motor_weak:motor=0,motor_weak:motor=1")) == 2  # several weak motors are allowed
+    assert len(parse_effects("motor_weak:motor=1,motor_weak:motor=2")) == 2  # several weak motors are allowed
+    with pytest.raises(ConfigError, match="motor >= 1 \\(PX4's 1-based Motor N\\)"):
+        parse_effects("motor_weak:motor=0")  # 1-based like QGroundControl's Motor 1..N; CA_ROTOR0 is motor=1
 
 
 def test_step_wise_use_without_end_period_keeps_derived_state_current():
@@ -201,3 +203,26 @@ def test_step_wise_use_without_end_period_keeps_derived_state_current():
     assert float(a[0, 0]) == pytest.approx(math.exp(-5.0 * p.dt / 10.0), rel=1e-12)
     g = np.array(g)
     assert 0.5 < g[500:].std() < 1.5  # stationary spread ~ gust_sigma
+
+
+def test_motor_weak_takes_px4s_1_based_motor_number():
+    p = _plant([make_effect("motor_weak", {"motor": 1, "eta": 0.5})])
+    np.testing.assert_allclose(p.eta_total[0], [0.5, 1.0, 1.0, 1.0])  # Motor 1 is rotor index 0 (CA_ROTOR0)
+    with pytest.raises(ConfigError, match="motors 1..4"):
+        simulate(load_scenario("hover").with_duration(1), effects=[make_effect("motor_weak", {"motor": 5})],
+                 record_log=False)
+
+
+def test_blade_flapping_moment_known_point_and_inside_the_plant():
+    from px4mix.sim.effects import blade_flapping_moment
+
+    # RotorPy's M = -k omega hat(v) e3 in FLU; in FRD with the thrust axis a = -z: M = -k sum(omega) v x a
+    m = blade_flapping_moment(np.array([500.0, 500.0, 600.0, 400.0]), np.array([2.0, 0.0, 0.0]), 1e-5)
+    np.testing.assert_allclose(m, [0.0, -2e-5 * 2000.0, 0.0], atol=1e-15)  # forward airspeed -> moment about y
+    p = _plant([make_effect("blade_flapping", {"k_flap": 2e-5})])
+    p.vel[:] = [0.0, 3.0, 0.0]  # level, yaw 0: body y = east
+    for _ in range(3):
+        p.step(np.full((1, 4), 0.5))
+    expect = -2e-5 * p.rotor_speed.sum() * np.cross(p.vel[0] @ p.R_flat.reshape(3, 3), [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(p._m_extra[0], expect, rtol=1e-3, atol=1e-9)
+    assert abs(p._m_extra[0, 0]) > 1e-3 and abs(p._m_extra[0, 1]) < 1e-6  # sideways airspeed rolls

@@ -92,11 +92,11 @@ def test_small_and_large_batch_paths_agree():
 def test_weak_motor_raises_its_hover_command_by_the_expected_amount():
     sc = load_scenario("hover").with_duration(16)
     eta = 0.8
-    res = simulate(sc, effects=[make_effect("motor_weak", {"motor": 2, "eta": eta})], record_log=False)
+    res = simulate(sc, effects=[make_effect("motor_weak", {"motor": 3, "eta": eta})], record_log=False)
     v = sc.vehicle
     u = v.mass_kg * GRAVITY_MPS2 / (4 * v.max_thrust_n)
     x = _steady(res, 12, 16)
-    # quad: 4 equations, 4 rotors -> every rotor still gives m g / 4; motor 2 needs 1/eta more thrust command
+    # quad: 4 equations, 4 rotors -> every rotor still gives m g / 4; Motor 3 (rotor index 2) needs 1/eta more
     assert x[2] == pytest.approx(float(linearize_thrust(u / eta, v.thr_mdl_fac)), abs=2e-3)
     for i in (0, 1, 3):
         assert x[i] == pytest.approx(float(linearize_thrust(u, v.thr_mdl_fac)), abs=2e-3)

@@ -89,7 +89,7 @@ def test_bad_runtime_configuration_is_refused():
     from px4mix.sim import make_effect
 
     sc = load_scenario("hover").with_duration(2)
-    with pytest.raises(ConfigError, match="motor=7 but vehicle 'sih_quadx' has motors 0..3"):
+    with pytest.raises(ConfigError, match="motor=7 but vehicle 'sih_quadx' has motors 1..4"):
         simulate(sc, effects=[make_effect("motor_weak", {"motor": 7})], record_log=False)
 
     class Bad:

@@ -9,8 +9,7 @@ per 3 minutes of log.
 
 --perturbed makes the generator differ from the diagnoser's own simulator: another vehicle (quad500,
 THR_MDL_FAC 0.3), physics at 1000 Hz instead of 500 Hz, sensor noise x0.5..2, ground effect by Cheeseman-Bennett
-instead of Sanchez-Cuevas, the drag effect by a quadratic law (frame_drag) instead of the rotor H-force, wind with
-stronger gusts. Flights of one mission fly as one vectorised batch.
+instead of Sanchez-Cuevas, wind with stronger gusts. Flights of one mission fly as one vectorised batch.
 
   python tools/gap_benchmark.py --missions 3 --none-per-mission 2            # the full run (BENCHMARKS.md)
   python tools/gap_benchmark.py --missions 1 --effects thrust_scale,motor_weak --boot 50   # a quick look
@@ -88,9 +87,13 @@ def draw_effect(name: str, rng: np.random.Generator, n_motors: int, perturbed: b
         model = "cheeseman_bennett" if perturbed else "sanchez_cuevas"
         return [make_effect(name, {"model": model})], {"effect": name, "motor": None}
     if name == "rotor_drag":
-        if perturbed:  # another drag law: quadratic frame drag
-            return [make_effect("frame_drag", {"c": u(0.02, 0.05)})], {"effect": name, "motor": None}
         return [make_effect(name, {"c": u(0.7e-4, 2e-4)})], {"effect": name, "motor": None}
+    if name == "frame_drag":
+        return [make_effect(name, {"c": u(0.02, 0.05)})], {"effect": name, "motor": None}
+    if name == "blade_flapping":
+        return [make_effect(name, {"k_flap": u(1e-5, 3e-5)})], {"effect": name, "motor": None}
+    if name == "mass_change":  # a payload carried throughout (drop_s = inf)
+        return [make_effect("payload_drop", {"mass_kg": u(0.08, 0.2)})], {"effect": name, "motor": None}
     if name == "wind":
         gust = u(0.8, 1.5) if perturbed else u(0.2, 0.8)
         return [make_effect(name, {"speed": u(4.0, 8.0), "heading_deg": u(0, 360), "gust_sigma": gust})], \
@@ -99,7 +102,7 @@ def draw_effect(name: str, rng: np.random.Generator, n_motors: int, perturbed: b
         return [make_effect(name, {"soc0": u(0.5, 1.0), "capacity_mah": u(800, 1500),
                                    "r_cell_ohm": u(0.01, 0.03)})], {"effect": name, "motor": None}
     if name == "motor_weak":
-        m = int(rng.integers(n_motors))
+        m = int(rng.integers(n_motors)) + 1  # PX4's 1-based Motor N, as the verdict reports it
         return [make_effect(name, {"motor": m, "eta": u(0.75, 0.92)})], {"effect": name, "motor": m}
     if name == "com_offset":
         return [make_effect(name, {"x": sign * u(0.008, 0.03), "y": rng.choice([-1, 1]) * u(0.0, 0.03)})], \

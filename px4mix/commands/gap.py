@@ -6,7 +6,8 @@ import json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks")
+    p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effects (a primary plus "
+                       "secondaries, each with its share), how far it shrinks; motors are PX4's 1-based Motor N")
     p.add_argument("log", help="flight log (ULog, tlog, DataFlash, CSV)")
     p.add_argument("--vehicle", help="vehicle description: .params, .toml, .ulg or preset (default: the log's params)")
     p.add_argument("--json", dest="json_out", help="write the full result JSON here")
@@ -33,8 +34,15 @@ def run(args) -> int:
     if args.report:
         write_report(result, args.report, keep)
     v = result["verdict"]
-    print(f"verdict: {v['effect']}" + (f" (motor {v['motor']})" if v.get("motor") is not None else "")
-          + f"  confidence {v['confidence']:.2f}")
+    print(f"verdict: {v['effect']}" + (f" (motor {v['motor']}, CA_ROTOR{v['rotor_index']})"
+                                       if v.get("motor") is not None else "")
+          + f"  confidence {v['confidence']:.2f}" + (f"  share of the gap {100 * v['share']:.0f} %"
+                                                     if v.get("share") is not None else ""))
+    if v.get("summary"):
+        print(f"  {v['effect']}: {v['summary']}")
+    for a in v.get("also", []):
+        print(f"  also {a['effect']}: {a['summary']}  (share {100 * a['share']:.0f} %, "
+              f"CI {100 * a['share_ci'][0]:.0f}..{100 * a['share_ci'][1]:.0f} %)")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):
         print(f"  separate them with: {v['separating_manoeuvre']}")

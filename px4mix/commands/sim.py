@@ -13,7 +13,8 @@ def register(sub) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="bundled scenario name or scenario .toml")
     p.add_argument("--out", required=True, metavar="ULG", help="output ULog path (sidecar: <name>.truth.json)")
     p.add_argument("--effects", default="", help="extra effects, e.g. ground_effect,motor_weak:motor=2:eta=0.8,"
-                   "wind:speed=5:start=10:end=20 (added to the scenario's own)")
+                   "wind:speed=5:start=10:end=20 (added to the scenario's own); motor_weak:motor=N is PX4's 1-based "
+                   "Motor N (QGroundControl's Actuators page; CA_ROTOR{N-1})")
     p.add_argument("--no-scenario-effects", action="store_true", help="drop the effects the scenario lists")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="cut or extend the mission to S seconds")

@@ -15,7 +15,9 @@ from px4mix.gap.effects import EffectName, build_candidates
 from px4mix.gap.nominal import identify_missing, missing_parameters, nominal_from_vehicle
 from px4mix.gap.regimes import where as where_gap
 from px4mix.gap.residuals import prepare
-from px4mix.gap.select import VerdictRule, decide, prepare_stats, residual_checks, score_effects
+from px4mix.gap.confidence import apply_confidence
+from px4mix.gap.multi import SetFit, forward_select
+from px4mix.gap.select import EffectScore, Prepared, VerdictRule, decide, prepare_stats, residual_checks, score_effects
 from px4mix.gap.shrink import shrink as shrink_gap
 from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params
 
@@ -79,30 +81,26 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
             f"{n.value} ({why})" for n, why in unavailable.items())
     lead = verdict.get("leading", verdict["effect"])
     winner = next((s for s in scores if s.name.value == lead), None)
-    checks, shrink_d = None, None
+    checks, shrink_d, setfit = None, None, None
     if winner is not None:
         checks = residual_checks(prep, winner, [s for s in scores if s is not winner])
-        shrink_d = shrink_gap(prep, model, winner, window_s=window_s)
-        shrink_d.update({"effect": winner.name.value, "params": winner.params, "param_intervals": winner.param_ci,
-                         "fitted": describe_params(winner.name, winner.params, winner.param_ci)})
+        setfit = forward_select(prep, scores, winner, info["n_eff"], n_boot=n_boot, seed=seed)
+        compose_verdict(verdict, prep, setfit, scores)
+        shrink_d = shrink_gap(prep, model, setfit, window_s=window_s)
+        p = verdict["members"][0]
+        shrink_d.update({"effect": p["effect"], "effects": [m["effect"] for m in verdict["members"]],
+                         "params": p["params"], "param_intervals": p["param_intervals"],
+                         "fitted": "; ".join(m["summary"] for m in verdict["members"])})
     else:
         n = len(prep.rows) * prep.y.shape[1]
         rms = float(np.sqrt(prep.s0.sum() / n))
         shrink_d = {"metric": "heldout_residual_rms", "before": rms, "after": rms, "fraction": 0.0,
                     "note": "no effect added (verdict none)"}
+        verdict.update({"also": [], "onset_s": None, "rotor_index": None, "share": None, "share_ci": None})
+    apply_confidence(verdict, shrink_d, scores, info)
+    members = {m["effect"]: m for m in verdict.pop("members", [])}
     where_d = where_gap(data, model)
-    effects = [{
-        "name": s.name.value,
-        "heldout_reduction": s.heldout_reduction,
-        "ci": list(s.ci),
-        "bic_weight": s.bic_weight,
-        "selection_freq": s.selection_freq,
-        "bic": s.bic,
-        "n_params": s.n_params,
-        "params": s.params,
-        "param_intervals": s.param_ci,
-        "summary": describe_params(s.name, s.params, s.param_ci),
-    } for s in scores]
+    effects = [effect_entry(prep, s, members.get(s.name.value)) for s in scores]
     effects += [{"name": n.value, "testable": False, "reason": why} for n, why in unavailable.items()]
     out = {
         **base,
@@ -113,19 +111,83 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
         "shrink": shrink_d,
         "nominal": {**model.summary(), "missing_in_description": missing, "notes": data.notes},
         "residual_checks": checks,
-        "selection": info,
+        "selection": {**info, "forward": setfit.history if setfit is not None else []},
         "data": {"grid_rate_hz": 1.0 / data.dt_s, "motor_rate_hz": data.motor_rate_hz, "lowpass_hz": data.fc_hz,
                  "seconds_used": float(len(prep.rows) * data.dt_s), "blocks": prep.n_blocks},
         "runtime_s": time.perf_counter() - t_start,
     }
     if keep is not None:
-        keep.update({"data": data, "model": model, "prep": prep, "scores": scores})
+        keep.update({"data": data, "model": model, "prep": prep, "scores": scores, "set": setfit})
     return sanitize(out)
+
+
+def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[EffectScore]) -> None:
+    """Primary effect (largest share of the gap) plus secondaries (``also``) from the selected set."""
+    by_name = {s.name: s for s in scores}
+    members = []
+    for i, m in enumerate(fit.members):
+        c = prep.cands[m.name][m.cand]
+        params, pci = dict(fit.params[i]), dict(fit.param_ci[i])
+        sc = by_name.get(m.name)
+        if len(fit.members) == 1 and sc is not None and sc.candidate == m.cand:
+            params, pci = dict(sc.params), dict(sc.param_ci)  # single effect: grid-refined estimates
+        onset = {"onset_s": c.onset_s, "onset_ci": c.onset_ci}
+        members.append({"effect": m.name.value, "motor": _int(params.get("motor")),
+                        "rotor_index": _int(params.get("rotor_index")),
+                        "share": fit.shares[i], "share_ci": list(fit.share_ci[i]), "keep_freq": fit.keep_freq[i],
+                        "params": params, "param_intervals": pci, "onset_s": c.onset_s, "onset_ci": c.onset_ci,
+                        "summary": describe_params(m.name, params, pci, onset)})
+    members.sort(key=lambda d: -d["share"])
+    verdict["members"] = members
+    p = members[0]
+    if verdict["kind"] == "effect":
+        if p["effect"] != verdict["effect"]:
+            verdict["reason"] += (f"; with the other effects in the set, {p['effect']} takes the largest share of "
+                                  f"the gap ({100 * p['share']:.0f} %) and is named primary")
+        verdict["effect"] = p["effect"]
+    for k in ("motor", "rotor_index", "onset_s", "share", "share_ci"):
+        verdict[k] = p[k] if verdict["kind"] == "effect" else None
+    if verdict["kind"] == "effect":
+        verdict["summary"] = p["summary"]
+    verdict["also"] = [{"effect": m["effect"], "motor": m["motor"], "rotor_index": m["rotor_index"],
+                        "share": m["share"], "share_ci": m["share_ci"], "params": m["params"],
+                        "onset_s": m["onset_s"], "keep_freq": m["keep_freq"], "summary": m["summary"]}
+                       for m in (members[1:] if verdict["kind"] == "effect" else
+                                 [x for x in members if x["effect"] not in verdict.get("ambiguous_with", [])])]
+
+
+def _int(x):
+    return None if x is None else int(round(x))
+
+
+def effect_entry(prep: Prepared, s: EffectScore, member: dict | None) -> dict:
+    c = prep.cands[s.name][s.candidate]
+    onset = {"onset_s": c.onset_s, "onset_ci": c.onset_ci}
+    return {
+        "name": s.name.value,
+        "heldout_reduction": s.heldout_reduction,
+        "ci": list(s.ci),
+        "bic_weight": s.bic_weight,
+        "selection_freq": s.selection_freq,
+        "bic": s.bic,
+        "n_params": s.n_params,
+        "params": s.params,
+        "param_intervals": s.param_ci,
+        "motor": _int(s.params.get("motor")),
+        "rotor_index": _int(s.params.get("rotor_index")),
+        "onset_s": c.onset_s,
+        "onset_ci": c.onset_ci,
+        "in_set": member is not None,
+        "share": member["share"] if member else 0.0,
+        "share_ci": member["share_ci"] if member else None,
+        "summary": describe_params(s.name, s.params, s.param_ci, onset),
+    }
 
 
 def unsupported(reason: str, model) -> dict:
     return {
-        "verdict": {"effect": "none", "motor": None, "confidence": 0.0, "ambiguous_with": [], "supported": False,
+        "verdict": {"effect": "none", "motor": None, "rotor_index": None, "onset_s": None, "also": [],
+                    "confidence": 0.0, "ambiguous_with": [], "supported": False,
                     "kind": "unsupported", "reason": f"this log cannot support a verdict: {reason}"},
         "effects": [],
         "where": [],
@@ -134,7 +196,15 @@ def unsupported(reason: str, model) -> dict:
     }
 
 
-def describe_params(name: EffectName, params: dict, ci: dict) -> str:
+def describe_params(name: EffectName, params: dict, ci: dict, onset: dict | None = None) -> str:
+    text = _describe(name, params, ci)
+    if onset and onset.get("onset_s") is not None:
+        std = (onset.get("onset_ci") or {}).get("std")
+        text += f" from t = {onset['onset_s']:.2f} s" + (f" +- {std:.2f} s" if std is not None else "")
+    return text
+
+
+def _describe(name: EffectName, params: dict, ci: dict) -> str:
     def pm(k, scale=1.0, unit="", fmt=".3g"):
         v = params.get(k)
         if v is None:
@@ -144,7 +214,8 @@ def describe_params(name: EffectName, params: dict, ci: dict) -> str:
         return f"{scale * v:{fmt}}{tail}{unit}"
 
     if name == EffectName.MOTOR_WEAK:
-        return f"motor {int(params['motor'])} (0-based) efficiency {pm('efficiency', fmt='.3f')}"
+        return (f"motor {int(params['motor'])} (CA_ROTOR{int(params['rotor_index'])}) efficiency "
+                f"{pm('efficiency', fmt='.2f')}")
     if name == EffectName.THRUST_SCALE:
         return f"thrust scale {pm('thrust_scale', fmt='.3f')}"
     if name == EffectName.BATTERY_SAG:
@@ -162,7 +233,16 @@ def describe_params(name: EffectName, params: dict, ci: dict) -> str:
         return (f"horizontal force N {pm('force_north_mps2', unit=' m/s^2')}, E {pm('force_east_mps2', unit=' m/s^2')}"
                 f" (towards {params.get('force_heading_deg', float('nan')):.0f} deg)")
     if name == EffectName.ROTOR_DRAG:
-        return f"H-force coefficient {pm('c_h_n_per_mps_per_rotor_at_max_speed')}, quadratic {pm('c_quad_n_per_mps2')}"
+        return f"H-force coefficient {pm('c_h_n_per_mps_per_rotor_at_max_speed')} N/(m/s) per rotor at max speed"
+    if name == EffectName.FRAME_DRAG:
+        return f"quadratic frame drag {pm('c_quad_n_per_mps2')} N/(m/s)^2"
+    if name == EffectName.BLADE_FLAPPING:
+        return f"flapping moment {pm('k_flap_nm_per_mps_per_rotor_at_max_speed')} N m/(m/s) per rotor at max speed"
+    if name == EffectName.MASS_CHANGE:
+        if "mass_before_onset_kg" in params:
+            return (f"mass {pm('mass_before_onset_kg', fmt='.3f')} kg -> {pm('mass_kg', fmt='.3f')} kg "
+                    f"(change {pm('mass_change_kg', fmt='+.3f')} kg)")
+        return f"mass {pm('mass_kg', fmt='.3f')} kg (change {pm('mass_change_kg', fmt='+.3f')} kg)"
     return ""
 
 

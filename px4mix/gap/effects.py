@@ -1,8 +1,10 @@
 """Library of unmodelled effects as physically signed regressors on the one-step residual.
 
 Each effect yields candidates: residual_model = offset + X @ theta, with X (N, 6, k) in residual units (channels
-of px4mix.gap.residuals.CHANNELS), sign constraints per column, and grid parameters fixed per candidate (motor
-index, time constant, delay). Formulas follow REFERENCE.md section 6; where a formula family is uncertain
+of px4mix.gap.residuals.CHANNELS), sign constraints per column, and grid parameters fixed per candidate (motor,
+time constant, delay, onset). Time-localised faults (a motor losing efficiency mid-flight, a payload dropped)
+are candidates whose columns switch on at an onset found by a change-point scan (px4mix.gap.onset).
+Formulas follow REFERENCE.md section 6; where a formula family is uncertain
 (ground-effect law, drag law) the regressors span the family instead of committing to one member, so the
 diagnoser is not tuned to its own simulator's exact formula.
 """
@@ -29,6 +31,9 @@ class EffectName(str, enum.Enum):
     MOTOR_LAG = "motor_lag"
     ACTUATOR_DELAY = "actuator_delay"
     THRUST_SCALE = "thrust_scale"
+    FRAME_DRAG = "frame_drag"
+    BLADE_FLAPPING = "blade_flapping"
+    MASS_CHANGE = "mass_change"
 
     def __str__(self) -> str:
         return self.value
@@ -45,6 +50,8 @@ class Candidate:
     offset: np.ndarray | None = None  # (N, 6) raw fixed part (grid effects)
     physical: Callable[[np.ndarray], dict] | None = None  # theta -> physical parameters
     grid: str | None = None  # name of the 1-D grid parameter (refined by a parabola through the SSE profile)
+    onset_s: float | None = None  # log time the columns switch on (None: the effect is there throughout)
+    onset_ci: dict | None = None  # {"std", "ci95", "method"} of the onset from its change-point profile
 
     def predict(self, theta: np.ndarray) -> np.ndarray:
         out = np.zeros(self.X.shape[:2]) if self.offset is None else self.offset.copy()
@@ -134,18 +141,55 @@ def _drag_params(th: np.ndarray) -> dict:
     return {"c_h_n_per_mps_per_rotor_at_max_speed": th[0], "c_quad_n_per_mps2": th[1]}
 
 
-def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
-    """Drag proportional to airspeed (no wind: air velocity = ground velocity), spanning the rotor H-force and a
-    quadratic law so the diagnoser does not depend on which drag law the vehicle follows."""
+def _slow(data: GapData) -> str | None:
     if np.percentile(np.linalg.norm(data.vel_ned_mps[data.ok], axis=1), 90) < 1.0:
-        return [], "speed below 1 m/s: drag not observable"
-    X = _drag_columns(data, model)
-    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h", "c_q"), (1, 1), 2, physical=_drag_params)], None
+        return "speed below 1 m/s: drag not observable"
+    return None
+
+
+def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Rotor H-force: drag proportional to airspeed and rotor speed in the rotor plane (no wind: air velocity =
+    ground velocity), F = -c sum_i omega_i v_perp (Martin & Salaun 2010; RotorPy's rotor drag)."""
+    if _slow(data):
+        return [], _slow(data)
+    X = _drag_columns(data, model)[:, :, :1]
+    phys = lambda th: {"c_h_n_per_mps_per_rotor_at_max_speed": th[0]}  # noqa: E731
+    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h",), (1,), 1, physical=phys)], None
+
+
+def frame_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Quadratic frame (parasitic) drag F = -C |v| v on the 3-D airspeed (no wind: ground velocity), a drag no
+    PX4 parameter describes (SIH_KDV is linear)."""
+    if _slow(data):
+        return [], _slow(data)
+    X = _drag_columns(data, model)[:, :, 1:]
+    phys = lambda th: {"c_quad_n_per_mps2": th[0]}  # noqa: E731
+    return [Candidate(EffectName.FRAME_DRAG, X, ("c_q",), (1,), 1, physical=phys)], None
+
+
+def blade_flapping(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Aerodynamic moment from airspeed (blade flapping / rotor-drag moment): M = -k sum_i omega_i (v x a), a the
+    rotor axis (px4mix.sim.effects.blade_flapping_moment, RotorPy's M_flap), omega_i / omega_max = sqrt(T_i/T_max).
+    Pitch in forward flight, roll in sideways flight, growing with airspeed; hover shows nothing, which tells it
+    from a CoM offset or a weak motor. Sign free: the sense depends on the rotor and hub design."""
+    if _slow(data):
+        return [], _slow(data)
+    v_b = _body(data, data.vel_ned_mps)
+    a = model.vehicle.rotor_axes_frd.mean(axis=0)
+    a = a / np.linalg.norm(a)
+    rel = np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None)
+    M = -np.sqrt(rel).sum(axis=1)[:, None] * np.cross(v_b, a[None, :])  # per unit k at max rotor speed, N m
+    Iinv = np.linalg.inv(model.inertia_kgm2) * model.moment_gain[:, None]
+    X = np.zeros((data.n, 6, 1))
+    X[:, 3:, 0] = M @ Iinv.T
+    phys = lambda th: {"k_flap_nm_per_mps_per_rotor_at_max_speed": th[0]}  # noqa: E731
+    return [Candidate(EffectName.BLADE_FLAPPING, X, ("k_flap",), (0,), 1, physical=phys)], None
 
 
 def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
-    """Steady wind: the drag of rotor_drag plus a world-frame horizontal force that persists in hover (drag on the
-    air-relative velocity). It nests rotor_drag; the two extra parameters must earn their BIC penalty."""
+    """Steady wind: the drag of rotor_drag and frame_drag plus a world-frame horizontal force that persists in
+    hover (drag on the air-relative velocity). It nests both drag effects; the extra parameters must earn their
+    BIC penalty, and a drag effect adds nothing once wind is in a set."""
     X = np.zeros((data.n, 6, 4))
     X[:, :3, 0] = data.R_frd2ned[:, 0, :]  # R^T e_N: north unit specific force in body axes
     X[:, :3, 1] = data.R_frd2ned[:, 1, :]
@@ -163,12 +207,47 @@ def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | Non
 
 
 def motor_weak(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """One motor's thrust efficiency below 1, throughout or from an onset (a fault mid-flight). ``motor`` is PX4's
+    1-based Motor N, ``rotor_index`` the 0-based CA_ROTORn index."""
+    from px4mix.gap.onset import onset_candidate
+
     P = _per_motor_terms(data, model.thrust_jacobian)
     cands = []
     for i in range(model.n_motors):
-        phys = (lambda i: lambda th: {"motor": i, "efficiency": 1.0 + th[0]})(i)
+        ids = {"motor": i + 1, "rotor_index": i}
+        phys = (lambda ids: lambda th: {**ids, "efficiency": 1.0 + th[0]})(ids)
         cands.append(Candidate(EffectName.MOTOR_WEAK, P[:, :, i:i + 1], ("eta_minus_1",), (-1,), 2,
-                               fixed={"motor": i}, physical=phys))
+                               fixed=dict(ids), physical=phys))
+        on = onset_candidate(data, P[:, :, i], side="after")
+        if on is not None:
+            X, t_on, ci = on
+            cands.append(Candidate(EffectName.MOTOR_WEAK, X, ("eta_minus_1",), (-1,), 3, fixed=dict(ids),
+                                   physical=phys, onset_s=t_on, onset_ci=ci))
+    return cands, None
+
+
+def mass_change(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Mass differs from the description (payload), throughout or changing at an onset (payload drop): the
+    rotor specific force scales by m_nom / m, the angular acceleration does not (payload at the centre of mass),
+    which tells it from thrust_scale."""
+    from px4mix.gap.onset import onset_candidate
+
+    Jt = data.thrust_nom_n @ model.thrust_jacobian.T
+    x = np.zeros_like(Jt)
+    x[:, :3] = Jt[:, :3]
+    m0 = model.mass_kg
+    phys = lambda th: {"mass_kg": m0 / (1.0 + th[0]), "mass_change_kg": m0 / (1.0 + th[0]) - m0}  # noqa: E731
+    cands = [Candidate(EffectName.MASS_CHANGE, x[:, :, None], ("m0_over_m_minus_1",), (0,), 1, physical=phys)]
+    on = onset_candidate(data, x, side="before")
+    if on is not None:  # a payload dropped: heavier until the onset, as described after it
+        X, t_on, ci = on
+
+        def phys_on(th):
+            before = m0 / (1.0 + th[0])
+            return {"mass_kg": m0, "mass_before_onset_kg": before, "mass_change_kg": m0 - before}
+
+        cands.append(Candidate(EffectName.MASS_CHANGE, X, ("m0_over_m_before_minus_1",), (-1,), 2,
+                               physical=phys_on, onset_s=t_on, onset_ci=ci))
     return cands, None
 
 
@@ -232,6 +311,9 @@ LIBRARY: dict[EffectName, Callable] = {
     EffectName.MOTOR_LAG: motor_lag,
     EffectName.ACTUATOR_DELAY: actuator_delay,
     EffectName.THRUST_SCALE: thrust_scale,
+    EffectName.FRAME_DRAG: frame_drag,
+    EffectName.BLADE_FLAPPING: blade_flapping,
+    EffectName.MASS_CHANGE: mass_change,
 }
 
 

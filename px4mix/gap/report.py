@@ -72,10 +72,13 @@ def plot_overlay(keep: dict, result: dict, path: Path, seconds: float = 20.0) ->
     plt = _plt()
     data, prep, scores = keep["data"], keep["prep"], keep["scores"]
     lead = result["verdict"].get("leading", result["verdict"]["effect"])
-    win = next((s for s in scores if s.name.value == lead), None)
+    win = keep.get("set") or next((s for s in scores if s.name.value == lead), None)
+    if keep.get("set") is not None:
+        lead = " + ".join(m.name.value for m in keep["set"].members)
     meas = data.lowpass(data.meas)
     pred = data.lowpass(data.pred)
-    corr = data.lowpass(heldout_correction(prep, win)[0]) if win is not None else np.zeros_like(pred)
+    corr = np.zeros_like(pred) if win is None else data.lowpass(
+        win.heldout_correction(prep)[0] if hasattr(win, "heldout_correction") else heldout_correction(prep, win)[0])
     amp = np.sqrt(np.mean(corr[data.ok] ** 2, axis=0)) / data.noise_sigma if win is not None else np.ones(6)
     chans = np.argsort(-amp)[:3]
     # window where the fitted effect is largest (that is where before/after differ)
@@ -123,8 +126,16 @@ def _html(r: dict, plots: list[tuple[str, str]]) -> str:
     v = r["verdict"]
     e = html.escape
     head = f"<h1>Sim-to-real gap: {e(str(r.get('log', {}).get('path', '')))}</h1>"
-    verdict = (f"<h2>Verdict: {e(str(v['effect']))}" + (f" (motor {v['motor']})" if v.get("motor") is not None else "")
-               + f", confidence {v['confidence']:.2f}</h2><p>{e(v.get('reason', ''))}</p>")
+    verdict = (f"<h2>Verdict: {e(str(v['effect']))}" + (f" (motor {v['motor']}, CA_ROTOR{v.get('rotor_index')})"
+                                                         if v.get("motor") is not None else "")
+               + f", confidence {v['confidence']:.2f}</h2>"
+               + (f"<p>{e(v['summary'])}" + (f" &mdash; {100 * v['share']:.0f} % of the gap" if v.get("share") is not None
+                                             else "") + "</p>" if v.get("summary") else "")
+               + f"<p>{e(v.get('reason', ''))}</p>")
+    if v.get("also"):
+        verdict += "<p>Also:</p><ul>" + "".join(
+            f"<li>{e(a['effect'])}: {e(a.get('summary', ''))} &mdash; {100 * a['share']:.0f} % of the gap "
+            f"(CI {100 * a['share_ci'][0]:.0f}..{100 * a['share_ci'][1]:.0f} %)</li>" for a in v["also"]) + "</ul>"
     if v.get("separating_manoeuvre"):
         verdict += f"<p>Separating manoeuvre: {e(v['separating_manoeuvre'])}</p>"
     s = r.get("shrink") or {}
@@ -140,10 +151,12 @@ def _html(r: dict, plots: list[tuple[str, str]]) -> str:
                        f"{_f(rate['after'])} rad/s</p>")
     rows = "".join(
         f"<tr><td>{e(x['name'])}</td><td>{_pct(x.get('heldout_reduction'))}</td><td>{_ci(x.get('ci'))}</td>"
+        f"<td>{_pct(x.get('share')) if x.get('in_set') else '-'}</td><td>{_ci(x.get('share_ci'))}</td>"
         f"<td>{_f(x.get('bic_weight'))}</td><td>{_f(x.get('selection_freq'))}</td>"
         f"<td>{e(x.get('summary') or x.get('reason', ''))}</td></tr>" for x in r.get("effects", []))
-    table = ("<h2>Effects</h2><table border=1 cellpadding=3><tr><th>effect</th><th>held-out reduction</th><th>95 % CI"
-             "</th><th>BIC weight</th><th>bootstrap selection</th><th>parameters / why not testable</th></tr>"
+    table = ("<h2>Effects</h2><table border=1 cellpadding=3><tr><th>effect</th><th>held-out reduction alone</th>"
+             "<th>95 % CI</th><th>share of the gap in the set</th><th>95 % CI</th><th>BIC weight</th>"
+             "<th>bootstrap selection</th><th>parameters / why not testable</th></tr>"
              f"{rows}</table>")
     where = "".join(f"<li>{e(w)}</li>" for w in (r.get("where_detail") or {}).get("concentrated", []))
     where = f"<h2>Where the gap concentrates</h2><ul>{where or '<li>nowhere beyond the baseline</li>'}</ul>"

@@ -41,6 +41,19 @@ SEPARATING_MANOEUVRES = {
     frozenset({"motor_lag", "actuator_delay"}): "throttle and attitude steps or a chirp above 1/(2 pi tau): delay "
                                                 "shifts phase without attenuation, lag attenuates",
     frozenset({"motor_weak", "thrust_scale"}): "roll/pitch/yaw doublets: a weak motor unbalances one arm",
+    frozenset({"mass_change", "thrust_scale"}): "roll/pitch doublets: a thrust error scales the moments too, a "
+                                                "mass change only the specific force",
+    frozenset({"mass_change", "battery_sag"}): "hover early and late in the pack: sag tracks voltage, a mass "
+                                               "change does not",
+    frozenset({"blade_flapping", "com_offset"}): "hover, then constant-speed legs forward, backward and sideways: "
+                                                 "a CoM offset needs the same motor split in hover, the flapping "
+                                                 "moment grows with airspeed and reverses with direction",
+    frozenset({"blade_flapping", "motor_weak"}): "hover, then legs in opposite directions: a weak motor's split is "
+                                                 "there in hover, the flapping moment reverses with direction",
+    frozenset({"rotor_drag", "frame_drag"}): "constant-speed legs at 2, 5 and 10 m/s: rotor drag grows linearly "
+                                             "with airspeed, frame drag with its square",
+    frozenset({"wind", "frame_drag"}): "hover, then constant-speed legs in opposite directions: wind is a "
+                                       "world-frame bias present in hover",
 }
 
 
@@ -102,6 +115,7 @@ class Prepared:
     cands: dict[EffectName, list[Candidate]]
     stats: dict[EffectName, list[BlockStats]] = field(default_factory=dict)
     filtered: dict[EffectName, list[tuple[np.ndarray, np.ndarray | None]]] = field(default_factory=dict)
+    n_eff: float | None = None  # set by score_effects: candidates of one effect with more parameters pay BIC
 
 
 def _block_sum(x: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -139,21 +153,28 @@ def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]]) -> Pr
 
 
 def fit_effect(prep: Prepared, name: EffectName, weights: np.ndarray) -> tuple[int, np.ndarray, float]:
-    """Best candidate (index, theta, weighted SSE) of an effect on blocks weighted by ``weights`` (nb,)."""
-    best = (0, np.zeros(0), np.inf)
+    """Best candidate (index, theta, weighted SSE) of an effect on blocks weighted by ``weights`` (nb,). Once
+    ``prep.n_eff`` is known, candidates with more parameters (an onset) must pay their BIC penalty."""
+    best, best_crit = (0, np.zeros(0), np.inf), np.inf
     for i, (c, st) in enumerate(zip(prep.cands[name], prep.stats[name])):
         G = np.einsum("b,bij->ij", weights, st.G)
         h = weights @ st.h if st.h.shape[1] else np.zeros(0)
         th = solve_signed(G, h, c.sign)
         sse = float(weights @ st.sse(th))
-        if sse < best[2]:
-            best = (i, th, sse)
+        crit = sse if prep.n_eff is None else \
+            prep.n_eff * np.log(max(sse, 1e-300)) + c.n_params * np.log(prep.n_eff)
+        if crit < best_crit:
+            best, best_crit = (i, th, sse), crit
     return best
 
 
 def folds(n_blocks: int, k: int = 5) -> list[np.ndarray]:
-    """Contiguous groups of blocks (segment-blocked CV: neighbouring samples never straddle train and test)."""
-    return [f for f in np.array_split(np.arange(n_blocks), min(k, n_blocks)) if f.size]
+    """Blocked CV: whole 2 s blocks (longer than the residual's autocorrelation, so samples of one block never
+    straddle train and test), dealt to the folds in turn. Interleaved rather than contiguous groups: an effect
+    with an onset (a motor fault 3 s before the end, a payload dropped early) has all its evidence in one fifth
+    of the flight, which a contiguous fold would hold out entirely."""
+    k = min(k, n_blocks)
+    return [f for f in (np.arange(i, n_blocks, k) for i in range(k)) if f.size]
 
 
 def effective_sample_size(e: np.ndarray, max_lag: int) -> tuple[float, float]:
@@ -199,6 +220,13 @@ def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: 
     nb = prep.n_blocks
     ones = np.ones(nb)
     fl = folds(nb, n_folds)
+    max_lag = int(min(len(prep.rows) // 4, round(3.0 / prep.data.dt_s)))
+    if prep.cands:  # effective sample size after the best plain fit, so candidates can be compared by BIC
+        prep.n_eff = None
+        fits = {name: fit_effect(prep, name, ones) for name in prep.cands}
+        name0 = min(fits, key=lambda k: fits[k][2])
+        e0 = _residual_of(prep, name0, fits[name0][0], fits[name0][1])
+        prep.n_eff = effective_sample_size(e0, max_lag)[0]
     boot_idx = [rng.integers(0, nb, nb) for _ in range(n_boot)]
     boot_w = [np.bincount(b, minlength=nb).astype(float) for b in boot_idx]
     scores = []
@@ -222,7 +250,6 @@ def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: 
     # effective sample size from the best model's residual (its remaining autocorrelation is noise + filter)
     best = min(scores, key=lambda s: s.sse_full) if scores else None
     e = prep.y if best is None else residual_after(prep, best)
-    max_lag = int(min(len(prep.rows) // 4, round(3.0 / prep.data.dt_s)))
     n_eff, tau = effective_sample_size(e, max_lag)
     bic_none = n_eff * np.log(s0 / n)
     for s in scores:
@@ -242,7 +269,7 @@ def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: 
         for s in scores:
             ci, th, sse = fit_effect(prep, s.name, w)
             theta_boot[s.name].append((ci, th))
-            b = n_eff * np.log(max(sse, 1e-300) / n_b) + s.n_params * np.log(n_eff)
+            b = n_eff * np.log(max(sse, 1e-300) / n_b) + prep.cands[s.name][ci].n_params * np.log(n_eff)
             if b < best_bic:
                 best_name, best_bic = s.name.value, b
         wins[best_name] += 1
@@ -297,12 +324,16 @@ def refine_grid(prep: Prepared, s: EffectScore, n_eff: float, n: float) -> None:
 
 
 def residual_after(prep: Prepared, s: EffectScore) -> np.ndarray:
-    Xf, of = prep.filtered[s.name][s.candidate]
+    return _residual_of(prep, s.name, s.candidate, s.theta)
+
+
+def _residual_of(prep: Prepared, name: EffectName, cand: int, theta: np.ndarray) -> np.ndarray:
+    Xf, of = prep.filtered[name][cand]
     e = prep.y.copy()
     if of is not None:
         e -= of
-    if Xf is not None and s.theta.size:
-        e -= np.einsum("nck,k->nc", Xf, s.theta)
+    if Xf is not None and theta.size:
+        e -= np.einsum("nck,k->nc", Xf, theta)
     return e
 
 
@@ -364,7 +395,7 @@ def decide(scores: list[EffectScore], info: dict, rule: VerdictRule = VerdictRul
     margin = max(0.01, rule.ambiguous_reduction_gap * top.heldout_reduction)
     near = [s for s in scores if top.heldout_reduction - s.heldout_reduction <= margin]
     a = min(near, key=lambda s: s.bic)
-    motor = int(a.params["motor"]) if a.name == EffectName.MOTOR_WEAK else None
+    motor = int(round(a.params["motor"])) if a.name == EffectName.MOTOR_WEAK else None  # PX4's 1-based Motor N
     rivals = [b for b in near if b is not a and (a.selection_freq < rule.ambiguous_freq and b.selection_freq > 0.2)]
     if rivals:
         b = rivals[0]

@@ -1,6 +1,7 @@
-"""How far the gap shrinks: add the fitted effect to the nominal model and re-run on held-out blocks.
+"""How far the gap shrinks: add the fitted effect (or the selected set of effects) to the nominal model and
+re-run on held-out blocks.
 
-For every cross-validation fold the effect is fitted on the other folds only, then added to the model on the
+For every cross-validation fold the effects are fitted on the other folds only, then added to the model on the
 held-out fold: one-step residual RMS and open-loop replay RMSE are compared before and after.
 """
 
@@ -28,9 +29,11 @@ def heldout_correction(prep: Prepared, score: EffectScore) -> tuple[np.ndarray, 
     return corr, mask
 
 
-def shrink(prep: Prepared, model: NominalModel, score: EffectScore, *, window_s: float = 1.0) -> dict:
+def shrink(prep: Prepared, model: NominalModel, score, *, window_s: float = 1.0) -> dict:
+    """``score``: one EffectScore, or a px4mix.gap.multi.SetFit (the whole selected set)."""
     data = prep.data
-    corr, mask = heldout_correction(prep, score)
+    corr, mask = score.heldout_correction(prep) if hasattr(score, "heldout_correction") else \
+        heldout_correction(prep, score)
     test = score.test_sse_blocks
     n = len(prep.rows) * prep.y.shape[1]
     rms_before = float(np.sqrt(prep.s0.sum() / n))

@@ -1,5 +1,6 @@
-"""A small open-loop generator of logs with one injected effect of known magnitude, for unit tests of the
-residual, regressor and selection machinery. States are smooth random trajectories (kinematically consistent:
+"""A small open-loop generator of logs with injected effects of known magnitude (one, or a list of
+``(name, params)`` for several at once; ``start`` / ``drop_s`` make a motor fault or a payload drop
+mid-flight), for unit tests of the residual, regressor and selection machinery. States are smooth random trajectories (kinematically consistent:
 rates from the attitude, position from the velocity); measured specific force and angular acceleration come from
 the nominal equations plus the effect (formulas from px4mix.sim.effects) plus white sensor noise. It is not a
 flight simulator: the acceptance runs on px4mix.sim (tools/gap_benchmark.py).
@@ -12,7 +13,7 @@ import numpy as np
 from px4mix.flightlog import FlightLog, FlightSegments, LogMetadata, Signal, SignalName
 from px4mix.frames import euler_from_quat, quat_conjugate, quat_from_euler, quat_multiply
 from px4mix.gap.nominal import first_order_lag, interval_average, nominal_from_vehicle
-from px4mix.sim.effects import (frame_drag_force, ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
+from px4mix.sim.effects import (blade_flapping_moment, frame_drag_force, ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
                                 rotor_geometry_for_ground_effect)
 from px4mix.vehicle import VehicleDescription, preset
 
@@ -30,11 +31,18 @@ def _smooth(rng, n, dt, tc_s, scale, k=1):
     return scale * y / max(float(np.std(y)), 1e-12)
 
 
-def synthetic_flight(effect: str | None = None, params: dict | None = None, *, vehicle: VehicleDescription | None = None,
+def _effect_list(effect, params) -> list[tuple[str, dict]]:
+    if effect is None:
+        return []
+    if isinstance(effect, str):
+        return [(effect, dict(params or {}))]
+    return [(e, dict(q or {})) for e, q in effect]
+
+
+def synthetic_flight(effect: str | list | None = None, params: dict | None = None, *, vehicle: VehicleDescription | None = None,
                      duration_s: float = 90.0, rate_hz: float = 200.0, seed: int = 0, accel_noise: float = 0.05,
                      gyro_noise: float = 0.003, fast_excitation: bool = True) -> FlightLog:
     v = vehicle or preset("sih_quadx")
-    p = dict(params or {})
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz
     n = int(duration_s * rate_hz)
@@ -62,24 +70,28 @@ def synthetic_flight(effect: str | None = None, params: dict | None = None, *, v
     u = np.clip(hover + _smooth(rng, n, dt, 0.3, 0.06) + fast + _smooth(rng, n, dt, 0.1, 0.006, v.rotor_count),
                 0.02, 1.0)
     volt = np.full(n, v.battery.v_full_v)
+    effs = _effect_list(effect, params)
+    names = [e for e, _ in effs]
+    P = {e: dict(q) for e, q in effs}
     rel_cmd = u
-    if effect == "actuator_delay":
-        d = int(round(p.get("delay_s", 0.03) / dt))
+    if "actuator_delay" in P:
+        d = int(round(P["actuator_delay"].get("delay_s", 0.03) / dt))
         rel_cmd = np.vstack([np.repeat(u[:1], d, axis=0), u[:-d]]) if d else u
-    tau = p.get("tau_s", model.motor_tau_s) if effect == "motor_lag" else model.motor_tau_s
+    tau = P["motor_lag"].get("tau_s", model.motor_tau_s) if "motor_lag" in P else model.motor_tau_s
     ta = v.max_thrust_n * first_order_lag(model.rel_thrust(rel_cmd), dt, tau)
-    if effect == "battery_sag":
+    if "battery_sag" in P:
         ocv = np.linspace(4.2, 3.75, n) * v.battery.n_cells
         current = ta.sum(axis=1) * 1.2
-        volt = ocv - current * v.battery.r_internal_ohm * p.get("r_scale", 4.0)
+        volt = ocv - current * v.battery.r_internal_ohm * P["battery_sag"].get("r_scale", 4.0)
         ta = ta * (volt / v.battery.v_full_v)[:, None]
     T = ta.copy()
-    if effect == "thrust_scale":
-        T *= 1.0 + p.get("eps", -0.08)
-    if effect == "motor_weak":
-        T[:, p.get("motor", 2)] *= p.get("eta", 0.8)
-    if effect == "ground_effect":
-        if p.get("model", "sanchez_cuevas") == "cheeseman_bennett":
+    if "thrust_scale" in P:
+        T *= 1.0 + P["thrust_scale"].get("eps", -0.08)
+    if "motor_weak" in P:  # PX4's 1-based Motor N; "start" (s): the efficiency drops then (a fault mid-flight)
+        pp = P["motor_weak"]
+        T[:, pp.get("motor", 3) - 1] *= np.where(t >= pp.get("start", 0.0), pp.get("eta", 0.8), 1.0)
+    if "ground_effect" in P:
+        if P["ground_effect"].get("model", "sanchez_cuevas") == "cheeseman_bennett":
             ratio = ground_effect_cheeseman_bennett(height, R)
         else:
             d_m, b_m = rotor_geometry_for_ground_effect(v.rotor_positions_frd_m)
@@ -89,20 +101,32 @@ def synthetic_flight(effect: str | None = None, params: dict | None = None, *, v
     T = interval_average(T)  # measured accelerations are interval means (the recorder's and PX4's semantics)
     ta = interval_average(ta)
     meas = model.predict(T, vel, Rm, w)
-    if effect == "rotor_drag":
-        vb = np.einsum("nji,nj->ni", Rm, vel)
-        vb[:, 2] = 0.0
-        omega = OMEGA_MAX_RADPS * np.sqrt(ta / v.max_thrust_n)
-        meas[:, :3] += -p.get("c", 1.5e-4) * omega.sum(axis=1)[:, None] * vb / v.mass_kg
-    if effect == "wind":
-        hd = np.radians(p.get("heading_deg", 60.0))
-        wind_ned = p.get("speed", 4.0) * np.array([np.cos(hd), np.sin(hd), 0.0])
-        wind_ned = wind_ned + _smooth(rng, n, dt, 5.0, p.get("gust_sigma", 0.3), 3)
-        f_ned = frame_drag_force(vel - wind_ned, p.get("drag_c", 0.03))
+    vb = np.einsum("nji,nj->ni", Rm, vel)
+    omega = OMEGA_MAX_RADPS * np.sqrt(ta / v.max_thrust_n)
+    if "mass_change" in P:  # payload mass_kg carried until drop_s (inf: throughout); moments unchanged
+        pp = P["mass_change"]
+        m_true = v.mass_kg + np.where(t < pp.get("drop_s", np.inf), pp.get("mass_kg", 0.2), 0.0)
+        meas[:, :3] = (meas[:, :3] - np.einsum("nji,nj->ni", Rm, -model.drag_linear_n_per_mps * vel) / v.mass_kg) \
+            * (v.mass_kg / m_true)[:, None]
+    if "rotor_drag" in P:
+        vp = vb.copy()
+        vp[:, 2] = 0.0
+        meas[:, :3] += -P["rotor_drag"].get("c", 1.5e-4) * omega.sum(axis=1)[:, None] * vp / v.mass_kg
+    if "frame_drag" in P:
+        meas[:, :3] += frame_drag_force(vb, P["frame_drag"].get("c", 0.03)) / v.mass_kg
+    if "blade_flapping" in P:
+        M = blade_flapping_moment(omega, vb, P["blade_flapping"].get("k_flap", 2e-5), v.rotor_axes_frd.mean(axis=0))
+        meas[:, 3:] += np.linalg.solve(v.inertia_matrix, M.T).T
+    if "wind" in P:
+        pp = P["wind"]
+        hd = np.radians(pp.get("heading_deg", 60.0))
+        wind_ned = pp.get("speed", 4.0) * np.array([np.cos(hd), np.sin(hd), 0.0])
+        wind_ned = wind_ned + _smooth(rng, n, dt, 5.0, pp.get("gust_sigma", 0.3), 3)
+        f_ned = frame_drag_force(vel - wind_ned, pp.get("drag_c", 0.03))
         meas[:, :3] += np.einsum("nji,nj->ni", Rm, f_ned) / v.mass_kg
-    if effect == "com_offset":
+    if "com_offset" in P:
         F = T @ v.rotor_axes_frd
-        com = np.array([p.get("x", 0.02), p.get("y", 0.0), 0.0])
+        com = np.array([P["com_offset"].get("x", 0.02), P["com_offset"].get("y", 0.0), 0.0])
         meas[:, 3:] += np.linalg.solve(v.inertia_matrix, (-np.cross(com[None, :], F)).T).T
     # measured signals
     f_meas = meas[:, :3] + accel_noise * rng.standard_normal((n, 3))
@@ -120,7 +144,7 @@ def synthetic_flight(effect: str | None = None, params: dict | None = None, *, v
            Signal.make(SignalName.DISTANCE_TO_GROUND, t, height, src),
            Signal.make(SignalName.BATTERY_VOLTAGE, t, volt + 0.02 * rng.standard_normal(n), src),
            Signal.make(SignalName.EULER, t, euler_from_quat(q), src)]
-    meta = LogMetadata(path=f"synthetic:{effect or 'none'}:{seed}", source_format="synthetic", autopilot="px4",
+    meta = LogMetadata(path=f"synthetic:{'+'.join(names) or 'none'}:{seed}", source_format="synthetic", autopilot="px4",
                        vehicle_type="multicopter", rotor_count=v.rotor_count, params=dict(v.params))
     return FlightLog({s.name: s for s in sig}, meta, FlightSegments(armed=[(0.0, t[-1])], in_air=[(0.0, t[-1])],
                                                                    in_air_source="synthetic"))

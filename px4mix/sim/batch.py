@@ -39,7 +39,7 @@ def random_effects(seed: int, duration_s: float, n_motors: int, base: Sequence[E
         EffectName.WIND: lambda: {"speed": u(0.0, 8.0), "heading_deg": u(0, 360), "gust_sigma": u(0.0, 1.5)},
         EffectName.BATTERY_SAG: lambda: {"soc0": u(0.5, 1.0), "capacity_mah": u(1500, 5000)},
         EffectName.MOTOR_LAG: lambda: {"tau_s": u(0.03, 0.1)},
-        EffectName.MOTOR_WEAK: lambda: {"motor": int(rng.integers(n_motors)), "eta": u(0.7, 0.95),
+        EffectName.MOTOR_WEAK: lambda: {"motor": int(rng.integers(n_motors)) + 1, "eta": u(0.7, 0.95),
                                         "start": u(0.0, 0.8) * duration_s},
         EffectName.COM_OFFSET: lambda: {"x": u(-0.03, 0.03), "y": u(-0.03, 0.03)},
         EffectName.THRUST_SCALE: lambda: {"eps": u(-0.1, 0.1)},

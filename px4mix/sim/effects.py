@@ -31,6 +31,7 @@ class EffectName(str, enum.Enum):
     THRUST_SCALE = "thrust_scale"
     ACTUATOR_DELAY = "actuator_delay"
     PAYLOAD_DROP = "payload_drop"
+    BLADE_FLAPPING = "blade_flapping"
 
     def __str__(self) -> str:
         return self.value
@@ -66,6 +67,11 @@ class TranslationalLiftParams:
 
 
 @dataclass(frozen=True)
+class BladeFlappingParams:
+    k_flap: float = 1e-5  # N m / ((rad/s) (m/s)), flapping moment per rotor speed and airspeed (RotorPy k_flap)
+
+
+@dataclass(frozen=True)
 class WindParams:
     speed: float = 3.0  # m/s, mean horizontal wind speed
     heading_deg: float = 0.0  # deg, direction the air moves toward (0 north, 90 east)
@@ -91,7 +97,7 @@ class MotorLagParams:
 
 @dataclass(frozen=True)
 class MotorWeakParams:
-    motor: int = 0  # 0-based motor index (CA_ROTORn order)
+    motor: int = 1  # PX4's 1-based Motor N (QGroundControl, MAV_CMD_DO_MOTOR_TEST); CA_ROTOR{motor - 1}
     eta: float = 0.8  # 1, thrust efficiency of that motor (0 = failed)
 
 
@@ -131,6 +137,7 @@ PARAMS: dict[EffectName, type] = {
     EffectName.THRUST_SCALE: ThrustScaleParams,
     EffectName.ACTUATOR_DELAY: ActuatorDelayParams,
     EffectName.PAYLOAD_DROP: PayloadDropParams,
+    EffectName.BLADE_FLAPPING: BladeFlappingParams,
 }
 REPEATABLE = {EffectName.MOTOR_WEAK}  # several motors can be weak at once; other effects appear at most once
 
@@ -206,8 +213,8 @@ def make_effect(name: str, values: Mapping[str, Any] | None = None, *, where: st
 def _validate(e: Effect, where: str) -> None:
     p = e.params
     bad = None
-    if e.name == EffectName.MOTOR_WEAK and not (0.0 <= p.eta <= 1.5 and p.motor >= 0):
-        bad = "needs motor >= 0 and 0 <= eta <= 1.5"
+    if e.name == EffectName.MOTOR_WEAK and not (0.0 <= p.eta <= 1.5 and p.motor >= 1):
+        bad = "needs motor >= 1 (PX4's 1-based Motor N) and 0 <= eta <= 1.5"
     elif e.name == EffectName.MOTOR_LAG and not p.tau_s > 0:
         bad = "tau_s must be > 0"
     elif e.name == EffectName.ACTUATOR_DELAY and not 0 <= p.delay_s <= 0.5:
@@ -222,6 +229,8 @@ def _validate(e: Effect, where: str) -> None:
         bad = "needs speed >= 0, gust_sigma >= 0, gust_length > 0"
     elif e.name in (EffectName.ROTOR_DRAG, EffectName.FRAME_DRAG) and not p.c >= 0:
         bad = "c must be >= 0"
+    elif e.name == EffectName.BLADE_FLAPPING and not p.k_flap >= 0:
+        bad = "k_flap must be >= 0"
     if bad:
         raise ConfigError(f"{where}: {e.name.value}: {bad}")
 
@@ -300,6 +309,17 @@ def frame_drag_force(v_air_mps, c: float) -> np.ndarray:
     """Quadratic body drag F = -|v_air| C v_air (C ~ 0.5e-2..1e-2 N/(m/s)^2), in the frame of ``v_air``."""
     v = np.asarray(v_air_mps, dtype=float)
     return -c * np.linalg.norm(v, axis=-1, keepdims=True) * v
+
+
+def blade_flapping_moment(rotor_speed_radps, v_air_frd_mps, k_flap: float,
+                          axis_frd=(0.0, 0.0, -1.0)) -> np.ndarray:
+    """Blade-flapping (rotor-drag) moment M = -k_flap sum_i omega_i (v_air x a), a the rotor thrust axis, in the
+    body frame (RotorPy ``Multirotor.compute_body_wrench``: M_flap = -k_flap omega_i hat(v_i) e3; Mahony, Kumar
+    and Corke 2012). An airspeed along body x with rotors thrusting up (a = -z FRD) gives a moment about y
+    proportional to speed: the rotor discs tilt away from the relative wind. Returns (..., 3) N m."""
+    v = np.asarray(v_air_frd_mps, dtype=float)
+    a = np.broadcast_to(np.asarray(axis_frd, dtype=float), v.shape)
+    return -k_flap * np.sum(rotor_speed_radps, axis=-1, keepdims=True) * np.cross(v, a)
 
 
 def translational_lift(v_perp_mps, k_h: float) -> np.ndarray:

@@ -6,7 +6,8 @@ costs a fixed handful of numpy calls and effects that are off everywhere cost no
      exp(-dt/tau) (SIH_T_TAU or motor_lag) -> rotor speed omega = omega_max sqrt(T/T_max);
   2. per-rotor thrust x eta (motor_weak) x (1+eps) (thrust_scale) x ground-effect ratio at the rotor's height,
      + translational lift; moments from the vehicle's wrench matrix (p x a - km a), + CoM-offset moment;
-  3. rotor drag (body) and frame drag (world) on the air-relative velocity (wind = mean + Dryden gusts);
+  3. rotor drag (body), blade-flapping moment (body) and frame drag (world) on the air-relative velocity
+     (wind = mean + Dryden gusts);
   4. RK4 with these held over the step, ground contact; once per controller period the battery (SOC,
      terminal voltage, current).
 Aerodynamic terms (2's ground effect and lift, 3) are refreshed once per controller period (4 ms) and held over
@@ -130,6 +131,8 @@ class Plant:
                 row["fd_c"] = p.c
             elif e.name == EffectName.TRANSLATIONAL_LIFT:
                 row["lift"] = p.k_h
+            elif e.name == EffectName.BLADE_FLAPPING:
+                row["flap"] = p.k_flap
             elif e.name == EffectName.WIND:
                 row["wind_on"] = True
                 row["wind_mean"] = mean_wind_ned(p.speed, p.heading_deg, p.down)
@@ -145,9 +148,9 @@ class Plant:
             elif e.name == EffectName.MOTOR_LAG:
                 row["tau"] = p.tau_s
             elif e.name == EffectName.MOTOR_WEAK:
-                if p.motor < n:
+                if 1 <= p.motor <= n:  # PX4's 1-based Motor N -> rotor index motor - 1
                     eta = np.ones(n) if eta is None else eta
-                    eta[p.motor] *= p.eta
+                    eta[p.motor - 1] *= p.eta
             elif e.name == EffectName.COM_OFFSET:
                 row["com"] = (p.x, p.y, p.z)
             elif e.name == EffectName.THRUST_SCALE:
@@ -171,7 +174,8 @@ class Plant:
         if initial:
             self._cfg = cfg = {
                 "ge_model": np.zeros(B, dtype=int), "ge_kb": np.full(B, 2.0), "ge_zmin": np.full(B, 0.5),
-                "rd_c": np.zeros(B), "fd_c": np.zeros(B), "lift": np.zeros(B), "wind_mean": np.zeros((B, 3)),
+                "rd_c": np.zeros(B), "fd_c": np.zeros(B), "lift": np.zeros(B), "flap": np.zeros(B),
+                "wind_mean": np.zeros((B, 3)),
                 "g_sig": np.zeros(B), "g_len": np.full(B, 20.0), "wind_on": np.zeros(B, dtype=bool),
                 "bat_on": np.zeros(B, dtype=bool), "bat_r": np.full(B, v.battery.r_internal_ohm),
                 "bat_cap": np.full(B, v.battery.capacity_mah * 3.6),  # A s
@@ -217,6 +221,8 @@ class Plant:
             self._ge_table = (z, r)  # np.interp holds the last value above the table: < 1e-4 from 1 there
             self._ge_table_for = self._ge_uniform
         self.rd_c, self.fd_c, self.lift_k = rd_c[:, None], fd_c[:, None], lift[:, None]
+        self.flap_k = cfg["flap"][:, None].copy()
+        self.any_flap = bool(self.flap_k.any())
         self._neg_rd_c, self._neg_fd_c = -self.rd_c, -self.fd_c
         self.any_rd, self.any_fd, self.any_lift = bool(rd_c.any()), bool(fd_c.any()), bool(lift.any())
         self.wind_mean, self.wind_on, self.any_wind = wind_mean, wind_on, bool(wind_on.any())
@@ -349,7 +355,7 @@ class Plant:
             self.ge_ratio = ratio
             mult = ratio if mult is None else mult * ratio
         self._mult, self._add, self._f_frd, self._f_ned, self._m_extra = mult, None, None, None, None
-        if not (self.any_rd or self.any_fd or self.any_lift):
+        if not (self.any_rd or self.any_fd or self.any_lift or self.any_flap):
             return
         if self.any_wind:
             if gust_noise is not None:  # exact OU update over the steps since the last refresh
@@ -374,6 +380,10 @@ class Plant:
                   (self.rotor_speed[:, None, :] @ self._sum_lever_b)[:, 0, :])
             self._f_frd = self._neg_rd_c * sl[:, 0:1] * v_perp  # rotor_drag_force
             self._m_extra = self._neg_rd_c * cross(sl[:, 1:4], v_perp)  # sum_i (p_i - c) x F_i
+        if self.any_flap:  # blade_flapping_moment on the air velocity in body axes (its axial part drops out)
+            v_b = (v_air[:, None, :] @ R_flat.reshape(-1, 3, 3))[:, 0, :]
+            m = -self.flap_k * self.rotor_speed.sum(axis=1, keepdims=True) * np.cross(v_b, self.mean_axis)
+            self._m_extra = m if self._m_extra is None else self._m_extra + m
         if self.any_fd:
             self._f_ned = np.sqrt((v_air * v_air).sum(axis=1, keepdims=True)) * self._neg_fd_c * v_air  # frame_drag_force
 

@@ -127,9 +127,9 @@ def simulate_batch(scenario: Scenario, effects_per_vehicle: Sequence[Sequence[Ef
     for effs in effects_per_vehicle:
         check_effect_list(list(effs))
         for e in effs:
-            if e.name == EffectName.MOTOR_WEAK and e.params.motor >= v.rotor_count:
+            if e.name == EffectName.MOTOR_WEAK and e.params.motor > v.rotor_count:
                 raise ConfigError(f"motor_weak: motor={e.params.motor} but vehicle '{v.name}' has motors "
-                                  f"0..{v.rotor_count - 1}")
+                                  f"1..{v.rotor_count} (PX4's 1-based Motor N)")
     sub = int(round(phys.rate_hz / phys.controller_rate_hz))
     dt_c = 1.0 / phys.controller_rate_hz
     track = compile_mission(sc, dt_c)

@@ -1,0 +1,115 @@
+"""Several effects at once, faults with an onset, the new effects and PX4 motor numbering, on synthetic logs of
+known truth (px4mix.gap.synthetic); and the calibration arithmetic (reliability table, ECE)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from px4mix.gap import diagnose_gap
+from px4mix.gap.calibration import expected_calibration_error, fit_logistic, reliability_table
+from px4mix.gap.onset import scan
+from px4mix.gap.residuals import prepare
+from px4mix.gap.nominal import nominal_from_vehicle
+from px4mix.gap.synthetic import synthetic_flight
+from px4mix.vehicle import preset
+
+
+def _diag(effects, seed=1, duration_s=64.0):
+    return diagnose_gap(synthetic_flight(effects, seed=seed, duration_s=duration_s, rate_hz=100.0), n_boot=30)
+
+
+def test_two_effects_are_both_named_with_shares_and_px4_motor_numbers():
+    r = _diag([("wind", {"speed": 4.0, "heading_deg": 60.0}), ("motor_weak", {"motor": 2, "eta": 0.85})])
+    v = r["verdict"]
+    assert v["effect"] == "wind" and v["motor"] is None
+    assert [a["effect"] for a in v["also"]] == ["motor_weak"]
+    weak = v["also"][0]
+    assert weak["motor"] == 2 and weak["rotor_index"] == 1  # Motor 2 is CA_ROTOR1
+    assert weak["params"]["efficiency"] == pytest.approx(0.85, abs=0.01)
+    assert weak["onset_s"] is None and v["onset_s"] is None
+    assert set(weak) >= {"effect", "motor", "share", "params", "onset_s"}
+    # shares are Shapley values of the held-out reduction: they add up to the set's reduction, each in its CI
+    total = v["share"] + weak["share"]
+    assert total == pytest.approx(1.0 - r["shrink"]["after"] ** 2 / r["shrink"]["before"] ** 2, abs=0.01)
+    assert v["share"] > weak["share"] > 0.1
+    for s, ci in ((v["share"], v["share_ci"]), (weak["share"], weak["share_ci"])):
+        assert ci[0] <= s <= ci[1]
+    e = {x["name"]: x for x in r["effects"] if "share" in x}
+    assert e["wind"]["in_set"] and e["motor_weak"]["in_set"] and not e["com_offset"]["in_set"]
+    assert e["com_offset"]["share"] == 0.0
+    # the set shrinks the gap further than the primary alone
+    assert r["shrink"]["fraction"] > 0.8 and r["shrink"]["effects"] == ["wind", "motor_weak"]
+
+
+def test_one_effect_stops_at_one():
+    r = _diag([("com_offset", {"x": 0.02})], seed=3)
+    assert r["verdict"]["effect"] == "com_offset" and r["verdict"]["also"] == []
+    fwd = r["selection"]["forward"]
+    assert fwd[0]["added"] == "com_offset" and fwd[1]["accepted"] is False
+
+
+def test_motor_fault_mid_flight_has_its_onset():
+    r = _diag([("motor_weak", {"motor": 1, "eta": 0.7, "start": 30.0})])
+    v = r["verdict"]
+    assert v["effect"] == "motor_weak" and v["motor"] == 1 and v["rotor_index"] == 0
+    assert v["onset_s"] == pytest.approx(30.0, abs=0.5)
+    assert r["shrink"]["fraction"] > 0.8
+    assert "motor 1 (CA_ROTOR0) efficiency 0.70" in v["summary"] and "from t = 30.0" in v["summary"]
+    e = next(x for x in r["effects"] if x["name"] == "motor_weak")
+    assert e["onset_s"] == pytest.approx(30.0, abs=0.5)
+    lo, hi = e["onset_ci"]["ci95"]
+    assert lo <= 30.0 <= hi + 0.05
+
+
+def test_payload_drop_is_a_mass_change_with_an_onset_and_a_steady_one_is_not():
+    r = _diag([("mass_change", {"mass_kg": 0.15, "drop_s": 25.0})])
+    v = r["verdict"]
+    assert v["effect"] == "mass_change" and v["onset_s"] == pytest.approx(25.0, abs=0.5)
+    p = next(x for x in r["effects"] if x["name"] == "mass_change")["params"]
+    assert p["mass_before_onset_kg"] == pytest.approx(1.15, abs=0.01)
+    r = _diag([("mass_change", {"mass_kg": 0.12})], seed=2)
+    assert r["verdict"]["effect"] == "mass_change" and r["verdict"]["onset_s"] is None
+    p = next(x for x in r["effects"] if x["name"] == "mass_change")["params"]
+    assert p["mass_kg"] == pytest.approx(1.12, abs=0.01)
+
+
+@pytest.mark.parametrize("effect,params,key,value", [
+    ("blade_flapping", {"k_flap": 2e-5}, "k_flap_nm_per_mps_per_rotor_at_max_speed", 2e-5 * 1000.0),
+    ("frame_drag", {"c": 0.03}, "c_quad_n_per_mps2", 0.03),
+])
+def test_new_aerodynamic_effects_are_named_and_recovered(effect, params, key, value):
+    r = _diag([(effect, params)], seed=4)
+    assert r["verdict"]["effect"] == effect
+    best = next(x for x in r["effects"] if x["name"] == effect)
+    assert best["params"][key] == pytest.approx(value, rel=0.05)  # synthetic omega_max = 1000 rad/s
+
+
+def test_onset_scan_finds_a_step_in_noise():
+    v = preset("sih_quadx")
+    flog = synthetic_flight([("motor_weak", {"motor": 4, "eta": 0.8, "start": 41.3})], seed=5, duration_s=60.0,
+                            rate_hz=100.0)
+    model = nominal_from_vehicle(v, "preset")
+    d = prepare(flog, model)
+    x = d.thrust_nom_n[:, 3:4] * model.thrust_jacobian[:, 3][None, :]
+    s = scan(d, x, "after")
+    assert s["onset_s"] == pytest.approx(41.3, abs=0.1)
+    assert s["theta"] == pytest.approx(-0.2, abs=0.01)
+    before = scan(d, x, "before")  # "weak until t" explains the weak stretch only with the wrong sign structure
+    assert before is None or before["reduction"] < 0.5 * s["reduction"]
+
+
+def test_reliability_table_and_ece():
+    conf = np.array([0.95] * 20 + [0.55] * 20)
+    right = np.array([1] * 19 + [0] + [1] * 11 + [0] * 9, dtype=bool)
+    tab = reliability_table(conf, right, bins=(0.0, 0.5, 0.9, 1.0))
+    assert [b["n"] for b in tab] == [0, 20, 20]
+    assert tab[2]["accuracy"] == pytest.approx(0.95) and tab[1]["accuracy"] == pytest.approx(0.55)
+    assert expected_calibration_error(conf, right, bins=(0.0, 0.5, 0.9, 1.0)) == pytest.approx(0.0, abs=1e-12)
+    assert expected_calibration_error(np.full(40, 0.99), right) == pytest.approx(0.99 - 30 / 40)
+    # logistic recalibration of an over-confident score recovers the true rate
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-3, 3, 4000)
+    y = rng.uniform(size=x.size) < 1 / (1 + np.exp(-(0.5 + 0.4 * x)))
+    b = fit_logistic(x[:, None], y)
+    assert b == pytest.approx([0.5, 0.4], abs=0.12)
