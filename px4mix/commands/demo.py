@@ -3,7 +3,7 @@
 Each step is the px4mix command a user would type, run in this process and printed before it runs:
 simulate a rich flight with effects a static thrust curve cannot capture, inspect it, fit the four mixers,
 export the neural mixer as fixed-point C and verify it, fly it over MAVLink against PX4's mixer and the float
-model, then diagnose the sim-to-real gap of a second flight whose effect is withheld from the diagnoser.
+model, then diagnose the sim-to-real gap of a second flight whose two effects are withheld from the diagnoser.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from px4mix.io import atomic_write_text
 
 SCENARIO = "fit_and_diagnose"
 FIT_EFFECTS = "ground_effect,rotor_drag,battery_sag:capacity_mah=1500"
-WITHHELD_EFFECT = "motor_weak:motor=2:eta=0.85"
+# two effects withheld from the diagnoser; Motor 3 is PX4's 1-based number (CA_ROTOR2), as gap prints it
+WITHHELD_EFFECT = "motor_weak:motor=3:eta=0.85,wind:speed=4:heading_deg=60"
 
 
 def register(sub) -> None:
@@ -56,9 +57,9 @@ def plan(out: Path, vectors: int) -> list[Step]:
              ["verify", s(out / "export"), "--vectors", s(vectors)]),
         Step("fly PX4's mixer, the float model and the exported C over MAVLink",
              ["loopback-test", s(out / "export"), "--mission", "short", "--out", s(out / "loopback")]),
-        Step(f"simulate a second flight with an effect withheld from the diagnoser ({WITHHELD_EFFECT})",
+        Step(f"simulate a second flight with two effects withheld from the diagnoser ({WITHHELD_EFFECT})",
              ["sim", SCENARIO, "--out", s(withheld), "--effects", WITHHELD_EFFECT, "--seed", "2"]),
-        Step("diagnose the sim-to-real gap of that flight",
+        Step("diagnose the sim-to-real gap of that flight: a primary effect plus secondaries, PX4 motor numbers",
              ["gap", s(withheld), "--json", s(out / "gap.json"), "--report", s(out / "gap")]),
     ]
 

@@ -17,6 +17,11 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _pct(x: float) -> str:
+    """Shares span 1e-3 (a wind next to a weak motor's moment) to 1: two significant digits below 10 %."""
+    return f"{100 * x:.2g} %" if abs(x) < 0.1 else f"{100 * x:.0f} %"
+
+
 def run(args) -> int:
     from px4mix.errors import ConfigError
     from px4mix.gap.diagnose import diagnose_gap
@@ -36,13 +41,13 @@ def run(args) -> int:
     v = result["verdict"]
     print(f"verdict: {v['effect']}" + (f" (motor {v['motor']}, CA_ROTOR{v['rotor_index']})"
                                        if v.get("motor") is not None else "")
-          + f"  confidence {v['confidence']:.2f}" + (f"  share of the gap {100 * v['share']:.0f} %"
+          + f"  confidence {v['confidence']:.2f}" + (f"  share of the gap {_pct(v['share'])}"
                                                      if v.get("share") is not None else ""))
     if v.get("summary"):
         print(f"  {v['effect']}: {v['summary']}")
     for a in v.get("also", []):
-        print(f"  also {a['effect']}: {a['summary']}  (share {100 * a['share']:.0f} %, "
-              f"CI {100 * a['share_ci'][0]:.0f}..{100 * a['share_ci'][1]:.0f} %)")
+        print(f"  also {a['effect']}: {a['summary']}  (share of the gap {_pct(a['share'])}, "
+              f"CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):
         print(f"  separate them with: {v['separating_manoeuvre']}")

@@ -27,8 +27,11 @@ GRID_NEIGHBOURS = 2  # grid effects (lag, delay) try their best single candidate
 @dataclass(frozen=True)
 class SelectionRule:
     max_effects: int = 3
-    min_gain_of_gap: float = 0.02  # a secondary must cut the held-out residual by this fraction of the nominal one
-    min_gain_of_rest: float = 0.10  # ... and by this fraction of what the set before it left
+    # a secondary must cut the held-out residual by this fraction of the nominal one: small, because one large
+    # effect (a weak motor's moment is ~40x the noise) can hold 99.8 % of the residual power while a 4 m/s wind
+    # is plain to see in what it leaves
+    min_gain_of_gap: float = 0.001
+    min_gain_of_rest: float = 0.15  # ... and by this fraction of what the set before it left
     min_boot_positive: float = 0.95  # ... in this fraction of block-bootstrap resamples of the held-out gain
 
 

@@ -134,8 +134,8 @@ def _html(r: dict, plots: list[tuple[str, str]]) -> str:
                + f"<p>{e(v.get('reason', ''))}</p>")
     if v.get("also"):
         verdict += "<p>Also:</p><ul>" + "".join(
-            f"<li>{e(a['effect'])}: {e(a.get('summary', ''))} &mdash; {100 * a['share']:.0f} % of the gap "
-            f"(CI {100 * a['share_ci'][0]:.0f}..{100 * a['share_ci'][1]:.0f} %)</li>" for a in v["also"]) + "</ul>"
+            f"<li>{e(a['effect'])}: {e(a.get('summary', ''))} &mdash; {_pct(a['share'])} of the gap "
+            f"(CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})</li>" for a in v["also"]) + "</ul>"
     if v.get("separating_manoeuvre"):
         verdict += f"<p>Separating manoeuvre: {e(v['separating_manoeuvre'])}</p>"
     s = r.get("shrink") or {}
@@ -175,7 +175,9 @@ def _f(x) -> str:
 
 
 def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.1f} %"
+    if x is None:
+        return "-"
+    return f"{100 * x:.2g} %" if abs(x) < 0.01 else f"{100 * x:.1f} %"
 
 
 def _ci(ci) -> str:

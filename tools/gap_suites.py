@@ -1,0 +1,296 @@
+#!/usr/bin/env python3
+"""Issue-11 suites for `px4mix gap` on px4mix's own generator: one effect at a time, two effects at once and
+faults with an onset, each flight written as a ULog with the nominal parameters only (effects withheld), read back
+and diagnosed. Prints top-1 (primary), recall of every true effect in the reported set, `none` false positives,
+onset error, held-out shrink, time per 3 minutes of log, and the reliability table + ECE of the confidence.
+
+--perturbed: another vehicle (quad500), physics at 1000 Hz, sensor noise x0.5..2, Cheeseman-Bennett ground
+effect, stronger gusts (tools/gap_benchmark.py's perturbations). --json keeps every row (the calibration fit in
+px4mix.gap.confidence reads them: python tools/gap_suites.py --fit-calibration rows.json ...).
+
+  python tools/gap_suites.py --suite two --missions 2 --perturbed --json two.json
+  python tools/gap_suites.py --fit-calibration a.json b.json          # logistic fit of the confidence evidence
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("gap_benchmark", HERE / "gap_benchmark.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["gap_benchmark"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+SINGLE = ["thrust_scale", "motor_weak", "com_offset", "ground_effect", "rotor_drag", "frame_drag", "wind",
+          "battery_sag", "motor_lag", "actuator_delay", "blade_flapping", "mass_change"]
+# pairs whose members a rich flight can tell apart (not nested: wind nests the drags, battery_sag thrust_scale)
+PAIRS = [("wind", "motor_weak"), ("com_offset", "thrust_scale"), ("ground_effect", "motor_weak"),
+         ("rotor_drag", "com_offset"), ("battery_sag", "motor_weak"), ("blade_flapping", "thrust_scale"),
+         ("mass_change", "com_offset"), ("actuator_delay", "wind"), ("motor_lag", "com_offset"),
+         ("frame_drag", "motor_weak")]
+ONSET = ["motor_fault", "payload_drop"]
+
+
+def draw(bench, name: str, rng, n_motors: int, perturbed: bool, duration_s: float):
+    """(sim effects, truth labels) for one named case; onset cases carry onset_s in sim time."""
+    if name == "motor_fault":
+        m = int(rng.integers(n_motors)) + 1
+        start = float(rng.uniform(0.35, 0.8) * duration_s)
+        e = bench.make_effect("motor_weak", {"motor": m, "eta": float(rng.uniform(0.6, 0.85)), "start": start})
+        return [e], [{"effect": "motor_weak", "motor": m, "onset_s": start}]
+    if name == "payload_drop":
+        drop = float(rng.uniform(0.3, 0.7) * duration_s)
+        e = bench.make_effect("payload_drop", {"mass_kg": float(rng.uniform(0.1, 0.25)), "drop_s": drop})
+        return [e], [{"effect": "mass_change", "motor": None, "onset_s": drop}]
+    if name == "none":
+        return [], []
+    effs, lab = bench.draw_effect(name, rng, n_motors, perturbed)
+    return effs, [{**lab, "onset_s": None}]
+
+
+def cases_for(suite: str) -> list[list[str]]:
+    if suite == "single":
+        return [[n] for n in SINGLE] + [["none"]] * 2
+    if suite == "two":
+        return [list(p) for p in PAIRS]
+    if suite == "onset":
+        return [[n] for n in ONSET] * 2 + [["none"]]
+    raise SystemExit(f"unknown suite {suite}")
+
+
+def fly(k: int, suite: str, args, out_dir: Path, bench) -> list[dict]:
+    from px4mix.gap import diagnose_gap
+    from px4mix.logs import read_log
+    from px4mix.sim import scenario_from_dict, simulate_batch
+    from px4mix.sim.recorder import build_flightlog, write_outputs
+
+    rng = np.random.default_rng([args.seed, k, hash(suite) % 1000])
+    vehicle = "quad500" if args.perturbed else "sih_quadx"
+    doc = {"name": f"gap_suite_{suite}_{k}", "vehicle": vehicle, "seed": int(args.seed * 1000 + k),
+           "mission": bench.random_mission(rng, 180.0, args.compact)}
+    if args.perturbed:
+        doc["physics"] = {"rate_hz": 1000.0}
+    sc = replace(scenario_from_dict(doc), duration_s=None)
+    cases = cases_for(suite)
+    from px4mix.sim.scenario import compile_mission
+
+    duration = compile_mission(sc, 0.01).duration_s  # onsets are drawn inside the mission
+    effects, truths = [], []
+    for names in cases:
+        es, ts = [], []
+        for n in names:
+            e, t = draw(bench, n, rng, sc.vehicle.rotor_count, args.perturbed, duration)
+            es += e
+            ts += t
+        effects.append(es)
+        truths.append(ts)
+    seeds = [int(args.seed * 100000 + k * 100 + i) for i in range(len(cases))]
+    res = simulate_batch(sc, effects, seeds)
+    rows = []
+    for b, (names, truth) in enumerate(zip(cases, truths)):
+        single = res.vehicle(b)
+        noise = float(rng.uniform(0.5, 2.0)) if args.perturbed else 1.0
+        single.flightlog = build_flightlog(single, seed=seeds[b], noise_scale=noise)
+        path = out_dir / f"{suite}_m{k}_{b:02d}_{'+'.join(names)}.ulg"
+        write_outputs(single, path)
+        flog = read_log(path)
+        t_off = _log_time_offset(single, flog)
+        t1, c1 = time.perf_counter(), time.process_time()
+        r = diagnose_gap(flog, n_boot=args.boot, seed=args.seed)
+        rows.append(score_row(r, truth, names, suite, k, time.perf_counter() - t1, flog.duration_s, t_off, noise))
+        rows[-1]["diagnose_cpu_s"] = time.process_time() - c1
+        x = rows[-1]
+        print(f"  {suite} m{k} {'+'.join(names):28s} -> {x['primary']:15s} {x['primary_motor']!s:4s} also "
+              f"{','.join(x['also']) or '-':22s} conf {x['confidence']:.2f} right {x['primary_right']!s:5s} "
+              f"all {x['all_found']!s:5s} onset err {_f(x['onset_error_s'])} shrink {_f(x['shrink'])} "
+              f"{x['diagnose_s']:.1f} s ({x['diagnose_cpu_s']:.1f} s CPU)", file=sys.stderr, flush=True)
+    return rows
+
+
+def _log_time_offset(single, flog) -> float:
+    """Log time minus simulator time (the ULog's timestamps may not start at the simulator's t = 0)."""
+    from px4mix.flightlog import SignalName
+
+    t_sim = np.asarray(single.trace["t_s"])
+    s = flog[SignalName.MOTOR_OUTPUT]
+    return float(s.t_s[0] - t_sim[0]) if abs(float(s.t_s[0] - t_sim[0])) > 1e-3 else 0.0
+
+
+def score_row(r: dict, truth: list[dict], names, suite, k, diag_s, log_s, t_off, noise) -> dict:
+    v = r["verdict"]
+    reported = ([{"effect": v["effect"], "motor": v.get("motor"), "onset_s": v.get("onset_s")}]
+                if v["effect"] not in ("none", "ambiguous") else [])
+    if v["effect"] == "ambiguous":
+        reported += [{"effect": e, "motor": v.get("motor"), "onset_s": None} for e in v.get("ambiguous_with", [])]
+    reported += [{"effect": a["effect"], "motor": a.get("motor"), "onset_s": a.get("onset_s")} for a in v.get("also", [])]
+
+    def match(t, rep):
+        return rep["effect"] == t["effect"] and (t.get("motor") is None or rep.get("motor") == t["motor"])
+
+    primary = reported[0] if v["effect"] not in ("none", "ambiguous") and reported else None
+    if not truth:
+        right = v["effect"] == "none"
+    else:
+        right = primary is not None and any(match(t, primary) for t in truth)
+    found = [any(match(t, rep) for rep in reported) for t in truth]
+    onset_err = None
+    for t in truth:
+        if t.get("onset_s") is not None:
+            rep = next((x for x in reported if match(t, x)), None)
+            if rep is not None and rep.get("onset_s") is not None:
+                onset_err = abs(rep["onset_s"] - (t["onset_s"] + t_off))
+    ev = v.get("confidence_evidence") or {}
+    return {"suite": suite, "mission": k, "case": "+".join(names), "truth": truth, "primary": v["effect"],
+            "primary_motor": v.get("motor"), "also": [a["effect"] for a in v.get("also", [])],
+            "confidence": v["confidence"], "confidence_raw": v.get("confidence_raw", v["confidence"]),
+            "evidence": ev, "primary_right": bool(right), "all_found": bool(all(found)) if truth else None,
+            "found": found, "onset_error_s": onset_err, "shrink": r["shrink"].get("fraction"),
+            "replay": r["shrink"].get("replay"), "diagnose_s": diag_s, "log_s": log_s, "noise_scale": noise,
+            "shares": [v.get("share")] + [a["share"] for a in v.get("also", [])]}
+
+
+def _f(x) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def summarise(rows: list[dict]) -> dict:
+    from px4mix.gap.calibration import expected_calibration_error, reliability_table
+
+    eff = [r for r in rows if r["truth"]]
+    none = [r for r in rows if not r["truth"]]
+    two = [r for r in eff if len(r["truth"]) >= 2]
+    ons = [r["onset_error_s"] for r in eff if any(t.get("onset_s") is not None for t in r["truth"])]
+    shr = [r["shrink"] for r in eff if r["primary_right"] and r["shrink"] is not None]
+    per3 = [r["diagnose_s"] * 180.0 / max(r["log_s"], 1.0) for r in rows]
+    per3_cpu = [r.get("diagnose_cpu_s", np.nan) * 180.0 / max(r["log_s"], 1.0) for r in rows]
+    recall = {}
+    for r in eff:
+        for t, f in zip(r["truth"], r["found"]):
+            recall.setdefault(t["effect"], []).append(f)
+    conf = np.array([r["confidence"] for r in rows])
+    right = np.array([r["primary_right"] for r in rows])
+    return {
+        "flights": len(rows),
+        "top1_primary": float(np.mean([r["primary_right"] for r in eff])) if eff else None,
+        "none_false_positive_rate": float(np.mean([r["primary"] != "none" for r in none])) if none else None,
+        "both_found_two_effect": float(np.mean([r["all_found"] for r in two])) if two else None,
+        "recall_by_effect": {k: float(np.mean(v)) for k, v in sorted(recall.items())},
+        "onset_error_s": {"n": len(ons), "found": sum(o is not None for o in ons),
+                          "mean": float(np.mean([o for o in ons if o is not None])) if any(o is not None for o in ons) else None,
+                          "max": float(np.max([o for o in ons if o is not None])) if any(o is not None for o in ons) else None,
+                          "within_0.5s": float(np.mean([o is not None and o <= 0.5 for o in ons])) if ons else None},
+        "mean_heldout_shrink_right": float(np.mean(shr)) if shr else None,
+        "diagnose_s_per_3min_mean": float(np.mean(per3)) if per3 else None,
+        "diagnose_s_per_3min_max": float(np.max(per3)) if per3 else None,
+        "diagnose_cpu_s_per_3min_mean": float(np.mean(per3_cpu)) if per3 else None,
+        "diagnose_cpu_s_per_3min_max": float(np.max(per3_cpu)) if per3 else None,
+        "ece": expected_calibration_error(conf, right) if rows else None,
+        "reliability": reliability_table(conf, right, bins=(0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0)) if rows else [],
+        "primary_confusion": _confusion(rows),
+    }
+
+
+def _confusion(rows):
+    out = {}
+    for r in rows:
+        t = "+".join(x["effect"] for x in r["truth"]) or "none"
+        p = r["primary"] + ("+" + "+".join(r["also"]) if r["also"] else "")
+        out.setdefault(t, {}).setdefault(p, 0)
+        out[t][p] += 1
+    return out
+
+
+def print_summary(s: dict, out=sys.stdout) -> None:
+    for k in ("flights", "top1_primary", "none_false_positive_rate", "both_found_two_effect",
+              "mean_heldout_shrink_right", "diagnose_s_per_3min_mean", "diagnose_s_per_3min_max",
+              "diagnose_cpu_s_per_3min_mean", "diagnose_cpu_s_per_3min_max", "ece"):
+        v = s[k]
+        print(f"{k:30s} {v:.3f}" if isinstance(v, float) else f"{k:30s} {v}", file=out)
+    print(f"{'onset_error_s':30s} {s['onset_error_s']}", file=out)
+    print(f"{'recall_by_effect':30s} {s['recall_by_effect']}", file=out)
+    print("reliability (confidence bin: n, mean confidence, fraction right):", file=out)
+    for b in s["reliability"]:
+        if b["n"]:
+            print(f"  [{b['lo']:.1f}, {b['hi']:.1f}) n {b['n']:3d}  conf {b['mean_confidence']:.2f}  right "
+                  f"{b['accuracy']:.2f}", file=out)
+    print("verdicts (truth -> primary+also: count):", file=out)
+    for t, d in s["primary_confusion"].items():
+        print(f"  {t:28s} " + ", ".join(f"{p}: {n}" for p, n in d.items()), file=out)
+
+
+def fit_calibration(paths: list[str]) -> None:
+    """Logistic fit of px4mix.gap.confidence's evidence on benchmark rows; prints the coefficients to paste."""
+    from px4mix.gap.calibration import expected_calibration_error, fit_logistic
+    from px4mix.gap.confidence import _logit
+
+    rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
+    eff = [r for r in rows if r["primary"] != "none" and r["evidence"]]
+    non = [r for r in rows if r["primary"] == "none" and r["evidence"]]
+    if eff:
+        X = np.array([[_logit(r["evidence"]["raw"]), r["evidence"]["replay_worse"], r["evidence"]["grid_edge"],
+                       r["evidence"]["rival_within_noise"], r["evidence"]["heldout_lo"]] for r in eff], dtype=float)
+        y = np.array([r["primary_right"] for r in eff])
+        b = fit_logistic(X, y, ridge=1.0)
+        p = 1 / (1 + np.exp(-(b[0] + X @ b[1:])))
+        print(f"EFFECT_COEF = {tuple(round(float(x), 3) for x in b)}  # n {len(eff)}, in-sample ECE "
+              f"{expected_calibration_error(p, y):.3f}")
+    if non:
+        X = np.array([[_logit(r["evidence"]["raw"])] for r in non])
+        y = np.array([r["primary_right"] for r in non])
+        b = fit_logistic(X, y, ridge=1.0)
+        print(f"NONE_COEF = {tuple(round(float(x), 3) for x in b)}  # n {len(non)}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--suite", default="two", help="single | two | onset (comma-separated for several)")
+    p.add_argument("--missions", type=int, default=1)
+    p.add_argument("--perturbed", action="store_true")
+    p.add_argument("--compact", action="store_true", help="~90 s missions")
+    p.add_argument("--boot", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json")
+    p.add_argument("--keep")
+    p.add_argument("--fit-calibration", nargs="+", metavar="ROWS_JSON")
+    args = p.parse_args(argv)
+    if args.fit_calibration:
+        fit_calibration(args.fit_calibration)
+        return 0
+    bench = _bench()
+    t0 = time.perf_counter()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="gap_suites_") as tmp:
+        out_dir = Path(args.keep) if args.keep else Path(tmp)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for suite in args.suite.split(","):
+            for k in range(args.missions):
+                rows += fly(k, suite, args, out_dir, bench)
+    s = summarise(rows)
+    s["wall_s"] = time.perf_counter() - t0
+    print_summary(s)
+    print(f"wall time {s['wall_s']:.0f} s")
+    if args.json:
+        from px4mix.gap.diagnose import sanitize
+        from px4mix.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(sanitize({**s, "rows": rows, "args": vars(args)}), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
