@@ -9,6 +9,8 @@ effect, stronger gusts (tools/gap_benchmark.py's perturbations). --json keeps ev
 px4mix.gap.confidence reads them: python tools/gap_suites.py --fit-calibration rows.json ...).
 
   python tools/gap_suites.py --suite two --missions 2 --perturbed --json two.json
+  python tools/gap_suites.py --dir /tmp/rp_pairs --json rp.json      # diagnose ULogs + truth sidecars of any
+                                                                      # generator (tools/rotorpy_gen/generate.py)
   python tools/gap_suites.py --fit-calibration a.json b.json          # logistic fit of the confidence evidence
 """
 
@@ -119,6 +121,50 @@ def fly(k: int, suite: str, args, out_dir: Path, bench) -> list[dict]:
               f"{','.join(x['also']) or '-':22s} conf {x['confidence']:.2f} right {x['primary_right']!s:5s} "
               f"all {x['all_found']!s:5s} onset err {_f(x['onset_error_s'])} shrink {_f(x['shrink'])} "
               f"{x['diagnose_s']:.1f} s ({x['diagnose_cpu_s']:.1f} s CPU)", file=sys.stderr, flush=True)
+    return rows
+
+
+def truth_labels(truth: dict | None) -> list[dict]:
+    """Diagnoser labels of a truth sidecar's effects (px4mix.sim or tools/rotorpy_gen): a payload carried the
+    whole flight is a mass_change, one dropped is a mass_change with an onset; motor = PX4 Motor N."""
+    out = []
+    for e in (truth or {}).get("effects", []):
+        name, p = e["name"], e.get("params", {})
+        onset = e.get("onset_s")
+        if onset is None:
+            sched = e.get("schedule") or {}
+            onset = sched.get("start_s") or None
+        if name == "payload_drop":
+            name = "mass_change"
+            onset = p.get("drop_s") if p.get("drop_s") not in (None, float("inf")) else None
+        out.append({"effect": name, "motor": int(p["motor"]) if name == "motor_weak" else None, "onset_s": onset})
+    return out
+
+
+def diagnose_dir(directory: str, args) -> list[dict]:
+    from px4mix.gap import diagnose_gap
+    from px4mix.logs import read_log
+    from px4mix.logs.sidecar import read_truth_sidecar
+
+    rows = []
+    for path in sorted(Path(directory).glob("*.ulg")):
+        truth = read_truth_sidecar(path)
+        labels = truth_labels(truth)
+        flog = read_log(path)
+        t1, c1 = time.perf_counter(), time.process_time()
+        r = diagnose_gap(flog, n_boot=args.boot, seed=args.seed)
+        names = [x["effect"] + ("@onset" if x["onset_s"] else "") for x in labels] or ["none"]
+        rows.append(score_row(r, labels, names, Path(directory).name, 0, time.perf_counter() - t1, flog.duration_s,
+                              0.0, (truth or {}).get("noise_scale")))
+        rows[-1]["diagnose_cpu_s"] = time.process_time() - c1
+        rows[-1]["log"] = str(path)
+        rows[-1]["supported"] = r["verdict"].get("supported", True)
+        x = rows[-1]
+        print(f"  {path.stem:34s} -> {x['primary']:15s} {x['primary_motor']!s:4s} also {','.join(x['also']) or '-':22s}"
+              f" conf {x['confidence']:.2f} right {x['primary_right']!s:5s} all {x['all_found']!s:5s} onset err "
+              f"{_f(x['onset_error_s'])} shrink {_f(x['shrink'])} {x['diagnose_cpu_s']:.1f} s CPU"
+              + ("" if x["supported"] else "  UNSUPPORTED: " + r["verdict"]["reason"][:120]), file=sys.stderr,
+              flush=True)
     return rows
 
 
@@ -266,6 +312,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json")
     p.add_argument("--keep")
+    p.add_argument("--dir", nargs="+", help="diagnose these directories of ULogs + truth sidecars instead")
     p.add_argument("--fit-calibration", nargs="+", metavar="ROWS_JSON")
     args = p.parse_args(argv)
     if args.fit_calibration:
@@ -274,12 +321,16 @@ def main(argv=None) -> int:
     bench = _bench()
     t0 = time.perf_counter()
     rows = []
-    with tempfile.TemporaryDirectory(prefix="gap_suites_") as tmp:
-        out_dir = Path(args.keep) if args.keep else Path(tmp)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for suite in args.suite.split(","):
-            for k in range(args.missions):
-                rows += fly(k, suite, args, out_dir, bench)
+    if args.dir:
+        for d in args.dir:
+            rows += diagnose_dir(d, args)
+    else:
+        with tempfile.TemporaryDirectory(prefix="gap_suites_") as tmp:
+            out_dir = Path(args.keep) if args.keep else Path(tmp)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            for suite in args.suite.split(","):
+                for k in range(args.missions):
+                    rows += fly(k, suite, args, out_dir, bench)
     s = summarise(rows)
     s["wall_s"] = time.perf_counter() - t0
     print_summary(s)

@@ -168,22 +168,33 @@ def frame_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str
 
 
 def blade_flapping(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
-    """Aerodynamic moment from airspeed (blade flapping / rotor-drag moment): M = -k sum_i omega_i (v x a), a the
-    rotor axis (px4mix.sim.effects.blade_flapping_moment, RotorPy's M_flap), omega_i / omega_max = sqrt(T_i/T_max).
-    Pitch in forward flight, roll in sideways flight, growing with airspeed; hover shows nothing, which tells it
-    from a CoM offset or a weak motor. Sign free: the sense depends on the rotor and hub design."""
-    if _slow(data):
-        return [], _slow(data)
+    """Aerodynamic moment from airspeed (blade flapping / rotor-drag moment): M = -k sum_i omega_i (v_air x a), a
+    the rotor axis (px4mix.sim.effects.blade_flapping_moment, RotorPy's M_flap), omega_i / omega_max =
+    sqrt(T_i/T_max), v_air = v - w for a steady wind w (unknown): the columns are the ground-velocity term and the
+    two world-fixed wind terms (k w_N, k w_E), so a wind-tunnel or windy hover shows it too. It grows with airspeed
+    and turns with the vehicle's heading against the wind, which tells it from a CoM offset (body-fixed) or a weak
+    motor. Sign free: the sense depends on the rotor and hub design."""
+    heading = np.unwrap(np.arctan2(data.R_frd2ned[:, 1, 0], data.R_frd2ned[:, 0, 0]))[data.ok]
+    if _slow(data) and np.ptp(heading) < 1.0:
+        return [], "speed below 1 m/s and heading range below 1 rad: flapping moment not observable"
     v_b = _body(data, data.vel_ned_mps)
     a = model.vehicle.rotor_axes_frd.mean(axis=0)
     a = a / np.linalg.norm(a)
-    rel = np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None)
-    M = -np.sqrt(rel).sum(axis=1)[:, None] * np.cross(v_b, a[None, :])  # per unit k at max rotor speed, N m
+    omega = np.sqrt(np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None)).sum(axis=1)[:, None]
     Iinv = np.linalg.inv(model.inertia_kgm2) * model.moment_gain[:, None]
-    X = np.zeros((data.n, 6, 1))
-    X[:, 3:, 0] = M @ Iinv.T
-    phys = lambda th: {"k_flap_nm_per_mps_per_rotor_at_max_speed": th[0]}  # noqa: E731
-    return [Candidate(EffectName.BLADE_FLAPPING, X, ("k_flap",), (0,), 1, physical=phys)], None
+    X = np.zeros((data.n, 6, 3))
+    X[:, 3:, 0] = (-omega * np.cross(v_b, a[None, :])) @ Iinv.T  # per unit k at max rotor speed, N m
+    for j in range(2):  # wind along world N / E: v_air = v - w adds +k omega (R^T w x a)
+        X[:, 3:, 1 + j] = (omega * np.cross(data.R_frd2ned[:, j, :], a[None, :])) @ Iinv.T
+
+    def phys(th):
+        out = {"k_flap_nm_per_mps_per_rotor_at_max_speed": th[0], "k_times_wind_north": th[1],
+               "k_times_wind_east": th[2]}
+        if abs(th[0]) > 0:
+            out["implied_wind_speed_mps"] = float(np.hypot(th[1], th[2]) / abs(th[0]))
+        return out
+
+    return [Candidate(EffectName.BLADE_FLAPPING, X, ("k_flap", "k_w_n", "k_w_e"), (0, 0, 0), 3, physical=phys)], None
 
 
 def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:

@@ -54,8 +54,14 @@ def scan(data: GapData, x: np.ndarray, side: str = "after") -> dict | None:
     sse = np.maximum(S0 - red, 1e-300)
     on = (np.arange(rows.size) >= j) if side == "after" else (np.arange(rows.size) < j)
     e = y - on[:, None] * th[j] * xf
-    max_lag = int(min(rows.size // 4, round(3.0 / data.dt_s)))
-    n_eff, _ = effective_sample_size(e, max_lag)
+    # autocorrelation time of what the fit leaves: computed once per log (it is the noise + filter memory, the
+    # same for every motor's scan) and reused; an FFT of the whole flight per motor would dominate the scan
+    tau = getattr(data, "_onset_tau", None)
+    if tau is None:
+        max_lag = int(min(rows.size // 4, round(3.0 / data.dt_s)))
+        tau = effective_sample_size(e, max_lag)[1]
+        data._onset_tau = tau
+    n_eff = e.size / tau
     prof = n_eff * np.log(sse / sse[j])
     inside = np.flatnonzero(ok & (prof < CHI2_95_1DOF))
     lo, hi = float(t[inside.min()]), float(t[inside.max()])
