@@ -66,6 +66,8 @@ def draw(bench, name: str, rng, n_motors: int, perturbed: bool, duration_s: floa
 
 
 def cases_for(suite: str) -> list[list[str]]:
+    if ":" in suite:  # "custom:a+b,c": the listed cases only
+        return [c.split("+") for c in suite.split(":", 1)[1].split(",")]
     if suite == "single":
         return [[n] for n in SINGLE] + [["none"]] * 2
     if suite == "two":
@@ -207,7 +209,10 @@ def score_row(r: dict, truth: list[dict], names, suite, k, diag_s, log_s, t_off,
             "evidence": ev, "primary_right": bool(right), "all_found": bool(all(found)) if truth else None,
             "found": found, "onset_error_s": onset_err, "shrink": r["shrink"].get("fraction"),
             "replay": r["shrink"].get("replay"), "diagnose_s": diag_s, "log_s": log_s, "noise_scale": noise,
-            "shares": [v.get("share")] + [a["share"] for a in v.get("also", [])]}
+            "shares": [v.get("share")] + [a["share"] for a in v.get("also", [])],
+            "forward": (r.get("selection") or {}).get("forward"),
+            "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "ci", "selection_freq", "share", "onset_s")}
+                        for e in r.get("effects", [])]}
 
 
 def _f(x) -> str:
@@ -328,7 +333,7 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory(prefix="gap_suites_") as tmp:
             out_dir = Path(args.keep) if args.keep else Path(tmp)
             out_dir.mkdir(parents=True, exist_ok=True)
-            for suite in args.suite.split(","):
+            for suite in (args.suite.split(";") if ":" in args.suite else args.suite.split(",")):
                 for k in range(args.missions):
                     rows += fly(k, suite, args, out_dir, bench)
     s = summarise(rows)

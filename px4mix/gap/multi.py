@@ -30,7 +30,7 @@ class SelectionRule:
     # a secondary must cut the held-out residual by this fraction of the nominal one: small, because one large
     # effect (a weak motor's moment is ~40x the noise) can hold 99.8 % of the residual power while a 4 m/s wind
     # is plain to see in what it leaves
-    min_gain_of_gap: float = 0.001
+    min_gain_of_gap: float = 1e-4
     min_gain_of_rest: float = 0.15  # ... and by this fraction of what the set before it left
     min_boot_positive: float = 0.95  # ... in this fraction of block-bootstrap resamples of the held-out gain
 
