@@ -11,7 +11,8 @@ LOG_SUFFIXES = (".ulg", ".tlog", ".bin", ".log", ".csv")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks")
+    p = sub.add_parser("gap", help="diagnose the sim-to-real gap: where, which unmodelled effects (a primary plus "
+                       "secondaries, each with its share), how far it shrinks; motors are PX4's 1-based Motor N")
     p.add_argument("log", nargs="+", help="flight log(s) (ULog, tlog, DataFlash, CSV); several logs of one vehicle "
                    "share one nominal model (thrust curve, thrust-to-weight, drag identified once across them)")
     p.add_argument("--vehicle", help="vehicle description: .params, .toml or preset; or a reference flight log of "
@@ -25,12 +26,24 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _pct(x: float) -> str:
+    """Shares span 1e-3 (a wind next to a weak motor's moment) to 1: two significant digits below 10 %."""
+    return f"{100 * x:.2g} %" if abs(x) < 0.1 else f"{100 * x:.0f} %"
+
+
 def _print_result(result: dict, header: str | None = None) -> None:
     if header:
         print(header)
     v = result["verdict"]
-    print(f"verdict: {v['effect']}" + (f" (motor {v['motor']})" if v.get("motor") is not None else "")
-          + f"  confidence {v['confidence']:.2f}")
+    print(f"verdict: {v['effect']}" + (f" (motor {v['motor']}, CA_ROTOR{v['rotor_index']})"
+                                       if v.get("motor") is not None else "")
+          + f"  confidence {v['confidence']:.2f}" + (f"  share of the gap {_pct(v['share'])}"
+                                                     if v.get("share") is not None else ""))
+    if v.get("summary"):
+        print(f"  {v['effect']}: {v['summary']}")
+    for a in v.get("also", []):
+        print(f"  also {a['effect']}: {a['summary']}  (share of the gap {_pct(a['share'])}, "
+              f"CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):
         print(f"  separate them with: {v['separating_manoeuvre']}")
