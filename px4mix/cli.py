@@ -48,7 +48,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                       "fly the standard mission with PX4's mixer, the float model and the exported C over MAVLink; "
                       "pass/fail against tolerances"),
     "gap": ("px4mix.commands.gap",
-            "diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks"),
+            "diagnose the sim-to-real gap: where, which unmodelled effects (a primary plus secondaries, each with its "
+            "share), how far it shrinks; motors are PX4's 1-based Motor N"),
     "fleet": ("px4mix.commands.fleet", "fleet scale: scan thousands of logs, per-vehicle trends, alerts, HTML report"),
     "ident": ("px4mix.commands.ident", "identify attitude dynamics (ARX, ARMAX, NARX) from logs; --against locates the "
               "sim-to-real gap in the dynamics"),
