@@ -6,7 +6,8 @@ bit; the caller orders results by task, never by completion. Guarantees:
   * worker loss (a crashed or killed worker process) is retried: the pool is rebuilt and the tasks that were in
     flight run again one at a time, so the task that kills its worker is found and marked failed after
     ``retries`` further losses while the others complete; Ray retries lost tasks itself (``max_retries``);
-  * memory per task is bounded: pool workers run under RLIMIT_DATA = ``task_memory_mb`` (heap and private
+  * memory per task is bounded: pool workers run under RLIMIT_DATA = what the worker holds at start +
+    ``task_memory_mb`` (heap and private
     writable mappings, i.e. what numpy allocates; not RLIMIT_AS, which torch's address-space reservations alone
     exceed): a task over it gets a MemoryError and a failure record. Ray tasks request ``memory=task_memory_mb``
     from the scheduler, and Ray's memory monitor kills and retries the task using the most memory when a node
@@ -77,11 +78,24 @@ def _init_worker(task_memory_mb: int | None) -> None:
     if task_memory_mb is not None:
         import resource
 
-        limit = int(task_memory_mb) * 2**20
+        # the bound is on what tasks allocate beyond what the (forked) worker already holds at start
+        limit = int(task_memory_mb) * 2**20 + _data_bytes()
         soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
         if hard != resource.RLIM_INFINITY:
             limit = min(limit, hard)
         resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
+
+
+def _data_bytes() -> int:
+    """The process's current data segment (VmData: heap + private writable mappings), 0 where unknown."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmData:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
 
 
 def run_tasks(fn: Callable, tasks: Sequence, cfg: ExecConfig = ExecConfig(),
