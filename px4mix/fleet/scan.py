@@ -17,7 +17,7 @@ from pathlib import Path
 from px4mix import __version__
 from px4mix.errors import InputFileError
 from px4mix.fleet.execute import ExecConfig, TaskFailure, run_tasks
-from px4mix.fleet.store import PartWriter, fleet_dir, logs_schema, read_rows, sha256_file
+from px4mix.fleet.store import PartWriter, fleet_dir, logs_schema, sha256_file
 
 log = logging.getLogger(__name__)
 
