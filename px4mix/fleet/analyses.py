@@ -1,10 +1,10 @@
-"""`px4mix fleet gap|fit|ident`: existing analyses over the scanned fleet, results stored beside the scan.
+"""`px4mix fleet gap|fit`: existing analyses over the scanned fleet, results stored beside the scan.
 
 gap    per log: px4mix.gap.diagnose.diagnose_gap -> FLEET_DIR/gap.parquet (verdict, gap size = held-out residual
        RMS before any effect is added, the shrink fraction, the whole result as JSON)
 fit    per vehicle: px4mix.models.pipeline.fit_logs over all of one vehicle's fit-capable logs, so its thrust
        curve is identified once across its flights -> FLEET_DIR/fit.parquet (THR_MDL_FAC with 95 % CI, ...)
-ident  per vehicle: px4mix.ident, when that package is installed (it is being built; see README)
+(`fleet ident` is not wired: px4mix.ident had not landed when this was written; a per-vehicle task like fit_one.)
 Every row carries the px4mix version and the parameters that produced it; a row is recomputed only when its
 inputs (sha256 of the log, or of the vehicle's set of logs) or the parameters change. Results of the other
 analyses are read defensively (``.get``): their JSON is still evolving.
@@ -31,7 +31,6 @@ GAP_COLUMNS = [("verdict_effect", "string"), ("verdict_motor", "int64"), ("verdi
 FIT_COLUMNS = [("n_logs", "int64"), ("thr_mdl_fac", "float64"), ("thr_mdl_fac_lo", "float64"),
                ("thr_mdl_fac_hi", "float64"), ("thr_mdl_fac_identified", "bool"), ("recommended", "string"),
                ("test_fit_percent", "float64")]
-IDENT_COLUMNS = [("n_logs", "int64"), ("summary", "string")]
 
 
 @dataclass(frozen=True)
@@ -104,12 +103,6 @@ def fit_one(task: tuple) -> dict:
             "thr_mdl_fac_identified": (summary.get("px4_params") or {}).get("fit", {}).get("identified"),
             "recommended": rec, "test_fit_percent": fit_pct if isinstance(fit_pct, (int, float)) else None,
             "result_json": _json(summary), "error": None, "error_kind": None, "run_s": time.perf_counter() - t0}
-
-
-def ident_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("px4mix.ident") is not None
 
 
 def _ok_rows(fdir: Path, vehicle: str | None, need: str | None) -> list[dict]:
