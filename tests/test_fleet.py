@@ -118,7 +118,7 @@ def test_report_in_chromium(fleet):
                 "e.querySelectorAll('polyline.fit').length, e.querySelectorAll('line.onset').length, "
                 "e.querySelector('svg').getBoundingClientRect().width])")
             names = [p[0] for p in plots]
-            assert names[:5] == [f"motor_efficiency[{i}]" for i in range(4)] + ["thrust_to_weight"]
+            assert names[:5] == [f"motor_efficiency[{n}]" for n in range(1, 5)] + ["thrust_to_weight"]
             assert all(p[1] == 14 and p[2] == 1 and p[4] > 300 for p in plots)  # every flight drawn, fit drawn
             onsets = {p[0] for p in plots if p[3]}
             assert onsets == ({"motor_efficiency[2]"} if vid == "b-motor" else set())

@@ -67,7 +67,7 @@ def cmd_generate(a) -> None:
 RP_MISSION = ({"type": "takeoff", "height_m": 2.0, "speed_mps": 1.0}, {"type": "hover", "duration_s": 4.5},
               {"type": "climb", "dz_m": 1.5, "speed_mps": 1.5}, {"type": "climb", "dz_m": -1.5, "speed_mps": 1.5},
               {"type": "hover", "duration_s": 4.5}, {"type": "land", "speed_mps": 0.8})
-RP_VEHICLES = (("rp-healthy", None, None, 0.0), ("rp-motor", 1, 5, 0.02))  # id, worn motor (0-based), onset, rate
+RP_VEHICLES = (("rp-healthy", None, None, 0.0), ("rp-motor", 2, 5, 0.02))  # id, worn PX4 Motor N, onset, rate
 
 
 def _rp_flight(arg) -> str:
@@ -93,7 +93,7 @@ def cmd_rotorpy(a) -> None:
     tasks, rows, expected = [], [], []
     for vi, (vid, motor, onset, rate) in enumerate(RP_VEHICLES):
         rng = np.random.default_rng([a.seed, 77, vi])
-        base = [{"name": "motor_weak", "params": {"motor": m + 1, "eta": float(rng.uniform(0.97, 1.0))}} for m in range(4)]
+        base = [{"name": "motor_weak", "params": {"motor": m, "eta": float(rng.uniform(0.97, 1.0))}} for m in range(1, 5)]
         t = epoch + 3600 * (100 + 3 * vi)
         for k in range(a.flights):
             fr = np.random.default_rng([a.seed, 77, vi, k])
@@ -101,8 +101,8 @@ def cmd_rotorpy(a) -> None:
             effs = [dict(e) for e in base]
             effs.append({"name": "battery_sag", "params": {"soc0": float(fr.uniform(0.85, 1.0)), "r_cell_ohm": 0.012,
                                                            "capacity_mah": 5000.0}})
-            if motor is not None and k > onset:  # PX4 Motor N numbering in the RotorPy generator: N = index + 1
-                effs.append({"name": "motor_weak", "params": {"motor": motor + 1, "eta": 1.0 - rate * (k - onset) / 10}})
+            if motor is not None and k > onset:  # PX4 Motor N, as the RotorPy generator and the alerts number them
+                effs.append({"name": "motor_weak", "params": {"motor": motor, "eta": 1.0 - rate * (k - onset) / 10}})
             path = fleet / vid / f"flight_{k:03d}.ulg"
             path.parent.mkdir(parents=True, exist_ok=True)
             tasks.append((str(path), int(fr.integers(2**31)), effs, t))

@@ -26,6 +26,7 @@ from px4mix.models.artifact import WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, m
 
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 INT32_MAX = (1 << 31) - 1
+EXPORTABLE_KINDS = ("nn", "baseline", "baseline_subset", "baseline_features")  # the sqrt models use an exact isqrt
 MIN_WEIGHT_BITS = 8  # below this many bits for a row's largest weight the exporter refuses (precision gone)
 MAX_FRAC_ACC = 30  # keeps every shift < 31 and 2**frac representable
 
@@ -87,7 +88,7 @@ class InputSpec:
 class QuantPlan:
     """Everything the C generator, the integer reference, CMixer and verify need (serialised as export.json)."""
 
-    kind: str  # "nn" or "baseline"
+    kind: str  # one of EXPORTABLE_KINDS: "nn", or a sqrt model
     n_motors: int
     inputs_u: tuple[InputSpec, ...]
     inputs_x: tuple[InputSpec, ...]
@@ -250,7 +251,7 @@ def default_calibration(art: MixerArtifact, n: int = 4096, seed: int = 0) -> tup
 def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
                opts: QuantOptions = QuantOptions()) -> QuantPlan:
     """Quantise ``art`` with ranges calibrated on (u_cal, x_cal)."""
-    if art.kind not in ("nn", "baseline", "baseline_subset", "baseline_features"):
+    if art.kind not in EXPORTABLE_KINDS:
         raise ExportError(f"model kind '{art.kind}' is not exportable to fixed point")
     act = art.meta.get("activation", "relu")
     if art.kind == "nn" and act != "relu":

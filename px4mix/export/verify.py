@@ -16,7 +16,7 @@ from px4mix.errors import LogFormatError, VerificationError
 from px4mix.export import build
 from px4mix.export.exporter import ExportDir, load_export
 from px4mix.export.intref import dequantize_outputs, int_forward, motor_term, quantize_inputs, state_term
-from px4mix.export.quantize import INT16_MAX, INT16_MIN, QuantPlan
+from px4mix.export.quantize import EXPORTABLE_KINDS, INT16_MAX, INT16_MIN, QuantPlan
 from px4mix.models.artifact import forward
 
 log = logging.getLogger(__name__)
@@ -69,8 +69,8 @@ def _check_layer(d, where: str, n_in: int | None = None) -> int:
 def check_plan(plan: QuantPlan) -> None:
     """Sizes and ranges of a loaded plan, so verification never allocates or shifts by what a damaged
     export.json says (a plan px4mix wrote always passes)."""
-    if plan.kind not in ("nn", "baseline"):
-        raise ValueError(f"kind must be 'nn' or 'baseline', got {plan.kind!r:.40}")
+    if plan.kind not in EXPORTABLE_KINDS:
+        raise ValueError(f"kind must be one of {', '.join(EXPORTABLE_KINDS)}, got {plan.kind!r:.40}")
     if not 1 <= plan.n_motors <= MAX_MOTORS:
         raise ValueError(f"n_motors {plan.n_motors} not in 1..{MAX_MOTORS}")
     if not (1 <= len(plan.inputs_u) <= MAX_INPUTS and len(plan.inputs_x) <= MAX_INPUTS):

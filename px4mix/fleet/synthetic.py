@@ -58,7 +58,7 @@ SHORT_MISSION = (
 class VehicleSpec:
     vehicle_id: str
     kind: str = "healthy"
-    motor: int | None = None  # motor_wear: 0-based motor index
+    motor: int | None = None  # motor_wear: PX4's 1-based Motor N (as motor_weak:motor= and the alerts)
     onset_flight: int | None = None  # 0-based flight index where the degradation starts
     rate: float = 0.0  # motor_wear: efficiency lost per 10 flights; battery_aging: R growth per flight (of R0);
     #                    frame_rebuild: mass step (fraction of the take-off mass)
@@ -87,7 +87,7 @@ def default_fleet(n_vehicles: int = 20, n_flights: int = 50, seed: int = 0) -> F
     for v in range(n_vehicles):
         vid = f"veh{v:03d}"
         k0 = int(rng.integers(n_flights // 4, n_flights // 2 + 1))
-        motor, rate = int(rng.integers(4)), float(rng.uniform(0.01, 0.02))
+        motor, rate = int(rng.integers(1, 5)), float(rng.uniform(0.01, 0.02))
         if v % 5 == 1:
             out.append(VehicleSpec(vid, "motor_wear", motor, k0, rate))
         elif v % 5 == 2:
@@ -113,7 +113,7 @@ def plan_fleet(spec: FleetSpec) -> list[FlightPlan]:
     plans = []
     for vi, v in enumerate(spec.vehicles):
         rng = np.random.default_rng([spec.seed, vi, 1])
-        base = [{"name": "motor_weak", "motor": m, "eta": float(rng.uniform(0.97, 1.0))} for m in range(4)]
+        base = [{"name": "motor_weak", "motor": m, "eta": float(rng.uniform(0.97, 1.0))} for m in range(1, 5)]
         base.append({"name": "thrust_scale", "eps": float(rng.uniform(-0.03, 0.03))})
         base.append({"name": "com_offset", "x": float(rng.uniform(-0.005, 0.005)),
                      "y": float(rng.uniform(-0.005, 0.005))})

@@ -2,7 +2,7 @@
 
 Series (x: the vehicle's flight index in start-time order; each point also carries its date and the flight hours
 before it):
-  motor_efficiency[i]  exp(D_i(k) - median_j D_j(k)), D_i(k) = log r_i(k) - log r_i(baseline): motor i's efficiency
+  motor_efficiency[N]  (PX4 Motor N = rotor i + 1) exp(D_i(k) - median_j D_j(k)), D_i(k) = log r_i(k) - log r_i(baseline): motor i's efficiency
                        against its own baseline (median of the first BASELINE_FLIGHTS) with the change common to
                        the motors removed per flight, so one worn motor shows alone (fewer than half may change).
   thrust_to_weight     t2w(k) exp(median_j D_j(k)): thrust-to-weight at the healthy motors' efficiency.
@@ -157,7 +157,8 @@ def vehicle_series(rows: list[dict], gap_by_sha: dict | None = None) -> dict[str
             c = np.where(fin, np.median(D, axis=1), np.nan)
             rel = np.exp(D - c[:, None])
             for i in range(n_mot):
-                add(f"motor_efficiency[{i}]", "motor_efficiency", i, rel[:, i], Ese[:, i] / E[:, i] * rel[:, i])
+                # series and alerts name PX4's 1-based Motor N (QGroundControl); motor_eff[i] is rotor i (CA_ROTORi)
+                add(f"motor_efficiency[{i + 1}]", "motor_efficiency", i + 1, rel[:, i], Ese[:, i] / E[:, i] * rel[:, i])
     t2w = np.array([np.nan if r.get("t2w") is None else r["t2w"] for r in rows], dtype=float)
     t2w_se = np.array([np.nan if r.get("t2w_se") is None else r["t2w_se"] for r in rows], dtype=float)
     corr = np.exp(np.nan_to_num(c, nan=0.0)) if n_mot else 1.0
