@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from px4mix.sim import all_effects, load_scenario, simulate, simulate_batch
+from px4mix.sim.effects import EffectName
 from px4mix.sim.batch import random_effects
 
 RTOL = 1e-9
@@ -30,7 +31,9 @@ def _check(trace, ref, who):
 
 
 def test_single_vehicle_all_effects_pinned():
-    res = simulate(load_scenario("hover").with_duration(8), effects=all_effects(), seed=3, record_log=False)
+    # the 12 effects of the pinned commit; blade_flapping came later (issue 11) and has its own formula test
+    pinned = [e for e in all_effects() if e.name != EffectName.BLADE_FLAPPING]
+    res = simulate(load_scenario("hover").with_duration(8), effects=pinned, seed=3, record_log=False)
     _check(res.trace, SINGLE_ALL_EFFECTS, "single vehicle, all effects")
 
 
