@@ -2,7 +2,7 @@
 UDP on 127.0.0.1 in lockstep: `wp load` of a QGC WPL mission with a speed change and a loiter, `wp list` back,
 `long DO_SET_MODE` to MISSION, `arm throttle`, the mission flown and ended by RTL at home, `log list` / `log download` of the
 flight's ULog (read back with pyulog), then `takeoff 10` (below MIS_TAKEOFF_ALT: climbs to it and warns) and the
-ground station killed: the data-link failsafe (NAV_DLL_ACT 2) returns and lands."""
+ground station killed: the data-link failsafe (NAV_DLL_ACT 2, COM_DL_LOSS_T 15 s) returns and lands."""
 
 from __future__ import annotations
 
@@ -24,6 +24,8 @@ from test_mavlink_support import served_vehicle
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(__import__("sys").executable).parent / "mavproxy.py")
 pytestmark = pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed (pip install MAVProxy)")
 SPEED = 5.0
+# MAVProxy heartbeats at 1 Hz of wall time, i.e. every SPEED simulated seconds: the link-loss timeout must be longer
+DLL_S = 15
 
 
 def _wpl(path: Path) -> int:
@@ -116,9 +118,9 @@ def test_mavproxy_mission_log_download_and_data_link_failsafe(tmp_path):
             mp.expect("online system 1", 30)
             mp.expect("parameters", 30)  # "Received N parameters": MAVProxy sets only names it has fetched
             for name, value in (("RTL_RETURN_ALT", 7), ("RTL_DESCEND_ALT", 3), ("NAV_ACC_RAD", 2),
-                                ("NAV_DLL_ACT", 2), ("COM_DL_LOSS_T", 5)):
+                                ("NAV_DLL_ACT", 2), ("COM_DL_LOSS_T", DLL_S)):
                 mp.send(f"param set {name} {value}")
-            _until(lambda: veh.params["COM_DL_LOSS_T"] == 5 and veh.params["NAV_DLL_ACT"] == 2, 20, "params")
+            _until(lambda: veh.params["COM_DL_LOSS_T"] == DLL_S and veh.params["NAV_DLL_ACT"] == 2, 20, "params")
             mp.send(f"wp load {tmp_path / 'mission.txt'}")
             mp.expect(f"Loaded {n_items} waypoints in", 30)
             _until(lambda: len(c.mission.items) == n_items, 10, "mission stored")
@@ -159,7 +161,7 @@ def test_mavproxy_mission_log_download_and_data_link_failsafe(tmp_path):
             mp.kill()  # the data link goes down with the ground station
         _until(lambda: c.mode == FlightMode.RTL, 30, "data-link failsafe RTL")
         t_fs = next(t for t, k, _ in c.failsafes.events if k == "dll")
-        assert t_fs - c.failsafes.gcs_heartbeat_s == pytest.approx(5.0, abs=0.01)  # COM_DL_LOSS_T after the last one
+        assert t_fs - c.failsafes.gcs_heartbeat_s == pytest.approx(DLL_S, abs=0.01)  # COM_DL_LOSS_T after the last one
         assert any(t == "Failsafe: Connection to ground station lost: returning" for _, _, t in veh.statustexts)
         _until(lambda: not c.armed, 60, "RTL landed")
         assert np.hypot(*(veh.state.position_ned_m - c.home_ned_m)[:2]) < 1.0

@@ -61,7 +61,7 @@ def _item(seq, cmd, n=0.0, e=0.0, alt=6.0, p1=0.0, p2=0.0, p4=math.nan, frame=RE
 
 MISSION = [_item(0, mav.MAV_CMD_NAV_TAKEOFF, alt=6.0),
            _item(1, mav.MAV_CMD_NAV_WAYPOINT, 15, 0, p2=1.0),
-           _item(2, mav.MAV_CMD_DO_CHANGE_SPEED, p1=1, p2=2.5, frame=mav.MAV_FRAME_MISSION),
+           _item(2, mav.MAV_CMD_DO_CHANGE_SPEED, p1=1, p2=4.0, frame=mav.MAV_FRAME_MISSION),
            _item(3, mav.MAV_CMD_NAV_WAYPOINT, 15, 12, p2=1.0, p4=90.0),
            _item(4, mav.MAV_CMD_NAV_LOITER_TIME, 5, 12, p1=2.0),
            _item(5, mav.MAV_CMD_NAV_WAYPOINT, 5, 4, 7.0, p2=1.0),
