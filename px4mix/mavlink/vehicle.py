@@ -23,8 +23,8 @@ from px4mix.mavlink.backend import VehicleBackend
 from px4mix.mavlink.commander import ACCEPTED, Commander, CommandOutcome, FORCE_DISARM_MAGIC
 from px4mix.mavlink.failsafe import BatteryEstimator
 from px4mix.mavlink.mission_protocol import MissionProtocol
-from px4mix.mavlink.modes import FlightMode, MissionType, Severity
-from px4mix.mavlink.vehicle_commands import NavigationCommands
+from px4mix.mavlink.modes import FlightMode, Severity
+from px4mix.mavlink.vehicle_commands import NavigationCommands, hardware_uid  # noqa: F401 (re-exported)
 from px4mix.mavlink.params import build_parameter_store, decode_wire_value, encode_wire_value, wire_name
 from px4mix.mavlink.signing import MessageSigner
 from px4mix.mavlink.streams import StreamTable
@@ -75,7 +75,6 @@ class _LinkState:
     param_queues: dict = field(default_factory=dict)  # peer -> deque of parameter indices
 
 
-STATUSTEXT_LEN = 50
 MAX_INTERVAL_US = 100e6  # SET_MESSAGE_INTERVAL above 100 s is refused (MESSAGE_INTERVAL carries an int32)
 
 
@@ -458,72 +457,3 @@ class MavlinkVehicle(NavigationCommands):
     def _on_timesync(self, ls, peer, m) -> None:
         if m.tc1 == 0:
             self._send(ls, mav.MAVLink_timesync_message(int(self._t_s * 1e9), m.ts1), peer)
-
-    def _on_ping(self, ls, peer, m) -> None:
-        if m.target_system == 0 and m.target_component == 0:  # a request (a reply names its target)
-            self._send(ls, mav.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()), peer)
-
-    def _on_heartbeat(self, ls, peer, m) -> None:
-        if m.type == mav.MAV_TYPE_GCS:
-            self.commander.failsafes.gcs_heartbeat_s = self._t_s
-
-    # --- STATUSTEXT ------------------------------------------------------------------------------------------
-
-    def notify(self, severity: Severity, text: str) -> None:
-        """Send ``text`` as STATUSTEXT on every link (chunked by 50 characters with a shared id when longer)."""
-        self.statustexts.append((self._t_s, Severity(severity), text))
-        log.info("STATUSTEXT %s: %s", Severity(severity).name, text)
-        data = text.encode("ascii", "replace")
-        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, max(len(data), 1), STATUSTEXT_LEN)]
-        sid = 0
-        if len(chunks) > 1:
-            self._statustext_id = self._statustext_id % 65535 + 1
-            sid = self._statustext_id
-        for i, chunk in enumerate(chunks):
-            msg = mav.MAVLink_statustext_message(int(severity), chunk, sid, i)
-            for ls in self._links:
-                self._send(ls, msg, None)
-
-    # --- missions ------------------------------------------------------------------------------------------
-
-    def _on_plan_changed(self, mission_type: MissionType, current) -> None:
-        items = self.missions.plans[mission_type]
-        c = self.commander
-        if mission_type == MissionType.MISSION:
-            c.mission.set_items(items, current)
-        elif mission_type == MissionType.FENCE:
-            c.failsafes.set_fence(items)
-        else:
-            c.rally_ned = [it.target_ned(c.home_ned_m) for it in items]
-
-    def _mission_current_message(self, s):
-        r = self.commander.mission
-        total = len(r.items)
-        mode = 1 if self.commander.mode == FlightMode.MISSION else 2
-        return mav.MAVLink_mission_current_message(min(r.current, 0xFFFF), total, int(r.state), mode)
-
-    def _on_mission_current(self) -> None:
-        self.missions.current_seq = self.commander.mission.current
-        self._broadcast(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
-
-    def _on_mission_reached(self, seq: int) -> None:
-        for ls in self._links:
-            self._send(ls, mav.MAVLink_mission_item_reached_message(seq), None)
-
-    def _on_mission_set_current(self, ls, peer, m) -> None:
-        if not self.commander.mission.set_current(int(m.seq)):
-            self.notify(Severity.CRITICAL, f"Mission set current rejected: item {m.seq} not in the mission "
-                                           f"({len(self.commander.mission.items)} items)")
-            self._send_built(ls, mav.MAVLINK_MSG_ID_MISSION_CURRENT, peer)
-
-    def _on_disarmed(self) -> None:
-        if self.log_store is not None:
-            self.log_store.close_period(self, self._t_s)
-
-
-def hardware_uid(vehicle_name: str, sysid: int) -> int:
-    """AUTOPILOT_VERSION.uid: 64 bits of SHA-256("px4mix/<vehicle>/<sysid>"), the same every run of that vehicle."""
-    import hashlib
-
-    digest = hashlib.sha256(f"px4mix/{vehicle_name}/{sysid}".encode()).digest()
-    return int.from_bytes(digest[:8], "little") or 1

@@ -1,5 +1,6 @@
 """The MAV_CMDs and messages of the automatic modes: RTL, reposition, speed, orbit, mission start/current, fence
-enable, flight termination, reboot, pause/continue, SET_POSITION_TARGET_GLOBAL_INT and MANUAL_CONTROL.
+enable, flight termination, reboot, pause/continue, SET_POSITION_TARGET_GLOBAL_INT and MANUAL_CONTROL; STATUSTEXT,
+PING, GCS heartbeats (the data-link failsafe's input) and the glue between the mission protocol and the navigator.
 
 A mixin of px4mix.mavlink.vehicle.MavlinkVehicle (it uses the vehicle's commander, state and clock). Positions in
 COMMAND_LONG are AMSL (PX4); COMMAND_INT gives the frame (relative-altitude frames measure from home).
@@ -7,6 +8,7 @@ COMMAND_LONG are AMSL (PX4); COMMAND_INT gives the frame (relative-altitude fram
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -15,7 +17,11 @@ from pymavlink.dialects.v20 import common as mav
 from px4mix.mavlink.backend import PositionSetpoint
 from px4mix.mavlink.commander import ACCEPTED, CommandOutcome
 from px4mix.mavlink.geo import ned_from_global
-from px4mix.mavlink.modes import FlightMode, OffboardControl, Severity
+from px4mix.mavlink.modes import FlightMode, MissionType, OffboardControl, Severity
+
+log = logging.getLogger(__name__)
+
+STATUSTEXT_LEN = 50
 
 REL_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
@@ -139,3 +145,74 @@ class NavigationCommands:
         c = self.commander
         c.manual.on_message(m, self._t_s)
         c.failsafes.manual_s = self._t_s
+
+    # --- PING and heartbeats ------------------------------------------------------------------------------
+
+    def _on_ping(self, ls, peer, m) -> None:
+        if m.target_system == 0 and m.target_component == 0:  # a request (a reply names its target)
+            self._send(ls, mav.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()), peer)
+
+    def _on_heartbeat(self, ls, peer, m) -> None:
+        if m.type == mav.MAV_TYPE_GCS:
+            self.commander.failsafes.gcs_heartbeat_s = self._t_s
+
+    # --- STATUSTEXT ------------------------------------------------------------------------------------------
+
+    def notify(self, severity: Severity, text: str) -> None:
+        """Send ``text`` as STATUSTEXT on every link (chunked by 50 characters with a shared id when longer)."""
+        self.statustexts.append((self._t_s, Severity(severity), text))
+        log.info("STATUSTEXT %s: %s", Severity(severity).name, text)
+        data = text.encode("ascii", "replace")
+        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, max(len(data), 1), STATUSTEXT_LEN)]
+        sid = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % 65535 + 1
+            sid = self._statustext_id
+        for i, chunk in enumerate(chunks):
+            msg = mav.MAVLink_statustext_message(int(severity), chunk, sid, i)
+            for ls in self._links:
+                self._send(ls, msg, None)
+
+    # --- missions ------------------------------------------------------------------------------------------
+
+    def _on_plan_changed(self, mission_type: MissionType, current) -> None:
+        items = self.missions.plans[mission_type]
+        c = self.commander
+        if mission_type == MissionType.MISSION:
+            c.mission.set_items(items, current)
+        elif mission_type == MissionType.FENCE:
+            c.failsafes.set_fence(items)
+        else:
+            c.rally_ned = [it.target_ned(c.home_ned_m) for it in items]
+
+    def _mission_current_message(self, s):
+        r = self.commander.mission
+        total = len(r.items)
+        mode = 1 if self.commander.mode == FlightMode.MISSION else 2
+        return mav.MAVLink_mission_current_message(min(r.current, 0xFFFF), total, int(r.state), mode)
+
+    def _on_mission_current(self) -> None:
+        self.missions.current_seq = self.commander.mission.current
+        self._broadcast(mav.MAVLINK_MSG_ID_MISSION_CURRENT)
+
+    def _on_mission_reached(self, seq: int) -> None:
+        for ls in self._links:
+            self._send(ls, mav.MAVLink_mission_item_reached_message(seq), None)
+
+    def _on_mission_set_current(self, ls, peer, m) -> None:
+        if not self.commander.mission.set_current(int(m.seq)):
+            self.notify(Severity.CRITICAL, f"Mission set current rejected: item {m.seq} not in the mission "
+                                           f"({len(self.commander.mission.items)} items)")
+            self._send_built(ls, mav.MAVLINK_MSG_ID_MISSION_CURRENT, peer)
+
+    def _on_disarmed(self) -> None:
+        if self.log_store is not None:
+            self.log_store.close_period(self, self._t_s)
+
+
+def hardware_uid(vehicle_name: str, sysid: int) -> int:
+    """AUTOPILOT_VERSION.uid: 64 bits of SHA-256("px4mix/<vehicle>/<sysid>"), the same every run of that vehicle."""
+    import hashlib
+
+    digest = hashlib.sha256(f"px4mix/{vehicle_name}/{sysid}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") or 1
