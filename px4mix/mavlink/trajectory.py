@@ -13,8 +13,6 @@ import math
 
 import numpy as np
 
-from px4mix.frames import wrap_pi
-
 MAX_LAG_M = 3.0
 GRAVITY = 9.80665
 
@@ -54,7 +52,9 @@ class Leg:
         remaining = self.length - self.s
         v_brake = math.sqrt(2.0 * self.acc * max(remaining, 0.0))
         v = min(self.speed, v_brake, self.v + self.acc * dt_s)
-        along = float(np.dot(np.asarray(position_ned, dtype=float) - self.start, self.dir))
+        d, p0 = self.dir, self.start  # plain floats: this runs every control tick
+        along = ((position_ned[0] - p0[0]) * d[0] + (position_ned[1] - p0[1]) * d[1]
+                 + (position_ned[2] - p0[2]) * d[2])
         if self.s - along > MAX_LAG_M:  # the vehicle is lagging: let it catch up
             v = min(v, max(0.0, self.v - self.acc * dt_s))
         acc = (v - self.v) / dt_s if dt_s > 0 else 0.0
@@ -72,9 +72,9 @@ class YawSlew:
 
     def step(self, target_rad: float, rate_radps: float, dt_s: float) -> float:
         if math.isfinite(target_rad):
-            err = float(wrap_pi(np.array(target_rad - self.yaw)))
+            err = math.remainder(target_rad - self.yaw, 2.0 * math.pi)
             step = max(-rate_radps * dt_s, min(rate_radps * dt_s, err))
-            self.yaw = float(wrap_pi(np.array(self.yaw + step)))
+            self.yaw = math.remainder(self.yaw + step, 2.0 * math.pi)
         return self.yaw
 
 
