@@ -107,6 +107,7 @@ def _until(pred, timeout_s: float, what: str):
                          f"vehicle: {list(veh.statustexts)[-5:] if veh else ''}")
 
 
+@pytest.mark.slow
 def test_mavproxy_mission_log_download_and_data_link_failsafe(tmp_path):
     n_items = _wpl(tmp_path / "mission.txt")
     with served_vehicle(speed=SPEED, log_dir=tmp_path / "vehicle_logs") as (port, holder):

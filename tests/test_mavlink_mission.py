@@ -185,6 +185,7 @@ def _sim_vehicle():
     return veh, Client(b)
 
 
+@pytest.mark.slow
 def test_mission_flight_reaches_every_item_in_order_and_rtl_lands_at_home():
     veh, client = _sim_vehicle()
     plan = _plan()
@@ -236,6 +237,7 @@ def test_mission_flight_reaches_every_item_in_order_and_rtl_lands_at_home():
     assert any(t.startswith("RTL: return at 8 m") for t in texts) and "RTL: landing" in texts
 
 
+@pytest.mark.slow
 def test_rtl_land_delay_reposition_orbit_and_min_takeoff():
     veh, client = _sim_vehicle()
     c = veh.commander

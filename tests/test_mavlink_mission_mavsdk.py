@@ -78,6 +78,7 @@ async def _connect(port):
     return m, system
 
 
+@pytest.mark.slow
 def test_mavsdk_mission_rtl_and_log_download(tmp_path):
     with served_vehicle(speed=SPEED, log_dir=tmp_path / "vehicle_logs") as (port, holder):
         asyncio.run(asyncio.wait_for(_mission(port, holder, tmp_path), 150))
@@ -153,6 +154,7 @@ async def _mission(port, holder, tmp_path):
     assert 30.0 < t[-1] - t[0] < 120.0 and abs(height[-1]) < 0.1  # the armed period, ending on the ground
 
 
+@pytest.mark.slow
 def test_mavsdk_geofence_and_battery_failsafes():
     with served_vehicle(speed=SPEED) as (port, holder):
         asyncio.run(asyncio.wait_for(_failsafes(port, holder), 120))
