@@ -61,7 +61,7 @@ def _item(seq, cmd, n=0.0, e=0.0, alt=6.0, p1=0.0, p2=0.0, p4=math.nan, frame=RE
 
 MISSION = [_item(0, mav.MAV_CMD_NAV_TAKEOFF, alt=6.0),
            _item(1, mav.MAV_CMD_NAV_WAYPOINT, 15, 0, p2=1.0),
-           _item(2, mav.MAV_CMD_DO_CHANGE_SPEED, p1=1, p2=2.5, frame=mav.MAV_FRAME_MISSION),
+           _item(2, mav.MAV_CMD_DO_CHANGE_SPEED, p1=1, p2=4.0, frame=mav.MAV_FRAME_MISSION),
            _item(3, mav.MAV_CMD_NAV_WAYPOINT, 15, 12, p2=1.0, p4=90.0),
            _item(4, mav.MAV_CMD_NAV_LOITER_TIME, 5, 12, p1=2.0),
            _item(5, mav.MAV_CMD_NAV_WAYPOINT, 5, 4, 7.0, p2=1.0),
@@ -78,6 +78,7 @@ async def _connect(port):
     return m, system
 
 
+@pytest.mark.slow
 def test_mavsdk_mission_rtl_and_log_download(tmp_path):
     with served_vehicle(speed=SPEED, log_dir=tmp_path / "vehicle_logs") as (port, holder):
         asyncio.run(asyncio.wait_for(_mission(port, holder, tmp_path), 150))
@@ -153,6 +154,7 @@ async def _mission(port, holder, tmp_path):
     assert 30.0 < t[-1] - t[0] < 120.0 and abs(height[-1]) < 0.1  # the armed period, ending on the ground
 
 
+@pytest.mark.slow
 def test_mavsdk_geofence_and_battery_failsafes():
     with served_vehicle(speed=SPEED) as (port, holder):
         asyncio.run(asyncio.wait_for(_failsafes(port, holder), 120))
