@@ -185,8 +185,9 @@ def test_vehicle_file_overrides_the_log_and_bad_vehicle_is_a_config_error(tmp_pa
     assert r["nominal"]["source"].startswith("vehicle file")
     # the file's SIH_KDV is PX4's default, so it describes no drag: a linear drag is identified as a nuisance
     # term; the synthetic flight has none
-    (drag,) = r["nominal"]["identified"]
+    drag, ang = r["nominal"]["identified"]
     assert drag["name"].startswith("nuisance: linear body drag") and drag["value"] < 0.005
+    assert ang["name"].startswith("nuisance: angular drag") and ang["value"] < 1e-3
     assert r["verdict"]["effect"] == "thrust_scale"
     assert r["effects"][0]["params"]["thrust_scale"] == pytest.approx(1.06, abs=0.005)
     with pytest.raises(ConfigError, match="neither a vehicle preset"):

@@ -61,6 +61,10 @@ def real_params(flog: FlightLog) -> FlightLog:
     return flog
 
 
+def linear_drag(result: dict) -> list[dict]:
+    return [i for i in result["nominal"]["nuisance"] if "linear body drag" in i["name"]]
+
+
 def test_classify_physics_tells_sih_from_real_vehicles():
     sih = {k: PX4_DEFAULTS[k] for k in ("SIH_MASS", "SIH_KDV", "SIH_T_MAX")}
     assert classify_physics({**sih, "SYS_HITL": 2, "SYS_AUTOSTART": 4001})[0] == PhysicsSource.PX4_SIH
@@ -100,8 +104,10 @@ def test_unlogged_drag_is_identified_as_a_nuisance_term_not_an_effect(drag_fligh
         r = diagnose_gap(flog, n_boot=30)
     finally:
         flog.meta.params.update(saved)
-    (drag,) = r["nominal"]["nuisance"]
+    (drag,) = linear_drag(r)
     assert drag["value"] == pytest.approx(0.15, rel=0.03)  # K_dv / m, 1/s
+    (ang,) = [i for i in r["nominal"]["nuisance"] if "angular drag" in i["name"]]
+    assert ang["value"] < 1e-3  # SIH_KDW not logged either; the synthetic flight has no angular drag
     assert r["nominal"]["drag_linear_n_per_mps"] == pytest.approx(0.15, rel=0.03)
     assert r["verdict"]["effect"] == "none", r["verdict"]
 
@@ -229,11 +235,11 @@ def test_real_default_profile_logs_are_diagnosed(real_results):
         assert sup["supported"] and sup["mode"] == "averaged" and r["data"]["mode"] == "averaged", name
         assert r["nominal"]["physics"] == "real_vehicle", name
         assert {"motor_lag", "actuator_delay"} <= set(sup["not_testable"]), name
-    nuis = {n: real_results[n][1]["nominal"]["nuisance"] for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg")}
+    nuis = {n: linear_drag(real_results[n][1]) for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg")}
     assert nuis["px4/octo_log_123.ulg"][0]["value"] == pytest.approx(0.187, abs=0.02)  # K_dv/m, 1/s
     assert nuis["px4/octo_log_61.ulg"][0]["value"] == pytest.approx(0.062, abs=0.02)
     q = real_results["px4/quadrotor_local.ulg"]
-    assert q[1]["nominal"]["nuisance"] == []  # no horizontal velocity (no position fix): no drag identified
+    assert linear_drag(q[1]) == []  # no horizontal velocity (no position fix): no linear drag identified
     assert "wind" in q[0]["not_testable"] and "no GPS" in q[0]["not_testable"]["wind"]
     ratio = {n: next(i["value"] for i in real_results[n][1]["nominal"]["identified"] if i["name"] == "SIH_T_MAX/SIH_MASS")
              for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg", "px4/quadrotor_local.ulg")}
@@ -291,14 +297,14 @@ def test_cli_several_logs_of_one_vehicle_and_a_reference_flight(tmp_path, capsys
     assert cli_main(["gap", a, b, "--json", str(tmp_path / "both.json"), "--boot", "20"]) == 0
     both = json.loads((tmp_path / "both.json").read_text())
     assert len(both) == 2
-    (d0,), (d1,) = (r["nominal"]["nuisance"] for r in both)
+    (d0,), (d1,) = (linear_drag(r) for r in both)
     assert d0 == d1 and 0.062 < d0["value"] < 0.187  # one drag for the vehicle, between the per-flight values
     assert both[0]["nominal"]["t_max_n"] == both[1]["nominal"]["t_max_n"]
     out = capsys.readouterr().out
     assert out.count("== ") == 2 and "part of the nominal model, not an effect" in out
     assert cli_main(["gap", b, "--vehicle", a, "--json", str(tmp_path / "ref.json"), "--boot", "20"]) == 0
     ref = json.loads((tmp_path / "ref.json").read_text())
-    assert ref["nominal"]["nuisance"][0]["value"] == pytest.approx(0.062, abs=0.02)  # identified on the reference
+    assert linear_drag(ref)[0]["value"] == pytest.approx(0.062, abs=0.02)  # identified on the reference
     assert "identified once across 1 flight(s): octo_log_61.ulg" in ref["nominal"]["source"]
 
 

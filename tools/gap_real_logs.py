@@ -43,7 +43,8 @@ def row(path: Path, boot: int) -> dict:
     return {"log": f"{path.parent.name}/{path.name}", "supported": sup["supported"], "agrees": sup["supported"] == v["supported"],
             "mode": sup.get("mode"), "physics": sup.get("physics"), "missing": sup["missing"],
             "t_max_over_mass": ident.get("SIH_T_MAX/SIH_MASS"),
-            "drag_k_over_m": next((i["value"] for i in nom.get("nuisance", [])), None),
+            "drag_k_over_m": next((i["value"] for i in nom.get("nuisance", []) if "linear body drag" in i["name"]), None),
+            "angular_drag": next((i["value"] for i in nom.get("nuisance", []) if "angular drag" in i["name"]), None),
             "verdict": v["effect"], "motor": v.get("motor"), "confidence": v["confidence"],
             "summary": eff.get("summary") if eff else None,
             "heldout": eff.get("heldout_reduction") if eff else None, "seconds": dt}

@@ -174,6 +174,7 @@ class NominalModel:
 
 NUISANCE_PREFIX = "nuisance: "
 DRAG_NAME = NUISANCE_PREFIX + "linear body drag K_dv/SIH_MASS (1/s)"
+ANGULAR_DRAG_NAME = NUISANCE_PREFIX + "angular drag K_dw (N m/(rad/s), for the inertia in use)"
 
 
 def rel_thrust(u: np.ndarray, thr_mdl_fac: float) -> np.ndarray:
@@ -204,9 +205,11 @@ def _is_default(vehicle: VehicleDescription, key: str) -> bool:
 
 
 def nominal_from_vehicle(vehicle: VehicleDescription, source: str, *, with_sih_drag: bool = False) -> NominalModel:
-    keys = ("SIH_T_TAU", "SIH_KDV", "SIH_KDW", "rotor_radius_m") if with_sih_drag else ("SIH_T_TAU", "rotor_radius_m")
+    keys = ("SIH_T_TAU", "SIH_KDV", "rotor_radius_m") if with_sih_drag else ("SIH_T_TAU", "rotor_radius_m")
     assumed = tuple(f"{k}: {vehicle.sources[k]}" for k in keys
                     if k in vehicle.sources and ("default" in vehicle.sources[k] or "assumed" in vehicle.sources[k]))
+    if with_sih_drag and _is_default(vehicle, "SIH_KDW"):
+        assumed += ("no angular drag: SIH_KDW not given",)
     if not with_sih_drag:
         assumed += ("no drag in the nominal model (as px4mix.sim's nominal plant)",)
     return NominalModel(
@@ -217,7 +220,9 @@ def nominal_from_vehicle(vehicle: VehicleDescription, source: str, *, with_sih_d
         thr_mdl_fac=vehicle.thr_mdl_fac,
         motor_tau_s=vehicle.motor_tau_s,
         drag_linear_n_per_mps=vehicle.drag_linear_n_per_mps if with_sih_drag else 0.0,
-        drag_angular_nm_per_radps=vehicle.drag_angular_nm_per_radps if with_sih_drag else 0.0,
+        # an angular drag the log does not give (PX4 default standing in) is not assumed: 0
+        drag_angular_nm_per_radps=vehicle.drag_angular_nm_per_radps if with_sih_drag and not _is_default(
+            vehicle, "SIH_KDW") else 0.0,
         rotor_radius_m=vehicle.rotor_radius_m,
         source=source,
         assumed=assumed,
@@ -257,16 +262,18 @@ def nominal_for(vehicle: VehicleDescription, source: str, physics: PhysicsSource
         missing = missing_parameters(vehicle)
         if _is_default(vehicle, "SIH_KDV"):
             missing.append("drag")
+        if _is_default(vehicle, "SIH_KDW"):
+            missing.append("angular_drag")
     elif physics == PhysicsSource.PX4MIX_SIM:
         model = nominal_from_vehicle(vehicle, source)
         missing = missing_parameters(vehicle)
     elif physics == PhysicsSource.DESCRIPTION:
         given = not _is_default(vehicle, "SIH_KDV") and vehicle.drag_linear_n_per_mps != PX4_DEFAULTS["SIH_KDV"]
         model = nominal_from_vehicle(vehicle, source, with_sih_drag=given)
-        missing = missing_parameters(vehicle) + ([] if given else ["drag"])
+        missing = missing_parameters(vehicle) + ([] if given else ["drag", "angular_drag"])
     else:
         model = nominal_from_vehicle(vehicle, source)
-        missing = ["thrust_to_weight", "inertia", "drag"]
+        missing = ["thrust_to_weight", "inertia", "drag", "angular_drag"]
         if _is_default(vehicle, "THR_MDL_FAC"):
             missing.insert(1, "thrust_curve")
     assumed = tuple(a for a in model.assumed if not a.startswith("no drag")) if "drag" in missing else model.assumed
@@ -338,7 +345,8 @@ def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: l
     - drag: a linear body drag K_dv/m on the body x/y specific force (jointly with a constant north/east force,
       so a steady wind does not leak into it; that force is left to the effect library), K_dv >= 0;
     - thrust_to_weight (T_max/m, i.e. hover thrust) and thrust_curve (THR_MDL_FAC, grid over [0, 1]) on body z;
-    - inertia: per-axis thrust-to-angular-acceleration gains (not from interval means: they hold no dynamics).
+    - inertia: per-axis thrust-to-angular-acceleration gains (not from interval means: they hold no dynamics);
+    - angular_drag: an isotropic angular damping K_dw (SIH_KDW's term), K_dw >= 0, after the inertia gains.
     Identified parameters absorb any constant thrust error: the caller must say so."""
     ident = list(model.identified)
     if "drag" in missing:
@@ -425,4 +433,18 @@ def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: l
                 else:
                     log.info("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
             model = replace(model, moment_gain=gains)
+    if "angular_drag" in missing:
+        X, Y = [], []
+        for d in sets:
+            m0 = replace(model, drag_angular_nm_per_radps=0.0)
+            pred = d.lp(m0.predict(m0.rotor_thrust_n(d.u, d.dt_s), d.vel_ned_mps, d.R_frd2ned, d.w_frd))
+            x = d.lp(-d.w_frd @ np.linalg.inv(model.inertia_kgm2).T)
+            X.append(x[d.ok].ravel())
+            Y.append((d.meas - pred)[d.ok, 3:].ravel())
+        x, y = np.concatenate(X), np.concatenate(Y)
+        k, std, r2 = _fit1(x, y)
+        k = max(k, 0.0)
+        ident.append(Identified(ANGULAR_DRAG_NAME, k, std, "least squares of angular acceleration on -I^-1 omega "
+                                "(isotropic); a nuisance term of the nominal model, never an effect", r2))
+        model = replace(model, drag_angular_nm_per_radps=k)
     return replace(model, identified=tuple(ident))
