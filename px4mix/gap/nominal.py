@@ -433,9 +433,12 @@ def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: l
                 else:
                     log.info("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
             model = replace(model, moment_gain=gains)
-    if "angular_drag" in missing:
+    if "angular_drag" in missing and not any(not d.interval_means for d in sets):
+        model = replace(model, drag_angular_nm_per_radps=0.0, assumed=model.assumed + (
+            "no angular drag: not identifiable from interval means (the mean body rate is ~0)",))
+    elif "angular_drag" in missing:
         X, Y = [], []
-        for d in sets:
+        for d in (d for d in sets if not d.interval_means):
             m0 = replace(model, drag_angular_nm_per_radps=0.0)
             pred = d.lp(m0.predict(m0.rotor_thrust_n(d.u, d.dt_s), d.vel_ned_mps, d.R_frd2ned, d.w_frd))
             x = d.lp(-d.w_frd @ np.linalg.inv(model.inertia_kgm2).T)
