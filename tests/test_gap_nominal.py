@@ -238,6 +238,13 @@ def test_real_default_profile_logs_are_diagnosed(real_results):
     nuis = {n: linear_drag(real_results[n][1]) for n in ("px4/octo_log_61.ulg", "px4/octo_log_123.ulg")}
     assert nuis["px4/octo_log_123.ulg"][0]["value"] == pytest.approx(0.187, abs=0.02)  # K_dv/m, 1/s
     assert nuis["px4/octo_log_61.ulg"][0]["value"] == pytest.approx(0.062, abs=0.02)
+    from px4mix.logs import read_log
+    from px4mix.logs.inspect import format_inspect, inspect_log
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        text = format_inspect(inspect_log(read_log(SHARED_LOGS / "px4" / "quadrotor_local.ulg")))
+    assert "  gap        yes (averaged mode; motor_lag, actuator_delay, wind, rotor_drag not testable)" in text.splitlines()
     q = real_results["px4/quadrotor_local.ulg"]
     assert linear_drag(q[1]) == []  # no horizontal velocity (no position fix): no linear drag identified
     assert "wind" in q[0]["not_testable"] and "no GPS" in q[0]["not_testable"]["wind"]

@@ -237,6 +237,11 @@ def format_inspect(report: dict) -> str:
         lines.append(f"  WARNING    {w}")
     for cmd, s in r["supports"].items():
         state = "yes" if s["supported"] else "no: " + "; ".join(s["missing"])
+        if cmd == "gap" and s["supported"] and (s.get("not_testable") or s.get("channels_left_out")):
+            extra = [f"{s['mode']} mode"] if s.get("mode") == "averaged" else []
+            extra += [f"{', '.join(s['not_testable'])} not testable"] if s.get("not_testable") else []
+            extra += [f"channels {', '.join(s['channels_left_out'])} left out"] if s.get("channels_left_out") else []
+            state += f" ({'; '.join(extra)})"
         lines.append(f"  {cmd:<10} {state}")
     return "\n".join(lines)
 
