@@ -278,7 +278,12 @@ def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float) -> 
     return model.rotor_thrust_n(u, dt, tau) @ model.thrust_jacobian.T
 
 
+LAG_NEAR_NOMINAL = 0.3
 LAG_GRID_S = tuple(float(x) for x in np.round(0.01 * 1.15 ** np.arange(22), 4))  # 10 ms .. 190 ms, 15 % steps
+# A delay of a sample or two is how a log stamps its samples (an IMU interval mean against an instantaneous state,
+# a command logged before or after it is applied: RotorPy flights show 4-8 ms at 250 Hz with no delay withheld),
+# not an actuator effect: the delay grid starts above 2.5 grid samples (10 ms at 250 Hz).
+MIN_DELAY_SAMPLES = 2.5
 DELAY_GRID_S = tuple(float(x) for x in np.round(np.r_[np.arange(0.004, 0.06, 0.004), np.arange(0.065, 0.14, 0.01)], 4))
 
 
@@ -286,8 +291,8 @@ def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str 
     base = data.thrust_nom_n @ model.thrust_jacobian.T
     cands = []
     for tau in LAG_GRID_S:
-        if abs(tau - model.motor_tau_s) < 0.15 * max(model.motor_tau_s, 0.005):
-            continue
+        if abs(tau - model.motor_tau_s) < LAG_NEAR_NOMINAL * max(model.motor_tau_s, 0.005):
+            continue  # within 30 % of the nominal: the nominal's own tolerance (and a sample's timing), not an effect
         off = _thrust_terms(model, data.u, data.dt_s, tau) - base
         cands.append(Candidate(EffectName.MOTOR_LAG, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"tau_s": tau},
                                grid="tau_s",
@@ -300,7 +305,7 @@ def actuator_delay(data: GapData, model: NominalModel) -> tuple[list[Candidate],
     idx = np.arange(data.n, dtype=float)
     cands = []
     for d in DELAY_GRID_S:
-        if d < 0.5 * data.dt_s:
+        if d < MIN_DELAY_SAMPLES * data.dt_s:  # below that: the logger's timing convention, not an effect
             continue
         shifted = np.empty_like(data.u)
         for j in range(data.u.shape[1]):
