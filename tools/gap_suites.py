@@ -61,6 +61,20 @@ def draw(bench, name: str, rng, n_motors: int, perturbed: bool, duration_s: floa
         return [e], [{"effect": "mass_change", "motor": None, "onset_s": drop}]
     if name == "none":
         return [], []
+    if name == "translational_lift":  # not in the diagnoser's library: the right answer is unknowable
+        return [bench.make_effect(name, {"k_h": float(rng.uniform(2e-3, 4e-3))})], [{"effect": name, "motor": None,
+                                                                                    "onset_s": None}]
+    if name.startswith("small_"):  # near the detection threshold: where confidence must fall
+        base = name[len("small_"):]
+        u = rng.uniform
+        p = {"thrust_scale": {"eps": float(rng.choice([-1, 1]) * u(0.005, 0.02))},
+             "motor_weak": {"motor": int(rng.integers(n_motors)) + 1, "eta": u(0.96, 0.99)},
+             "com_offset": {"x": float(rng.choice([-1, 1]) * u(0.001, 0.004)), "y": 0.0},
+             "rotor_drag": {"c": u(1e-5, 3e-5)}, "wind": {"speed": u(0.5, 1.5), "heading_deg": u(0, 360)},
+             "motor_lag": {"tau_s": u(0.065, 0.075)}, "actuator_delay": {"delay_s": u(0.006, 0.012)},
+             "frame_drag": {"c": u(0.002, 0.006)}}[base]
+        lab = {"effect": base, "motor": p.get("motor") if base == "motor_weak" else None, "onset_s": None}
+        return [bench.make_effect(base, p)], [lab]
     effs, lab = bench.draw_effect(name, rng, n_motors, perturbed)
     return effs, [{**lab, "onset_s": None}]
 
@@ -72,6 +86,10 @@ def cases_for(suite: str) -> list[list[str]]:
         return [[n] for n in SINGLE] + [["none"]] * 2
     if suite == "two":
         return [list(p) for p in PAIRS]
+    if suite == "hard":  # threshold magnitudes and an effect outside the library: the calibration's tuning set
+        return [["small_" + n] for n in ("thrust_scale", "motor_weak", "com_offset", "rotor_drag", "wind",
+                                         "motor_lag", "actuator_delay", "frame_drag")] + \
+            [["translational_lift"], ["translational_lift", "com_offset"], ["none"]]
     if suite == "onset":
         return [[n] for n in ONSET] * 2 + [["none"]]
     raise SystemExit(f"unknown suite {suite}")
@@ -284,27 +302,63 @@ def print_summary(s: dict, out=sys.stdout) -> None:
         print(f"  {t:28s} " + ", ".join(f"{p}: {n}" for p, n in d.items()), file=out)
 
 
-def fit_calibration(paths: list[str]) -> None:
-    """Logistic fit of px4mix.gap.confidence's evidence on benchmark rows; prints the coefficients to paste."""
-    from px4mix.gap.calibration import expected_calibration_error, fit_logistic
-    from px4mix.gap.confidence import _logit
+def _rows_with_evidence(paths: list[str]) -> list[dict]:
+    rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"] if r.get("evidence")]
+    for r in rows:  # rows from before the evidence carried these
+        r["evidence"].setdefault("shrink", r.get("shrink") or 0.0)
+        r["evidence"].setdefault("best_heldout", max([e.get("heldout_reduction") or 0.0 for e in r.get("effects") or []]
+                                                     or [0.0]))
+    return rows
 
-    rows = [r for p in paths for r in json.loads(Path(p).read_text())["rows"]]
-    eff = [r for r in rows if r["primary"] != "none" and r["evidence"]]
-    non = [r for r in rows if r["primary"] == "none" and r["evidence"]]
-    if eff:
-        X = np.array([[_logit(r["evidence"]["raw"]), r["evidence"]["replay_worse"], r["evidence"]["grid_edge"],
-                       r["evidence"]["rival_within_noise"], r["evidence"]["heldout_lo"]] for r in eff], dtype=float)
-        y = np.array([r["primary_right"] for r in eff])
-        b = fit_logistic(X, y, ridge=1.0)
-        p = 1 / (1 + np.exp(-(b[0] + X @ b[1:])))
-        print(f"EFFECT_COEF = {tuple(round(float(x), 3) for x in b)}  # n {len(eff)}, in-sample ECE "
-              f"{expected_calibration_error(p, y):.3f}")
-    if non:
-        X = np.array([[_logit(r["evidence"]["raw"])] for r in non])
-        y = np.array([r["primary_right"] for r in non])
-        b = fit_logistic(X, y, ridge=1.0)
-        print(f"NONE_COEF = {tuple(round(float(x), 3) for x in b)}  # n {len(non)}")
+
+def check_calibration(paths: list[str], coef: dict | None = None) -> dict:
+    """The confidence px4mix.gap.confidence (or ``coef``) gives each row's evidence: reliability table and ECE."""
+    from px4mix.gap import confidence as C
+    from px4mix.gap.calibration import expected_calibration_error, reliability_table
+
+    coef = coef or {"EFFECT": C.EFFECT_COEF, "NONE": C.NONE_COEF}
+    rows = _rows_with_evidence(paths)
+    conf = []
+    for r in rows:
+        f = r["evidence"]
+        none = r["primary"] == "none"
+        x = C.none_design(f) if none else C.effect_design(f)
+        conf.append(1 / (1 + np.exp(-float(np.dot(coef["NONE" if none else "EFFECT"], x)))))
+    right = np.array([r["primary_right"] for r in rows])
+    bins = (0.0, 0.2, 0.4, 0.6, 0.8, 0.9, 1.0)
+    return {"n": len(rows), "ece": expected_calibration_error(np.array(conf), right),
+            "ece_raw": expected_calibration_error(np.array([r["evidence"]["raw"] for r in rows]), right),
+            "table": reliability_table(np.array(conf), right, bins)}
+
+
+def fit_calibration(paths: list[str], check: list[str] | None = None) -> None:
+    """Logistic fit of px4mix.gap.confidence's evidence on benchmark rows; prints the coefficients to paste and,
+    with ``check``, the reliability table and ECE they give on rows they were not fitted on."""
+    from px4mix.gap.calibration import expected_calibration_error, fit_logistic
+    from px4mix.gap.confidence import effect_design, none_design
+
+    rows = _rows_with_evidence(paths)
+    coef = {}
+    for kind, design in (("EFFECT", effect_design), ("NONE", none_design)):
+        sel = [r for r in rows if (r["primary"] == "none") == (kind == "NONE")]
+        if not sel:
+            continue
+        X = np.array([design(r["evidence"]) for r in sel], dtype=float)
+        y = np.array([r["primary_right"] for r in sel])
+        b = fit_logistic(X[:, 1:], y, ridge=1.0)
+        p = 1 / (1 + np.exp(-(X @ b)))
+        coef[kind] = tuple(round(float(x), 3) for x in b)
+        print(f"{kind}_COEF = {coef[kind]}  # n {len(sel)}, right {y.mean():.2f}, "
+              f"in-sample ECE {expected_calibration_error(p, y):.3f}")
+    for label, c in (("current px4mix.gap.confidence", None), ("just fitted", coef if len(coef) == 2 else None)):
+        if check and (c is not None or label.startswith("current")):
+            out = check_calibration(check, c)
+            print(f"check on {', '.join(check)} with {label}: n {out['n']}, ECE {out['ece']:.3f} "
+                  f"(raw bootstrap frequency: {out['ece_raw']:.3f})")
+            for b in out["table"]:
+                if b["n"]:
+                    print(f"  [{b['lo']:.1f}, {b['hi']:.1f}) n {b['n']:3d}  conf {b['mean_confidence']:.2f}  "
+                          f"right {b['accuracy']:.2f}")
 
 
 def main(argv=None) -> int:
@@ -319,9 +373,10 @@ def main(argv=None) -> int:
     p.add_argument("--keep")
     p.add_argument("--dir", nargs="+", help="diagnose these directories of ULogs + truth sidecars instead")
     p.add_argument("--fit-calibration", nargs="+", metavar="ROWS_JSON")
+    p.add_argument("--check", nargs="+", metavar="ROWS_JSON", help="with --fit-calibration: rows to check it on")
     args = p.parse_args(argv)
     if args.fit_calibration:
-        fit_calibration(args.fit_calibration)
+        fit_calibration(args.fit_calibration, args.check)
         return 0
     bench = _bench()
     t0 = time.perf_counter()

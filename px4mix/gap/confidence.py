@@ -15,10 +15,9 @@ import math
 
 import numpy as np
 
-# logistic coefficients: p = sigmoid(b0 + b1 logit(raw) + b2 replay_worse + b3 edge + b4 rival + b5 heldout_lo)
-# identity-like until fitted (see CALIBRATION_SOURCE)
-EFFECT_COEF = (0.0, 1.0, -1.5, -1.0, -1.0, 0.0)
-NONE_COEF = (0.0, 1.0)
+# logistic coefficients on effect_design / none_design (fitted: CALIBRATION_SOURCE)
+EFFECT_COEF = (0.0, 1.0, -1.5, -1.0, -1.0, 0.0, 0.0)
+NONE_COEF = (0.0, 1.0, 0.0)
 CALIBRATION_SOURCE = "not yet fitted: identity on the bootstrap frequency with fixed penalties"
 RAW_CLIP = 0.005  # logit of a frequency of 0 or 1 is clipped here (a 200-resample bootstrap cannot say more)
 
@@ -30,6 +29,17 @@ def _logit(p: float) -> float:
 
 def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x))
+
+
+def effect_design(f: dict) -> list[float]:
+    """[1, logit(raw), replay worse, grid edge, rival within noise, held-out lower bound, shrink of the set]."""
+    return [1.0, _logit(f["raw"]), float(f["replay_worse"]), float(f["grid_edge"]), float(f["rival_within_noise"]),
+            f["heldout_lo"], f["shrink"]]
+
+
+def none_design(f: dict) -> list[float]:
+    """[1, logit(raw), the best effect's held-out reduction] (just below the threshold: less sure of none)."""
+    return [1.0, _logit(f["raw"]), f["best_heldout"]]
 
 
 def features(verdict: dict, shrink: dict | None, scores: list, info: dict) -> dict:
@@ -48,9 +58,13 @@ def features(verdict: dict, shrink: dict | None, scores: list, info: dict) -> di
         others = [s for s in scores if s is not top and s.heldout_reduction > 0]
         rival = any(s.ci[1] >= top.ci[0] and s.name.value not in {m["effect"] for m in verdict.get("also", [])}
                     for s in others)
+    best = max(scores, key=lambda s: s.heldout_reduction) if scores else None
+    fr = (shrink or {}).get("fraction")
     return {"raw": float(verdict["confidence"]), "replay_worse": bool(replay_worse), "grid_edge": bool(edge),
             "rival_within_noise": bool(rival),
-            "heldout_lo": float(top.ci[0]) if top is not None else 0.0}
+            "heldout_lo": float(top.ci[0]) if top is not None else 0.0,
+            "best_heldout": float(best.heldout_reduction) if best is not None else 0.0,
+            "shrink": float(fr) if fr is not None and np.isfinite(fr) else 0.0}
 
 
 def apply_confidence(verdict: dict, shrink: dict | None, scores: list, info: dict) -> None:
@@ -59,12 +73,9 @@ def apply_confidence(verdict: dict, shrink: dict | None, scores: list, info: dic
         return
     f = features(verdict, shrink, scores, info)
     if verdict["kind"] == "none":
-        b0, b1 = NONE_COEF
-        p = _sigmoid(b0 + b1 * _logit(f["raw"]))
+        p = _sigmoid(float(np.dot(NONE_COEF, none_design(f))))
     else:
-        b0, b1, b2, b3, b4, b5 = EFFECT_COEF
-        p = _sigmoid(b0 + b1 * _logit(f["raw"]) + b2 * f["replay_worse"] + b3 * f["grid_edge"]
-                     + b4 * f["rival_within_noise"] + b5 * f["heldout_lo"])
+        p = _sigmoid(float(np.dot(EFFECT_COEF, effect_design(f))))
     verdict["confidence_raw"] = f["raw"]
     verdict["confidence"] = float(p)
     verdict["confidence_evidence"] = {**f, "calibration": CALIBRATION_SOURCE}
