@@ -1,8 +1,9 @@
 """A small open-loop generator of logs with injected effects of known magnitude (one, or a list of
 ``(name, params)`` for several at once; ``start`` / ``drop_s`` make a motor fault or a payload drop
-mid-flight), for unit tests of the residual, regressor and selection machinery. States are smooth random trajectories (kinematically consistent:
-rates from the attitude, position from the velocity); measured specific force and angular acceleration come from
-the nominal equations plus the effect (formulas from px4mix.sim.effects) plus white sensor noise. It is not a
+mid-flight), for unit tests of the residual, regressor and selection machinery. States are smooth random
+trajectories (kinematically consistent: rates from the attitude, position from the velocity); measured specific
+force and angular acceleration come from the nominal equations plus the effect (formulas from px4mix.sim.effects)
+plus white sensor noise. It is not a
 flight simulator: the acceptance runs on px4mix.sim (tools/gap_benchmark.py).
 """
 
