@@ -13,7 +13,7 @@ magnitude (max |reference| of the vector): a changed formula, order of operation
 import numpy as np
 import pytest
 
-from px4mix.sim import all_effects, load_scenario, simulate, simulate_batch
+from px4mix.sim import EffectName, all_effects, load_scenario, simulate, simulate_batch
 from px4mix.sim.batch import random_effects
 
 RTOL = 1e-9
@@ -30,7 +30,9 @@ def _check(trace, ref, who):
 
 
 def test_single_vehicle_all_effects_pinned():
-    res = simulate(load_scenario("hover").with_duration(8), effects=all_effects(), seed=3, record_log=False)
+    # the 12 effects of the pinned commit; blade_flapping (issue 11) came later and is checked in test_sim_effects
+    effects = [e for e in all_effects() if e.name != EffectName.BLADE_FLAPPING]
+    res = simulate(load_scenario("hover").with_duration(8), effects=effects, seed=3, record_log=False)
     _check(res.trace, SINGLE_ALL_EFFECTS, "single vehicle, all effects")
 
 
