@@ -5,7 +5,8 @@ Data: px4mix's `fit_and_diagnose` scenario (191 s, 250 Hz logging) written to a 
 not timed: `inspect`'s benchmark covers it). Timed separately: the first import of the heavy packages (scipy.signal,
 torch, sysidentpy, control: a fixed cost per process, large on a loaded machine), then `identify` with every model
 (ARX, ARMAX, polynomial NARX, NARX net) and the physical fit with jackknife intervals, repeated ``--repeats`` times
-(best and median reported). Load average is printed beside the numbers: the machine is shared.
+(best and median reported) with the process CPU time beside the wall time. Load average is printed beside
+the numbers: the machine is shared.
 
   python tools/bench_ident.py [--log PATH] [--repeats 3] [--no-intervals]
 """
@@ -52,17 +53,21 @@ def main() -> int:
     from px4mix.ident.run import IdentConfig, identify
 
     cfg = IdentConfig(intervals=not args.no_intervals)
-    walls, per_axis = [], []
+    walls, cpus, per_axis = [], [], []
     for _ in range(args.repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = identify([flog], cfg)
         walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         per_axis.append({ax: round(a["seconds"], 2) for ax, a in res["axes"].items()})
     out = {
         "log": path, "duration_s": round(flog.duration_s, 1), "axes": list(res["axes"]),
         "models": list(cfg.models), "intervals": cfg.intervals,
         "import_s": round(t_import, 2), "identify_best_s": round(min(walls), 2),
         "identify_median_s": round(statistics.median(walls), 2), "per_axis_s": per_axis,
+        # CPU seconds of this process (all its threads): the wall time a quiet machine would show for the
+        # single-threaded parts, much less inflated by the shared machine's load than the wall time
+        "identify_cpu_best_s": round(min(cpus), 2),
         "loadavg_before_after": [round(load0, 1), round(os.getloadavg()[0], 1)], "cpus": os.cpu_count(),
         "fit_heldout_free_run": {ax: {m: v["fit_percent"]["heldout_free_run"] for m, v in a["models"].items()}
                                  for ax, a in res["axes"].items()},

@@ -36,6 +36,7 @@ def register(sub) -> None:
     p.add_argument("--params", metavar="FILE", help="write suggested rate-loop gains as a QGroundControl .params "
                    "snippet (never applied)")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout instead of the summary")
+    p.add_argument("--mapping", help="column mapping for CSV/text logs (bundled name, e.g. acsl, or a .toml)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
@@ -68,7 +69,9 @@ def _summary(result: dict) -> list[str]:
 
             def iv(k, scale=1.0, spec=".3g"):
                 c = ci.get(k)
-                return f" [{c['ci95'][0] * scale:{spec}}, {c['ci95'][1] * scale:{spec}}]" if c else ""
+                if not c or None in c["ci95"]:
+                    return ""
+                return f" [{c['ci95'][0] * scale:{spec}}, {c['ci95'][1] * scale:{spec}}]"
             inertia = p.get("inertia_kgm2")
             lines.append(f"   physical ({p['rate_hz']:g} Hz): K {p['K']:.4g}{iv('K')} rad/s^2/unit, tau "
                          f"{p['tau_s'] * 1e3:.1f}{iv('tau_s', 1e3)} ms, delay {p['delay_s'] * 1e3:.1f}"
@@ -92,7 +95,7 @@ def run(args) -> int:
     cfg = IdentConfig(axes=AXES if args.axis == "all" else (args.axis,), models=MODEL_CHOICES[args.model],
                       loop=Loop(args.loop), split=Split(args.split), rate_hz=args.rate,
                       intervals=not args.no_intervals, offset=args.offset, seed=args.seed)
-    logs = [read_log(p) for p in args.logs]
+    logs = [read_log(p, mapping=args.mapping) if args.mapping else read_log(p) for p in args.logs]
     keep = {} if args.out else None
     result = identify(logs, cfg, keep=keep)
     comparison = None

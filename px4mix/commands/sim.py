@@ -61,6 +61,8 @@ def run_sim(args) -> int:
         return run_replay_cmd(args)
     if not args.scenario:
         raise ConfigError("sim needs a SCENARIO (or --replay LOG)")
+    if args.vehicle:
+        raise ConfigError("--vehicle goes with --replay (a scenario names its own vehicle)")
     from px4mix.sim.effects import check_effect_list, parse_effects
     from px4mix.sim.recorder import write_outputs
     from px4mix.sim.scenario import load_scenario

@@ -52,8 +52,8 @@ def _param_row(real: dict, sim: dict, key: str, ci_key: str) -> dict | None:
         return None
     rci = real.get("intervals", {}).get(ci_key)
     sci = sim.get("intervals", {}).get(ci_key)
-    se_r = rci["se"] if rci else float("nan")
-    se_s = sci["se"] if sci else float("nan")
+    se_r = rci["se"] if rci and rci.get("se") is not None else float("nan")
+    se_s = sci["se"] if sci and sci.get("se") is not None else float("nan")
     diff = rv - sv
     se = math.sqrt(se_r ** 2 + se_s ** 2) if math.isfinite(se_r) and math.isfinite(se_s) else float("nan")
     lo, hi = (diff - 1.96 * se, diff + 1.96 * se) if math.isfinite(se) else (None, None)

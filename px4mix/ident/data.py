@@ -159,6 +159,9 @@ def axis_series(flog: FlightLog, axis: str, loop: Loop):
         if flog.has(S.TORQUE_SETPOINT):
             u_sig = flog[S.TORQUE_SETPOINT]
             t_u, u, desc = u_sig.t_s, u_sig.values[:, ax], f"torque setpoint {axis} ({u_sig.source}), normalised"
+        elif flog.has(S.WRENCH_SETPOINT):  # commanded moments in N m (e.g. the ACSL flight stack)
+            u_sig = flog[S.WRENCH_SETPOINT]
+            t_u, u, desc = u_sig.t_s, u_sig.values[:, 1 + ax], f"commanded moment {axis} ({u_sig.source}), N m"
         elif flog.has(S.MOTOR_DEMAND) or flog.has(S.MOTOR_OUTPUT):
             t_u, u, desc = _allocation_torque(flog, ax)
         else:

@@ -80,7 +80,7 @@ class _Scaler:
 class NetNarx:
     kind = "narx_net"
 
-    def __init__(self, ny: int = 3, nk: int = 1, hidden: int = 5, seed: int = 0, max_iter: int = 300):
+    def __init__(self, ny: int = 3, nk: int = 1, hidden: int = 5, seed: int = 0, max_iter: int = 150):
         self.ny, self.nk, self.hidden, self.seed, self.max_iter = ny, nk, hidden, seed, max_iter
         self.start = max(ny, nk)
         self.W1 = self.b1 = self.W2 = self.b2 = None

@@ -24,7 +24,7 @@ from px4mix.ident.data import AxisData, Block
 
 log = logging.getLogger(__name__)
 
-TAU_GRID_S = np.geomspace(0.005, 0.25, 12)
+TAU_GRID_S = np.geomspace(0.005, 0.25, 8)
 TAU_MAX_S = 0.3  # s: slower motor/ESC lags are not physical for a multicopter (typical 0.005..0.1 s)
 TRANSIENT_S = 0.3  # s dropped at each block start (lag state and shifted input cross the join)
 
@@ -77,6 +77,20 @@ class Stacked:
         return ok
 
 
+def _shifted(u: np.ndarray, n: int) -> np.ndarray:
+    """v(k) = u(k - n), edges held (slices, not fancy indexing: this runs ~1000 times per fit)."""
+    if n == 0:
+        return u
+    v = np.empty_like(u)
+    if n > 0:
+        v[n:] = u[:-n]
+        v[:n] = u[0]
+    else:
+        v[:n] = u[-n:]
+        v[n:] = u[-1]
+    return v
+
+
 def _z_series(u: np.ndarray, T: float, tau: float, delay: float) -> np.ndarray:
     """z(k), k = 0..N-1: integral over [kT, (k+1)T) of the unit-gain lag of u(t - delay) (edges clamped; the
     caller masks rows near block joins, where the lag state and the shifted input come from another block)."""
@@ -87,9 +101,7 @@ def _z_series(u: np.ndarray, T: float, tau: float, delay: float) -> np.ndarray:
     f = delay / T - n
     h1, h2 = f * T, (1.0 - f) * T
     a1, a2 = math.exp(-h1 / tau), math.exp(-h2 / tau)
-    N = u.size
-    ks = np.arange(N)
-    v1, v0 = u[np.clip(ks - n - 1, 0, N - 1)], u[np.clip(ks - n, 0, N - 1)]
+    v1, v0 = _shifted(u, n + 1), _shifted(u, n)
     w = a2 * (1 - a1) * v1 + (1 - a2) * v0
     m = lfilter([0.0, 1.0], [1.0, -a1 * a2], w)  # m(k) = alpha m(k-1) + w(k-1)
     return (tau * (1 - a1) + tau * (1 - a2) * a1) * m + (h1 - tau * (1 - a1) + tau * (1 - a2) * (1 - a1)) * v1 \
@@ -133,7 +145,7 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
         raise InsufficientDataError(f"{rows.size} usable samples for the rate-plant fit")
     if start is None:
         best = (math.inf, TAU_GRID_S[0], 0.0)
-        for d in np.arange(-1.5 * T, max_delay_s + 1e-9, max(T / 2, 0.002)):
+        for d in np.arange(-1.5 * T, max_delay_s + 1e-9, max(T, 0.004)):
             for tau in TAU_GRID_S:
                 sse = _solve(st, rows, T, tau, d, offset)[0]
                 if sse < best[0]:
@@ -163,7 +175,7 @@ def inertia_from_gain(K: float, moment_per_unit_nm: float) -> float:
 
 
 def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True,
-              moment_per_unit_nm: float | None = None, max_blocks: int = 10) -> dict:
+              moment_per_unit_nm: float | None = None, max_blocks: int = 8) -> dict:
     """95 % intervals of K, tau, delay, offset (and inertia) by deleting one group of blocks at a time."""
     from scipy.stats import t as student_t
 
@@ -175,7 +187,7 @@ def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: boo
     ests = []
     for i in range(g):
         keep = np.flatnonzero(group_of_block != i)
-        ests.append(fit_rate_plant(st, rate_hz, offset=offset, start=(full.tau_s, full.delay_s), max_iter=30,
+        ests.append(fit_rate_plant(st, rate_hz, offset=offset, start=(full.tau_s, full.delay_s), max_iter=20,
                                    keep_groups=keep))
     names = ["K", "tau_s", "delay_s", "offset"]
     out = {}

@@ -143,7 +143,8 @@ def write_report(result: dict, out_dir: str | Path, keep: dict | None) -> Path:
                 val = p.get("input_offset" if k == "offset" else k)
                 c = ci.get(k)
                 rows.append(f"<tr><td>{label}</td><td>{_f(None if val is None else val * sc, '.4g')}</td><td>"
-                            + (f"[{c['ci95'][0] * sc:.4g}, {c['ci95'][1] * sc:.4g}]" if c else "-") + "</td></tr>")
+                            + (f"[{c['ci95'][0] * sc:.4g}, {c['ci95'][1] * sc:.4g}]" if c and None not in c["ci95"]
+                               else "-") + "</td></tr>")
             parts.append(f"<h3>rate plant, physical ({p['rate_hz']:g} Hz)</h3><p>{html.escape(p['model'])}; "
                          f"{html.escape(p['inertia_basis'])}</p><table border=1 cellpadding=3><tr><th>parameter"
                          "</th><th>estimate</th><th>95 % interval</th></tr>" + "".join(rows) + "</table>")

@@ -58,8 +58,10 @@ def _clean(x):
     return x
 
 
-def _score(model, data: AxisData) -> dict:
-    tr, va, te = (evaluate(model, data.role(r)) for r in ("train", "val", "test"))
+def _score(model, data: AxisData, train: bool = True) -> dict:
+    nan = {"one_step": float("nan"), "free_run": float("nan")}
+    tr = evaluate(model, data.role("train")) if train else nan
+    va, te = evaluate(model, data.role("val")), evaluate(model, data.role("test"))
     return {"train": tr["free_run"], "train_one_step": tr["one_step"], "val_one_step": va["one_step"],
             "val_free_run": va["free_run"], "heldout_one_step": te["one_step"], "heldout_free_run": te["free_run"]}
 
@@ -80,7 +82,7 @@ def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
     if cfg.offset == "on":
         return fit_fn(True), None
     m0, m1 = fit_fn(False), fit_fn(True)
-    s0, s1 = _score(m0, data), _score(m1, data)
+    s0, s1 = _score(m0, data, train=False), _score(m1, data, train=False)
     v0 = s0["val_free_run"] if s0["val_free_run"] is not None and math.isfinite(s0["val_free_run"]) else -math.inf
     v1 = s1["val_free_run"] if s1["val_free_run"] is not None and math.isfinite(s1["val_free_run"]) else -math.inf
     keep = v1 > v0 + OFFSET_MIN_GAIN
@@ -168,8 +170,12 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
 
 def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
     """N m per unit of normalised torque setpoint under the log's allocation params (PX4: 1 / scale)."""
+    from px4mix.flightlog import SignalName
     from px4mix.sim.mixer_px4 import effectiveness_matrix, normalised_mix
     from px4mix.vehicle import vehicle_from_params
+
+    if not flog.has(SignalName.TORQUE_SETPOINT) and flog.has(SignalName.WRENCH_SETPOINT):
+        return 1.0, "the log's commanded moments in N m"
 
     v = vehicle_from_params(flog.meta.params, name="log", origin=flog.meta.path)
     _, scale = normalised_mix(effectiveness_matrix(v))
