@@ -238,7 +238,8 @@ def flight_pieces(flog: FlightLog, axis: str, loop: Loop, cfg: PrepConfig, rate_
         ff = None
         if loop == Loop.RATE and flog.has(S.THRUST_SETPOINT):
             th = flog[S.THRUST_SETPOINT]
-            ff, _ = interpolate_signal(th.t_s, -th.values[:, 2:3], t, "linear", cfg.max_gap_s)
+            gap = max(cfg.max_gap_s, 2.5 / max(th.rate_hz, 1e-9))  # slow thrust logs (ArduPilot CTUN ~10 Hz)
+            ff, _ = interpolate_signal(th.t_s, -th.values[:, 2:3], t, "linear", gap)
             ok &= np.isfinite(ff[:, 0])
         if cfg.drop_saturated and loop == Loop.RATE:
             ok &= ~_saturated(flog, t, cfg.saturation_margin_s)
