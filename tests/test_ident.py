@@ -269,3 +269,19 @@ def test_gain_suggestion_keeps_the_stated_margins(tmp_path):
     p = read_qgc_params(tmp_path / "g.params")
     assert p["MC_ROLLRATE_P"] == pytest.approx(s["P"], rel=1e-3) and p["MC_ROLLRATE_D"] / p["MC_ROLLRATE_P"] == \
         pytest.approx(0.02, rel=1e-2)
+
+
+def test_real_px4_log_attitude_and_rate_loops_with_their_caveats(shared_logs):
+    """quadrotor_local.ulg (real Pixhawk 6C, default logging profile, 50 Hz setpoints and rates): the closed attitude
+    loop is predictable; the 50 Hz rate plant is flagged as such and its motor lag reported as unresolved."""
+    from px4mix.ident.run import IdentConfig, identify
+    from px4mix.logs import read_log
+
+    flog = read_log(shared_logs / "px4" / "quadrotor_local.ulg")
+    att = identify([flog], IdentConfig(loop=Loop.ATTITUDE, axes=("pitch",), models=("arx",)))["axes"]["pitch"]
+    fit = att["models"]["arx"]["fit_percent"]
+    assert fit["heldout_one_step"] > 95 and 50 < fit["heldout_free_run"] < 89  # below the study's 89 % here
+    assert any("closed-loop" in n for n in att["notes"])
+    rate = identify([flog], IdentConfig(axes=("roll",), models=("arx",)))["axes"]["roll"]
+    assert any("not observable" in n for n in rate["notes"]) and rate["physical"]["rate_hz"] < 50
+    assert rate["physical"]["resolved"]["tau_s"] is False
