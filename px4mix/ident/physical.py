@@ -132,11 +132,14 @@ def _solve(st: Stacked, rows: np.ndarray, T: float, tau: float, delay: float, of
 
 def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: bool = True, max_delay_s: float = 0.08,
                    start: tuple[float, float] | None = None, max_iter: int = 120,
-                   keep_groups: np.ndarray | None = None) -> GreyBox:
-    """Grey-box (K, tau, delay, damping, offset) of the rate plant on ``blocks``."""
+                   keep_groups: np.ndarray | None = None, min_delay_s: float | None = None) -> GreyBox:
+    """Grey-box (K, tau, delay, damping, offset) of the rate plant on ``blocks``. ``min_delay_s``: lowest delay
+    searched (default -2 T, for logs whose rate sample already reflects the same stamp's setpoint; 0 for causal
+    logs, where a negative delay would fit the feedback path u(k) <- omega(k) instead of the plant)."""
     from scipy.optimize import minimize
 
     T = 1.0 / rate_hz
+    lo = -2.0 * T if min_delay_s is None else float(min_delay_s)
     st = blocks if isinstance(blocks, Stacked) else Stacked.of(blocks)
     rows = np.flatnonzero(st.rows(T, keep_groups))
     if rows.size < 50:
@@ -145,7 +148,7 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
         raise InsufficientDataError(f"{rows.size} usable samples for the rate-plant fit")
     if start is None:
         best = (math.inf, TAU_GRID_S[0], 0.0)
-        for d in np.arange(-1.5 * T, max_delay_s + 1e-9, max(T, 0.004)):
+        for d in np.arange(max(lo, -1.5 * T), max_delay_s + 1e-9, max(T, 0.004)):
             for tau in TAU_GRID_S:
                 sse = _solve(st, rows, T, tau, d, offset)[0]
                 if sse < best[0]:
@@ -154,7 +157,7 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
 
     def obj(p):
         tau, d = math.exp(p[0]), p[1]
-        if d < -2 * T or d > max_delay_s + T or tau > TAU_MAX_S:
+        if d < lo or d > max_delay_s + T or tau > TAU_MAX_S:
             return 1e300
         return _solve(st, rows, T, tau, d, offset)[0]
 
@@ -174,7 +177,7 @@ def inertia_from_gain(K: float, moment_per_unit_nm: float) -> float:
     return moment_per_unit_nm / K if K > 0 else float("nan")
 
 
-def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True,
+def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True, min_delay_s=None,
               moment_per_unit_nm: float | None = None, max_blocks: int = 8) -> dict:
     """95 % intervals of K, tau, delay, offset (and inertia) by deleting one group of blocks at a time."""
     from scipy.stats import t as student_t
@@ -188,7 +191,7 @@ def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: boo
     for i in range(g):
         keep = np.flatnonzero(group_of_block != i)
         ests.append(fit_rate_plant(st, rate_hz, offset=offset, start=(full.tau_s, full.delay_s), max_iter=20,
-                                   keep_groups=keep))
+                                   keep_groups=keep, min_delay_s=min_delay_s))
     names = ["K", "tau_s", "delay_s", "offset"]
     out = {}
     q = float(student_t.ppf(0.975, g - 1))

@@ -189,7 +189,12 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
     resampled = data.source_rate_hz > data.rate_hz * 1.05
-    gb = fit_rate_plant(data.role("train"), data.rate_hz)
+    # px4mix's recorder stamps the rate after a step with the step's start time (its logged delay is one controller
+    # period short); every other log is causal: the setpoint of stamp k cannot move the rate of stamp k
+    meta = logs[0].meta
+    px4mix_sim = meta.source_format == "sim" or meta.hardware in ("SIM", "px4mix.sim")
+    min_delay = None if px4mix_sim else 0.0
+    gb = fit_rate_plant(data.role("train"), data.rate_hz, min_delay_s=min_delay)
     shift = 0.5 / data.rate_hz if resampled else 0.0
     mpu, src = moment_per_unit(logs[0], axis)
     inertia = mpu / gb.K if gb.K > 0 else None
@@ -213,8 +218,10 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
            # at frequencies well below 1/tau, lag and delay are one phase: delay + tau is what the data pins down
            "effective_lag_s": gb.delay_s + shift + gb.tau_s}
     T = 1.0 / data.rate_hz
+    lo = -2.0 * T if min_delay is None else min_delay
+    out["delay_search_from_s"] = lo
     out["resolved"] = {"tau_s": bool(0.25 * T < gb.tau_s < 0.97 * TAU_MAX_S),
-                       "delay_s": bool(-1.9 * T < gb.delay_s < 0.08 + 0.9 * T)}
+                       "delay_s": bool(lo + 0.05 * T < gb.delay_s < 0.08 + 0.9 * T)}
     if resampled:
         out["notes"] = [f"resampled {data.source_rate_hz:.0f} -> {data.rate_hz:.0f} Hz: delay corrected by +T/2 "
                         "for the smoothed (not held) input"]
@@ -223,7 +230,7 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
                                            f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
                                            "as upper bounds and their trade-off as unresolved")
     if cfg.intervals:
-        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu)
+        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay)
         if "delay_s" in ci:
             ci["delay_s"]["estimate"] += shift
             ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
