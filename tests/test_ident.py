@@ -285,3 +285,19 @@ def test_real_px4_log_attitude_and_rate_loops_with_their_caveats(shared_logs):
     rate = identify([flog], IdentConfig(axes=("roll",), models=("arx",)))["axes"]["roll"]
     assert any("not observable" in n for n in rate["notes"]) and rate["physical"]["rate_hz"] < 50
     assert rate["physical"]["resolved"]["tau_s"] is False
+
+
+def test_cli_against_a_sim_log_and_params_snippet(sim_flight, tmp_path, capsys):
+    """The same flight on both sides: no parameter may differ; the gain snippet is written and readable."""
+    from px4mix.vehicle import read_qgc_params
+
+    path, _ = sim_flight
+    rc = main(["ident", str(path), "--axis", "roll", "--model", "arx", "--against", str(path),
+               "--params", str(tmp_path / "g.params"), "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out)
+    rows = res["against"]["axes"]["roll"]["parameters"]
+    assert rows["K"]["diff"] == pytest.approx(0.0, abs=1e-9) and not any(r["differs"] for r in rows.values())
+    assert res["against"]["gap_evidence"] == []
+    p = read_qgc_params(tmp_path / "g.params")
+    assert p["MC_ROLLRATE_P"] > 0 and res["suggested_gains"]["axes"]["roll"]["phase_margin_deg"] >= 45
