@@ -48,6 +48,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
                       "pass/fail against tolerances"),
     "gap": ("px4mix.commands.gap",
             "diagnose the sim-to-real gap: where, which unmodelled effect, how far it shrinks"),
+    "ident": ("px4mix.commands.ident",
+              "identify attitude dynamics (ARX, ARMAX, NARX) from logs; --against locates the sim-to-real gap in "
+              "the dynamics"),
 }
 
 log = logging.getLogger("px4mix")
