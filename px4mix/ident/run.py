@@ -235,6 +235,8 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
             ci["delay_s"]["estimate"] += shift
             ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
         out["intervals"] = ci
+        if not ci:
+            out.setdefault("notes", []).append("no intervals: the jackknife needs >= 3 training blocks")
         k_ci = ci.get("K", {}).get("ci95")
         out["resolved"]["K"] = bool(k_ci and k_ci[0] > 0)
     if not all(out["resolved"].values()):
