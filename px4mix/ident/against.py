@@ -123,7 +123,8 @@ def summary_lines(cmp: dict) -> list[str]:
             unit = " ms" if sc == 1e3 else ""
             lo, hi = r["ci95"]
             iv = f" [{lo * sc:.3g}, {hi * sc:.3g}]" if lo is not None else ""
-            parts.append(f"{k} {r['real'] * sc:.4g} vs {r['sim'] * sc:.4g}{unit} (diff{iv}{' DIFFERS' if r['differs'] else ''})")
+            flag = " DIFFERS" if r["differs"] else ""
+            parts.append(f"{k} {r['real'] * sc:.4g} vs {r['sim'] * sc:.4g}{unit} (diff{iv}{flag})")
         lines.append(f"   {ax:<6} " + "; ".join(parts))
     for e in cmp["gap_evidence"]:
         lines.append(f"   evidence: {e['axis']} {e['parameter']} -> {', '.join(e['effects'])} ({e['why']})")

@@ -3,10 +3,10 @@
 Method (stated in the snippet): plant G(s) = K e^{-s delay} / (s (tau s + 1)) from the grey-box fit (normalised
 torque setpoint -> rad/s, the units of PX4's MC_*RATE_P/I/D with MC_*RATE_K = 1); PX4's parallel rate PID
 C(s) = P + I/s + D s, with I = P w_c / 5 (integral corner a factor 5 below crossover) and D/P kept from the log's
-current gains (its D-term filtering was tuned for that ratio; PX4 default 0.02 if absent). The crossover w_c is the highest on a rising grid up to which the
-loop (delay as a 3rd-order Pade) stays closed-loop stable with phase margin >= 45 deg and gain margin >= 6 dB
-(python-control margins and poles),
-capped at a fifth of the log's Nyquist frequency. PX4's auto-tuner identifies a discrete model online and places
+current gains (its D-term filtering was tuned for that ratio; PX4 default 0.02 if absent). The crossover w_c
+is the highest on a rising grid up to which the loop (delay as a 3rd-order Pade) stays closed-loop stable with
+phase margin >= 45 deg and gain margin >= 6 dB (python-control margins and poles), capped at a fifth of the log's
+Nyquist frequency. PX4's auto-tuner identifies a discrete model online and places
 poles; this is the offline, margin-based analogue, so the numbers are suggestions to review and fly carefully.
 """
 

@@ -262,7 +262,8 @@ def select_arx(data: AxisData, *, offset: bool = False, na_max: int = 3, nb_max:
     return best, table
 
 
-def select_armax(data: AxisData, arx: LinearModel, *, offset: bool = False, nc_max: int = 2) -> tuple[LinearModel, list[dict]]:
+def select_armax(data: AxisData, arx: LinearModel, *, offset: bool = False,
+                 nc_max: int = 2) -> tuple[LinearModel, list[dict]]:
     """ARMAX on the ARX's (na, nb, nk) with nc = 1..nc_max chosen by validation one-step fit."""
     dt = 1.0 / data.rate_hz
     best, best_score, table = None, -math.inf, []

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from px4mix.ident.data import AxisData, Block
+from px4mix.ident.data import Block
 
 log = logging.getLogger(__name__)
 

@@ -270,8 +270,9 @@ def write_replay_report(real: FlightLog, sim: FlightLog, out_dir: str | Path, in
         atomic_write_bytes(out / f"replay_{key}.png", buf.getvalue())
         imgs.append(f"replay_{key}.png")
     stats = overlay_stats(ov)
-    rows = "".join(f"<tr><td>{k}</td><td>{html.escape(', '.join(f'{c} {v:.3g}' for c, v in d.items() if v is not None))}"
-                   "</td></tr>" for k, d in stats.items())
+    rows = "".join(f"<tr><td>{k}</td><td>"
+                   + html.escape(", ".join(f"{c} {v:.3g}" for c, v in d.items() if v is not None)) + "</td></tr>"
+                   for k, d in stats.items())
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>px4mix sim --replay</title></head><body>"
             f"<h1>replay of {html.escape(real.meta.path)}</h1><p>{html.escape(json_line(info))}</p>"
             f"<table border=1 cellpadding=3><tr><th>signal</th><th>RMS real - sim</th></tr>{rows}</table>"
