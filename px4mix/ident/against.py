@@ -2,10 +2,10 @@
 
 The simulator side is a simulator log given as a file, or the simulator's replay of the real log's own mission
 (px4mix.sim.replay) with a vehicle description (preset, .params, .toml, .ulg, or ``log`` for the log's parameters).
-Per axis the physical parameters (gain K, motor time constant tau, delay, constant input offset, CoM coupling)
-are compared; each side's 95 % interval is its jackknife interval, the difference's interval is
-diff +- 1.96 sqrt(se_real^2 + se_sim^2) (independent flights), and a parameter "differs" when that interval
-excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
+Per axis the physical parameters (gain K, motor time constant tau, delay, constant input offset) are compared;
+a parameter either side could not resolve never counts as a difference. Each side's 95 % interval is its
+jackknife interval, the difference's interval is diff +- 1.96 sqrt(se_real^2 + se_sim^2) (independent flights),
+and a parameter "differs" when that interval excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
 lag show up as phase, a CoM offset or steady wind as an input offset, a thrust or inertia error as gain.
 """
 
@@ -74,6 +74,11 @@ def compare_physical(real_axes: dict, sim_axes: dict) -> dict:
             row = _param_row(r, s, key, ci_key)
             if row is None:
                 continue
+            res_key = {"K": "K", "tau_s": "tau_s", "delay_s": "delay_s"}.get(key)
+            both = res_key is None or (r.get("resolved", {}).get(res_key, True) and
+                                       s.get("resolved", {}).get(res_key, True))
+            row["resolved_both"] = bool(both)
+            row["differs"] = bool(row["differs"] and both)  # an unresolved estimate is no evidence
             rows[key] = row
             if row["differs"]:
                 evidence.append({"axis": ax, "parameter": key, "effects": effects, "why": f"{what}: real "
