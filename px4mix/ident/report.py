@@ -146,7 +146,9 @@ def write_report(result: dict, out_dir: str | Path, keep: dict | None) -> Path:
                             + (f"[{c['ci95'][0] * sc:.4g}, {c['ci95'][1] * sc:.4g}]" if c and None not in c["ci95"]
                                else "-") + "</td></tr>")
             parts.append(f"<h3>rate plant, physical ({p['rate_hz']:g} Hz)</h3><p>{html.escape(p['model'])}; "
-                         f"{html.escape(p['inertia_basis'])}</p><table border=1 cellpadding=3><tr><th>parameter"
+                         f"{html.escape(p['inertia_basis'])}</p><p>" + "<br>".join(html.escape(n) for n in
+                                                                        p.get("notes", [])) +
+                         "</p><table border=1 cellpadding=3><tr><th>parameter"
                          "</th><th>estimate</th><th>95 % interval</th></tr>" + "".join(rows) + "</table>")
         if keep and ax in keep:
             plot_overlay(ax, keep[ax], a["best"], out / f"{ax}_overlay.png")

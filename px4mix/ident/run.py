@@ -208,7 +208,9 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
         _, scale = normalised_mix(effectiveness_matrix(vehicle_from_params(logs[0].meta.params)))
         sign = 1.0 if axis == "roll" else -1.0
         com = sign * gb.thrust_coupling * float(scale[0]) / float(scale[1 + AXES.index(axis)])
-    out = {"rate_hz": data.rate_hz, "model": "omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0)",
+    model = ("omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0 + k_f lag_tau(f(t - delay) - mean f)), "
+             "f = collective thrust setpoint")
+    out = {"rate_hz": data.rate_hz, "model": model,
            **gb.to_dict(), "delay_s": gb.delay_s + shift,
            "inertia_kgm2": inertia, "moment_per_unit_nm": mpu,
            "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
