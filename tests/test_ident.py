@@ -301,3 +301,14 @@ def test_cli_against_a_sim_log_and_params_snippet(sim_flight, tmp_path, capsys):
     assert res["against"]["gap_evidence"] == []
     p = read_qgc_params(tmp_path / "g.params")
     assert p["MC_ROLLRATE_P"] > 0 and res["suggested_gains"]["axes"]["roll"]["phase_margin_deg"] >= 45
+
+
+def test_flight_split_holds_out_the_last_flight(sim_flight):
+    from px4mix.ident.data import Split
+    from px4mix.logs import read_log
+
+    flog = read_log(sim_flight[0])
+    d = prepare_axis([flog, flog], "roll", Loop.RATE, PrepConfig(split=Split.FLIGHT, rate_hz=50.0))
+    assert {b.flight for b in d.role("test")} == {1} and {b.flight for b in d.role("train")} == {0}
+    assert d.role("val") and {b.flight for b in d.role("val")} == {0}
+    assert d.rate_hz == 50.0 and all(b.u.size == b.y.size for b in d.blocks)
