@@ -14,7 +14,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -246,17 +246,24 @@ def select_arx(data: AxisData, *, offset: bool = False, na_max: int = 3, nb_max:
         raise InsufficientDataError(f"{data.axis}: no ARX candidate could be estimated")
     table = []
     best, best_score = None, -math.inf
-    for aic, o in ranked[:AIC_SHORTLIST]:
+    stable_only = data.loop.value == "attitude"  # the closed attitude loop is stable (yaw: marginally)
+    for aic, o in ranked[:AIC_SHORTLIST] if not stable_only else ranked[:3 * AIC_SHORTLIST]:
         try:
             m = fit_linear(train, o, dt, offset=offset)
         except (InsufficientDataError, np.linalg.LinAlgError):
             continue
+        if stable_only and np.any(np.abs(m.poles_z()) > 1.002):
+            continue  # an unstable candidate fits noise, not the loop
         ev = evaluate(m, val)
         score = ev["free_run"] if math.isfinite(ev["free_run"]) else ev["one_step"] - 1000.0
         table.append({"orders": o.to_dict(), "aic": aic, "val_one_step": ev["one_step"],
                       "val_free_run": ev["free_run"]})
         if score > best_score:
             best, best_score = m, score
+    if best is None and stable_only:
+        log.warning("%s: every ARX candidate is unstable; keeping the best of them", data.axis)
+        return select_arx(replace(data, loop=type(data.loop)("rate")), offset=offset, na_max=na_max, nb_max=nb_max,
+                          max_delay_s=max_delay_s)
     if best is None:
         raise InsufficientDataError(f"{data.axis}: no ARX candidate could be estimated")
     return best, table
