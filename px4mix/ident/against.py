@@ -2,10 +2,10 @@
 
 The simulator side is a simulator log given as a file, or the simulator's replay of the real log's own mission
 (px4mix.sim.replay) with a vehicle description (preset, .params, .toml, .ulg, or ``log`` for the log's parameters).
-Per axis the physical parameters (gain K, motor time constant tau, delay, constant input offset, CoM coupling)
-are compared; each side's 95 % interval is its jackknife interval, the difference's interval is
-diff +- 1.96 sqrt(se_real^2 + se_sim^2) (independent flights), and a parameter "differs" when that interval
-excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
+Per axis the physical parameters (gain K, motor time constant tau, delay, constant input offset) are compared;
+a parameter either side could not resolve never counts as a difference. Each side's 95 % interval is its
+jackknife interval, the difference's interval is diff +- 1.96 sqrt(se_real^2 + se_sim^2) (independent flights),
+and a parameter "differs" when that interval excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
 lag show up as phase, a CoM offset or steady wind as an input offset, a thrust or inertia error as gain.
 """
 
@@ -52,8 +52,8 @@ def _param_row(real: dict, sim: dict, key: str, ci_key: str) -> dict | None:
         return None
     rci = real.get("intervals", {}).get(ci_key)
     sci = sim.get("intervals", {}).get(ci_key)
-    se_r = rci["se"] if rci else float("nan")
-    se_s = sci["se"] if sci else float("nan")
+    se_r = rci["se"] if rci and rci.get("se") is not None else float("nan")
+    se_s = sci["se"] if sci and sci.get("se") is not None else float("nan")
     diff = rv - sv
     se = math.sqrt(se_r ** 2 + se_s ** 2) if math.isfinite(se_r) and math.isfinite(se_s) else float("nan")
     lo, hi = (diff - 1.96 * se, diff + 1.96 * se) if math.isfinite(se) else (None, None)
@@ -74,6 +74,11 @@ def compare_physical(real_axes: dict, sim_axes: dict) -> dict:
             row = _param_row(r, s, key, ci_key)
             if row is None:
                 continue
+            res_key = {"K": "K", "tau_s": "tau_s", "delay_s": "delay_s"}.get(key)
+            both = res_key is None or (r.get("resolved", {}).get(res_key, True) and
+                                       s.get("resolved", {}).get(res_key, True))
+            row["resolved_both"] = bool(both)
+            row["differs"] = bool(row["differs"] and both)  # an unresolved estimate is no evidence
             rows[key] = row
             if row["differs"]:
                 evidence.append({"axis": ax, "parameter": key, "effects": effects, "why": f"{what}: real "
@@ -123,7 +128,8 @@ def summary_lines(cmp: dict) -> list[str]:
             unit = " ms" if sc == 1e3 else ""
             lo, hi = r["ci95"]
             iv = f" [{lo * sc:.3g}, {hi * sc:.3g}]" if lo is not None else ""
-            parts.append(f"{k} {r['real'] * sc:.4g} vs {r['sim'] * sc:.4g}{unit} (diff{iv}{' DIFFERS' if r['differs'] else ''})")
+            flag = " DIFFERS" if r["differs"] else ""
+            parts.append(f"{k} {r['real'] * sc:.4g} vs {r['sim'] * sc:.4g}{unit} (diff{iv}{flag})")
         lines.append(f"   {ax:<6} " + "; ".join(parts))
     for e in cmp["gap_evidence"]:
         lines.append(f"   evidence: {e['axis']} {e['parameter']} -> {', '.join(e['effects'])} ({e['why']})")

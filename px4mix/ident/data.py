@@ -159,6 +159,9 @@ def axis_series(flog: FlightLog, axis: str, loop: Loop):
         if flog.has(S.TORQUE_SETPOINT):
             u_sig = flog[S.TORQUE_SETPOINT]
             t_u, u, desc = u_sig.t_s, u_sig.values[:, ax], f"torque setpoint {axis} ({u_sig.source}), normalised"
+        elif flog.has(S.WRENCH_SETPOINT):  # commanded moments in N m (e.g. the ACSL flight stack)
+            u_sig = flog[S.WRENCH_SETPOINT]
+            t_u, u, desc = u_sig.t_s, u_sig.values[:, 1 + ax], f"commanded moment {axis} ({u_sig.source}), N m"
         elif flog.has(S.MOTOR_DEMAND) or flog.has(S.MOTOR_OUTPUT):
             t_u, u, desc = _allocation_torque(flog, ax)
         else:
@@ -235,7 +238,8 @@ def flight_pieces(flog: FlightLog, axis: str, loop: Loop, cfg: PrepConfig, rate_
         ff = None
         if loop == Loop.RATE and flog.has(S.THRUST_SETPOINT):
             th = flog[S.THRUST_SETPOINT]
-            ff, _ = interpolate_signal(th.t_s, -th.values[:, 2:3], t, "linear", cfg.max_gap_s)
+            gap = max(cfg.max_gap_s, 2.5 / max(th.rate_hz, 1e-9))  # slow thrust logs (ArduPilot CTUN ~10 Hz)
+            ff, _ = interpolate_signal(th.t_s, -th.values[:, 2:3], t, "linear", gap)
             ok &= np.isfinite(ff[:, 0])
         if cfg.drop_saturated and loop == Loop.RATE:
             ok &= ~_saturated(flog, t, cfg.saturation_margin_s)

@@ -58,8 +58,10 @@ def _clean(x):
     return x
 
 
-def _score(model, data: AxisData) -> dict:
-    tr, va, te = (evaluate(model, data.role(r)) for r in ("train", "val", "test"))
+def _score(model, data: AxisData, train: bool = True) -> dict:
+    nan = {"one_step": float("nan"), "free_run": float("nan")}
+    tr = evaluate(model, data.role("train")) if train else nan
+    va, te = evaluate(model, data.role("val")), evaluate(model, data.role("test"))
     return {"train": tr["free_run"], "train_one_step": tr["one_step"], "val_one_step": va["one_step"],
             "val_free_run": va["free_run"], "heldout_one_step": te["one_step"], "heldout_free_run": te["free_run"]}
 
@@ -80,7 +82,7 @@ def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
     if cfg.offset == "on":
         return fit_fn(True), None
     m0, m1 = fit_fn(False), fit_fn(True)
-    s0, s1 = _score(m0, data), _score(m1, data)
+    s0, s1 = _score(m0, data, train=False), _score(m1, data, train=False)
     v0 = s0["val_free_run"] if s0["val_free_run"] is not None and math.isfinite(s0["val_free_run"]) else -math.inf
     v1 = s1["val_free_run"] if s1["val_free_run"] is not None and math.isfinite(s1["val_free_run"]) else -math.inf
     keep = v1 > v0 + OFFSET_MIN_GAIN
@@ -168,8 +170,12 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
 
 def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
     """N m per unit of normalised torque setpoint under the log's allocation params (PX4: 1 / scale)."""
+    from px4mix.flightlog import SignalName
     from px4mix.sim.mixer_px4 import effectiveness_matrix, normalised_mix
     from px4mix.vehicle import vehicle_from_params
+
+    if not flog.has(SignalName.TORQUE_SETPOINT) and flog.has(SignalName.WRENCH_SETPOINT):
+        return 1.0, "the log's commanded moments in N m"
 
     v = vehicle_from_params(flog.meta.params, name="log", origin=flog.meta.path)
     _, scale = normalised_mix(effectiveness_matrix(v))
@@ -183,7 +189,12 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
     resampled = data.source_rate_hz > data.rate_hz * 1.05
-    gb = fit_rate_plant(data.role("train"), data.rate_hz)
+    # px4mix's recorder stamps the rate after a step with the step's start time (its logged delay is one controller
+    # period short); every other log is causal: the setpoint of stamp k cannot move the rate of stamp k
+    meta = logs[0].meta
+    px4mix_sim = meta.source_format == "sim" or meta.hardware in ("SIM", "px4mix.sim")
+    min_delay = None if px4mix_sim else 0.0
+    gb = fit_rate_plant(data.role("train"), data.rate_hz, min_delay_s=min_delay)
     shift = 0.5 / data.rate_hz if resampled else 0.0
     mpu, src = moment_per_unit(logs[0], axis)
     inertia = mpu / gb.K if gb.K > 0 else None
@@ -197,7 +208,9 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
         _, scale = normalised_mix(effectiveness_matrix(vehicle_from_params(logs[0].meta.params)))
         sign = 1.0 if axis == "roll" else -1.0
         com = sign * gb.thrust_coupling * float(scale[0]) / float(scale[1 + AXES.index(axis)])
-    out = {"rate_hz": data.rate_hz, "model": "omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0)",
+    model = ("omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0 + k_f lag_tau(f(t - delay) - mean f)), "
+             "f = collective thrust setpoint")
+    out = {"rate_hz": data.rate_hz, "model": model,
            **gb.to_dict(), "delay_s": gb.delay_s + shift,
            "inertia_kgm2": inertia, "moment_per_unit_nm": mpu,
            "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
@@ -207,8 +220,10 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
            # at frequencies well below 1/tau, lag and delay are one phase: delay + tau is what the data pins down
            "effective_lag_s": gb.delay_s + shift + gb.tau_s}
     T = 1.0 / data.rate_hz
+    lo = -2.0 * T if min_delay is None else min_delay
+    out["delay_search_from_s"] = lo
     out["resolved"] = {"tau_s": bool(0.25 * T < gb.tau_s < 0.97 * TAU_MAX_S),
-                       "delay_s": bool(-1.9 * T < gb.delay_s < 0.08 + 0.9 * T)}
+                       "delay_s": bool(lo + 0.05 * T < gb.delay_s < 0.08 + 0.9 * T)}
     if resampled:
         out["notes"] = [f"resampled {data.source_rate_hz:.0f} -> {data.rate_hz:.0f} Hz: delay corrected by +T/2 "
                         "for the smoothed (not held) input"]
@@ -217,11 +232,13 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
                                            f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
                                            "as upper bounds and their trade-off as unresolved")
     if cfg.intervals:
-        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu)
+        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay)
         if "delay_s" in ci:
             ci["delay_s"]["estimate"] += shift
             ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
         out["intervals"] = ci
+        if not ci:
+            out.setdefault("notes", []).append("no intervals: the jackknife needs >= 3 training blocks")
         k_ci = ci.get("K", {}).get("ci95")
         out["resolved"]["K"] = bool(k_ci and k_ci[0] > 0)
     if not all(out["resolved"].values()):
