@@ -76,10 +76,14 @@ def check_plan(plan: QuantPlan) -> None:
     if not (1 <= len(plan.inputs_u) <= MAX_INPUTS and len(plan.inputs_x) <= MAX_INPUTS):
         raise ValueError(f"{len(plan.inputs_u)} wrench and {len(plan.inputs_x)} state inputs (1..{MAX_INPUTS})")
     for s in plan.inputs_u + plan.inputs_x:
-        if not (-64 <= s.frac <= 64 and all(np.isfinite([s.offset, s.lo, s.hi])) and s.lo <= s.hi):
-            raise ValueError(f"input {s.name!r:.40}: needs frac in -64..64 and finite offset <= lo..hi")
+        if not (-64 <= s.frac <= 64 and all(np.isfinite([s.offset, s.lo, s.hi])) and s.lo <= s.hi
+                and np.isfinite((s.lo - s.offset) * 2.0**s.frac) and np.isfinite((s.hi - s.offset) * 2.0**s.frac)):
+            raise ValueError(f"input {s.name!r:.40}: needs frac in -64..64, finite lo <= hi and finite codes")
+        if not INT16_MIN <= s.q_lo <= s.q_hi <= INT16_MAX:
+            raise ValueError(f"input {s.name!r:.40}: its code range {s.q_lo}..{s.q_hi} is not within int16")
     if not (0 <= plan.out_frac <= 62 and np.isfinite(plan.out_lo) and np.isfinite(plan.out_hi)
-            and plan.out_lo < plan.out_hi):
+            and plan.out_lo < plan.out_hi and np.isfinite(plan.out_lo * 2.0**plan.out_frac)
+            and np.isfinite(plan.out_hi * 2.0**plan.out_frac)):
         raise ValueError("output: needs out_frac in 0..62 and finite out_lo < out_hi")
     _check_layer(plan.alloc, "alloc")
     for i, layer in enumerate(plan.layers):

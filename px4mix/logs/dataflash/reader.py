@@ -136,6 +136,7 @@ def _collect(reader, damage: list[str]):
     data = np.frombuffer(reader.data_map, dtype=np.uint8)
     try:
         cols: dict[str, tuple[np.ndarray, dict]] = {}
+        used_fmts: dict = {}
         for name in WANTED:
             tid = reader.name_to_id.get(name)
             if tid is None or tid >= len(reader.offsets) or not len(reader.offsets[tid]) or tid not in reader.formats:
@@ -155,6 +156,7 @@ def _collect(reader, damage: list[str]):
             n = len(next(iter(decoded.values())))
             if n:
                 cols[name] = (offs[:n], decoded)
+                used_fmts[name] = fmt  # the FMT these were decoded with (a damaged FMT can rename another type)
     except BaseException as e:
         traceback.clear_frames(e.__traceback__)  # the finished frames below hold views of the mmap
         raise
@@ -172,7 +174,7 @@ def _collect(reader, damage: list[str]):
         order = np.argsort(all_offs, kind="stable")
         all_offs, all_us = all_offs[order], all_us[order]
         t0 = all_us[0]
-    fmts = {f.name: f for f in reader.formats.values()}
+    fmts = used_fmts
     tables: dict[str, dict] = {}
     texts: dict[str, list] = defaultdict(list)
     events: list[tuple[float, int]] = []

@@ -81,6 +81,8 @@ AUTOSTART_BLOCKS: dict[int, tuple[str, int | None]] = {
     14: ("multicopter", 3), 50: ("ground", None), 51: ("ground", None), 52: ("ground", None),
 }
 
+MAX_ROTOR_COUNT = 12  # PX4 CA_ROTOR_COUNT range (control allocation supports up to 12 rotors)
+
 
 @dataclass(frozen=True)
 class Topic:
@@ -155,9 +157,11 @@ def vehicle_kind(topics: Topics, params: dict[str, float]) -> tuple[str, int | N
             why.append("vehicle_status.is_vtol")
         kind = "vtol"
     ca = int(params.get("CA_ROTOR_COUNT", 0) or 0)
-    if ca > 0:
+    if 0 < ca <= MAX_ROTOR_COUNT:
         rotors = ca
         why.append(f"CA_ROTOR_COUNT={ca}")
+    elif ca:  # a damaged parameter: a loop over 2^31 rotors would never end
+        why.append(f"CA_ROTOR_COUNT={ca} ignored (PX4 allows 0..{MAX_ROTOR_COUNT})")
     return kind, rotors, ", ".join(why) or "no MAV_TYPE, SYS_AUTOSTART or vehicle_status"
 
 
