@@ -114,16 +114,16 @@ def run_logs(args) -> int:
     for k in names:  # build generated seeds (canonical CSV, export dir) once, before workers race for them
         TARGETS[k].corpus(out / "corpus")
     results_path = out / "results.jsonl"
-    if args.rerun:  # a reader changed: its inputs run again with today's code (older lines are set aside)
-        again = set(args.rerun.split(","))
+    if args.rerun or args.rerun_failures:  # a reader changed: those inputs run again with today's code
+        again = set(args.rerun.split(",")) if args.rerun else set()
         old = load_results(results_path)
-        keep = [r for r in old if r["target"] not in again]
-        with (out / "results_superseded.jsonl").open("a") as f:
-            for r in old:
-                if r["target"] in again:
+        redo = [r["target"] in again or (args.rerun_failures and r["outcome"] in FAILURES) for r in old]
+        with (out / "results_superseded.jsonl").open("a") as f:  # older lines are set aside, not lost
+            for r, x in zip(old, redo):
+                if x:
                     f.write(json.dumps(r) + "\n")
-        results_path.write_text("".join(json.dumps(r) + "\n" for r in keep))
-        log.info("rerunning %d earlier inputs of %s", len(old) - len(keep), ", ".join(sorted(again)))
+        results_path.write_text("".join(json.dumps(r) + "\n" for r, x in zip(old, redo) if not x))
+        log.info("rerunning %d earlier inputs", sum(redo))
     done = {(r["target"], r["index"]) for r in load_results(results_path)}
     jobs = [j for j in plan_jobs(args.n, names) if j not in done]
     log.info("seed %d: %d inputs planned, %d already done, %d to run with %d worker(s)", args.seed, args.n,
@@ -283,6 +283,7 @@ def main(argv=None) -> int:
     lg.add_argument("--minimise-s", type=float, default=60.0, help="time to minimise one internal error")
     lg.add_argument("--report-s", type=float, default=60.0)
     lg.add_argument("--rerun", default="", help="comma-separated targets whose finished inputs run again")
+    lg.add_argument("--rerun-failures", action="store_true", help="inputs that failed run again (after a fix)")
     sm = sub.add_parser("summary", help="counts per reader and outcome of a campaign directory")
     sm.add_argument("--out", default=str(ROOT / "out" / "fuzz"))
     sm.add_argument("--json", action="store_true")
