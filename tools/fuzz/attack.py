@@ -112,9 +112,10 @@ def _steady_packet(rng, mav, kind: str, key: bytes, signing: bool, state: dict) 
         return bytes(b[: rng.randrange(1, len(b) + 1)] if rng.random() < 0.3 else b)
     if kind == "hostile_fields":  # CRC-valid, addressed to the vehicle, invalid values; signed with the key later
         return _pack(_enc(key=key if signing else None), _hostile_msgs(rng, mav, rng.choice((1, 0))))
-    if kind == "hostile_payload":  # raw CRC-valid frames of parsed ids with NaN/limit payloads (any layout)
-        mid = rng.choice((76, 75, 23, 20, 21, 84, 82, 139, 111, 0, 43))
-        return mavlink2_frame(mid, hostile_payload(rng, mid), sysid=250, compid=190, seq=rng.randrange(256))
+    if kind == "hostile_payload":  # raw CRC-valid frames of parsed ids: limit ints, NaN/inf floats (never finite:
+        mid = rng.choice((76, 75, 23, 20, 21, 84, 82, 139, 111, 0, 43))  # a finite setpoint is a valid command)
+        return mavlink2_frame(mid, hostile_payload(rng, mid, finite_floats=False), sysid=250, compid=190,
+                              seq=rng.randrange(256))
     if kind == "wrong_target":
         msg = rng.choice(_valid_cmds(mav, rng.choice((2, 3, 42, 254, 255))))
         return _pack(_enc(key=key if signing else None), msg)

@@ -325,8 +325,9 @@ def mavlink2_frame(msg_id: int, payload: bytes, sysid: int = 1, compid: int = 1,
     return hdr + payload + struct.pack("<H", crc.crc)
 
 
-def hostile_payload(rng, msg_id: int) -> bytes:
-    """A wire payload for ``msg_id`` (its struct layout) whose floats hold NaN/inf/extremes and ints their limits."""
+def hostile_payload(rng, msg_id: int, finite_floats: bool = True) -> bytes:
+    """A wire payload for ``msg_id`` (its struct layout) whose floats hold NaN/inf/extremes and ints their limits.
+    ``finite_floats=False``: every float is NaN or +-inf (so the message is invalid, never a command to obey)."""
     cls = _mav().mavlink_map.get(msg_id)
     if cls is None:
         return rng.randbytes(rng.randrange(0, 64))
@@ -337,7 +338,9 @@ def hostile_payload(rng, msg_id: int) -> bytes:
             out += bytes(rng.randrange(256) for _ in range(n))
             continue
         for _ in range(n):
-            if code == "f":
+            if code in "fd" and not finite_floats:
+                out += struct.pack("<" + code, rng.choice((math.nan, math.inf, -math.inf)))
+            elif code == "f":
                 out += struct.pack("<f", rng.choice(HOSTILE_F32) if rng.random() < 0.7 else rng.uniform(-10, 10))
             elif code == "d":
                 out += struct.pack("<d", rng.choice(HOSTILE_FLOATS))
