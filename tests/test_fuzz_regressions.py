@@ -304,6 +304,7 @@ CAMPAIGN_FINDINGS = [
     ("dataflash", 677, "KeyError('CTUN'): a damaged FMT renamed another type; the decode used a by-name lookup"),
     ("dataflash", 1071, "KeyError('BAT'): the same"),
     ("export", 472, "OverflowError: an input offset of 1e20 gave an int16 code range beyond int64"),
+    ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
 ]
 
 
@@ -313,5 +314,10 @@ def test_campaign_findings_are_clean_now(tmp_path, target, index, what):
     t = TARGETS[target]
     inp = make_input(t, 15, index, t.corpus(tmp_path / "corpus"))
     path = write_input(inp, tmp_path / "in")
+    from tools.fuzz.worker import peak_rss, reset_peak
+
+    rss0 = reset_peak()
     outcome, det = run_one(t, path, 20.0)
     assert outcome in ("ok", "clean"), (what, inp.recipe, det)
+    if inp.size > 1 << 20:  # the memory target on the big inputs: peak <= 10x the input size
+        assert peak_rss() - rss0 <= 10 * inp.size, what

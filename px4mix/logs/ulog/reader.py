@@ -207,7 +207,10 @@ def _scan(f, n: int) -> FrameScan:
 
 RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
 MAX_RESYNCS = 64  # damaged regions skipped in one file before the rest is given up
-RESYNC_CHUNK = 1 << 18
+RESYNC_CHUNK = 1 << 15  # bytes searched at a time for a resync point (the search's temporaries stay small)
+MAX_MESSAGE_BYTES = 0xFFFF  # a ULog message's size field is uint16
+_TYPE_BYTES = {"int8_t": 1, "uint8_t": 1, "bool": 1, "char": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4,
+               "uint32_t": 4, "float": 4, "int64_t": 8, "uint64_t": 8, "double": 8}  # nested types count 1 (a floor)
 
 
 @dataclass(frozen=True)
@@ -449,6 +452,10 @@ def untimed_formats(path: Path, scan: FrameScan) -> dict[str, int]:
         name, _, fields = head[p + 3: p + 3 + size].decode("utf-8", "replace").partition(":")
         if "uint64_t timestamp" not in fields.split(";"):
             out.setdefault(name, p)
+        nbytes = sum(_TYPE_BYTES.get(t, 1) * int(n or 1) for t, n in re.findall(r"(\w+)(?:\[(\d+)\])?\s", fields))
+        if nbytes > MAX_MESSAGE_BYTES:  # pyulog would build a field list (and dtype) that large
+            raise LogFormatError(f"{path}: ULog definitions damaged at byte {p}: format {name[:40]!r} declares "
+                                 f"{nbytes} bytes, more than a ULog message holds ({MAX_MESSAGE_BYTES})")
     return out
 
 
