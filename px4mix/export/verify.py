@@ -86,8 +86,9 @@ def check_plan(plan: QuantPlan) -> None:
             and np.isfinite(plan.out_hi * 2.0**plan.out_frac)):
         raise ValueError("output: needs out_frac in 0..62 and finite out_lo < out_hi")
     _check_layer(plan.alloc, "alloc")
+    n_in = plan.n_x + 1 if plan.kind == "nn" else None  # nn layer 1 takes the state columns and one motor column
     for i, layer in enumerate(plan.layers):
-        _check_layer(layer, f"layers[{i}]")
+        n_in = _check_layer(layer, f"layers[{i}]", n_in)
     if plan.norm is not None:
         _check_layer(plan.norm, "norm")
     pairs, shift = np.asarray(plan.prod_pairs), np.asarray(plan.prod_shift)

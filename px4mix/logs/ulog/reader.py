@@ -208,6 +208,7 @@ def _scan(f, n: int) -> FrameScan:
 RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
 MAX_RESYNCS = 64  # damaged regions skipped in one file before the rest is given up
 RESYNC_CHUNK = 1 << 15  # bytes searched at a time for a resync point (the search's temporaries stay small)
+MAX_TIMESTAMP_US = 1 << 62  # 146,000 years: a larger uint64 timestamp is damage (and overflows int64 arithmetic)
 MAX_MESSAGE_BYTES = 0xFFFF  # a ULog message's size field is uint16
 _TYPE_BYTES = {"int8_t": 1, "uint8_t": 1, "bool": 1, "char": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4,
                "uint32_t": 4, "float": 4, "int64_t": 8, "uint64_t": 8, "double": 8}  # nested types count 1 (a floor)
@@ -482,7 +483,7 @@ def _time_base(data_list, header_start_us: int) -> int:
     firsts, firsts_after = [], []
     for d in data_list:
         t = d.data["timestamp"]
-        t = t[t > 0]
+        t = t[(t > 0) & (t < MAX_TIMESTAMP_US)]
         if t.size:
             firsts.append(int(t.min()))
             after = t[t >= header_start_us]
@@ -498,9 +499,13 @@ def _time_base(data_list, header_start_us: int) -> int:
 def _topics(path: Path, data_list, t0_us: int, meta: LogMetadata) -> Topics:
     topics: Topics = {}
     for d in data_list:
-        raw_t = d.data["timestamp"].astype(np.int64)
-        keep = raw_t > 0
+        t_raw = d.data["timestamp"]
+        keep = (t_raw > 0) & (t_raw < MAX_TIMESTAMP_US)
+        raw_t = t_raw.astype(np.int64)
         label = f"{d.name}[{d.multi_id}]"
+        absurd = int((t_raw >= MAX_TIMESTAMP_US).sum())
+        if absurd:
+            meta.warnings.append(f"{label}: {absurd} samples with a timestamp beyond 2^62 us (damaged) dropped")
         if not keep.any():
             continue
         fields = {k: v[keep] for k, v in d.data.items()} if not keep.all() else dict(d.data)
