@@ -306,6 +306,8 @@ CAMPAIGN_FINDINGS = [
     ("export", 472, "OverflowError: an input offset of 1e20 gave an int16 code range beyond int64"),
     ("ulog", 3170, "OverflowError: a timestamp near 2^64 became the time base and overflowed int64 arithmetic"),
     ("export", 702, "ValueError (matmul): a weight deleted from layers[1] broke the layer chain's shapes"),
+    ("scenario", 1159, "ValueError: an effect's start = 'aaaa...' reached float() in make_effect"),
+    ("export", 875, "ValueError (matmul): the layer chain again"),
     ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
 ]
 

@@ -212,7 +212,18 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
         if not isinstance(e, dict) or not isinstance(e.get("name"), str):
             raise ConfigError(f"{where}: effects[{i}] must be a table with a name")
         e = dict(e)
-        effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
+        for k, v in e.items():
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if k in ("start", "end") and not (number and not math.isnan(v) and (k == "end" or math.isfinite(v))):
+                raise ConfigError(f"{where}: effects[{i}] {k} must be a time in seconds, got {v!r:.40}")
+            if not (isinstance(v, (bool, str)) or (number and (math.isfinite(v) or k == "end"))):
+                raise ConfigError(f"{where}: effects[{i}] {k!r:.40} must be a finite number or a name, got {v!r:.40}")
+        try:
+            effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
+        except (TypeError, ValueError, OverflowError) as err:
+            if isinstance(err, ConfigError):
+                raise
+            raise ConfigError(f"{where}: effects[{i}]: bad value: {str(err)[:120]}") from None
     check_effect_list(effects, where)
     init = doc.get("initial", {})
     if not isinstance(init, dict) or set(init) - {"north_east_m", "yaw_deg"}:
