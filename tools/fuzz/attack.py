@@ -58,7 +58,8 @@ def _hostile_msgs(rng, mav, target: int):
         lambda: mav.MAVLink_set_position_target_local_ned_message(0, target, 1, rng.randrange(256), 0, v, v, v, v, v,
                                                                   v, v, v, v, v, v),
         lambda: mav.MAVLink_set_attitude_target_message(0, target, 1, rng.randrange(256), [v, v, v, v], v, v, v, v),
-        lambda: mav.MAVLink_set_actuator_control_target_message(0, rng.randrange(256), target, 1, [v] * 8),
+        # group 0 (motors) is left out: NaN there is PX4's "motor off", a valid command, not bad input
+        lambda: mav.MAVLink_set_actuator_control_target_message(0, rng.randrange(1, 256), target, 1, [v] * 8),
         lambda: mav.MAVLink_timesync_message(rng.choice((-2**63, 2**63 - 1, 0)), rng.choice((-2**63, 2**63 - 1))),
         lambda: mav.MAVLink_heartbeat_message(255, 255, 255, 2**32 - 1, 255, 255),
     ))()
@@ -113,7 +114,8 @@ def _steady_packet(rng, mav, kind: str, key: bytes, signing: bool, state: dict) 
     if kind == "hostile_fields":  # CRC-valid, addressed to the vehicle, invalid values; signed with the key later
         return _pack(_enc(key=key if signing else None), _hostile_msgs(rng, mav, rng.choice((1, 0))))
     if kind == "hostile_payload":  # raw CRC-valid frames of parsed ids: limit ints, NaN/inf floats (never finite:
-        mid = rng.choice((76, 75, 23, 20, 21, 84, 82, 139, 111, 0, 43))  # a finite setpoint is a valid command)
+        mid = rng.choice((76, 75, 23, 20, 21, 84, 82, 111, 0, 43))  # a finite setpoint is a valid command;
+        # not SET_ACTUATOR_CONTROL_TARGET (139): NaN controls in group 0 are PX4's "motor off", a valid command)
         return mavlink2_frame(mid, hostile_payload(rng, mid, finite_floats=False), sysid=250, compid=190,
                               seq=rng.randrange(256))
     if kind == "wrong_target":
