@@ -48,6 +48,11 @@ def plan_jobs(n: int, names: list[str]) -> list[tuple[str, int]]:
     return [(k, i) for _, k, i in jobs]
 
 
+def _over_memory(r: dict) -> bool:
+    """A big input whose peak memory exceeded 10x its size (the issue's target), kept for --rerun-failures."""
+    return (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES and (r.get("peak_bytes") or 0) > 10 * r["bytes"]
+
+
 def load_results(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -117,7 +122,8 @@ def run_logs(args) -> int:
     if args.rerun or args.rerun_failures:  # a reader changed: those inputs run again with today's code
         again = set(args.rerun.split(",")) if args.rerun else set()
         old = load_results(results_path)
-        redo = [r["target"] in again or (args.rerun_failures and r["outcome"] in FAILURES) for r in old]
+        redo = [r["target"] in again or (args.rerun_failures and (r["outcome"] in FAILURES or _over_memory(r)))
+                for r in old]
         with (out / "results_superseded.jsonl").open("a") as f:  # older lines are set aside, not lost
             for r, x in zip(old, redo):
                 if x:
@@ -283,7 +289,8 @@ def main(argv=None) -> int:
     lg.add_argument("--minimise-s", type=float, default=60.0, help="time to minimise one internal error")
     lg.add_argument("--report-s", type=float, default=60.0)
     lg.add_argument("--rerun", default="", help="comma-separated targets whose finished inputs run again")
-    lg.add_argument("--rerun-failures", action="store_true", help="inputs that failed run again (after a fix)")
+    lg.add_argument("--rerun-failures", action="store_true",
+                    help="inputs that failed or used > 10x their size in memory run again (after a fix)")
     sm = sub.add_parser("summary", help="counts per reader and outcome of a campaign directory")
     sm.add_argument("--out", default=str(ROOT / "out" / "fuzz"))
     sm.add_argument("--json", action="store_true")
