@@ -50,7 +50,8 @@ def plan_jobs(n: int, names: list[str]) -> list[tuple[str, int]]:
 
 def _over_memory(r: dict) -> bool:
     """A big input whose peak memory exceeded 10x its size (the issue's target), kept for --rerun-failures."""
-    return (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES and (r.get("peak_bytes") or 0) > 10 * r["bytes"]
+    return (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES and (r.get("peak_bytes") or 0) > 10 * r["bytes"] \
+        and "new_modules" not in r  # measured before first-time imports were told apart: measure again
 
 
 def load_results(path: Path) -> list[dict]:
@@ -211,7 +212,7 @@ def summarise(results: list[dict]) -> dict:
         cpu[t] = max(cpu.get(t, 0.0), r.get("cpu_s") or 0.0)
         m = mem[t]
         m["max_bytes"] = max(m["max_bytes"], r.get("bytes") or 0)
-        if r.get("peak_bytes") is not None:
+        if r.get("peak_bytes") is not None and not r.get("new_modules"):  # first-time imports are not the input's
             m["max_peak_mb"] = max(m["max_peak_mb"], r["peak_bytes"] / 2**20)
             if (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES:
                 ratio = r["peak_bytes"] / r["bytes"]

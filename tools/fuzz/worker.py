@@ -7,7 +7,9 @@ raises ``InputTimeout`` (a BaseException, so no ``except Exception`` in px4mix s
 of CPU time (outcome ``hang``; CPU, not wall time, so a loaded machine does not fake one). The parent kills a
 worker that does not answer within a wall-clock grace (blocked, or stuck in C code: also ``hang``).
 Peak memory per input: glibc's free memory is returned (malloc_trim), the kernel's peak-RSS mark is reset
-(/proc/self/clear_refs "5"), and the peak above the RSS before the run is read back from VmHWM.
+(/proc/self/clear_refs "5"), and the peak above the RSS before the run is read back from VmHWM. An input whose
+run imported a module for the first time (a lazy import on a new code path) has that import in its peak: it
+is recorded (``new_modules``) and left out of the memory ratios.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import re
 import resource
 import shutil
 import signal
+import sys
 import tempfile
 import time
 import traceback
@@ -246,6 +249,7 @@ def worker_main(conn, seed: int, out: str, time_limit_s: float, mem_limit_mb: in
             path = write_input(inp, root)
             digest = _digest(root)
             rss0 = reset_peak()
+            n_modules = len(sys.modules)
             t1, c1 = time.perf_counter(), time.process_time()
             outcome, det = run_one(target, path, time_limit_s)
             dt, cpu = time.perf_counter() - t1, time.process_time() - c1
@@ -254,6 +258,7 @@ def worker_main(conn, seed: int, out: str, time_limit_s: float, mem_limit_mb: in
                 outcome, det = "modified_input", {"error": "the reader changed its input file"}
             res = {"target": name, "index": index, "outcome": outcome, "seconds": round(dt, 4), "cpu_s": round(cpu, 4),
                    "make_seconds": round(t1 - t0, 4), "bytes": inp.size, "peak_bytes": peak,
+                   "new_modules": len(sys.modules) - n_modules,  # > 0: the peak includes first-time imports
                    "exit_code": det.get("exit_code")}
             if outcome in FAILURES:
                 res["error"] = det.get("error", "")[:300]
