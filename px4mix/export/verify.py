@@ -69,8 +69,8 @@ def _check_layer(d, where: str, n_in: int | None = None) -> int:
 def check_plan(plan: QuantPlan) -> None:
     """Sizes and ranges of a loaded plan, so verification never allocates or shifts by what a damaged
     export.json says (a plan px4mix wrote always passes)."""
-    if plan.kind not in ("nn", "baseline"):
-        raise ValueError(f"kind must be 'nn' or 'baseline', got {plan.kind!r:.40}")
+    if not isinstance(plan.kind, str) or not plan.kind:
+        raise ValueError(f"kind must be a model kind ('nn', 'baseline', ...), got {plan.kind!r:.40}")
     if not 1 <= plan.n_motors <= MAX_MOTORS:
         raise ValueError(f"n_motors {plan.n_motors} not in 1..{MAX_MOTORS}")
     if not (1 <= len(plan.inputs_u) <= MAX_INPUTS and len(plan.inputs_x) <= MAX_INPUTS):
@@ -92,8 +92,7 @@ def check_plan(plan: QuantPlan) -> None:
     if plan.norm is not None:
         _check_layer(plan.norm, "norm")
     pairs, shift = np.asarray(plan.prod_pairs), np.asarray(plan.prod_shift)
-    n_in = len(plan.inputs_u) + len(plan.inputs_x)
-    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_in or len(shift) != len(pairs)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= 2 * MAX_INPUTS or len(shift) != len(pairs)
                        or shift.min() < 0 or shift.max() > 62):
         raise ValueError("prod_pairs/prod_shift: pairs must index the inputs, one shift in 0..62 each")
     sps = np.asarray(plan.sqrt_pre_shift)
