@@ -430,6 +430,11 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
     if not isinstance(spec, (str, Path)):
         raise ConfigError(f"vehicle must be a preset name or a file path, got {type(spec).__name__} {spec!r:.40}")
     path = Path(spec)
+    try:
+        path.exists()
+    except (OSError, ValueError) as e:  # a name the OS refuses (too long, NUL byte)
+        raise ConfigError(f"vehicle {str(spec)[:40]!r}: not a preset name or a usable file path "
+                          f"({getattr(e, 'strerror', None) or e})") from None
     suffix = path.suffix.lower()
     if suffix == ".params":
         return vehicle_from_params(read_qgc_params(path), name=path.stem, origin=str(path))

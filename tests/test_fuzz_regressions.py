@@ -308,6 +308,7 @@ CAMPAIGN_FINDINGS = [
     ("export", 702, "ValueError (matmul): a weight deleted from layers[1] broke the layer chain's shapes"),
     ("scenario", 1159, "ValueError: an effect's start = 'aaaa...' reached float() in make_effect"),
     ("export", 875, "ValueError (matmul): the layer chain again"),
+    ("scenario", 1297, "OSError: vehicle = 'aaa...' (2000 characters): File name too long from Path.exists"),
     ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
 ]
 

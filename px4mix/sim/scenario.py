@@ -134,6 +134,14 @@ def load_scenario(spec: str | Path) -> Scenario:
     return scenario_from_dict(doc, source=str(path), base_dir=path.parent)
 
 
+def _exists(path: Path) -> bool:
+    """Path.exists that says False for a name the OS refuses (too long, NUL byte) instead of raising."""
+    try:
+        return path.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def _finite(v, limit: float) -> bool:
     """A TOML number (not a bool) that is finite and within +-limit."""
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= limit
@@ -196,7 +204,7 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
     vspec = doc.get("vehicle", "sih_quadx")
     if not isinstance(vspec, str):
         raise ConfigError(f"{where}: vehicle must be a preset name or a file path, got {vspec!r:.40}")
-    if base_dir is not None and (base_dir / vspec).exists():
+    if base_dir is not None and _exists(base_dir / vspec):
         vspec = str(base_dir / vspec)
     vehicle = load_vehicle(vspec)
     mission = doc.get("mission", [])
