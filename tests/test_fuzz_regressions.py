@@ -309,6 +309,8 @@ CAMPAIGN_FINDINGS = [
     ("scenario", 1159, "ValueError: an effect's start = 'aaaa...' reached float() in make_effect"),
     ("export", 875, "ValueError (matmul): the layer chain again"),
     ("scenario", 1297, "OSError: vehicle = 'aaa...' (2000 characters): File name too long from Path.exists"),
+    ("ulog", 5135, "RecursionError: a format whose field has its own type (esc_status in esc_status)"),
+    ("export", 1464, "AttributeError: export.json 'output' not a table"),
     ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
 ]
 

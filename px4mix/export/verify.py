@@ -257,7 +257,7 @@ def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRAC
     max_err = float(np.abs(err).max(initial=0.0))
     return {"n_samples": int(len(u)), "max_err": max_err, "rms_err": float(np.sqrt(np.mean(err**2))) if len(u) else 0.0,
             "max_err_percent_of_range": 100 * max_err / span, "budget": budget_fraction * span,
-            "units": exp.meta.get("output", {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
+            "units": (exp.meta.get("output") if isinstance(exp.meta.get("output"), dict) else {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
 
 
 def verify(export_dir: str | Path, opts: VerifyOptions = VerifyOptions(), progress=None) -> dict:

@@ -358,7 +358,7 @@ def _parse(path: Path, source, topics, header_only: bool = False):
                      parse_header_only=header_only)
     except ULogException as e:
         raise LogFormatError(f"{path}: pyulog cannot parse the file: {e}") from None
-    except (struct.error, ValueError, IndexError, KeyError, UnicodeDecodeError) as e:
+    except (struct.error, ValueError, IndexError, KeyError, UnicodeDecodeError, RecursionError) as e:
         raise LogFormatError(f"{path}: corrupt ULog definitions ({type(e).__name__}: {e})") from None
     for line in out.getvalue().splitlines():
         if line.strip():
