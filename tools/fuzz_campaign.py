@@ -48,6 +48,12 @@ def plan_jobs(n: int, names: list[str]) -> list[tuple[str, int]]:
     return [(k, i) for _, k, i in jobs]
 
 
+def _over_memory(r: dict) -> bool:
+    """A big input whose peak memory exceeded 10x its size (the issue's target), kept for --rerun-failures."""
+    return (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES and (r.get("peak_bytes") or 0) > 10 * r["bytes"] \
+        and "new_modules" not in r  # measured before first-time imports were told apart: measure again
+
+
 def load_results(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -114,16 +120,17 @@ def run_logs(args) -> int:
     for k in names:  # build generated seeds (canonical CSV, export dir) once, before workers race for them
         TARGETS[k].corpus(out / "corpus")
     results_path = out / "results.jsonl"
-    if args.rerun:  # a reader changed: its inputs run again with today's code (older lines are set aside)
-        again = set(args.rerun.split(","))
+    if args.rerun or args.rerun_failures:  # a reader changed: those inputs run again with today's code
+        again = set(args.rerun.split(",")) if args.rerun else set()
         old = load_results(results_path)
-        keep = [r for r in old if r["target"] not in again]
-        with (out / "results_superseded.jsonl").open("a") as f:
-            for r in old:
-                if r["target"] in again:
+        redo = [r["target"] in again or (args.rerun_failures and (r["outcome"] in FAILURES or _over_memory(r)))
+                for r in old]
+        with (out / "results_superseded.jsonl").open("a") as f:  # older lines are set aside, not lost
+            for r, x in zip(old, redo):
+                if x:
                     f.write(json.dumps(r) + "\n")
-        results_path.write_text("".join(json.dumps(r) + "\n" for r in keep))
-        log.info("rerunning %d earlier inputs of %s", len(old) - len(keep), ", ".join(sorted(again)))
+        results_path.write_text("".join(json.dumps(r) + "\n" for r, x in zip(old, redo) if not x))
+        log.info("rerunning %d earlier inputs", sum(redo))
     done = {(r["target"], r["index"]) for r in load_results(results_path)}
     jobs = [j for j in plan_jobs(args.n, names) if j not in done]
     log.info("seed %d: %d inputs planned, %d already done, %d to run with %d worker(s)", args.seed, args.n,
@@ -205,7 +212,7 @@ def summarise(results: list[dict]) -> dict:
         cpu[t] = max(cpu.get(t, 0.0), r.get("cpu_s") or 0.0)
         m = mem[t]
         m["max_bytes"] = max(m["max_bytes"], r.get("bytes") or 0)
-        if r.get("peak_bytes") is not None:
+        if r.get("peak_bytes") is not None and not r.get("new_modules"):  # first-time imports are not the input's
             m["max_peak_mb"] = max(m["max_peak_mb"], r["peak_bytes"] / 2**20)
             if (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES:
                 ratio = r["peak_bytes"] / r["bytes"]
@@ -283,6 +290,8 @@ def main(argv=None) -> int:
     lg.add_argument("--minimise-s", type=float, default=60.0, help="time to minimise one internal error")
     lg.add_argument("--report-s", type=float, default=60.0)
     lg.add_argument("--rerun", default="", help="comma-separated targets whose finished inputs run again")
+    lg.add_argument("--rerun-failures", action="store_true",
+                    help="inputs that failed or used > 10x their size in memory run again (after a fix)")
     sm = sub.add_parser("summary", help="counts per reader and outcome of a campaign directory")
     sm.add_argument("--out", default=str(ROOT / "out" / "fuzz"))
     sm.add_argument("--json", action="store_true")

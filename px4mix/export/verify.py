@@ -76,19 +76,23 @@ def check_plan(plan: QuantPlan) -> None:
     if not (1 <= len(plan.inputs_u) <= MAX_INPUTS and len(plan.inputs_x) <= MAX_INPUTS):
         raise ValueError(f"{len(plan.inputs_u)} wrench and {len(plan.inputs_x)} state inputs (1..{MAX_INPUTS})")
     for s in plan.inputs_u + plan.inputs_x:
-        if not (-64 <= s.frac <= 64 and all(np.isfinite([s.offset, s.lo, s.hi])) and s.lo <= s.hi):
-            raise ValueError(f"input {s.name!r:.40}: needs frac in -64..64 and finite offset <= lo..hi")
+        if not (-64 <= s.frac <= 64 and all(np.isfinite([s.offset, s.lo, s.hi])) and s.lo <= s.hi
+                and np.isfinite((s.lo - s.offset) * 2.0**s.frac) and np.isfinite((s.hi - s.offset) * 2.0**s.frac)):
+            raise ValueError(f"input {s.name!r:.40}: needs frac in -64..64, finite lo <= hi and finite codes")
+        if not INT16_MIN <= s.q_lo <= s.q_hi <= INT16_MAX:
+            raise ValueError(f"input {s.name!r:.40}: its code range {s.q_lo}..{s.q_hi} is not within int16")
     if not (0 <= plan.out_frac <= 62 and np.isfinite(plan.out_lo) and np.isfinite(plan.out_hi)
-            and plan.out_lo < plan.out_hi):
+            and plan.out_lo < plan.out_hi and np.isfinite(plan.out_lo * 2.0**plan.out_frac)
+            and np.isfinite(plan.out_hi * 2.0**plan.out_frac)):
         raise ValueError("output: needs out_frac in 0..62 and finite out_lo < out_hi")
     _check_layer(plan.alloc, "alloc")
+    n_in = plan.n_x + 1 if plan.kind == "nn" else None  # nn layer 1 takes the state columns and one motor column
     for i, layer in enumerate(plan.layers):
-        _check_layer(layer, f"layers[{i}]")
+        n_in = _check_layer(layer, f"layers[{i}]", n_in)
     if plan.norm is not None:
         _check_layer(plan.norm, "norm")
     pairs, shift = np.asarray(plan.prod_pairs), np.asarray(plan.prod_shift)
-    n_in = len(plan.inputs_u) + len(plan.inputs_x)
-    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_in or len(shift) != len(pairs)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= 2 * MAX_INPUTS or len(shift) != len(pairs)
                        or shift.min() < 0 or shift.max() > 62):
         raise ValueError("prod_pairs/prod_shift: pairs must index the inputs, one shift in 0..62 each")
     sps = np.asarray(plan.sqrt_pre_shift)
@@ -253,7 +257,7 @@ def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRAC
     max_err = float(np.abs(err).max(initial=0.0))
     return {"n_samples": int(len(u)), "max_err": max_err, "rms_err": float(np.sqrt(np.mean(err**2))) if len(u) else 0.0,
             "max_err_percent_of_range": 100 * max_err / span, "budget": budget_fraction * span,
-            "units": exp.meta.get("output", {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
+            "units": (exp.meta.get("output") if isinstance(exp.meta.get("output"), dict) else {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
 
 
 def verify(export_dir: str | Path, opts: VerifyOptions = VerifyOptions(), progress=None) -> dict:

@@ -134,6 +134,14 @@ def load_scenario(spec: str | Path) -> Scenario:
     return scenario_from_dict(doc, source=str(path), base_dir=path.parent)
 
 
+def _exists(path: Path) -> bool:
+    """Path.exists that says False for a name the OS refuses (too long, NUL byte) instead of raising."""
+    try:
+        return path.exists()
+    except (OSError, ValueError):
+        return False
+
+
 def _finite(v, limit: float) -> bool:
     """A TOML number (not a bool) that is finite and within +-limit."""
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= limit
@@ -196,7 +204,7 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
     vspec = doc.get("vehicle", "sih_quadx")
     if not isinstance(vspec, str):
         raise ConfigError(f"{where}: vehicle must be a preset name or a file path, got {vspec!r:.40}")
-    if base_dir is not None and (base_dir / vspec).exists():
+    if base_dir is not None and _exists(base_dir / vspec):
         vspec = str(base_dir / vspec)
     vehicle = load_vehicle(vspec)
     mission = doc.get("mission", [])
@@ -212,7 +220,18 @@ def scenario_from_dict(doc: dict[str, Any], *, source: str = "inline", base_dir:
         if not isinstance(e, dict) or not isinstance(e.get("name"), str):
             raise ConfigError(f"{where}: effects[{i}] must be a table with a name")
         e = dict(e)
-        effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
+        for k, v in e.items():
+            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if k in ("start", "end") and not (number and not math.isnan(v) and (k == "end" or math.isfinite(v))):
+                raise ConfigError(f"{where}: effects[{i}] {k} must be a time in seconds, got {v!r:.40}")
+            if not (isinstance(v, (bool, str)) or (number and (math.isfinite(v) or k == "end"))):
+                raise ConfigError(f"{where}: effects[{i}] {k!r:.40} must be a finite number or a name, got {v!r:.40}")
+        try:
+            effects.append(make_effect(e.pop("name"), e, where=f"{where}: effects[{i}]"))
+        except (TypeError, ValueError, OverflowError) as err:
+            if isinstance(err, ConfigError):
+                raise
+            raise ConfigError(f"{where}: effects[{i}]: bad value: {str(err)[:120]}") from None
     check_effect_list(effects, where)
     init = doc.get("initial", {})
     if not isinstance(init, dict) or set(init) - {"north_east_m", "yaw_deg"}:

@@ -207,7 +207,11 @@ def _scan(f, n: int) -> FrameScan:
 
 RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
 MAX_RESYNCS = 64  # damaged regions skipped in one file before the rest is given up
-RESYNC_CHUNK = 1 << 18
+RESYNC_CHUNK = 1 << 15  # bytes searched at a time for a resync point (the search's temporaries stay small)
+MAX_TIMESTAMP_US = 1 << 62  # 146,000 years: a larger uint64 timestamp is damage (and overflows int64 arithmetic)
+MAX_MESSAGE_BYTES = 0xFFFF  # a ULog message's size field is uint16
+_TYPE_BYTES = {"int8_t": 1, "uint8_t": 1, "bool": 1, "char": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4,
+               "uint32_t": 4, "float": 4, "int64_t": 8, "uint64_t": 8, "double": 8}  # nested types count 1 (a floor)
 
 
 @dataclass(frozen=True)
@@ -354,7 +358,7 @@ def _parse(path: Path, source, topics, header_only: bool = False):
                      parse_header_only=header_only)
     except ULogException as e:
         raise LogFormatError(f"{path}: pyulog cannot parse the file: {e}") from None
-    except (struct.error, ValueError, IndexError, KeyError, UnicodeDecodeError) as e:
+    except (struct.error, ValueError, IndexError, KeyError, UnicodeDecodeError, RecursionError) as e:
         raise LogFormatError(f"{path}: corrupt ULog definitions ({type(e).__name__}: {e})") from None
     for line in out.getvalue().splitlines():
         if line.strip():
@@ -449,6 +453,10 @@ def untimed_formats(path: Path, scan: FrameScan) -> dict[str, int]:
         name, _, fields = head[p + 3: p + 3 + size].decode("utf-8", "replace").partition(":")
         if "uint64_t timestamp" not in fields.split(";"):
             out.setdefault(name, p)
+        nbytes = sum(_TYPE_BYTES.get(t, 1) * int(n or 1) for t, n in re.findall(r"(\w+)(?:\[(\d+)\])?\s", fields))
+        if nbytes > MAX_MESSAGE_BYTES:  # pyulog would build a field list (and dtype) that large
+            raise LogFormatError(f"{path}: ULog definitions damaged at byte {p}: format {name[:40]!r} declares "
+                                 f"{nbytes} bytes, more than a ULog message holds ({MAX_MESSAGE_BYTES})")
     return out
 
 
@@ -475,7 +483,7 @@ def _time_base(data_list, header_start_us: int) -> int:
     firsts, firsts_after = [], []
     for d in data_list:
         t = d.data["timestamp"]
-        t = t[t > 0]
+        t = t[(t > 0) & (t < MAX_TIMESTAMP_US)]
         if t.size:
             firsts.append(int(t.min()))
             after = t[t >= header_start_us]
@@ -491,9 +499,13 @@ def _time_base(data_list, header_start_us: int) -> int:
 def _topics(path: Path, data_list, t0_us: int, meta: LogMetadata) -> Topics:
     topics: Topics = {}
     for d in data_list:
-        raw_t = d.data["timestamp"].astype(np.int64)
-        keep = raw_t > 0
+        t_raw = d.data["timestamp"]
+        keep = (t_raw > 0) & (t_raw < MAX_TIMESTAMP_US)
+        raw_t = t_raw.astype(np.int64)
         label = f"{d.name}[{d.multi_id}]"
+        absurd = int((t_raw >= MAX_TIMESTAMP_US).sum())
+        if absurd:
+            meta.warnings.append(f"{label}: {absurd} samples with a timestamp beyond 2^62 us (damaged) dropped")
         if not keep.any():
             continue
         fields = {k: v[keep] for k, v in d.data.items()} if not keep.all() else dict(d.data)
