@@ -147,7 +147,18 @@ def summarise(rows: list[dict], library: set[str]) -> dict:
         "unsupported": sum(1 for r in rows if r["parsed"]["supported"] is False),
         "confusion": {t: dict(conf[t]) for t in labels}, "confusion_columns": sorted(cols),
         "not_in_library": sorted({r["truth"][0]["name"] for r in single + onset} - library),
+        "listing": [{"name": r.get("name"), "kind": r["kind"], "truth": _label(r["truth"]),
+                     "reported": _label([{"name": x["effect"], "motor": x["motor"], "onset_s": x["onset_s"]}
+                                         for x in r["parsed"]["reported"]]) or r["parsed"]["primary"],
+                     "confidence": r["parsed"]["confidence"], "found": r["score"]["found"],
+                     "onset_err_s": r["score"]["onset_err_s"]} for r in pairs + onset],
     }
+
+
+def _label(items: list[dict]) -> str:
+    return " + ".join(f"{t['name']}{'' if t.get('motor') is None else ' motor ' + str(t['motor'])}"
+                      f"{'' if t.get('onset_s') is None else ' from ' + format(t['onset_s'], '.1f') + ' s'}"
+                      for t in items)
 
 
 def _f(x, pct: bool = False) -> str:
@@ -183,6 +194,10 @@ def markdown(s: dict, generator: str, header: str = "") -> str:
               "| truth \\ verdict | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for t, row in s["confusion"].items():
         lines.append(f"| {t} | " + " | ".join(str(row.get(c, 0)) or "" for c in cols) + " |")
+    if s.get("listing"):
+        lines += ["", "Two-effect and onset flights:", "", "| flight | truth | reported (primary first) | confidence |",
+                  "|---|---|---|---|"]
+        lines += [f"| {x['name']} | {x['truth']} | {x['reported']} | {x['confidence']:.2f} |" for x in s["listing"]]
     lines += ["", "Calibration (reliability bins):", "", "| confidence | n | mean confidence | accuracy |",
               "|---|---|---|---|"]
     lines += [f"| {b['bin']} | {b['n']} | {b['mean_confidence']:.2f} | {b['accuracy']:.2f} |" for b in s["calibration"]]
