@@ -172,3 +172,12 @@ def test_fast_controller_equals_rotorpy_se3control():
         np.testing.assert_allclose(w, ref["cmd_motor_speeds"], rtol=1e-10, atol=1e-9)
         assert thrust == pytest.approx(ref["cmd_thrust"], rel=1e-12)
         np.testing.assert_allclose(moment, ref["cmd_moment"], rtol=1e-10, atol=1e-12)
+
+
+def test_random_missions_keep_reference_acceleration_moderate():
+    from tools.rotorpy_gen.missions import build_reference, random_mission
+
+    for seed in range(4):
+        ref = build_reference(random_mission(np.random.default_rng(seed), 40.0), 1 / 250)
+        assert np.linalg.norm(ref["acc_enu"], axis=1).max() < 5.5  # legs <= 3.5, circles <= 4, figure-8 <= 5 m/s^2
+        assert ref["t_s"][-1] > 30.0

@@ -207,12 +207,69 @@ def _nice() -> None:
         pass
 
 
+LOST_CONTROL_TILT_DEG = 45.0  # a flight tilting beyond this went out of control (a generator flaw, not an effect)
+
+
+def max_tilt_deg(flog) -> float:
+    """Largest roll or pitch magnitude in the log (deg), from vehicle_attitude."""
+    from px4mix.flightlog import SignalName as S
+    from px4mix.frames import euler_from_quat
+
+    if not flog.has(S.ATTITUDE_Q) or not len(flog[S.ATTITUDE_Q]):
+        return float("nan")
+    e = np.degrees(euler_from_quat(flog[S.ATTITUDE_Q].values))
+    return float(np.nanmax(np.abs(e[:, :2])))
+
+
+def summarise_all(rows: list[dict]) -> dict:
+    """Summary of the high-rate flights, plus the default-profile flights and the in-control subset apart."""
+    from px4mix.gap.effects import EffectName
+
+    library = {e.value for e in EffectName}
+    high = [r for r in rows if r["rates"] != "default"]
+    s = summarise(high, library)
+    default = [r for r in rows if r["rates"] == "default"]
+    s["default_profile"] = summarise(default, library) if default else None
+    lost = [r["name"] for r in high if r.get("lost_control")]
+    s["lost_control"] = lost
+    s["in_control"] = summarise([r for r in high if not r.get("lost_control")], library) if lost else None
+    return s
+
+
+def report(s: dict, generator: str, head: str) -> str:
+    md = markdown(s, generator, head)
+    if s.get("in_control"):
+        md += (f"\n{len(s['lost_control'])} high-rate flights tilted beyond {LOST_CONTROL_TILT_DEG:.0f} deg (lost control: "
+               f"{', '.join(s['lost_control'])}); the same metrics without them:\n\n")
+        md += markdown(s["in_control"], f"{generator}, flights that stayed in control", "")
+    if s.get("default_profile"):
+        md += "\n" + markdown(s["default_profile"], f"{generator}, PX4 default logger profile (10 Hz motors)", "")
+    return md
+
+
+def rescore(path: str, from_dir: str) -> dict:
+    """Re-summarise an earlier run's rows (JSON), adding each flight's max tilt from its log in ``from_dir``."""
+    from px4mix.logs import read_log
+
+    old = json.loads(Path(path).read_text())
+    rows = old["rows"]
+    for r in rows:
+        if "max_tilt_deg" not in r:
+            r["max_tilt_deg"] = max_tilt_deg(read_log(Path(from_dir) / f"{r['name']}.ulg"))
+            r["lost_control"] = r["max_tilt_deg"] > LOST_CONTROL_TILT_DEG
+    s = summarise_all(rows)
+    s.update({"generator": old.get("generator"), "wall_s": old.get("wall_s"), "rows": rows, "args": old.get("args"),
+              "rescored_from": str(path)})
+    return s
+
+
 def _diagnose(path: str, f: dict, boot: int, seed: int) -> dict:
     from px4mix.errors import Px4mixError
     from px4mix.gap import diagnose_gap
     from px4mix.logs import read_log
 
     flog = read_log(path)
+    tilt = max_tilt_deg(flog)
     t0 = time.perf_counter()
     try:
         r = diagnose_gap(flog, n_boot=boot, seed=seed)
@@ -222,7 +279,7 @@ def _diagnose(path: str, f: dict, boot: int, seed: int) -> dict:
     parsed = parse_result(r)
     return {"name": f["name"], "kind": f["kind"], "truth": f["truth"], "rates": f.get("rates", "high"),
             "parsed": parsed, "score": score_flight(f["truth"], parsed), "diagnose_s": dt,
-            "log_s": float(flog.duration_s),
+            "log_s": float(flog.duration_s), "max_tilt_deg": tilt, "lost_control": tilt > LOST_CONTROL_TILT_DEG,
             "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "share", "onset_s", "summary")}
                         for e in (r.get("effects") or []) if isinstance(e, dict)]}
 
@@ -261,12 +318,7 @@ def run(args) -> dict:
                           f"{'OK ' if r['score']['top1'] else 'x  '} diag {r['diagnose_s']:.1f} s / {r['log_s']:.0f} s",
                           file=sys.stderr, flush=True)
         wall = time.perf_counter() - t0
-    from px4mix.gap.effects import EffectName
-
-    library = {e.value for e in EffectName}
-    s = summarise([r for r in rows if r["rates"] != "default"], library)
-    default = [r for r in rows if r["rates"] == "default"]
-    s["default_profile"] = summarise(default, library) if default else None
+    s = summarise_all(rows)
     s.update({"generator": args.generator, "wall_s": wall, "rows": rows,
               "args": {k: v for k, v in vars(args).items() if k != "tmp"}})
     return s
@@ -285,6 +337,7 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     p.add_argument("--max-flights", type=int, default=0, help="only the first N flights (a quick look)")
     p.add_argument("--from-dir", help="RotorPy: diagnose the flights already in this directory (no generation)")
+    p.add_argument("--rescore", help="re-summarise the rows of an earlier --json (with --from-dir for the logs)")
     p.add_argument("--cached-only", action="store_true", help="RotorPy: only flights already in the cache")
     p.add_argument("--cache", default=None, help="RotorPy flight cache (default ~/.cache/px4mix-rotorpy)")
     p.add_argument("--keep", help="keep the ULogs here")
@@ -296,14 +349,15 @@ def main(argv=None) -> int:
         from tools.rotorpy_gen.suites import DEFAULT_CACHE
 
         args.cache = str(DEFAULT_CACHE)
-    s = run(args)
+    s = rescore(args.rescore, args.from_dir) if args.rescore else run(args)
     load = os.getloadavg()
-    head = (f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, wall {s['wall_s']:.0f} s, load "
-            f"{load[0]:.1f}/{load[1]:.1f}, boot {args.boot}, seed {args.seed}, {args.duration:.0f} s missions, "
-            f"suites {args.suites}")
-    md = markdown(s, args.generator, head)
-    if s.get("default_profile"):
-        md += "\n" + markdown(s["default_profile"], f"{args.generator}, PX4 default logger profile (10 Hz motors)", "")
+    if args.rescore:
+        head = f"rescored {args.rescore} ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})"
+    else:
+        head = (f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, wall {s['wall_s']:.0f} s, load "
+                f"{load[0]:.1f}/{load[1]:.1f}, boot {args.boot}, seed {args.seed}, {args.duration:.0f} s missions, "
+                f"suites {args.suites}")
+    md = report(s, s.get("generator") or args.generator, head)
     print(md)
     from px4mix.io import atomic_write_text
 

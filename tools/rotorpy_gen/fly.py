@@ -217,6 +217,8 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
     acc_enu = np.stack([out["acc_ned"][:, 1], out["acc_ned"][:, 0], -out["acc_ned"][:, 2]], axis=1)
     out["specific_force_frd"] = flu_to_frd(np.einsum("nji,nj->ni", R_all, acc_enu + np.array([0.0, 0.0, vehicle.g])))
     out["q_wxyz"] = q_wxyz_ned_frd_from_rotorpy(out["q_wxyz"])
+    # tilt = angle between body z and world z (cos = R[2, 2]); > 45 deg means the flight went out of control
+    tilt_deg = float(np.degrees(np.arccos(np.clip(R_all[:, 2, 2], -1.0, 1.0))).max())
     out["t_s"] = ref["t_s"].copy()
     out["ref_pos_ned"] = enu_to_ned(ref["pos_enu"])
     truth = {
@@ -226,7 +228,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
                     "kdv_n_per_mps": nominal.kdv_n_per_mps, "kdw_nm_per_radps": nominal.kdw_nm_per_radps,
                     "rotor_order_px4_from_rotorpy": [int(i) for i in order]},
         "physics": {"rate_hz": cfg.rate_hz, "integrator": "rk4", "gravity_mps2": vehicle.g},
-        "rates_profile": cfg.rates, "noise_scale": cfg.noise_scale, "mission": mission,
+        "max_tilt_deg": tilt_deg, "rates_profile": cfg.rates, "noise_scale": cfg.noise_scale, "mission": mission,
         "effects": [e.to_truth(n) for e in effects],
         "labels": sorted({e.name for e in effects}) or ["none"],
         "motor_numbering": "motor = PX4 Motor N (1-based), rotor_index = CA_ROTORn (0-based)",

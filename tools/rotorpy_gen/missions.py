@@ -21,6 +21,9 @@ import numpy as np
 from tools.rotorpy_gen.vehicle import ned_to_enu
 
 
+MAX_ACCEL_MPS2 = 3.5  # peak reference acceleration of a minimum-snap leg (tilt ~20 deg)
+
+
 def _smooth_phase(n: int, dt: float, total: float, ramp_s: float) -> np.ndarray:
     """Phase 0 -> total over n samples with a C2 speed ramp (smootherstep) up and down."""
     t = np.arange(n) * dt
@@ -66,8 +69,11 @@ class Reference:
         from rotorpy.trajectories.minsnap import MinSnap
 
         pts = np.vstack([self.here[None, :], points_enu])
-        # a rest-to-rest minimum-snap segment peaks at ~1.9x its average speed: speed_mps is the peak speed
-        traj = MinSnap(pts, yaw_angles=np.full(len(pts), self.yaw_here), v_avg=speed_mps / 1.9,
+        # a rest-to-rest minimum-snap segment peaks at ~1.9x its average speed (speed_mps is the peak speed) and
+        # at ~7.5 d / T^2 in acceleration: short legs get the time that keeps it <= MAX_ACCEL_MPS2
+        d = float(np.min(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        v_avg = min(speed_mps / 1.9, math.sqrt(MAX_ACCEL_MPS2 * max(d, 1e-3) / 7.5))
+        traj = MinSnap(pts, yaw_angles=np.full(len(pts), self.yaw_here), v_avg=v_avg,
                        v_max=max(3.0 * speed_mps, 3.0), verbose=False)
         if traj.null:
             return
