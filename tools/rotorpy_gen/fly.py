@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from tools.rotorpy_gen.effects import FlightEffect, effect_from_config
+from tools.rotorpy_gen.effects import effect_from_config
 from tools.rotorpy_gen.missions import build_reference, random_mission
 from tools.rotorpy_gen.plant import (BatteryModel, EffectMultirotor, cheeseman_bennett_ratio, rotation_xyzw,
                                      rotor_power_w, se3_control)
