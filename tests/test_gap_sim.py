@@ -1,4 +1,4 @@
-"""Withheld-effect check on px4mix.sim (a small version of tools/gap_benchmark.py): flights written as ULog with
+"""Withheld-effect check on px4mix.sim (a small version of tools/gap_sim_flights.py): flights written as ULog with
 the nominal parameters only, read back, diagnosed; plus the CLI and the real logs."""
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ SHARED_LOGS = Path(__file__).parents[1].parent / "shared" / "logs"
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("gap_benchmark", REPO / "tools" / "gap_benchmark.py")
+    spec = importlib.util.spec_from_file_location("gap_sim_flights", REPO / "tools" / "gap_sim_flights.py")
     mod = importlib.util.module_from_spec(spec)
-    sys.modules["gap_benchmark"] = mod
+    sys.modules["gap_sim_flights"] = mod
     spec.loader.exec_module(mod)
     return mod
 

@@ -5,7 +5,7 @@ and diagnosed. Prints top-1 (primary), recall of every true effect in the report
 onset error, held-out shrink, time per 3 minutes of log, and the reliability table + ECE of the confidence.
 
 --perturbed: another vehicle (quad500), physics at 1000 Hz, sensor noise x0.5..2, Cheeseman-Bennett ground
-effect, stronger gusts (tools/gap_benchmark.py's perturbations). --json keeps every row (the calibration fit in
+effect, stronger gusts (tools/gap_sim_flights.py's perturbations). --json keeps every row (the calibration fit in
 px4mix.gap.confidence reads them: python tools/gap_suites.py --fit-calibration rows.json ...).
 
   python tools/gap_suites.py --suite two --missions 2 --perturbed --json two.json
@@ -31,9 +31,9 @@ HERE = Path(__file__).resolve().parent
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("gap_benchmark", HERE / "gap_benchmark.py")
+    spec = importlib.util.spec_from_file_location("gap_sim_flights", HERE / "gap_sim_flights.py")
     mod = importlib.util.module_from_spec(spec)
-    sys.modules["gap_benchmark"] = mod
+    sys.modules["gap_sim_flights"] = mod
     spec.loader.exec_module(mod)
     return mod
 
