@@ -163,6 +163,36 @@ def models_case(paths: list[str], wrench: str) -> dict:
             "test_flights": s["split_info"]["flights"]["test"], "thr_mdl_fac": s["px4_params"]["fit"]["thr_mdl_fac"]}
 
 
+def existing_suite(directory: Path) -> dict:
+    """Identification on every flight of an existing generator suite (one nominal vehicle, one effect each): the
+    truth is the sidecar's (THR_MDL_FAC; T_max scaled by a thrust_scale effect)."""
+    rows: dict[str, list] = {}
+    for ulg in sorted(directory.glob("*.ulg")):
+        side = ulg.with_suffix(".truth.json")
+        if not side.exists():
+            continue
+        tr = json.loads(side.read_text())["truth"]
+        names = [e["name"] for e in tr["effects"]] or ["none"]
+        veh = tr["vehicle"]
+        t_max = veh["max_thrust_n"]
+        for e in tr["effects"]:
+            if e["name"] == "thrust_scale":
+                t_max *= 1 + e["params"]["eps"]
+        truth = {"thr_mdl_fac": veh["thr_mdl_fac"], "t_max_n": t_max}
+        try:
+            r = ident_case([str(ulg)], truth)
+        except Exception as exc:  # noqa: BLE001  (a refusal is a result too)
+            r = {"error": str(exc), "identified": False, "f_covered": None}
+        r["flight"] = ulg.name
+        if set(names) & {"motor_weak", "payload_drop", "battery_sag"}:
+            r["t_max_covered"] = None  # the mean T_max is not one number under these effects
+            r.pop("t_max_rel_error", None)
+        rows.setdefault("+".join(names), []).append(r)
+        print(f"{ulg.name}: f {r.get('f')} ci {r.get('f_ci95')} identified {r['identified']}", file=sys.stderr)
+    allrows = sum(rows.values(), [])
+    return {"by_effect": {k: summarise(v) for k, v in rows.items()}, "all": summarise(allrows), "rows": rows}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=20)
@@ -172,12 +202,31 @@ def main() -> int:
     ap.add_argument("--out", default="/tmp/px4mix_fitval")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-models", action="store_true")
+    ap.add_argument("--existing", default=None, help="evaluate an existing generator suite directory instead")
+    ap.add_argument("--model-sets", default=None,
+                    help="with --existing: name=glob;name=glob of flights for the four models' held-out MSE")
     args = ap.parse_args()
     try:
         os.nice(10)  # a long validation run on a shared machine (its flight workers inherit this)
     except OSError:
         pass
     out = Path(args.out)
+    if args.existing:
+        t0 = time.perf_counter()
+        res = {"date": time.strftime("%Y-%m-%d"), "suite": args.existing, "identification": existing_suite(Path(args.existing))}
+        for spec in (args.model_sets or "").split(";"):
+            if "=" in spec:
+                name, pattern = spec.split("=", 1)
+                paths = sorted(str(p) for p in Path(args.existing).glob(pattern)) if not pattern.startswith("/") \
+                    else sorted(str(p) for p in Path("/").glob(pattern[1:]))
+                res.setdefault("models", {})[name] = {"flights": paths, **models_case(paths, "kinematic")}
+        res["loadavg"], res["wall_s"] = os.getloadavg(), round(time.perf_counter() - t0, 1)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "validation_existing.json").write_text(json.dumps(res, indent=2, default=str))
+        print(json.dumps({k: v for k, v in res.items() if k != "identification"} |
+                         {"identification": {k: v for k, v in res["identification"].items() if k != "rows"}},
+                         indent=2, default=str))
+        return 0
     t0 = time.perf_counter()
     cfgs = configs(args.vehicles, args.duration)
     t_gen = 0.0

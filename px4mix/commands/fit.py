@@ -42,6 +42,9 @@ def register(sub) -> None:
     add_mapping_option(p)
     p.add_argument("--smoother", default="loess", choices=["loess", "savgol"])
     p.add_argument("--window", type=float, default=0.2, help="smoothing window, s (default 0.2)")
+    p.add_argument("--prior-sd", default="0.02,0.05", metavar="MASS,TMAX",
+                   help="relative 1-sigma of a stated SIH_MASS and of CA_ROTORn_CT (else SIH_T_MAX) used as priors "
+                        "of the thrust-curve fit (default 0.02,0.05: a weighed vehicle, a thrust-stand value)")
     p.set_defaults(func=run_fit)
     e = sub.add_parser("evaluate", help="metrics of a saved mixer model on logs")
     e.add_argument("model", metavar="MODEL")
@@ -77,7 +80,12 @@ def run_fit(args) -> int:
         hidden = tuple(int(h) for h in args.hidden.split(",") if h.strip())
     except ValueError:
         raise ConfigError(f"--hidden: expected comma-separated integers, got '{args.hidden}'") from None
+    try:
+        prior_sd = tuple(float(v) for v in args.prior_sd.split(","))
+    except ValueError:
+        raise ConfigError(f"--prior-sd: expected MASS,TMAX relative standard deviations, got '{args.prior_sd}'") from None
     cfg = FitConfig(
+        prior_sd=prior_sd,
         models=COMPLEXITY if args.model == "all" else (args.model,),
         split=args.split,
         dataset=DatasetConfig(target=args.target, wrench_source=args.wrench,
@@ -96,12 +104,13 @@ def run_fit(args) -> int:
                   f"{m['fit_percent']:>7.1f}")
         p = summary["px4_params"]
         fit = p["fit"]
-        ci = fit["thr_mdl_fac"]["ci95"]
         if fit["identified"]:
-            print(f"THR_MDL_FAC {p['THR_MDL_FAC']} (95% CI {ci[0]:.3f}..{ci[1]:.3f}), MPC_THR_HOVER {p['MPC_THR_HOVER']}")
+            ci = fit["thr_mdl_fac"]["ci95"]
+            print(f"THR_MDL_FAC {p['THR_MDL_FAC']} (95% CI {ci[0]:.3f}..{ci[1]:.3f}, model-form error included), "
+                  f"MPC_THR_HOVER {p['MPC_THR_HOVER']}")
         else:
-            print(f"THR_MDL_FAC not identified by this data (estimate {fit['thr_mdl_fac']['value']:.3g}, "
-                  f"95% CI {ci[0]:.3g}..{ci[1]:.3g})")
+            hover = f", MPC_THR_HOVER {p['MPC_THR_HOVER']}" if p.get("MPC_THR_HOVER") is not None else ""
+            print(f"THR_MDL_FAC null: {fit['reason']}{hover}")
         print(f"recommended: {summary['recommended']}  ({summary['split']} split, {summary['n_samples']['total']} samples)")
         for note in summary["notes"]:
             print(f"note: {note}")

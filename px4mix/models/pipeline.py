@@ -44,9 +44,12 @@ class FitConfig:
     feature_map: str | None = None  # baseline_features: 'linear' / 'quadratic'; None: by data size
     compare_splits: bool = False  # also fit on the other split kind and report both test MSEs
     progress: bool | None = None
+    prior_sd: tuple[float, float] = (0.02, 0.05)  # relative 1-sigma of a stated SIH_MASS and CA_ROTORn_CT/SIH_T_MAX
 
     def __post_init__(self):
         object.__setattr__(self, "split", SplitKind(self.split))
+        if len(self.prior_sd) != 2 or not all(0 < v < 1 for v in self.prior_sd):
+            raise ConfigError(f"prior_sd must be two relative standard deviations in (0, 1), got {self.prior_sd}")
         bad = [m for m in self.models if m not in COMPLEXITY]
         if bad:
             raise ConfigError(f"unknown model(s) {bad} (one of {', '.join(COMPLEXITY)}, or 'all')")
@@ -139,8 +142,10 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
     vehicle, vehicle_src = vehicle_for(logs, vehicle)
     ds = build_dataset(logs, vehicle, cfg.dataset)
     split, split_meta = split_indices(ds, cfg.split, seed=cfg.seed)
-    curve_all = fit_thrust_curve(ds, vehicle, seed=cfg.seed)
-    curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0)
+    sd_m, sd_t = cfg.prior_sd
+    curve_all = fit_thrust_curve(ds, vehicle, seed=cfg.seed, prior_sd_mass=sd_m, prior_sd_tmax=sd_t)
+    curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0, prior_sd_mass=sd_m,
+                                   prior_sd_tmax=sd_t)
     autopilot = logs[0].meta.autopilot
     battery = cfg.battery and "battery_v" in ds.feature_names
     results, fitted, notes_pre = {}, {}, []

@@ -20,8 +20,11 @@ def param_values(fit: ThrustCurveFit, autopilot: str = "px4") -> dict[str, float
     """Parameter name -> value as the autopilot names it (ArduPilot: MOT_THST_EXPO, MOT_THST_HOVER);
     None when the data does not identify the curve (see ThrustCurveFit.identified)."""
     if not fit.identified:
-        keys = ("MOT_THST_EXPO", "MOT_THST_HOVER") if autopilot == "ardupilot" else ("THR_MDL_FAC", "MPC_THR_HOVER")
-        return dict.fromkeys(keys)
+        if autopilot == "ardupilot":
+            return dict.fromkeys(("MOT_THST_EXPO", "MOT_THST_HOVER"))
+        # the hover thrust (m g / sum T_max, mass-free) is often identified when the curvature is not
+        h = fit.hover_thrust.value
+        return {"THR_MDL_FAC": None, "MPC_THR_HOVER": None if h is None else round(h, 4)}
     f = float(np.clip(fit.thr_mdl_fac.value, 0.0, 1.0))
     if autopilot == "ardupilot":
         if fit.hover_command.value is None:

@@ -104,22 +104,37 @@ def _runs(t_s: np.ndarray, flight: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.r_[0, cut], np.r_[cut, t_s.size]))
 
 
+def _first_order(x: np.ndarray, c: float, L: int = 256) -> np.ndarray:
+    """y[k] = c y[k-1] + (1 - c) x[k], y[-1] = x[0] (steady state), for x (N, m): blocks of L samples as one
+    triangular matrix product each, the state carried across blocks (scipy.signal would cost seconds to import)."""
+    N, m = x.shape
+    nb = -(-N // L)
+    xb = np.zeros((nb * L, m))
+    xb[:N] = x
+    xb = xb.reshape(nb, L, m)
+    j = np.arange(L)
+    T = np.where(j[:, None] >= j[None, :], (1.0 - c) * c ** np.maximum(j[:, None] - j[None, :], 0), 0.0)
+    yb = T @ xb  # each block from a zero state (batched GEMM)
+    cp = c ** (j + 1)  # response to the state before the block
+    state = x[0].astype(float)
+    for b in range(nb):
+        yb[b] += cp[:, None] * state[None, :]
+        state = yb[b, -1]
+    return yb.reshape(nb * L, m)[:N]
+
+
 def lag(x: np.ndarray, t_s: np.ndarray, runs, tau_s: float) -> np.ndarray:
     """First-order lag y' = (x - y) / tau per run, discretised exactly for a command held over each step, starting
     in steady state (y = x at a run's first sample)."""
     if tau_s <= 0:
         return x
-    from scipy.signal import lfilter
-
     out = np.empty_like(x)
     for a, b in runs:
         if b - a < 2:
             out[a:b] = x[a:b]
             continue
         step = float(np.median(np.diff(t_s[a:b])))
-        c = float(np.exp(-step / tau_s))
-        zi = (c * x[a])[None, :]
-        out[a:b] = lfilter([1.0 - c], [1.0, -c], x[a:b], axis=0, zi=zi)[0]
+        out[a:b] = _first_order(x[a:b], float(np.exp(-step / tau_s)))
     return out
 
 
@@ -170,7 +185,7 @@ def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None
     xl, xs = xl[rows], xs[rows]
     B = d.B
     if per_rotor:
-        curve = [np.einsum("ki,si->ski", B, xs), np.einsum("ki,si->ski", B, xl)]
+        curve = [B[None, :, :] * xs[:, None, :], B[None, :, :] * xl[:, None, :]]
     else:
         curve = [(xs @ B.T)[:, :, None], (xl @ B.T)[:, :, None]]
     N = xl.shape[0]
@@ -214,11 +229,15 @@ def _normal_eq(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, groups: 
         X, use = _design(d, v, per_rotor, r, lagged)
         Xw = X * d.w[None, :, None]
         Yw = d.Y[r] * d.w[None, :]
+        p = X.shape[2]
         if G is None:
-            p = X.shape[2]
             G, h = np.zeros((n_groups, p, p)), np.zeros((n_groups, p))
-        np.add.at(G, groups[r], np.einsum("skp,skq->spq", Xw, Xw))
-        np.add.at(h, groups[r], np.einsum("skp,sk->sp", Xw, Yw))
+        g = groups[r]  # rows are in time order, so each block is one contiguous run: one GEMM per block
+        cut = np.r_[0, np.flatnonzero(np.diff(g)) + 1, len(r)]
+        for a, b in zip(cut[:-1], cut[1:]):
+            Xs = Xw[a:b].reshape(-1, p)
+            G[g[a]] += Xs.T @ Xs
+            h[g[a]] += Xs.T @ Yw[a:b].reshape(-1)
         chunks.append((r, X))
     return G, h, use, chunks
 
@@ -226,7 +245,7 @@ def _normal_eq(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, groups: 
 def _resid_rms(d: _Data, chunks, theta) -> np.ndarray:
     ss, n = np.zeros(4), 0
     for r, X in chunks:
-        e = d.Y[r] - np.einsum("skp,p->sk", X, theta)
+        e = d.Y[r] - X @ theta
         ss += (e**2).sum(0)
         n += len(r)
     return np.sqrt(ss / max(n, 1))
