@@ -156,6 +156,15 @@ class VehicleDescription:
             return True  # PX4 runs SIH: its SIH_* parameters are the simulated physics, default or not
         return default is None or key not in self.params or float(self.params[key]) != float(default)
 
+    def drag_stated(self, key: str) -> bool:
+        """SIH_KDV / SIH_KDW describe real drag: given in a vehicle file or an override, or logged under SYS_HITL = 2
+        (PX4's SIH applies them). A preset's or an ordinary log's values describe nobody's airframe (px4mix's own
+        simulator has its own drag effects and ignores them)."""
+        src = str(self.sources.get(key, "PX4 default"))
+        if src.endswith((".toml", ".params")) or src.endswith("overridden"):
+            return True
+        return float(self.params.get("SYS_HITL", 0)) == 2 and key in self.params
+
     def with_params(self, **overrides: float) -> "VehicleDescription":
         """A copy with PX4 parameters overridden, e.g. ``with_params(THR_MDL_FAC=0.3)``."""
         merged = dict(self.params)

@@ -29,9 +29,9 @@ SWEEP = {"name": "sweep", "vehicle": "quad500", "seed": 3, "mission": [
 def test_baseline_recovers_the_simulators_thrust_curve_when_the_logged_value_is_wrong():
     """quad500: true THR_MDL_FAC 0.3, T_max 8.55 N, motor lag 33 ms; the mixer flies with THR_MDL_FAC = 0.
 
-    Waypoint legs keep the commands within 0.58-0.70: the curvature is then not identified (the lag assumption
-    alone moves it by +-0.04), so the tool leaves it null with the reason and the manoeuvre; a throttle sweep
-    (thrust chirp and doublets, commands 0.23-0.97) identifies it to a few hundredths."""
+    Waypoint legs keep the commands within 0.58-0.70, yet with the stated lag they identify the curvature; a
+    throttle sweep (thrust chirp and doublets, commands 0.23-0.97) identifies it to a few hundredths and T_max to
+    2 %. (Null values with the reason for a narrow noisy hover: tests/test_fit_friction.py.)"""
     from px4mix.sim.scenario import scenario_from_dict
 
     v = preset("quad500")
@@ -41,10 +41,10 @@ def test_baseline_recovers_the_simulators_thrust_curve_when_the_logged_value_is_
     # flying with the wrong THR_MDL_FAC, so a baseline fitted on it learns 0
     ds = build_dataset([res.flightlog], v, DatasetConfig(wrench_source="kinematic"))
     fit = fit_thrust_curve(ds, v)
-    assert not fit.identified and fit.thr_mdl_fac.value is None and fit.t_max_n[0].value is None
-    assert "commands span 0.5" in fit.reason and "throttle sweep" in fit.reason
-    lo, hi = fit.diagnostics["thr_mdl_fac_ci95_if_forced"]
-    assert 0.0 <= lo <= 0.3 <= hi <= 1.0
+    assert fit.identified  # the motor lag is stated (33 ms) and no spurious drag is added: the legs suffice
+    assert fit.thr_mdl_fac.value == pytest.approx(0.3, abs=0.05)
+    lo, hi = fit.thr_mdl_fac.ci95
+    assert lo <= 0.3 <= hi and hi - lo <= 0.12
     sweep = sim.simulate(scenario_from_dict(SWEEP), mixer=sim.Px4Mixer(v, thr_mdl_fac=0.0))
     fit_sweep = fit_thrust_curve(build_dataset([sweep.flightlog], v), v)
     assert fit_sweep.identified

@@ -160,7 +160,7 @@ def build_dynamics(
     }
     assert set(state) == set(STATE_FIELDS), "state arrays out of sync with px4mix.mixing.MixerState"
     wrench = {"kinematic": kinematic_wrench(acc, q, omega, omega_dot, vehicle, vel, drag=True)}
-    drag = [k for k in ("SIH_KDV", "SIH_KDW") if vehicle.stated(k)]
+    drag = [k for k in ("SIH_KDV", "SIH_KDW") if vehicle.drag_stated(k)]
     if drag:
         notes.append(f"kinematic wrench: logged drag {', '.join(drag)} added back (the rotors carried it)")
     if log.has(S.SPECIFIC_FORCE):

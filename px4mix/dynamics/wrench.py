@@ -53,9 +53,9 @@ def kinematic_wrench(
     """(N, 4) [F_z N, M_x, M_y, M_z N m] from kinematics with the vehicle's mass and inertia.
 
     ``drag``: add back the linear drag the rotors had to overcome (SIH_KDV on ``vel_ned_mps``, SIH_KDW on the body
-    rates), each only where the vehicle description states it (a PX4 default is nobody's measurement)."""
-    kdv = vehicle.drag_linear_n_per_mps if drag and vehicle.stated("SIH_KDV") else 0.0
-    kdw = vehicle.drag_angular_nm_per_radps if drag and vehicle.stated("SIH_KDW") else 0.0
+    rates), each only where it describes real drag (VehicleDescription.drag_stated)."""
+    kdv = vehicle.drag_linear_n_per_mps if drag and vehicle.drag_stated("SIH_KDV") else 0.0
+    kdw = vehicle.drag_angular_nm_per_radps if drag and vehicle.drag_stated("SIH_KDW") else 0.0
     fz = kinematic_thrust_n(acc_ned_mps2, q_wxyz, vehicle.mass_kg, vel_ned_mps, kdv)
     m = kinematic_moment_nm(omega_frd_radps, omega_dot_frd_radps2, vehicle.inertia_matrix, kdw)
     return np.column_stack([fz, m])

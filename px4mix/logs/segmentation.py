@@ -186,7 +186,8 @@ def infer_in_air(log: FlightLog, armed: list[Interval]) -> tuple[list[Interval],
     if c is not None:
         evidence += _motor_evidence(c, armed, h)
         used.append(f"motor command ({c[2]})")
-    return clean(intersect(clean(evidence, 0.0), armed)), used
+    merged = clean(intersect(clean(evidence, 0.0), armed))  # closing short gaps may bridge a disarmed instant
+    return [(a, b) for a, b in intersect(merged, armed) if b - a >= MIN_IN_AIR_S], used
 
 
 def segment_flight(log: FlightLog) -> FlightSegments:

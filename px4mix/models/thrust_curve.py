@@ -104,7 +104,7 @@ def _runs(t_s: np.ndarray, flight: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.r_[0, cut], np.r_[cut, t_s.size]))
 
 
-def _first_order(x: np.ndarray, c: float, L: int = 256) -> np.ndarray:
+def _first_order(x: np.ndarray, c: float, L: int = 64) -> np.ndarray:
     """y[k] = c y[k-1] + (1 - c) x[k], y[-1] = x[0] (steady state), for x (N, m): blocks of L samples as one
     triangular matrix product each, the state carried across blocks (scipy.signal would cost seconds to import)."""
     N, m = x.shape
@@ -173,7 +173,7 @@ def _data(ds: MixerDataset, vehicle: VehicleDescription, tau_used_in_u: float) -
     w = 1.0 / np.maximum(Y.std(axis=0), 1e-6)  # each component in units of its own spread
     w[0] = max(w[0], 1.0 / max(abs(Y[:, 0].mean()) * 0.05, 1e-6))  # hover-dominated F_z still counts
     return _Data(Y, x_lin, x_sq, v_ax, dv, ds.t_s, ds.flight, _runs(ds.t_s, ds.flight), w, vehicle.wrench_matrix(),
-                 vehicle.stated("SIH_KDV"))
+                 vehicle.drag_stated("SIH_KDV"))
 
 
 MAX_ROWS = 200_000  # normal equations from at most this many evenly spaced samples (the lag runs on all of them)
