@@ -243,34 +243,42 @@ def build_dataset(logs: list[FlightLog], vehicle: VehicleDescription, cfg: Datas
         names = tuple(names[j] for j in keep_f)
     if not any(np.all(np.isfinite(p["u"]), 1).any() for p in parts):
         raise InsufficientDataError(f"wrench ({cfg.wrench_source.value}) cannot be computed in any in-air sample")
-    # each log reduced to its finite, unsaturated rows before concatenating: one copy of the data, not three
+    # each log reduced to its finite, unsaturated rows, written straight into the final arrays (sized first):
+    # one copy of the data, and each log's arrays freed as soon as they are copied
     m = cfg.saturation_margin
-    cols = {k: [] for k in ("u", "x", "y", "t_s", "y_sm", "flight")}
-    wcols = {k: [] for k in keys if k != cfg.wrench_source.value}
-    info_logs, n_in_air, n_sat, n_invalid = [], 0, 0, 0
+    masks, info_logs, n_in_air, n_sat, n_invalid = [], [], 0, 0, 0
+    wkeys = [k for k in keys if k != cfg.wrench_source.value]
     for i, flight_log in enumerate(logs):
         p = parts[i]
-        parts[i] = None  # free this log's arrays as soon as they are copied
         x = p["x"][:, [p["features"].index(n) for n in names]]
         ok = (np.all(np.isfinite(p["u"]), 1) & np.all(np.isfinite(x), 1) & np.all(np.isfinite(p["y"]), 1)
               & np.all(np.isfinite(p["y_sm"]), 1))
-        if "kinematic_lagged" in wcols:  # the thrust-curve fit needs it on the same rows
+        if "kinematic_lagged" in wkeys:  # the thrust-curve fit needs it on the same rows
             ok &= np.all(np.isfinite(p["wrenches"]["kinematic_lagged"]), 1)
         sat = ok & np.any((p["y"] <= m) | (p["y"] >= 1.0 - m), axis=1)
-        keep = ok & ~sat
+        masks.append(ok & ~sat)
         n_in_air, n_sat, n_invalid = n_in_air + int(ok.sum()), n_sat + int(sat.sum()), n_invalid + int((~ok).sum())
-        for k, v in (("u", p["u"]), ("x", x), ("y", p["y"]), ("t_s", p["t_s"]), ("y_sm", p["y_sm"])):
-            cols[k].append(v[keep])
-        cols["flight"].append(np.full(int(keep.sum()), i))
-        for k in wcols:
-            wcols[k].append(p["wrenches"][k][keep])
         info_logs.append({"path": flight_log.meta.path, "in_air_samples": int(len(x)),
                           "target_rate_hz": round(p["rate_hz"], 3), "grid_rate_hz": round(p["grid_rate_hz"], 3),
                           "notes": p["notes"], "valid": int(ok.sum())})
-        del p, x
-    u, x, y, t, y_sm, flight = (np.concatenate(cols[k]) for k in ("u", "x", "y", "t_s", "y_sm", "flight"))
-    del cols
-    wrenches = {k: np.concatenate(v) for k, v in wcols.items()}
+    N = int(sum(k.sum() for k in masks))
+    n_m = parts[0]["y"].shape[1]
+    u, x, y, t = np.empty((N, 4)), np.empty((N, len(names))), np.empty((N, n_m)), np.empty(N)
+    y_sm, flight = np.empty((N, 2 * n_m)), np.empty(N, dtype=np.int64)
+    wrenches = {k: np.empty((N, 4)) for k in wkeys}
+    at = 0
+    for i in range(len(logs)):
+        p, keep = parts[i], masks[i]
+        parts[i] = None  # free this log's arrays as soon as they are copied
+        k = int(keep.sum())
+        sl = slice(at, at + k)
+        u[sl], y[sl], t[sl], y_sm[sl] = p["u"][keep], p["y"][keep], p["t_s"][keep], p["y_sm"][keep]
+        x[sl] = p["x"][keep][:, [p["features"].index(n) for n in names]]
+        flight[sl] = i
+        for w in wkeys:
+            wrenches[w][sl] = p["wrenches"][w][keep]
+        at += k
+        del p
     n_ok = len(u)
     if n_ok < cfg.min_samples:
         raise InsufficientDataError(
