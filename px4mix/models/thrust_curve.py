@@ -176,6 +176,7 @@ def _data(ds: MixerDataset, vehicle: VehicleDescription, tau_used_in_u: float) -
                  vehicle.drag_stated("SIH_KDV"))
 
 
+PROFILE_ROWS = 100_000  # samples the motor-lag profile uses
 MAX_ROWS = 200_000  # normal equations from at most this many evenly spaced samples (the lag runs on all of them)
 
 
@@ -366,7 +367,22 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     # SIH_T_TAU (+-TAU_SPREAD); the lag variants below sit one standard error either side
     tau_alt = None  # a second lag the data or the description argue for: their disagreement is model-form error
     if tau_s is None:
-        tau_p, sd_p = profile_tau(lambda tau: point(Variant(tau, drag_free, have_bat), per_rotor), d)
+        # the profile on at most PROFILE_ROWS contiguous samples (whole flights first): 22 fits of all of a
+        # 1M-sample dataset cost more than the rest of the identification
+        cut = int(min(len(ds), PROFILE_ROWS))
+        dp = _Data(d.Y[:cut], d.x_lin[:cut], d.x_sq[:cut], None if d.v_axial is None else d.v_axial[:cut],
+                   None if d.dv is None else d.dv[:cut], d.t_s[:cut], d.flight[:cut], _runs(d.t_s[:cut], d.flight[:cut]),
+                   d.w, d.B, d.drag_stated)
+        gp = groups[:cut]
+        nbp = int(gp.max()) + 1
+        rows_p = np.arange(cut)[:: max(1, -(-cut // MAX_ROWS))]
+
+        def point_p(tau):
+            v = Variant(tau, drag_free, have_bat)
+            Gp, hp, use_p, chunks_p = _normal_eq(dp, v, per_rotor, rows_p, gp, nbp)
+            return Gp, hp, use_p, chunks_p, _solve(Gp.sum(0), hp.sum(0), use_p)
+
+        tau_p, sd_p = profile_tau(point_p, dp)
         if vehicle.stated("SIH_T_TAU") and vehicle.motor_tau_s > 0:
             tau_s, tau_sd = float(vehicle.motor_tau_s), TAU_SPREAD * float(vehicle.motor_tau_s)
             tau_alt = tau_p
