@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -22,8 +23,22 @@ FILE_MODE = 0o666 & ~_UMASK
 DIR_MODE = 0o777 & ~_UMASK
 
 
+def _is_device_or_pipe(path: Path) -> bool:
+    """/dev/null, /dev/stdout, a FIFO: written in place. Renaming a finished file onto one would replace the
+    device itself (a regular file where /dev/null was breaks every program on the machine)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISBLK(mode) or stat.S_ISFIFO(mode) or stat.S_ISSOCK(mode)
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
+    if _is_device_or_pipe(path):
+        with open(path, "wb") as f:
+            f.write(data)
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -45,8 +60,13 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 @contextlib.contextmanager
 def atomic_output_file(path: str | Path, mode: str = "wb") -> Iterator[tuple[object, Path]]:
-    """Yield (file object, temporary path) next to ``path``; renamed onto ``path`` only if the block succeeds."""
+    """Yield (file object, temporary path) next to ``path``; renamed onto ``path`` only if the block succeeds.
+    A device or pipe (``/dev/null``, ``/dev/stdout``) is written in place: (file object, ``path``)."""
     path = Path(path)
+    if _is_device_or_pipe(path):
+        with open(path, mode) as f:
+            yield f, path
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     tmp_path = Path(tmp)

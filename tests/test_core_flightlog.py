@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -84,3 +86,31 @@ def test_atomic_outputs_get_ordinary_permissions(tmp_path):
     for name in ("a.txt", "b.bin"):
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == plain
     assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == DIR_MODE
+
+
+def test_atomic_writes_to_a_pipe_or_device_write_in_place(tmp_path):
+    """`--json /dev/null` or a FIFO: written through, never replaced by a renamed regular file (replacing /dev/null
+    with a file breaks every program on the machine). A FIFO stands in for the device here."""
+    import stat
+    import threading
+
+    from px4mix.io import atomic_output_file
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    for write in (lambda: atomic_write_text(fifo, "hello"),
+                  lambda: _write_through_atomic_output_file(atomic_output_file, fifo, b"bytes")):
+        reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+        reader.start()
+        write()
+        reader.join(timeout=10)
+        assert stat.S_ISFIFO(fifo.stat().st_mode)
+    assert got == [b"hello", b"bytes"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe"]  # no temporary files left beside it
+
+
+def _write_through_atomic_output_file(atomic_output_file, path, data):
+    with atomic_output_file(path) as (f, written):
+        assert written == path
+        f.write(data)
