@@ -58,9 +58,7 @@ def _mixer(spec: str, vehicle):
 
 def run_sim(args) -> int:
     if args.replay:
-        from px4mix.sim.replay import run_replay_cmd
-
-        return run_replay_cmd(args)
+        return _run_replay(args)
     if not args.scenario:
         raise ConfigError("sim needs a SCENARIO (or --replay LOG)")
     if args.vehicle:
@@ -126,3 +124,38 @@ def _bar(desc: str, total: int = 100):
     except ImportError:  # pragma: no cover - tqdm is a dependency
         return None
     return tqdm(total=total, desc=desc, file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
+
+
+def _run_replay(args) -> int:
+    """The body of `px4mix sim --replay LOG --out ULG [--vehicle V] [--effects ...] [--seed N]`."""
+    import json
+
+    from px4mix.io import atomic_write_text
+    from px4mix.logs import read_log
+    from px4mix.sim.effects import parse_effects
+    from px4mix.sim.recorder import write_outputs
+    from px4mix.sim.replay import overlay, overlay_stats, replay, write_replay_report
+    from px4mix.vehicle import load_vehicle
+
+    if args.scenario:
+        raise ConfigError("give either a SCENARIO or --replay LOG, not both")
+    real = read_log(args.replay)
+    vehicle = load_vehicle(args.vehicle) if args.vehicle else None
+    res, plan = replay(real, vehicle, seed=args.seed or 0, effects=parse_effects(args.effects))
+    paths = write_outputs(res, args.out, tlog_path=args.tlog)
+    rep_dir = Path(args.out).with_suffix(".replay")
+    info = {"mission": plan.source, "vehicle": plan.scenario.vehicle.name, "takeoff_s": round(plan.takeoff_s, 2),
+            "landing_s": round(plan.landing_s, 2), "notes": " / ".join(plan.notes)}
+    page = write_replay_report(real, res.flightlog, rep_dir, info)
+    stats = overlay_stats(overlay(real, res.flightlog))
+    atomic_write_text(rep_dir / "replay.json", json.dumps({"info": info, "rms_real_minus_sim": stats}, indent=1))
+    print(f"replayed      {args.replay} ({plan.source}), vehicle {plan.scenario.vehicle.name}, "
+          f"{res.stats['sim_s']:.1f} s in {res.wall_s:.1f} s")
+    if "position" in stats:
+        print("position RMS  " + ", ".join(f"{k} {v:.2f} m" for k, v in stats["position"].items() if v is not None))
+    if "euler" in stats:
+        print("attitude RMS  " + ", ".join(f"{k} {v:.3f} rad" for k, v in stats["euler"].items() if v is not None))
+    for kind, path in paths.items():
+        print(f"{kind:13s} {path}")
+    print(f"report        {page}")
+    return 0
