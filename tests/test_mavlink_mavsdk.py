@@ -19,25 +19,13 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import Attitude, PositionNedYaw  # noqa: E402
 
 from px4mix.mavlink.modes import FlightMode  # noqa: E402
-from test_mavlink_support import served_vehicle  # noqa: E402
+from test_mavlink_support import served_vehicle, until as _until  # noqa: E402
 
 SPEED = 2.0  # simulated seconds per wall second: MAVSDK's own timeouts are wall-clock
 
 
 def test_mavsdk_version_is_the_pinned_native_binding():
     assert mavsdk.__version__ == "4.1.0"
-
-
-async def _until(fn, pred, timeout_s: float, what: str):
-    """Poll an async getter until pred(value) holds; return the value."""
-    t_end = time.monotonic() + timeout_s
-    value = None
-    while time.monotonic() < t_end:
-        value = await fn()
-        if pred(value):
-            return value
-        await asyncio.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}; last value {value}")
 
 
 def test_mavsdk_full_flight():

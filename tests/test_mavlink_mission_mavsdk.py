@@ -26,21 +26,10 @@ from pymavlink.dialects.v20 import common as mav
 
 from px4mix.mavlink.geo import global_from_ned
 from px4mix.mavlink.modes import FlightMode
-from test_mavlink_support import served_vehicle
+from test_mavlink_support import served_vehicle, until as _until
 
 SPEED = 4.0  # simulated seconds per wall second (MAVSDK's own timeouts are wall-clock)
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-
-
-async def _until(fn, pred, timeout_s: float, what: str):
-    t_end = time.monotonic() + timeout_s
-    value = None
-    while time.monotonic() < t_end:
-        value = await fn()
-        if pred(value):
-            return value
-        await asyncio.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}; last value {value}")
 
 
 async def _until_true(pred, timeout_s: float, what: str):

@@ -224,3 +224,18 @@ def exact_baseline_artifact(vehicle):
             "output": {"scale": 1.0, "offset": 0.0, "range": [0.0, 1.0], "units": "normalised ESC command"},
             "vehicle": {"name": vehicle.name}, "name": "exact_baseline"}
     return MixerArtifact(meta, {"A": A, "k0": np.full(n, k0), "k1": k1})
+
+
+async def until(fn, pred, timeout_s: float, what: str):
+    """Poll an async getter (e.g. a MAVSDK telemetry read) until pred(value) holds; return the value."""
+    import asyncio
+    import time
+
+    t_end = time.monotonic() + timeout_s
+    value = None
+    while time.monotonic() < t_end:
+        value = await fn()
+        if pred(value):
+            return value
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}; last value {value}")
