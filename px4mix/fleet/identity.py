@@ -2,8 +2,11 @@
 
 Vehicle identity, in order: the manifest's ``vehicle_id`` (an override), the ULog info field ``sys_uuid`` (PX4
 writes it from the board's unique id), else ``<hardware>:<SYS_AUTOSTART>`` from the log (a weak identity: every
-vehicle of one airframe and board shares it; ``id_source`` says which was used). Start time: the manifest's
-``start_utc``, the log's own UTC start (tlog/CSV), else the file's modification time (``start_source`` says so).
+vehicle of one airframe and board shares it; ``id_source`` says which was used). Start time, in order
+(``start_source`` names the one used): the manifest's ``start_utc`` ("manifest"); for a ULog, GPS time ("gps"):
+the first ``vehicle_gps_position`` (else ``sensor_gps``) sample with a valid ``time_utc_usec``, moved back to
+the header's start timestamp by the monotonic time between them; the log's own UTC start (tlog/CSV, "log");
+else the file's modification time ("file_mtime", which a copy or download resets).
 """
 
 from __future__ import annotations
@@ -20,6 +23,11 @@ INFO_SCAN_BYTES = 4 << 20  # the definitions section (formats, info, parameters)
 _SCALARS = {"int8_t": "<b", "uint8_t": "<B", "int16_t": "<h", "uint16_t": "<H", "int32_t": "<i", "uint32_t": "<I",
             "int64_t": "<q", "uint64_t": "<Q", "float": "<f", "double": "<d", "bool": "<?"}
 MANIFEST_COLUMNS = ("path", "vehicle_id", "start_utc", "airframe")
+GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")  # preferred first
+GPS_SCAN_BYTES = 64 << 20  # a fix later than this far into a log is not looked for (the scan stays cheap)
+GPS_MIN_UTC_S = 946684800.0  # 2000-01-01: a smaller time_utc_usec is a receiver without a fix
+_SIZES = {"int8_t": 1, "uint8_t": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4, "uint32_t": 4, "int64_t": 8,
+          "uint64_t": 8, "float": 4, "double": 8, "bool": 1, "char": 1}
 
 
 def ulog_info(path: str | Path) -> dict:
@@ -106,6 +114,93 @@ def vehicle_identity(flog, info: dict, override: dict) -> tuple[str, str]:
 def start_time(flog, path: Path, override: dict) -> tuple[float, str]:
     if override.get("start_utc_s") is not None:
         return float(override["start_utc_s"]), "manifest"
+    if flog is not None and flog.meta.source_format == "ulog":
+        gps = ulog_gps_start_utc(path)
+        if gps is not None:
+            return gps, "gps"
     if flog is not None and flog.meta.start_time_utc_s:
         return float(flog.meta.start_time_utc_s), "log"
     return float(path.stat().st_mtime), "file_mtime"
+
+
+def _format_size(name: str, formats: dict, depth: int = 0) -> int | None:
+    """Byte size of a ULog message format (nested formats resolved), None if a type is unknown."""
+    if depth > 8 or name not in formats:
+        return None
+    total = 0
+    for typ, _field in formats[name]:
+        base, _, cnt = typ.partition("[")
+        n = int(cnt.rstrip("]")) if cnt else 1
+        size = _SIZES.get(base)
+        if size is None:
+            size = _format_size(base, formats, depth + 1)
+        if size is None:
+            return None
+        total += size * n
+    return total
+
+
+def _field_offset(name: str, field: str, formats: dict) -> int | None:
+    off = 0
+    for typ, f in formats.get(name, ()):
+        if f == field:
+            return off if typ == "uint64_t" else None
+        base, _, cnt = typ.partition("[")
+        size = _SIZES.get(base) or _format_size(base, formats)
+        if size is None:
+            return None
+        off += size * (int(cnt.rstrip("]")) if cnt else 1)
+    return None
+
+
+def ulog_gps_start_utc(path: str | Path) -> float | None:
+    """POSIX start time of a ULog from GPS time (see the module docstring), None without a GPS fix (or for a
+    file that is not a ULog or breaks off before one)."""
+    try:
+        with open(path, "rb") as f:
+            buf = f.read(GPS_SCAN_BYTES)
+    except OSError:
+        return None
+    if not buf.startswith(ULOG_MAGIC) or len(buf) < 16:
+        return None
+    start_us = struct.unpack_from("<Q", buf, 8)[0]
+    formats: dict[str, list[tuple[str, str]]] = {}
+    subs: dict[int, tuple[int, str]] = {}  # msg_id -> (preference, topic)
+    where: dict[str, int] = {}
+    best: dict[int, float] = {}
+    pos = 16
+    while pos + 3 <= len(buf):
+        size, kind = struct.unpack_from("<HB", buf, pos)
+        body = buf[pos + 3:pos + 3 + size]
+        pos += 3 + size
+        if len(body) < size:
+            break
+        if kind == 70:  # 'F' name:type field;type field;...
+            text = body.decode("ascii", "replace")
+            name, _, fields = text.partition(":")
+            formats[name] = [tuple(x.split(" ", 1)) for x in fields.split(";") if " " in x]
+        elif kind == 65 and size >= 3:  # 'A' multi_id uint8, msg_id uint16, name
+            if not any(t in formats for t in GPS_TOPICS):  # formats all precede the data section
+                return None
+            msg_id = struct.unpack_from("<H", body, 1)[0]
+            name = body[3:].decode("ascii", "replace")
+            if name in GPS_TOPICS and body[0] == 0:
+                off = _field_offset(name, "time_utc_usec", formats)
+                if off is not None:
+                    subs[msg_id] = (GPS_TOPICS.index(name), name)
+                    where[name] = off
+        elif kind == 68 and size >= 2 and subs:  # 'D' msg_id uint16, then the message (timestamp first)
+            msg_id = struct.unpack_from("<H", body, 0)[0]
+            if msg_id in subs:
+                pref, name = subs[msg_id]
+                off = 2 + where[name]
+                if size >= off + 8 and pref not in best:
+                    t_us = struct.unpack_from("<Q", body, 2)[0]
+                    utc_us = struct.unpack_from("<Q", body, off)[0]
+                    if utc_us * 1e-6 > GPS_MIN_UTC_S and t_us >= start_us:
+                        best[pref] = utc_us * 1e-6 - (t_us - start_us) * 1e-6
+                        if 0 in best:
+                            break
+        elif kind not in (66, 73, 77, 80, 81, 82, 76, 67, 83, 79):  # not a known message type: damaged, stop
+            break
+    return best[min(best)] if best else None
