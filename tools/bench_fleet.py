@@ -138,7 +138,7 @@ def cmd_throughput(a) -> None:
     fleet, work = Path(a.fleet), Path(a.work)
     man = _subset_manifest(fleet, work / "tp" / "manifest.csv", a.n_scan, per_vehicle=a.n_scan // 20 or 1)
     for backend in a.backends.split(","):
-        for workers in (1, 2):
+        for workers in [int(w) for w in a.workers.split(",")]:
             ray = None
             if backend == "ray":
                 import ray as ray_mod
@@ -155,6 +155,12 @@ def cmd_throughput(a) -> None:
                 g = fleet_gap(db, params=GapParams(n_boot=a.n_boot), exec_cfg=cfg, limit=a.n_gap)
                 _emit(work, {"what": "gap", "backend": backend, "workers": workers, "logs": g["run"],
                              "errors": g["errors"], "wall_s": g["wall_s"], "logs_per_s": g["per_s"], "n_boot": a.n_boot})
+                if a.n_ident:
+                    from px4mix.fleet.ident import fleet_ident
+
+                    i = fleet_ident(db, exec_cfg=cfg, limit=a.n_ident)
+                    _emit(work, {"what": "ident", "backend": backend, "workers": workers, "logs": i["run"],
+                                 "errors": i["errors"], "wall_s": i["wall_s"], "logs_per_s": i["per_s"]})
             finally:
                 if backend == "ray":
                     ray_mod.shutdown()
@@ -245,6 +251,123 @@ def cmd_alerts(a) -> None:
                  "r_int_z_median": float(np.median(z)) if z else None})
 
 
+GRAVITY = 9.80665
+
+
+def flight_truth(log_path: str) -> dict | None:
+    """What a generated flight's truth sidecar says the health quantities are: per-motor efficiency eta (PX4 Motor
+    N order), thrust-to-weight at the motors' mean efficiency, THR_MDL_FAC, internal resistance. None without one."""
+    import numpy as np
+
+    sp = Path(log_path).with_suffix(".truth.json")
+    if not sp.exists():
+        return None
+    t = json.loads(sp.read_text())["truth"]
+    sim = t.get("simulator", "?")
+    effs = t.get("effects") or (t.get("config") or {}).get("effects") or []
+    weak = [e for e in effs if e.get("name") == "motor_weak"]
+    zero_based = sim == "px4mix.sim" and any(e["params"]["motor"] == 0 for e in weak)  # older px4mix sidecars
+    veh = t.get("vehicle") or {}
+    n = int(veh.get("rotor_count", 4))
+    eta, eps, payload, r_cell = np.ones(n), 0.0, 0.0, None
+    for e in effs:
+        p = e["params"]
+        if e["name"] == "motor_weak":
+            eta[p["motor"] - (0 if zero_based else 1)] *= p["eta"]
+        elif e["name"] == "thrust_scale":
+            eps = p["eps"]
+        elif e["name"] == "payload_drop" and (p.get("drop_s") is None or p["drop_s"] > 1e6):
+            payload += p["mass_kg"]
+        elif e["name"] == "battery_sag":
+            r_cell = p["r_cell_ohm"]
+    out = {"simulator": sim, "eta": eta}
+    if "max_thrust_n" in veh and "mass_kg" in veh:
+        out["t2w"] = n * veh["max_thrust_n"] * (1 + eps) * float(np.mean(eta)) / ((veh["mass_kg"] + payload) * GRAVITY)
+    if "thr_mdl_fac" in veh:
+        out["thr_mdl_fac"] = float(veh["thr_mdl_fac"])
+    if r_cell is not None and r_cell > 0:
+        out["r_int_ohm"] = 4 * r_cell
+    return out
+
+
+def _cov(z) -> dict:
+    import numpy as np
+
+    z = np.asarray(z, dtype=float)
+    z = z[np.isfinite(z)]
+    if not z.size:
+        return {"n": 0}
+    return {"n": int(z.size), "coverage95": round(float(np.mean(np.abs(z) <= 1.96)), 4),
+            "z_robust_sd": round(float(1.4826 * np.median(np.abs(z - np.median(z)))), 3),
+            "z_median": round(float(np.median(z)), 3), "abs_z_q95": round(float(np.quantile(np.abs(z), 0.95)), 3)}
+
+
+def interval_coverage(rows: list[dict]) -> dict:
+    """Coverage of the per-flight 95 % intervals against the truth sidecars, per quantity and simulator:
+    absolute (t2w, THR_MDL_FAC, battery resistance) and as the trends use them (motor efficiency relative to the
+    vehicle's baseline, with the change common to the motors removed; t2w moved to the median motor)."""
+    import numpy as np
+
+    from px4mix.fleet.trends import BASELINE_FLIGHTS, vehicle_series
+
+    rows = [r for r in rows if not r.get("error")]
+    truth = {r["sha256"]: flight_truth(r["path"]) for r in rows}
+    z: dict[str, list] = {}
+    width: dict[str, list] = {}
+
+    def put(key, est, se, true, rel_to=None):
+        if est is None or se is None or true is None or not np.isfinite(se) or se <= 0:
+            return
+        z.setdefault(key, []).append((est - true) / se)
+        width.setdefault(key, []).append(2 * 1.96 * se / (abs(rel_to) if rel_to else 1.0))
+
+    if not any(truth.values()):
+        return {}
+    for r in rows:
+        t = truth[r["sha256"]]
+        if not t:
+            continue
+        s = t["simulator"]
+        put(f"t2w/{s}", r.get("t2w"), r.get("t2w_se"), t.get("t2w"), t.get("t2w"))
+        put(f"thr_mdl_fac/{s}", r.get("thr_mdl_fac"), r.get("thr_mdl_fac_se"),
+            t.get("thr_mdl_fac", r.get("thr_mdl_fac_param")))
+        put(f"battery_resistance/{s}", r.get("r_int_ohm"), r.get("r_int_se"), t.get("r_int_ohm"), t.get("r_int_ohm"))
+    by_v: dict[str, list] = {}
+    for r in rows:
+        if truth[r["sha256"]]:
+            by_v.setdefault(r["vehicle_id"], []).append(r)
+    for vid, vr in by_v.items():
+        vr.sort(key=lambda r: (r["start_utc"], r["path"]))
+        s = truth[vr[0]["sha256"]]["simulator"]
+        ser = vehicle_series(vr)
+        eta = np.array([truth[r["sha256"]]["eta"] for r in vr])
+        L = np.log(eta)
+        D = L - np.median(L[:BASELINE_FLIGHTS], axis=0)
+        c = np.median(D, axis=1)
+        rel = np.exp(D - c[:, None])
+        for i in range(eta.shape[1]):
+            x = ser.get(f"motor_efficiency[{i + 1}]")
+            if x is None:
+                continue
+            for y, se, k in zip(x["y"], x["se"], x["idx"]):
+                put(f"motor_efficiency_trend/{s}", y, se, rel[k, i], 1.0)
+        x = ser.get("thrust_to_weight")
+        t2w = np.array([truth[r["sha256"]].get("t2w", np.nan) for r in vr])
+        t2w_med = t2w * np.exp(c) / np.mean(np.exp(D), axis=1)
+        if x is not None:
+            for y, se, k in zip(x["y"], x["se"], x["idx"]):
+                put(f"thrust_to_weight_trend/{s}", y, se, t2w_med[k], t2w_med[k])
+    return {k: {**_cov(v), "median_width95": float(np.median(width[k]))} for k, v in sorted(z.items())}
+
+
+def cmd_intervals(a) -> None:
+    from px4mix.fleet.store import read_rows
+
+    rows = read_rows(Path(a.db) / "logs.parquet")
+    res = interval_coverage(rows)
+    _emit(Path(a.work), {"what": "interval_coverage", "db": a.db, "logs": len(rows), "coverage": res})
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -262,19 +385,25 @@ def main() -> None:
             q.add_argument("--n-gap", type=int, default=6)
             q.add_argument("--n-boot", type=int, default=50)
             q.add_argument("--backends", default="pool,ray")
+            q.add_argument("--workers", default="1,2")
+            q.add_argument("--n-ident", type=int, default=0, help="also `fleet ident` on this many logs")
         if name == "alerts":
             q.add_argument("--db", default=None)
             q.add_argument("--manifest", default="manifest.csv")
             q.add_argument("--truth", default="fleet_truth.json")
         if name == "memory":
             q.add_argument("--sizes", default="100,1000")
+    iv = sub.add_parser("intervals", help="coverage of the per-flight intervals against the truth sidecars")
+    iv.add_argument("--db", required=True)
+    iv.add_argument("--work", required=True)
     r = sub.add_parser("rotorpy")
     r.add_argument("--fleet", required=True)
     r.add_argument("--work", required=True)
     r.add_argument("--flights", type=int, default=14)
     r.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
-    {"generate": cmd_generate, "rotorpy": cmd_rotorpy, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts}[a.cmd](a)
+    {"generate": cmd_generate, "rotorpy": cmd_rotorpy, "throughput": cmd_throughput, "memory": cmd_memory, "alerts": cmd_alerts,
+     "intervals": cmd_intervals}[a.cmd](a)
 
 
 if __name__ == "__main__":

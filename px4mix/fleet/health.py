@@ -3,21 +3,28 @@ quantity a log cannot support is None with the reason in ``notes``.
 
 motor_eff[i]   relative thrust efficiency of motor i, normalised so the median motor is 1. In steady hover the
                rotor moments balance: sum_i M[:, i] eta_i d_i = tau_0 (M the moment rows of the vehicle's wrench
-               matrix from CA_ROTORn_*, d_i the thrust-linear demand, tau_0 a constant offset such as a CoM offset,
-               which scales with the weight like the thrust and so only biases the estimate by a constant). With
-               n = 4 rotors the null vector of [M diag(d)] fixes eta up to scale; it is solved per 1 s hover block,
-               median-normalised, and averaged (SE across blocks). The median normalisation assumes fewer than half
-               the motors change at once; a loss common to all motors is not visible here but in t2w.
-t2w            thrust-to-weight with every motor at the median motor's efficiency, at the pack's full voltage:
-               hover specific force -f_z = k (V / V_full) sum_i r_i d_i  ->  t2w = k n / g (thrust at a fixed
-               command ~ V/V_full, REFERENCE.md section 6). A heavier frame lowers it; one worn motor does not.
+               matrix from CA_ROTORn_*, d_i the thrust-linear demand, tau_0 a constant offset such as a CoM offset).
+               With n = 4 rotors the null vector of [M diag(d)] fixes eta up to scale; it is solved per 1 s hover
+               block, median-normalised, and averaged (SE across blocks). A CoM offset's moment scales with the
+               thrust exactly like an efficiency pattern, so the absolute pattern is NOT identifiable from hover
+               (a 5 mm offset reads as +-3 %); its change from the vehicle's own baseline is (the trends use only
+               that). The median normalisation assumes fewer than half the motors change at once.
+t2w            thrust-to-weight at the motors' mean efficiency and the pack's full voltage: hover specific force
+               -f_z = k (V / V_full) lag(sum_i eta_i d_i) and, with the efficiencies within a few % of their mean,
+               sum_i eta_i d_i = mean(eta) sum_i d_i to second order -> t2w = k n / g, no per-motor estimate
+               needed (thrust at a fixed command ~ V/V_full, REFERENCE.md section 6). k per 1 s hover block
+               (|v_z| < 0.3 m/s: a climb adds drag), blocks beyond 5 MAD of their median dropped (a transient the
+               steady test let through), mean and SE across blocks. A heavier frame lowers it.
 r_int_ohm      pack internal resistance: V = OCV(q) - R I over the armed part of the flight, OCV a quadratic in
                the charge drawn q (A s); OLS with a block (2 s) sandwich SE times R_INT_SE_INFLATION: on a
                calibration fleet (px4mix.sim, 5 vehicles x 30 flights, truth R known) the sandwich SE alone gave
                75 % coverage of 95 % intervals (z spread 1.8); coverage on other fleets: BENCHMARKS.md "fleet".
-thr_mdl_fac    THR_MDL_FAC identified from in-air data: -f_z = k (V / V_full) sum_i r_i ((1-F) u_i + F u_i^2),
-               u_i the ESC command (motor_output, [0, 1]); F on a grid over [-0.5, 1.5] (PX4 allows [0, 1]; the wider
-               grid keeps the estimate unbiased at the bounds), SE from the curvature of the fit.
+thr_mdl_fac    THR_MDL_FAC identified from in-air data: -f_z = k lag_tau(x(t - delay)),
+               x = (V / V_full) sum_i ((1-F) u_i + F u_i^2), u_i the ESC command (motor_output, [0, 1]); the motor
+               lag tau and actuator delay profiled out on a grid (also stored: motor_tau_s, motor_delay_s), F on a
+               grid over [-0.5, 1.5] (PX4 allows [0, 1]; the wider grid keeps the estimate unbiased at the bounds),
+               SE from the curvature of the profile with an AR(1) correction for autocorrelated residuals.
+Interval coverage against simulated truth (px4mix.sim and RotorPy): BENCHMARKS.md "fleet (session 3)".
 """
 
 from __future__ import annotations
@@ -32,15 +39,22 @@ GRID_HZ = 50.0
 HOVER_MAX_RATE_RADPS = 0.15  # |omega| below: no rotational manoeuvre
 HOVER_MAX_ACC_MPS2 = 0.4  # |kinematic acceleration| below
 HOVER_MAX_TILT_RAD = np.radians(8.0)
+HOVER_MAX_VZ_MPS = 0.3  # |vertical velocity| below
+TRIM_AIR_S = 1.5  # s left out at both ends of every in-air run for the THR_MDL_FAC and lag fits (-0.044 -> -0.016
+#                   on a 19 s px4mix.sim flight whose truth is 0)
 HOVER_BLOCK_S = 1.0
 MIN_HOVER_BLOCKS = 3
 BATTERY_BLOCK_S = 2.0
 R_INT_SE_INFLATION = 2.0  # see the module docstring: calibrated on one fleet, checked on others
+T2W_SE_INFLATION = 1.5  # calibrated: |z| q95 2.96 on 200 px4mix.sim flights; checked on 128 others (BENCHMARKS.md)
+FAC_SE_INFLATION = 1.3  # calibrated: |z| q95 2.51 on the same 200 flights
+LAG_GRID_S = np.round(np.arange(0.0, 0.1501, 0.01), 3)  # s, motor lag profiled out
+DELAY_GRID_S = (0.0, 0.004, 0.008, 0.012, 0.016, 0.02, 0.03, 0.04)  # s, actuator delay profiled out
 
 
 def _nan_result(n: int | None = None) -> dict:
     return {"motor_eff": None, "motor_eff_se": None, "t2w": None, "t2w_se": None, "r_int_ohm": None,
-            "r_int_se": None, "thr_mdl_fac": None, "thr_mdl_fac_se": None, "hover_s": 0.0, "notes": []}
+            "r_int_se": None, "thr_mdl_fac": None, "thr_mdl_fac_se": None, "motor_tau_s": None, "motor_delay_s": None, "hover_s": 0.0, "notes": []}
 
 
 def health_quantities(flog: FlightLog) -> dict:
@@ -86,6 +100,9 @@ def _motor_terms(flog: FlightLog, out: dict) -> None:
     acc = S.ACCELERATION_NED if flog.has(S.ACCELERATION_NED) else None
     if acc:
         names.append(acc)
+    vel = S.VELOCITY_NED if flog.has(S.VELOCITY_NED) else None
+    if vel:
+        names.append(vel)
     have_v = flog.has(S.BATTERY_VOLTAGE)
     if have_v:
         names.append(S.BATTERY_VOLTAGE)
@@ -115,6 +132,8 @@ def _motor_terms(flog: FlightLog, out: dict) -> None:
     steady = ok & (np.linalg.norm(np.nan_to_num(w), axis=1) < HOVER_MAX_RATE_RADPS) & (tilt < HOVER_MAX_TILT_RAD)
     if acc:
         steady &= np.linalg.norm(np.nan_to_num(rs.data[acc], nan=99.0), axis=1) < HOVER_MAX_ACC_MPS2
+    if vel:  # a climb adds the body's vertical drag to the specific force: hover means hovering
+        steady &= np.abs(np.nan_to_num(rs.data[vel][:, 2], nan=99.0)) < HOVER_MAX_VZ_MPS
     steady &= np.all(d > 0.02, axis=1) & np.all(d < 0.98, axis=1)
     out["hover_s"] = float(steady.sum() / GRID_HZ)
     vfull = _v_full(flog)
@@ -144,46 +163,136 @@ def _motor_terms(flog: FlightLog, out: dict) -> None:
     r = E.mean(axis=0)
     out["motor_eff"] = r.tolist()
     out["motor_eff_se"] = (E.std(axis=0, ddof=1) / np.sqrt(len(E))).tolist()
-    # thrust-to-weight with every motor at the median motor's efficiency
+    # motor lag: thrust follows the demand through a first-order lag; profiled on all in-air samples
     fz = -f[:, 2]
-    s_h = vs[steady] * (d[steady] @ r)
-    kh = fz[steady] / s_h  # per-sample k
-    kb = np.array([kh[block[steady] == b].mean() for b in np.unique(block[steady])])
-    k = float(np.sum(fz[steady] * s_h) / np.sum(s_h * s_h))
-    out["t2w"] = k * n / GRAVITY_MPS2
-    out["t2w_se"] = float(kb.std(ddof=1) / np.sqrt(kb.size)) * n / GRAVITY_MPS2
+    fit_ok = _trim_runs(ok, TRIM_AIR_S)  # take-off and landing: ground contact, the gear, the spool-up
+    unsat = fit_ok & np.all((d > 0.02) & (d < 0.98), axis=1) & np.isfinite(vs)
     if have_u:
-        _thr_mdl_fac(rs.data[S.MOTOR_OUTPUT], fz, vs, r, ok, out)
+        _thr_mdl_fac(rs.data[S.MOTOR_OUTPUT], fz, vs, np.ones(n), fit_ok, out)
+    tau = out["motor_tau_s"] if out["motor_tau_s"] is not None else _lag_profile(vs * d.sum(axis=1), fz, unsat)
+    out["motor_tau_s"] = tau
+    # thrust-to-weight at the motors' mean efficiency: -f_z = k (V/V_full) lag(sum_i eta_i d_i) and, with the
+    # efficiencies within a few % of their mean, sum_i eta_i d_i = mean(eta) sum_i d_i to second order, so
+    # k = T_max mean(eta) / m needs no per-motor estimate (which a CoM offset biases: see motor_eff)
+    s_all = _lag(_delayed(vs * d.sum(axis=1), out["motor_delay_s"] or 0.0), tau)
+    kb = []
+    for bk in np.unique(block[steady]):
+        sel = steady & (block == bk)
+        if sel.sum() >= 0.6 * HOVER_BLOCK_S * GRID_HZ:
+            kb.append(float(np.sum(fz[sel] * s_all[sel]) / np.sum(s_all[sel] ** 2)))
+    kb = np.array(kb)
+    if kb.size >= MIN_HOVER_BLOCKS:
+        med = np.median(kb)
+        mad = 1.4826 * np.median(np.abs(kb - med))
+        kb = kb[np.abs(kb - med) <= max(5.0 * mad, 1e-3 * abs(med))]  # a transient a steady test let through
+    if kb.size >= MIN_HOVER_BLOCKS:
+        out["t2w"] = float(kb.mean()) * n / GRAVITY_MPS2
+        out["t2w_se"] = T2W_SE_INFLATION * float(kb.std(ddof=1) / np.sqrt(kb.size)) * n / GRAVITY_MPS2
+    else:
+        notes.append(f"t2w: {kb.size} consistent hover blocks, need {MIN_HOVER_BLOCKS}")
+
+
+def _trim_runs(mask: np.ndarray, trim_s: float) -> np.ndarray:
+    """``mask`` with ``trim_s`` removed at both ends of every run of True."""
+    out = mask.copy()
+    k = int(round(trim_s * GRID_HZ))
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        out[a:min(b, a + k)] = False
+        out[max(a, b - k):b] = False
+    return out
+
+
+def _fill(x: np.ndarray) -> np.ndarray:
+    """NaNs replaced by linear interpolation (a lag filter must run through short gaps)."""
+    x = np.asarray(x, dtype=float)
+    bad = ~np.isfinite(x)
+    if bad.any() and (~bad).sum() >= 2:
+        i = np.arange(x.size)
+        x = x.copy()
+        x[bad] = np.interp(i[bad], i[~bad], x[~bad])
+    return x
+
+
+def _lag(x: np.ndarray, tau_s: float) -> np.ndarray:
+    """First-order lag exp(-dt/tau) at GRID_HZ, started at the first sample (tau 0: x itself)."""
+    if tau_s <= 0:
+        return np.asarray(x, dtype=float)
+    from scipy.signal import lfilter
+
+    x = _fill(x)
+    a = float(np.exp(-1.0 / (GRID_HZ * tau_s)))
+    return lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
+
+
+def _lag_profile(x: np.ndarray, y: np.ndarray, ok: np.ndarray) -> float:
+    """The lag (s, on LAG_GRID_S) with which y = k lag(x) fits best over the samples ``ok``."""
+    sel = ok & np.isfinite(y)
+    best, tau_best = np.inf, 0.0
+    for tau in LAG_GRID_S:
+        xl = _lag(x, tau)[sel]
+        k = np.dot(xl, y[sel]) / np.dot(xl, xl)
+        sse = float(np.sum((y[sel] - k * xl) ** 2))
+        if sse < best:
+            best, tau_best = sse, float(tau)
+    return tau_best
+
+
+def _delayed(x: np.ndarray, delay_s: float) -> np.ndarray:
+    """x(t - delay) on the GRID_HZ grid (linear interpolation, held at the start)."""
+    x = _fill(x)
+    if delay_s <= 0:
+        return x
+    i = np.arange(x.size, dtype=float)
+    return np.interp(i - delay_s * GRID_HZ, i, x)
 
 
 def _thr_mdl_fac(u: np.ndarray, fz: np.ndarray, vs: np.ndarray, r: np.ndarray, ok: np.ndarray, out: dict) -> None:
+    """F by least squares of -f_z = k lag_tau((1-F) lin + F sq)(t - delay), lin = (V/V_full) sum_i u_i, sq with
+    u_i^2; the thrust follows the ESC command through the motor's lag and the actuator delay (fitting without
+    them biased F by -0.15 on px4mix.sim and -0.05 on RotorPy), profiled out on a (delay, tau) grid. For fixed
+    (delay, tau) the SSE is closed-form in F (x = a + F b), so the profile over F costs five dot products."""
     sel = ok & np.all(np.isfinite(u), axis=1) & np.all((u > 0.02) & (u < 0.98), axis=1) & np.isfinite(vs)
     if sel.sum() < 200 or np.nanmax(u) > 1.5:
         out["notes"].append("thr_mdl_fac: motor outputs not normalised to [0, 1] or too few in-air samples")
         return
-    u, y, vs = u[sel], fz[sel], vs[sel]
-    lin, sq = vs * (u @ r), vs * ((u * u) @ r)
+    y = fz[sel]
     grid = np.linspace(-0.5, 1.5, 201)  # beyond [0, 1] so a value at a bound still gets a curvature
-    sse = np.empty(grid.size)
-    for j, F in enumerate(grid):
-        x = (1 - F) * lin + F * sq
-        k = np.dot(x, y) / np.dot(x, x)
-        sse[j] = np.sum((y - k * x) ** 2)
-    j = int(np.argmin(sse))
+    lin0, sq0 = vs * (u @ r), vs * ((u * u) @ r)
+    yy = float(y @ y)
+    prof = np.full(grid.size, np.inf)
+    arg = np.zeros((grid.size, 2))
+    for delay in DELAY_GRID_S:
+        lin_d, sq_d = _delayed(lin0, delay), _delayed(sq0, delay)
+        for tau in LAG_GRID_S:
+            a = _lag(lin_d, tau)[sel]
+            b = _lag(sq_d, tau)[sel] - a
+            xy = a @ y + grid * (b @ y)
+            xx = a @ a + 2 * grid * (a @ b) + grid**2 * (b @ b)
+            sse = yy - xy**2 / xx
+            better = sse < prof
+            prof[better] = sse[better]
+            arg[better] = (delay, tau)
+    j = int(np.argmin(prof))
     F = grid[j]
-    se = None
-    if 0 < j < grid.size - 1:
-        h = grid[1] - grid[0]
-        c = (sse[j + 1] - 2 * sse[j] + sse[j - 1]) / h**2  # d2 SSE / dF2
-        a = (sse[j + 1] - sse[j - 1]) / (2 * h)
-        if c > 0:
-            F = F - a / c
-            # residuals are correlated over ~0.5 s: inflate the iid variance by the samples per 0.5 s
-            sigma2 = sse[j] / (y.size - 2) * (0.5 * GRID_HZ)
-            se = float(np.sqrt(2 * sigma2 / c))
     if j in (0, grid.size - 1):
         out["notes"].append(f"thr_mdl_fac: the fit runs to the end of the search grid ({F:g}): not identified")
         return
+    delay, tau = (float(v) for v in arg[j])
+    out["motor_delay_s"], out["motor_tau_s"] = delay, tau
+    se = None
+    h = grid[1] - grid[0]
+    c = (prof[j + 1] - 2 * prof[j] + prof[j - 1]) / h**2  # d2 SSE / dF2 of the profile
+    g = (prof[j + 1] - prof[j - 1]) / (2 * h)
+    if c > 0:
+        F = F - g / c
+        # the residuals are autocorrelated: AR(1) variance inflation (1 + rho) / (1 - rho) of the lag-1
+        # correlation at the optimum, times the calibrated factor (module docstring)
+        x = (1 - grid[j]) * _lag(_delayed(lin0, delay), tau)[sel] + grid[j] * _lag(_delayed(sq0, delay), tau)[sel]
+        res = y - (x @ y) / (x @ x) * x
+        rho = float(np.clip(np.corrcoef(res[1:], res[:-1])[0, 1], 0.0, 0.99))
+        sigma2 = prof[j] / (y.size - 4) * (1 + rho) / (1 - rho)
+        se = FAC_SE_INFLATION * float(np.sqrt(2 * sigma2 / c))
     out["thr_mdl_fac"] = float(F)
     out["thr_mdl_fac_se"] = se
 

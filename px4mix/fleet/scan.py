@@ -105,7 +105,7 @@ def scan_one(task: ScanTask) -> dict:
     except Exception as e:  # noqa: BLE001 - a health estimator failing must not lose the scan row
         h = {"health_notes": [f"health estimation failed: {type(e).__name__}: {e}"]}
     for k in ("motor_eff", "motor_eff_se", "t2w", "t2w_se", "r_int_ohm", "r_int_se", "thr_mdl_fac",
-              "thr_mdl_fac_se", "hover_s"):
+              "thr_mdl_fac_se", "motor_tau_s", "motor_delay_s", "hover_s"):
         row[k] = h.get(k)
     row["health_notes"] = list(h.get("notes", h.get("health_notes", [])))
     row["scan_s"] = time.perf_counter() - t0

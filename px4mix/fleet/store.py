@@ -52,7 +52,7 @@ def logs_schema():
         ("warnings", pa.list_(s)),
         ("motor_eff", pa.list_(f64)), ("motor_eff_se", pa.list_(f64)), ("t2w", f64), ("t2w_se", f64),
         ("r_int_ohm", f64), ("r_int_se", f64), ("thr_mdl_fac", f64), ("thr_mdl_fac_se", f64),
-        ("thr_mdl_fac_param", f64), ("hover_s", f64), ("health_notes", pa.list_(s)),
+        ("thr_mdl_fac_param", f64), ("motor_tau_s", f64), ("motor_delay_s", f64), ("hover_s", f64), ("health_notes", pa.list_(s)),
         ("error", s), ("error_kind", s), ("px4mix_version", s), ("scan_s", f64),
     ])
 
