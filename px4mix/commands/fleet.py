@@ -1,4 +1,4 @@
-"""`px4mix fleet scan|gap|fit|report|generate`: many logs of many vehicles, per-vehicle trends and alerts."""
+"""`px4mix fleet scan|gap|fit|ident|report|generate`: many logs of many vehicles, per-vehicle trends and alerts."""
 
 from __future__ import annotations
 
@@ -43,6 +43,18 @@ def register(sub) -> None:
     f.add_argument("--max-logs", type=int, default=20, help="most recent fit-capable logs per vehicle (default 20)")
     _exec_args(f)
     f.set_defaults(func=run_fit)
+
+    i = fs.add_parser("ident", help="identify every log's attitude dynamics (px4mix ident: rate-loop delay, "
+                      "inertia, bandwidth per axis) -> FLEET_DIR/ident.parquet")
+    i.add_argument("--db", required=True, metavar="FLEET_DIR")
+    i.add_argument("--vehicle", default=None, metavar="ID")
+    i.add_argument("--axis", default="all", choices=["roll", "pitch", "yaw", "all"])
+    i.add_argument("--model", default="arx", choices=["arx", "armax", "all"],
+                   help="black-box models per axis (default arx; its bandwidth is trended)")
+    i.add_argument("--no-intervals", action="store_true", help="skip ident's jackknife intervals (faster)")
+    i.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N logs (by vehicle, time)")
+    _exec_args(i)
+    i.set_defaults(func=run_ident)
 
     r = fs.add_parser("report", help="trends, change tests, alerts -> FLEET_DIR/report.html + alerts.json")
     r.add_argument("--db", required=True, metavar="FLEET_DIR")
@@ -117,15 +129,35 @@ def run_fit(args) -> int:
     return 0
 
 
+def run_ident(args) -> int:
+    from px4mix.fleet.ident import AXES, IdentParams, fleet_ident
+
+    models = {"arx": ("arx",), "armax": ("armax",), "all": ("arx", "armax", "narx_poly", "narx_net")}[args.model]
+    params = IdentParams(axes=AXES if args.axis == "all" else (args.axis,), models=models,
+                         intervals=not args.no_intervals)
+    bar, upd = _bar("fleet ident")
+    try:
+        res = fleet_ident(args.db, vehicle=args.vehicle, params=params, exec_cfg=_exec_cfg(args), limit=args.limit,
+                          progress=upd)
+    finally:
+        bar.close()
+    print(f"ident         {res['run']} logs identified ({res['skipped_unchanged']} unchanged skipped, "
+          f"{res['errors']} failed) in {res['wall_s']:.1f} s")
+    print(f"store         {res['table']} ({res['rows']} rows)")
+    return 0
+
+
 def run_report(args) -> int:
     from px4mix.fleet.analyses import gap_sizes
+    from px4mix.fleet.ident import ident_by_sha
     from px4mix.fleet.report import evidence_text, write_report
     from px4mix.fleet.store import fleet_dir, read_rows
     from px4mix.fleet.trends import TrendConfig, fleet_trends
 
     fdir = fleet_dir(args.db)
     rows = read_rows(fdir / "logs.parquet")
-    trends = fleet_trends(rows, TrendConfig(family_false_alarm=args.false_alarm), gap_by_sha=gap_sizes(fdir))
+    trends = fleet_trends(rows, TrendConfig(family_false_alarm=args.false_alarm), gap_by_sha=gap_sizes(fdir),
+                          ident_by_sha=ident_by_sha(fdir))
     paths = write_report(fdir, rows, trends)
     for a in trends["alerts"]:
         motor = "" if a["motor"] is None else f" motor {a['motor']}"

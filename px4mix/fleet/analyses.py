@@ -4,7 +4,7 @@ gap    per log: px4mix.gap.diagnose.diagnose_gap -> FLEET_DIR/gap.parquet (verdi
        RMS before any effect is added, the shrink fraction, the whole result as JSON)
 fit    per vehicle: px4mix.models.pipeline.fit_logs over all of one vehicle's fit-capable logs, so its thrust
        curve is identified once across its flights -> FLEET_DIR/fit.parquet (THR_MDL_FAC with 95 % CI, ...)
-(`fleet ident` is not wired: px4mix.ident had not landed when this was written; a per-vehicle task like fit_one.)
+ident  per log: px4mix.fleet.ident (px4mix.ident.run.identify) -> FLEET_DIR/ident.parquet
 Every row carries the px4mix version and the parameters that produced it; a row is recomputed only when its
 inputs (sha256 of the log, or of the vehicle's set of logs) or the parameters change. Results of the other
 analyses are read defensively (``.get``): their JSON is still evolving.

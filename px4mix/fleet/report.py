@@ -140,7 +140,7 @@ function xval(v, k, axis) {
 }
 function fmt(x) { return Math.abs(x) >= 1000 ? x.toFixed(0) : String(Number(x.toPrecision(5))); }
 function alertFor(vid, name, s) {
-  return D.alerts.find(a => a.vehicle_id === vid && a.kind === s.kind && a.motor === s.motor);
+  return D.alerts.find(a => a.vehicle_id === vid && a.evidence.series === name);
 }
 function plot(vid, name, s, axis) {
   const v = D.vehicles[vid];
