@@ -215,7 +215,11 @@ def cmd_alerts(a) -> None:
     tr = fleet_trends(rows)
     write_report(db, rows, tr)
     truth = json.loads((fleet / a.truth).read_text())
-    want = {(e["vehicle_id"], e["kind"], e["motor"]): e["onset_flight"] for e in truth["expected_alerts"]}
+    exp = truth["expected_alerts"]
+    # fleets generated before motors were named PX4's 1-based Motor N (session 2) wrote 0-based rotor indices
+    base0 = any(e["motor"] == 0 for e in exp)
+    want = {(e["vehicle_id"], e["kind"], None if e["motor"] is None else e["motor"] + base0): e["onset_flight"]
+            for e in exp}
     got = {(x["vehicle_id"], x["kind"], x["motor"]): x["evidence"] for x in tr["alerts"]}
     onset_err = {f"{k[0]}/{k[1]}/{k[2]}": got[k]["onset_flight"] - want[k] for k in want if k in got}
     # interval coverage: r_int truth = 4 cells x r_cell of that flight (from the truth sidecar)
@@ -244,7 +248,7 @@ def cmd_alerts(a) -> None:
     se_spread = {k: round(float(1.4826 * np.median(np.abs(np.array(v) - np.median(v)))), 3) for k, v in spread.items()}
     _emit(work, {"what": "alerts", "vehicles": len(tr["vehicles"]), "logs": len(rows), "se_spread_robust": se_spread,
                  "series_tested": tr["config"]["series_tested"], "alpha_per_series": tr["config"]["alpha_per_series"],
-                 "expected": len(want), "raised": len(got), "missed": [list(k) for k in want if k not in got],
+                 "expected": len(want), "raised": len(got), "truth_motors_0_based": base0, "missed": [list(k) for k in want if k not in got],
                  "extra": [list(k) for k in got if k not in want], "onset_error_flights": onset_err,
                  "trends_report_s": time.perf_counter() - t,
                  "r_int_95_coverage": float(np.mean(cover)) if cover else None, "r_int_n": len(cover),
