@@ -144,6 +144,20 @@ def test_fleet_ident_rows_rerun_and_trends(tiny, tmp_path):
         assert json.loads(r["result_json"])["axes"]["roll"]["physical"]["K"] > 0
     again = fleet_ident(db, params=IdentParams(axes=("roll", "pitch")), exec_cfg=ExecConfig(workers=1))
     assert again["run"] == 0 and again["skipped_unchanged"] == 3
+    # the CLI: other parameters are another row (key), the old rows stay; --vehicle that is not there: exit 6 (ConfigError)
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    p = subprocess.run([sys.executable, "-m", "px4mix", "fleet", "ident", "--db", str(db), "--axis", "roll",
+                        "--no-intervals", "--limit", "1", "--workers", "1"], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode == 0 and "1 logs identified" in p.stdout, p.stderr
+    assert len(rr(db / "ident.parquet")) == 4
+    q = subprocess.run([sys.executable, "-m", "px4mix", "fleet", "ident", "--db", str(db), "--vehicle", "nope"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert q.returncode == 6 and "--vehicle nope" in q.stderr and q.stderr.count("\n") == 1, q.stderr
     tr = fleet_trends(read_rows(db / "logs.parquet"), ident_by_sha=ident_by_sha(db))
     ser = tr["vehicles"]["v-one"]["series"]
     assert {"ident_lag[roll]", "ident_inertia[pitch]", "ident_bandwidth[roll]", "ident_delay[roll]"} <= set(ser)

@@ -122,10 +122,17 @@ def fleet_ident(db, *, vehicle: str | None = None, params: IdentParams = IdentPa
     return _run(fdir, "ident", IDENT_COLUMNS, tasks, ident_one, exec_cfg or ExecConfig(), progress)
 
 
-def ident_by_sha(fdir) -> dict[str, dict]:
-    """sha256 -> the ident row (for the trends), {} without ident.parquet."""
+def ident_by_sha(fdir, params: IdentParams = IdentParams()) -> dict[str, dict]:
+    """sha256 -> the ident row for the trends ({} without ident.parquet): the row made with ``params`` where a
+    log was identified with several, else any of its rows."""
     from pathlib import Path
 
+    from px4mix.fleet.analyses import _params_json
     from px4mix.fleet.store import read_rows
 
-    return {r["sha256"]: r for r in read_rows(Path(fdir) / "ident.parquet") if not r.get("error")}
+    want = _params_json(params)
+    out: dict[str, dict] = {}
+    for r in read_rows(Path(fdir) / "ident.parquet"):
+        if not r.get("error") and (r["sha256"] not in out or r["params"] == want):
+            out[r["sha256"]] = r
+    return out
