@@ -61,6 +61,9 @@ def register(sub) -> None:
     r.add_argument("--false-alarm", type=float, default=0.01, metavar="P",
                    help="chance of any alert in a fleet where nothing changed (default 0.01)")
     r.add_argument("--fail-on-alert", action="store_true", help=f"exit {EXIT_ALERT} if any alert is raised")
+    r.add_argument("--alert-on-ident", action="store_true",
+                   help="let fleet ident's series (lag, delay, inertia, bandwidth) raise alerts too (default: trended "
+                   "and tested, monitor only)")
     r.set_defaults(func=run_report)
 
     gen = fs.add_parser("generate", help="simulate a fleet with known degradations (for checks and benchmarks)")
@@ -156,7 +159,14 @@ def run_report(args) -> int:
 
     fdir = fleet_dir(args.db)
     rows = read_rows(fdir / "logs.parquet")
-    trends = fleet_trends(rows, TrendConfig(family_false_alarm=args.false_alarm), gap_by_sha=gap_sizes(fdir),
+    cfg = TrendConfig(family_false_alarm=args.false_alarm)
+    if args.alert_on_ident:
+        from dataclasses import replace
+
+        from px4mix.fleet.trends import IDENT_SERIES
+
+        cfg = replace(cfg, alert_kinds=cfg.alert_kinds | {k for k, _, _ in IDENT_SERIES})
+    trends = fleet_trends(rows, cfg, gap_by_sha=gap_sizes(fdir),
                           ident_by_sha=ident_by_sha(fdir))
     paths = write_report(fdir, rows, trends)
     for a in trends["alerts"]:

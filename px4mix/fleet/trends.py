@@ -58,6 +58,12 @@ class TrendConfig:
     })
     min_flights: int = 2 * MIN_SEGMENT + 2
     weighted: bool = True  # weight flights by their per-flight standard errors where every point has one
+    # kinds that raise alerts (and share the fleet's false-alarm budget); the others (fleet ident's) are tested and
+    # drawn but only monitored: on the 1,028-flight fleet their per-flight values are not Gaussian around a
+    # constant (delays at ident's search bounds, ARX bandwidths jumping between model orders) and raised 5 false
+    # alerts in 228 flights (BENCHMARKS.md "fleet (session 3)")
+    alert_kinds: frozenset = frozenset({"motor_efficiency", "thrust_to_weight", "battery_resistance", "thr_mdl_fac",
+                                        "gap_size"})
 
 
 RELATIVE = {"thrust_to_weight", "battery_resistance", "gap_size", "ident_lag", "ident_inertia", "ident_bandwidth"}
@@ -298,14 +304,16 @@ def fleet_trends(rows: list[dict], cfg: TrendConfig = TrendConfig(), gap_by_sha:
         series = vehicle_series(vr, gap_by_sha, ident_by_sha)
         vehicles[vid] = {"flights": flights, "series": series}
         tested += [(vid, name) for name, s in series.items() if s["y"].size >= cfg.min_flights]
-    alpha = cfg.family_false_alarm / max(len(tested), 1)
+    n_alerting = sum(vehicles[vid]["series"][name]["kind"] in cfg.alert_kinds for vid, name in tested)
+    alpha = cfg.family_false_alarm / max(n_alerting, 1)
     alerts = []
     for vid, name in tested:
         v = vehicles[vid]
         s = v["series"][name]
         res = change_test(s["y"], alpha, s["se"] if cfg.weighted else None)
         s["test"] = res
-        if not res["significant"]:
+        res["alerting"] = s["kind"] in cfg.alert_kinds
+        if not res["significant"] or not res["alerting"]:
             continue
         size = res["total_change"] / res["baseline"] if s["kind"] in RELATIVE and res["baseline"] else res["total_change"]
         res["relevant_change"] = float(size)
@@ -327,7 +335,8 @@ def fleet_trends(rows: list[dict], cfg: TrendConfig = TrendConfig(), gap_by_sha:
                        "evidence": ev})
     return {"vehicles": vehicles, "alerts": alerts,
             "config": {"family_false_alarm": cfg.family_false_alarm, "alpha_per_series": alpha,
-                       "series_tested": len(tested), "min_change": dict(cfg.min_change), "mc_sims": MC_SIMS, "weighted": cfg.weighted}}
+                       "series_tested": n_alerting, "series_monitored": len(tested) - n_alerting,
+                       "alert_kinds": sorted(cfg.alert_kinds), "min_change": dict(cfg.min_change), "mc_sims": MC_SIMS, "weighted": cfg.weighted}}
 
 
 def _iso(t) -> str:
