@@ -18,8 +18,9 @@ REPO = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "onnx", "onnxruntime", "matplotlib", "scipy", "pymavlink", "mavsdk", "pandas", "pyarrow", "ray")
 
 
-def _modules_loaded_by(argv: list[str]) -> tuple[int, set[str]]:
-    """Run px4mix's main with argv in a fresh interpreter; its exit code and the top-level packages it imported."""
+def _modules_loaded_by(argv: list[str], stdout: Path | None = None) -> tuple[int, set[str]]:
+    """Run px4mix's main with argv in a fresh interpreter; its exit code and the top-level packages it imported
+    (its standard output is written to ``stdout`` when given)."""
     probe = (
         "import json, sys\n"
         "from px4mix.cli import main\n"
@@ -33,6 +34,8 @@ def _modules_loaded_by(argv: list[str]) -> tuple[int, set[str]]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120)
     code, mods = json.loads(out.stderr.strip().splitlines()[-1])
+    if stdout is not None:
+        stdout.write_text(out.stdout)
     return code, set(mods)
 
 
@@ -42,11 +45,16 @@ def test_help_imports_no_heavy_package():
     assert not mods & set(HEAVY), f"--help imported {sorted(mods & set(HEAVY))}"
 
 
-def test_inspect_of_a_ulog_imports_no_heavy_package(shared_logs):
-    code, mods = _modules_loaded_by(["inspect", str(shared_logs / "px4" / "robologs_short_hops.ulg"), "--json"])
+# quadrotor_local is one of the logs gap can diagnose: its supports.gap runs gap's nominal check (filters included)
+@pytest.mark.parametrize("name", ["robologs_short_hops.ulg", "quadrotor_local.ulg"])
+def test_inspect_of_a_ulog_imports_no_heavy_package(shared_logs, name, tmp_path):
+    out = tmp_path / "inspect.json"
+    code, mods = _modules_loaded_by(["inspect", str(shared_logs / "px4" / name), "--json"], stdout=out)
     assert code == 0
     assert not mods & set(HEAVY), f"inspect imported {sorted(mods & set(HEAVY))}"
     assert "pyulog" in mods  # it did read the log
+    if name == "quadrotor_local.ulg":
+        assert json.loads(out.read_text())["supports"]["gap"]["supported"] is True
 
 
 def _registered(parser: argparse.ArgumentParser) -> dict[str, str]:

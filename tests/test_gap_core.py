@@ -10,7 +10,8 @@ from scipy.optimize import lsq_linear
 
 from px4mix.frames import GRAVITY_MPS2
 from px4mix.gap import diagnose_gap
-from px4mix.gap.nominal import first_order_lag, identify_missing, missing_parameters, nominal_from_vehicle
+from px4mix.filters import first_order_lag
+from px4mix.gap.nominal import identify_missing, missing_parameters, nominal_from_vehicle
 from px4mix.gap.residuals import prepare
 from px4mix.gap.select import effective_sample_size, solve_signed
 from px4mix.gap.synthetic import synthetic_flight

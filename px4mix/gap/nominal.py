@@ -25,8 +25,8 @@ import logging
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.signal import lfilter
 
+from px4mix.filters import first_order_lag
 from px4mix.sim.motors import thrust_curve
 from px4mix.vehicle import PX4_DEFAULTS, VehicleDescription
 
@@ -180,17 +180,6 @@ ANGULAR_DRAG_NAME = NUISANCE_PREFIX + "angular drag K_dw (N m/(rad/s), for the i
 def rel_thrust(u: np.ndarray, thr_mdl_fac: float) -> np.ndarray:
     """PX4 thrust curve (the simulator's own formula): relative thrust for ESC commands in [0, 1]."""
     return thrust_curve(u, thr_mdl_fac)
-
-
-def first_order_lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
-    """Exact zero-order-hold discretisation of y' = (x - y)/tau along axis 0, starting at y = x[0]."""
-    x = np.asarray(x, dtype=float)
-    if tau_s <= 0 or x.shape[0] == 0:
-        return x.copy()
-    alpha = 1.0 - np.exp(-dt_s / tau_s)
-    zi = (1.0 - alpha) * x[:1]
-    y, _ = lfilter([alpha], [1.0, -(1.0 - alpha)], x, axis=0, zi=zi)
-    return y
 
 
 def interval_average(y: np.ndarray) -> np.ndarray:

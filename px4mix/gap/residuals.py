@@ -11,9 +11,9 @@ import logging
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from px4mix.errors import InsufficientDataError
+from px4mix.filters import butter2_lowpass, filtfilt
 from px4mix.flightlog import FlightLog, SignalName
 from px4mix.frames import GRAVITY_MPS2, R_frd2ned_from_quat, quat_normalize
 from px4mix.gap.nominal import NominalModel
@@ -93,8 +93,8 @@ def lowpass(x: np.ndarray, fc_hz: float, fs_hz: float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if fc_hz >= 0.45 * fs_hz or x.shape[0] < 16:
         return x.copy()
-    b, a = butter(2, fc_hz / (0.5 * fs_hz))
-    return filtfilt(b, a, x, axis=0, padlen=min(3 * max(len(a), len(b)), x.shape[0] - 1))
+    b, a = butter2_lowpass(fc_hz / (0.5 * fs_hz))
+    return filtfilt(b, a, x, padlen=min(3 * max(len(a), len(b)), x.shape[0] - 1))
 
 
 def _fill_nan(x: np.ndarray) -> np.ndarray:

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from px4mix.filters import first_order_lag
 from px4mix.flightlog import FlightLog, FlightSegments, LogMetadata, Signal, SignalName
 from px4mix.frames import euler_from_quat, quat_conjugate, quat_from_euler, quat_multiply
-from px4mix.gap.nominal import first_order_lag, interval_average, nominal_from_vehicle
+from px4mix.gap.nominal import interval_average, nominal_from_vehicle
 from px4mix.sim.effects import (blade_flapping_moment, frame_drag_force, ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
                                 rotor_geometry_for_ground_effect)
 from px4mix.vehicle import VehicleDescription, preset
