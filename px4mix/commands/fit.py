@@ -82,8 +82,10 @@ def run_fit(args) -> int:
         raise ConfigError(f"--hidden: expected comma-separated integers, got '{args.hidden}'") from None
     try:
         prior_sd = tuple(float(v) for v in args.prior_sd.split(","))
+        if len(prior_sd) != 2 or not all(0 < v < 1 for v in prior_sd):
+            raise ValueError
     except ValueError:
-        raise ConfigError(f"--prior-sd: expected MASS,TMAX relative standard deviations, got '{args.prior_sd}'") from None
+        raise ConfigError(f"--prior-sd: expected MASS,TMAX relative standard deviations, each in (0, 1), got '{args.prior_sd}'") from None
     cfg = FitConfig(
         prior_sd=prior_sd,
         models=COMPLEXITY if args.model == "all" else (args.model,),
