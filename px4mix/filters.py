@@ -8,9 +8,37 @@ block to block in Python.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 BLOCK = 64
+
+
+def _gemm(a: np.ndarray, b: np.ndarray, cols: int = 64) -> np.ndarray:
+    """a @ b in column slices: each product stays under OpenBLAS's threading threshold (M N K <= 2^18), whose
+    thread start-up and spinning cost more than these small products on a busy 2-core machine."""
+    out = np.empty((a.shape[0], b.shape[1]))
+    for c in range(0, b.shape[1], cols):
+        np.matmul(a, b[:, c:c + cols], out=out[:, c:c + cols])
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _block_matrices(A: tuple, B: tuple, C: tuple, D: float, L: int):
+    """The matrices of one block of L samples for the system (A, B, C, D): y = T u + O s, s' = A^L s + R u."""
+    A_, B_, C_ = np.array(A), np.array(B), np.array(C)
+    n = A_.shape[0]
+    powers = [np.eye(n)]
+    for _ in range(L):
+        powers.append(A_ @ powers[-1])
+    obs = np.stack([C_ @ powers[j] for j in range(L)])  # (L, n): C A^j
+    impulse = np.array([D] + [C_ @ powers[j] @ B_ for j in range(L - 1)])  # h[0..L-1]
+    j = np.arange(L)
+    lag = j[:, None] - j[None, :]
+    toeplitz = np.where(lag >= 0, impulse[np.clip(lag, 0, L - 1)], 0.0)  # (L, L), lower triangular
+    reach = np.stack([powers[L - 1 - i] @ B_ for i in range(L)], axis=1)  # (n, L): A^(L-1-i) B
+    return toeplitz, obs, reach, powers[L]
 
 
 def state_space_filter(x: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, D: float,
@@ -20,30 +48,19 @@ def state_space_filter(x: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarra
     n = A.shape[0]
     L = min(BLOCK, max(N, 1))
     nb = -(-N // L)
+    toeplitz, obs, reach, a_block = _block_matrices(tuple(map(tuple, A)), tuple(B), tuple(C), float(D), L)
     xb = np.zeros((nb * L, m))
     xb[:N] = x
-    xb = xb.reshape(nb, L, m)
-    powers = [np.eye(n)]
-    for _ in range(L):
-        powers.append(A @ powers[-1])
-    obs = np.stack([C @ powers[j] for j in range(L)])  # (L, n): C A^j
-    impulse = np.array([D] + [C @ powers[j] @ B for j in range(L - 1)])  # h[0..L-1]
-    j = np.arange(L)
-    lag = j[:, None] - j[None, :]
-    toeplitz = np.where(lag >= 0, impulse[np.clip(lag, 0, L - 1)], 0.0)  # (L, L), lower triangular
-    reach = np.stack([powers[L - 1 - i] @ B for i in range(L)], axis=1)  # (n, L): A^(L-1-i) B
-    cols = xb.transpose(1, 0, 2).reshape(L, nb * m)  # one GEMM for all blocks
-    y = (toeplitz @ cols).reshape(L, nb, m)  # zero-state response of every block
-    drive = (reach @ cols).reshape(n, nb, m)  # each block's input carried to the block's end
-    a_block = powers[L]
+    cols = xb.reshape(nb, L, m).transpose(1, 0, 2).reshape(L, nb * m)
+    y = _gemm(toeplitz, cols).reshape(L, nb, m)  # zero-state response of every block
+    drive = _gemm(reach, cols).reshape(n, nb, m)  # each block's input carried to the block's end
     state = np.array(s0, dtype=float).reshape(n, m)
     states = np.empty((n, nb, m))  # the state at each block's start
     for b in range(nb):
         states[:, b] = state
         state = a_block @ state + drive[:, b]
-    y += (obs @ states.reshape(n, nb * m)).reshape(L, nb, m)
-    y = y.transpose(1, 0, 2)
-    return y.reshape(nb * L, m)[:N]  # zero padding after N cannot reach earlier samples
+    y += _gemm(obs, states.reshape(n, nb * m)).reshape(L, nb, m)
+    return y.transpose(1, 0, 2).reshape(nb * L, m)[:N]  # zero padding after N cannot reach earlier samples
 
 
 def first_order_lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
