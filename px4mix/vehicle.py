@@ -309,6 +309,10 @@ def vehicle_from_params(
     return vehicle
 
 
+ROTOR_GEOMETRY_MAX = 100.0  # PX4's CA_ROTORn_PX/PY/PZ (m) and _AX/AY/AZ limits
+ROTOR_KM_MAX = 1.0  # PX4's CA_ROTORn_KM limits
+
+
 def validate_vehicle(v: VehicleDescription) -> None:
     checks = [
         (v.mass_kg > 0, f"SIH_MASS must be > 0 kg, got {v.mass_kg}"),
@@ -325,7 +329,18 @@ def validate_vehicle(v: VehicleDescription) -> None:
     for ok, msg in checks:
         if not ok:
             raise ConfigError(f"vehicle '{v.name}': {msg}")
-    if np.linalg.matrix_rank(v.wrench_matrix()) < 4:
+    for i, r in enumerate(v.rotors):  # PX4's own CA_ROTOR* bounds: finite geometry for the rank test below
+        pos, axis = np.asarray(r.position_frd_m, dtype=float), np.asarray(r.axis_frd, dtype=float)
+        if not (np.all(np.abs(pos) <= ROTOR_GEOMETRY_MAX) and np.all(np.abs(axis) <= ROTOR_GEOMETRY_MAX)
+                and np.linalg.norm(axis) > 0 and abs(r.km) <= ROTOR_KM_MAX):
+            raise ConfigError(f"vehicle '{v.name}': rotor {i} (CA_ROTOR{i}_*): position and axis components must "
+                              f"be within +-{ROTOR_GEOMETRY_MAX:g} (axis not zero) and |KM| <= {ROTOR_KM_MAX:g}, got "
+                              f"position {tuple(float(x) for x in pos)}, axis {tuple(float(x) for x in axis)}, "
+                              f"KM {r.km:g}")
+    B = v.wrench_matrix()
+    if not np.all(np.isfinite(B)):
+        raise ConfigError(f"vehicle '{v.name}': rotor geometry gives a non-finite wrench matrix")
+    if np.linalg.matrix_rank(B) < 4:
         raise ConfigError(f"vehicle '{v.name}': rotor geometry cannot produce all of thrust, roll, pitch and yaw")
     t_max_set = not str(v.sources.get("SIH_T_MAX", "PX4 default")).startswith("PX4 default")
     if t_max_set and v.hover_thrust_per_rotor_n() >= v.max_thrust_n:  # a default the user never set proves nothing

@@ -312,14 +312,38 @@ CAMPAIGN_FINDINGS = [
     ("ulog", 5135, "RecursionError: a format whose field has its own type (esc_status in esc_status)"),
     ("export", 1464, "AttributeError: export.json 'output' not a table"),
     ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
+    # the 100,000-input run (session 3's list)
+    ("csv_mapped", 3535, "TypeError at csv/reader.py:239: np.isfinite of a TOML integer beyond int64 (scale 1e20)"),
+    ("csv_mapped", 3865, "OverflowError at csv/reader.py:196: a 170-digit integer cell kept as a Python int"),
+    ("csv_mapped", 6204, "OverflowError at csv/reader.py:196: the same in a mapped signal column"),
+    ("dataflash", 1781, "hang: an FMT record with Length 0 made pymavlink's parser step back to the same header"),
+    ("dataflash", 11741, "hang: the same (FMT at byte 5251)"),
+    ("export", 2355, "ValueError at export/intref.py:52: alloc.W with a row deleted (3 columns for 4 wrench inputs)"),
+    ("export", 3921, "ValueError at export/intref.py:52: the same"),
+    ("export", 4728, "ValueError at export/intref.py:52: the same"),
+    ("export", 6974, "ValueError at export/intref.py:52: the same"),
+    ("export", 3746, "ValueError at models/artifact.py:149: model.json output range of 5 values"),
+    ("export", 6068, "KeyError at export/exporter.py:217: export.json without format_version"),
+    ("export_build", 232, "UnicodeDecodeError at export/build.py:28: gcc quoting a damaged header"),
+    ("export_build", 403, "UnicodeDecodeError at export/build.py:28: gcc quoting a damaged .c"),
+    ("export_build", 243, "UnicodeDecodeError at export/build.py:28: the same (64 random bytes in the .c)"),
+    ("export_build", 260, "UnicodeDecodeError at export/build.py:28: the same (7 random bytes in the .h)"),
+    ("export_build", 321, "UnicodeDecodeError at export/build.py:28: the same (the _px4.h header)"),
+    ("export_build", 333, "UnicodeDecodeError at export/build.py:28: the same (the _px4.h header)"),
+    ("vehicle", 6389, "LinAlgError at vehicle.py:328: matrix_rank of a wrench matrix with a zero rotor axis (NaN)"),
 ]
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fz_corpus")  # generated seeds (canonical CSV, export) built once
 
 
 @needs_logs
 @pytest.mark.parametrize("target, index, what", CAMPAIGN_FINDINGS)
-def test_campaign_findings_are_clean_now(tmp_path, target, index, what):
+def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
     t = TARGETS[target]
-    inp = make_input(t, 15, index, t.corpus(tmp_path / "corpus"))
+    inp = make_input(t, 15, index, t.corpus(corpus_dir))
     path = write_input(inp, tmp_path / "in")
     from tools.fuzz.worker import peak_rss, reset_peak
 
@@ -328,3 +352,140 @@ def test_campaign_findings_are_clean_now(tmp_path, target, index, what):
     assert outcome in ("ok", "clean"), (what, inp.recipe, det)
     if inp.size > 1 << 20:  # the issue's memory target on the big inputs: peak <= 10x the input size
         assert peak_rss() - rss0 <= 10 * inp.size, what
+
+
+# --- session 3: what the 100,000-input run (seed 15) left ---------------------------------------------------------
+
+DF171 = LOGS / "ardupilot" / "log171.bin"
+
+
+@needs_logs
+def test_dataflash_fmt_shorter_than_its_header_costs_that_type_only(tmp_path):
+    """dataflash #1781: log171.bin's first 20 kB with bytes [805, 836) zeroed leave the POWR FMT record at 801
+    with Length 0; pymavlink's parser advanced by length - 3 = -3 bytes and looped for ever in init_clock. Now the
+    record is taken out (of a private copy) before pymavlink sees the file, the POWR messages are skipped and
+    every other message is read, including those after the first POWR (where pymavlink's indexer used to stop)."""
+    src = DF171.read_bytes()[:20000]
+    (tmp_path / "ok.bin").write_bytes(src)
+    p = tmp_path / "d.bin"
+    p.write_bytes(src[:805] + bytes(31) + src[836:])
+    before = p.read_bytes()
+    outcome, det = run_one(TARGETS["dataflash"], p, 20.0)
+    assert outcome == "ok", det
+    log, ref = _read(p), _read(tmp_path / "ok.bin")
+    assert p.read_bytes() == before
+    assert log.meta.corruption[0] == ("corrupt FMT record for '' at byte offset 801: length 0 is under the 3-byte "
+                                      "message header; its messages not read")
+    assert any("type no FMT record defines (137), first at byte offset 18143" in c for c in log.meta.corruption)
+    assert len(log.meta.params) == len(ref.meta.params) == 491
+    for name in ("specific_force_frd", "angular_velocity_frd", "attitude_q", "motor_output"):
+        from px4mix.flightlog import SignalName
+
+        s = SignalName(name)
+        assert len(ref.signals[s]) > 1
+        np.testing.assert_array_equal(log.signals[s].values, ref.signals[s].values)
+
+
+@pytest.fixture(scope="module")
+def df171_full():
+    return _read(DF171)
+
+
+@needs_logs
+def test_dataflash_header_of_an_undefined_type_costs_that_message_only(tmp_path, df171_full):
+    """One flipped type byte half-way through log171.bin (a type no FMT defines): pymavlink's C indexer stops at
+    such a header, and the second half of the flight (121 of 243 s) was lost as 'trailing garbage'. Now only
+    that message is lost."""
+    data = bytearray(DF171.read_bytes())
+    at = data.find(b"\xa3\x95", len(data) // 2)
+    assert data[at + 2] == 134  # an IMU message
+    data[at + 2] = 7  # undefined in this log
+    p = tmp_path / "flip.bin"
+    p.write_bytes(bytes(data))
+    log = _read(p)
+    assert log.duration_s == df171_full.duration_s
+    assert log.meta.corruption[0].startswith(f"corrupt data: 1 message header(s) of a type no FMT record defines (7), "
+                                             f"first at byte offset {at}")
+    for s, ref in df171_full.signals.items():
+        got = log.signals[s]
+        lost = len(ref) - len(got)
+        assert 0 <= lost <= 1, (s, lost)  # the damaged IMU message at most
+        idx = np.searchsorted(ref.t_s, got.t_s)
+        np.testing.assert_array_equal(ref.values[idx], got.values)
+
+
+def test_csv_integer_beyond_float_range_is_one_clean_error(tmp_path):
+    """csv_mapped #3865 / #6204: pandas keeps an integer cell beyond 64 bits as a Python int, and one beyond
+    float range made pd.to_numeric raise OverflowError. csv_mapped #3535: a TOML integer scale beyond int64
+    (1e20) made np.isfinite raise TypeError; it is a valid number, and one beyond float range is refused."""
+    from px4mix.logs.csv.reader import read_csv_log
+
+    p = tmp_path / "x.csv"
+    p.write_text("t,v\n0.0,12\n0.1," + "9" * 400 + "\n0.2,12\n")  # integers: pandas keeps the big one as int
+    with pytest.raises(LogFormatError, match=r"x.csv: column 'v' line 3: '9999.*' is beyond the float range") as e:
+        read_csv_log(p, mapping=_ACSL_MAP)
+    assert "\n" not in str(e.value) and len(str(e.value)) < 300
+    p.write_text("t,v\n0.0,12.0\n0.1,12.5\n")
+    m = {**_ACSL_MAP, "signals": {"battery_voltage": {"columns": ["v"], "scale": 10**20}}}
+    log = read_csv_log(p, mapping=m)
+    from px4mix.flightlog import SignalName
+
+    np.testing.assert_allclose(log.signals[SignalName.BATTERY_VOLTAGE].values[:, 0], [12.0e20, 12.5e20])
+    m["signals"]["battery_voltage"]["scale"] = 10**400
+    with pytest.raises(ConfigError, match=r"scale must be a finite number"):
+        read_csv_log(p, mapping=m)
+
+
+@pytest.mark.parametrize("name, fn, match", [
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "alloc": {**m["plan"]["alloc"], "W": m["plan"]["alloc"]["W"][:1] + m["plan"]["alloc"]["W"][2:]}}},
+     r"bad plan: alloc: takes 3 inputs, the previous stage gives 4"),
+    ("export.json", lambda m: {k: v for k, v in m.items() if k != "format_version"}, r"no format_version"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "layers": []}}, r"bad plan: no layers"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "inputs_u": m["plan"]["inputs_u"] * 2}},
+     r"bad plan: 8 wrench inputs, the kernel takes 4"),
+    ("model/model.json", lambda b: b.replace(b'"range": [', b'"range": [0.5, 0.7, '), r"model.json 'output' needs"),
+    ("model/model.json", lambda b: b.replace(b'"scale": 0.', b'"scale": 1' + b"0" * 400 + b', "x": 0.'),
+     r"model.json 'output' needs finite offset and scale"),
+])
+def test_damaged_plan_shapes_and_model_output_are_clean(export_dir, tmp_path, name, fn, match):
+    """export #2355, #3921, #4728, #6974 (a row of alloc.W deleted: a 4x3 matrix met 4 wrench codes in intref's
+    matmul), #6068 (no format_version: a KeyError building the 'newer' message) and #3746 (model.json's output
+    range of 5 values unpacked into lo, hi in forward) are LogFormatError (exit 4) where the directory is loaded."""
+    from px4mix.export.verify import load_checked_export
+
+    d = _damaged_export(export_dir, tmp_path, name, fn)
+    with pytest.raises(LogFormatError, match=match) as e:
+        load_checked_export(d)
+    assert e.value.exit_code == 4 and "\n" not in str(e.value)
+
+
+def test_damaged_c_source_fails_verification_in_one_line(export_dir, tmp_path):
+    """export_build #232 .. #403: random bytes in a C file (hash updated) made gcc quote invalid UTF-8, and
+    reading its output as text raised UnicodeDecodeError (build.py:28). Now the failed compile is the report."""
+    from px4mix.export.verify import VerifyOptions, verify
+
+    d = _damaged_export(export_dir, tmp_path, "px4mix_mixer.c", lambda b: b[:16258] + b'"' + bytes(range(128, 256)) + b[16258:])
+    rep = verify(d, VerifyOptions(n_vectors=200, sanitizer_vectors=20, targets=()))
+    assert rep["ok"] is False and rep["host"]["bit_exact"] is False
+    err = rep["host"]["error"]
+    assert err.startswith("strict C99 compile failed: ") and "missing terminating" in err
+    assert "\n" not in err and "\ufffd" in err  # gcc quoted the damaged line: its bytes are replaced, not decoded
+
+
+@pytest.mark.parametrize("patch, match", [
+    ({"CA_ROTOR2_AZ": 0.0, "CA_ROTOR2_AX": 0.0, "CA_ROTOR2_AY": 0.0}, r"rotor 2 \(CA_ROTOR2_\*\).*axis not zero"),
+    ({"CA_ROTOR0_PX": 1e300}, r"rotor 0 \(CA_ROTOR0_\*\): position and axis components must be within \+-100"),
+    ({"CA_ROTOR3_KM": 50.0}, r"rotor 3 .*\|KM\| <= 1"),
+])
+def test_hostile_rotor_geometry_is_a_config_error(patch, match):
+    """vehicle #6389: a hostile CA_ROTOR6_AZ in a ULog's parameters left rotor 6 with a zero axis; normalising it
+    gave NaN and np.linalg.matrix_rank raised LinAlgError (vehicle.py:328). PX4's own parameter bounds now apply."""
+    from px4mix.vehicle import vehicle_from_params
+
+    params = {"CA_ROTOR_COUNT": 4}
+    for i, (x, y, km) in enumerate([(0.15, 0.25, 0.05), (-0.15, -0.25, 0.05), (0.15, -0.25, -0.05), (-0.15, 0.25, -0.05)]):
+        params.update({f"CA_ROTOR{i}_PX": x, f"CA_ROTOR{i}_PY": y, f"CA_ROTOR{i}_KM": km})
+    assert vehicle_from_params(params).rotor_count == 4
+    with pytest.raises(ConfigError, match=match) as e:
+        vehicle_from_params({**params, **patch})
+    assert e.value.exit_code == 6

@@ -25,7 +25,7 @@ CC = os.environ.get("CC", "gcc")
 
 def run_cc(cmd: list[str], what: str) -> None:
     try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        r = subprocess.run(cmd, capture_output=True, text=True, errors="replace", timeout=300)  # quotes damaged bytes
     except FileNotFoundError:
         raise VerificationError(f"{what}: compiler '{cmd[0]}' not found") from None
     if r.returncode != 0:

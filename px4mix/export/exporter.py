@@ -210,11 +210,13 @@ def load_export(directory: str | Path) -> ExportDir:
         raise LogFormatError(f"{path}: not a px4mix export (a JSON {type(meta).__name__}, not an object)")
     if meta.get("format") != EXPORT_FORMAT:
         raise LogFormatError(f"{path}: not a px4mix export (format={meta.get('format')!r})")
-    version = meta.get("format_version", 99)
+    if "format_version" not in meta:
+        raise LogFormatError(f"{path}: not a px4mix export (no format_version)")
+    version = meta["format_version"]
     if isinstance(version, bool) or not isinstance(version, int):
         raise LogFormatError(f"{path}: format_version must be an integer, got {version!r:.40}")
     if version > EXPORT_VERSION:
-        raise LogFormatError(f"{path}: export format_version {meta['format_version']} is newer than this px4mix")
+        raise LogFormatError(f"{path}: export format_version {version} is newer than this px4mix")
     try:
         plan = QuantPlan.from_json(meta["plan"])
     except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:

@@ -85,19 +85,33 @@ def check_plan(plan: QuantPlan) -> None:
             and plan.out_lo < plan.out_hi and np.isfinite(plan.out_lo * 2.0**plan.out_frac)
             and np.isfinite(plan.out_hi * 2.0**plan.out_frac)):
         raise ValueError("output: needs out_frac in 0..62 and finite out_lo < out_hi")
-    _check_layer(plan.alloc, "alloc")
-    n_in = plan.n_x + 1 if plan.kind == "nn" else None  # nn layer 1 takes the state columns and one motor column
-    for i, layer in enumerate(plan.layers):
+    if len(plan.inputs_u) != 4:  # the kernel's wrench is [F, Mx, My, Mz]
+        raise ValueError(f"{len(plan.inputs_u)} wrench inputs, the kernel takes 4")
+    if not plan.layers:
+        raise ValueError("no layers")
+    # the integer reference's shapes (px4mix.export.intref): sqrt models' alloc takes [u, x, feature products]
+    features = plan.feature_map != "none" and plan.n_x > 0
+    n_alloc_in = 4 if plan.kind == "nn" else 4 + plan.n_x * features + len(plan.prod_pairs) * (plan.norm is not None)
+    if _check_layer(plan.alloc, "alloc", n_alloc_in) != plan.n_motors:
+        raise ValueError(f"alloc: {plan.alloc.W.shape[0]} outputs for {plan.n_motors} motors")
+    n_in = plan.n_x + 1 if plan.kind == "nn" else 1  # nn layer 1 takes the state columns and one motor column;
+    for i, layer in enumerate(plan.layers):       # a sqrt model's output layer one sqrt per motor
         n_in = _check_layer(layer, f"layers[{i}]", n_in)
+    if plan.kind != "nn" and (len(plan.layers) != 1 or n_in != plan.n_motors):
+        raise ValueError(f"a {plan.kind} plan has one output layer of {plan.n_motors} rows")
     if plan.norm is not None:
-        _check_layer(plan.norm, "norm")
+        if not features or _check_layer(plan.norm, "norm", 1) != plan.n_x:
+            raise ValueError(f"norm: one row per state input ({plan.n_x}), with a feature map")
     pairs, shift = np.asarray(plan.prod_pairs), np.asarray(plan.prod_shift)
-    if pairs.size and (pairs.min() < 0 or pairs.max() >= 2 * MAX_INPUTS or len(shift) != len(pairs)
-                       or shift.min() < 0 or shift.max() > 62):
-        raise ValueError("prod_pairs/prod_shift: pairs must index the inputs, one shift in 0..62 each")
+    n_norm = plan.n_x if plan.norm is not None else 0
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= n_norm or len(shift) != len(pairs)
+                       or shift.min() < 1 or shift.max() > 62):
+        raise ValueError("prod_pairs/prod_shift: pairs must index the normalised state inputs, one shift in 1..62 each")
     sps = np.asarray(plan.sqrt_pre_shift)
     if sps.size and (sps.min() < 0 or sps.max() > 31):
         raise ValueError("sqrt_pre_shift must be in 0..31")
+    if plan.kind != "nn" and sps.size not in (1, plan.n_motors):
+        raise ValueError(f"sqrt_pre_shift: one per motor ({plan.n_motors}), got {sps.size}")
 
 
 def load_checked_export(export_dir: str | Path) -> ExportDir:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,6 +181,20 @@ def expected_shapes(meta: dict, weights: dict[str, np.ndarray]) -> dict[str, tup
     return shapes
 
 
+def _check_output(out, where: str) -> None:
+    """model.json 'output' as ``forward`` reads it (issue 15: a damaged range reached its unpacking)."""
+    def finite(v) -> bool:
+        try:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        except OverflowError:  # an int beyond float range
+            return False
+
+    rng = out.get("range", [0.0, 1.0]) if isinstance(out, dict) else None
+    if not isinstance(out, dict) or not all(finite(out.get(k, 0.0)) for k in ("offset", "scale")) \
+            or not (isinstance(rng, list) and len(rng) == 2 and all(map(finite, rng)) and rng[0] <= rng[1]):
+        raise LogFormatError(f"{where}: model.json 'output' needs finite offset and scale and a range [lo, hi]")
+
+
 def validate(art: MixerArtifact, where: str = "model") -> None:
     m = art.meta
     if m.get("format") != FORMAT:
@@ -196,6 +211,7 @@ def validate(art: MixerArtifact, where: str = "model") -> None:
             raise LogFormatError(f"{where}: model.json lacks '{key}'")
     if m.get("feature_map", "none") not in FEATURE_MAPS:
         raise LogFormatError(f"{where}: unknown feature_map {m.get('feature_map')!r}")
+    _check_output(m["output"], where)
     nx = len(m.get("features", []))
     nm = m["normalisation"]
     for key, size in (("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)):

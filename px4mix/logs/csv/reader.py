@@ -45,6 +45,7 @@ clock reset, and silently sorting would interleave them.
 from __future__ import annotations
 
 import io
+import math
 import re
 from array import array
 import tomllib
@@ -193,7 +194,12 @@ def _numeric(path: Path, frame: pd.DataFrame, cols: list[str], lines: np.ndarray
         else:
             col = frame[c]
         if col.dtype.kind not in "fiub":
-            num = pd.to_numeric(col, errors="coerce")
+            try:
+                num = pd.to_numeric(col, errors="coerce")
+            except OverflowError:  # pandas keeps integers beyond 64 bits as Python ints: some beyond float range
+                bad = next(i for i, v in enumerate(col.tolist()) if not _float_range(v))
+                raise LogFormatError(f"{path}: column '{shown(c)}' line {lines[bad]}: '{shown(col.iloc[bad])}' is "
+                                     "beyond the float range") from None
             bad = np.flatnonzero(num.isna().to_numpy() & col.notna().to_numpy() & (col.astype(str).str.strip() != ""))
             if bad.size:
                 raise LogFormatError(f"{path}: column '{shown(c)}' line {lines[bad[0]]}: '{shown(col.iloc[bad[0]])}' "
@@ -235,8 +241,20 @@ def _per_column(value, n: int, what: str, where: str) -> np.ndarray:
     return arr
 
 
+def _float_range(v) -> bool:
+    """False for an int too large for a float (float() raises OverflowError on it)."""
+    try:
+        float(v)
+    except OverflowError:
+        return False
+    except (TypeError, ValueError):
+        pass
+    return True
+
+
 def _is_num(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and np.isfinite(v)
+    """A finite int or float (TOML integers can exceed what a float holds: not a number here)."""
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and _float_range(v) and math.isfinite(v)
 
 
 def _is_str_list(v) -> bool:

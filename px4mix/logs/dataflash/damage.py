@@ -35,52 +35,147 @@ def _one_line(message) -> str:
 
 
 def open_reader(path: Path, DFReader):
-    """pymavlink's reader, and damage found opening it. pymavlink fails on the whole file when one FMT record
-    has a format char it does not know; such records are then blanked in a private temporary copy (the input
-    is never modified), so the types they define are skipped and everything else is read."""
-    try:
-        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
-    except Exception as e:  # pymavlink raises bare errors on broken FMT records
-        first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
+    """pymavlink's reader, and damage found opening it. What pymavlink cannot get past is taken out of a private
+    temporary copy (the input is never modified), so only the damaged part is lost:
+    - an FMT record with a Length under the 3-byte message header: pymavlink's parser steps back to the same
+      header and loops for ever in ``init_clock`` (found before pymavlink sees the file);
+    - a message header of a type no FMT record defines (a flipped type byte, or a type whose FMT was taken out):
+      pymavlink's C indexer stops there and the rest of the log was lost (found when its index ends early);
+    - an FMT record with a format char pymavlink does not know: it fails on the whole file (its Format is
+      blanked, so that type is skipped by ``format_problem``)."""
+    import mmap
+
+    with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as view:
+        walked = walk_messages(view) if _short_fmt_candidate(view) else None
+    first, reader = None, None
+    if walked is None:
+        try:
+            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        except Exception as e:  # pymavlink raises bare errors on broken FMT records
+            first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
+        else:
+            if not _index_ends_early(reader):
+                return reader, []
+            reader.close()  # its index is as large as the decoded data: not kept while the file is walked
     data = bytearray(path.read_bytes())
-    bad = _unparseable_fmt_records(data)
-    if not bad:
+    bad = _unparseable_fmt_records(data) if first is not None or walked is not None else []
+    short, undefined = walked if walked is not None else walk_messages(data)
+    if reader is not None and not undefined:  # the index ended at something else: the file as it is
+        del data
+        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
+    if first is not None and not (bad or short or undefined):
         raise LogFormatError(first)
     damage = []
+    for ofs, name, length in short:
+        data[ofs : ofs + 2] = bytes(2)  # no message header here any more: pymavlink skips the record's bytes
+        damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: length {length} is under the 3-byte "
+                      "message header; its messages not read")
+    for ofs in undefined:
+        data[ofs : ofs + 2] = bytes(2)
+    if undefined:
+        types = sorted({data[o + 2] for o in undefined})
+        damage.append(f"corrupt data: {len(undefined)} message header(s) of a type no FMT record defines "
+                      f"({', '.join(map(str, types[:5]))}{' ...' if len(types) > 5 else ''}), first at byte "
+                      f"offset {undefined[0]}: skipped, the messages after them read")
     for ofs, name, problem in bad:
         data[ofs + 9 : ofs + 25] = bytes(16)  # Format: empty, which format_problem then rejects
         damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: {problem}; its messages not read")
     with tempfile.NamedTemporaryFile(prefix="px4mix-df-", suffix=".bin") as tmp:
         tmp.write(data)
         tmp.flush()
+        del data
         try:
             reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
         except Exception as e:
-            raise LogFormatError(f"{first} (and after skipping {len(bad)} corrupt FMT records: "
-                                 f"{type(e).__name__}: {_one_line(e)})") from None
+            what = f"{type(e).__name__}: {_one_line(e)}"
+            if first is None:
+                raise LogFormatError(f"{path}: DataFlash log unreadable after skipping damage ({damage[0]}): "
+                                     f"{what}") from None
+            raise LogFormatError(f"{first} (and after skipping {len(damage)} damaged parts: {what})") from None
     return reader, damage
+
+
+def _index_ends_early(reader) -> bool:
+    """Whether a message header follows the last message pymavlink's index holds (its C indexer stops at a
+    header of an undefined type)."""
+    end = max((int(offs[-1]) + reader.formats[k].len for k, offs in enumerate(reader.offsets)
+               if len(offs) and k in reader.formats), default=0)
+    return reader.data_map.find(b"\xa3\x95", end) >= 0
+
+
+def _fmt_offsets(data) -> list[int]:
+    """Byte offsets of the FMT records pymavlink's indexer finds (its framing, so a 0xA3 0x95 0x80 inside another
+    message's payload is not taken for one)."""
+    from pymavlink import dfindexer
+
+    if dfindexer.available:
+        return list(dfindexer.build_offsets(memoryview(data), 0x80, 89, 3, 4, 0xA3, 0x95)[0x80])
+    return [m.start() for m in re.finditer(rb"\xa3\x95\x80", data)]
+
+
+def _label(name: bytes) -> str:
+    label = text(name)
+    return label if _COLUMN_NAME.fullmatch(label) else repr(label)
+
+
+def _short_fmt_candidate(data) -> bool:
+    """Cheap pre-check: some 0xA3 0x95 0x80 FMT header is followed by a Length byte < 3."""
+    n = len(data)
+    return any(m.start() + 89 <= n and data[m.start() + 4] < 3 for m in re.finditer(rb"\xa3\x95\x80", data))
+
+
+def walk_messages(data) -> tuple[list[tuple[int, str, int]], list[int]]:
+    """The messages as pymavlink's Python parser frames them (header sync, each type's length as its FMT record
+    says, a body its struct cannot unpack skipped after the header), as if the damage found were taken out.
+    Returns the FMT records with a length under the 3-byte header (offset, name, length) and the offsets of
+    message headers of a type no FMT record defined (yet) where a message could start."""
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    n = len(data)
+    lens, sizes = {0x80: 89}, {0x80: 86}  # type -> message length, and the size its struct unpacks
+    short, undefined, o = [], [], 0
+    while o + 3 <= n:
+        t = data[o + 2]
+        if data[o] != 0xA3 or data[o + 1] != 0x95 or t not in lens:
+            if data[o] == 0xA3 and data[o + 1] == 0x95:
+                undefined.append(o)
+            o = data.find(b"\xa3\x95", o + 1)
+            if o < 0:
+                break
+            continue
+        length = lens[t]
+        if o + length > n:
+            break
+        if sizes[t] != length - 3:  # pymavlink: "Failed to parse", then on after the header
+            o += 3
+            continue
+        if t == 0x80:
+            ftype, flen, name, fmt, _ = _FMT_RECORD.unpack_from(data, o + 3)
+            if flen < 3:
+                short.append((o, _label(name), flen))
+                o += 1  # its header is taken out: resynchronise inside it, as pymavlink will
+                continue
+            chars = fmt.split(b"\0", 1)[0].decode("latin-1")
+            known = all(c in FORMAT_TO_STRUCT for c in chars)  # else its Format is blanked (open_reader)
+            lens[ftype] = flen
+            sizes[ftype] = struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in chars)) if known else 0
+        o += length
+    return short, undefined
 
 
 def _unparseable_fmt_records(data: bytearray) -> list[tuple[int, str, str]]:
     """(offset, name, problem) of FMT records pymavlink cannot construct a format from."""
-    from pymavlink import dfindexer
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
-    if dfindexer.available:
-        offsets = dfindexer.build_offsets(memoryview(data), 0x80, 89, 3, 4, 0xA3, 0x95)[0x80]
-    else:
-        offsets = [m.start() for m in re.finditer(rb"\xa3\x95\x80", bytes(data))]
     out = []
-    for ofs in offsets:
+    for ofs in _fmt_offsets(data):
         if ofs + 89 > len(data):
             continue
         _, _, name, fmt, _ = _FMT_RECORD.unpack_from(data, ofs + 3)
         chars = fmt.split(b"\0", 1)[0].decode("latin-1")
         unknown = [c for c in chars if c not in FORMAT_TO_STRUCT]
         if unknown:
-            label = text(name)
-            label = label if _COLUMN_NAME.fullmatch(label) else repr(label)
-            out.append((int(ofs), label, f"unsupported format char {unknown[0]!r}"))
+            out.append((int(ofs), _label(name), f"unsupported format char {unknown[0]!r}"))
     return out
 
 
