@@ -48,10 +48,14 @@ def plan_jobs(n: int, names: list[str]) -> list[tuple[str, int]]:
     return [(k, i) for _, k, i in jobs]
 
 
+LOG_TARGETS = ("ulog", "tlog", "dataflash", "csv", "csv_mapped")  # the readers the 10x memory target is about
+
+
 def _over_memory(r: dict) -> bool:
-    """A big input whose peak memory exceeded 10x its size (the issue's target), kept for --rerun-failures."""
-    return (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES and (r.get("peak_bytes") or 0) > 10 * r["bytes"] \
-        and "new_modules" not in r  # measured before first-time imports were told apart: measure again
+    """A big log whose peak memory exceeded 10x its size (the issue's target), rerun by --rerun-failures: measured
+    again with today's code (export directories, not logs, always exceed it: their ratios are reported apart)."""
+    return r["target"] in LOG_TARGETS and (r.get("bytes") or 0) >= MEMORY_RATIO_MIN_BYTES \
+        and (r.get("peak_bytes") or 0) > 10 * r["bytes"]
 
 
 def load_results(path: Path) -> list[dict]:
