@@ -127,7 +127,7 @@ def run_logs(args) -> int:
     if args.rerun or args.rerun_failures:  # a reader changed: those inputs run again with today's code
         again = set(args.rerun.split(",")) if args.rerun else set()
         old = load_results(results_path)
-        redo = [r["target"] in again or (args.rerun_failures and (r["outcome"] in FAILURES or _over_memory(r)))
+        redo = [r["target"] in again or (args.rerun_failures and (r["outcome"] in FAILURES + ("skipped",) or _over_memory(r)))
                 for r in old]
         with (out / "results_superseded.jsonl").open("a") as f:  # older lines are set aside, not lost
             for r, x in zip(old, redo):

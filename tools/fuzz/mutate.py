@@ -235,11 +235,13 @@ def ulog_data_fields(rng, data: bytes):
     picks = rng.sample(msgs, min(k, len(msgs)))
     mode = rng.randrange(3)
     for off, size, _ in picks:
+        if off + 13 > len(b):  # a message cut by the end of the file (ulog #27676, seed 15): no room for a field
+            continue
         if mode == 0:
             struct.pack_into("<Q", b, off + 5, rng.choice((0, 1, 2**63, 2**64 - 1, rng.getrandbits(64))))
         elif mode == 1 and size >= 14:
             fo = off + 13 + 4 * rng.randrange((size - 10) // 4)
-            if fo + 4 <= off + 3 + size:
+            if fo + 4 <= min(off + 3 + size, len(b)):
                 struct.pack_into("<f", b, fo, rng.choice(HOSTILE_F32))
         else:
             ts = struct.unpack_from("<Q", b, off + 5)[0]
