@@ -20,10 +20,12 @@ Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
   PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
   ARM (ArmState) or EV 10/11 (ARMED/DISARMED) -> armed; EV 18/28 (LAND_COMPLETE/NOT_LANDED) -> landed, in_air
 Damage: pymavlink's indexer resynchronises on the next message header; the gaps between consecutive messages
-and a final message cut short are reported with byte offsets, and everything around them is read. A message
-type whose FMT record is corrupt (its length does not match its fields, bad column names, a format char
-pymavlink does not know) or lacks the fields its mapping above needs is skipped with a report naming the FMT
-record's byte offset (px4mix.logs.dataflash.damage).
+and a final message cut short are reported with byte offsets, and everything around them is read. What
+pymavlink cannot get past (a header of a type no FMT record defines, where its indexer stops; an FMT length
+under the 3-byte header, where its parser loops) is taken out of a private copy first. A message type whose
+FMT record is corrupt (its length does not match its fields, bad column names, a format char pymavlink does
+not know) or lacks the fields its mapping above needs is skipped with a report naming the FMT record's byte
+offset (px4mix.logs.dataflash.damage).
 """
 
 from __future__ import annotations
