@@ -22,6 +22,7 @@ import hashlib
 import io
 import json
 import math
+import numbers
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -185,13 +186,13 @@ def _check_output(out, where: str) -> None:
     """model.json 'output' as ``forward`` reads it (issue 15: a damaged range reached its unpacking)."""
     def finite(v) -> bool:
         try:
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)  # numpy scalars too
         except OverflowError:  # an int beyond float range
             return False
 
     rng = out.get("range", [0.0, 1.0]) if isinstance(out, dict) else None
     if not isinstance(out, dict) or not all(finite(out.get(k, 0.0)) for k in ("offset", "scale")) \
-            or not (isinstance(rng, list) and len(rng) == 2 and all(map(finite, rng)) and rng[0] <= rng[1]):
+            or not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(finite, rng)) and rng[0] <= rng[1]):
         raise LogFormatError(f"{where}: model.json 'output' needs finite offset and scale and a range [lo, hi]")
 
 
