@@ -342,8 +342,25 @@ def corpus_dir(tmp_path_factory):
 @needs_logs
 @pytest.mark.parametrize("target, index, what", CAMPAIGN_FINDINGS)
 def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
+    _clean_now(tmp_path, corpus_dir, 15, target, index, what)
+
+
+# the fresh campaign (seed 16, session 3)
+CAMPAIGN16_FINDINGS = [
+    ("ulog", 284, "memory 138x (355 MB for 2.5 MB) and RecursionError for the whole file: vehicle_local_position "
+                  "nesting its own type; pyulog flattened it to the recursion limit"),
+]
+
+
+@needs_logs
+@pytest.mark.parametrize("target, index, what", CAMPAIGN16_FINDINGS)
+def test_campaign16_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
+    _clean_now(tmp_path, corpus_dir, 16, target, index, what)
+
+
+def _clean_now(tmp_path, corpus_dir, seed, target, index, what):
     t = TARGETS[target]
-    inp = make_input(t, 15, index, t.corpus(corpus_dir))
+    inp = make_input(t, seed, index, t.corpus(corpus_dir))
     path = write_input(inp, tmp_path / "in")
     from tools.fuzz.worker import peak_rss, reset_peak
 
@@ -489,3 +506,45 @@ def test_hostile_rotor_geometry_is_a_config_error(patch, match):
     with pytest.raises(ConfigError, match=match) as e:
         vehicle_from_params({**params, **patch})
     assert e.value.exit_code == 6
+
+
+@needs_logs
+def test_format_nesting_its_own_type_costs_the_topics_nesting_it(tmp_path, events_full):
+    """seed 16 ulog #284 (and seed 15 #5135): a damaged field type naming its own format made pyulog flatten it
+    until the recursion limit: hundreds of MB for a few MB of log, then RecursionError for the whole file. The
+    format is renamed in an in-memory copy, so only the topic nesting it is lost."""
+    from px4mix.flightlog import SignalName
+    from tools.fuzz.worker import peak_rss, reset_peak
+
+    data = EVENTS.read_bytes()
+    off, size, t = _message(data, b"F", b"vehicle_local_position:")
+    text = data[off + 3: off + 3 + size]
+    field = next(f for f in text.split(b":", 1)[1].split(b";") if f.startswith(b"float "))
+    text = text.replace(field, b"vehicle_local_position" + field[5:], 1)
+    p = tmp_path / "n.ulg"
+    p.write_bytes(M._replace_msg(data, off, size, t, text))
+    rss0 = reset_peak()
+    log = _read(p)
+    assert peak_rss() - rss0 <= 10 * p.stat().st_size
+    assert log.meta.corruption == [f"format definition of vehicle_local_position at byte {off} nests its own type: "
+                                   "vehicle_local_position skipped"]
+    lost = {s.value for s in set(events_full.signals) - set(log.signals)}
+    assert lost == {"position_ned", "velocity_ned", "acceleration_ned", "distance_to_ground"}  # that topic's
+    for s in map(SignalName, ("motor_output", "attitude_q", "angular_velocity_frd")):
+        np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)
+
+
+def test_format_cycles_through_other_formats():
+    """A -> B -> A is a cycle as much as A -> A; C nests A and is lost with it; D is untouched."""
+    from px4mix.logs.ulog.nesting import format_cycles, rename_formats
+
+    msgs = [b"A:uint64_t timestamp;B b;", b"B:float x;A[2] a;", b"C:uint64_t timestamp;A a;", b"D:uint64_t timestamp;"]
+    head, pos = bytearray(), []
+    for m in msgs:
+        pos.append(len(head))
+        head += len(m).to_bytes(2, "little") + b"F" + m
+    cyc = format_cycles(bytes(head), pos)
+    assert cyc == {"A": (pos[0], ["A", "B", "C"]), "B": (pos[1], ["A", "B", "C"])}
+    rename_formats(head, cyc)
+    assert bytes(head[pos[0] + 3: pos[0] + 5]) == b"#:" and bytes(head[pos[1] + 3: pos[1] + 5]) == b"#:"
+    assert format_cycles(bytes(head), pos) == {}

@@ -460,6 +460,28 @@ def untimed_formats(path: Path, scan: FrameScan) -> dict[str, int]:
     return out
 
 
+def _nesting_cycles(path: Path, scan: FrameScan) -> dict[str, tuple[int, list[str]]]:
+    """Formats nesting their own type (px4mix.logs.ulog.nesting), from the definitions section."""
+    from px4mix.logs.ulog.nesting import format_cycles
+
+    end = scan.data_start if scan.data_start is not None else scan.size_bytes
+    with path.open("rb") as f:
+        head = f.read(end)
+    return format_cycles(head, scan.positions[scan.positions < end])
+
+
+def _renamed(data: bytes, cycles: dict) -> bytes:
+    """``data`` with the cyclic formats renamed so pyulog cannot recurse into them (same length)."""
+    if not cycles:
+        return data
+    from px4mix.logs.ulog.nesting import rename_formats
+
+    buf = bytearray(data)
+    del data
+    rename_formats(buf, cycles)
+    return bytes(buf)
+
+
 def _timed_data(path: Path, u, meta: LogMetadata) -> list:
     """The parsed topics that have a time base. A topic's samples are placed in time by its ``timestamp`` field;
     a format definition without one (a damaged 'F' message) costs that topic only: it is skipped and named
@@ -569,7 +591,12 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
         raise LogFormatError(f"{path}: ULog definitions damaged at byte {scan.damage_offset} "
                              f"({scan.damage_reason}): no data can be read")
     untimed = untimed_formats(path, scan)
-    topics_wanted = [t for t in TOPICS if t not in untimed]
+    cycles = _nesting_cycles(path, scan)
+    lost = {n for _, nesting in cycles.values() for n in nesting}
+    topics_wanted = [t for t in TOPICS if t not in untimed and t not in lost]
+    for name, (at, nesting) in sorted(cycles.items(), key=lambda kv: kv[1][0]):
+        meta.corruption.append(f"format definition of {name} at byte {at} nests its own type: "
+                               f"{', '.join(nesting[:5])}{' ...' if len(nesting) > 5 else ''} skipped")
     for name, at in sorted(untimed.items(), key=lambda kv: kv[1]):
         if name in TOPICS:
             meta.corruption.append(f"format definition of {name} at byte {at} has no uint64_t timestamp field: "
@@ -595,11 +622,14 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
             text = f"{scan.damage_reason}; read the first {scan.damage_offset} of {scan.size_bytes} bytes ({pct:.1f} %)"
         meta.corruption.append(text)
         warnings.warn(f"{path}: {text}", ULogDamageWarning, stacklevel=2)
-        u = _parse(path, io.BytesIO(data), topics_wanted)
+        u = _parse(path, io.BytesIO(_renamed(data, cycles)), topics_wanted)
+    elif cycles:
+        with path.open("rb") as f:
+            u = _parse(path, io.BytesIO(_renamed(f.read(), cycles)), topics_wanted)
     else:
         with path.open("rb") as f:
             u = _parse(path, f, topics_wanted)
-    if u.file_corruption and scan.damage_offset is None:
+    if u.file_corruption and scan.damage_offset is None and not cycles:  # dropped subscriptions are corruption
         meta.corruption.append(f"pyulog reported corruption somewhere in bytes {HEADER_SIZE}..{scan.size_bytes} "
                                "that the framing check did not locate")
     data_list = _timed_data(path, u, meta)
