@@ -349,6 +349,7 @@ def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, target, index, wh
 CAMPAIGN16_FINDINGS = [
     ("ulog", 284, "memory 138x (355 MB for 2.5 MB) and RecursionError for the whole file: vehicle_local_position "
                   "nesting its own type; pyulog flattened it to the recursion limit"),
+    ("ulog", 3148, "7.8 s CPU and 99.8 % of the log lost: a subscription's msg_id damaged (ulog_subscription)"),
 ]
 
 
@@ -548,3 +549,34 @@ def test_format_cycles_through_other_formats():
     rename_formats(head, cyc)
     assert bytes(head[pos[0] + 3: pos[0] + 5]) == b"#:" and bytes(head[pos[1] + 3: pos[1] + 5]) == b"#:"
     assert format_cycles(bytes(head), pos) == {}
+
+
+@needs_logs
+def test_damaged_subscription_costs_that_topic_only(tmp_path, events_full):
+    """seed 16 ulog #3148: a subscription ('A') with a damaged msg_id left its data messages without one; the
+    framing scan took the first of them for damage and, as that topic's messages were in every resync chain,
+    tried ~23,000 resync points (7.8 s of CPU) and then dropped everything after byte 7521 (99.8 % of the log).
+    pyulog skips such messages itself: now they cost that topic only and are reported once."""
+    import time
+
+    from px4mix.flightlog import SignalName
+    from px4mix.logs.ulog.reader import scan_frames
+
+    data = bytearray(EVENTS.read_bytes())
+    msgs = M.ulog_messages(bytes(data), 200000)
+    off = next(o for o, s, t in msgs if t == ord("A") and data[o + 6: o + 3 + s] == b"vehicle_torque_setpoint")
+    old_id = data[off + 4] | (data[off + 5] << 8)
+    data[off + 4: off + 6] = (4000).to_bytes(2, "little")  # no topic has it
+    p = tmp_path / "a.ulg"
+    p.write_bytes(bytes(data))
+    scan = scan_frames(p)
+    assert scan.damage_offset is None and scan.orphans[0][0] == old_id and scan.orphans[0][1] > 100
+    c0 = time.process_time()
+    log = _read(p)
+    assert time.process_time() - c0 < 5.0
+    assert log.meta.corruption == [f"{scan.orphans[0][1]} data messages of msg_id {old_id} (first at byte "
+                                   f"{scan.orphans[0][2]}) have no subscription (a damaged 'A' message): that topic "
+                                   "skipped"]
+    assert {s.value for s in set(events_full.signals) - set(log.signals)} == {"torque_setpoint"}
+    for s in set(log.signals):
+        np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)

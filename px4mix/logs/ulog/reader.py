@@ -69,6 +69,9 @@ class FrameScan:
     data_start: int | None  # offset of the first data-section message
     last_timestamp_us: int | None  # largest data timestamp of any topic (first 8 payload bytes)
     appended_offsets: tuple[int, ...]
+    # (msg_id, n messages, first offset) of data messages whose subscription is missing (a damaged 'A' message):
+    # pyulog skips them, so they cost that topic only and are not framing damage
+    orphans: tuple[tuple[int, int, int], ...] = ()
 
 
 def _heads(f, n: int, bounds: list[int]) -> tuple[np.ndarray, np.ndarray, int]:
@@ -124,10 +127,27 @@ def _u16(H: np.ndarray, j: int) -> np.ndarray:
     return H[:, j].astype(np.int64) | (H[:, j + 1].astype(np.int64) << 8)
 
 
-def _invalid(H: np.ndarray, sizes_before: np.ndarray | None = None) -> np.ndarray:
+def _orphans(P: np.ndarray, H: np.ndarray) -> tuple[tuple[int, int, int], ...]:
+    """Data messages of a msg_id no subscription declares, at least RESYNC_CHAIN of them and all of one size:
+    a topic whose 'A' message was damaged (random bytes do not frame as that many equal messages)."""
+    typ = H[:, 2]
+    declared = _u16(H[typ == ord("A")], 4)
+    d = np.flatnonzero((typ == ord("D")) & (_u16(H, 0) >= 10))
+    mid = _u16(H[d], 3)
+    d, mid = d[~np.isin(mid, declared)], mid[~np.isin(mid, declared)]
+    out = []
+    for m in np.unique(mid):
+        k = d[mid == m]
+        if k.size >= RESYNC_CHAIN and np.unique(_u16(H[k], 0)).size == 1:
+            out.append((int(m), int(k.size), int(P[k[0]])))
+    return tuple(out)
+
+
+def _invalid(H: np.ndarray, sizes_before: np.ndarray | None = None, orphans=()) -> np.ndarray:
     """Per message: True if it cannot be a real ULog message at this place (see module docstring).
     ``sizes_before`` (resuming after damage, all in the data section): per msg_id, -2 undeclared, -1 declared by
-    an earlier subscription, else the size its data messages had before the damage."""
+    an earlier subscription, else the size its data messages had before the damage. ``orphans``: msg_ids whose
+    data messages count as declared (``_orphans``)."""
     size, typ, byte3 = _u16(H, 0), H[:, 2], H[:, 3]
     bad = ~np.isin(typ, _KNOWN_TYPES) | (size == 0)
     for t, cap in _SIZE_CAPS.items():
@@ -145,6 +165,8 @@ def _invalid(H: np.ndarray, sizes_before: np.ndarray | None = None) -> np.ndarra
     bad |= np.isin(typ, np.frombuffer(b"IMPQ", dtype=np.uint8)) & (byte3.astype(np.int64) >= size)
     is_d = typ == ord("D")
     declared = _u16(H[typ == ord("A")], 4)  # 'A': multi_id (1), msg_id (2), name
+    if orphans:
+        declared = np.concatenate([declared, np.array([o[0] for o in orphans], dtype=np.int64)])
     bad |= is_d & (size < 10)
     d_idx = np.flatnonzero(is_d & (size >= 10))
     msg_id = _u16(H[d_idx], 3)  # 'D': msg_id (2), then the topic's fields
@@ -186,6 +208,9 @@ def _scan(f, n: int) -> FrameScan:
     elif end < n:
         tail = end, f"truncated: {n - end} stray bytes at the end"
     bad = _invalid(H)
+    orphans = _orphans(P, H) if bad.any() else ()
+    if orphans:
+        bad = _invalid(H, orphans=orphans)
     ds = np.flatnonzero(np.isin(typ, _DATA_SECTION_TYPES))
     data_start = int(P[ds[0]]) if ds.size else None
     damage, reason, keep_n = None, None, P.size
@@ -202,7 +227,7 @@ def _scan(f, n: int) -> FrameScan:
     elif tail is not None:
         damage, reason = tail
         keep_n = int(np.searchsorted(P, damage))
-    return FrameScan(n, P[:keep_n], damage, reason, data_start, _last_timestamp(H[:keep_n]), appended)
+    return FrameScan(n, P[:keep_n], damage, reason, data_start, _last_timestamp(H[:keep_n]), appended, orphans)
 
 
 RESYNC_CHAIN = 8  # valid messages in a row that mark where the framing resumes after damage
@@ -629,7 +654,10 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     else:
         with path.open("rb") as f:
             u = _parse(path, f, topics_wanted)
-    if u.file_corruption and scan.damage_offset is None and not cycles:  # dropped subscriptions are corruption
+    for mid, count, at in scan.orphans:
+        meta.corruption.append(f"{count} data messages of msg_id {mid} (first at byte {at}) have no subscription "
+                               "(a damaged 'A' message): that topic skipped")
+    if u.file_corruption and scan.damage_offset is None and not cycles and not scan.orphans:
         meta.corruption.append(f"pyulog reported corruption somewhere in bytes {HEADER_SIZE}..{scan.size_bytes} "
                                "that the framing check did not locate")
     data_list = _timed_data(path, u, meta)
