@@ -350,6 +350,8 @@ CAMPAIGN16_FINDINGS = [
     ("ulog", 284, "memory 138x (355 MB for 2.5 MB) and RecursionError for the whole file: vehicle_local_position "
                   "nesting its own type; pyulog flattened it to the recursion limit"),
     ("ulog", 3148, "7.8 s CPU and 99.8 % of the log lost: a subscription's msg_id damaged (ulog_subscription)"),
+    ("dataflash", 700, "1.3 s CPU for 80 kB: PARM FMT format damaged, pymavlink's init_clock quadratic in PARMs"),
+    ("dataflash", 1503, "1.3 s CPU for 20 kB: the same"),
 ]
 
 
@@ -580,3 +582,31 @@ def test_damaged_subscription_costs_that_topic_only(tmp_path, events_full):
     assert {s.value for s in set(events_full.signals) - set(log.signals)} == {"torque_setpoint"}
     for s in set(log.signals):
         np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)
+
+
+@needs_logs
+def test_dataflash_fmt_length_its_fields_do_not_take_costs_linear_time(tmp_path, monkeypatch):
+    """seed 16 dataflash #700, #1503: the PARM FMT's Format damaged to 16 'c' (32 bytes for a 23-byte message):
+    pymavlink failed to unpack every PARM and its recv_match in init_clock walked on from each one, 122,000
+    parses (1.3 s of CPU for 20 kB; quadratic in the number of parameters). Its Format is now filler of the
+    right length in the private copy: pymavlink parses each message once, the type is skipped as before."""
+    from pymavlink import DFReader
+
+    data = bytearray(DF171.read_bytes()[:20000])
+    data[89 + 9: 89 + 25] = b"c" * 16
+    p = tmp_path / "parm.bin"
+    p.write_bytes(bytes(data))
+    calls = 0
+    orig = DFReader.DFReader_binary._parse_next
+
+    def counted(self):
+        nonlocal calls
+        calls += 1
+        return orig(self)
+
+    monkeypatch.setattr(DFReader.DFReader_binary, "_parse_next", counted)
+    log = _read(p)
+    assert calls < 3000, calls  # ~660 messages in the file
+    assert "corrupt FMT record for PARM at byte offset 89: 16 format chars for 2 columns; 491 PARM messages not read" \
+        in log.meta.corruption
+    assert log.meta.params == {} and len(log.signals) == 10

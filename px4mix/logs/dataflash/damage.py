@@ -41,12 +41,16 @@ def open_reader(path: Path, DFReader):
       header and loops for ever in ``init_clock`` (found before pymavlink sees the file);
     - a message header of a type no FMT record defines (a flipped type byte, or a type whose FMT was taken out):
       pymavlink's C indexer stops there and the rest of the log was lost (found when its index ends early);
+    - an FMT record whose Length does not match its fields: pymavlink fails to unpack each of its messages and
+      its ``recv_match`` in ``init_clock`` walked on from every one (quadratic: 122,000 parses for the 491 PARM of
+      a 20 kB log). Its Format becomes filler of that Length, so pymavlink frames the messages; the type keeps the
+      original problem for ``format_problem`` and is skipped as before;
     - an FMT record with a format char pymavlink does not know: it fails on the whole file (its Format is
       blanked, so that type is skipped by ``format_problem``)."""
     import mmap
 
     with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as view:
-        walked = walk_messages(view) if _short_fmt_candidate(view) else None
+        walked = walk_messages(view) if _fmt_candidates(view) else None
     first, reader = None, None
     if walked is None:
         try:
@@ -59,17 +63,19 @@ def open_reader(path: Path, DFReader):
             reader.close()  # its index is as large as the decoded data: not kept while the file is walked
     data = bytearray(path.read_bytes())
     bad = _unparseable_fmt_records(data) if first is not None or walked is not None else []
-    short, undefined = walked if walked is not None else walk_messages(data)
-    if reader is not None and not undefined:  # the index ended at something else: the file as it is
+    short, undefined, missized = walked if walked is not None else walk_messages(data)
+    if reader is not None and not (undefined or short or missized):  # the index ended at something else
         del data
         return DFReader.DFReader_binary(str(path), zero_time_base=False), []
-    if first is not None and not (bad or short or undefined):
+    if first is not None and not (bad or short or undefined or missized):
         raise LogFormatError(first)
     damage = []
     for ofs, name, length in short:
         data[ofs : ofs + 2] = bytes(2)  # no message header here any more: pymavlink skips the record's bytes
         damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: length {length} is under the 3-byte "
                       "message header; its messages not read")
+    for ofs, _, _ in missized:
+        data[ofs + 9 : ofs + 25] = _filler_format(data[ofs + 4] - 3).ljust(16, b"\0")
     for ofs in undefined:
         data[ofs : ofs + 2] = bytes(2)
     if undefined:
@@ -92,7 +98,20 @@ def open_reader(path: Path, DFReader):
                 raise LogFormatError(f"{path}: DataFlash log unreadable after skipping damage ({damage[0]}): "
                                      f"{what}") from None
             raise LogFormatError(f"{first} (and after skipping {len(damage)} damaged parts: {what})") from None
+    for ofs, _, problem in missized:
+        tid = reader.data_map[ofs + 3]
+        if tid in reader.formats and fmt_offset(reader, tid) == ofs:  # the definition pymavlink kept
+            reader.formats[tid].px4mix_problem = problem
     return reader, damage
+
+
+def _filler_format(nbytes: int) -> bytes:
+    """Format chars (64/16/4/1-byte fields) that take exactly ``nbytes``: at most 12 chars for 252 bytes."""
+    out = b""
+    for ch, k in ((b"Z", 64), (b"N", 16), (b"n", 4), (b"B", 1)):
+        q, nbytes = divmod(nbytes, k)
+        out += ch * q
+    return out
 
 
 def _index_ends_early(reader) -> bool:
@@ -118,22 +137,39 @@ def _label(name: bytes) -> str:
     return label if _COLUMN_NAME.fullmatch(label) else repr(label)
 
 
-def _short_fmt_candidate(data) -> bool:
-    """Cheap pre-check: some 0xA3 0x95 0x80 FMT header is followed by a Length byte < 3."""
+def _fmt_candidates(data) -> bool:
+    """Cheap pre-check: some 0xA3 0x95 0x80 FMT header has a Length under 3, or one that its fields do not take."""
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
     n = len(data)
-    return any(m.start() + 89 <= n and data[m.start() + 4] < 3 for m in re.finditer(rb"\xa3\x95\x80", data))
+    for m in re.finditer(rb"\xa3\x95\x80", data):
+        if m.start() + 89 <= n:
+            _, flen, _, fmt, _ = _FMT_RECORD.unpack_from(data, m.start() + 3)
+            chars = fmt.split(b"\0", 1)[0].decode("latin-1")
+            if flen < 3 or (all(c in FORMAT_TO_STRUCT for c in chars) and _struct_size(chars) != flen - 3):
+                return True
+    return False
 
 
-def walk_messages(data) -> tuple[list[tuple[int, str, int]], list[int]]:
+def _struct_size(chars: str) -> int:
+    from pymavlink.DFReader import FORMAT_TO_STRUCT
+
+    return struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in chars))
+
+
+def walk_messages(data) -> tuple[list[tuple[int, str, int]], list[int], list[tuple[int, str, str]]]:
     """The messages as pymavlink's Python parser frames them (header sync, each type's length as its FMT record
     says, a body its struct cannot unpack skipped after the header), as if the damage found were taken out.
-    Returns the FMT records with a length under the 3-byte header (offset, name, length) and the offsets of
-    message headers of a type no FMT record defined (yet) where a message could start."""
+    Returns the FMT records with a length under the 3-byte header (offset, name, length), the offsets of
+    message headers of a type no FMT record defined (yet) where a message could start, and the FMT records whose
+    Length their fields do not take (offset, name, ``format_problem``'s text), framed as if given filler."""
+    from types import SimpleNamespace
+
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
     n = len(data)
     lens, sizes = {0x80: 89}, {0x80: 86}  # type -> message length, and the size its struct unpacks
-    short, undefined, o = [], [], 0
+    short, undefined, missized, o = [], [], [], 0
     while o + 3 <= n:
         t = data[o + 2]
         if data[o] != 0xA3 or data[o + 1] != 0x95 or t not in lens:
@@ -158,9 +194,15 @@ def walk_messages(data) -> tuple[list[tuple[int, str, int]], list[int]]:
             chars = fmt.split(b"\0", 1)[0].decode("latin-1")
             known = all(c in FORMAT_TO_STRUCT for c in chars)  # else its Format is blanked (open_reader)
             lens[ftype] = flen
-            sizes[ftype] = struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in chars)) if known else 0
+            sizes[ftype] = _struct_size(chars) if known else 0
+            if known and sizes[ftype] != flen - 3:
+                cols = text(bytes(data[o + 25: o + 89])).split(",")
+                problem = format_problem(SimpleNamespace(format=chars, columns=[] if cols == [""] else cols,
+                                                         len=flen))
+                missized.append((o, _label(name), problem))
+                sizes[ftype] = flen - 3  # open_reader gives it filler of that length
         o += length
-    return short, undefined
+    return short, undefined, missized
 
 
 def _unparseable_fmt_records(data: bytearray) -> list[tuple[int, str, str]]:
@@ -217,6 +259,8 @@ def format_problem(fmt) -> str | None:
     """Why a parsed FMT record cannot describe its messages (None if it can): the checks pymavlink skips."""
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
+    if getattr(fmt, "px4mix_problem", None):  # its Format was replaced by filler (open_reader): the original's
+        return fmt.px4mix_problem
     chars = list(fmt.format)
     if not chars or not fmt.columns:
         return "no fields"
