@@ -141,10 +141,10 @@ def sim_flight(tmp_path_factory):
 
 
 def _logged_delay_truth(sc) -> float:
-    """The delay the log shows: the configured actuator delay, minus one controller period (the recorder stamps the
-    rate sample after a step with the time the step began), minus half a physics step (the motor lag is applied at
-    the end of each RK4 step)."""
-    return DELAY_S - 1.0 / sc.physics.controller_rate_hz - 0.5 / sc.physics.rate_hz
+    """The delay the log shows: the configured actuator delay minus half a physics step (the motor lag is applied at
+    the end of each RK4 step). The recorder stamps the rate after a step with the step's end time, so no controller
+    period is lost (it was, before the recorder's time stamp fix)."""
+    return DELAY_S - 0.5 / sc.physics.rate_hz
 
 
 def test_sim_flight_recovers_inertia_motor_lag_and_delay_within_10_percent(sim_flight):

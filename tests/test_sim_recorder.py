@@ -49,6 +49,28 @@ def test_flightlog_semantics_and_rates(flight):
     assert fl[S.SPECIFIC_FORCE].values[:100, 2].mean() == pytest.approx(-9.80665, abs=0.02)
 
 
+def test_states_are_stamped_after_the_step_commands_at_its_start(flight):
+    """A trace row holds the command computed at t and the state after the step: the log stamps the command t and
+    the state t + one controller period, so a command can never move a state of its own stamp (causal, as a real
+    PX4 log). The controller's setpoint at t is computed from the rate stamped t."""
+    fl, tr = flight.flightlog, flight.trace
+    dt_c = 1.0 / flight.scenario.physics.controller_rate_hz
+    w, tq, mo = fl[S.ANGULAR_VELOCITY], fl[S.TORQUE_SETPOINT], fl[S.MOTOR_OUTPUT]
+    np.testing.assert_allclose(tq.t_s, tr["t_s"][:: round(tq.t_s[1] / dt_c)], atol=1e-12)
+    np.testing.assert_allclose(mo.t_s[:5], tr["t_s"][:5] * round(mo.t_s[1] / dt_c), atol=1e-12)
+    k = round((w.t_s[1] - w.t_s[0]) / dt_c)
+    np.testing.assert_allclose(w.t_s, tr["t_s"][::k] + dt_c, atol=1e-12)
+    for name in (S.POSITION_NED, S.ATTITUDE_Q, S.SPECIFIC_FORCE, S.BATTERY_VOLTAGE, S.ESC_RPM, S.LANDED, S.ARMED):
+        assert fl[name].t_s[0] == pytest.approx(dt_c, abs=1e-12), name
+    # actuator_motors is NaN (stopped) until the first command computed under the armed state: the command stamped
+    # at the first armed state's stamp (the step after the one that armed)
+    dem = fl[S.MOTOR_DEMAND]
+    first_armed_row = int(np.argmax(tr["armed"] >= 0.5))
+    first_cmd = dem.t_s[np.flatnonzero(np.isfinite(dem.values[:, 0]))[0]]
+    assert first_cmd == pytest.approx(tr["t_s"][first_armed_row] + dt_c, abs=1e-9)
+    assert np.isnan(dem.values[dem.t_s < first_cmd]).all() and (dem.t_s < first_cmd).sum() > 10
+
+
 def test_ulog_round_trip_reproduces_states_within_logging_noise(flight, tmp_path):
     import pyulog
     path = tmp_path / "flight.ulg"
@@ -60,13 +82,12 @@ def test_ulog_round_trip_reproduces_states_within_logging_noise(flight, tmp_path
                              (S.ANGULAR_VELOCITY, "omega_frd_radps", nz.gyro_radps),
                              (S.SPECIFIC_FORCE, "specific_force_frd_mps2", nz.accel_mps2)]:
         sig = back[name]
-        t = np.round(sig.t_s / 0.004) * 0.004
-        idx = np.round(t / 0.004).astype(int)
+        idx = np.round(sig.t_s / 0.004).astype(int) - 1  # a state is stamped at the end of its trace row's step
         err = sig.values - tr[key][idx]
         assert np.abs(err).max() < 6 * sigma + 1e-4, name  # logging noise (and float32 storage) only
         assert err.std() == pytest.approx(sigma, rel=0.15), name
     q = back[S.ATTITUDE_Q]
-    idx = np.round(q.t_s / 0.004).astype(int)
+    idx = np.round(q.t_s / 0.004).astype(int) - 1
     dots = np.abs(np.sum(q.values * tr["q_wxyz"][idx], axis=1))
     assert np.arccos(np.minimum(dots, 1.0)).max() * 2 < 6 * nz.attitude_rad * 1.8
     mo = back[S.MOTOR_OUTPUT]

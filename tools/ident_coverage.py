@@ -6,8 +6,9 @@ step) and a seed, flies a 40 s roll/pitch chirp mission in px4mix's simulator (o
 through tools/rotorpy_gen with its own missions, which carry no chirps), writes the ULog, reads it back and runs
 the physical fit with jackknife intervals. Coverage = fraction of (flight, axis) intervals containing the truth;
 a calibrated 95 % interval covers ~95 % (binomial 95 % range for n = 40 is about 88-100 %).
-Truth of the delay as logged (px4mix sim): actuator delay - one controller period (the recorder stamps the rate
-after a step with the step's start time) - half a physics step (the motor lag is applied at the end of each step).
+Truth of the delay as logged (px4mix sim): actuator delay - half a physics step (the motor lag is applied at the
+end of each step). The recorder stamps the rate after a step with the step's end time since session 3 (before, it
+stamped the start time and the logged delay was one controller period shorter).
 
   python tools/ident_coverage.py [--n 20] [--seed 0] [--rotorpy]
 """
@@ -43,7 +44,7 @@ def _px4mix_flight(path, tau, delay, seed):
     res = simulate(sc, effects=parse_effects(f"motor_lag:tau_s={tau},actuator_delay:delay_s={delay}"))
     write_outputs(res, path)
     phys = sc.physics
-    d_log = round(delay * phys.rate_hz) / phys.rate_hz - 1.0 / phys.controller_rate_hz - 0.5 / phys.rate_hz
+    d_log = round(delay * phys.rate_hz) / phys.rate_hz - 0.5 / phys.rate_hz
     return {"roll": sc.vehicle.inertia_kgm2[0], "pitch": sc.vehicle.inertia_kgm2[1]}, tau, d_log
 
 

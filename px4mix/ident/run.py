@@ -189,11 +189,13 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
     resampled = data.source_rate_hz > data.rate_hz * 1.05
-    # px4mix's recorder stamps the rate after a step with the step's start time (its logged delay is one controller
-    # period short); every other log is causal: the setpoint of stamp k cannot move the rate of stamp k
+    # every log is causal: the setpoint of stamp k cannot move the rate of stamp k (a negative delay would fit the
+    # feedback path). px4mix's simulator applies the motor lag at the end of each physics step, which makes its
+    # logged delay half a physics step (1 ms at 500 Hz) shorter than the configured one, so a zero-delay sim
+    # flight logs -1 ms: its search starts at -T/2
     meta = logs[0].meta
     px4mix_sim = meta.source_format == "sim" or meta.hardware in ("SIM", "px4mix.sim")
-    min_delay = None if px4mix_sim else 0.0
+    min_delay = -0.5 / data.rate_hz if px4mix_sim else 0.0
     gb = fit_rate_plant(data.role("train"), data.rate_hz, min_delay_s=min_delay)
     shift = 0.5 / data.rate_hz if resampled else 0.0
     mpu, src = moment_per_unit(logs[0], axis)

@@ -7,6 +7,11 @@ What each signal carries, as in a real PX4 >= 1.14 log (so fitting and gap diagn
   specific_force          accelerometer specific force, FRD, with noise (vehicle_acceleration / sensor_combined)
   position/velocity/acceleration_ned, distance_to_ground  vehicle_local_position (incl. ax/ay/az, dist_bottom)
   battery_voltage/current, esc_rpm (rotor speed), landed / in_air, armed.
+Time stamps, as a causal log has them: a trace row holds the setpoint and ESC command computed at the start of a
+controller step (t_s) and the vehicle's state at its END; the commands are stamped t_s, every measured state
+(rates, attitude, position, IMU interval means over the step, battery, rpm, land detector, armed) t_s + one
+controller period. (Before this, states carried the step's start time too, so a log with no actuator delay showed
+a delay of minus one controller period.)
 The parameter section holds the vehicle's NOMINAL PX4 parameters only; the active effects go to the truth sidecar.
 """
 
@@ -24,6 +29,8 @@ from px4mix.logs.px4.tables import SIGNAL_TOPIC
 log = logging.getLogger(__name__)
 
 SOURCE = "px4mix.sim"
+COMMAND_SIGNALS = frozenset({S.THRUST_SETPOINT, S.TORQUE_SETPOINT, S.MOTOR_DEMAND, S.MOTOR_OUTPUT})
+# computed at a controller step's start; every other signal is the state after the step
 TOPIC_OF = SIGNAL_TOPIC  # signal -> the PX4 topic it is written to, whose logging rate it takes
 
 
@@ -71,8 +78,11 @@ def build_flightlog(result, *, seed: int | None = None, noise_scale: float = 1.0
         S.IN_AIR: 1.0 - tr["landed"][:, None].astype(float),
         S.ARMED: tr["armed"][:, None].astype(float),
     }
-    disarmed = tr["armed"] < 0.5
-    values[S.MOTOR_DEMAND][disarmed] = np.nan  # PX4 writes NaN (stopped) to actuator_motors while disarmed
+    # PX4 writes NaN (stopped) to actuator_motors while disarmed; a row's command was computed under the armed state
+    # the previous row ended with (a row's "armed" is the state after its step)
+    armed_at_cmd = np.r_[False, tr["armed"][:-1] >= 0.5]
+    values[S.MOTOR_DEMAND][~armed_at_cmd] = np.nan
+    state_delay_s = 1.0 / sc.physics.controller_rate_hz
     v = sc.vehicle
     meta = LogMetadata(path=f"<sim:{sc.name}>", source_format="sim", autopilot="px4", autopilot_version=None,
                        hardware="px4mix.sim", vehicle_type="multicopter", rotor_count=n_mot,
@@ -81,7 +91,8 @@ def build_flightlog(result, *, seed: int | None = None, noise_scale: float = 1.0
     fl = FlightLog({}, meta)
     for name, vals in values.items():
         k = _every(dt, sc.log_rates_hz[TOPIC_OF[name]])
-        fl.add(Signal.make(name, t[::k], vals[::k], f"{SOURCE}:{TOPIC_OF[name]}"))
+        t_sig = t[::k] if name in COMMAND_SIGNALS else t[::k] + state_delay_s
+        fl.add(Signal.make(name, t_sig, vals[::k], f"{SOURCE}:{TOPIC_OF[name]}"))
     fl.segments = segment_flight(fl)
     return fl
 
