@@ -10,7 +10,14 @@ Truth of the delay as logged (px4mix sim): actuator delay - half a physics step 
 end of each step). The recorder stamps the rate after a step with the step's end time since session 3 (before, it
 stamped the start time and the logged delay was one controller period shorter).
 
-  python tools/ident_coverage.py [--n 20] [--seed 0] [--rotorpy]
+RotorPy flights fly RotorPy's SE3 controller with softer attitude gains than its defaults (kp_att 310, kd_att 57
+limit-cycle into motor saturation with any actuator delay on top of the 50 ms rotor lag: 50 % of in-air samples
+saturated at 12 ms delay); ``--kp-att 60 --kd-att 16`` (damping ~1) flies 80 ms lag + 30 ms delay unsaturated.
+The gains go to RotorPy's controller through the generator's quad_params overrides (NominalVehicle.overrides),
+which leave the logged PX4 parameters unchanged. Each row gives the in-air fraction of samples with a motor at
+0 or 1 (ident drops those).
+
+  python tools/ident_coverage.py [--n 20] [--seed 0] [--rotorpy [--kp-att 60 --kd-att 16 --duration 60]]
 """
 
 from __future__ import annotations
@@ -48,15 +55,28 @@ def _px4mix_flight(path, tau, delay, seed):
     return {"roll": sc.vehicle.inertia_kgm2[0], "pitch": sc.vehicle.inertia_kgm2[1]}, tau, d_log
 
 
-def _rotorpy_flight(path, tau, delay, seed):
+def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s=60.0):
     from tools.rotorpy_gen import FlightConfig, NominalVehicle
     from tools.rotorpy_gen.suites import generate_flight
 
-    cfg = FlightConfig(f"cov{seed}", seed=seed, duration_s=60.0, effects=(
-        {"name": "motor_lag", "params": {"tau_s": tau}}, {"name": "actuator_delay", "params": {"delay_s": delay}}))
+    cfg = FlightConfig(f"cov{seed}", seed=seed, duration_s=duration_s, effects=(
+        {"name": "motor_lag", "params": {"tau_s": tau}}, {"name": "actuator_delay", "params": {"delay_s": delay}}),
+        vehicle={"overrides": {"kp_att": kp_att, "kd_att": kd_att}})
     generate_flight(cfg, path, cache_dir=None)
     p = NominalVehicle().px4_params()
     return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, delay  # RotorPy delay: as configured (see README)
+
+
+def _saturated_fraction(flog) -> float:
+    """In-air fraction of actuator_motors samples with some motor at 0 or 1."""
+    from px4mix.flightlog import SignalName as S
+
+    d = flog[S.MOTOR_DEMAND]
+    air = np.zeros(d.t_s.size, dtype=bool)
+    for a, b in flog.segments.in_air:
+        air |= (d.t_s >= a) & (d.t_s <= b)
+    v = d.values[air]
+    return round(float(((v >= 0.999) | (v <= 1e-3)).any(axis=1).mean()), 4) if v.size else float("nan")
 
 
 def main() -> int:
@@ -64,6 +84,11 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rotorpy", action="store_true")
+    ap.add_argument("--kp-att", type=float, default=60.0, help="RotorPy SE3 attitude gain (RotorPy default 310)")
+    ap.add_argument("--kd-att", type=float, default=16.0, help="RotorPy SE3 rate gain (RotorPy default 57)")
+    ap.add_argument("--duration", type=float, default=60.0, help="RotorPy mission length, s")
+    ap.add_argument("--delay-max", type=float, default=0.03, help="actuator delay drawn in [0, this] s")
+    ap.add_argument("--out", help="write the JSON summary (rows included) here")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     from px4mix.ident.data import Loop
@@ -75,28 +100,46 @@ def main() -> int:
     rows, t0 = [], time.perf_counter()
     for i in range(args.n):
         tau = float(rng.uniform(0.02, 0.08))
-        delay = float(rng.uniform(0.0, 0.03))
+        delay = float(rng.uniform(0.0, args.delay_max))
         path = os.path.join(tmp, f"f{i}.ulg")
-        fly = _rotorpy_flight if args.rotorpy else _px4mix_flight
-        inertia, tau_t, delay_t = fly(path, tau, delay, args.seed * 1000 + i)
+        if args.rotorpy:
+            inertia, tau_t, delay_t = _rotorpy_flight(path, tau, delay, args.seed * 1000 + i, args.kp_att,
+                                                      args.kd_att, args.duration)
+        else:
+            inertia, tau_t, delay_t = _px4mix_flight(path, tau, delay, args.seed * 1000 + i)
         flog = read_log(path)
+        sat = _saturated_fraction(flog)
         for ax in ("roll", "pitch"):
             p = physical_parameters([flog], ax, IdentConfig(loop=Loop.RATE, block_s=6.0))
             ci = p["intervals"]
-            row = {"flight": i, "axis": ax, "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t}}
+            row = {"flight": i, "axis": ax, "saturated_fraction": sat,
+                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t}}
             for k in ("inertia_kgm2", "tau_s", "delay_s"):
-                lo, hi = ci[k]["ci95"]
+                lo, hi = (ci.get(k) or {}).get("ci95") or (None, None)
+                if p.get(k) is None or lo is None or hi is None:
+                    row[k] = {"estimate": p.get(k), "ci95": [lo, hi], "covered": False, "abs_err": None,
+                              "rel_err": None}
+                    continue
                 row[k] = {"estimate": p[k], "ci95": [lo, hi], "covered": bool(lo <= row["truth"][k] <= hi),
+                          "abs_err": abs(p[k] - row["truth"][k]),
                           "rel_err": abs(p[k] - row["truth"][k]) / abs(row["truth"][k]) if row["truth"][k] else None}
             rows.append(row)
         print(json.dumps(rows[-2:]), file=sys.stderr, flush=True)
     summary = {k: {"coverage": float(np.mean([r[k]["covered"] for r in rows])),
                    "median_rel_err": float(np.median([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
-                   "max_rel_err": float(np.max([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None]))}
+                   "max_rel_err": float(np.max([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
+                   "median_abs_err": float(np.median([r[k]["abs_err"] for r in rows if r[k]["abs_err"] is not None])),
+                   "median_ci_width": float(np.median([r[k]["ci95"][1] - r[k]["ci95"][0] for r in rows
+                                                       if r[k]["abs_err"] is not None])),
+                   "unresolved": int(sum(r[k]["abs_err"] is None for r in rows))}
                for k in ("inertia_kgm2", "tau_s", "delay_s")}
-    print(json.dumps({"simulator": "rotorpy" if args.rotorpy else "px4mix", "n_intervals": len(rows),
-                      "summary": summary, "wall_s": round(time.perf_counter() - t0, 1),
-                      "loadavg": round(os.getloadavg()[0], 1)}, indent=1))
+    doc = {"simulator": "rotorpy" if args.rotorpy else "px4mix", "n_intervals": len(rows), "summary": summary,
+           "wall_s": round(time.perf_counter() - t0, 1), "loadavg": round(os.getloadavg()[0], 1),
+           "args": vars(args)}
+    print(json.dumps(doc, indent=1))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({**doc, "rows": rows}, f, indent=1)
     return 0
 
 

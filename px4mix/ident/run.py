@@ -92,7 +92,8 @@ def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
 
 
 def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict | None = None) -> dict:
-    from px4mix.ident.narx import NetNarx, PolyNarx
+    from px4mix.ident.narx import PolyNarx
+    from px4mix.ident.net import NetNarx
     from px4mix.ident.physical import characterise
 
     t0 = time.perf_counter()
@@ -124,8 +125,17 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
         m = PolyNarx(ny=3, nu=2, nk=nk).fit(data.role("train"))
         fitted["narx_poly"] = (m, None, {"terms": m.terms()})
     if "narx_net" in cfg.models:
-        m = NetNarx(ny=3, nk=max(nk, 0), seed=cfg.seed).fit(data.role("train"))
-        fitted["narx_net"] = (m, None, {"hidden_units": m.hidden, "input_lags": 1, "output_lags": m.ny})
+        from px4mix.ident.linear import candidate_delays
+        from px4mix.ident.net import select_input_lag
+
+        net_nk, lag_table = select_input_lag(data.role("train"), data.role("val"), 3, candidate_delays(data.rate_hz),
+                                             1.0 / data.rate_hz)
+        m = NetNarx(ny=3, nk=net_nk, rate_hz=data.rate_hz, seed=cfg.seed).fit(data.role("train"), data.role("val"))
+        fitted["narx_net"] = (m, None, {"hidden_units": m.hidden, "input_lags": 1, "output_lags": m.ny,
+                                        "input_lag_selection": {"rule": "best validation free-run fit of the linear "
+                                                                "ARX(3, 1, nk) of the net's regressors",
+                                                                "candidates": lag_table},
+                                        "training": m.selection})
     best, best_val = None, -math.inf
     for name, (m, exp, extra) in fitted.items():
         s = _score(m, data)
