@@ -8,7 +8,10 @@ torch, sysidentpy, control: a fixed cost per process, large on a loaded machine)
 (best and median reported) with the process CPU time beside the wall time. Load average is printed beside
 the numbers: the machine is shared.
 
-  python tools/bench_ident.py [--log PATH] [--repeats 3] [--no-intervals]
+``--cli`` also times the whole command as a user runs it, `python -m px4mix ident LOG --json` in a fresh process
+(interpreter start, imports, reading the log, all three axes, printing), ``--repeats`` times.
+
+  python tools/bench_ident.py [--log PATH] [--repeats 3] [--no-intervals] [--cli]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ def main() -> int:
     ap.add_argument("--log", help="log to identify (default: simulate fit_and_diagnose into a temporary ULog)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-intervals", action="store_true")
+    ap.add_argument("--cli", action="store_true", help="also time `python -m px4mix ident LOG --json` end to end")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     from px4mix.logs import read_log
@@ -48,7 +52,6 @@ def main() -> int:
     import control  # noqa: F401
     import scipy.signal  # noqa: F401
     import sysidentpy.model_structure_selection  # noqa: F401
-    import torch  # noqa: F401
     t_import = time.perf_counter() - t
     from px4mix.ident.run import IdentConfig, identify
 
@@ -72,6 +75,23 @@ def main() -> int:
         "fit_heldout_free_run": {ax: {m: v["fit_percent"]["heldout_free_run"] for m, v in a["models"].items()}
                                  for ax, a in res["axes"].items()},
     }
+    if args.cli:
+        import subprocess
+
+        root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+        env = {**os.environ, "PYTHONPATH": root + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        cmd = [sys.executable, "-m", "px4mix", "ident", path, "--json"] + (["--no-intervals"] if args.no_intervals
+                                                                           else [])
+        runs = []
+        for _ in range(args.repeats):
+            load = os.getloadavg()[0]
+            t = time.perf_counter()
+            r = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            runs.append({"wall_s": round(time.perf_counter() - t, 2), "rc": r.returncode,
+                         "loadavg_before": round(load, 1)})
+        out["cli"] = {"command": " ".join(["python", "-m", "px4mix", "ident", "LOG", "--json"] + cmd[6:]),
+                      "runs": runs, "best_wall_s": min(x["wall_s"] for x in runs),
+                      "median_wall_s": statistics.median(x["wall_s"] for x in runs)}
     print(json.dumps(out, indent=1))
     return 0
 

@@ -64,7 +64,8 @@ def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s
         vehicle={"overrides": {"kp_att": kp_att, "kd_att": kd_att}})
     generate_flight(cfg, path, cache_dir=None)
     p = NominalVehicle().px4_params()
-    return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, delay  # RotorPy delay: as configured (see README)
+    # RotorPy delay: the ESC command is held back round(delay / dt) control steps (tools/rotorpy_gen/fly.py)
+    return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, round(delay * cfg.rate_hz) / cfg.rate_hz
 
 
 def _saturated_fraction(flog) -> float:

@@ -1,6 +1,6 @@
 """`px4mix ident LOG...`: identify attitude dynamics (ARX, ARMAX, NARX) per axis, validated on held-out data (issue 16).
 
-Heavy packages (scipy, torch, sysidentpy, control, matplotlib) are imported inside ``run``.
+Heavy packages (scipy, sysidentpy, control, matplotlib) are imported inside ``run``.
 """
 
 from __future__ import annotations
