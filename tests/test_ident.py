@@ -225,19 +225,57 @@ def test_attitude_loop_needs_a_setpoint(sim_flight):
     assert math.isfinite(TAU_S)
 
 
+def _nav_states(path):
+    from pyulog import ULog
+
+    u = ULog(str(path), ["vehicle_status"])
+    d = u.get_dataset("vehicle_status").data
+    t = (d["timestamp"].astype(np.int64) - int(u.start_timestamp)) * 1e-6
+    return t, d["nav_state"].astype(int)
+
+
 def test_sim_replay_flies_the_logs_mission_on_its_clock(sim_flight, tmp_path, capsys):
     from px4mix.logs import read_log
+    from px4mix.logs.px4.ulog_writer import write_px4_ulog
 
     path, _ = sim_flight
+    # the "real" log changes flight mode twice (STAB -> POSCTL -> ALTCTL), as a pilot's flight does
+    modes = [(0.0, 15), (12.0, 2), (30.0, 1)]
+    path = write_px4_ulog(tmp_path / "modes.ulg", read_log(path), read_log(path).meta.params, nav_state=modes)
+    t_real, ns_real = _nav_states(path)
+    assert [int(ns_real[np.searchsorted(t_real, t0)]) for t0, _ in modes] == [15, 2, 1]
     out = tmp_path / "replay.ulg"
     assert main(["sim", "--replay", str(path), "--out", str(out), "--vehicle", "sih_quadx"]) == 0
     real, sim = read_log(path), read_log(out)
+    # the replay's ULog carries the same mode changes at the same log times (within vehicle_status' rows)
+    t_sim, ns_sim = _nav_states(out)
+    for t0, ns in modes[1:]:
+        k = np.flatnonzero(ns_sim == ns)[0]
+        assert t_sim[k] == pytest.approx(t0, abs=0.5) and ns_sim[k - 1] != ns
+    assert set(ns_sim.tolist()) == {15, 2, 1}
     assert sim.duration_s == pytest.approx(real.duration_s, abs=0.05)
     assert sim.segments.in_air[0][0] == pytest.approx(real.segments.in_air[0][0], abs=0.5)
     rep = json.loads((tmp_path / "replay.replay" / "replay.json").read_text())
     assert max(rep["rms_real_minus_sim"]["position"].values()) < 0.5  # m: the same path
     assert (tmp_path / "replay.replay" / "replay.html").stat().st_size > 0
     assert main(["sim", "hover", "--replay", str(path), "--out", str(out)]) == 6  # one mission source only
+
+
+def test_replay_follows_each_flight_mode_as_px4_controls_it(shared_logs):
+    """Real PX4 logs with mode changes: AUTO_* intervals follow the position setpoint; STAB/ALTCTL (the octocopter
+    has no position setpoint) the flown path; every interval says what it followed."""
+    from px4mix.logs import read_log
+    from px4mix.sim.replay import plan_replay
+
+    plan = plan_replay(read_log(shared_logs / "px4" / "sample_px4_events.ulg"))
+    names = [m["name"] for m in plan.modes]
+    assert names == ["AUTO_LOITER", "AUTO_TAKEOFF", "AUTO_LOITER", "AUTO_RTL", "AUTO_LOITER"]
+    assert plan.modes[3]["start_s"] == pytest.approx(22.136, abs=0.01)
+    flown = [m for m in plan.modes if "followed" in m]
+    assert flown and all(m["followed"]["position_setpoint"] > 0.9 for m in flown)
+    plan = plan_replay(read_log(shared_logs / "px4" / "octo_log_61.ulg"))
+    assert [(m["name"], m["replayed_as"]) for m in plan.modes] == [("STAB", "flown_path"), ("ALTCTL", "flown_path")]
+    assert plan.modes[1]["start_s"] == pytest.approx(18.69, abs=0.01) and plan.source == "flown_position"
 
 
 def test_against_locates_motor_lag_and_delay_in_the_phase(sim_flight):

@@ -106,8 +106,11 @@ def write_outputs(result, out_path: str | Path, *, tlog_path: str | Path | None 
         result.flightlog = build_flightlog(result)
     sc = result.scenario
     rates = {k: r for k, r in sc.log_rates_hz.items()}
+    extra = {}
+    if result.truth.get("replay_nav_states"):  # a replay: the real log's flight-mode changes at the same times
+        extra["nav_state"] = [tuple(c) for c in result.truth["replay_nav_states"]]
     out = {"ulog": write_px4_ulog(out_path, result.flightlog, dict(sc.vehicle.params), rates_hz=rates,
-                                  info={"sys_name": "px4mix.sim", "ver_hw": "SIM"})}
+                                  info={"sys_name": "px4mix.sim", "ver_hw": "SIM"}, **extra)}
     out["truth"] = write_truth_sidecar(out_path, result.truth)
     if tlog_path is not None:
         from px4mix.logs.tlog.writer import write_tlog

@@ -5,8 +5,11 @@ the flown position itself (manual or stabilised flights have no position setpoin
 real path), smoothed by a zero-phase 2 Hz low-pass so the feed-forward velocity and acceleration are usable; yaw
 from the setpoint, else the flown yaw. Time: simulator time = log time; the simulator arms when the log arms, stays
 at idle on the ground until the log's take-off, and lands and disarms after the log's last landing. Positions are
-relative to the log's take-off point (north/east) and ground height. Not replayed: flight-mode changes (the
-position controller flies the whole track) and RC sticks. Rate excitation: the log's body rates above
+relative to the log's take-off point (north/east) and ground height. Flight modes (ULog vehicle_status nav_state):
+each mode interval is replayed the way PX4 controls it: position modes (POSCTL, AUTO_*, OFFBOARD, ORBIT) follow
+the position setpoint, ALTCTL the altitude setpoint with the flown north/east (the sticks moved it), manual modes
+(MANUAL, STAB, ACRO) the flown path (the pilot's attitude; px4mix's position controller tracks what they flew);
+the replay's ULog carries the same nav_state changes at the same log times. Not replayed: RC sticks. Rate excitation: the log's body rates above
 ``EXCITE_HZ`` (zero-phase high-pass, in the air only) are added to the simulator's rate setpoint, so the simulated
 rate plant is excited like the real one (the position track alone barely excites it, and identifying the replay
 needs excitation). The vehicle is the log's parameters (or ``--vehicle``): a real log's unknown inertia and motor
@@ -32,6 +35,45 @@ EXCITE_HZ = 0.5  # Hz, high-pass of the log's body rates replayed as rate excita
 MAX_REPLAY_S = 3600.0
 
 
+POSITION_MODES = frozenset({2, 3, 4, 5, 14, 17, 18, 19, 20, 21, 22})  # POSCTL, AUTO_*, OFFBOARD, ORBIT, VTOL takeoff
+ALTITUDE_MODES = frozenset({1})  # ALTCTL: altitude held, north/east from the sticks
+NAV_STATE_NAMES = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER", 5: "AUTO_RTL",
+                   10: "ACRO", 14: "OFFBOARD", 15: "STAB", 17: "AUTO_TAKEOFF", 18: "AUTO_LAND",
+                   19: "AUTO_FOLLOW_TARGET", 20: "AUTO_PRECLAND", 21: "ORBIT", 22: "AUTO_VTOL_TAKEOFF"}
+
+
+def _ulog_nav_states(path: str) -> list[tuple[float, int]] | None:
+    """vehicle_status nav_state changes as (t_s, nav_state), t_s on the reader's clock (>= 0)."""
+    from pyulog import ULog
+
+    try:
+        u = ULog(path, ["vehicle_status"])
+    except Exception:  # noqa: BLE001 - the reader accepted the file; an unreadable status topic is absent
+        return None
+    d = [x for x in u.data_list if x.name == "vehicle_status"]
+    if not d or "nav_state" not in d[0].data or not len(d[0].data["timestamp"]):
+        return None
+    ts = d[0].data["timestamp"].astype(np.int64) - int(u.start_timestamp)
+    t = np.maximum(ts, 0) * 1e-6  # a status published before the log's start holds from t = 0
+    ns = d[0].data["nav_state"].astype(int)
+    ch = np.r_[0, np.flatnonzero(np.diff(ns)) + 1]
+    return [(float(t[i]), int(ns[i])) for i in ch]
+
+
+def mode_intervals(changes: list[tuple[float, int]], t_end_s: float) -> list[dict]:
+    """[{start_s, end_s, nav_state, name, replayed_as}] from (t_s, nav_state) changes."""
+    out = []
+    for i, (t0, ns) in enumerate(changes):
+        t1 = changes[i + 1][0] if i + 1 < len(changes) else t_end_s
+        if t1 <= t0:
+            continue
+        how = ("position_setpoint" if ns in POSITION_MODES else
+               "altitude_setpoint_and_flown_north_east" if ns in ALTITUDE_MODES else "flown_path")
+        out.append({"start_s": round(t0, 3), "end_s": round(t1, 3), "nav_state": ns,
+                    "name": NAV_STATE_NAMES.get(ns, f"nav_state {ns}"), "replayed_as": how})
+    return out
+
+
 @dataclass
 class ReplayPlan:
     scenario: object  # px4mix.sim.scenario.Scenario
@@ -40,6 +82,8 @@ class ReplayPlan:
     takeoff_s: float
     landing_s: float
     notes: list
+    nav_states: list | None = None  # (t_s, nav_state) changes of the log (None: the log has no vehicle_status)
+    modes: list | None = None  # mode_intervals(nav_states): how each interval is replayed
 
 
 def _ulog_position_setpoint(path: str):
@@ -108,18 +152,38 @@ def plan_replay(flog: FlightLog, vehicle=None, *, excite: bool = True) -> Replay
     pos, _ = interpolate_signal(pos_sig.t_s, pos_sig.values, t, "linear", 1.0)
     notes = []
     source = "flown_position"
-    sp = _ulog_position_setpoint(flog.meta.path) if flog.meta.source_format == "ulog" else None
+    is_ulog = flog.meta.source_format == "ulog"
+    sp = _ulog_position_setpoint(flog.meta.path) if is_ulog else None
+    nav_states = _ulog_nav_states(flog.meta.path) if is_ulog else None
+    # per control-step mode class: 2 position, 1 altitude, 0 manual (no nav_state: position wherever valid)
+    mode_class = np.full(len(t), 2)
+    if nav_states:
+        change_t = np.array([c[0] for c in nav_states])
+        ns_t = np.array([c[1] for c in nav_states])[np.clip(np.searchsorted(change_t, t, side="right") - 1, 0, None)]
+        mode_class = np.where(np.isin(ns_t, list(POSITION_MODES)), 2, np.where(np.isin(ns_t, list(ALTITUDE_MODES)),
+                                                                              1, 0))
     yaw_sp = None
+    from_sp = np.zeros(len(t), dtype=int)  # what each step follows: 2 position setpoint, 1 its z only, 0 flown path
     if sp is not None:
         st, sv, sy = sp
         ok = np.isfinite(sv).all(axis=1)
         air = (st >= takeoff) & (st <= landing)
-        if ok[air].mean() > 0.8 if air.any() else False:
-            spi, _ = interpolate_signal(st[ok], sv[ok], t, "previous", 2.0)
-            fill = np.isfinite(spi).all(axis=1)
-            pos = np.where(fill[:, None], spi, pos)
-            source = "position_setpoint"
-            if np.isfinite(sy[ok]).mean() > 0.8:
+        ok_z = np.isfinite(sv[:, 2])
+        full_ok = bool(air.any()) and ok[air].mean() > 0.8
+        alt_ok = bool(air.any()) and (mode_class == 1).any() and ok_z[air].mean() > 0.8
+        if full_ok or alt_ok:
+            if ok.sum() >= 2:
+                spi, _ = interpolate_signal(st[ok], sv[ok], t, "previous", 2.0)
+                fill = np.isfinite(spi).all(axis=1) & (mode_class == 2)
+                pos = np.where(fill[:, None], spi, pos)
+                from_sp[fill] = 2
+            if (mode_class == 1).any() and ok_z.sum() >= 2:
+                zi, _ = interpolate_signal(st[ok_z], sv[ok_z, 2:3], t, "previous", 2.0)
+                alt = np.isfinite(zi[:, 0]) & (mode_class == 1)
+                pos[alt, 2] = zi[alt, 0]
+                from_sp[alt] = 1
+            source = "position_setpoint" if (mode_class == 2).all() else "per_mode"
+            if ok.any() and np.isfinite(sy[ok]).mean() > 0.8:
                 yi, _ = interpolate_signal(st[ok], np.unwrap(np.nan_to_num(sy[ok]))[:, None], t, "previous", 2.0)
                 yaw_sp = yi[:, 0]
     if source == "flown_position":
@@ -168,9 +232,21 @@ def plan_replay(flog: FlightLog, vehicle=None, *, excite: bool = True) -> Replay
     sc = Scenario(name=f"replay_{Path(flog.meta.path).stem}", vehicle=vehicle, mission=({"type": "hover",
                   "duration_s": 1.0},), physics=phys, initial_yaw_rad=yaw0,
                   description=f"replay of {flog.meta.path} ({source})", source=flog.meta.path)
-    notes.append("flight-mode changes and RC sticks are not replayed" + (
+    modes = mode_intervals(nav_states, float(n * dt)) if nav_states else None
+    for m in modes or []:  # what the replay actually followed there (a mode's setpoint may be missing)
+        sel = (t >= m["start_s"]) & (t < m["end_s"]) & (t >= takeoff) & (t <= landing)
+        if sel.any():
+            used = np.bincount(from_sp[sel], minlength=3) / sel.sum()
+            m["followed"] = {"position_setpoint": round(float(used[2]), 3),
+                             "altitude_setpoint": round(float(used[1]), 3), "flown_path": round(float(used[0]), 3)}
+            if used[0] > 0.5:
+                m["replayed_as"] = "flown_path"
+    if modes and len(modes) > 1:
+        notes.append("flight modes replayed per interval: " + ", ".join(
+            f"{m['name']} {m['start_s']:.1f}-{m['end_s']:.1f} s ({m['replayed_as']})" for m in modes))
+    notes.append("RC sticks are not replayed" + (
         f"; the log's body rates above {EXCITE_HZ} Hz are replayed as rate excitation" if excite else ""))
-    return ReplayPlan(sc, track, source, float(takeoff), float(landing), notes)
+    return ReplayPlan(sc, track, source, float(takeoff), float(landing), notes, nav_states, modes)
 
 
 def replay(flog: FlightLog, vehicle=None, *, seed: int = 0, effects=None, progress=None, excite: bool = True):
@@ -181,6 +257,9 @@ def replay(flog: FlightLog, vehicle=None, *, seed: int = 0, effects=None, progre
     res = simulate(plan.scenario, seed=seed, effects=list(effects or []), track=plan.track, progress=progress)
     res.truth["replay_of"] = flog.meta.path
     res.truth["replay_source"] = plan.source
+    if plan.nav_states:
+        res.truth["replay_nav_states"] = [list(c) for c in plan.nav_states]  # the ULog writer repeats them
+        res.truth["replay_modes"] = plan.modes
     return res, plan
 
 

@@ -327,8 +327,14 @@ class TopicTables:
             ups = np.flatnonzero(np.r_[air[0], air[1:] & ~air[:-1]])
             takeoff_time = _latest_event(ts, self.us(src.t_s)[ups])
         n_rotors = self.log.meta.rotor_count or int(self.params.get("CA_ROTOR_COUNT", 4))
-        cols = {"timestamp": ts, "armed_time": armed_time, "takeoff_time": takeoff_time, "nav_state_timestamp": ts[0],
-                "arming_state": state, "nav_state": int(self.nav_state), "nav_state_user_intention": int(self.nav_state),
+        nav, nav_ts = int(self.nav_state) if isinstance(self.nav_state, int) else 0, ts[0]
+        if not isinstance(self.nav_state, int):  # a (t_s, NavState) timeline of mode changes
+            change_t = np.array([c[0] for c in self.nav_state])
+            k = np.clip(np.searchsorted(change_t, t, side="right") - 1, 0, None)
+            nav = np.array([int(c[1]) for c in self.nav_state], dtype=np.uint8)[k]
+            nav_ts = np.maximum(self.us(change_t)[k], ts[0])
+        cols = {"timestamp": ts, "armed_time": armed_time, "takeoff_time": takeoff_time, "nav_state_timestamp": nav_ts,
+                "arming_state": state, "nav_state": nav, "nav_state_user_intention": nav,
                 "vehicle_type": VEHICLE_TYPE_ROTARY_WING, "system_type": MAV_TYPE_BY_ROTORS.get(n_rotors, 2),
                 "system_id": 1, "component_id": 1, "safety_off": True, "power_input_valid": True,
                 "pre_flight_checks_pass": True}

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -52,7 +52,8 @@ _logger = logging.getLogger(__name__)
 
 DEFAULT_START_US = 1_000_000  # boot time of t_s = 0; PX4 treats timestamp 0 as "never published"
 WINDOW_S = 20.0  # data are written in time windows so the file is globally time-ordered with bounded memory
-_STATE_FIELD = {"vehicle_land_detected": "landed", "vehicle_status": "arming_state"}  # decimation keeps changes
+_STATE_FIELD = {"vehicle_land_detected": ("landed",), "vehicle_status": ("arming_state", "nav_state")}
+# decimation keeps every change of these
 
 _INFO_TYPES = {"ver_sw_release": "uint32_t", "sys_os_ver_release": "uint32_t", "ver_data_format": "uint32_t",
                "time_ref_utc": "int32_t"}
@@ -69,7 +70,7 @@ def write_px4_ulog(
     pwm_max: int | None = None,
     info: Mapping[str, object] | None = None,
     home_lla: tuple[float, float, float] = DEFAULT_HOME_LLA,
-    nav_state: NavState = NavState.POSCTL,
+    nav_state: NavState | Sequence[tuple[float, int]] = NavState.POSCTL,
     start_timestamp_us: int | None = None,
 ) -> Path:
     """Write ``log`` as a PX4 ULog at ``path`` (atomically); returns the path.
@@ -79,7 +80,8 @@ def write_px4_ulog(
     change; 0 omits the topic). ``messages`` (LogMessage or (t_s, level, text)) are logged after
     ``log.meta.messages``; ``log.meta.dropouts`` become dropout messages. ``info`` entries override the defaults
     (sys_name "PX4", ver_sw_release 1.15, ver_hw from log.meta.hardware ...). ``home_lla`` (deg, deg, m AMSL) is
-    the local-position reference; ``nav_state`` the vehicle_status navigation state.
+    the local-position reference; ``nav_state`` the vehicle_status navigation state, or its timeline as
+    (t_s, nav_state) changes (a replayed flight's mode changes; the first state also holds before its time).
     """
     rates = dict(rates_hz or {})
     for topic, rate in rates.items():
@@ -95,14 +97,18 @@ def write_px4_ulog(
     elif start_timestamp_us + t_min_us < 1:
         raise ConfigError(f"start_timestamp_us={start_timestamp_us}: the earliest sample ({t_min_us * 1e-6:.6f} s) "
                           f"would get a timestamp <= 0")
-    builder = TopicTables(log, params, pwm_min, pwm_max, home_lla, NavState(nav_state), start_timestamp_us)
+    if isinstance(nav_state, (int, np.integer)):
+        nav = NavState(nav_state)
+    else:  # a timeline of mode changes (px4mix.sim.replay)
+        nav = tuple(sorted((float(t), NavState(int(v))) for t, v in nav_state)) or NavState.POSCTL
+    builder = TopicTables(log, params, pwm_min, pwm_max, home_lla, nav, start_timestamp_us)
     tables = {}
     for topic, multi_id, cols in builder.build():
         rate = rates.get(topic)
         if rate == 0:
             continue
         if rate is not None:
-            keep = _decimate(cols["timestamp"], rate, [cols[_STATE_FIELD[topic]]] if topic in _STATE_FIELD else ())
+            keep = _decimate(cols["timestamp"], rate, [cols[f] for f in _STATE_FIELD.get(topic, ())])
             cols = {k: (v[keep] if np.ndim(v) else v) for k, v in cols.items()}
         tables[(topic, multi_id)] = cols
     all_params = {k: px4_param_value(k, v) for k, v in params.items()}
