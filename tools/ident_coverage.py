@@ -68,6 +68,10 @@ def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s
     return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, round(delay * cfg.rate_hz) / cfg.rate_hz
 
 
+def _mean(x) -> float | None:
+    return float(np.mean(x)) if len(x) else None
+
+
 def _saturated_fraction(flog) -> float:
     """In-air fraction of actuator_motors samples with some motor at 0 or 1."""
     from px4mix.flightlog import SignalName as S
@@ -113,8 +117,10 @@ def main() -> int:
         for ax in ("roll", "pitch"):
             p = physical_parameters([flog], ax, IdentConfig(loop=Loop.RATE, block_s=6.0))
             ci = p["intervals"]
-            row = {"flight": i, "axis": ax, "saturated_fraction": sat,
-                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t}}
+            row = {"flight": i, "axis": ax, "saturated_fraction": sat, "resolved": p.get("resolved", {}),
+                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t},
+                   # delay + tau: the part of the phase a closed-loop flight pins down (run.py: effective_lag_s)
+                   "effective_lag_s": {"estimate": p.get("effective_lag_s"), "truth": tau_t + delay_t}}
             for k in ("inertia_kgm2", "tau_s", "delay_s"):
                 lo, hi = (ci.get(k) or {}).get("ci95") or (None, None)
                 if p.get(k) is None or lo is None or hi is None:
@@ -132,8 +138,16 @@ def main() -> int:
                    "median_abs_err": float(np.median([r[k]["abs_err"] for r in rows if r[k]["abs_err"] is not None])),
                    "median_ci_width": float(np.median([r[k]["ci95"][1] - r[k]["ci95"][0] for r in rows
                                                        if r[k]["abs_err"] is not None])),
-                   "unresolved": int(sum(r[k]["abs_err"] is None for r in rows))}
+                   "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
+                   # coverage over the estimates ident itself calls resolved (not at a search bound): an interval
+                   # at a bound collapses (every jackknife replicate sits on it) and says nothing
+                   "coverage_resolved": _mean([r[k]["covered"] for r in rows if r["resolved"].get(k, True)]),
+                   "n_flagged_unresolved": int(sum(not r["resolved"].get(k, True) for r in rows))}
                for k in ("inertia_kgm2", "tau_s", "delay_s")}
+    eff = [abs(r["effective_lag_s"]["estimate"] - r["effective_lag_s"]["truth"]) for r in rows
+           if r["effective_lag_s"]["estimate"] is not None]
+    summary["effective_lag_s"] = {"median_abs_err": float(np.median(eff)) if eff else None,
+                                  "max_abs_err": float(np.max(eff)) if eff else None}
     doc = {"simulator": "rotorpy" if args.rotorpy else "px4mix", "n_intervals": len(rows), "summary": summary,
            "wall_s": round(time.perf_counter() - t0, 1), "loadavg": round(os.getloadavg()[0], 1),
            "args": vars(args)}

@@ -27,6 +27,7 @@ def main() -> int:
     ap.add_argument("--loops", default="rate,attitude")
     ap.add_argument("--models", default="arx,narx_poly,narx_net")
     ap.add_argument("--out")
+    ap.add_argument("--mapping", help="CSV column mapping (e.g. acsl) for text logs")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     from px4mix.errors import Px4mixError
@@ -36,7 +37,8 @@ def main() -> int:
 
     rows = []
     for path in args.logs:
-        flog = read_log(path)
+        flog = read_log(path, mapping=args.mapping) if args.mapping and not path.endswith((".ulg", ".bin"))\
+            else read_log(path)
         for loop in args.loops.split(","):
             cfg = IdentConfig(models=tuple(args.models.split(",")), loop=Loop(loop), physical=False,
                               intervals=False)
