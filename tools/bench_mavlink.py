@@ -257,11 +257,19 @@ def _mission_client(listen_port: int, duration_s: float, out_q) -> None:
     conn.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
     conn.mav.command_long_send(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     reached = []
+    seen_armed = False
     t_end = time.perf_counter() + duration_s
     while time.perf_counter() < t_end:
         r = conn.recv_match(blocking=True, timeout=0.5)
-        if r is not None and r.get_type() == "MISSION_ITEM_REACHED":
+        if r is None:
+            continue
+        if r.get_type() == "MISSION_ITEM_REACHED":
             reached.append(r.seq)
+        elif r.get_type() == "HEARTBEAT" and r.get_srcComponent() == 1:
+            armed = bool(r.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+            if seen_armed and not armed:
+                break  # landed and disarmed after RTL: the flight is over
+            seen_armed = seen_armed or armed
     out_q.put({"mission_acked": acked, "items_reached": reached})
 
 
@@ -298,21 +306,155 @@ def bench_mission(args) -> dict:
             stop.set()
 
     with tempfile.TemporaryDirectory() as d:
+        prof = None
+        if args.profile:
+            import cProfile
+            prof = cProfile.Profile(time.process_time)  # CPU time: wall is mostly the shared machine
+            prof.enable()
         c0 = time.process_time()
         rep = serve(backend, _links(api, gcs), clock=make_clock(False, None), duration_s=300.0, stop=stop,
                     on_tick=on_tick, log_store=LogStore(d))
         cpu = time.process_time() - c0
-    for p in procs:
-        p.join(150)
-    res = [q.get(timeout=10) for _ in procs]
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(args.profile)
+    res = [q.get(timeout=150)]  # the ground station ends when it sees the vehicle disarm
+    procs[0].join(10)
+    procs[1].terminate()
+    procs[1].join(10)
     mission = next(r for r in res if "items_reached" in r)
     flight_sim = (state["t_done"] or 0.0) - (state["t_armed"] or 0.0)
     flight_wall = (state.get("wall_done") or 0.0) - (state["wall_armed"] or 0.0)
     return {"mode": "lockstep, mission flying", "session_sim_s": rep.clock.sim_s, "session_wall_s": rep.clock.wall_s,
+            "session_cpu_s": cpu,
             "session_speed_x": rep.clock.speed, "session_speed_per_cpu_s": rep.clock.sim_s / cpu,
             "flight_sim_s": flight_sim, "flight_wall_s": flight_wall,
             "flight_speed_x": flight_sim / flight_wall if flight_wall > 0 else None,
             "mission": mission, "telemetry_sent": int(sum(rep.vehicle.sent.values()))}
+
+
+def _mission_items_int():
+    """MISSION_NE_M as MISSION_ITEM_INT field tuples (seq, frame, command, p1, p2, x, y, z)."""
+    from pymavlink.dialects.v20 import common as m
+
+    from px4mix.mavlink.geo import global_from_ned
+
+    out = []
+    for seq, it in enumerate(MISSION_NE_M):
+        if it is None:
+            out.append((seq, m.MAV_FRAME_MISSION, m.MAV_CMD_DO_CHANGE_SPEED, 1, 3.0, 0, 0, 0))
+        elif it == "loiter":
+            lat, lon, _ = global_from_ned([15, 25, 0])
+            out.append((seq, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_LOITER_TIME, 3.0, 0,
+                        int(round(lat * 1e7)), int(round(lon * 1e7)), 6))
+        elif it == "rtl":
+            out.append((seq, m.MAV_FRAME_MISSION, m.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0))
+        else:
+            lat, lon, _ = global_from_ned([it[0], it[1], 0])
+            cmd = m.MAV_CMD_NAV_TAKEOFF if seq == 0 else m.MAV_CMD_NAV_WAYPOINT
+            out.append((seq, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1.5, int(round(lat * 1e7)),
+                        int(round(lon * 1e7)), it[2]))
+    return out
+
+
+def run_mission_inprocess(physics_rate_hz: float = 500.0, vehicle: str = "sih_quadx", profile: str | None = None):
+    """The `mission` flight with the ground station scripted in the loop's own thread over in-memory links (no
+    sockets, no other process): deterministic, so the vehicle's CPU per simulated second and a digest of the
+    flown trajectory can be compared between code versions. The API link's client parses only what the upload
+    needs; both links' other datagrams are taken off the queue unread (telemetry is still built and packed)."""
+    import hashlib
+    import tempfile
+    import threading
+
+    import numpy as np
+    from pymavlink.dialects.v20 import common as m
+
+    from px4mix.mavlink.logfiles import LogStore
+    from px4mix.mavlink.server import make_clock, serve
+    from px4mix.mavlink.sim_backend import SimBackend
+    from px4mix.mavlink.transport import memory_link_pair
+    from px4mix.sim.scenario import PhysicsConfig
+    from px4mix.vehicle import preset
+
+    api_v, api_c = memory_link_pair("api")
+    gcs_v, gcs_c = memory_link_pair("gcs")
+
+    class Sink:
+        def write(self, data):
+            api_c.send(bytes(data))
+
+    enc = m.MAVLink(Sink(), srcSystem=255, srcComponent=190)
+    dec = m.MAVLink(None)
+    items = _mission_items_int()
+    st = {"phase": "params", "reached": [], "t_armed": None, "t_done": None, "cpu_armed": None}
+    stop = threading.Event()
+
+    def on_tick(veh, t_s):
+        if st["phase"] == "params":
+            for name, value in (("RTL_RETURN_ALT", 10.0), ("RTL_DESCEND_ALT", 5.0), ("NAV_ACC_RAD", 2.0)):
+                enc.param_set_send(1, 1, name.encode(), value, m.MAV_PARAM_TYPE_REAL32)
+            enc.mission_count_send(1, 1, len(items), 0)
+            st["phase"] = "upload"
+        for data, _ in api_c.recv(4096):
+            if st["phase"] == "upload":
+                for r in dec.parse_buffer(data) or []:
+                    if r.get_type() == "MISSION_REQUEST_INT":
+                        seq, frame, cmd, p1, p2, x, y, z = items[r.seq]
+                        enc.mission_item_int_send(1, 1, seq, frame, cmd, int(seq == 0), 1, p1, p2, 0, float("nan"),
+                                                  x, y, z, 0)
+                    elif r.get_type() == "MISSION_ACK":
+                        enc.command_long_send(1, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
+                        enc.command_long_send(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                        st["phase"] = "flying"
+        gcs_c.recv(4096)
+        c = veh.commander
+        if c.armed and st["t_armed"] is None:
+            st["t_armed"], st["cpu_armed"] = t_s, time.process_time()
+        if st["t_armed"] is not None and not c.armed and st["t_done"] is None:
+            st["t_done"], st["cpu_done"] = t_s, time.process_time()
+            stop.set()
+
+    backend = SimBackend(preset(vehicle), physics=PhysicsConfig(rate_hz=physics_rate_hz), record=True)
+    reached = []
+    with tempfile.TemporaryDirectory() as d:
+        store = LogStore(d)
+        prof = None
+        if profile:
+            import cProfile
+            prof = cProfile.Profile(time.process_time)
+            prof.enable()
+        c0, w0 = time.process_time(), time.perf_counter()
+        rep = serve(backend, [api_v, gcs_v], clock=make_clock(False, None), duration_s=300.0, stop=stop,
+                    on_tick=on_tick, log_store=store,
+                    on_start=lambda veh: veh.commander.__setattr__("on_mission_reached", _chain(
+                        veh.commander.on_mission_reached, reached.append)))
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(profile)
+        store.wait()
+    tr = backend.trace_arrays()
+    h = hashlib.sha256()
+    for k in sorted(tr):  # every recorded field, bit for bit
+        h.update(k.encode() + np.ascontiguousarray(tr[k], dtype=np.float64).tobytes())
+    flight_sim = (st["t_done"] or 0.0) - (st["t_armed"] or 0.0)
+    return {"mode": "lockstep in-process, mission flying (memory links)", "session_sim_s": rep.clock.sim_s,
+            "session_cpu_s": cpu, "session_wall_s": wall, "speed_per_cpu_s": rep.clock.sim_s / cpu,
+            "flight_sim_s": flight_sim, "flight_cpu_s": (st.get("cpu_done") or 0.0) - (st["cpu_armed"] or 0.0),
+            "items_reached": reached, "telemetry_sent": int(sum(rep.vehicle.sent.values())),
+            "trace_sha256": h.hexdigest()[:16], "final_pos_ned_m": [float(v) for v in tr["pos_ned_m"][-1]]}
+
+
+def _chain(first, second):
+    def both(*a):
+        if first is not None:
+            first(*a)
+        second(a[0])
+    return both
+
+
+def bench_mission_inprocess(args) -> dict:
+    return run_mission_inprocess(args.physics_rate, args.vehicle, args.profile)
 
 
 def bench_latency(args) -> dict:
@@ -339,17 +481,19 @@ def bench_latency(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["realtime", "lockstep", "latency", "mission", "all"])
+    ap.add_argument("what", choices=["realtime", "lockstep", "latency", "mission", "mission-inprocess", "all"])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds (wall for realtime, simulated for lockstep)")
     ap.add_argument("--flood-hz", type=float, default=0.0, help="realtime: COMMAND_LONG flood rate from a 3rd process")
     ap.add_argument("--n", type=int, default=200, help="latency: number of probes")
     ap.add_argument("--physics-rate", type=float, default=500.0, help="plant RK4 rate (px4mix.sim default 500 Hz)")
     ap.add_argument("--vehicle", default="sih_quadx")
     ap.add_argument("--rt-priority", type=int, help="realtime: SCHED_FIFO priority for the loop (opt-in)")
+    ap.add_argument("--profile", metavar="FILE", help="mission: write a cProfile of the vehicle loop to FILE")
     args = ap.parse_args(argv)
     out = {"date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()}
-    fns = {"realtime": bench_realtime, "lockstep": bench_lockstep, "latency": bench_latency, "mission": bench_mission}
+    fns = {"realtime": bench_realtime, "lockstep": bench_lockstep, "latency": bench_latency, "mission": bench_mission,
+           "mission-inprocess": bench_mission_inprocess}
     for name in (fns if args.what == "all" else [args.what]):
         out[name] = fns[name](args)
     out["loadavg_end"] = os.getloadavg()
