@@ -225,15 +225,16 @@ class Failsafes:
         if not self.fence_enabled:
             return
         p = self.params
-        pos = np.asarray(state.position_ned_m, dtype=float)
-        rel = pos - self.c.home_ned_m
+        n, e, d = (float(v) for v in state.position_ned_m)  # every tick in the air: Python floats, not numpy
+        hn, he, hd = (float(v) for v in self.c.home_ned_m)
         why = ""
         hor, ver = p.get("GF_MAX_HOR_DIST", 0.0), p.get("GF_MAX_VER_DIST", 0.0)
-        if hor > 0 and float(np.hypot(rel[0], rel[1])) > hor:
-            why = f"{np.hypot(rel[0], rel[1]):.1f} m from home > GF_MAX_HOR_DIST {hor:g} m"
-        elif ver > 0 and -rel[2] > ver:
-            why = f"{-rel[2]:.1f} m above home > GF_MAX_VER_DIST {ver:g} m"
-        elif self.fence is not None and self.fence.breached(pos[:2]):
+        dist = math.hypot(n - hn, e - he)
+        if hor > 0 and dist > hor:
+            why = f"{dist:.1f} m from home > GF_MAX_HOR_DIST {hor:g} m"
+        elif ver > 0 and hd - d > ver:
+            why = f"{hd - d:.1f} m above home > GF_MAX_VER_DIST {ver:g} m"
+        elif self.fence is not None and self.fence.breached(np.array([n, e])):
             why = "outside the uploaded fence"
         action = _GF_ACT.get(int(p.get("GF_ACTION", 2)), FailsafeAction.HOLD)
         if why and "fence" not in self._latched:

@@ -36,6 +36,9 @@ class StreamTable:
 
     interval_s: dict[int, float] = field(default_factory=lambda: {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()})
     _next_due: dict[int, float] = field(default_factory=dict)
+    # earliest next due time over all streams: most ticks (250 Hz loop, streams at <= 50 Hz) send nothing, and
+    # comparing one float is the whole of due() for them. -inf = recompute (a stream was set or never sent).
+    _soonest: float = field(default=-math.inf, repr=False)
 
     def set_interval_us(self, msg_id: int, interval_us: float) -> bool:
         """MAVLink semantics: -1 off, 0 default rate, > 0 interval in us. False if the id is not streamable."""
@@ -50,6 +53,7 @@ class StreamTable:
         else:
             self.interval_s[msg_id] = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
         self._next_due.pop(msg_id, None)
+        self._soonest = -math.inf
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -60,14 +64,24 @@ class StreamTable:
         return -1 if iv <= 0 else int(round(iv * 1e6))
 
     def due(self, t_s: float) -> list[int]:
-        """Message ids due at time t_s; schedules each one's next send (no burst after a stall)."""
+        """Message ids due at time t_s; schedules each one's next send (no burst after a stall).
+
+        Intervals are changed through ``set_interval_us``; turning a stream off by writing 0 into ``interval_s``
+        directly also works (tests do), turning one on that way takes effect after the next due stream."""
+        if t_s + 1e-9 < self._soonest:
+            return []
         out = []
+        soonest = math.inf
+        next_due = self._next_due
         for msg_id, iv in self.interval_s.items():
             if iv <= 0:
                 continue
-            nd = self._next_due.get(msg_id)
+            nd = next_due.get(msg_id)
             if nd is None or t_s + 1e-9 >= nd:
                 out.append(msg_id)
                 nxt = (nd if nd is not None else t_s) + iv
-                self._next_due[msg_id] = nxt if nxt > t_s else t_s + iv
+                nd = next_due[msg_id] = nxt if nxt > t_s else t_s + iv
+            if nd < soonest:
+                soonest = nd
+        self._soonest = soonest
         return out

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from px4mix.frames import euler_from_quat, local_ned_to_geodetic, rotate_ned_to_frd
+from px4mix.frames import EARTH_RADIUS_M
 from px4mix.mavlink.backend import BackendState
 from px4mix.mavlink.commander import Commander
 from px4mix.mavlink.modes import FlightMode
@@ -43,6 +43,50 @@ CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAP
 
 _MAV_TYPE_BY_ROTORS = {3: mav.MAV_TYPE_TRICOPTER, 4: mav.MAV_TYPE_QUADROTOR, 6: mav.MAV_TYPE_HEXAROTOR,
                        8: mav.MAV_TYPE_OCTOROTOR}
+
+
+_LAT0, _LON0 = math.radians(HOME_LAT_DEG), math.radians(HOME_LON_DEG)
+_SIN_LAT0, _COS_LAT0 = math.sin(_LAT0), math.cos(_LAT0)
+
+
+def _geodetic(n_m: float, e_m: float, d_m: float) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m AMSL) of a NED point about the SITL home: px4mix.frames.local_ned_to_geodetic's
+    azimuthal-equidistant inverse on Python floats (telemetry builds it up to 100 times a simulated second)."""
+    x, y = n_m / EARTH_RADIUS_M, e_m / EARTH_RADIUS_M
+    c = math.sqrt(x * x + y * y)
+    if c > 1e-15:
+        sc, cc = math.sin(c), math.cos(c)
+        lat = math.asin(max(-1.0, min(1.0, cc * _SIN_LAT0 + x * sc * _COS_LAT0 / c)))
+        lon = _LON0 + math.atan2(y * sc, c * _COS_LAT0 * cc - x * _SIN_LAT0 * sc)
+    else:
+        lat, lon = _LAT0, _LON0
+    return math.degrees(lat), math.degrees(lon), HOME_ALT_AMSL_M - d_m
+
+
+def _euler(q_wxyz) -> tuple[float, float, float]:
+    """ZYX (roll, pitch, yaw) rad of a unit-normalised q_wxyz (px4mix.frames.euler_from_quat on Python floats)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+            math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0)),
+            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _ned_to_frd(q_wxyz, v_ned) -> tuple[float, float, float]:
+    """R(q)^T v: a NED vector in body FRD axes (px4mix.frames.rotate_ned_to_frd on Python floats)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    n2 = w * w + x * x + y * y + z * z
+    w, x, y, z = (v / math.sqrt(n2) for v in (w, x, y, z))
+    a, b, c = (float(v) for v in v_ned)
+    return ((1 - 2 * (y * y + z * z)) * a + 2 * (x * y + w * z) * b + 2 * (x * z - w * y) * c,
+            2 * (x * y - w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z + w * x) * c,
+            2 * (x * z + w * y) * a + 2 * (y * z - w * x) * b + (1 - 2 * (x * x + y * y)) * c)
+
+
+def _i16(x: float) -> int:
+    """round() into int16 range (np.clip on a scalar costs ~10x more)."""
+    return min(max(int(round(x)), -32768), 32767)
 
 
 def pressure_pa_at(alt_amsl_m: float) -> float:
@@ -98,7 +142,7 @@ class TelemetryBuilder:
         home = self.ctx.commander.home_ned_m
         if self._home_cache is None or not np.array_equal(self._home_cache[0], home):
             self._home_cache = (np.array(home, dtype=float), self._geo(home))
-        vals = (lat, lon, alt, euler_from_quat(s.q_wxyz), self._home_cache[1][2])
+        vals = (lat, lon, alt, _euler(s.q_wxyz), self._home_cache[1][2])
         self._cache = (s, vals, s.t_s)
         return vals
 
@@ -113,8 +157,8 @@ class TelemetryBuilder:
         return int(s.t_s * 1e6)
 
     def _geo(self, ned_m) -> tuple[float, float, float]:
-        lat, lon, alt = local_ned_to_geodetic(np.asarray(ned_m, dtype=float), HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_AMSL_M)
-        return float(lat), float(lon), float(alt)
+        n, e, d = (float(v) for v in ned_m)
+        return _geodetic(n, e, d)
 
     def _pwm(self, s: BackendState) -> list[float]:
         cmds = s.motor_commands
@@ -151,7 +195,7 @@ class TelemetryBuilder:
         health = SENSORS | (0 if fs.fence_breached else gf)
         return mav.MAVLink_sys_status_message(
             present, enabled, health, 100, int(round(s.battery_voltage_v * 1000)) & 0xFFFF,
-            int(np.clip(round(s.battery_current_a * 100), -1, 32767)), int(np.clip(round(s.battery_remaining * 100), 0, 100)),
+            min(max(int(round(s.battery_current_a * 100)), -1), 32767), min(max(int(round(s.battery_remaining * 100)), 0), 100),
             0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, s: BackendState):
@@ -177,7 +221,7 @@ class TelemetryBuilder:
         hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
         return mav.MAVLink_global_position_int_message(
             self._boot_ms(s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round((alt - home_alt) * 1000)), *(int(np.clip(round(x * 100), -32768, 32767)) for x in v), hdg)
+            int(round((alt - home_alt) * 1000)), _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), hdg)
 
     def home_position(self, s: BackendState):
         h = self.ctx.commander.home_ned_m
@@ -187,7 +231,7 @@ class TelemetryBuilder:
 
     def highres_imu(self, s: BackendState):
         a, w = s.specific_force_frd_mps2, s.angular_velocity_frd_radps
-        m = rotate_ned_to_frd(s.q_wxyz, MAG_NED_GAUSS)
+        m = _ned_to_frd(s.q_wxyz, MAG_NED_GAUSS)
         alt = self._derived(s)[2]
         return mav.MAVLink_highres_imu_message(self._usec(s), a[0], a[1], a[2], w[0], w[1], w[2], m[0], m[1], m[2],
                                                pressure_pa_at(alt) / 100.0, 0.0, alt, 25.0, 0x1FFF, 0)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -53,6 +54,47 @@ class VehicleStats:
     handled: collections.Counter = field(default_factory=collections.Counter)
     command_results: collections.Counter = field(default_factory=collections.Counter)
     sent: collections.Counter = field(default_factory=collections.Counter)
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC16 = struct.Struct("<H")
+try:
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # what pymavlink itself uses when it is installed
+except ImportError:  # pragma: no cover - pymavlink's pure-Python CRC then
+    _mcrf4xx = None
+
+
+def _capture_payload(mav_, crc_extra, payload, force_mavlink1=False):
+    return crc_extra, payload
+
+
+def _payload_of(msg) -> tuple[bytes, bytes]:
+    """(crc_extra byte, payload with MAVLink 2's trailing zeros cut) of a message, packed once however many
+    links send it: pymavlink's own field packing (the message's ``pack`` with its ``_pack`` step intercepted)."""
+    cached = msg.__dict__.get("_pxm_payload")
+    if cached is None:
+        msg._pack = _capture_payload
+        try:
+            crc_extra, payload = msg.pack(None)
+        finally:
+            del msg._pack
+        cached = msg._pxm_payload = (bytes((crc_extra,)), payload.rstrip(b"\0") or payload[:1])
+    return cached
+
+
+def frame_v2(encoder: mav.MAVLink, msg) -> bytes:
+    """The unsigned MAVLink 2 frame pymavlink's ``encoder.send(msg)`` would write, advancing its sequence number
+    the same way: header + payload + CRC-16/MCRF4XX with the message's CRC extra (tested byte for byte)."""
+    crc_extra, payload = _payload_of(msg)
+    msg_id = msg._header.msgId
+    seq = encoder.seq
+    body = _HEADER_V2.pack(253, len(payload), 0, 0, seq, encoder.srcSystem, encoder.srcComponent, msg_id & 0xFFFF,
+                           msg_id >> 16) + payload
+    frame = body + _CRC16.pack(_mcrf4xx(body[1:] + crc_extra, 0xFFFF))
+    encoder.seq = (seq + 1) % 256
+    encoder.total_packets_sent += 1
+    encoder.total_bytes_sent += len(frame)
+    return frame
 
 
 class _Sink:
@@ -221,14 +263,22 @@ class MavlinkVehicle(NavigationCommands):
 
     # --- send ------------------------------------------------------------------------------------------------
 
+    @property
+    def _fast_frames(self) -> bool:
+        return self.signer is None and self.recorder is None and _mcrf4xx is not None
+
     def _send(self, ls: _LinkState, msg, peer: Peer | None) -> None:
         try:
-            ls.encoder.send(msg)
+            if self._fast_frames:
+                data = frame_v2(ls.encoder, msg)
+            else:  # signing or a recorder (it reads the frame back from the message): pymavlink packs
+                ls.encoder.send(msg)
+                data = ls.sink.last
         except Exception as e:  # a value out of a field's range: a bug, but never worth stopping the loop
             self.stats.internal_errors += 1
             log.warning("cannot pack %s: %s", msg.get_type(), e)
             return
-        ls.link.send(ls.sink.last, peer)
+        ls.link.send(data, peer)
         self.stats.sent[msg.get_type()] += 1
         if self.recorder is not None:
             self.recorder(self._t_s, "tx", msg)
