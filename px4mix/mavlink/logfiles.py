@@ -91,11 +91,10 @@ class LogStore:
     def update(self, vehicle, t_s: float) -> None:
         if vehicle.commander.armed and not self._armed:
             self._armed = True
-            trace = getattr(vehicle.backend, "trace", None)
-            if trace is not None and not self.keep_trace:
-                for v in trace.values():
-                    v.clear()
-            self._start_index = len(trace["t_s"]) if trace else 0
+            backend = vehicle.backend
+            if hasattr(backend, "clear_trace") and not self.keep_trace:
+                backend.clear_trace()
+            self._start_index = getattr(backend, "trace_length", 0)
             self._start_wall = int(time.time())
         self._pump(vehicle)
 

@@ -35,7 +35,7 @@ from px4mix.sim.effects import Effect, check_effect_list
 from px4mix.sim.mixer_px4 import Px4Mixer
 from px4mix.sim.plant import Plant
 from px4mix.sim.scenario import PhysicsConfig
-from px4mix.sim.simulator import TRACE_FIELDS, _mixer_states
+from px4mix.sim.simulator import _mixer_states
 from px4mix.vehicle import VehicleDescription
 
 # PX4 parameter -> ControllerGains field (and a unit conversion) that PARAM_SET applies to the running cascade
@@ -46,6 +46,13 @@ GAIN_PARAMS = {
 }
 ATT_GAIN_PARAMS = {"MC_ROLL_P": 0, "MC_PITCH_P": 1, "MC_YAW_P": 2}
 MIXER_KIND_CODE = {MixerKind.PX4: 0, MixerKind.MODEL: 1, MixerKind.C: 2}
+
+
+# what _record keeps per controller step, in px4mix.sim's trace names (setpoint_norm, motor_demand derived)
+_RECORD_ARRAYS = ("pos_ned_m", "vel_ned_mps", "acc_ned_mps2", "q_wxyz", "omega_frd_radps", "omega_dot_frd_radps2",
+                  "specific_force_frd_mps2", "wrench_sp", "esc_cmd", "thrust_n", "rotor_speed_radps", "ge_ratio",
+                  "wind_ned_mps", "pos_sp_ned_m")
+_RECORD_SCALARS = ("t_s", "voltage_v", "current_a", "soc", "contact", "landed", "armed", "yaw_sp_rad", "mass_kg")
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -97,7 +104,8 @@ class SimBackend:
         self.wrench_sp = np.zeros((1, 4))
         self.pos_sp = self.plant.pos.copy()
         self.yaw_sp = 0.0
-        self.trace: dict[str, list] = {k: [] for k in TRACE_FIELDS} | {"t_s": []}
+        self._rows: list[np.ndarray] = []
+        self._widths: list[int] | None = None
 
     def set_armed(self, armed: bool) -> None:
         self.armed = bool(armed)
@@ -242,24 +250,40 @@ class SimBackend:
             self._record(x)
 
     def _record(self, x: np.ndarray) -> None:
-        p, tr = self.plant, self.trace
-        tr["t_s"].append(self.t_s)
-        for key, val in (("pos_ned_m", p.pos), ("vel_ned_mps", p.vel), ("acc_ned_mps2", p.acc_ned), ("q_wxyz", p.q),
-                         ("omega_frd_radps", p.omega), ("omega_dot_frd_radps2", p.omega_dot),
-                         ("specific_force_frd_mps2", p.specific_force_frd), ("wrench_sp", self.wrench_sp),
-                         ("esc_cmd", x), ("thrust_n", p.thrust), ("rotor_speed_radps", p.rotor_speed),
-                         ("ge_ratio", p.ge_ratio), ("wind_ned_mps", p.wind), ("pos_sp_ned_m", self.pos_sp)):
-            tr[key].append(np.array(val[0], dtype=float))
-        for key, val in (("voltage_v", p.voltage[0]), ("current_a", p.current[0]), ("soc", p.soc[0]),
-                         ("contact", p.contact[0]), ("landed", p.contact[0]), ("armed", self.armed),
-                         ("yaw_sp_rad", self.yaw_sp), ("mass_kg", p.mass[0])):
-            tr[key].append(float(val))
+        """One trace row per controller step: the _RECORD_ARRAYS of vehicle 0 then the _RECORD_SCALARS, one
+        concatenate (the trace is split into fields only when read)."""
+        p = self.plant
+        self._rows.append(np.concatenate((
+            p.pos[0], p.vel[0], p.acc_ned[0], p.q[0], p.omega[0], p.omega_dot[0], p.specific_force_frd[0],
+            self.wrench_sp[0], x[0], p.thrust[0], p.rotor_speed[0], p.ge_ratio[0], p.wind[0], self.pos_sp[0],
+            (self.t_s, p.voltage[0], p.current[0], p.soc[0], p.contact[0], p.contact[0], self.armed, self.yaw_sp,
+             p.mass[0]))))
+        if self._widths is None:
+            self._widths = [len(a[0]) for a in (p.pos, p.vel, p.acc_ned, p.q, p.omega, p.omega_dot,
+                                                p.specific_force_frd, self.wrench_sp, x, p.thrust, p.rotor_speed,
+                                                p.ge_ratio, p.wind, self.pos_sp)]
+
+    @property
+    def trace_length(self) -> int:
+        return len(self._rows)
+
+    def clear_trace(self) -> None:
+        self._rows.clear()
 
     def trace_arrays(self) -> dict[str, np.ndarray]:
         """The recorded trace in px4mix.sim's format (t_s (N,), others (N, k)); setpoint_norm/motor_demand derived."""
         from px4mix.sim.motors import thrust_curve
 
-        out = {k: np.asarray(v, dtype=float) for k, v in self.trace.items() if v}
+        if not self._rows:
+            return {}
+        rows = np.array(self._rows, dtype=float)
+        out, j = {}, 0
+        for key, w in zip(_RECORD_ARRAYS, self._widths):
+            out[key] = rows[:, j:j + w].copy()
+            j += w
+        for key in _RECORD_SCALARS:
+            out[key] = rows[:, j].copy()
+            j += 1
         if "wrench_sp" in out:
             out["setpoint_norm"] = self.px4_mixer.normalise(np.nan_to_num(out["wrench_sp"]))
             out["motor_demand"] = thrust_curve(out["esc_cmd"], self.vehicle.thr_mdl_fac)
