@@ -182,25 +182,37 @@ class RigidBody:
             dr = ez - (j20 * gx + j21 * gy + j22 * gz)
             return (dvx, dvy, dvz, dw, dx, dy, dz, dp, dq, dr)
 
-        y1 = vel[0].tolist() + q[0].tolist() + omega[0].tolist()
+        # the RK4 stages written out per component (the same operations, in the same order, as the former
+        # list comprehensions over [vel, q, omega]: bit-identical, without building 8 lists a step)
+        v0, v1, v2 = vel[0].tolist()
+        w, x, y, z = q[0].tolist()
+        p, q_, r = omega[0].tolist()
         hh = 0.5 * h
-        k1 = deriv(*y1[3:])
-        y2 = [a + hh * b for a, b in zip(y1, k1)]
-        k2 = deriv(*y2[3:])
-        y3 = [a + hh * b for a, b in zip(y1, k2)]
-        k3 = deriv(*y3[3:])
-        y4 = [a + h * b for a, b in zip(y1, k3)]
-        k4 = deriv(*y4[3:])
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9 = deriv(w, x, y, z, p, q_, r)
+        s0, s1, s2 = v0 + hh * a0, v1 + hh * a1, v2 + hh * a2
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9 = deriv(w + hh * a3, x + hh * a4, y + hh * a5, z + hh * a6,
+                                                       p + hh * a7, q_ + hh * a8, r + hh * a9)
+        t0, t1, t2 = v0 + hh * b0, v1 + hh * b1, v2 + hh * b2
+        c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = deriv(w + hh * b3, x + hh * b4, y + hh * b5, z + hh * b6,
+                                                       p + hh * b7, q_ + hh * b8, r + hh * b9)
+        u0, u1, u2 = v0 + h * c0, v1 + h * c1, v2 + h * c2
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9 = deriv(w + h * c3, x + h * c4, y + h * c5, z + h * c6,
+                                                       p + h * c7, q_ + h * c8, r + h * c9)
         h6 = h / 6.0
-        yn = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(y1, k1, k2, k3, k4)]
         px, py, pz = pos[0].tolist()
-        pos_new = np.array([[px + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),
-                             py + h6 * (y1[1] + 2.0 * (y2[1] + y3[1]) + y4[1]),
-                             pz + h6 * (y1[2] + 2.0 * (y2[2] + y3[2]) + y4[2])]])
-        w, x, y, z = yn[3:7]
+        pos_new = np.array([[px + h6 * (v0 + 2.0 * (s0 + t0) + u0),
+                             py + h6 * (v1 + 2.0 * (s1 + t1) + u1),
+                             pz + h6 * (v2 + 2.0 * (s2 + t2) + u2)]])
+        vel_new = np.array([[v0 + h6 * (a0 + 2.0 * (b0 + c0) + d0), v1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
+                             v2 + h6 * (a2 + 2.0 * (b2 + c2) + d2)]])
+        w = w + h6 * (a3 + 2.0 * (b3 + c3) + d3)
+        x = x + h6 * (a4 + 2.0 * (b4 + c4) + d4)
+        y = y + h6 * (a5 + 2.0 * (b5 + c5) + d5)
+        z = z + h6 * (a6 + 2.0 * (b6 + c6) + d6)
+        omega_new = np.array([[p + h6 * (a7 + 2.0 * (b7 + c7) + d7), q_ + h6 * (a8 + 2.0 * (b8 + c8) + d8),
+                               r + h6 * (a9 + 2.0 * (b9 + c9) + d9)]])
         inv_n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        return (pos_new, np.array([yn[0:3]]), np.array([[w * inv_n, x * inv_n, y * inv_n, z * inv_n]]),
-                np.array([yn[7:10]]))
+        return pos_new, vel_new, np.array([[w * inv_n, x * inv_n, y * inv_n, z * inv_n]]), omega_new
 
     def _scaled(self, hh: float):
         if self._scaled_for != hh:
