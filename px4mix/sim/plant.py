@@ -234,6 +234,7 @@ class Plant:
         self.bat_r, self.bat_cap, self.bat_eff, self.bat_exp = bat_r, bat_cap, bat_eff, bat_exp
         self._all_bat = bool(bat_on.all())
         self._eff = np.where(bat_on, bat_eff, DEFAULT_BATTERY_EFFICIENCY) if self.any_bat else DEFAULT_BATTERY_EFFICIENCY
+        self._eff0 = float(np.reshape(self._eff, -1)[0])  # vehicle 0's, for _battery_one every period
         self.alpha = np.exp(-self.dt / np.maximum(tau, 1e-6))[:, None]
         self.eta_total = eta * tscale[:, None]
         self._eta_is_one = bool(np.all(self.eta_total == 1.0))
@@ -428,7 +429,7 @@ class Plant:
         for t in self.thrust_avail[0].tolist():
             t = max(t, 0.0)
             power += t * math.sqrt(t) * k
-        power /= float(np.reshape(self._eff, -1)[0])
+        power /= self._eff0
         if self.any_bat:  # the effect is on: B = 1 means every vehicle has it
             soc = max(float(self.soc[0]) - float(self.current[0]) * period_s / float(self.bat_cap[0]), 0.0)
             ocv = self.v.battery.n_cells * float(np.interp(min(max(soc, 0.0), 1.0), bat.OCV_SOC, bat.OCV_CELL_V))
