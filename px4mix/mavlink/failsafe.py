@@ -67,7 +67,10 @@ class BatteryEstimator:
     def update(self, current_a: float, dt_s: float) -> float:
         if math.isfinite(current_a) and current_a > 0:
             self.used_mah += current_a * dt_s / 3.6
-        return self.remaining
+        self.last_remaining = r = self.remaining
+        return r
+
+    last_remaining = 1.0  # what the last update() returned (the vehicle's telemetry reads it once a tick)
 
     @property
     def remaining(self) -> float:
@@ -76,6 +79,7 @@ class BatteryEstimator:
 
     def reset(self) -> None:
         self.used_mah = 0.0
+        self.last_remaining = self.remaining
 
 
 def _point_in_polygon(p_ne, poly_ne: np.ndarray) -> bool:
@@ -166,8 +170,9 @@ class Failsafes:
 
     def update(self, state, t_s: float, dt_s: float) -> None:
         p = self.params
+        rem = None
         if self.battery is not None:
-            state.battery_remaining = self.battery.update(state.battery_current_a, dt_s)
+            state.battery_remaining = rem = self.battery.update(state.battery_current_a, dt_s)
         self._check_crash(state, t_s)
         if not self.c.armed:
             self._latched.discard("dll")
@@ -182,8 +187,8 @@ class Failsafes:
             lost = t_s - self.manual_s > p.get("COM_RC_LOSS_T", 0.5)
             self._edge("rcl", lost, t_s, _NAV_ACT.get(int(p.get("NAV_RCL_ACT", 2)), FailsafeAction.RTL),
                        "Manual control lost", "Manual control regained")
-        if self.battery is not None:
-            self._check_battery(t_s)
+        if rem is not None:
+            self._check_battery(t_s, rem)
         if self.c.in_air:
             self._check_fence(state, t_s)
 
@@ -205,9 +210,8 @@ class Failsafes:
         log.info("failsafe %s at t=%.2f s: %s", key, t_s, action.value)
         self.c.failsafe_action(action)
 
-    def _check_battery(self, t_s: float) -> None:
+    def _check_battery(self, t_s: float, rem: float) -> None:
         p = self.params
-        rem = self.battery.remaining
         act = int(p.get("COM_LOW_BAT_ACT", 0))
         if rem <= p.get("BAT_EMERGEN_THR", 0.05) and "bat_emergency" not in self._latched:
             self._latched |= {"bat_emergency", "bat_critical", "bat_low"}

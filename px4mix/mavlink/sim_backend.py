@@ -55,6 +55,12 @@ _RECORD_ARRAYS = ("pos_ned_m", "vel_ned_mps", "acc_ned_mps2", "q_wxyz", "omega_f
 _RECORD_SCALARS = ("t_s", "voltage_v", "current_a", "soc", "contact", "landed", "armed", "yaw_sp_rad", "mass_kg")
 
 
+_ZERO1 = np.zeros(1)  # read-only inputs of the cascade (no collective excitation), never written
+_ZERO1.flags.writeable = False
+_TRUE1, _FALSE1 = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+_TRUE1.flags.writeable = _FALSE1.flags.writeable = False
+
+
 def _unit(x: np.ndarray) -> np.ndarray:
     """NaN -> 0, then clipped to [0, 1] (cheaper than nan_to_num + clip on 4-element arrays)."""
     x = np.where(x == x, x, 0.0)
@@ -224,7 +230,7 @@ class SimBackend:
             pos_sp, vel_ff, acc_ff, yaw, rate_exc = self._cascade_inputs(sp)
             self.pos_sp, self.yaw_sp = pos_sp, yaw
             W = c.update(p.pos, p.vel, p.R_flat, p.omega, pos_sp, vel_ff, acc_ff, np.array([yaw]), rate_exc,
-                         np.zeros(1), contact)
+                         _ZERO1, contact)
             self.wrench_sp = W
             if self.mixer is self.px4_mixer:
                 x = self.px4_mixer.mix_batch(W)
@@ -236,7 +242,8 @@ class SimBackend:
                 x = np.zeros((1, n))
                 c.vel_int[:] = 0.0
                 c.rate_int[:] = 0.0
-            c.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
+            # np.any((x >= 0.999) | (x <= 1e-3), axis=1) for the one vehicle, on Python floats
+            c.saturated = _TRUE1 if any(v >= 0.999 or v <= 1e-3 for v in x[0].tolist()) else _FALSE1
         # as simulate_batch: aerodynamics (and gust noise) refreshed once per controller period, ESC command held
         # over the physics sub-steps, then the period closed (accelerations, specific force, battery)
         noise = self.rng.standard_normal((1, 3)) if p.any_wind else None

@@ -242,8 +242,8 @@ class MavlinkVehicle(NavigationCommands):
         self._state = self.backend.state()
         self._state.armed = self.commander.armed
         battery = self.commander.failsafes.battery
-        if battery is not None:
-            self._state.battery_remaining = battery.remaining
+        if battery is not None:  # the estimate of commander.update above (nothing changes it in between)
+            self._state.battery_remaining = battery.last_remaining
         if (self.commander.mode, self.commander.armed) != before:
             self._broadcast(mav.MAVLINK_MSG_ID_HEARTBEAT)
 
