@@ -116,6 +116,10 @@ class Commander:
             return _denied("Arming denied: not landed")
         if self.mode == FlightMode.MISSION and self.mission.state == MissionState.NO_MISSION:
             return _denied("Arming denied: no mission uploaded")
+        if self.mode == FlightMode.MISSION:
+            why = self.mission_infeasible(state.position_ned_m)  # home will be here
+            if why:
+                return _denied(f"Arming denied: mission invalid: {why}")
         if self.mode == FlightMode.OFFBOARD and not self._offboard_alive(t_s):
             return _denied("Arming denied: offboard setpoints not streaming")
         self.armed = True
@@ -151,6 +155,9 @@ class Commander:
         if mode == FlightMode.MISSION:
             if self.mission.state == MissionState.NO_MISSION:
                 return _denied("Switching to mission rejected: no mission uploaded")
+            why = self.mission_infeasible(self.home_ned_m if self.armed else state.position_ned_m)
+            if why:
+                return _denied(f"Switching to mission rejected: {why}")
             self._switch(FlightMode.MISSION)
             if self.armed:
                 self.mission.activate(state, self.home_ned_m, t_s)
@@ -165,6 +172,14 @@ class Commander:
             self.manual.enter(mode, state)
         self._switch(mode)
         return ACCEPTED
+
+    def mission_infeasible(self, home_ned_m) -> str | None:
+        """Why PX4's feasibility checker rejects the stored mission with this home (None: feasible)."""
+        from px4mix.mavlink.feasibility import check_mission
+
+        return check_mission(self.mission.items, home_ned_m=home_ned_m,
+                             landed=self.landed_state == LandedState.ON_GROUND, params=self.params,
+                             fence=self.failsafes.fence)
 
     def return_to_launch(self, state: BackendState, t_s: float) -> CommandOutcome:
         if not self.armed:

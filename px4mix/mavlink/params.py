@@ -37,9 +37,11 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
     "COM_DISARM_LAND": 2.0,  # s on the ground before auto-disarm after landing
     "COM_DISARM_PRFLT": 10.0,  # s armed on the ground without takeoff before auto-disarm (< 0 off)
     # navigator: mission, RTL (navigator/mission_params.c, rtl_params.c; PX4 v1.15 defaults)
-    "NAV_ACC_RAD": 10.0,  # m, default waypoint acceptance radius
+    "NAV_ACC_RAD": 2.0,  # m, default waypoint acceptance radius (PX4's multicopter default, rc.mc_defaults)
     "NAV_MC_ALT_RAD": 0.8,  # m, altitude acceptance
     "MIS_YAW_ERR": 12.0,  # deg, heading acceptance at a waypoint with a yaw
+    "MIS_DIST_1WP": 900.0,  # m: a mission whose first waypoint is farther from home is rejected (0 = off)
+    "MIS_TKO_LAND_REQ": 0,  # 0 none, 1 takeoff item required, 2 land item, 3 both, 4 both or neither
     "RTL_RETURN_ALT": 60.0,  # m above the destination
     "RTL_DESCEND_ALT": 30.0,  # m above the destination before the landing
     "RTL_LAND_DELAY": 0.0,  # s hovering at RTL_DESCEND_ALT before landing; < 0 hover forever
@@ -55,6 +57,14 @@ FLIGHT_PARAM_DEFAULTS: dict[str, float] = {
     "MPC_MAN_TILT_MAX": 35.0,  # deg
     "MPC_MAN_Y_MAX": 150.0,  # deg/s
     "MPC_THR_MAX": 1.0,
+    # ACRO (mc_rate_control_params.c): full-stick body rates and the sticks' expo / superexpo shaping
+    "MC_ACRO_R_MAX": 720.0,  # deg/s
+    "MC_ACRO_P_MAX": 720.0,  # deg/s
+    "MC_ACRO_Y_MAX": 540.0,  # deg/s
+    "MC_ACRO_EXPO": 0.69,
+    "MC_ACRO_EXPO_Y": 0.69,
+    "MC_ACRO_SUPEXPO": 0.7,
+    "MC_ACRO_SUPEXPOY": 0.7,
     # failsafes (commander_params.c, battery_params.c, geofence_params.c)
     "NAV_DLL_ACT": 0,  # data-link loss: 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
     "COM_DL_LOSS_T": 10.0,  # s

@@ -180,6 +180,9 @@ class NavigationCommands:
         c = self.commander
         if mission_type == MissionType.MISSION:
             c.mission.set_items(items, current)
+            why = c.mission_infeasible(c.home_ned_m if c.armed else self._state.position_ned_m) if items else None
+            if why:  # accepted on the wire, announced, and refused when started (PX4 navigator)
+                self.notify(Severity.CRITICAL, why)
         elif mission_type == MissionType.FENCE:
             c.failsafes.set_fence(items)
         else:
