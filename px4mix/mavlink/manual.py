@@ -10,7 +10,10 @@ MANUAL_CONTROL: x pitch stick (forward +), y roll stick (right +), r yaw stick, 
   g tan(tilt) on top of the current velocity (the velocity loop adds nothing), altitude as in POSCTL.
 * STABILIZED / MANUAL (a multicopter's MANUAL is stabilised): attitude from the sticks, collective thrust
   from the throttle (MPC_THR_HOVER at centre, MPC_THR_CURVE 0).
-On the ground the vehicle idles until the throttle rises above 65 % (POSCTL, ALTCTL) or 10 % (STABILIZED).
+* ACRO (mc_rate_control): body rates from the sticks, roll y, pitch -x, yaw r, each through PX4's superexpo
+  (MC_ACRO_EXPO / _SUPEXPO, _Y for yaw) times MC_ACRO_R_MAX / _P_MAX / _Y_MAX; collective thrust = throttle;
+  no deadzone and no self-levelling (centred sticks hold the attitude, not level).
+On the ground the vehicle idles until the throttle rises above 65 % (POSCTL, ALTCTL) or 10 % (STABILIZED, ACRO).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import math
 import numpy as np
 
 from px4mix.frames import quat_from_euler
-from px4mix.mavlink.backend import AttitudeSetpoint, IdleSetpoint, PositionSetpoint
+from px4mix.mavlink.backend import AttitudeSetpoint, IdleSetpoint, PositionSetpoint, RatesSetpoint
 from px4mix.mavlink.modes import FlightMode
 
 GRAVITY = 9.80665
@@ -30,6 +33,14 @@ def _dz(v: float, dz: float) -> float:
     if abs(v) <= dz:
         return 0.0
     return math.copysign((abs(v) - dz) / (1.0 - dz), v)
+
+
+def superexpo(v: float, expo: float, superexpo_: float) -> float:
+    """PX4 math::superexpo on a stick value in [-1, 1]: expo (1 - e) v + e v^3, then / (1 - |v| g) (1 - g)."""
+    v = min(max(v, -1.0), 1.0)
+    e = min(max(expo, 0.0), 1.0)
+    g = min(max(superexpo_, 0.0), 0.99)
+    return ((1.0 - e) * v + e * v * v * v) * (1.0 - g) / (1.0 - abs(v) * g)
 
 
 class ManualControl:
@@ -64,6 +75,15 @@ class ManualControl:
         p = self.params
         dz = p.get("MAN_DEADZONE", 0.1)
         x, y, thr, r = self.sticks
+        if mode == FlightMode.ACRO:
+            if landed and thr < 0.1:
+                return IdleSetpoint()
+            e, g = p.get("MC_ACRO_EXPO", 0.69), p.get("MC_ACRO_SUPEXPO", 0.7)
+            rates = (math.radians(p.get("MC_ACRO_R_MAX", 720.0)) * superexpo(y, e, g),
+                     math.radians(p.get("MC_ACRO_P_MAX", 720.0)) * superexpo(-x, e, g),
+                     math.radians(p.get("MC_ACRO_Y_MAX", 540.0)) * superexpo(
+                         r, p.get("MC_ACRO_EXPO_Y", 0.69), p.get("MC_ACRO_SUPEXPOY", 0.7)))
+            return RatesSetpoint(rates, float(min(max(thr, 0.0), 1.0)))
         x, y, r = _dz(x, dz), _dz(y, dz), _dz(r, dz)
         climb = _dz(2.0 * thr - 1.0, dz)  # -1 .. 1, centre = hold
         takeoff_thr = 0.1 if mode in (FlightMode.STABILIZED, FlightMode.MANUAL) else 0.65

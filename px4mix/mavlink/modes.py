@@ -38,6 +38,7 @@ class FlightMode(enum.Enum):
 
     MANUAL = (Px4MainMode.MANUAL, Px4AutoSubMode.NONE)
     STABILIZED = (Px4MainMode.STABILIZED, Px4AutoSubMode.NONE)
+    ACRO = (Px4MainMode.ACRO, Px4AutoSubMode.NONE)
     ALTCTL = (Px4MainMode.ALTCTL, Px4AutoSubMode.NONE)
     POSCTL = (Px4MainMode.POSCTL, Px4AutoSubMode.NONE)
     HOLD = (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
@@ -55,7 +56,7 @@ class FlightMode(enum.Enum):
     @property
     def is_manual(self) -> bool:
         """Modes flown from MANUAL_CONTROL sticks (PX4 manual_control_setpoint)."""
-        return self in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL)
+        return self in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ACRO, FlightMode.ALTCTL, FlightMode.POSCTL)
 
     @property
     def custom_mode(self) -> int:

@@ -176,7 +176,7 @@ class TelemetryBuilder:
             base |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
         elif c.mode in (FlightMode.OFFBOARD, FlightMode.ORBIT):
             base |= mav.MAV_MODE_FLAG_GUIDED_ENABLED
-        if c.mode in (FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.STABILIZED, FlightMode.MANUAL):
+        if c.mode.is_manual:
             base |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if c.armed:
             base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
