@@ -88,7 +88,9 @@ class Px4Mixer:
         s = self.normalise(np.atleast_2d(wrench_sp))
         col = self.mix_n
         full = s @ col.T
-        if full.min() >= 0.0 and full.max() <= 1.0:  # nothing saturates: every desaturation step is a no-op
+        # nothing saturates: every desaturation step is a no-op (one vehicle: min/max on Python floats)
+        vals = full[0].tolist() if full.shape[0] == 1 else None
+        if (min(vals) >= 0.0 and max(vals) <= 1.0) if vals is not None else (full.min() >= 0.0 and full.max() <= 1.0):
             return full
         t_vec, r_vec, p_vec, y_vec = col[:, 0], col[:, 1], col[:, 2], col[:, 3]
         if self.airmode == 2:
