@@ -240,8 +240,8 @@ class Failsafes:
             why = f"{hd - d:.1f} m above home > GF_MAX_VER_DIST {ver:g} m"
         elif self.fence is not None and self.fence.breached(np.array([n, e])):
             why = "outside the uploaded fence"
-        action = _GF_ACT.get(int(p.get("GF_ACTION", 2)), FailsafeAction.HOLD)
         if why and "fence" not in self._latched:
+            action = _GF_ACT.get(int(p.get("GF_ACTION", 2)), FailsafeAction.HOLD)
             self._latched.add("fence")
             self._act(t_s, "fence", action, f"Geofence breached ({why})")
         elif not why and "fence" in self._latched:

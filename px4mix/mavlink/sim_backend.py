@@ -182,11 +182,10 @@ class SimBackend:
         p, c = self.plant, self.ctrl
         pos, vel = p.pos, p.vel
         zero3 = np.zeros((1, 3))
-        if isinstance(sp, PositionSetpoint):
-            pos_sp = np.array([sp.position_ned_m], dtype=float)
-            pos_sp = np.where(pos_sp == pos_sp, pos_sp, pos)  # NaN axes: velocity-controlled
-            vel_ff = np.array([[v if v == v else 0.0 for v in sp.velocity_ned_mps]])
-            acc_ff = np.array([[a if a == a else 0.0 for a in sp.acceleration_ned_mps2]])
+        if isinstance(sp, PositionSetpoint):  # every tick of the auto modes: Python floats, one array each
+            pos_sp = np.array([[float(v) if v == v else p_ for v, p_ in zip(sp.position_ned_m, pos[0].tolist())]])
+            vel_ff = np.array([[v if v == v else 0.0 for v in sp.velocity_ned_mps]])  # NaN axes: velocity-
+            acc_ff = np.array([[a if a == a else 0.0 for a in sp.acceleration_ned_mps2]])  # controlled
             yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.yaw_sp
             return pos_sp, vel_ff, acc_ff, yaw, zero3
         if isinstance(sp, AttitudeSetpoint):
