@@ -13,6 +13,7 @@ FTP is read-only: list, open, read, burst read, CRC32, sessions; writes are refu
 from __future__ import annotations
 
 import collections
+import functools
 import logging
 import struct
 import threading
@@ -84,6 +85,7 @@ class LogStore:
         self._start_wall = 0
         self._queues: dict = {}  # (link id, peer) -> deque of messages to send
         self._sessions: dict[int, bytes] = {}
+        self._bytes: dict[int, tuple] = {}  # log id -> (path, content) of finished logs
         self.errors: list[str] = []
 
     # --- recording -----------------------------------------------------------------------------------------
@@ -138,6 +140,15 @@ class LogStore:
             th.join(timeout_s)
         self._threads = [th for th in self._threads if th.is_alive()]
 
+    def _content(self, e: LogEntry) -> bytes:
+        """A log's bytes, read once (a finished log never changes; a download asks for many ranges of it)."""
+        cached = self._bytes.get(e.id)
+        if cached is None or cached[0] != e.path:
+            while len(self._bytes) >= 2:  # the two most recently read logs only (a long session makes many)
+                self._bytes.pop(next(iter(self._bytes)))
+            cached = self._bytes[e.id] = (e.path, e.path.read_bytes())
+        return cached[1]
+
     def entry(self, log_id: int) -> LogEntry | None:
         with self._lock:
             return next((e for e in self.entries if e.id == log_id), None)
@@ -189,20 +200,25 @@ class LogStore:
         if e is None:
             q.append((ls, mav.MAVLink_log_data_message(int(m.id) & 0xFFFF, int(m.ofs), 0, [0] * LOG_DATA_LEN)))
             return
-        data = e.path.read_bytes()
+        data = self._content(e)
         start, stop = int(m.ofs), min(len(data), int(m.ofs) + int(m.count))
         if start >= stop:
             q.append((ls, mav.MAVLink_log_data_message(e.id, start, 0, [0] * LOG_DATA_LEN)))
             return
-        for ofs in range(start, stop, LOG_DATA_LEN):
+
+        def chunk_message(ofs: int, log_id: int = e.id):
             chunk = data[ofs:min(stop, ofs + LOG_DATA_LEN)]
-            q.append((ls, mav.MAVLink_log_data_message(e.id, ofs, len(chunk), list(chunk) + [0] * (LOG_DATA_LEN - len(chunk)))))
+            return mav.MAVLink_log_data_message(log_id, ofs, len(chunk), list(chunk) + [0] * (LOG_DATA_LEN - len(chunk)))
+
+        # built when sent (LOG_DATA_PER_TICK a tick), not all at the request: a 3 MB log is 33,000 messages
+        q.extend((ls, functools.partial(chunk_message, ofs)) for ofs in range(start, stop, LOG_DATA_LEN))
 
     def _on_erase(self) -> None:
         with self._lock:
             for e in self.entries:
                 e.path.unlink(missing_ok=True)
             self.entries.clear()
+            self._bytes.clear()
 
     # --- FTP ---------------------------------------------------------------------------------------------
 
@@ -267,7 +283,7 @@ class LogStore:
             e = self._file(path)
             if e is None:
                 return nak(FtpErr.FILE_NOT_FOUND)
-            content = e.path.read_bytes()
+            content = self._content(e)
             if op == FtpOp.CRC32:
                 return ack(struct.pack("<I", px4_crc32(content)))
             if len(self._sessions) >= FTP_MAX_SESSIONS:
