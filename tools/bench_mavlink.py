@@ -3,7 +3,9 @@
   python tools/bench_mavlink.py realtime --duration 60 [--flood-hz 1000]   deadline misses of the 250 Hz loop
   python tools/bench_mavlink.py lockstep --duration 30                      speed with MAVLink on vs backend alone
   python tools/bench_mavlink.py latency --n 200                             command -> ACK / heartbeat latency
-  python tools/bench_mavlink.py mission                                     lockstep speed flying a mission
+  python tools/bench_mavlink.py mission [--profile F]                       lockstep speed flying a mission
+  python tools/bench_mavlink.py mission-inprocess [--profile F]             the same flight over in-memory links:
+        CPU per simulated second and a digest of the recorded trace (compare code versions at any machine load)
 
 The vehicle loop runs in this process; clients (telemetry counter, latency probe, flooder) run in separate
 processes so they do not share the interpreter lock with the loop. All traffic is UDP on 127.0.0.1.
@@ -433,6 +435,7 @@ def run_mission_inprocess(physics_rate_hz: float = 500.0, vehicle: str = "sih_qu
             prof.disable()
             prof.dump_stats(profile)
         store.wait()
+        ulog_bytes = [e.size for e in store.entries]
     tr = backend.trace_arrays()
     h = hashlib.sha256()
     for k in sorted(tr):  # every recorded field, bit for bit
@@ -442,7 +445,7 @@ def run_mission_inprocess(physics_rate_hz: float = 500.0, vehicle: str = "sih_qu
             "session_cpu_s": cpu, "session_wall_s": wall, "speed_per_cpu_s": rep.clock.sim_s / cpu,
             "flight_sim_s": flight_sim, "flight_cpu_s": (st.get("cpu_done") or 0.0) - (st["cpu_armed"] or 0.0),
             "items_reached": reached, "telemetry_sent": int(sum(rep.vehicle.sent.values())),
-            "trace_sha256": h.hexdigest()[:16], "final_pos_ned_m": [float(v) for v in tr["pos_ned_m"][-1]]}
+            "trace_sha256": h.hexdigest()[:16], "ulog_bytes": ulog_bytes, "final_pos_ned_m": [float(v) for v in tr["pos_ned_m"][-1]]}
 
 
 def _chain(first, second):
