@@ -103,3 +103,41 @@ def test_stream_schedule_is_the_plain_scan_tick_for_tick():
         sent += len(got)
     assert sent > 20000  # the streams really ran (some are switched off on the way)
     assert math.isfinite(st._soonest)
+
+
+def test_udp_coalescing_keeps_every_frame_in_order_within_the_mtu():
+    import socket
+
+    from px4mix.mavlink.transport import COALESCE_MAX_BYTES, UdpLink
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    rx2 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx2.bind(("127.0.0.1", 0))
+    rx2.settimeout(2.0)
+    link = UdpLink("t", remote=rx.getsockname()).open()
+    link.coalesce = True
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = [frame_v2(enc, mav.MAVLink_statustext_message(6, f"message {k}".encode(), 0, 0)) for k in range(40)]
+    for k, f in enumerate(frames):  # frame 20 goes to a second peer: the run to the first peer is cut there
+        link.send(f, rx2.getsockname() if k == 20 else None)
+    assert link.stats.tx_packets < 10  # held back and coalesced (40 frames of ~60 bytes)
+    link.flush()
+    datagrams = []
+    while True:
+        try:
+            datagrams.append(rx.recv(65535))
+        except socket.timeout:
+            break
+        if sum(len(d) for d in datagrams) >= sum(len(f) for k, f in enumerate(frames) if k != 20):
+            break
+    assert rx2.recv(65535) == frames[20]
+    assert all(len(d) <= COALESCE_MAX_BYTES for d in datagrams) and 2 <= len(datagrams) < 40
+    dec = mav.MAVLink(None)
+    got = [m.text for d in datagrams for m in dec.parse_buffer(d)]
+    assert got == [f"message {k}" for k in range(40) if k != 20]
+    assert link.stats.tx_packets == len(datagrams) + 1
+    link.close()
+    rx.close()
+    rx2.close()

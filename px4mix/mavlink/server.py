@@ -121,6 +121,7 @@ def serve(backend: VehicleBackend, links: Sequence[Link], *, clock=None, duratio
             veh.log_store.close_period(veh, clock.now_s)
         if veh.log_store is not None:
             veh.log_store.wait()
+        veh.flush_links()  # what the last tick's hooks and the shutdown sent
         for link in opened:
             link.close()
     return ServeReport(clock.stats(), veh.stats, {ln.name: ln.stats for ln in links})

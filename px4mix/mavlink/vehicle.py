@@ -124,7 +124,7 @@ class MavlinkVehicle(NavigationCommands):
     def __init__(self, backend: VehicleBackend, links: Sequence[Link], *, sysid: int = 1, compid: int = 1,
                  signer: MessageSigner | None = None, recorder: Recorder | None = None,
                  extra_params: dict[str, float] | None = None, rx_budget: int = RX_BUDGET_PER_TICK,
-                 log_store=None):
+                 log_store=None, coalesce_datagrams: bool = True):
         if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
             raise ConfigError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
         self.backend = backend
@@ -147,6 +147,10 @@ class MavlinkVehicle(NavigationCommands):
                                                            uid=hardware_uid(backend.vehicle.name, sysid)))
         self.telemetry.builders[mav.MAVLINK_MSG_ID_MISSION_CURRENT] = self._mission_current_message
         self._links = [self._make_link_state(link) for link in links]
+        for link in links:  # one datagram per run of frames a tick (UdpLink.coalesce), flushed at the tick's end
+            if coalesce_datagrams and hasattr(link, "coalesce") and hasattr(link, "flush"):
+                link.coalesce = True
+        self._flush = [link.flush for link in links if getattr(link, "coalesce", False)]
         self._state = backend.state()
         self.commander.home_ned_m = np.array(self._state.position_ned_m, dtype=float)  # until arming sets it
         self._t_s = 0.0
@@ -219,6 +223,11 @@ class MavlinkVehicle(NavigationCommands):
         self.transmit(t_s)
         if self.log_store is not None:
             self.log_store.update(self, t_s)
+        self.flush_links()
+
+    def flush_links(self) -> None:
+        for flush in self._flush:
+            flush()
 
     def receive(self, t_s: float) -> None:
         self._t_s = t_s
