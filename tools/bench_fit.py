@@ -36,6 +36,15 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def rss_mb() -> float:
+    """Current resident set (Linux /proc), MB."""
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(ln.split()[1]) for ln in f if ln.startswith("VmRSS")) / 1024.0
+    except (OSError, StopIteration):
+        return float("nan")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=1_000_000)
@@ -46,6 +55,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    load0 = os.getloadavg()
     veh = preset("sih_quadx")
     eff = SyntheticEffects(ground_effect=True, battery_sag=True, axial_inflow_per_mps=0.05, noise_std=0.002)
     n_flights = 20
@@ -60,32 +70,37 @@ def main() -> int:
     t_ds = time.perf_counter() - t0
     split, _ = split_indices(ds, "flight", seed=0)
     torch.set_num_threads(args.threads)
-    timings, mse = {}, {}
-    t_all = time.perf_counter()
-    t0 = time.perf_counter()
+    timings, cpu, mse, mem = {}, {}, {}, {"after_dataset": [round(rss_mb()), round(peak_mb())]}
+    t_all, c_all = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.process_time()
     curve = fit_thrust_curve(ds.subset(split["train"]), veh, n_boot=100)
-    timings["thrust_curve"] = time.perf_counter() - t0
+    timings["thrust_curve"], cpu["thrust_curve"] = time.perf_counter() - t0, time.process_time() - c0
+    mem["thrust_curve"] = [round(rss_mb()), round(peak_mb())]
     for kind in ("baseline", "baseline_subset", "baseline_features", "nn"):
         nn = kind == "nn"
         spec = default_spec(kind, battery=True, feature_map="quadratic" if kind == "baseline_features" else None)
         cfg = default_train_config(kind, epochs=args.epochs_nn if nn else args.epochs_baseline,
                                    ensemble=args.ensemble_nn if nn else args.ensemble_baseline,
                                    threads=args.threads)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fm = fit_model(ds, split, spec, veh, cfg, curve, progress=False)
         m = evaluate(fm.artifact, ds, split)
-        timings[kind] = time.perf_counter() - t0
+        timings[kind], cpu[kind] = time.perf_counter() - t0, time.process_time() - c0
         mse[kind] = m["mse"]
-    wall = time.perf_counter() - t_all
+        mem[kind] = [round(rss_mb()), round(peak_mb())]
+        del fm
+    wall, cpu_all = time.perf_counter() - t_all, time.process_time() - c_all
     out = {
         "samples": len(ds), "train": len(split["train"]), "flights": n_flights, "threads": args.threads,
         "wall_s_fit_all": round(wall, 2), "timings_s": {k: round(v, 2) for k, v in timings.items()},
+        "cpu_s_fit_all": round(cpu_all, 2), "cpu_s": {k: round(v, 2) for k, v in cpu.items()},
+        "rss_mb_after_stage_[current,peak]": mem,
         "data_gen_s": round(t_gen, 2), "dataset_s": round(t_ds, 2), "peak_rss_mb": round(peak_mb(), 1),
         "test_mse": {k: v["test"] for k, v in mse.items()},
         "epochs": {"baselines": args.epochs_baseline, "nn": args.epochs_nn},
         "ensemble": {"baselines": args.ensemble_baseline, "nn": args.ensemble_nn},
         "thr_mdl_fac_true": 0.4, "thr_mdl_fac_lsq": round(curve.thr_mdl_fac.value, 4),
-        "loadavg": os.getloadavg(),
+        "loadavg": os.getloadavg(), "loadavg_start": load0,
     }
     # thread ratio on a 100k slice, same process
     sl = {k: v[: min(len(v), 60_000 if k == "train" else 20_000)] for k, v in split.items()}

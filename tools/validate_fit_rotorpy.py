@@ -202,6 +202,8 @@ def main() -> int:
     ap.add_argument("--out", default="/tmp/px4mix_fitval")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-models", action="store_true")
+    ap.add_argument("--no-generate", action="store_true",
+                    help="use the flights already in --out (vehicles whose flights are missing are skipped)")
     ap.add_argument("--existing", default=None, help="evaluate an existing generator suite directory instead")
     ap.add_argument("--model-sets", default=None,
                     help="with --existing: name=glob;name=glob of flights for the four models' held-out MSE")
@@ -234,22 +236,29 @@ def main() -> int:
                               "random + sweep, mass/CT off by the stated prior sd": []}
     for i in range(args.vehicles):
         tg = time.perf_counter()
-        generate(cfgs[4 * i:4 * i + 4], out, args.workers)
+        if not args.no_generate:
+            generate(cfgs[4 * i:4 * i + 4], out, args.workers)
         t_gen += time.perf_counter() - tg
         truth = truth_of(vehicle_draw(i))
         p = lambda name: str(out / f"v{i:02d}_{name}.ulg")  # noqa: E731
-        cases["random mission"].append(ident_case([p("random_clean")], truth))
-        cases["random + sweep"].append(ident_case([p("random_clean"), p("sweep_clean")], truth))
-        cases["random + sweep, aerodynamics"].append(ident_case([p("random_aero"), p("sweep_aero")], truth))
-        cases["random + sweep, mass/CT off by the stated prior sd"].append(
-            ident_case([p("random_clean"), p("sweep_clean")], truth, np.random.default_rng([i, 5])))
+        have = lambda *names: all(Path(p(n)).exists() for n in names)  # noqa: E731
+        if have("random_clean"):
+            cases["random mission"].append(ident_case([p("random_clean")], truth) | {"vehicle": i})
+        if have("random_clean", "sweep_clean"):
+            cases["random + sweep"].append(ident_case([p("random_clean"), p("sweep_clean")], truth) | {"vehicle": i})
+            cases["random + sweep, mass/CT off by the stated prior sd"].append(
+                ident_case([p("random_clean"), p("sweep_clean")], truth, np.random.default_rng([i, 5])) | {"vehicle": i})
+        if have("random_aero", "sweep_aero"):
+            cases["random + sweep, aerodynamics"].append(
+                ident_case([p("random_aero"), p("sweep_aero")], truth) | {"vehicle": i})
         (out / "validation_partial.json").write_text(json.dumps(cases, indent=1, default=str))
         print(f"vehicle {i}: " + "; ".join(f"{k}: f {r['f'] if r['f'] is None else round(r['f'], 3)} "
                                           f"[{r['f_ci95'][0]:.2f}, {r['f_ci95'][1]:.2f}] true {r['f_true']}"
-                                          for k, r in ((k, v[-1]) for k, v in cases.items())), file=sys.stderr)
+                                          for k, r in ((k, v[-1]) for k, v in cases.items() if v and v[-1]["vehicle"] == i)),
+              file=sys.stderr, flush=True)
     result = {"date": time.strftime("%Y-%m-%d"), "loadavg": os.getloadavg(), "generate_s": round(t_gen, 1),
               "vehicles": args.vehicles, "duration_s": args.duration,
-              "identification": {k: summarise(v) for k, v in cases.items()}, "rows": cases}
+              "identification": {k: summarise(v) for k, v in cases.items() if v}, "rows": cases}
     if not args.skip_models:
         tg = time.perf_counter()
         generate(model_configs(args.model_flights, args.model_duration), out, args.workers)

@@ -131,9 +131,13 @@ def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, c
         layers = mlp_layers(art)
         W1, b1 = layers[0]
         # first layer on [o_i, x]: the state term x W1x^T + b1 once per sample, the o_i column per motor
-        z = (o[:, :, None] * W1[:, 0] + (x_n @ W1[:, 1:].T + b1)[:, None, :]).reshape(N * n, -1)  # (N n, H1)
+        z = o[:, :, None] * W1[:, 0]  # (N, n, H1); the same sums in place (no temporaries of that size)
+        z += (x_n @ W1[:, 1:].T + b1)[:, None, :]
+        z = z.reshape(N * n, -1)
         for W, b in layers[1:]:
-            z = np.maximum(z, 0.0) @ W.T + b  # 2-D products (a stack of N tiny matmuls is slow)
+            np.maximum(z, 0.0, out=z)
+            z = z @ W.T  # 2-D products (a stack of N tiny matmuls is slow)
+            z += b
         raw = z.reshape(N, n)
     else:
         s = w["k1"] + u_n @ w["A"].T

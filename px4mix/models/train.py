@@ -39,6 +39,10 @@ class TrainConfig:
     momentum: float = 0.9
     batch_size: int = 256
     max_steps_per_epoch: int = 200  # the batch grows on big data so an epoch stays ~this many steps
+    max_batch_size: int | None = None  # cap on that growth: an "epoch" is then max_steps_per_epoch batches of a
+    # fresh random permutation (a sample of the data, not all of it); the cost of a step is its batch
+    max_val_samples: int | None = None  # per-epoch member selection on every k-th validation row (all flights
+    # stay represented) when the validation split is larger; None: all of it
     ensemble: int = 4
     seed: int = 0
     init_spread: float = 0.05  # relative spread of the physics initialisation across members
@@ -58,9 +62,12 @@ class TrainConfig:
 
 def default_train_config(kind: ModelKind | str, **overrides) -> TrainConfig:
     if ModelKind(kind) is ModelKind.NN:
-        base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=1e-2, weight_decay=0.0)
+        # batches of at most 512: the cost of an Adam step is its batch, and on 600k training samples batches of
+        # 512 reached the held-out MSE of batches of 3000 in a sixth of the CPU time (BENCHMARKS.md, session 3)
+        base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=1e-2, weight_decay=0.0, max_batch_size=512,
+                           max_val_samples=100_000)
     else:
-        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.04, lr_decay=0.93)
+        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.04, lr_decay=0.93, max_val_samples=100_000)
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
 
@@ -75,14 +82,27 @@ class FittedModel:
     member_params: dict[str, np.ndarray] = field(default_factory=dict)  # best member, training parametrisation
 
 
-def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) -> dict:
-    def ms(a):
-        mean = a.mean(axis=0)
-        std = a.std(axis=0)
-        return mean, np.where(std > 1e-9, std, 1.0)  # a constant input gets std 1 (it then carries no signal)
+ROW_CHUNK = 100_000  # rows gathered at a time when normalising (a 600k x 25 float64 gather is 120 MB per copy)
 
-    wm, ws = ms(ds.u[idx])
-    fm, fs = ms(ds.features_at(features, idx)) if features else (np.zeros(0), np.zeros(0))
+
+def _mean_std(get, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (ddof 0) over rows of get(slice) in chunks: two passes, no full-size temporary."""
+    s = np.zeros(width)
+    for a in range(0, n, ROW_CHUNK):
+        s += get(slice(a, a + ROW_CHUNK)).sum(axis=0)
+    mean = s / max(n, 1)
+    ss = np.zeros(width)
+    for a in range(0, n, ROW_CHUNK):
+        ss += ((get(slice(a, a + ROW_CHUNK)) - mean) ** 2).sum(axis=0)
+    std = np.sqrt(ss / max(n, 1))
+    return mean, np.where(std > 1e-9, std, 1.0)  # a constant input gets std 1 (it then carries no signal)
+
+
+def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) -> dict:
+    idx = np.asarray(idx)
+    wm, ws = _mean_std(lambda sl: ds.u[idx[sl]], len(idx), 4)
+    fm, fs = (_mean_std(lambda sl: ds.features_at(features, idx[sl]), len(idx), len(features)) if features
+              else (np.zeros(0), np.zeros(0)))
     return {"wrench_mean": wm.tolist(), "wrench_std": ws.tolist(), "feature_mean": fm.tolist(),
             "feature_std": fs.tolist()}
 
@@ -142,18 +162,38 @@ def _calibrate_scale(k0, c, u_n, norm, P, y, iters: int = 40) -> np.ndarray:
     return np.sqrt(lo * hi)
 
 
+def phi_std(x_n: np.ndarray, kind: str) -> np.ndarray:
+    """Standard deviation of each term of phi(x_n) (artifact.feature_map order) without forming phi: the products
+    x_i x_j (i <= j) have variance E[x_i^2 x_j^2] - E[x_i x_j]^2, two (d, d) Gram matrices. Forming phi of 600k
+    samples x 325 terms in chunks cost seconds."""
+    N, d = x_n.shape
+    mean = x_n.mean(axis=0)
+    lin = np.sqrt(np.maximum((x_n**2).mean(axis=0) - mean**2, 0.0))
+    if kind == "linear":
+        return lin
+    sq = x_n**2
+    C, Q = (x_n.T @ x_n) / N, (sq.T @ sq) / N
+    iu, ju = np.triu_indices(d)
+    return np.concatenate([lin, np.sqrt(np.maximum(Q[iu, ju] - C[iu, ju] ** 2, 0.0))])
+
+
 def _tensors(ds: MixerDataset, idx, norm, features):
-    u_n = (ds.u[idx] - np.asarray(norm["wrench_mean"])) / np.asarray(norm["wrench_std"])
-    if features:
-        x_n = (ds.features_at(features, idx) - np.asarray(norm["feature_mean"])) / np.asarray(norm["feature_std"])
-    else:
-        x_n = np.zeros((len(idx), 0))
-    f32 = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32)  # noqa: E731
-    return f32(u_n), f32(x_n), f32(ds.y[idx])
+    """Normalised float32 training tensors, filled chunk by chunk (no float64 copy of the whole split)."""
+    idx = np.asarray(idx)
+    n = len(idx)
+    u_n, x_n = np.empty((n, 4), dtype=np.float32), np.empty((n, len(features)), dtype=np.float32)
+    wm, wsd = np.asarray(norm["wrench_mean"]), np.asarray(norm["wrench_std"])
+    fm, fsd = np.asarray(norm["feature_mean"]), np.asarray(norm["feature_std"])
+    for a in range(0, n, ROW_CHUNK):
+        rows = idx[a:a + ROW_CHUNK]
+        u_n[a:a + ROW_CHUNK] = (ds.u[rows] - wm) / wsd
+        if features:
+            x_n[a:a + ROW_CHUNK] = (ds.features_at(features, rows) - fm) / fsd
+    return torch.from_numpy(u_n), torch.from_numpy(x_n), torch.as_tensor(ds.y[idx], dtype=torch.float32)
 
 
 @torch.no_grad()
-def member_losses(model: EnsembleMixer, u, x, y, y_scale: float, chunk: int = 65536) -> torch.Tensor:
+def member_losses(model: EnsembleMixer, u, x, y, y_scale: float, chunk: int = 16384) -> torch.Tensor:
     tot = torch.zeros(model.K, dtype=torch.float64)
     for a in range(0, u.shape[0], chunk):
         pred = model(u[a:a + chunk], x[a:a + chunk])
@@ -165,6 +205,8 @@ def train_ensemble(model: EnsembleMixer, train, val, cfg: TrainConfig, y_scale: 
                    progress: bool | None = None) -> list[dict]:
     """Train all K members at once; afterwards every member holds its best-by-validation weights."""
     batch = max(cfg.batch_size, -(-train[0].shape[0] // cfg.max_steps_per_epoch))
+    if cfg.max_batch_size is not None:
+        batch = max(1, min(batch, cfg.max_batch_size))
     width = max(model.spec.hidden) if model.spec.kind is ModelKind.NN else 1
     threads = cfg.threads or (1 if batch * model.K * model.n * width < 2_000_000 else torch.get_num_threads())
     before = torch.get_num_threads()
@@ -177,6 +219,9 @@ def train_ensemble(model: EnsembleMixer, train, val, cfg: TrainConfig, y_scale: 
 
 def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]:
     gen = torch.Generator().manual_seed(cfg.seed)
+    if cfg.max_val_samples is not None and val[0].shape[0] > cfg.max_val_samples:
+        step = -(-val[0].shape[0] // cfg.max_val_samples)
+        val = tuple(t[::step] for t in val)
     params = [p for p in model.parameters()]
     if cfg.optimiser is Optimiser.SGD:
         opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
@@ -203,7 +248,7 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
         perm = torch.randperm(N, generator=gen)
         run = torch.zeros(model.K, dtype=torch.float64)
         steps = 0
-        for a in range(0, N, batch):
+        for a in range(0, min(N, batch * cfg.max_steps_per_epoch), batch):
             b = perm[a:a + batch]
             pred = model(u[b], x[b])
             loss_k = (((pred - y[b][None]) / y_scale) ** 2).mean(dim=(1, 2))
@@ -221,7 +266,7 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
             best = torch.where(better, vl, best)
             best_epoch[better] = epoch
         history.append({"epoch": epoch, "train": (run / max(steps, 1)).tolist(), "val": vl.tolist(),
-                        "lr": opt.param_groups[0]["lr"]})
+                        "lr": opt.param_groups[0]["lr"], "steps": steps, "batch": batch, "n_val": int(val[0].shape[0])})
         bar.set_postfix(val=f"{float(torch.nan_to_num(best, nan=np.inf).min()):.4g}")
     for h in hooks:
         h.remove()
@@ -257,14 +302,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     P_n = vehicle.allocation_matrix() * np.asarray(norm["wrench_std"])[None, :]
     phi_scale = None
     if spec.kind is not ModelKind.NN and spec.feature_map != "none":
-        from px4mix.models.artifact import feature_map
-
-        xs = train[1].numpy().astype(float)
-        s1 = s2 = 0.0
-        for a in range(0, len(xs), 50_000):  # chunked: phi of 600k samples x 324 terms would be 1.5 GB
-            ph = feature_map(xs[a:a + 50_000], spec.feature_map)
-            s1, s2 = s1 + ph.sum(axis=0), s2 + (ph**2).sum(axis=0)
-        phi_scale = np.sqrt(np.maximum(s2 / len(xs) - (s1 / len(xs)) ** 2, 0.0))
+        phi_scale = phi_std(train[1].numpy().astype(float), spec.feature_map)
     model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale)
     y_scale = float(ds.y[split["train"]].std() or 1.0)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
