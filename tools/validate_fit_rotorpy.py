@@ -196,6 +196,7 @@ def existing_suite(directory: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=20)
+    ap.add_argument("--first-vehicle", type=int, default=0, help="start at this vehicle index (resume a run)")
     ap.add_argument("--duration", type=float, default=40.0)
     ap.add_argument("--model-flights", type=int, default=5)
     ap.add_argument("--model-duration", type=float, default=60.0)
@@ -234,7 +235,7 @@ def main() -> int:
     t_gen = 0.0
     cases: dict[str, list] = {"random mission": [], "random + sweep": [], "random + sweep, aerodynamics": [],
                               "random + sweep, mass/CT off by the stated prior sd": []}
-    for i in range(args.vehicles):
+    for i in range(args.first_vehicle, args.vehicles):
         tg = time.perf_counter()
         if not args.no_generate:
             generate(cfgs[4 * i:4 * i + 4], out, args.workers)
@@ -251,7 +252,7 @@ def main() -> int:
         if have("random_aero", "sweep_aero"):
             cases["random + sweep, aerodynamics"].append(
                 ident_case([p("random_aero"), p("sweep_aero")], truth) | {"vehicle": i})
-        (out / "validation_partial.json").write_text(json.dumps(cases, indent=1, default=str))
+        (out / f"validation_partial{args.first_vehicle:02d}.json").write_text(json.dumps(cases, indent=1, default=str))
         print(f"vehicle {i}: " + "; ".join(f"{k}: f {r['f'] if r['f'] is None else round(r['f'], 3)} "
                                           f"[{r['f_ci95'][0]:.2f}, {r['f_ci95'][1]:.2f}] true {r['f_true']}"
                                           for k, r in ((k, v[-1]) for k, v in cases.items() if v and v[-1]["vehicle"] == i)),
@@ -268,7 +269,8 @@ def main() -> int:
                             "aerodynamics, kinematic": models_case(mp("aero"), "kinematic"),
                             "aerodynamics, auto (setpoint)": models_case(mp("aero"), "auto")}
     result["wall_s"] = round(time.perf_counter() - t0, 1)
-    (out / "validation.json").write_text(json.dumps(result, indent=2, default=str))
+    (out / f"validation{'_from%02d' % args.first_vehicle if args.first_vehicle else ''}.json").write_text(
+        json.dumps(result, indent=2, default=str))
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2, default=str))
     return 0
 

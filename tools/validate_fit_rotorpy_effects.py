@@ -50,7 +50,7 @@ def low_mission(rng, duration_s: float) -> list[dict]:
     t = 0.0
     while t < duration_s - 8:
         h = round(float(rng.uniform(0.1, 0.3)), 2)
-        pts = [[round(float(rng.uniform(-3, 3)), 1), round(float(rng.uniform(-3, 3)), 1), h] for _ in range(2)]
+        pts = [[round(float(rng.uniform(-2, 2)), 1), round(float(rng.uniform(-2, 2)), 1), h] for _ in range(2)]
         m.append({"type": "waypoints", "points": pts, "speed_mps": round(float(rng.uniform(1.0, 2.0)), 1),
                   "pause_s": 0.5})
         up = round(float(rng.uniform(1.0, 2.0)), 1)
@@ -58,7 +58,7 @@ def low_mission(rng, duration_s: float) -> list[dict]:
         m.append({"type": "hover", "duration_s": 1.0})
         m.append({"type": "climb", "dz_m": -round(up + 0.0, 1), "speed_mps": 0.8})
         m.append({"type": "hover", "duration_s": 1.5})
-        t += 14.0
+        t += 18.0
     m.append({"type": "land", "speed_mps": 0.4})
     return m
 
