@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -81,4 +82,49 @@ def test_one_flight_end_to_end(generator, tmp_path, capsys):
     row = s["rows"][0]
     assert row["truth"] == [{"name": "thrust_scale", "motor": None, "onset_s": None}]
     assert row["parsed"]["primary"] and row["log_s"] > 20 and row["diagnose_s"] > 0
+    assert 0 < row["diagnose_cpu_s"] and set(row["confidence_evidence"]) >= {"raw", "heldout_lo", "shrink"}
     assert (tmp_path / "b.md").read_text().startswith(f"### generator `{generator}`")
+
+
+def test_payload_truth_is_scored_as_the_librarys_mass_change():
+    from tools.gap_benchmark import truth_label
+
+    drop = {"name": "payload_drop", "params": {"mass_kg": 0.2, "drop_s": 21.5}, "onset_s": 21.5}
+    assert truth_label(drop) == {"name": "mass_change", "motor": None, "onset_s": 21.5}
+    weak = {"name": "motor_weak", "params": {"motor": 3, "eta": 0.8, "rotor_index": 2}, "onset_s": None}
+    assert truth_label(weak) == {"name": "motor_weak", "motor": 3, "onset_s": None}
+    p = parse_result({"verdict": {"effect": "mass_change", "confidence": 0.9, "onset_s": 21.6, "also": []}})
+    assert score_flight([truth_label(drop)], p)["onset_err_s"] == [pytest.approx(0.1)]
+
+
+def test_calibration_fit_on_one_suite_and_check_on_another(tmp_path):
+    from tools import gap_calibrate as gc
+
+    rng = np.random.default_rng(3)
+
+    def rows(n):
+        out = []
+        for _ in range(n):
+            raw = float(rng.uniform(0.3, 1.0))
+            lo = float(rng.uniform(0.0, 0.9))
+            right = bool(rng.uniform() < 1 / (1 + np.exp(-(-2.0 + 6.0 * lo))))  # truth depends on the held-out bound
+            none = bool(rng.uniform() < 0.2)
+            ev = {"raw": raw, "replay_worse": False, "grid_edge": False, "rival_within_noise": False,
+                  "heldout_lo": lo, "best_heldout": 0.02, "shrink": lo}
+            out.append({"parsed": {"primary": "none" if none else "wind", "supported": True},
+                        "score": {"top1": right if not none else True}, "confidence_evidence": ev})
+        return out
+
+    train, test = tmp_path / "a.json", tmp_path / "b.json"
+    train.write_text(json.dumps({"rows": rows(400)}))
+    test.write_text(json.dumps({"rows": rows(400)}))
+    coef = gc.fit(gc.load_rows([str(train)]))
+    assert coef["EFFECT"][5] > 2.0  # the held-out lower bound carries the evidence
+    assert coef["NONE_n"][0] == coef["NONE_n"][1]  # every none right: intercept from the smoothed rate, no blow-up
+    tr = gc.load_rows([str(test)])
+    y = np.array([r["score"]["top1"] for r in tr])
+    from px4mix.gap.calibration import expected_calibration_error
+
+    fitted = expected_calibration_error(gc.confidences(tr, coef), y)
+    raw = expected_calibration_error(np.array([r["confidence_evidence"]["raw"] for r in tr]), y)
+    assert fitted < 0.08 < raw

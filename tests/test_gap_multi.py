@@ -113,3 +113,42 @@ def test_reliability_table_and_ece():
     y = rng.uniform(size=x.size) < 1 / (1 + np.exp(-(0.5 + 0.4 * x)))
     b = fit_logistic(x[:, None], y)
     assert b == pytest.approx([0.5, 0.4], abs=0.12)
+
+
+def test_translational_lift_is_named_and_its_coefficient_recovered():
+    r = _diag([("translational_lift", {"k_h": 3e-3})], seed=4)
+    assert r["verdict"]["effect"] == "translational_lift" and r["verdict"]["also"] == []
+    best = next(x for x in r["effects"] if x["name"] == "translational_lift")
+    assert best["params"]["k_h_n_per_mps2_per_rotor"] == pytest.approx(3e-3, rel=0.05)
+    # a thrust error is not mistaken for it (the lift grows with speed squared, not with the commanded thrust)
+    r = _diag([("thrust_scale", {"eps": -0.06})], seed=4)
+    assert r["verdict"]["effect"] == "thrust_scale"
+    lift = next(x for x in r["effects"] if x["name"] == "translational_lift")
+    assert lift["heldout_reduction"] < 0.5 * r["effects"][0]["heldout_reduction"]
+
+
+@pytest.mark.parametrize("eps", [-0.07, 0.06])
+def test_thrust_change_mid_flight_has_its_onset_and_sign(eps):
+    r = _diag([("thrust_scale", {"eps": eps, "start": 37.0})], seed=6)
+    v = r["verdict"]
+    assert v["effect"] == "thrust_scale" and v["onset_s"] == pytest.approx(37.0, abs=0.5)
+    e = next(x for x in r["effects"] if x["name"] == "thrust_scale")
+    assert e["params"]["thrust_scale"] == pytest.approx(1.0 + eps, abs=0.01)
+    # the same flight without the change is "throughout" (the onset candidate pays its extra parameter)
+    r = _diag([("thrust_scale", {"eps": eps})], seed=6)
+    assert r["verdict"]["effect"] == "thrust_scale" and r["verdict"]["onset_s"] is None
+
+
+def test_rotor_drag_at_the_hubs_with_its_moments_is_found_and_the_centre_of_mass_form_still_is():
+    # RotorPy's rotor drag acts at each hub on the hub's own airspeed: yaw-rate and roll/pitch-rate damping on
+    # top of the force; a force-only regressor leaves those moments and loses to wind or blade flapping
+    r = _diag([("rotor_drag", {"c": 1.5e-4, "c_z": 1.0e-4, "hub": True})], seed=7)
+    assert r["verdict"]["effect"] == "rotor_drag"
+    e = next(x for x in r["effects"] if x["name"] == "rotor_drag")
+    assert e["params"]["c_h_n_per_mps_per_rotor_at_max_speed"] == pytest.approx(0.15, rel=0.05)
+    assert e["params"]["c_axial_n_per_mps_per_rotor_at_max_speed"] == pytest.approx(0.10, rel=0.1)
+    assert r["shrink"]["fraction"] > 0.8
+    r = _diag([("rotor_drag", {"c": 1.5e-4})], seed=7)  # px4mix.sim's form: the force at the centre of mass
+    e = next(x for x in r["effects"] if x["name"] == "rotor_drag")
+    assert r["verdict"]["effect"] == "rotor_drag" and "c_axial_n_per_mps_per_rotor_at_max_speed" not in e["params"]
+    assert e["params"]["c_h_n_per_mps_per_rotor_at_max_speed"] == pytest.approx(0.15, rel=0.05)

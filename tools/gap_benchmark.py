@@ -152,10 +152,17 @@ def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
 
 # --- RotorPy generator -------------------------------------------------------------------------------------------
 
+def truth_label(e: dict) -> dict:
+    """The diagnoser's name for a truth-sidecar effect: a payload (carried throughout or dropped at an onset) is
+    the library's ``mass_change``; motors are PX4's 1-based Motor N."""
+    name = "mass_change" if e["name"] == "payload_drop" else e["name"]
+    return {"name": name, "motor": e["params"].get("motor") if name == "motor_weak" else None,
+            "onset_s": e.get("onset_s")}
+
+
 def _rotorpy_flight(ulog: Path, name: str) -> dict:
     truth = json.loads(ulog.with_suffix(".truth.json").read_text())["truth"]
-    labels = [{"name": e["name"], "motor": e["params"].get("motor") if e["name"] == "motor_weak" else None,
-               "onset_s": e.get("onset_s")} for e in truth["effects"]]
+    labels = [truth_label(e) for e in truth["effects"]]
     kind = ("none" if not labels else "pair" if len(labels) > 1 else
             "onset" if labels[0]["onset_s"] is not None else "single")
     return {"name": name, "kind": kind, "truth": labels, "ulog": str(ulog), "rates": truth.get("rates_profile", "high")}
@@ -269,17 +276,21 @@ def _diagnose(path: str, f: dict, boot: int, seed: int) -> dict:
 
     flog = read_log(path)
     tilt = max_tilt_deg(flog)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         r = diagnose_gap(flog, n_boot=boot, seed=seed)
     except Px4mixError as e:  # a refusal is a result too
         r = {"verdict": {"effect": "none", "confidence": 0.0, "supported": False, "reason": str(e)}}
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     parsed = parse_result(r)
+    v = r.get("verdict") or {}
     return {"name": f["name"], "kind": f["kind"], "truth": f["truth"], "rates": f.get("rates", "high"),
-            "parsed": parsed, "score": score_flight(f["truth"], parsed), "diagnose_s": dt,
+            "parsed": parsed, "score": score_flight(f["truth"], parsed), "diagnose_s": dt, "diagnose_cpu_s": cpu,
+            "kind_verdict": v.get("kind"), "confidence_raw": v.get("confidence_raw"),
+            "confidence_evidence": v.get("confidence_evidence"),
             "log_s": float(flog.duration_s), "max_tilt_deg": tilt, "lost_control": tilt > LOST_CONTROL_TILT_DEG,
-            "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "share", "onset_s", "summary")}
+            "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "ci", "selection_freq", "bic_weight",
+                                               "share", "onset_s", "summary")}
                         for e in (r.get("effects") or []) if isinstance(e, dict)]}
 
 

@@ -119,6 +119,7 @@ def summarise(rows: list[dict], library: set[str]) -> dict:
     errs = [e for r in onset + pairs for e in r["score"]["onset_err_s"]]
     shr = [r["parsed"]["shrink"] for r in single + onset + pairs if r["score"]["top1"] and r["parsed"]["shrink"] is not None]
     per3 = [r["diagnose_s"] * 180.0 / max(r["log_s"], 1.0) for r in rows if r.get("diagnose_s") is not None]
+    cpu3 = [r["diagnose_cpu_s"] * 180.0 / max(r["log_s"], 1.0) for r in rows if r.get("diagnose_cpu_s") is not None]
     table, ece = calibration([r["parsed"]["confidence"] for r in rows], [r["score"]["top1"] for r in rows])
     labels = sorted({r["truth"][0]["name"] for r in single + onset}) + ["none"]
     cols = Counter()
@@ -144,6 +145,7 @@ def summarise(rows: list[dict], library: set[str]) -> dict:
         "mean_heldout_shrink_correct": mean(shr),
         "ece": ece, "calibration": table,
         "diagnose_s_per_3min_mean": mean(per3), "diagnose_s_per_3min_max": max(per3) if per3 else None,
+        "diagnose_cpu_s_per_3min_mean": mean(cpu3), "diagnose_cpu_s_per_3min_max": max(cpu3) if cpu3 else None,
         "unsupported": sum(1 for r in rows if r["parsed"]["supported"] is False),
         "confusion": {t: dict(conf[t]) for t in labels}, "confusion_columns": sorted(cols),
         "not_in_library": sorted({r["truth"][0]["name"] for r in single + onset} - library),
@@ -186,6 +188,8 @@ def markdown(s: dict, generator: str, header: str = "") -> str:
              f"| expected calibration error | {_f(s['ece'])} | <= {T['ece']} |",
              f"| diagnose s per 3-min log (mean / max) | {_f(s['diagnose_s_per_3min_mean'])} / "
              f"{_f(s['diagnose_s_per_3min_max'])} | <= {T['s_per_3min']:.0f} |",
+             f"| diagnose CPU s per 3-min log (mean / max) | {_f(s.get('diagnose_cpu_s_per_3min_mean'))} / "
+             f"{_f(s.get('diagnose_cpu_s_per_3min_max'))} | |",
              f"| refused (unsupported) | {s['unsupported']} | |"]
     if s["not_in_library"]:
         lines.append(f"\nTruth effects the diagnoser has no name for (always a miss): {', '.join(s['not_in_library'])}.")

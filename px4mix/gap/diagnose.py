@@ -348,11 +348,16 @@ def _describe(name: EffectName, params: dict, ci: dict) -> str:
         return (f"horizontal force N {pm('force_north_mps2', unit=' m/s^2')}, E {pm('force_east_mps2', unit=' m/s^2')}"
                 f" (towards {params.get('force_heading_deg', float('nan')):.0f} deg)")
     if name == EffectName.ROTOR_DRAG:
-        return f"H-force coefficient {pm('c_h_n_per_mps_per_rotor_at_max_speed')} N/(m/s) per rotor at max speed"
+        text = f"H-force coefficient {pm('c_h_n_per_mps_per_rotor_at_max_speed')} N/(m/s) per rotor at max speed"
+        if "c_axial_n_per_mps_per_rotor_at_max_speed" in params:
+            text += f", axial {pm('c_axial_n_per_mps_per_rotor_at_max_speed')}, at the hubs"
+        return text
     if name == EffectName.FRAME_DRAG:
         return f"quadratic frame drag {pm('c_quad_n_per_mps2')} N/(m/s)^2"
     if name == EffectName.BLADE_FLAPPING:
         return f"flapping moment {pm('k_flap_nm_per_mps_per_rotor_at_max_speed')} N m/(m/s) per rotor at max speed"
+    if name == EffectName.TRANSLATIONAL_LIFT:
+        return f"translational lift {pm('k_h_n_per_mps2_per_rotor')} N/(m/s)^2 per rotor"
     if name == EffectName.MASS_CHANGE:
         if "mass_before_onset_kg" in params:
             return (f"mass {pm('mass_before_onset_kg', fmt='.3f')} kg -> {pm('mass_kg', fmt='.3f')} kg "

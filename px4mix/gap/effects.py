@@ -34,6 +34,7 @@ class EffectName(str, enum.Enum):
     FRAME_DRAG = "frame_drag"
     BLADE_FLAPPING = "blade_flapping"
     MASS_CHANGE = "mass_change"
+    TRANSLATIONAL_LIFT = "translational_lift"
 
     def __str__(self) -> str:
         return self.value
@@ -71,10 +72,21 @@ def _body(data: GapData, v_ned: np.ndarray) -> np.ndarray:
 
 
 def thrust_scale(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Every rotor's thrust off by one factor, throughout or from an onset (a thrust loss or gain mid-flight: a
+    damaged prop set, a voltage step); the onset candidate pays one more parameter."""
+    from px4mix.gap.onset import onset_candidate
+
     J = model.thrust_jacobian
-    X = (data.thrust_nom_n @ J.T)[:, :, None]
+    x = data.thrust_nom_n @ J.T
     phys = lambda th: {"thrust_scale": 1.0 + th[0], "equivalent_mass_kg": model.mass_kg / (1.0 + th[0])}  # noqa: E731
-    return [Candidate(EffectName.THRUST_SCALE, X, ("eps",), (0,), 1, physical=phys)], None
+    cands = [Candidate(EffectName.THRUST_SCALE, x[:, :, None], ("eps",), (0,), 1, physical=phys)]
+    for sign in (-1, 1):
+        on = onset_candidate(data, x, side="after", sign=sign)
+        if on is not None:
+            X, t_on, ci = on
+            cands.append(Candidate(EffectName.THRUST_SCALE, X, ("eps",), (sign,), 2, physical=phys, onset_s=t_on,
+                                   onset_ci=ci))
+    return cands, None
 
 
 def battery_sag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
@@ -90,8 +102,13 @@ def battery_sag(data: GapData, model: NominalModel) -> tuple[list[Candidate], st
     Jt = data.thrust_nom_n @ model.thrust_jacobian.T
     # thrust at fixed command ~ V / V_ref (REFERENCE.md s6): T = T_nom (1 + b (V/V_ref - 1) + c)
     X = np.stack([Jt * (vf / v_ref - 1.0)[:, None], Jt], axis=2)
-    phys = lambda th: {"voltage_exponent": th[0], "thrust_scale_at_v_ref": 1.0 + th[1], "v_ref_v": v_ref}  # noqa: E731
-    return [Candidate(EffectName.BATTERY_SAG, X, ("b", "c"), (1, 0), 2, physical=phys)], None
+    phys = lambda th: {"voltage_exponent": th[0], "thrust_scale_at_v_ref": 1.0 + (th[1] if th.size > 1 else 0.0),  # noqa: E731
+                       "v_ref_v": v_ref}
+    # the thrust curve as described holds at V_ref (c = 0): the voltage's level and its sag under load both come
+    # from the logged voltage, one parameter (a thrust error is constant, the sag follows the load and the pack);
+    # and with a thrust-coefficient error on top (c free), which must earn its extra parameter
+    return [Candidate(EffectName.BATTERY_SAG, X[:, :, :1], ("b",), (1,), 1, physical=phys),
+            Candidate(EffectName.BATTERY_SAG, X, ("b", "c"), (1, 0), 2, physical=phys)], None
 
 
 def ground_effect(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
@@ -147,14 +164,42 @@ def _slow(data: GapData) -> str | None:
     return None
 
 
+def _hub_drag_columns(data: GapData, model: NominalModel) -> np.ndarray:
+    """(N, 6, 2) rotor drag acting at each hub on the hub's own airspeed v_i = v + w x p_i (body axes, no wind):
+    H_i = -omega_i (c v_i,plane + c_z v_i,axial), omega_i / omega_max = sqrt(T_i / T_max); columns per unit c
+    (in the rotor plane) and c_z (along the rotor axis), force and moment sum_i p_i x H_i. The moment is what
+    a drag at the centre of mass lacks: yaw-rate damping from the in-plane drag (sum_i omega_i |p_i|^2 w_z),
+    roll/pitch-rate damping from the axial drag, and the yaw moment of unequal rotor speeds in forward flight
+    (RotorPy's ``compute_body_wrench``)."""
+    v_b = _body(data, data.vel_ned_mps)
+    p = model.vehicle.rotor_positions_frd_m
+    a = model.vehicle.rotor_axes_frd
+    om = np.sqrt(np.clip(data.thrust_nom_n / model.t_max_n, 0.0, None))
+    va = v_b[:, None, :] + np.cross(data.w_frd_radps[:, None, :], p[None, :, :])
+    axial = np.sum(va * a[None], axis=2, keepdims=True) * a[None]
+    Iinv = np.linalg.inv(model.inertia_kgm2) * model.moment_gain[:, None]
+    X = np.zeros((data.n, 6, 2))
+    for k, comp in enumerate((va - axial, axial)):
+        H = -om[:, :, None] * comp
+        X[:, :3, k] = H.sum(axis=1) / model.mass_kg
+        X[:, 3:, k] = np.cross(p[None], H).sum(axis=1) @ Iinv.T
+    return X
+
+
 def rotor_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
     """Rotor H-force: drag proportional to airspeed and rotor speed in the rotor plane (no wind: air velocity =
-    ground velocity), F = -c sum_i omega_i v_perp (Martin & Salaun 2010; RotorPy's rotor drag)."""
+    ground velocity), F = -c sum_i omega_i v_perp (Martin & Salaun 2010; RotorPy's rotor drag). Two members of
+    the family: the force alone at the centre of mass (one parameter), and the drag at each hub on the hub's
+    own airspeed, in-plane and axial, with its moments (two parameters, which must earn their BIC penalty)."""
     if _slow(data):
         return [], _slow(data)
     X = _drag_columns(data, model)[:, :, :1]
     phys = lambda th: {"c_h_n_per_mps_per_rotor_at_max_speed": th[0]}  # noqa: E731
-    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h",), (1,), 1, physical=phys)], None
+    phys_hub = lambda th: {"c_h_n_per_mps_per_rotor_at_max_speed": th[0],  # noqa: E731
+                           "c_axial_n_per_mps_per_rotor_at_max_speed": th[1]}
+    return [Candidate(EffectName.ROTOR_DRAG, X, ("c_h",), (1,), 1, physical=phys),
+            Candidate(EffectName.ROTOR_DRAG, _hub_drag_columns(data, model), ("c_h", "c_axial"), (1, 1), 2,
+                      physical=phys_hub)], None
 
 
 def frame_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
@@ -165,6 +210,23 @@ def frame_drag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str
     X = _drag_columns(data, model)[:, :, 1:]
     phys = lambda th: {"c_quad_n_per_mps2": th[0]}  # noqa: E731
     return [Candidate(EffectName.FRAME_DRAG, X, ("c_q",), (1,), 1, physical=phys)], None
+
+
+def translational_lift(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """Translational lift: each rotor's thrust grows with the airspeed in its disc plane, T_i += k_h |v_perp|^2
+    (px4mix.sim.effects.translational_lift, RotorPy's k_h; no wind: air velocity = ground velocity). The same
+    extra thrust on every rotor: a specific force along the rotor axis that grows with the square of the
+    body-horizontal speed, and no moment (the equal lifts cancel about the centre, the rotor's reaction torque
+    follows its speed, not its lift). A thrust error scales with the commanded thrust instead, frame drag
+    opposes the velocity."""
+    if _slow(data):
+        return [], _slow(data)
+    v_b = _body(data, data.vel_ned_mps)
+    vp2 = v_b[:, 0] ** 2 + v_b[:, 1] ** 2
+    X = np.zeros((data.n, 6, 1))
+    X[:, :3, 0] = (np.ones((data.n, model.n_motors)) * vp2[:, None]) @ model.thrust_jacobian[:3].T
+    phys = lambda th: {"k_h_n_per_mps2_per_rotor": th[0]}  # noqa: E731
+    return [Candidate(EffectName.TRANSLATIONAL_LIFT, X, ("k_h",), (1,), 1, physical=phys)], None
 
 
 def blade_flapping(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
@@ -330,6 +392,7 @@ LIBRARY: dict[EffectName, Callable] = {
     EffectName.FRAME_DRAG: frame_drag,
     EffectName.BLADE_FLAPPING: blade_flapping,
     EffectName.MASS_CHANGE: mass_change,
+    EffectName.TRANSLATIONAL_LIFT: translational_lift,
 }
 
 

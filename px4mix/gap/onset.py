@@ -18,10 +18,11 @@ MIN_SIDE_S = 2.0  # an onset needs this much usable data on each side (else it i
 CHI2_95_1DOF = 3.84
 
 
-def scan(data: GapData, x: np.ndarray, side: str = "after") -> dict | None:
+def scan(data: GapData, x: np.ndarray, side: str = "after", sign: int = -1) -> dict | None:
     """Best onset of a one-signed change. ``side`` "after": the coefficient is 0 before the onset and <= 0 from it
     on (a motor losing efficiency); "before": <= 0 before and 0 after (a payload carried, then dropped: the
-    specific force per thrust is lower while it is on). Returns the scan's result or None if too short.
+    specific force per thrust is lower while it is on). ``sign`` +1 asks for a coefficient >= 0 instead (a thrust
+    gain). Returns the scan's result or None if too short.
 
     One sign and one side on purpose: a free step in time fits any regime change that happens once in a flight
     (the first low hover looks like extra thrust until t), and ground effect, drag and wind have the other sign."""
@@ -46,7 +47,8 @@ def scan(data: GapData, x: np.ndarray, side: str = "after") -> dict | None:
     if not ok.any():
         return None
     with np.errstate(divide="ignore", invalid="ignore"):
-        th = np.minimum(np.where(Aa > 0, Ba / Aa, 0.0), 0.0)
+        th = np.where(Aa > 0, Ba / Aa, 0.0)
+        th = np.minimum(th, 0.0) if sign < 0 else np.maximum(th, 0.0)
     red = np.where(ok, 2 * th * Ba - th ** 2 * Aa, -np.inf)
     j = int(np.argmax(red))
     if not red[j] > 0:
@@ -71,9 +73,9 @@ def scan(data: GapData, x: np.ndarray, side: str = "after") -> dict | None:
             "at_edge": bool(t[j] - t[0] < MIN_SIDE_S + 1.0 or t[-1] - t[j] < MIN_SIDE_S + 1.0)}
 
 
-def onset_candidate(data: GapData, x: np.ndarray, side: str = "after"):
+def onset_candidate(data: GapData, x: np.ndarray, side: str = "after", sign: int = -1):
     """(X (N, 6, 1): x on its side of the onset, onset_s, onset interval) or None when no onset can be placed."""
-    s = scan(data, x, side)
+    s = scan(data, x, side, sign)
     if s is None:
         return None
     step = (np.arange(data.n) >= s["row"]).astype(float)

@@ -52,6 +52,10 @@ SEPARATING_MANOEUVRES = {
                                                  "there in hover, the flapping moment reverses with direction",
     frozenset({"rotor_drag", "frame_drag"}): "constant-speed legs at 2, 5 and 10 m/s: rotor drag grows linearly "
                                              "with airspeed, frame drag with its square",
+    frozenset({"translational_lift", "thrust_scale"}): "hover, then constant-speed legs at 2, 5 and 10 m/s: the lift "
+                                                        "grows with the square of speed, a thrust error does not",
+    frozenset({"translational_lift", "frame_drag"}): "level legs at several speeds: lift pushes along the thrust "
+                                                     "axis, frame drag against the velocity",
     frozenset({"wind", "frame_drag"}): "hover, then constant-speed legs in opposite directions: wind is a "
                                        "world-frame bias present in hover",
 }
@@ -213,6 +217,7 @@ class EffectScore:
     params: dict = field(default_factory=dict)
     param_ci: dict = field(default_factory=dict)
     test_sse_blocks: np.ndarray | None = None
+    boot_heldout: np.ndarray | None = None  # held-out reduction on each block-bootstrap resample (shared resamples)
 
 
 def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: int = 0) -> tuple[list[EffectScore], dict]:
@@ -244,7 +249,8 @@ def score_effects(prep: Prepared, *, n_boot: int = 200, n_folds: int = 5, seed: 
         ci_full, th_full, sse_full = fit_effect(prep, name, ones)
         c = prep.cands[name][ci_full]
         scores.append(EffectScore(name, float(red), (float(np.percentile(reds, 2.5)), float(np.percentile(reds, 97.5))),
-                                  sse_full, np.nan, c.n_params, ci_full, th_full, fold_fits, test_sse_blocks=test_sse))
+                                  sse_full, np.nan, c.n_params, ci_full, th_full, fold_fits, test_sse_blocks=test_sse,
+                                  boot_heldout=np.asarray(reds)))
     n = float(len(prep.rows) * prep.y.shape[1])
     s0 = float(prep.s0.sum())
     # effective sample size from the best model's residual (its remaining autocorrelation is noise + filter)
@@ -384,8 +390,12 @@ def decide(scores: list[EffectScore], info: dict, rule: VerdictRule = VerdictRul
     beats = (top.heldout_reduction >= rule.min_reduction and top.ci[0] > rule.min_ci_lo
              and top.bic < info["bic_none"])
     if not beats:
+        # how often a block resample would also say none by this rule (no effect reaching the held-out threshold)
+        boots = [s.boot_heldout for s in scores if s.boot_heldout is not None and s.boot_heldout.size]
+        freq = float(np.mean(np.max(np.vstack(boots), axis=0) < rule.min_reduction)) if boots else \
+            float(max(info["selection_freq_none"], 1.0 - top.selection_freq))
         return {"effect": "none", "motor": None, "kind": Verdict.NONE.value,
-                "confidence": float(max(info["selection_freq_none"], 1.0 - top.selection_freq)),
+                "confidence": freq,
                 "ambiguous_with": [],
                 "reason": f"best effect {top.name.value} reduces the held-out residual by "
                           f"{100 * top.heldout_reduction:.1f} % (CI {100 * top.ci[0]:.1f}..{100 * top.ci[1]:.1f} %), "

@@ -15,7 +15,7 @@ from px4mix.flightlog import FlightLog, FlightSegments, LogMetadata, Signal, Sig
 from px4mix.frames import euler_from_quat, quat_conjugate, quat_from_euler, quat_multiply
 from px4mix.gap.nominal import first_order_lag, interval_average, nominal_from_vehicle
 from px4mix.sim.effects import (blade_flapping_moment, frame_drag_force, ground_effect_cheeseman_bennett, ground_effect_sanchez_cuevas,
-                                rotor_geometry_for_ground_effect)
+                                rotor_geometry_for_ground_effect, translational_lift)
 from px4mix.vehicle import VehicleDescription, preset
 
 OMEGA_MAX_RADPS = 1000.0
@@ -86,8 +86,9 @@ def synthetic_flight(effect: str | list | None = None, params: dict | None = Non
         volt = ocv - current * v.battery.r_internal_ohm * P["battery_sag"].get("r_scale", 4.0)
         ta = ta * (volt / v.battery.v_full_v)[:, None]
     T = ta.copy()
-    if "thrust_scale" in P:
-        T *= 1.0 + P["thrust_scale"].get("eps", -0.08)
+    if "thrust_scale" in P:  # "start" (s): the thrust changes then (a thrust loss mid-flight)
+        pp = P["thrust_scale"]
+        T *= np.where(t >= pp.get("start", 0.0), 1.0 + pp.get("eps", -0.08), 1.0)[:, None]
     if "motor_weak" in P:  # PX4's 1-based Motor N; "start" (s): the efficiency drops then (a fault mid-flight)
         pp = P["motor_weak"]
         T[:, pp.get("motor", 3) - 1] *= np.where(t >= pp.get("start", 0.0), pp.get("eta", 0.8), 1.0)
@@ -99,6 +100,9 @@ def synthetic_flight(effect: str | list | None = None, params: dict | None = Non
             ratio = ground_effect_sanchez_cuevas(height, R, d_m, b_m)
         T *= ratio[:, None]
     Rm = np.einsum("nij->nij", _rot(q))
+    if "translational_lift" in P:  # every rotor's thrust + k_h |v_perp|^2 (no wind: air velocity = ground velocity)
+        vb0 = np.einsum("nji,nj->ni", Rm, vel)
+        T = T + translational_lift(vb0[:, :2], P["translational_lift"].get("k_h", 3e-3))[:, None]
     T = interval_average(T)  # measured accelerations are interval means (the recorder's and PX4's semantics)
     ta = interval_average(ta)
     meas = model.predict(T, vel, Rm, w)
@@ -109,7 +113,14 @@ def synthetic_flight(effect: str | list | None = None, params: dict | None = Non
         m_true = v.mass_kg + np.where(t < pp.get("drop_s", np.inf), pp.get("mass_kg", 0.2), 0.0)
         meas[:, :3] = (meas[:, :3] - np.einsum("nji,nj->ni", Rm, -model.drag_linear_n_per_mps * vel) / v.mass_kg) \
             * (v.mass_kg / m_true)[:, None]
-    if "rotor_drag" in P:
+    if "rotor_drag" in P and P["rotor_drag"].get("hub"):  # RotorPy's form: at each hub, on the hub's airspeed
+        pp, pos_r, ax = P["rotor_drag"], v.rotor_positions_frd_m, v.rotor_axes_frd
+        va = vb[:, None, :] + np.cross(w[:, None, :], pos_r[None])
+        axial = np.sum(va * ax[None], axis=2, keepdims=True) * ax[None]
+        H = -omega[:, :, None] * (pp.get("c", 1.5e-4) * (va - axial) + pp.get("c_z", 0.0) * axial)
+        meas[:, :3] += H.sum(axis=1) / v.mass_kg
+        meas[:, 3:] += np.linalg.solve(v.inertia_matrix, np.cross(pos_r[None], H).sum(axis=1).T).T
+    elif "rotor_drag" in P:
         vp = vb.copy()
         vp[:, 2] = 0.0
         meas[:, :3] += -P["rotor_drag"].get("c", 1.5e-4) * omega.sum(axis=1)[:, None] * vp / v.mass_kg
