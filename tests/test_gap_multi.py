@@ -152,3 +152,16 @@ def test_rotor_drag_at_the_hubs_with_its_moments_is_found_and_the_centre_of_mass
     e = next(x for x in r["effects"] if x["name"] == "rotor_drag")
     assert r["verdict"]["effect"] == "rotor_drag" and "c_axial_n_per_mps_per_rotor_at_max_speed" not in e["params"]
     assert e["params"]["c_h_n_per_mps_per_rotor_at_max_speed"] == pytest.approx(0.15, rel=0.05)
+
+
+def test_a_secondary_next_to_a_dominant_primary_is_kept():
+    # a 54 mm CoM offset seen through a quiet gyro holds > 99.99 % of the noise-weighted residual power; the
+    # quadratic frame drag it leaves is plain in what remains and must not be cut by a fraction-of-the-gap floor
+    flog = synthetic_flight([("com_offset", {"x": 0.05, "y": 0.02}), ("frame_drag", {"c": 0.004})], seed=8,
+                            duration_s=64.0, rate_hz=100.0, gyro_noise=5e-6)
+    r = diagnose_gap(flog, n_boot=30)
+    v = r["verdict"]
+    assert v["effect"] == "com_offset" and [a["effect"] for a in v["also"]] == ["frame_drag"]
+    step = next(h for h in r["selection"]["forward"] if h.get("candidate") == "frame_drag")
+    assert step["accepted"] and step["gain_of_gap"] < 1e-4 < 0.15 < step["gain_of_rest"]
+    assert v["also"][0]["params"]["c_quad_n_per_mps2"] == pytest.approx(0.004, rel=0.1)

@@ -288,6 +288,7 @@ def _diagnose(path: str, f: dict, boot: int, seed: int) -> dict:
             "parsed": parsed, "score": score_flight(f["truth"], parsed), "diagnose_s": dt, "diagnose_cpu_s": cpu,
             "kind_verdict": v.get("kind"), "confidence_raw": v.get("confidence_raw"),
             "confidence_evidence": v.get("confidence_evidence"),
+            "forward": (r.get("selection") or {}).get("forward"),
             "log_s": float(flog.duration_s), "max_tilt_deg": tilt, "lost_control": tilt > LOST_CONTROL_TILT_DEG,
             "effects": [{k: e.get(k) for k in ("name", "heldout_reduction", "ci", "selection_freq", "bic_weight",
                                                "share", "onset_s", "summary")}

@@ -1,9 +1,10 @@
 """Confidence that means something: the verdict's raw evidence mapped to a probability of being right.
 
 Raw evidence: the bootstrap selection frequency of the verdict (how often a block resample picks the same
-answer). It is over-confident when the nominal model itself is off (every resample sees the same model error),
-so it is combined with three checks that the issue names (logistic model, coefficients fitted on the px4mix
-generator with its perturbations, tools/gap_benchmark.py; checked on flights it was not fitted on, BENCHMARKS.md):
+answer; for `none`, how often no effect reaches the held-out threshold). It is over-confident when the nominal
+model itself is off (every resample sees the same model error), so it is combined with three checks that the
+issue names (a logistic model whose coefficients are fitted on RotorPy flights, data px4mix did not generate,
+by tools/gap_calibrate.py, and checked on a suite of another seed, BENCHMARKS.md):
   - the fix makes the open-loop replay worse (velocity or rate RMSE on held-out windows goes up);
   - the effect's parameter sits at a grid edge (lag/delay grid end, onset within 2 s of the data's ends);
   - another effect explains the residual within noise of the verdict (held-out CIs overlap).
@@ -16,9 +17,14 @@ import math
 import numpy as np
 
 # logistic coefficients on effect_design / none_design (fitted: CALIBRATION_SOURCE)
-EFFECT_COEF = (0.0, 1.0, -1.5, -1.0, -1.0, 0.0, 0.0)
-NONE_COEF = (0.0, 1.0, 0.0)
-CALIBRATION_SOURCE = "not yet fitted: identity on the bootstrap frequency with fixed penalties"
+# Fitted by tools/gap_calibrate.py (ridge 1) on 71 RotorPy flights that stayed in control (tuning suites: seed 0
+# `all`, seed 1 pairs/onset/clean; 55 effect verdicts, 2 wrong; 16 none verdicts, 3 wrong), never on the seed-2
+# suite the benchmark reports (BENCHMARKS.md "gap benchmark: RotorPy (session 3)"). The replay and grid-edge
+# penalties did not occur in those flights and fitted to 0: kept at the fixed values of the first version.
+EFFECT_COEF = (1.467, 0.454, -1.5, -1.0, -0.684, 0.168, 0.068)
+NONE_COEF = (1.239, 0.915, -0.015)
+CALIBRATION_SOURCE = ("logistic map fitted on 71 RotorPy tuning flights (seeds 0/1), checked on the held-out "
+                      "seed-2 suite (tools/gap_calibrate.py)")
 RAW_CLIP = 0.005  # logit of a frequency of 0 or 1 is clipped here (a 200-resample bootstrap cannot say more)
 
 

@@ -27,10 +27,12 @@ GRID_NEIGHBOURS = 2  # grid effects (lag, delay) try their best single candidate
 @dataclass(frozen=True)
 class SelectionRule:
     max_effects: int = 3
-    # a secondary must cut the held-out residual by this fraction of the nominal one: small, because one large
-    # effect (a weak motor's moment is ~40x the noise) can hold 99.8 % of the residual power while a 4 m/s wind
-    # is plain to see in what it leaves
-    min_gain_of_gap: float = 1e-4
+    # a secondary must cut the held-out residual by this fraction of the nominal one: none, because one large
+    # effect (a 27 mm CoM offset's moment, a weak motor's) can hold 99.99 % of the noise-weighted residual power
+    # while a frame drag or a thrust error is plain to see in what it leaves (RotorPy tuning flights: 1e-4
+    # rejected 2 true secondaries cutting 31 % and 94 % of the rest and no false one); what the primary leaves
+    # is judged by the three tests below
+    min_gain_of_gap: float = 0.0
     min_gain_of_rest: float = 0.15  # ... and by this fraction of what the set before it left
     min_boot_positive: float = 0.95  # ... in this fraction of block-bootstrap resamples of the held-out gain
 
