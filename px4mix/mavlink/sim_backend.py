@@ -35,7 +35,7 @@ from px4mix.sim.effects import Effect, check_effect_list
 from px4mix.sim.mixer_px4 import Px4Mixer
 from px4mix.sim.plant import Plant
 from px4mix.sim.scenario import PhysicsConfig
-from px4mix.sim.simulator import TRACE_FIELDS, _mixer_states
+from px4mix.sim.simulator import _mixer_states
 from px4mix.vehicle import VehicleDescription
 
 # PX4 parameter -> ControllerGains field (and a unit conversion) that PARAM_SET applies to the running cascade
@@ -46,6 +46,19 @@ GAIN_PARAMS = {
 }
 ATT_GAIN_PARAMS = {"MC_ROLL_P": 0, "MC_PITCH_P": 1, "MC_YAW_P": 2}
 MIXER_KIND_CODE = {MixerKind.PX4: 0, MixerKind.MODEL: 1, MixerKind.C: 2}
+
+
+# what _record keeps per controller step, in px4mix.sim's trace names (setpoint_norm, motor_demand derived)
+_RECORD_ARRAYS = ("pos_ned_m", "vel_ned_mps", "acc_ned_mps2", "q_wxyz", "omega_frd_radps", "omega_dot_frd_radps2",
+                  "specific_force_frd_mps2", "wrench_sp", "esc_cmd", "thrust_n", "rotor_speed_radps", "ge_ratio",
+                  "wind_ned_mps", "pos_sp_ned_m")
+_RECORD_SCALARS = ("t_s", "voltage_v", "current_a", "soc", "contact", "landed", "armed", "yaw_sp_rad", "mass_kg")
+
+
+_ZERO1 = np.zeros(1)  # read-only inputs of the cascade (no collective excitation), never written
+_ZERO1.flags.writeable = False
+_TRUE1, _FALSE1 = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+_TRUE1.flags.writeable = _FALSE1.flags.writeable = False
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -97,7 +110,8 @@ class SimBackend:
         self.wrench_sp = np.zeros((1, 4))
         self.pos_sp = self.plant.pos.copy()
         self.yaw_sp = 0.0
-        self.trace: dict[str, list] = {k: [] for k in TRACE_FIELDS} | {"t_s": []}
+        self._rows: list[np.ndarray] = []
+        self._widths: list[int] | None = None
 
     def set_armed(self, armed: bool) -> None:
         self.armed = bool(armed)
@@ -168,11 +182,10 @@ class SimBackend:
         p, c = self.plant, self.ctrl
         pos, vel = p.pos, p.vel
         zero3 = np.zeros((1, 3))
-        if isinstance(sp, PositionSetpoint):
-            pos_sp = np.array([sp.position_ned_m], dtype=float)
-            pos_sp = np.where(pos_sp == pos_sp, pos_sp, pos)  # NaN axes: velocity-controlled
-            vel_ff = np.array([[v if v == v else 0.0 for v in sp.velocity_ned_mps]])
-            acc_ff = np.array([[a if a == a else 0.0 for a in sp.acceleration_ned_mps2]])
+        if isinstance(sp, PositionSetpoint):  # every tick of the auto modes: Python floats, one array each
+            pos_sp = np.array([[float(v) if v == v else p_ for v, p_ in zip(sp.position_ned_m, pos[0].tolist())]])
+            vel_ff = np.array([[v if v == v else 0.0 for v in sp.velocity_ned_mps]])  # NaN axes: velocity-
+            acc_ff = np.array([[a if a == a else 0.0 for a in sp.acceleration_ned_mps2]])  # controlled
             yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.yaw_sp
             return pos_sp, vel_ff, acc_ff, yaw, zero3
         if isinstance(sp, AttitudeSetpoint):
@@ -216,7 +229,7 @@ class SimBackend:
             pos_sp, vel_ff, acc_ff, yaw, rate_exc = self._cascade_inputs(sp)
             self.pos_sp, self.yaw_sp = pos_sp, yaw
             W = c.update(p.pos, p.vel, p.R_flat, p.omega, pos_sp, vel_ff, acc_ff, np.array([yaw]), rate_exc,
-                         np.zeros(1), contact)
+                         _ZERO1, contact)
             self.wrench_sp = W
             if self.mixer is self.px4_mixer:
                 x = self.px4_mixer.mix_batch(W)
@@ -228,7 +241,8 @@ class SimBackend:
                 x = np.zeros((1, n))
                 c.vel_int[:] = 0.0
                 c.rate_int[:] = 0.0
-            c.saturated = np.any((x >= 0.999) | (x <= 1e-3), axis=1)
+            # np.any((x >= 0.999) | (x <= 1e-3), axis=1) for the one vehicle, on Python floats
+            c.saturated = _TRUE1 if any(v >= 0.999 or v <= 1e-3 for v in x[0].tolist()) else _FALSE1
         # as simulate_batch: aerodynamics (and gust noise) refreshed once per controller period, ESC command held
         # over the physics sub-steps, then the period closed (accelerations, specific force, battery)
         noise = self.rng.standard_normal((1, 3)) if p.any_wind else None
@@ -242,24 +256,40 @@ class SimBackend:
             self._record(x)
 
     def _record(self, x: np.ndarray) -> None:
-        p, tr = self.plant, self.trace
-        tr["t_s"].append(self.t_s)
-        for key, val in (("pos_ned_m", p.pos), ("vel_ned_mps", p.vel), ("acc_ned_mps2", p.acc_ned), ("q_wxyz", p.q),
-                         ("omega_frd_radps", p.omega), ("omega_dot_frd_radps2", p.omega_dot),
-                         ("specific_force_frd_mps2", p.specific_force_frd), ("wrench_sp", self.wrench_sp),
-                         ("esc_cmd", x), ("thrust_n", p.thrust), ("rotor_speed_radps", p.rotor_speed),
-                         ("ge_ratio", p.ge_ratio), ("wind_ned_mps", p.wind), ("pos_sp_ned_m", self.pos_sp)):
-            tr[key].append(np.array(val[0], dtype=float))
-        for key, val in (("voltage_v", p.voltage[0]), ("current_a", p.current[0]), ("soc", p.soc[0]),
-                         ("contact", p.contact[0]), ("landed", p.contact[0]), ("armed", self.armed),
-                         ("yaw_sp_rad", self.yaw_sp), ("mass_kg", p.mass[0])):
-            tr[key].append(float(val))
+        """One trace row per controller step: the _RECORD_ARRAYS of vehicle 0 then the _RECORD_SCALARS, one
+        concatenate (the trace is split into fields only when read)."""
+        p = self.plant
+        self._rows.append(np.concatenate((
+            p.pos[0], p.vel[0], p.acc_ned[0], p.q[0], p.omega[0], p.omega_dot[0], p.specific_force_frd[0],
+            self.wrench_sp[0], x[0], p.thrust[0], p.rotor_speed[0], p.ge_ratio[0], p.wind[0], self.pos_sp[0],
+            (self.t_s, p.voltage[0], p.current[0], p.soc[0], p.contact[0], p.contact[0], self.armed, self.yaw_sp,
+             p.mass[0]))))
+        if self._widths is None:
+            self._widths = [len(a[0]) for a in (p.pos, p.vel, p.acc_ned, p.q, p.omega, p.omega_dot,
+                                                p.specific_force_frd, self.wrench_sp, x, p.thrust, p.rotor_speed,
+                                                p.ge_ratio, p.wind, self.pos_sp)]
+
+    @property
+    def trace_length(self) -> int:
+        return len(self._rows)
+
+    def clear_trace(self) -> None:
+        self._rows.clear()
 
     def trace_arrays(self) -> dict[str, np.ndarray]:
         """The recorded trace in px4mix.sim's format (t_s (N,), others (N, k)); setpoint_norm/motor_demand derived."""
         from px4mix.sim.motors import thrust_curve
 
-        out = {k: np.asarray(v, dtype=float) for k, v in self.trace.items() if v}
+        if not self._rows:
+            return {}
+        rows = np.array(self._rows, dtype=float)
+        out, j = {}, 0
+        for key, w in zip(_RECORD_ARRAYS, self._widths):
+            out[key] = rows[:, j:j + w].copy()
+            j += w
+        for key in _RECORD_SCALARS:
+            out[key] = rows[:, j].copy()
+            j += 1
         if "wrench_sp" in out:
             out["setpoint_norm"] = self.px4_mixer.normalise(np.nan_to_num(out["wrench_sp"]))
             out["motor_demand"] = thrust_curve(out["esc_cmd"], self.vehicle.thr_mdl_fac)
