@@ -54,7 +54,8 @@ DELAY_GRID_S = (0.0, 0.004, 0.008, 0.012, 0.016, 0.02, 0.03, 0.04)  # s, actuato
 
 def _nan_result(n: int | None = None) -> dict:
     return {"motor_eff": None, "motor_eff_se": None, "t2w": None, "t2w_se": None, "r_int_ohm": None,
-            "r_int_se": None, "thr_mdl_fac": None, "thr_mdl_fac_se": None, "motor_tau_s": None, "motor_delay_s": None, "hover_s": 0.0, "notes": []}
+            "r_int_se": None, "thr_mdl_fac": None, "thr_mdl_fac_se": None, "motor_tau_s": None,
+            "motor_delay_s": None, "hover_s": 0.0, "notes": []}
 
 
 def health_quantities(flog: FlightLog) -> dict:
