@@ -312,14 +312,58 @@ CAMPAIGN_FINDINGS = [
     ("ulog", 5135, "RecursionError: a format whose field has its own type (esc_status in esc_status)"),
     ("export", 1464, "AttributeError: export.json 'output' not a table"),
     ("ulog", 2473, "memory: float[65535] in an unmapped format made pyulog build a 70 MB field list (19x the file)"),
+    # the 100,000-input run (session 3's list)
+    ("csv_mapped", 3535, "TypeError at csv/reader.py:239: np.isfinite of a TOML integer beyond int64 (scale 1e20)"),
+    ("csv_mapped", 3865, "OverflowError at csv/reader.py:196: a 170-digit integer cell kept as a Python int"),
+    ("csv_mapped", 6204, "OverflowError at csv/reader.py:196: the same in a mapped signal column"),
+    ("dataflash", 1781, "hang: an FMT record with Length 0 made pymavlink's parser step back to the same header"),
+    ("dataflash", 11741, "hang: the same (FMT at byte 5251)"),
+    ("export", 2355, "ValueError at export/intref.py:52: alloc.W with a row deleted (3 columns for 4 wrench inputs)"),
+    ("export", 3921, "ValueError at export/intref.py:52: the same"),
+    ("export", 4728, "ValueError at export/intref.py:52: the same"),
+    ("export", 6974, "ValueError at export/intref.py:52: the same"),
+    ("export", 3746, "ValueError at models/artifact.py:149: model.json output range of 5 values"),
+    ("export", 6068, "KeyError at export/exporter.py:217: export.json without format_version"),
+    ("export_build", 232, "UnicodeDecodeError at export/build.py:28: gcc quoting a damaged header"),
+    ("export_build", 403, "UnicodeDecodeError at export/build.py:28: gcc quoting a damaged .c"),
+    ("export_build", 243, "UnicodeDecodeError at export/build.py:28: the same (64 random bytes in the .c)"),
+    ("export_build", 260, "UnicodeDecodeError at export/build.py:28: the same (7 random bytes in the .h)"),
+    ("export_build", 321, "UnicodeDecodeError at export/build.py:28: the same (the _px4.h header)"),
+    ("export_build", 333, "UnicodeDecodeError at export/build.py:28: the same (the _px4.h header)"),
+    ("vehicle", 6389, "LinAlgError at vehicle.py:328: matrix_rank of a wrench matrix with a zero rotor axis (NaN)"),
 ]
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fz_corpus")  # generated seeds (canonical CSV, export) built once
 
 
 @needs_logs
 @pytest.mark.parametrize("target, index, what", CAMPAIGN_FINDINGS)
-def test_campaign_findings_are_clean_now(tmp_path, target, index, what):
+def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
+    _clean_now(tmp_path, corpus_dir, 15, target, index, what)
+
+
+# the fresh campaign (seed 16, session 3)
+CAMPAIGN16_FINDINGS = [
+    ("ulog", 284, "memory 138x (355 MB for 2.5 MB) and RecursionError for the whole file: vehicle_local_position "
+                  "nesting its own type; pyulog flattened it to the recursion limit"),
+    ("ulog", 3148, "7.8 s CPU and 99.8 % of the log lost: a subscription's msg_id damaged (ulog_subscription)"),
+    ("dataflash", 700, "1.3 s CPU for 80 kB: PARM FMT format damaged, pymavlink's init_clock quadratic in PARMs"),
+    ("dataflash", 1503, "1.3 s CPU for 20 kB: the same"),
+]
+
+
+@needs_logs
+@pytest.mark.parametrize("target, index, what", CAMPAIGN16_FINDINGS)
+def test_campaign16_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
+    _clean_now(tmp_path, corpus_dir, 16, target, index, what)
+
+
+def _clean_now(tmp_path, corpus_dir, seed, target, index, what):
     t = TARGETS[target]
-    inp = make_input(t, 15, index, t.corpus(tmp_path / "corpus"))
+    inp = make_input(t, seed, index, t.corpus(corpus_dir))
     path = write_input(inp, tmp_path / "in")
     from tools.fuzz.worker import peak_rss, reset_peak
 
@@ -328,3 +372,241 @@ def test_campaign_findings_are_clean_now(tmp_path, target, index, what):
     assert outcome in ("ok", "clean"), (what, inp.recipe, det)
     if inp.size > 1 << 20:  # the issue's memory target on the big inputs: peak <= 10x the input size
         assert peak_rss() - rss0 <= 10 * inp.size, what
+
+
+# --- session 3: what the 100,000-input run (seed 15) left ---------------------------------------------------------
+
+DF171 = LOGS / "ardupilot" / "log171.bin"
+
+
+@needs_logs
+def test_dataflash_fmt_shorter_than_its_header_costs_that_type_only(tmp_path):
+    """dataflash #1781: log171.bin's first 20 kB with bytes [805, 836) zeroed leave the POWR FMT record at 801
+    with Length 0; pymavlink's parser advanced by length - 3 = -3 bytes and looped for ever in init_clock. Now the
+    record is taken out (of a private copy) before pymavlink sees the file, the POWR messages are skipped and
+    every other message is read, including those after the first POWR (where pymavlink's indexer used to stop)."""
+    src = DF171.read_bytes()[:20000]
+    (tmp_path / "ok.bin").write_bytes(src)
+    p = tmp_path / "d.bin"
+    p.write_bytes(src[:805] + bytes(31) + src[836:])
+    before = p.read_bytes()
+    outcome, det = run_one(TARGETS["dataflash"], p, 20.0)
+    assert outcome == "ok", det
+    log, ref = _read(p), _read(tmp_path / "ok.bin")
+    assert p.read_bytes() == before
+    assert log.meta.corruption[0] == ("corrupt FMT record for '' at byte offset 801: length 0 is under the 3-byte "
+                                      "message header; its messages not read")
+    assert any("type no FMT record defines (137), first at byte offset 18143" in c for c in log.meta.corruption)
+    assert len(log.meta.params) == len(ref.meta.params) == 491
+    for name in ("specific_force_frd", "angular_velocity_frd", "attitude_q", "motor_output"):
+        from px4mix.flightlog import SignalName
+
+        s = SignalName(name)
+        assert len(ref.signals[s]) > 1
+        np.testing.assert_array_equal(log.signals[s].values, ref.signals[s].values)
+
+
+@pytest.fixture(scope="module")
+def df171_full():
+    return _read(DF171)
+
+
+@needs_logs
+def test_dataflash_header_of_an_undefined_type_costs_that_message_only(tmp_path, df171_full):
+    """One flipped type byte half-way through log171.bin (a type no FMT defines): pymavlink's C indexer stops at
+    such a header, and the second half of the flight (121 of 243 s) was lost as 'trailing garbage'. Now only
+    that message is lost."""
+    data = bytearray(DF171.read_bytes())
+    at = data.find(b"\xa3\x95", len(data) // 2)
+    assert data[at + 2] == 134  # an IMU message
+    data[at + 2] = 7  # undefined in this log
+    p = tmp_path / "flip.bin"
+    p.write_bytes(bytes(data))
+    log = _read(p)
+    assert log.duration_s == df171_full.duration_s
+    assert log.meta.corruption[0].startswith(f"corrupt data: 1 message header(s) of a type no FMT record defines (7), "
+                                             f"first at byte offset {at}")
+    for s, ref in df171_full.signals.items():
+        got = log.signals[s]
+        lost = len(ref) - len(got)
+        assert 0 <= lost <= 1, (s, lost)  # the damaged IMU message at most
+        idx = np.searchsorted(ref.t_s, got.t_s)
+        np.testing.assert_array_equal(ref.values[idx], got.values)
+
+
+def test_csv_integer_beyond_float_range_is_one_clean_error(tmp_path):
+    """csv_mapped #3865 / #6204: pandas keeps an integer cell beyond 64 bits as a Python int, and one beyond
+    float range made pd.to_numeric raise OverflowError. csv_mapped #3535: a TOML integer scale beyond int64
+    (1e20) made np.isfinite raise TypeError; it is a valid number, and one beyond float range is refused."""
+    from px4mix.logs.csv.reader import read_csv_log
+
+    p = tmp_path / "x.csv"
+    p.write_text("t,v\n0.0,12\n0.1," + "9" * 400 + "\n0.2,12\n")  # integers: pandas keeps the big one as int
+    with pytest.raises(LogFormatError, match=r"x.csv: column 'v' line 3: '9999.*' is beyond the float range") as e:
+        read_csv_log(p, mapping=_ACSL_MAP)
+    assert "\n" not in str(e.value) and len(str(e.value)) < 300
+    p.write_text("t,v\n0.0,12.0\n0.1,12.5\n")
+    m = {**_ACSL_MAP, "signals": {"battery_voltage": {"columns": ["v"], "scale": 10**20}}}
+    log = read_csv_log(p, mapping=m)
+    from px4mix.flightlog import SignalName
+
+    np.testing.assert_allclose(log.signals[SignalName.BATTERY_VOLTAGE].values[:, 0], [12.0e20, 12.5e20])
+    m["signals"]["battery_voltage"]["scale"] = 10**400
+    with pytest.raises(ConfigError, match=r"scale must be a finite number"):
+        read_csv_log(p, mapping=m)
+
+
+@pytest.mark.parametrize("name, fn, match", [
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "alloc": {**m["plan"]["alloc"], "W": m["plan"]["alloc"]["W"][:1] + m["plan"]["alloc"]["W"][2:]}}},
+     r"bad plan: alloc: takes 3 inputs, the previous stage gives 4"),
+    ("export.json", lambda m: {k: v for k, v in m.items() if k != "format_version"}, r"no format_version"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "layers": []}}, r"bad plan: no layers"),
+    ("export.json", lambda m: {**m, "plan": {**m["plan"], "inputs_u": m["plan"]["inputs_u"] * 2}},
+     r"bad plan: 8 wrench inputs, the kernel takes 4"),
+    ("model/model.json", lambda b: b.replace(b'"range": [', b'"range": [0.5, 0.7, '), r"model.json 'output' needs"),
+    ("model/model.json", lambda b: b.replace(b'"scale": 0.', b'"scale": 1' + b"0" * 400 + b', "x": 0.'),
+     r"model.json 'output' needs finite offset and scale"),
+])
+def test_damaged_plan_shapes_and_model_output_are_clean(export_dir, tmp_path, name, fn, match):
+    """export #2355, #3921, #4728, #6974 (a row of alloc.W deleted: a 4x3 matrix met 4 wrench codes in intref's
+    matmul), #6068 (no format_version: a KeyError building the 'newer' message) and #3746 (model.json's output
+    range of 5 values unpacked into lo, hi in forward) are LogFormatError (exit 4) where the directory is loaded."""
+    from px4mix.export.verify import load_checked_export
+
+    d = _damaged_export(export_dir, tmp_path, name, fn)
+    with pytest.raises(LogFormatError, match=match) as e:
+        load_checked_export(d)
+    assert e.value.exit_code == 4 and "\n" not in str(e.value)
+
+
+def test_damaged_c_source_fails_verification_in_one_line(export_dir, tmp_path):
+    """export_build #232 .. #403: random bytes in a C file (hash updated) made gcc quote invalid UTF-8, and
+    reading its output as text raised UnicodeDecodeError (build.py:28). Now the failed compile is the report."""
+    from px4mix.export.verify import VerifyOptions, verify
+
+    d = _damaged_export(export_dir, tmp_path, "px4mix_mixer.c", lambda b: b[:16258] + b'"' + bytes(range(128, 256)) + b[16258:])
+    rep = verify(d, VerifyOptions(n_vectors=200, sanitizer_vectors=20, targets=()))
+    assert rep["ok"] is False and rep["host"]["bit_exact"] is False
+    err = rep["host"]["error"]
+    assert err.startswith("strict C99 compile failed: ") and "missing terminating" in err
+    assert "\n" not in err and "\ufffd" in err  # gcc quoted the damaged line: its bytes are replaced, not decoded
+
+
+@pytest.mark.parametrize("patch, match", [
+    ({"CA_ROTOR2_AZ": 0.0, "CA_ROTOR2_AX": 0.0, "CA_ROTOR2_AY": 0.0}, r"rotor 2 \(CA_ROTOR2_\*\).*axis not zero"),
+    ({"CA_ROTOR0_PX": 1e300}, r"rotor 0 \(CA_ROTOR0_\*\): position and axis components must be within \+-100"),
+    ({"CA_ROTOR3_KM": 50.0}, r"rotor 3 .*\|KM\| <= 1"),
+])
+def test_hostile_rotor_geometry_is_a_config_error(patch, match):
+    """vehicle #6389: a hostile CA_ROTOR6_AZ in a ULog's parameters left rotor 6 with a zero axis; normalising it
+    gave NaN and np.linalg.matrix_rank raised LinAlgError (vehicle.py:328). PX4's own parameter bounds now apply."""
+    from px4mix.vehicle import vehicle_from_params
+
+    params = {"CA_ROTOR_COUNT": 4}
+    for i, (x, y, km) in enumerate([(0.15, 0.25, 0.05), (-0.15, -0.25, 0.05), (0.15, -0.25, -0.05), (-0.15, 0.25, -0.05)]):
+        params.update({f"CA_ROTOR{i}_PX": x, f"CA_ROTOR{i}_PY": y, f"CA_ROTOR{i}_KM": km})
+    assert vehicle_from_params(params).rotor_count == 4
+    with pytest.raises(ConfigError, match=match) as e:
+        vehicle_from_params({**params, **patch})
+    assert e.value.exit_code == 6
+
+
+@needs_logs
+def test_format_nesting_its_own_type_costs_the_topics_nesting_it(tmp_path, events_full):
+    """seed 16 ulog #284 (and seed 15 #5135): a damaged field type naming its own format made pyulog flatten it
+    until the recursion limit: hundreds of MB for a few MB of log, then RecursionError for the whole file. The
+    format is renamed in an in-memory copy, so only the topic nesting it is lost."""
+    from px4mix.flightlog import SignalName
+    from tools.fuzz.worker import peak_rss, reset_peak
+
+    data = EVENTS.read_bytes()
+    off, size, t = _message(data, b"F", b"vehicle_local_position:")
+    text = data[off + 3: off + 3 + size]
+    field = next(f for f in text.split(b":", 1)[1].split(b";") if f.startswith(b"float "))
+    text = text.replace(field, b"vehicle_local_position" + field[5:], 1)
+    p = tmp_path / "n.ulg"
+    p.write_bytes(M._replace_msg(data, off, size, t, text))
+    rss0 = reset_peak()
+    log = _read(p)
+    assert peak_rss() - rss0 <= 10 * p.stat().st_size
+    assert log.meta.corruption == [f"format definition of vehicle_local_position at byte {off} nests its own type: "
+                                   "vehicle_local_position skipped"]
+    lost = {s.value for s in set(events_full.signals) - set(log.signals)}
+    assert lost == {"position_ned", "velocity_ned", "acceleration_ned", "distance_to_ground"}  # that topic's
+    for s in map(SignalName, ("motor_output", "attitude_q", "angular_velocity_frd")):
+        np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)
+
+
+def test_format_cycles_through_other_formats():
+    """A -> B -> A is a cycle as much as A -> A; C nests A and is lost with it; D is untouched."""
+    from px4mix.logs.ulog.nesting import format_cycles, rename_formats
+
+    msgs = [b"A:uint64_t timestamp;B b;", b"B:float x;A[2] a;", b"C:uint64_t timestamp;A a;", b"D:uint64_t timestamp;"]
+    head, pos = bytearray(), []
+    for m in msgs:
+        pos.append(len(head))
+        head += len(m).to_bytes(2, "little") + b"F" + m
+    cyc = format_cycles(bytes(head), pos)
+    assert cyc == {"A": (pos[0], ["A", "B", "C"]), "B": (pos[1], ["A", "B", "C"])}
+    rename_formats(head, cyc)
+    assert bytes(head[pos[0] + 3: pos[0] + 5]) == b"#:" and bytes(head[pos[1] + 3: pos[1] + 5]) == b"#:"
+    assert format_cycles(bytes(head), pos) == {}
+
+
+@needs_logs
+def test_damaged_subscription_costs_that_topic_only(tmp_path, events_full):
+    """seed 16 ulog #3148: a subscription ('A') with a damaged msg_id left its data messages without one; the
+    framing scan took the first of them for damage and, as that topic's messages were in every resync chain,
+    tried ~23,000 resync points (7.8 s of CPU) and then dropped everything after byte 7521 (99.8 % of the log).
+    pyulog skips such messages itself: now they cost that topic only and are reported once."""
+    import time
+
+    from px4mix.flightlog import SignalName
+    from px4mix.logs.ulog.reader import scan_frames
+
+    data = bytearray(EVENTS.read_bytes())
+    msgs = M.ulog_messages(bytes(data), 200000)
+    off = next(o for o, s, t in msgs if t == ord("A") and data[o + 6: o + 3 + s] == b"vehicle_torque_setpoint")
+    old_id = data[off + 4] | (data[off + 5] << 8)
+    data[off + 4: off + 6] = (4000).to_bytes(2, "little")  # no topic has it
+    p = tmp_path / "a.ulg"
+    p.write_bytes(bytes(data))
+    scan = scan_frames(p)
+    assert scan.damage_offset is None and scan.orphans[0][0] == old_id and scan.orphans[0][1] > 100
+    c0 = time.process_time()
+    log = _read(p)
+    assert time.process_time() - c0 < 5.0
+    assert log.meta.corruption == [f"{scan.orphans[0][1]} data messages of msg_id {old_id} (first at byte "
+                                   f"{scan.orphans[0][2]}) have no subscription (a damaged 'A' message): that topic "
+                                   "skipped"]
+    assert {s.value for s in set(events_full.signals) - set(log.signals)} == {"torque_setpoint"}
+    for s in set(log.signals):
+        np.testing.assert_array_equal(log.signals[s].values, events_full.signals[s].values)
+
+
+@needs_logs
+def test_dataflash_fmt_length_its_fields_do_not_take_costs_linear_time(tmp_path, monkeypatch):
+    """seed 16 dataflash #700, #1503: the PARM FMT's Format damaged to 16 'c' (32 bytes for a 23-byte message):
+    pymavlink failed to unpack every PARM and its recv_match in init_clock walked on from each one, 122,000
+    parses (1.3 s of CPU for 20 kB; quadratic in the number of parameters). Its Format is now filler of the
+    right length in the private copy: pymavlink parses each message once, the type is skipped as before."""
+    from pymavlink import DFReader
+
+    data = bytearray(DF171.read_bytes()[:20000])
+    data[89 + 9: 89 + 25] = b"c" * 16
+    p = tmp_path / "parm.bin"
+    p.write_bytes(bytes(data))
+    calls = 0
+    orig = DFReader.DFReader_binary._parse_next
+
+    def counted(self):
+        nonlocal calls
+        calls += 1
+        return orig(self)
+
+    monkeypatch.setattr(DFReader.DFReader_binary, "_parse_next", counted)
+    log = _read(p)
+    assert calls < 3000, calls  # ~660 messages in the file
+    assert "corrupt FMT record for PARM at byte offset 89: 16 format chars for 2 columns; 491 PARM messages not read" \
+        in log.meta.corruption
+    assert log.meta.params == {} and len(log.signals) == 10
