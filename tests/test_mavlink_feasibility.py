@@ -101,3 +101,73 @@ def test_arming_in_mission_mode_rechecks_with_the_current_parameters(kin):
     client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     run(veh, 0.02, client)
     assert client.acks(mav.MAV_CMD_COMPONENT_ARM_DISARM) == [mav.MAV_RESULT_ACCEPTED]
+
+
+def test_mavsdk_sees_the_upload_accepted_the_reason_and_the_start_refused():
+    """Real MAVSDK 4.1 over UDP: MissionRaw uploads an infeasible plan without error (as against PX4), the reason
+    arrives as a STATUSTEXT, start_mission fails, and after a feasible re-upload it starts."""
+    import asyncio
+
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission_raw import MissionItem, MissionRawError
+
+    from px4mix.mavlink.geo import global_from_ned
+    from px4mix.mavlink.modes import FlightMode
+    from test_mavlink_mission_mavsdk import _connect
+    from test_mavlink_support import served_vehicle
+
+    def raw(seq, cmd, n, e, alt):
+        lat, lon, _ = global_from_ned([n, e, 0.0])
+        return MissionItem(seq, 6, cmd, int(seq == 0), 1, 0.0, 0.0, 0.0, float("nan"), int(round(lat * 1e7)),
+                           int(round(lon * 1e7)), alt, 0)
+
+    # the first item with a position is what PX4 measures from home (a takeoff at home would pass)
+    far = [raw(0, mav.MAV_CMD_NAV_WAYPOINT, 1200, 0, 5.0), raw(1, mav.MAV_CMD_NAV_WAYPOINT, 12, 0, 5.0)]
+    near = [raw(0, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 5.0), raw(1, mav.MAV_CMD_NAV_WAYPOINT, 12, 0, 5.0)]
+
+    async def scenario(port, holder):
+        m, system = await _connect(port)
+        texts: list[str] = []
+        try:
+            mission, tel = MissionRawAsync(system), TelemetryAsync(system)
+
+            async def collect():
+                async for st in tel.subscribe_status_text():
+                    texts.append(st.text)
+
+            task = asyncio.ensure_future(collect())
+            await mission.upload_mission(far)  # accepted: no MissionRawError
+            with pytest.raises(MissionRawError):
+                await mission.start_mission()
+            for _ in range(100):
+                if any("First waypoint too far away: 1200m, 900 max" in t for t in texts):
+                    break
+                await asyncio.sleep(0.05)
+            assert any("First waypoint too far away: 1200m, 900 max" in t for t in texts), texts
+            assert holder["vehicle"].commander.mode != FlightMode.MISSION
+            await mission.upload_mission(near)
+            await mission.start_mission()
+            assert holder["vehicle"].commander.mode == FlightMode.MISSION
+            task.cancel()
+        finally:
+            await m.__aexit__(None, None, None)
+
+    with served_vehicle(speed=4.0) as (port, holder):
+        asyncio.run(asyncio.wait_for(scenario(port, holder), 60))
+
+
+def test_first_waypoint_distance_is_measured_at_the_first_item_with_a_position():
+    from px4mix.mavlink.feasibility import check_mission
+    from px4mix.mavlink.mission_items import MissionItem
+    from px4mix.mavlink.params import build_parameter_store
+    from test_mavlink_support import KinematicBackend
+
+    params = build_parameter_store(KinematicBackend(), None)
+    items = [MissionItem.from_message(m) for m in _seq([item(0, mav.MAV_CMD_NAV_TAKEOFF, alt=5),
+                                                        item(1, mav.MAV_CMD_NAV_WAYPOINT, 1200, 0, 5)])]
+    assert check_mission(items, home_ned_m=(0, 0, 0), landed=True, params=params) is None  # as PX4: from the takeoff
+    assert check_mission(items[1:], home_ned_m=(0, 0, 0), landed=True, params=params).startswith(
+        "First waypoint too far away: 1200m")
+    params.set("MIS_DIST_1WP", 0.0)  # 0 = off
+    assert check_mission(items[1:], home_ned_m=(0, 0, 0), landed=True, params=params) is None
