@@ -322,14 +322,21 @@ class Plant:
         self.pos, self.vel, self.q, self.omega = self.body.step(
             self.pos, self.vel, self.q, self.omega, fb, fw, moment, self.inv_mass, dt)
         if refresh:  # a vehicle 0.5 m up cannot reach the ground within one controller period
-            self._near_ground = bool((self.pos[:, 2] > self.ground_down - 0.5).any())
+            if self.B == 1:  # the same comparison on Python floats (the MAVLink vehicle steps one vehicle)
+                self._near_ground = float(self.pos[0, 2]) > float(self.ground_down[0]) - 0.5
+            else:
+                self._near_ground = bool((self.pos[:, 2] > self.ground_down - 0.5).any())
         if self._near_ground:
             self.contact = ground_contact(self.pos, self.vel, self.q, self.omega, self.ground_down)
-        elif self.contact.any():
+        elif self._contact_any():
             self.contact = np.zeros(self.B, dtype=bool)
         self._R_flat = None
         self.k += 1
         self.t = self.k * dt
+
+    def _contact_any(self) -> bool:
+        c = self.contact
+        return bool(c[0]) if c.shape[0] == 1 else bool(c.any())
 
     def _aero(self, ta: np.ndarray, gust_noise: np.ndarray | None) -> None:
         """Thrust multipliers/additions and drag forces, held until the next refresh."""
