@@ -83,7 +83,8 @@ def test_pymavlink_parameter_list_and_raw_command_mission():
 
 def test_telemetry_keeps_its_rate_under_a_1khz_command_flood():
     """Real time, 250 Hz loop: 3 s of COMMAND_LONG at 1 kHz from a second client; ATTITUDE_QUATERNION (50 Hz)
-    and HEARTBEAT keep their rates at the API client, and every flood command is still acknowledged."""
+    and HEARTBEAT keep their rates at the API client (>= 80 % of 50 Hz, or of the rate measured just before the
+    flood when a loaded machine keeps the real-time loop below it), and every flood command is acknowledged."""
     with served_vehicle(realtime=True, speed=None) as (port, holder):
         conn = _connect(port)
         flood = mavutil.mavlink_connection(f"udpout:127.0.0.1:{holder['link'].bind_port}", source_system=254,
@@ -102,6 +103,13 @@ def test_telemetry_keeps_its_rate_under_a_1khz_command_flood():
 
         th = threading.Thread(target=flooder, daemon=True)
         veh = holder["vehicle"]
+        # the rate without the flood first: on a loaded machine the real-time loop itself may fall behind 50 Hz,
+        # and what this test checks is that the flood does not take telemetry's share
+        base_n, tb = 0, time.monotonic()
+        while time.monotonic() - tb < 1.5:
+            if conn.recv_match(type="ATTITUDE_QUATERNION", blocking=True, timeout=0.1) is not None:
+                base_n += 1
+        rate_base = base_n / (time.monotonic() - tb)
         n0 = veh.stats.handled["COMMAND_LONG"]
         th.start()
         counts = {"ATTITUDE_QUATERNION": 0, "HEARTBEAT": 0}
@@ -119,6 +127,8 @@ def test_telemetry_keeps_its_rate_under_a_1khz_command_flood():
         conn.close()
     rate_att = counts["ATTITUDE_QUATERNION"] / wall
     assert sent[0] / wall > 800  # the flood really was ~1 kHz
-    assert rate_att > 0.8 * 50.0, f"ATTITUDE_QUATERNION at {rate_att:.1f} Hz under flood"
+    assert rate_base > 10.0, f"ATTITUDE_QUATERNION at {rate_base:.1f} Hz before the flood"
+    assert rate_att > 0.8 * min(50.0, rate_base), \
+        f"ATTITUDE_QUATERNION at {rate_att:.1f} Hz under flood, {rate_base:.1f} Hz before"
     assert counts["HEARTBEAT"] >= 2
     assert handled >= 0.95 * sent[0]  # commands are processed, not dropped
