@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import struct
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -55,6 +56,47 @@ class VehicleStats:
     sent: collections.Counter = field(default_factory=collections.Counter)
 
 
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC16 = struct.Struct("<H")
+try:
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx  # what pymavlink itself uses when it is installed
+except ImportError:  # pragma: no cover - pymavlink's pure-Python CRC then
+    _mcrf4xx = None
+
+
+def _capture_payload(mav_, crc_extra, payload, force_mavlink1=False):
+    return crc_extra, payload
+
+
+def _payload_of(msg) -> tuple[bytes, bytes]:
+    """(crc_extra byte, payload with MAVLink 2's trailing zeros cut) of a message, packed once however many
+    links send it: pymavlink's own field packing (the message's ``pack`` with its ``_pack`` step intercepted)."""
+    cached = msg.__dict__.get("_pxm_payload")
+    if cached is None:
+        msg._pack = _capture_payload
+        try:
+            crc_extra, payload = msg.pack(None)
+        finally:
+            del msg._pack
+        cached = msg._pxm_payload = (bytes((crc_extra,)), payload.rstrip(b"\0") or payload[:1])
+    return cached
+
+
+def frame_v2(encoder: mav.MAVLink, msg) -> bytes:
+    """The unsigned MAVLink 2 frame pymavlink's ``encoder.send(msg)`` would write, advancing its sequence number
+    the same way: header + payload + CRC-16/MCRF4XX with the message's CRC extra (tested byte for byte)."""
+    crc_extra, payload = _payload_of(msg)
+    msg_id = msg._header.msgId
+    seq = encoder.seq
+    body = _HEADER_V2.pack(253, len(payload), 0, 0, seq, encoder.srcSystem, encoder.srcComponent, msg_id & 0xFFFF,
+                           msg_id >> 16) + payload
+    frame = body + _CRC16.pack(_mcrf4xx(body[1:] + crc_extra, 0xFFFF))
+    encoder.seq = (seq + 1) % 256
+    encoder.total_packets_sent += 1
+    encoder.total_bytes_sent += len(frame)
+    return frame
+
+
 class _Sink:
     """File-like target for a pymavlink encoder: keeps the last packed frame."""
 
@@ -82,7 +124,7 @@ class MavlinkVehicle(NavigationCommands):
     def __init__(self, backend: VehicleBackend, links: Sequence[Link], *, sysid: int = 1, compid: int = 1,
                  signer: MessageSigner | None = None, recorder: Recorder | None = None,
                  extra_params: dict[str, float] | None = None, rx_budget: int = RX_BUDGET_PER_TICK,
-                 log_store=None):
+                 log_store=None, coalesce_datagrams: bool = True):
         if not 1 <= sysid <= 255 or not 1 <= compid <= 255:
             raise ConfigError(f"sysid/compid must be 1..255, got {sysid}/{compid}")
         self.backend = backend
@@ -105,6 +147,10 @@ class MavlinkVehicle(NavigationCommands):
                                                            uid=hardware_uid(backend.vehicle.name, sysid)))
         self.telemetry.builders[mav.MAVLINK_MSG_ID_MISSION_CURRENT] = self._mission_current_message
         self._links = [self._make_link_state(link) for link in links]
+        for link in links:  # one datagram per run of frames a tick (UdpLink.coalesce), flushed at the tick's end
+            if coalesce_datagrams and hasattr(link, "coalesce") and hasattr(link, "flush"):
+                link.coalesce = True
+        self._flush = [link.flush for link in links if getattr(link, "coalesce", False)]
         self._state = backend.state()
         self.commander.home_ned_m = np.array(self._state.position_ned_m, dtype=float)  # until arming sets it
         self._t_s = 0.0
@@ -177,6 +223,11 @@ class MavlinkVehicle(NavigationCommands):
         self.transmit(t_s)
         if self.log_store is not None:
             self.log_store.update(self, t_s)
+        self.flush_links()
+
+    def flush_links(self) -> None:
+        for flush in self._flush:
+            flush()
 
     def receive(self, t_s: float) -> None:
         self._t_s = t_s
@@ -200,8 +251,8 @@ class MavlinkVehicle(NavigationCommands):
         self._state = self.backend.state()
         self._state.armed = self.commander.armed
         battery = self.commander.failsafes.battery
-        if battery is not None:
-            self._state.battery_remaining = battery.remaining
+        if battery is not None:  # the estimate of commander.update above (nothing changes it in between)
+            self._state.battery_remaining = battery.last_remaining
         if (self.commander.mode, self.commander.armed) != before:
             self._broadcast(mav.MAVLINK_MSG_ID_HEARTBEAT)
 
@@ -221,14 +272,22 @@ class MavlinkVehicle(NavigationCommands):
 
     # --- send ------------------------------------------------------------------------------------------------
 
+    @property
+    def _fast_frames(self) -> bool:
+        return self.signer is None and self.recorder is None and _mcrf4xx is not None
+
     def _send(self, ls: _LinkState, msg, peer: Peer | None) -> None:
         try:
-            ls.encoder.send(msg)
+            if self._fast_frames:
+                data = frame_v2(ls.encoder, msg)
+            else:  # signing or a recorder (it reads the frame back from the message): pymavlink packs
+                ls.encoder.send(msg)
+                data = ls.sink.last
         except Exception as e:  # a value out of a field's range: a bug, but never worth stopping the loop
             self.stats.internal_errors += 1
             log.warning("cannot pack %s: %s", msg.get_type(), e)
             return
-        ls.link.send(ls.sink.last, peer)
+        ls.link.send(data, peer)
         self.stats.sent[msg.get_type()] += 1
         if self.recorder is not None:
             self.recorder(self._t_s, "tx", msg)
