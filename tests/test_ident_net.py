@@ -61,3 +61,19 @@ def test_free_run_training_fixes_the_drift_of_a_one_step_net(closed_loop_blocks)
     assert sel["val_free_run"] == pytest.approx(max(h["val_free_run"] for h in sel["history"]))
     # the net is the study's: 5 tanh units on 3 output lags and 1 input lag (26 parameters)
     assert new.params["W1"].shape == (5, 4) and new.params["w2"].shape == (5,)
+
+
+def test_grey_box_prefilter_removes_the_noise_bias_of_closed_loop_data():
+    """Gyro noise in closed loop (the controller feeds the noisy rate back into the input) biases the rate-plant
+    regression's damping and lag; the identical zero-phase pre-filter of input and output removes most of it."""
+    from px4mix.ident.physical import Stacked, fit_rate_plant
+    from tests.test_ident import _continuous_rate_plant
+
+    rng = np.random.default_rng(5)
+    u, y = _continuous_rate_plant(rng, K=120.0, tau=0.04, delay=0.012, d0=0.0, n=8000, noise=0.05)
+    blocks = [Block(0, 0.0, u[i:i + 2000], y[i:i + 2000]) for i in range(0, 8000, 2000)]
+    filtered = fit_rate_plant(blocks, 250.0)
+    raw = fit_rate_plant(Stacked.of(blocks), 250.0)  # no rate given: stacked unfiltered
+    assert filtered.tau_s == pytest.approx(0.04, rel=0.10) and filtered.K == pytest.approx(120.0, rel=0.05)
+    assert abs(raw.tau_s + raw.delay_s - 0.052) > 2 * abs(filtered.tau_s + filtered.delay_s - 0.052), (raw, filtered)
+    assert raw.damping_per_s > 0.3 and filtered.damping_per_s < 0.1  # the plant has no damping: noise bias

@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 TAU_GRID_S = np.geomspace(0.005, 0.25, 8)
 TAU_MAX_S = 0.3  # s: slower motor/ESC lags are not physical for a multicopter (typical 0.005..0.1 s)
 TRANSIENT_S = 0.3  # s dropped at each block start (lag state and shifted input cross the join)
+PREFILTER_HZ = 40.0  # Hz, identical zero-phase low-pass of input and output before the grey-box regression
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,17 @@ class Stacked:
     group: np.ndarray  # (N,) block index of each sample
 
     @classmethod
-    def of(cls, blocks: list[Block]) -> "Stacked":
+    def of(cls, blocks: list[Block], rate_hz: float | None = None) -> "Stacked":
+        """Blocks stacked; with ``rate_hz`` >= 2.5 PREFILTER_HZ every block's input, output and thrust are first
+        low-passed by the same zero-phase filter: the model is linear and shift-invariant, so its equation holds for
+        the filtered sequences too, while the gyro noise in the output regressor (fed back into the input by the
+        controller: errors in variables that bias damping, tau and delay) drops by the bandwidth ratio."""
+        if rate_hz is not None and rate_hz >= 2.5 * PREFILTER_HZ:
+            from scipy.signal import butter, sosfiltfilt
+
+            sos = butter(2, PREFILTER_HZ / (rate_hz / 2), output="sos")
+            filt = lambda x: None if x is None else (sosfiltfilt(sos, x) if x.size > 15 else x)  # noqa: E731
+            blocks = [Block(b.flight, b.t0_s, filt(b.u), filt(b.y), b.role, filt(b.aux)) for b in blocks]
         sizes = [b.u.size for b in blocks]
         start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
         f = np.concatenate([b.aux for b in blocks]) if all(b.aux is not None for b in blocks) else None
@@ -140,7 +151,7 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
 
     T = 1.0 / rate_hz
     lo = -2.0 * T if min_delay_s is None else float(min_delay_s)
-    st = blocks if isinstance(blocks, Stacked) else Stacked.of(blocks)
+    st = blocks if isinstance(blocks, Stacked) else Stacked.of(blocks, rate_hz)
     rows = np.flatnonzero(st.rows(T, keep_groups))
     if rows.size < 50:
         from px4mix.errors import InsufficientDataError
@@ -182,7 +193,7 @@ def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: boo
     """95 % intervals of K, tau, delay, offset (and inertia) by deleting one group of blocks at a time."""
     from scipy.stats import t as student_t
 
-    st = Stacked.of(blocks)
+    st = Stacked.of(blocks, rate_hz)
     g = min(max_blocks, len(blocks))
     if g < 3:
         return {}
