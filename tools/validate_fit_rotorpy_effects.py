@@ -141,9 +141,30 @@ def rotorpy_aero_frd(v_body: np.ndarray, omega_body: np.ndarray, rotor_speed: np
     return D + H.sum(axis=1), np.cross(rotor_pos[None, :, :], H).sum(axis=1)
 
 
-def oracle_case(paths: list[str]) -> dict:
-    """Plain sqrt baseline vs the same baseline fitted on the kinematic wrench minus the true aerodynamic wrench
-    (same flights, same flight split, same training): the most any map could gain on the aerodynamics."""
+def thrust_factor(ds, truths: list[dict]) -> np.ndarray:
+    """(N,) the wrapper's true thrust factor per row, common to all rotors: ground effect (Cheeseman-Bennett at the
+    rotor plane, CoM height + gear height; arm tilt ignored) x battery (logged voltage / the full-charge voltage)."""
+    from tools.rotorpy_gen.plant import cheeseman_bennett_ratio
+    from tools.rotorpy_gen.vehicle import NominalVehicle
+
+    names = list(ds.feature_names)
+    k = np.ones(len(ds))
+    for fi, tr in enumerate(truths):
+        rows = ds.flight == fi
+        nv = NominalVehicle(**tr["config"]["vehicle"])
+        for e in tr["effects"]:
+            if e["name"] == "ground_effect":
+                h = ds.x[rows, names.index("z_m")] + nv.gear_height_m
+                k[rows] *= cheeseman_bennett_ratio(h, nv.rotor_radius_m, e["params"]["z_min_over_r"])
+            elif e["name"] == "battery_sag":
+                k[rows] *= ds.x[rows, names.index("battery_v")] / (nv.n_cells * nv.v_charged_cell_v)
+    return k
+
+
+def oracle_case(paths: list[str], kind: str = "aero") -> dict:
+    """Plain sqrt baseline vs the same baseline fitted on the wrench the rotors' static curve had to make (same
+    flights, split and training): kinematic minus the true aerodynamic wrench (``aero``), or divided by the true
+    thrust factor (``factor``: ground effect, battery sag). The most any map could gain on that effect."""
     from dataclasses import replace
 
     from px4mix.models.dataset import DatasetConfig, build_dataset, split_indices
@@ -159,21 +180,27 @@ def oracle_case(paths: list[str]) -> dict:
     truths = [json.loads(Path(p).with_suffix(".truth.json").read_text())["truth"] for p in paths]
     split, _ = split_indices(ds, "flight", seed=0)
     curve = fit_thrust_curve(ds.subset(split["train"]), veh, seed=0, n_boot=0)
-    aero = aero_wrench(ds, truths, veh)
-    res = {"aero_wrench_rms": dict(zip(("F_up_n", "M_x_nm", "M_y_nm", "M_z_nm"), np.sqrt((aero ** 2).mean(0)).tolist())),
-           "kinematic_wrench_std": dict(zip(("F_up_n", "M_x_nm", "M_y_nm", "M_z_nm"), ds.u.std(0).tolist()))}
+    if kind == "aero":
+        aero = aero_wrench(ds, truths, veh)
+        res = {"aero_wrench_rms": dict(zip(("F_up_n", "M_x_nm", "M_y_nm", "M_z_nm"), np.sqrt((aero ** 2).mean(0)).tolist())),
+               "kinematic_wrench_std": dict(zip(("F_up_n", "M_x_nm", "M_y_nm", "M_z_nm"), ds.u.std(0).tolist()))}
+        u_static = ds.u - aero
+    else:
+        k = thrust_factor(ds, truths)
+        res = {"thrust_factor_range": [float(k.min()), float(k.max())], "thrust_factor_std": float(k.std())}
+        u_static = ds.u / k[:, None]
     arts = {}
-    for name, d in (("baseline", ds), ("baseline_on_wrench_minus_true_aero", replace(ds, u=ds.u - aero))):
+    for name, d in (("baseline", ds), ("baseline_on_true_static_wrench", replace(ds, u=u_static))):
         fm = fit_model(d, split, default_spec("baseline"), veh, default_train_config("baseline", seed=0), curve,
                        progress=False)
         arts[name] = (fm.artifact, d)
         res[name] = evaluate(fm.artifact, d, split)["mse"]["test"]
     art = arts["baseline"][0]
     test = split["test"]
-    shift = predict(art, ds, test) - predict(art, replace(ds, u=ds.u - aero), test)
-    res["aero_command_shift_rms"] = float(np.sqrt(np.mean(shift ** 2)))  # what the aerodynamics move the command
+    shift = predict(art, ds, test) - predict(art, replace(ds, u=u_static), test)
+    res["effect_command_shift_rms"] = float(np.sqrt(np.mean(shift ** 2)))  # what the effect moves the command
     res["baseline_residual_rms"] = float(np.sqrt(res["baseline"]))
-    res["oracle_vs_baseline"] = res["baseline_on_wrench_minus_true_aero"] / res["baseline"]
+    res["oracle_vs_baseline"] = res["baseline_on_true_static_wrench"] / res["baseline"]
     return res
 
 
@@ -206,8 +233,8 @@ def main() -> int:
     for g in groups:
         paths = [str(out / f"e_{g}_{k}.ulg") for k in range(args.flights)]
         res["groups"][g] = models_case(paths, "kinematic")
-        if g == "aero":
-            res["groups"][g]["oracle"] = oracle_case(paths)
+        if g in ("aero", "ground", "battery"):
+            res["groups"][g]["oracle"] = oracle_case(paths, "aero" if g == "aero" else "factor")
         print(g, json.dumps(res["groups"][g], default=str), file=sys.stderr, flush=True)
     res["loadavg"], res["wall_s"] = os.getloadavg(), round(time.perf_counter() - t0, 1)
     out.mkdir(parents=True, exist_ok=True)
