@@ -104,3 +104,24 @@ def test_rotorpy_aero_wrench_matches_rotorpy():
     Ff, Mf = rotorpy_aero_frd(flu_to_frd(v), flu_to_frd(w), speeds, flu_to_frd(pos_flu), k_d, k_z, c_d)
     np.testing.assert_allclose(Ff, flu_to_frd(want_F), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(Mf, flu_to_frd(want_M), rtol=1e-10, atol=1e-12)
+
+
+def test_thrust_factor_oracle_ground_and_battery():
+    """The oracle's true thrust factor: Cheeseman-Bennett at the rotor plane (CoM height + 0.1 m gear, R 0.1 m)
+    for a ground-effect flight, logged voltage / 16.2 V (4 cells x 4.05 V) for a battery flight, 1 otherwise."""
+    from tools.validate_fit_rotorpy_effects import thrust_factor
+
+    class DS:
+        feature_names = ("z_m", "battery_v")
+        x = np.array([[0.1, 16.2], [0.3, 16.0], [0.1, 14.58], [2.0, 15.0], [0.1, 15.0]])
+        flight = np.array([0, 0, 1, 1, 2])
+
+        def __len__(self):
+            return 5
+
+    truths = [{"config": {"vehicle": {}}, "effects": [{"name": "ground_effect", "params": {"z_min_over_r": 0.5}}]},
+              {"config": {"vehicle": {}}, "effects": [{"name": "battery_sag", "params": {}}]},
+              {"config": {"vehicle": {}}, "effects": []}]
+    k = thrust_factor(DS(), truths)
+    # rotor plane 0.2 m: 1 / (1 - (0.1 / 0.8)^2) = 1.015873; 0.4 m: 1 / (1 - (1/16)^2) = 1.003922
+    np.testing.assert_allclose(k, [1.0158730, 1.0039216, 0.9, 15.0 / 16.2, 1.0], rtol=1e-6)
