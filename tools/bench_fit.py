@@ -54,6 +54,7 @@ def main() -> int:
     ap.add_argument("--ensemble-baseline", type=int, default=4)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-thread-ratio", action="store_true", help="skip the 1- vs 2-thread NN slice")
     args = ap.parse_args()
     load0 = os.getloadavg()
     veh = preset("sih_quadx")
@@ -105,7 +106,7 @@ def main() -> int:
     # thread ratio on a 100k slice, same process
     sl = {k: v[: min(len(v), 60_000 if k == "train" else 20_000)] for k, v in split.items()}
     ratio = {}
-    for th in (1, 2):
+    for th in () if args.no_thread_ratio else (1, 2):
         cfg = default_train_config("nn", epochs=2, ensemble=args.ensemble_nn, threads=th)
         t0 = time.perf_counter()
         fit_model(ds, sl, default_spec("nn", battery=True), veh, cfg, curve, progress=False)
