@@ -76,7 +76,8 @@ def _motor_one_based_in_px4mix_sim() -> bool:
 
 
 def px4mix_effect(name: str, rng: np.random.Generator, onset_s: float | None = None) -> tuple[dict, dict]:
-    """(px4mix effect values incl. start, truth {name, motor 1-based, onset_s}) with a random magnitude."""
+    """(px4mix effect values incl. start, truth {name, motor 1-based, onset_s}) with a random magnitude; a payload
+    is scored as the library's mass_change."""
     u = rng.uniform
     sgn = float(rng.choice([-1.0, 1.0]))
     motor = None
@@ -101,7 +102,7 @@ def px4mix_effect(name: str, rng: np.random.Generator, onset_s: float | None = N
             vals["drop_s"] = onset_s
         else:
             vals["start"] = onset_s
-    return vals, {"name": name, "motor": motor, "onset_s": onset_s}
+    return vals, {"name": "mass_change" if name == "payload_drop" else name, "motor": motor, "onset_s": onset_s}
 
 
 def px4mix_suite(suites: list[str], args) -> list[dict]:
