@@ -92,7 +92,8 @@ def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
 
 
 def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict | None = None) -> dict:
-    from px4mix.ident.narx import NetNarx, PolyNarx
+    from px4mix.ident.narx import PolyNarx
+    from px4mix.ident.net import NetNarx
     from px4mix.ident.physical import characterise
 
     t0 = time.perf_counter()
@@ -124,8 +125,17 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
         m = PolyNarx(ny=3, nu=2, nk=nk).fit(data.role("train"))
         fitted["narx_poly"] = (m, None, {"terms": m.terms()})
     if "narx_net" in cfg.models:
-        m = NetNarx(ny=3, nk=max(nk, 0), seed=cfg.seed).fit(data.role("train"))
-        fitted["narx_net"] = (m, None, {"hidden_units": m.hidden, "input_lags": 1, "output_lags": m.ny})
+        from px4mix.ident.linear import candidate_delays
+        from px4mix.ident.net import select_input_lag
+
+        net_nk, lag_table = select_input_lag(data.role("train"), data.role("val"), 3, candidate_delays(data.rate_hz),
+                                             1.0 / data.rate_hz)
+        m = NetNarx(ny=3, nk=net_nk, rate_hz=data.rate_hz, seed=cfg.seed).fit(data.role("train"), data.role("val"))
+        fitted["narx_net"] = (m, None, {"hidden_units": m.hidden, "input_lags": 1, "output_lags": m.ny,
+                                        "input_lag_selection": {"rule": "best validation free-run fit of the linear "
+                                                                "ARX(3, 1, nk) of the net's regressors",
+                                                                "candidates": lag_table},
+                                        "training": m.selection})
     best, best_val = None, -math.inf
     for name, (m, exp, extra) in fitted.items():
         s = _score(m, data)
@@ -189,11 +199,13 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
     resampled = data.source_rate_hz > data.rate_hz * 1.05
-    # px4mix's recorder stamps the rate after a step with the step's start time (its logged delay is one controller
-    # period short); every other log is causal: the setpoint of stamp k cannot move the rate of stamp k
+    # every log is causal: the setpoint of stamp k cannot move the rate of stamp k (a negative delay would fit the
+    # feedback path). px4mix's simulator applies the motor lag at the end of each physics step, which makes its
+    # logged delay half a physics step (1 ms at 500 Hz) shorter than the configured one, so a zero-delay sim
+    # flight logs -1 ms: its search starts at -T/2
     meta = logs[0].meta
     px4mix_sim = meta.source_format == "sim" or meta.hardware in ("SIM", "px4mix.sim")
-    min_delay = None if px4mix_sim else 0.0
+    min_delay = -0.5 / data.rate_hz if px4mix_sim else 0.0
     gb = fit_rate_plant(data.role("train"), data.rate_hz, min_delay_s=min_delay)
     shift = 0.5 / data.rate_hz if resampled else 0.0
     mpu, src = moment_per_unit(logs[0], axis)

@@ -21,6 +21,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
+import numbers
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,9 +133,13 @@ def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, c
         layers = mlp_layers(art)
         W1, b1 = layers[0]
         # first layer on [o_i, x]: the state term x W1x^T + b1 once per sample, the o_i column per motor
-        z = (o[:, :, None] * W1[:, 0] + (x_n @ W1[:, 1:].T + b1)[:, None, :]).reshape(N * n, -1)  # (N n, H1)
+        z = o[:, :, None] * W1[:, 0]  # (N, n, H1); the same sums in place (no temporaries of that size)
+        z += (x_n @ W1[:, 1:].T + b1)[:, None, :]
+        z = z.reshape(N * n, -1)
         for W, b in layers[1:]:
-            z = np.maximum(z, 0.0) @ W.T + b  # 2-D products (a stack of N tiny matmuls is slow)
+            np.maximum(z, 0.0, out=z)
+            z = z @ W.T  # 2-D products (a stack of N tiny matmuls is slow)
+            z += b
         raw = z.reshape(N, n)
     else:
         s = w["k1"] + u_n @ w["A"].T
@@ -180,6 +186,20 @@ def expected_shapes(meta: dict, weights: dict[str, np.ndarray]) -> dict[str, tup
     return shapes
 
 
+def _check_output(out, where: str) -> None:
+    """model.json 'output' as ``forward`` reads it (issue 15: a damaged range reached its unpacking)."""
+    def finite(v) -> bool:
+        try:
+            return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)  # numpy scalars too
+        except OverflowError:  # an int beyond float range
+            return False
+
+    rng = out.get("range", [0.0, 1.0]) if isinstance(out, dict) else None
+    if not isinstance(out, dict) or not all(finite(out.get(k, 0.0)) for k in ("offset", "scale")) \
+            or not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(finite, rng)) and rng[0] <= rng[1]):
+        raise LogFormatError(f"{where}: model.json 'output' needs finite offset and scale and a range [lo, hi]")
+
+
 def validate(art: MixerArtifact, where: str = "model") -> None:
     m = art.meta
     if m.get("format") != FORMAT:
@@ -196,6 +216,7 @@ def validate(art: MixerArtifact, where: str = "model") -> None:
             raise LogFormatError(f"{where}: model.json lacks '{key}'")
     if m.get("feature_map", "none") not in FEATURE_MAPS:
         raise LogFormatError(f"{where}: unknown feature_map {m.get('feature_map')!r}")
+    _check_output(m["output"], where)
     nx = len(m.get("features", []))
     nm = m["normalisation"]
     for key, size in (("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)):
