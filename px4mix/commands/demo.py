@@ -3,7 +3,9 @@
 Each step is the px4mix command a user would type, run in this process and printed before it runs:
 simulate a rich flight with effects a static thrust curve cannot capture, inspect it, fit the four mixers,
 export the neural mixer as fixed-point C and verify it, fly it over MAVLink against PX4's mixer and the float
-model, then diagnose the sim-to-real gap of a second flight whose two effects are withheld from the diagnoser.
+model, then diagnose the sim-to-real gap of a second flight whose two effects are withheld from the diagnoser,
+identify the first flight's attitude dynamics, and follow a small generated fleet (a healthy vehicle, one with a
+wearing motor, one with an ageing battery) from its logs to the alerts.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ SCENARIO = "fit_and_diagnose"
 FIT_EFFECTS = "ground_effect,rotor_drag,battery_sag:capacity_mah=1500"
 # two effects withheld from the diagnoser; Motor 3 is PX4's 1-based number (CA_ROTOR2), as gap prints it
 WITHHELD_EFFECT = "motor_weak:motor=3:eta=0.85,wind:speed=4:heading_deg=60"
+# the generator's vehicle 2 wears Motor 4 from flight 7 and vehicle 3's battery ages from flight 4 (seed 0)
+FLEET_VEHICLES, FLEET_FLIGHTS = 3, 16
 
 
 def register(sub) -> None:
@@ -62,6 +66,15 @@ def plan(out: Path, vectors: int) -> list[Step]:
              ["sim", SCENARIO, "--out", s(withheld), "--effects", WITHHELD_EFFECT, "--seed", "2"]),
         Step("diagnose the sim-to-real gap of that flight: a primary effect plus secondaries, PX4 motor numbers",
              ["gap", s(withheld), "--json", s(out / "gap.json"), "--report", s(out / "gap")]),
+        Step("identify the first flight's attitude dynamics (rate loop: ARX, ARMAX, NARX, physical plant)",
+             ["ident", s(flight), "--out", s(out / "ident")]),
+        Step(f"generate a small fleet: {FLEET_VEHICLES} vehicles x {FLEET_FLIGHTS} flights, one motor wearing, one "
+             "battery ageing", ["fleet", "generate", "--out", s(out / "fleet_logs"), "--vehicles", s(FLEET_VEHICLES),
+                                "--flights", s(FLEET_FLIGHTS)]),
+        Step("scan the fleet's logs into a columnar store (one row per log, per-flight health with intervals)",
+             ["fleet", "scan", s(out / "fleet_logs"), "--db", s(out / "fleet")]),
+        Step("trends per vehicle and the alerts: which vehicle, motor and onset flight need attention",
+             ["fleet", "report", "--db", s(out / "fleet")]),
     ]
 
 
@@ -90,6 +103,8 @@ def run(args) -> int:
 def write_index(out: Path, steps: list[Step]) -> None:
     """One page linking every report, plot and artifact the demo produced."""
     links = [("fit report", "fit/report.html"), ("gap report", "gap/report.html"),
+             ("identification report", "ident/report.html"), ("fleet report", "fleet/report.html"),
+             ("fleet alerts (JSON)", "fleet/alerts.json"),
              ("export verification", "export"), ("loopback report", "loopback/loopback_report.json"),
              ("fit summary (JSON)", "fit/fit.json"), ("gap result (JSON)", "gap.json")]
     rows = "".join(
