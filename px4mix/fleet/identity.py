@@ -30,6 +30,18 @@ _SIZES = {"int8_t": 1, "uint8_t": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4, 
           "uint64_t": 8, "float": 4, "double": 8, "bool": 1, "char": 1}
 
 
+def _messages(buf: bytes):
+    """(type, body) of each ULog message after the 16-byte file header, up to the first one the buffer cuts."""
+    pos = 16
+    while pos + 3 <= len(buf):
+        size, kind = struct.unpack_from("<HB", buf, pos)
+        body = buf[pos + 3:pos + 3 + size]
+        pos += 3 + size
+        if len(body) < size:
+            return
+        yield kind, body
+
+
 def ulog_info(path: str | Path) -> dict:
     """The info ('I') fields of a ULog's definitions section, decoded ({} if the file is not a ULog)."""
     with open(path, "rb") as f:
@@ -37,14 +49,8 @@ def ulog_info(path: str | Path) -> dict:
     if not head.startswith(ULOG_MAGIC) or len(head) < 16:
         return {}
     out: dict = {}
-    pos = 16
-    while pos + 3 <= len(head):
-        size, kind = struct.unpack_from("<HB", head, pos)
-        body = head[pos + 3:pos + 3 + size]
-        pos += 3 + size
-        if len(body) < size:
-            break
-        if kind == ord("I") and size >= 1:
+    for kind, body in _messages(head):
+        if kind == ord("I") and len(body) >= 1:
             klen = body[0]
             key = body[1:1 + klen].decode("utf-8", "replace")
             value = body[1 + klen:]
@@ -168,13 +174,8 @@ def ulog_gps_start_utc(path: str | Path) -> float | None:
     subs: dict[int, tuple[int, str]] = {}  # msg_id -> (preference, topic)
     where: dict[str, int] = {}
     best: dict[int, float] = {}
-    pos = 16
-    while pos + 3 <= len(buf):
-        size, kind = struct.unpack_from("<HB", buf, pos)
-        body = buf[pos + 3:pos + 3 + size]
-        pos += 3 + size
-        if len(body) < size:
-            break
+    for kind, body in _messages(buf):
+        size = len(body)
         if kind == 70:  # 'F' name:type field;type field;...
             text = body.decode("ascii", "replace")
             name, _, fields = text.partition(":")
