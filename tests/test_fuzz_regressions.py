@@ -352,6 +352,8 @@ CAMPAIGN16_FINDINGS = [
     ("ulog", 3148, "7.8 s CPU and 99.8 % of the log lost: a subscription's msg_id damaged (ulog_subscription)"),
     ("dataflash", 700, "1.3 s CPU for 80 kB: PARM FMT format damaged, pymavlink's init_clock quadratic in PARMs"),
     ("dataflash", 1503, "1.3 s CPU for 20 kB: the same"),
+    ("dataflash", 6139, "IndexError at dataflash/damage.py:98 (after the filler fix): the GPS FMT given filler kept "
+                        "its 13 column names; pymavlink's init_clock read GPS.TimeUS past the 5 filler fields"),
 ]
 
 

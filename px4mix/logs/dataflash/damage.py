@@ -74,8 +74,9 @@ def open_reader(path: Path, DFReader):
         data[ofs : ofs + 2] = bytes(2)  # no message header here any more: pymavlink skips the record's bytes
         damage.append(f"corrupt FMT record for {name} at byte offset {ofs}: length {length} is under the 3-byte "
                       "message header; its messages not read")
-    for ofs, _, _ in missized:
+    for ofs, _, _ in missized:  # filler of its Length, and no column names (pymavlink looks up TimeUS etc. by name)
         data[ofs + 9 : ofs + 25] = _filler_format(data[ofs + 4] - 3).ljust(16, b"\0")
+        data[ofs + 25 : ofs + 89] = bytes(64)
     for ofs in undefined:
         data[ofs : ofs + 2] = bytes(2)
     if undefined:
@@ -94,10 +95,12 @@ def open_reader(path: Path, DFReader):
             reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
         except Exception as e:
             what = f"{type(e).__name__}: {_one_line(e)}"
+            skipped = damage[0] if damage else f"corrupt FMT record at byte offset {missized[0][0]}: {missized[0][2]}"
             if first is None:
-                raise LogFormatError(f"{path}: DataFlash log unreadable after skipping damage ({damage[0]}): "
+                raise LogFormatError(f"{path}: DataFlash log unreadable after skipping damage ({skipped}): "
                                      f"{what}") from None
-            raise LogFormatError(f"{first} (and after skipping {len(damage)} damaged parts: {what})") from None
+            raise LogFormatError(f"{first} (and after skipping {len(damage) + len(missized)} damaged parts: "
+                                 f"{what})") from None
     for ofs, _, problem in missized:
         tid = reader.data_map[ofs + 3]
         if tid in reader.formats and fmt_offset(reader, tid) == ofs:  # the definition pymavlink kept
