@@ -15,15 +15,6 @@ import numpy as np
 BLOCK = 64
 
 
-def _gemm(a: np.ndarray, b: np.ndarray, cols: int = 64) -> np.ndarray:
-    """a @ b in column slices: each product stays under OpenBLAS's threading threshold (M N K <= 2^18), whose
-    thread start-up and spinning cost more than these small products on a busy 2-core machine."""
-    out = np.empty((a.shape[0], b.shape[1]))
-    for c in range(0, b.shape[1], cols):
-        np.matmul(a, b[:, c:c + cols], out=out[:, c:c + cols])
-    return out
-
-
 @functools.lru_cache(maxsize=64)
 def _block_matrices(A: tuple, B: tuple, C: tuple, D: float, L: int):
     """The matrices of one block of L samples for the system (A, B, C, D): y = T u + O s, s' = A^L s + R u."""
@@ -51,16 +42,19 @@ def state_space_filter(x: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarra
     toeplitz, obs, reach, a_block = _block_matrices(tuple(map(tuple, A)), tuple(B), tuple(C), float(D), L)
     xb = np.zeros((nb * L, m))
     xb[:N] = x
-    cols = xb.reshape(nb, L, m).transpose(1, 0, 2).reshape(L, nb * m)
-    y = _gemm(toeplitz, cols).reshape(L, nb, m)  # zero-state response of every block
-    drive = _gemm(reach, cols).reshape(n, nb, m)  # each block's input carried to the block's end
-    state = np.array(s0, dtype=float).reshape(n, m)
-    states = np.empty((n, nb, m))  # the state at each block's start
-    for b in range(nb):
-        states[:, b] = state
-        state = a_block @ state + drive[:, b]
-    y += _gemm(obs, states.reshape(n, nb * m)).reshape(L, nb, m)
-    return y.transpose(1, 0, 2).reshape(nb * L, m)[:N]  # zero padding after N cannot reach earlier samples
+    xb = xb.reshape(nb, L, m)
+    # per-block products, batched: each is small enough for single-threaded BLAS, whose threads cost more than
+    # these products on a busy 2-core machine
+    y = np.matmul(toeplitz, xb)  # (nb, L, m): zero-state response of every block
+    drive = np.matmul(reach, xb)  # (nb, n, m): each block's input carried to the block's end
+    # state at each block's start: z[0] = s0, z[b+1] = a_block z[b] + drive[b], as a Hillis-Steele scan
+    z = np.concatenate([np.array(s0, dtype=float).reshape(1, n, m), drive[:-1]])
+    power, step = a_block, 1
+    while step < nb:
+        z[step:] = z[step:] + np.matmul(power, z[:-step])
+        power, step = power @ power, 2 * step
+    y += np.matmul(obs, z)
+    return y.reshape(nb * L, m)[:N]  # zero padding after N cannot reach earlier samples
 
 
 def first_order_lag(x: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
