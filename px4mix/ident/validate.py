@@ -23,7 +23,8 @@ def nrmse_fit(y_blocks: list[np.ndarray], yhat_blocks: list[np.ndarray]) -> floa
         ok = np.isfinite(y) & np.isfinite(yh)
         if not ok.all():
             return float("-inf")
-        num += float(np.sum((y - yh) ** 2))
+        with np.errstate(over="ignore"):  # a diverging free run: its squares overflow to inf, a fit of -inf
+            num += float(np.sum((y - yh) ** 2))
         den += float(np.sum((y - y.mean()) ** 2))
     if den <= 0:
         return float("nan")
