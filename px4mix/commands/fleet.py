@@ -82,7 +82,8 @@ def _exec_cfg(args):
     return ExecConfig(workers=args.workers, ray=args.ray, retries=args.retries, task_memory_mb=args.task_memory_mb)
 
 
-def _bar(desc: str):
+def _with_progress(desc: str, work):
+    """work(progress) under a progress bar on stderr (progress(done, total)), closed however it ends."""
     from tqdm import tqdm
 
     bar = tqdm(total=0, desc=desc, file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
@@ -90,17 +91,24 @@ def _bar(desc: str):
     def update(done, total):
         bar.total = total
         bar.update(done - bar.n)
-    return bar, update
+    try:
+        return work(update)
+    finally:
+        bar.close()
+
+
+def _print_stored(label: str, res: dict, done: str) -> None:
+    """The two summary lines of a per-log (or per-vehicle) fleet analysis."""
+    print(f"{label:<14}{res['run']} {done} ({res['skipped_unchanged']} unchanged skipped, "
+          f"{res['errors']} failed) in {res['wall_s']:.1f} s")
+    print(f"store         {res['table']} ({res['rows']} rows)")
 
 
 def run_scan(args) -> int:
     from px4mix.fleet.scan import scan_fleet
 
-    bar, upd = _bar("fleet scan")
-    try:
-        res = scan_fleet(args.source, args.db, exec_cfg=_exec_cfg(args), rescan=args.rescan, progress=upd)
-    finally:
-        bar.close()
+    res = _with_progress("fleet scan", lambda upd: scan_fleet(args.source, args.db, exec_cfg=_exec_cfg(args),
+                                                              rescan=args.rescan, progress=upd))
     print(f"scanned       {res['scanned']} logs ({res['skipped_unchanged']} unchanged skipped, {res['duplicates']} "
           f"duplicates, {res['errors']} failed) in {res['wall_s']:.1f} s on {res['workers']} {res['backend']} workers")
     print(f"store         {res['db']}/logs.parquet ({res['rows']} rows)")
@@ -110,15 +118,10 @@ def run_scan(args) -> int:
 def run_gap(args) -> int:
     from px4mix.fleet.analyses import GapParams, fleet_gap
 
-    bar, upd = _bar("fleet gap")
-    try:
-        res = fleet_gap(args.db, vehicle=args.vehicle, params=GapParams(n_boot=args.n_boot), exec_cfg=_exec_cfg(args),
-                        limit=args.limit, progress=upd)
-    finally:
-        bar.close()
-    print(f"gap           {res['run']} logs diagnosed ({res['skipped_unchanged']} unchanged skipped, "
-          f"{res['errors']} failed) in {res['wall_s']:.1f} s")
-    print(f"store         {res['table']} ({res['rows']} rows)")
+    res = _with_progress("fleet gap", lambda upd: fleet_gap(
+        args.db, vehicle=args.vehicle, params=GapParams(n_boot=args.n_boot), exec_cfg=_exec_cfg(args),
+        limit=args.limit, progress=upd))
+    _print_stored("gap", res, "logs diagnosed")
     return 0
 
 
@@ -126,9 +129,7 @@ def run_fit(args) -> int:
     from px4mix.fleet.analyses import FitParams, fleet_fit
 
     res = fleet_fit(args.db, vehicle=args.vehicle, params=FitParams(max_logs=args.max_logs), exec_cfg=_exec_cfg(args))
-    print(f"fit           {res['run']} vehicles fitted ({res['skipped_unchanged']} unchanged skipped, "
-          f"{res['errors']} failed) in {res['wall_s']:.1f} s")
-    print(f"store         {res['table']} ({res['rows']} rows)")
+    _print_stored("fit", res, "vehicles fitted")
     return 0
 
 
@@ -138,15 +139,9 @@ def run_ident(args) -> int:
     models = {"arx": ("arx",), "armax": ("armax",), "all": ("arx", "armax", "narx_poly", "narx_net")}[args.model]
     params = IdentParams(axes=AXES if args.axis == "all" else (args.axis,), models=models,
                          intervals=not args.no_intervals)
-    bar, upd = _bar("fleet ident")
-    try:
-        res = fleet_ident(args.db, vehicle=args.vehicle, params=params, exec_cfg=_exec_cfg(args), limit=args.limit,
-                          progress=upd)
-    finally:
-        bar.close()
-    print(f"ident         {res['run']} logs identified ({res['skipped_unchanged']} unchanged skipped, "
-          f"{res['errors']} failed) in {res['wall_s']:.1f} s")
-    print(f"store         {res['table']} ({res['rows']} rows)")
+    res = _with_progress("fleet ident", lambda upd: fleet_ident(
+        args.db, vehicle=args.vehicle, params=params, exec_cfg=_exec_cfg(args), limit=args.limit, progress=upd))
+    _print_stored("ident", res, "logs identified")
     return 0
 
 
@@ -181,12 +176,8 @@ def run_report(args) -> int:
 def run_generate(args) -> int:
     from px4mix.fleet.synthetic import default_fleet, generate_fleet
 
-    bar, upd = _bar("fleet generate")
-    try:
-        truth = generate_fleet(default_fleet(args.vehicles, args.flights, args.seed), args.out,
-                               exec_cfg=_exec_cfg(args), progress=upd)
-    finally:
-        bar.close()
+    truth = _with_progress("fleet generate", lambda upd: generate_fleet(
+        default_fleet(args.vehicles, args.flights, args.seed), args.out, exec_cfg=_exec_cfg(args), progress=upd))
     print(f"fleet         {args.vehicles} vehicles x {args.flights} flights in {args.out} (manifest.csv)")
     print(f"degradations  {json.dumps(truth['expected_alerts'])}")
     return 0
