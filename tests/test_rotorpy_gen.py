@@ -181,3 +181,31 @@ def test_random_missions_keep_reference_acceleration_moderate():
         ref = build_reference(random_mission(np.random.default_rng(seed), 40.0), 1 / 250)
         assert np.linalg.norm(ref["acc_enu"], axis=1).max() < 5.5  # legs <= 3.5, circles <= 4, figure-8 <= 5 m/s^2
         assert ref["t_s"][-1] > 30.0
+
+
+def test_ground_effect_flights_hover_where_ground_effect_exists():
+    """A ground-effect flight's mission hovers with the rotors at 0.5-1.5 rotor diameters (after takeoff and before
+    landing), every other clean flight does the same, and the other flights' missions are unchanged."""
+    from tools.rotorpy_gen.missions import build_reference, random_mission
+    from tools.rotorpy_gen.plant import cheeseman_bennett_ratio
+    from tools.rotorpy_gen.suites import suite_configs
+
+    veh = NominalVehicle()
+    assert random_mission(np.random.default_rng(5), 40.0) == random_mission(np.random.default_rng(5), 40.0, None)
+    default = random_mission(np.random.default_rng(5), 40.0)
+    low = random_mission(np.random.default_rng(5), 40.0, 0.1)
+    assert default[4:-4] == low[5:-6]  # the same random middle
+    ref = build_reference(low, 1 / 250)
+    h_rotor = ref["pos_enu"][:, 2] + veh.gear_height_m
+    in_ge = (h_rotor > 2 * veh.rotor_radius_m * 0.5 + 0.05) & (h_rotor < 2 * veh.rotor_radius_m * 1.5)
+    assert in_ge.sum() / 250 > 10.0  # >= 10 s with the rotors at 0.5-1.5 D (two hovers + the passages)
+    gain = cheeseman_bennett_ratio(np.array([0.1 + veh.gear_height_m]), veh.rotor_radius_m)[0] - 1
+    assert 0.015 < gain < 0.03  # +1.5..3 % thrust there, against +0.5 % at the default low hover (3.5 R)
+    ref0 = build_reference(default, 1 / 250)
+    z0 = ref0["pos_enu"][:, 2]
+    assert ((z0 > 0.05) & (z0 < 0.2)).sum() / 250 < 2.0  # the default mission only passes through
+    cfgs = suite_configs("single", seed=3, duration_s=40.0)
+    lows = {c.name.split("_", 2)[2]: c.low_hover_m for c in cfgs if c.low_hover_m is not None}
+    assert set(lows) == {"ground_effect", "none"}
+    assert sum(c.low_hover_m is not None for c in cfgs if c.name.endswith("_none")) == 3
+    assert all(0.06 <= v <= 0.16 for v in lows.values())

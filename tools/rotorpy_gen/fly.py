@@ -37,6 +37,7 @@ class FlightConfig:
     rate_hz: float = 250.0
     rates: str = "high"  # logging profile: "high" (250 Hz outputs) or "default" (PX4's default logger profile)
     noise_scale: float = 1.0
+    low_hover_m: float | None = None  # random mission's low hover height (missions.random_mission); None: 0.25 m
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -69,7 +70,7 @@ def fly(cfg: FlightConfig) -> tuple[dict, dict]:
     order = px4_rotor_order(qp)
     n = len(order)
     effects = [effect_from_config(e) for e in cfg.effects]
-    mission = list(cfg.mission) if cfg.mission is not None else random_mission(rng, cfg.duration_s)
+    mission = list(cfg.mission) if cfg.mission is not None else random_mission(rng, cfg.duration_s, cfg.low_hover_m)
     dt = 1.0 / cfg.rate_hz
     ref = build_reference(mission, dt)
     N = len(ref["t_s"])

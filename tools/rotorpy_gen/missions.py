@@ -5,6 +5,7 @@ A mission is a list of segments (dicts); positions are given as [north_m, east_m
   {"type": "hover", "duration_s": 5}                            hold the current point
   {"type": "waypoints", "points": [[n, e, h], ...], "speed_mps": 4, "pause_s": 0.5}   RotorPy MinSnap (peak speed)
   {"type": "climb", "dz_m": 3.0, "speed_mps": 1.5}              climb (dz > 0) or descent (dz < 0), minimum snap
+                                                                (not below min_height_m, default 0.3 m)
   {"type": "circle", "radius_m": 4, "speed_mps": 4, "laps": 1}  horizontal circle through the current point
   {"type": "figure8", "size_m": 8, "speed_mps": 4, "laps": 1}   lemniscate-like Lissajous 1:2 through the point
   {"type": "yaw", "angle_deg": 90, "rate_dps": 45}              turn on the spot
@@ -72,6 +73,9 @@ class Reference:
         # a rest-to-rest minimum-snap segment peaks at ~1.9x its average speed (speed_mps is the peak speed) and
         # at ~7.5 d / T^2 in acceleration: short legs get the time that keeps it <= MAX_ACCEL_MPS2
         d = float(np.min(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        if len(pts) == 2 and d <= 0.15:  # RotorPy's MinSnap drops legs <= 0.1 m (a low hover, its landing)
+            self.short_leg(pts[1], speed_mps)
+            return
         v_avg = min(speed_mps / 1.9, math.sqrt(MAX_ACCEL_MPS2 * max(d, 1e-3) / 7.5))
         traj = MinSnap(pts, yaw_angles=np.full(len(pts), self.yaw_here), v_avg=v_avg,
                        v_max=max(3.0 * speed_mps, 3.0), verbose=False)
@@ -80,6 +84,20 @@ class Reference:
         T = float(traj.t_keyframes[-1])
         t = np.arange(1, int(math.ceil(T / self.dt)) + 1) * self.dt
         self.extend(np.array([traj.update(min(tt, T))["x"] for tt in t]))
+
+    def short_leg(self, target_enu: np.ndarray, speed_mps: float) -> None:
+        """Rest-to-rest leg along the septic smoothstep 35x^4 - 84x^5 + 70x^6 - 20x^7 (velocity, acceleration and
+        jerk zero at both ends, like a minimum-snap leg): peak speed 2.19 d/T <= speed_mps, peak acceleration
+        7.5 d/T^2 <= MAX_ACCEL_MPS2."""
+        p0 = self.here
+        d = float(np.linalg.norm(target_enu - p0))
+        if d <= 1e-6:
+            return
+        T = max(2.19 * d / max(speed_mps, 1e-3), math.sqrt(7.5 * d / MAX_ACCEL_MPS2), 1.0)
+        x = np.arange(1, int(math.ceil(T / self.dt)) + 1) * self.dt / T
+        x = np.minimum(x, 1.0)
+        s = x ** 4 * (35 - 84 * x + 70 * x ** 2 - 20 * x ** 3)
+        self.extend(p0[None, :] + s[:, None] * (target_enu - p0)[None, :])
 
     def finish(self) -> dict:
         pos = np.concatenate(self.pos)
@@ -104,7 +122,7 @@ def build_reference(mission: list[dict], dt: float, start_ned: tuple = (0.0, 0.0
         elif kind == "hover":
             ref.hold(float(seg.get("duration_s", 3.0)))
         elif kind == "climb":
-            ref.minsnap(np.array([[here[0], here[1], max(here[2] + float(seg["dz_m"]), 0.3)]]),
+            ref.minsnap(np.array([[here[0], here[1], max(here[2] + float(seg["dz_m"]), float(seg.get("min_height_m", 0.3)))]]),
                         float(seg.get("speed_mps", 1.5)))
             ref.hold(float(seg.get("pause_s", 0.5)))
         elif kind == "waypoints":
@@ -146,13 +164,30 @@ def build_reference(mission: list[dict], dt: float, start_ned: tuple = (0.0, 0.0
     return ref.finish()
 
 
-def random_mission(rng: np.random.Generator, duration_s: float = 60.0) -> list[dict]:
-    """Takeoff, a low hover (ground effect), then a random order of waypoint legs, a circle, a figure-8, climbs and
-    descents, yaw turns and hovers until about ``duration_s``, then back home low and land."""
+LOW_HOVER_M = 0.25  # body-origin height of the default low hover after takeoff (rotors ~3.5 R up: ~0.5 % thrust)
+
+
+def random_mission(rng: np.random.Generator, duration_s: float = 60.0, low_hover_m: float | None = None) -> list[dict]:
+    """Takeoff, a low hover, then a random order of waypoint legs, a circle, a figure-8, climbs and descents, yaw
+    turns and hovers until about ``duration_s``, then back home low and land.
+
+    ``low_hover_m`` (body-origin height, m): None flies the default low hover at 0.25 m, where the rotors sit ~3.5
+    rotor radii up and ground effect adds ~0.5 % thrust (at the noise). A value makes the flight hover where ground
+    effect exists, as a user's take-off and landing do: 3 s longer after a takeoff to 0.3 m and a descent, and again
+    5 s before landing, at
+    that height (0.06-0.16 m puts the rotors of the default vehicle at 0.8-1.3 rotor diameters, +2.5 % to +0.9 %
+    thrust). The random draws are the same either way, so the rest of the mission does not change."""
     u = rng.uniform
     h0 = round(u(1.5, 2.5), 2)
-    m = [{"type": "takeoff", "height_m": 0.25, "speed_mps": 0.5}, {"type": "hover", "duration_s": round(u(3, 5), 1)},
-         {"type": "climb", "dz_m": h0 - 0.25, "speed_mps": 1.0}, {"type": "hover", "duration_s": 2.0}]
+    low = LOW_HOVER_M if low_hover_m is None else float(low_hover_m)
+    hover0 = round(u(3, 5), 1) + (0.0 if low_hover_m is None else 3.0)
+    if low_hover_m is None:
+        m = [{"type": "takeoff", "height_m": low, "speed_mps": 0.5}]
+    else:  # from the ground straight to a few cm the controller's integrator (off until 5 cm) lifts off late
+        m = [{"type": "takeoff", "height_m": 0.3, "speed_mps": 0.5},
+             {"type": "climb", "dz_m": low - 0.3, "speed_mps": 0.3, "min_height_m": low, "pause_s": 0.0}]
+    m += [{"type": "hover", "duration_s": hover0},
+          {"type": "climb", "dz_m": h0 - low, "speed_mps": 1.0}, {"type": "hover", "duration_s": 2.0}]
     pool = [
         lambda: {"type": "waypoints", "points": [[round(u(-8, 8), 1), round(u(-8, 8), 1), round(u(1.5, 4), 1)]
                                                  for _ in range(2)], "speed_mps": round(u(2.5, 5), 1), "pause_s": 0.5},
@@ -174,8 +209,10 @@ def random_mission(rng: np.random.Generator, duration_s: float = 60.0) -> list[d
         m.append(seg)
         est += _estimate_s(seg)
     m += [{"type": "waypoints", "points": [[0.0, 0.0, 1.5]], "speed_mps": 2.0},
-          {"type": "climb", "dz_m": -1.2, "speed_mps": 0.8}, {"type": "hover", "duration_s": 3.0},
-          {"type": "land", "speed_mps": 0.5}]
+          {"type": "climb", "dz_m": -1.2, "speed_mps": 0.8}, {"type": "hover", "duration_s": 3.0}]
+    if low_hover_m is not None:
+        m += [{"type": "climb", "dz_m": low - 0.3, "speed_mps": 0.3, "min_height_m": low}, {"type": "hover", "duration_s": 5.0}]
+    m += [{"type": "land", "speed_mps": 0.5}]
     return m
 
 

@@ -35,6 +35,13 @@ PAIRS = [("wind", "motor_weak"), ("com_offset", "thrust_scale"), ("battery_sag",
          ("motor_weak", "payload_drop"), ("blade_flapping", "wind"), ("frame_drag", "com_offset"),
          ("motor_lag", "thrust_scale"), ("actuator_delay", "motor_weak")]
 
+# Ground effect exists only near the ground: its flights (and every other clean flight) hover low after takeoff
+# and before landing, body origin 0.06-0.16 m up = rotors at 0.8-1.3 rotor diameters (+2.5 % to +0.9 % thrust).
+# Until session 4 they flew the default mission, whose lowest hover leaves the rotors at 3.4 R (+0.5 %, under the
+# accelerometer noise): those flights carried no measurable ground effect and scored a diagnoser on nothing.
+LOW_FLYING = {"ground_effect"}
+LOW_HOVER_RANGE_M = (0.06, 0.16)
+
 
 def draw_effect(name: str, rng: np.random.Generator, *, onset_s: float | None = None) -> dict:
     """An effect config with a random magnitude in the range a diagnosis should detect."""
@@ -82,20 +89,22 @@ def suite_configs(suite: str, *, seed: int = 0, duration_s: float = 60.0, per_ef
     """The flights of a suite (deterministic in ``seed``)."""
     rng = np.random.default_rng([seed, 11, sum(map(ord, suite))])
     names = effects or EFFECT_NAMES
+    low_rng = np.random.default_rng([seed, 13, sum(map(ord, suite))])  # its own stream: the other draws stay put
     out: list[FlightConfig] = []
 
-    def add(tag: str, effs: list[dict], dur: float = duration_s, profile: str = rates) -> None:
+    def add(tag: str, effs: list[dict], dur: float = duration_s, profile: str = rates, low: bool = False) -> None:
         k = len(out)
         out.append(FlightConfig(name=f"{suite}_{k:03d}_{tag}", seed=int(seed * 100003 + k * 7919 + len(suite)),
                                 duration_s=dur, effects=tuple(effs), rates=profile,
-                                noise_scale=float(rng.uniform(0.7, 1.5))))
+                                noise_scale=float(rng.uniform(0.7, 1.5)),
+                                low_hover_m=round(float(low_rng.uniform(*LOW_HOVER_RANGE_M)), 3) if low else None))
 
     if suite in ("single", "all"):
         for i in range(per_effect):
             for name in names:
-                add(name, [draw_effect(name, rng)])
-        for _ in range(n_none):
-            add("none", [])
+                add(name, [draw_effect(name, rng)], low=name in LOW_FLYING)
+        for j in range(n_none):
+            add("none", [], low=j % 2 == 1)  # every other clean flight flies as low: ground effect must not be a tell
     if suite in ("pairs", "all"):
         for a, b in PAIRS:
             add(f"{a}+{b}", [draw_effect(a, rng), draw_effect(b, rng)])
