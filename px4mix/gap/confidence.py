@@ -26,6 +26,12 @@ NONE_COEF = (1.239, 0.915, -0.015)
 CALIBRATION_SOURCE = ("logistic map fitted on 71 RotorPy tuning flights (seeds 0/1), checked on the held-out "
                       "seed-2 suite (tools/gap_calibrate.py)")
 RAW_CLIP = 0.005  # logit of a frequency of 0 or 1 is clipped here (a 200-resample bootstrap cannot say more)
+# A `none` while some effect cuts the held-out residual by a significant amount (block-bootstrap 2.5 % bound at
+# least this) too small to name: the flight carries something (RotorPy: a ground effect of +0.5 % at 3.4 R was
+# called none at 0.99-1.00 before the timing alignment) and `none` is a coin toss, not a certainty. Not fitted:
+# after the nominal's timing alignment no clean RotorPy flight of suites A and B (22) had a bound above 0.0 %.
+SMALL_SIGNIFICANT_LO = 0.005
+SMALL_SIGNIFICANT_CAP = 0.5
 
 
 def _logit(p: float) -> float:
@@ -80,6 +86,13 @@ def apply_confidence(verdict: dict, shrink: dict | None, scores: list, info: dic
     f = features(verdict, shrink, scores, info)
     if verdict["kind"] == "none":
         p = _sigmoid(float(np.dot(NONE_COEF, none_design(f))))
+        small = [s for s in scores if s.ci[0] >= SMALL_SIGNIFICANT_LO]
+        if small:
+            p = min(p, SMALL_SIGNIFICANT_CAP)
+            verdict["possible"] = [s.name.value for s in small]
+            verdict["reason"] += ("; confidence capped: " + ", ".join(
+                f"{s.name.value} cuts the held-out residual by {100 * s.heldout_reduction:.1f} % (CI "
+                f"{100 * s.ci[0]:.1f}..{100 * s.ci[1]:.1f} %), significant but too small to name" for s in small))
     else:
         p = _sigmoid(float(np.dot(EFFECT_COEF, effect_design(f))))
     verdict["confidence_raw"] = f["raw"]

@@ -198,7 +198,8 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
     checks, shrink_d, setfit = None, None, None
     if winner is not None:
         checks = residual_checks(prep, winner, [s for s in scores if s is not winner])
-        setfit = forward_select(prep, scores, winner, info["n_eff"], n_boot=n_boot, seed=seed)
+        setfit = forward_select(prep, scores, winner, info["n_eff"], n_boot=n_boot, seed=seed,
+                                noise_floor=data.white_noise_floor())
         compose_verdict(verdict, prep, setfit, scores)
         shrink_d = shrink_gap(prep, model, setfit, window_s=window_s)
         p = verdict["members"][0]

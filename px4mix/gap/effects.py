@@ -336,8 +336,18 @@ def com_offset(data: GapData, model: NominalModel) -> tuple[list[Candidate], str
     return [Candidate(EffectName.COM_OFFSET, X, ("x_m", "y_m"), (0, 0), 2, physical=phys)], None
 
 
-def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float) -> np.ndarray:
-    return model.rotor_thrust_n(u, dt, tau) @ model.thrust_jacobian.T
+def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float, lag_on_speed: bool = False) -> np.ndarray:
+    return model.rotor_thrust_n(u, dt, tau, lag_on_speed=lag_on_speed) @ model.thrust_jacobian.T
+
+
+def _best_offset(data: GapData, offs: list[np.ndarray]) -> np.ndarray:
+    """The offset (a timing effect's variant) whose low-passed, noise-weighted fit to the residual is best."""
+    if len(offs) == 1:
+        return offs[0]
+    w = 1.0 / data.noise_sigma
+    z = data.resid[data.ok] * w
+    sse = [float(np.sum((z - data.lowpass(o)[data.ok] * w) ** 2)) for o in offs]
+    return offs[int(np.argmin(sse))]
 
 
 LAG_NEAR_NOMINAL = 0.3
@@ -350,12 +360,18 @@ DELAY_GRID_S = tuple(float(x) for x in np.round(np.r_[np.arange(0.004, 0.06, 0.0
 
 
 def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """A motor time constant tau instead of the nominal one. A slower lag also looks like a few ms of delay, which
+    the nominal's timing alignment (residuals.timing_alignment_s) may have taken: each tau is tried on the aligned
+    and on the logged commands, with the lag on the thrust and on the rotor speed, and keeps the best fit (the
+    alignment and the lag's form are nuisances profiled out)."""
     base = data.thrust_nom_n @ model.thrust_jacobian.T
+    variants = [data.u] if data.u_unaligned is None else [data.u, data.u_unaligned]
     cands = []
     for tau in LAG_GRID_S:
         if abs(tau - model.motor_tau_s) < LAG_NEAR_NOMINAL * max(model.motor_tau_s, 0.005):
             continue  # within 30 % of the nominal: the nominal's own tolerance (and a sample's timing), not an effect
-        off = _thrust_terms(model, data.u, data.dt_s, tau) - base
+        off = _best_offset(data, [_thrust_terms(model, u, data.dt_s, tau, sp) - base
+                                  for u in variants for sp in (False, True)])
         cands.append(Candidate(EffectName.MOTOR_LAG, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"tau_s": tau},
                                grid="tau_s",
                                offset=off, physical=(lambda tau: lambda th: {"tau_s": tau})(tau)))
@@ -363,16 +379,23 @@ def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str 
 
 
 def actuator_delay(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | None]:
+    """The commands act ``delay_s`` later than logged (the whole delay: the nominal's timing alignment included,
+    so the logged commands are shifted by it). Only delays beyond the stamping range (MIN_DELAY_SAMPLES) and at
+    least a sample beyond the alignment are an effect. The nominal lag acts on the thrust or on the rotor speed,
+    whichever fits (a delay makes the commands swing, and a lag on speed then loses mean thrust: on RotorPy, whose
+    motors lag in speed, the thrust-lag form left that loss to a false 13-16 % mass_change beside every delay)."""
     base = data.thrust_nom_n @ model.thrust_jacobian.T
+    u = data.u if data.u_unaligned is None else data.u_unaligned
     idx = np.arange(data.n, dtype=float)
     cands = []
     for d in DELAY_GRID_S:
-        if d < MIN_DELAY_SAMPLES * data.dt_s:  # below that: the logger's timing convention, not an effect
-            continue
-        shifted = np.empty_like(data.u)
-        for j in range(data.u.shape[1]):
-            shifted[:, j] = np.interp(idx - d / data.dt_s, idx, data.u[:, j])
-        off = _thrust_terms(model, shifted, data.dt_s, model.motor_tau_s) - base
+        if d < MIN_DELAY_SAMPLES * data.dt_s or d < data.alignment_s + data.dt_s - 1e-9:
+            continue  # below that: the logger's timing convention (fitted in the nominal), not an effect
+        shifted = np.empty_like(u)
+        for j in range(u.shape[1]):
+            shifted[:, j] = np.interp(idx - d / data.dt_s, idx, u[:, j])
+        off = _best_offset(data, [_thrust_terms(model, shifted, data.dt_s, model.motor_tau_s, sp) - base
+                                  for sp in (False, True)])
         cands.append(Candidate(EffectName.ACTUATOR_DELAY, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"delay_s": d},
                                grid="delay_s",
                                offset=off, physical=(lambda d: lambda th: {"delay_s": d})(d)))

@@ -35,6 +35,10 @@ class SelectionRule:
     min_gain_of_gap: float = 0.0
     min_gain_of_rest: float = 0.15  # ... and by this fraction of what the set before it left
     min_boot_positive: float = 0.95  # ... in this fraction of block-bootstrap resamples of the held-out gain
+    # ... and by this many times the white sensor noise's power (per weighted, low-passed sample): once the set
+    # has explained the gross gap, what is left is the nominal's fine mismatch, which any effect can take a share
+    # of, held out and bootstrap-stable, without being there
+    min_gain_over_noise: float = 0.0
 
 
 @dataclass
@@ -168,7 +172,8 @@ def _with(members: list[Member], new: Member) -> list[Member]:
 
 
 def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectScore, n_eff: float,
-                   rule: SelectionRule = SelectionRule(), n_boot: int = 200, seed: int = 0) -> SetFit:
+                   rule: SelectionRule = SelectionRule(), n_boot: int = 200, seed: int = 0,
+                   noise_floor: float | None = None) -> SetFit:
     """Start from the primary effect; add the effect (and candidate) that cuts the held-out residual most, while
     the gain passes the stopping rule (fraction of the gap, of the rest, bootstrap-positive, BIC)."""
     rng = np.random.default_rng(seed + 17)
@@ -207,10 +212,15 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         gain, trial, jt, t, fits = best
         d = cur - t
         pos = float(np.mean([w @ d > 0 for w in boots]))
+        over_noise = gain / (n * noise_floor ** 2) if noise_floor else float("inf")
         ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * cur.sum()
-              and pos >= rule.min_boot_positive and bic(jt, n_params(trial)) < bic(js, n_params(members)))
+              and pos >= rule.min_boot_positive and over_noise >= rule.min_gain_over_noise
+              and bic(jt, n_params(trial)) < bic(js, n_params(members)))
         history.append({"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
-                        "gain_of_rest": gain / max(cur.sum(), 1e-300), "boot_positive": pos, "accepted": bool(ok)})
+                        "gain_of_rest": gain / max(cur.sum(), 1e-300), "boot_positive": pos,
+                        "gain_over_noise_power": over_noise if noise_floor else None,
+                        "rest_over_noise_power": cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
+                        "accepted": bool(ok)})
         if not ok:
             break
         members, js, cur, cur_fits = trial, jt, t, fits

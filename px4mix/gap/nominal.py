@@ -134,11 +134,19 @@ class NominalModel:
     def rel_thrust(self, u: np.ndarray) -> np.ndarray:
         return rel_thrust(u, self.thr_mdl_fac)
 
-    def rotor_thrust_n(self, u: np.ndarray, dt_s: float, tau_s: float | None = None) -> np.ndarray:
+    def rotor_thrust_n(self, u: np.ndarray, dt_s: float, tau_s: float | None = None, *,
+                       lag_on_speed: bool = False) -> np.ndarray:
         """(N, n) rotor thrust in N from ESC commands (N, n) sampled every dt_s, with the motor lag, averaged over
-        each sample interval (``interval_average``), as the logged accelerations are."""
+        each sample interval (``interval_average``), as the logged accelerations are. The lag acts on the thrust
+        (PX4 SIH's SIH_T_TAU), or with ``lag_on_speed`` on the rotor speed, thrust ~ speed^2 (a motor's
+        mechanical time constant, RotorPy's tau_m): the same for small steps, but when the commands swing the
+        speed lag loses mean thrust (mean of w^2 over the lagged, smaller swing)."""
         rel = self.rel_thrust(u)
-        y = self.t_max_n * first_order_lag(rel, dt_s, self.motor_tau_s if tau_s is None else tau_s)
+        tau = self.motor_tau_s if tau_s is None else tau_s
+        if lag_on_speed:
+            y = self.t_max_n * first_order_lag(np.sqrt(np.clip(rel, 0.0, None)), dt_s, tau) ** 2
+        else:
+            y = self.t_max_n * first_order_lag(rel, dt_s, tau)
         return interval_average(y) if self.interval_average else y
 
     def predict(self, thrust_n: np.ndarray, vel_ned_mps: np.ndarray, R_frd2ned: np.ndarray, w_frd_radps: np.ndarray

@@ -59,6 +59,8 @@ class GapData:
     channel_ok: np.ndarray = field(default_factory=lambda: np.ones(6, dtype=bool))
     not_testable: dict = field(default_factory=dict)  # effect name -> why this log cannot test it
     horizontal_velocity_known: bool = True  # False: vel_ned_mps[:, :2] are 0 placeholders (no position fix)
+    alignment_s: float = 0.0  # u = the logged commands shifted this much later (timing_alignment_s)
+    u_unaligned: np.ndarray | None = None  # the logged commands before that shift (None: no shift)
 
     @property
     def n(self) -> int:
@@ -233,10 +235,18 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     vb = rs.data[SignalName.BATTERY_VOLTAGE][:, 0] if SignalName.BATTERY_VOLTAGE in rs.data else np.full(len(t), np.nan)
     if averaged and model.interval_average:  # rows are centred interval means already, not end-of-interval values
         model = replace(model, interval_average=False)
-    thrust = model.rotor_thrust_n(u, 1.0 / rate)
     meas = np.hstack([f_meas, wdot])
-    pred = model.predict(thrust, vel, R, w)
     fc = min(fc_hz, 0.4 * rate / 2)
+    u_logged, shift_s = None, 0.0
+    if not averaged:  # the logger's stamping of commands against states, fitted as part of the nominal
+        shift_s = timing_alignment_s(u, model, vel, R, w, meas, ok, rate, fc)
+        if shift_s > 0:
+            u_logged, u = u, shift_later(u, shift_s * rate)
+            notes.append(f"timing: motor commands aligned {1000 * shift_s:.1f} ms later against the states (the "
+                         f"log's stamping convention, <= {MAX_ALIGN_SAMPLES:g} samples and {1000 * MAX_ALIGN_S:g} ms; "
+                         f"actuator delays are reported including it)")
+    thrust = model.rotor_thrust_n(u, 1.0 / rate)
+    pred = model.predict(thrust, vel, R, w)
     noise = noise_scale(meas - pred, ok, lowpass(meas, fc, rate))
     channel_ok = np.array(plan.channel_ok, dtype=bool)
     noise[~channel_ok] = np.inf  # weight 0 in every fit and score
@@ -247,7 +257,53 @@ def prepare(flog: FlightLog, model: NominalModel, *, rate_hz: float | None = Non
     takeoff = flog.segments.in_air[0][0] if flog.segments.in_air else t0 - EDGE_GUARD_S
     return GapData(t, 1.0 / rate, u, thrust, q, R, w, vel, pos, height, vb, meas, pred, ok, block, t - takeoff,
                    fc, motor_rate, noise, notes, mode=plan.mode, channel_ok=channel_ok,
-                   not_testable=dict(plan.not_testable), horizontal_velocity_known=horizontal_known)
+                   not_testable=dict(plan.not_testable), horizontal_velocity_known=horizontal_known,
+                   alignment_s=shift_s, u_unaligned=u_logged)
+
+
+MAX_ALIGN_SAMPLES = 2.5  # = effects.MIN_DELAY_SAMPLES: a longer delay is an effect (actuator_delay), not stamping
+MAX_ALIGN_S = 0.010  # ... and never more than this (2.5 samples of a 100 Hz grid would be 25 ms)
+
+
+def shift_later(u: np.ndarray, samples: float) -> np.ndarray:
+    """u(t - samples dt) by linear interpolation (the first rows hold the first value)."""
+    idx = np.arange(u.shape[0], dtype=float)
+    out = np.empty_like(u, dtype=float)
+    for j in range(u.shape[1]):
+        out[:, j] = np.interp(idx - samples, idx, u[:, j])
+    return out
+
+
+def timing_alignment_s(u, model, vel, R, w, meas, ok, rate, fc) -> float:
+    """The shift (0 .. MAX_ALIGN_SAMPLES samples) of the motor commands against the states that best fits the
+    nominal model: how the log stamps a command against the state it acts on (a command logged when computed,
+    applied a step later; an IMU interval mean against an instantaneous state). RotorPy flights with nothing
+    withheld need 5-6 ms at 250 Hz, and that misalignment held 80-87 % of their weighted residual: every small
+    effect was judged against it (translational lift cut 4 % of it, a spurious 12 ms actuator delay 2-14 %).
+    Coarse grid of half samples, then a parabola through the best point and its neighbours."""
+    if ok.sum() < 32:
+        return 0.0
+    grid = np.arange(0.0, min(MAX_ALIGN_SAMPLES, MAX_ALIGN_S * rate) + 1e-9, 0.5)
+    if len(grid) < 2:
+        return 0.0
+    lp = lowpass(meas, fc, rate)
+    sigma = None
+    sse = []
+    for k in grid:
+        pred = model.predict(model.rotor_thrust_n(shift_later(u, k) if k else u, 1.0 / rate), vel, R, w)
+        r = meas - pred
+        if sigma is None:
+            sigma = noise_scale(r, ok, lp)
+        e = lowpass(r, fc, rate)[ok] / sigma
+        sse.append(float(np.sum(e * e)))
+    sse = np.array(sse)
+    j = int(np.argmin(sse))
+    best = float(grid[j])
+    if 0 < j < len(grid) - 1:
+        a, b, _ = np.polyfit(grid[j - 1:j + 2], sse[j - 1:j + 2], 2)
+        if a > 0:
+            best = float(np.clip(-b / (2 * a), grid[j - 1], grid[j + 1]))
+    return best / rate
 
 
 def _rest_height_m(flog: FlightLog, height_source: str) -> float:
