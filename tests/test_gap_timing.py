@@ -99,8 +99,14 @@ def test_forward_selection_reports_gain_against_the_noise_power_and_can_stop_on_
     assert step["accepted"] and step["gain_over_noise_power"] > 10
     assert step["rest_over_noise_power"] >= step["gain_over_noise_power"]
     strict = forward_select(prep, scores, scores[0], info["n_eff"], n_boot=20, noise_floor=floor,
-                            rule=SelectionRule(min_gain_over_noise=10 * step["gain_over_noise_power"]))
+                            rule=SelectionRule(min_gain_over_noise=10 * step["gain_over_noise_power"],
+                                               min_share_of_excess=2.0))
     assert len(strict.members) == 1 and not strict.history[1]["accepted"]
+    # either test suffices: a gain of many noise powers, or most of what is left above the noise
+    assert step["share_of_excess_over_noise"] > 0.5
+    either = forward_select(prep, scores, scores[0], info["n_eff"], n_boot=20, noise_floor=floor,
+                            rule=SelectionRule(min_gain_over_noise=10 * step["gain_over_noise_power"]))
+    assert len(either.members) == 2
 
 
 def test_none_with_a_significant_small_effect_is_not_a_confident_none():

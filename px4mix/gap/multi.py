@@ -37,8 +37,14 @@ class SelectionRule:
     min_boot_positive: float = 0.95  # ... in this fraction of block-bootstrap resamples of the held-out gain
     # ... and by this many times the white sensor noise's power (per weighted, low-passed sample): once the set
     # has explained the gross gap, what is left is the nominal's fine mismatch, which any effect can take a share
-    # of, held out and bootstrap-stable, without being there
-    min_gain_over_noise: float = 0.0
+    # of, held out and bootstrap-stable, without being there. Set on RotorPy suites A and B (session 4): the
+    # false secondaries that passed the other tests gained 1.7, 2.1 and 4.1 noise powers, the weakest true ones
+    # (a frame drag next to a CoM offset) 11 and 14. Unless it explains at least this share of what is left above
+    # the white noise (rest - 1 noise power): near the noise floor a true secondary takes nearly all of the
+    # excess (a synthetic frame drag next to a 54 mm CoM offset: 3.1 noise powers, all of it), a false one a
+    # fifth (16-23 % on A/B)
+    min_gain_over_noise: float = 6.0
+    min_share_of_excess: float = 0.5
 
 
 @dataclass
@@ -213,13 +219,17 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         d = cur - t
         pos = float(np.mean([w @ d > 0 for w in boots]))
         over_noise = gain / (n * noise_floor ** 2) if noise_floor else float("inf")
+        excess = cur.sum() - n * noise_floor ** 2 if noise_floor else cur.sum()
+        share_excess = gain / excess if excess > 0 else float("inf")
         ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * cur.sum()
-              and pos >= rule.min_boot_positive and over_noise >= rule.min_gain_over_noise
+              and pos >= rule.min_boot_positive
+              and (over_noise >= rule.min_gain_over_noise or share_excess >= rule.min_share_of_excess)
               and bic(jt, n_params(trial)) < bic(js, n_params(members)))
         history.append({"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
                         "gain_of_rest": gain / max(cur.sum(), 1e-300), "boot_positive": pos,
                         "gain_over_noise_power": over_noise if noise_floor else None,
                         "rest_over_noise_power": cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
+                        "share_of_excess_over_noise": share_excess if np.isfinite(share_excess) else None,
                         "accepted": bool(ok)})
         if not ok:
             break

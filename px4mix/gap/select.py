@@ -399,7 +399,10 @@ def decide(scores: list[EffectScore], info: dict, rule: VerdictRule = VerdictRul
                 "ambiguous_with": [],
                 "reason": f"best effect {top.name.value} reduces the held-out residual by "
                           f"{100 * top.heldout_reduction:.1f} % (CI {100 * top.ci[0]:.1f}..{100 * top.ci[1]:.1f} %), "
-                          f"below the {100 * rule.min_reduction:.0f} % needed to beat noise"}
+                          + (f"below the {100 * rule.min_reduction:.0f} % needed to beat noise"
+                             if top.heldout_reduction < rule.min_reduction else
+                             f"but its CI's lower bound is under the {100 * rule.min_ci_lo:.0f} % needed to beat noise"
+                             if top.ci[0] <= rule.min_ci_lo else "but BIC prefers no effect")}
     # effects that generalise about as well as the best; among them the simplest by BIC wins (a nesting effect,
     # wind over rotor_drag or battery_sag over thrust_scale, must earn its extra parameters)
     margin = max(0.01, rule.ambiguous_reduction_gap * top.heldout_reduction)
