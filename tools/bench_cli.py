@@ -7,6 +7,10 @@ Cases: `px4mix --help`; `px4mix inspect LOG` of every real ULog in ../shared/log
 the analysis, where the analysis is read_log + diagnose_gap timed inside an already warm process of the same
 checkout (median of 3), so it excludes interpreter start, imports and the CLI itself.
 
+Both checkouts are byte-compiled first (`compileall`), as an installed px4mix is: pip writes .pyc files on install,
+and `tools/run` compiles the editable checkout. Without them every process compiles px4mix's ~100 modules from
+source (where PYTHONDONTWRITEBYTECODE is set, as in many containers), which costs ~0.1 s of start-up.
+
 --old runs every case on another checkout too (e.g. `git worktree add /tmp/old <commit>`), alternating old and new
 run by run so both see the same machine load; the table gives both and their ratio.
 """
@@ -47,6 +51,10 @@ def _env(checkout: Path) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(checkout)}
 
 
+def compile_bytecode(checkout: Path) -> None:
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(checkout / "px4mix")], check=True)
+
+
 def wall_s(checkout: Path, argv: list[str]) -> float:
     t = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "px4mix", "-q", *argv], env=_env(checkout), cwd=checkout,
@@ -77,6 +85,8 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     args = ap.parse_args()
     checkouts = {"new": REPO} | ({"old": args.old.resolve()} if args.old else {})
+    for path in checkouts.values():
+        compile_bytecode(path)
     with tempfile.TemporaryDirectory() as tmp:
         gap_log = make_gap_log(Path(tmp))
         cases = [("--help", ["--help"])]
