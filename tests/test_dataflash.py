@@ -119,6 +119,38 @@ def test_test_bin_truncated_arduplane():
     assert m.messages[0].text == "ArduPlane V3.8.2-dev (8178ab40)"
 
 
+def _pymavlink_utc_of_first(path: Path, msg_type: str) -> float:
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(path))
+    return float(conn.recv_match(type=[msg_type])._timestamp)
+
+
+def test_start_time_from_the_first_gps_fix(copter):
+    """Old (Week/TimeMS + boot time T) and new (GWk/GMS) GPS layouts. pymavlink's own GPS clock is the oracle: it
+    subtracts a fixed 18 leap seconds, right from 2017 only, so a 2015 log sits 1 s from it (GPS - UTC was 17 s)."""
+    first_imu = copter[S.ANGULAR_VELOCITY].t_s[0]
+    assert copter.meta.extra["start_time_source"] == "gps"
+    assert copter.meta.start_time_utc_s + first_imu == pytest.approx(
+        _pymavlink_utc_of_first(_shared() / "ardupilot" / "log171.bin", "IMU") + 1.0, abs=2e-3)  # 2015-11-21
+    path = _shared() / "mavlink" / "test.BIN"
+    with pytest.warns(LogDamageWarning):
+        plane = read_dataflash(path)
+    assert plane.meta.start_time_utc_s + plane[S.ANGULAR_VELOCITY].t_s[0] == pytest.approx(
+        _pymavlink_utc_of_first(path, "IMU"), abs=1e-6)  # 2017-10-29: both count 18 leap seconds
+
+
+def test_no_gps_fix_means_no_start_time():
+    from px4mix.logs.dataflash.reader import gps_start_utc_s
+
+    no_fix = {"GWk": np.array([0.0, 0.0]), "GMS": np.array([0.0, 0.0]), "Status": np.array([1.0, 1.0]),
+              "t_s": np.array([1.0, 2.0])}
+    assert gps_start_utc_s(no_fix) is None and gps_start_utc_s(None) is None
+    fix = {**no_fix, "GWk": np.array([0.0, 2000.0]), "GMS": np.array([0.0, 1000.0]), "Status": np.array([1.0, 3.0])}
+    # week 2000 starts 2018-05-06T00:00:00 GPS = 1525132800 + 18 s POSIX; the fix came 2 s after the log's start
+    assert gps_start_utc_s(fix) == pytest.approx(315964800 + 2000 * 604800 + 1.0 - 18 - 2.0)
+
+
 def test_cut_and_spliced_copies_of_log171(tmp_path):
     data = (_shared() / "ardupilot" / "log171.bin").read_bytes()
     cut = tmp_path / "cut.bin"

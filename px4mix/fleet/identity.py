@@ -5,7 +5,8 @@ writes it from the board's unique id), else ``<hardware>:<SYS_AUTOSTART>`` from 
 vehicle of one airframe and board shares it; ``id_source`` says which was used). Start time, in order
 (``start_source`` names the one used): the manifest's ``start_utc`` ("manifest"); for a ULog, GPS time ("gps"):
 the first ``vehicle_gps_position`` (else ``sensor_gps``) sample with a valid ``time_utc_usec``, moved back to
-the header's start timestamp by the monotonic time between them; the log's own UTC start (tlog/CSV, "log");
+the header's start timestamp by the monotonic time between them; for DataFlash, the first 3-D fix's GPS week and
+time of week ("gps", px4mix.logs.dataflash.reader); the log's own UTC start (tlog/CSV, "log");
 else the file's modification time ("file_mtime", which a copy or download resets).
 """
 
@@ -125,7 +126,7 @@ def start_time(flog, path: Path, override: dict) -> tuple[float, str]:
         if gps is not None:
             return gps, "gps"
     if flog is not None and flog.meta.start_time_utc_s:
-        return float(flog.meta.start_time_utc_s), "log"
+        return float(flog.meta.start_time_utc_s), flog.meta.extra.get("start_time_source", "log")
     return float(path.stat().st_mtime), "file_mtime"
 
 

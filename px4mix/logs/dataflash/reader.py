@@ -18,6 +18,8 @@ Message -> signal (ArduPilot uses NED world and FRD body, like PX4):
   CURR / BAT      Volt, Curr (centi-units when logged as integers: old CURR) -> battery_voltage / battery_current
   ESC             RPM, Volt, Curr per instance -> esc_rpm / esc_voltage / esc_current
   PARM -> meta.params;  MSG -> meta.messages (firmware, hardware, frame);  MODE -> meta.extra["modes"]
+  GPS             the first 3-D fix's GPS week and time of week (GWk/GMS; Week/TimeMS with the boot time in T in
+                  old logs), less the leap seconds and the time since the log's start -> meta.start_time_utc_s
   ARM (ArmState) or EV 10/11 (ARMED/DISARMED) -> armed; EV 18/28 (LAND_COMPLETE/NOT_LANDED) -> landed, in_air
 Damage: pymavlink's indexer resynchronises on the next message header; the gaps between consecutive messages
 and a final message cut short are reported with byte offsets, and everything around them is read. What
@@ -49,7 +51,10 @@ from px4mix.logs.dataflash.damage import (NP_CODES, fields_missing, find_gaps, f
 from px4mix.logs.common import attach_segments, motor_channels, normalise_pwm, report_damage
 
 WANTED = ["PARM", "MSG", "MODE", "EV", "ARM", "RCOU", "IMU", "ATT", "RATE", "CTUN", "CURR", "BAT", "POS", "EKF1",
-          "NKF1", "XKF1", "ESC"]
+          "NKF1", "XKF1", "ESC", "GPS"]
+GPS_EPOCH_POSIX_S = 315964800.0  # 1980-01-06T00:00:00Z, the start of GPS week 0
+# GPS time runs ahead of UTC by the leap seconds since 1980: (UTC POSIX time from which it holds, GPS - UTC in s)
+GPS_LEAP_SECONDS = ((1136073600, 14), (1230768000, 15), (1341100800, 16), (1435708800, 17), (1483228800, 18))
 EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28  # ArduPilot LogEvent ids
 FRAME_CLASS_ROTORS = {1: 4, 2: 6, 3: 8, 4: 8, 5: 6, 7: 3, 12: 12, 14: 10}  # ArduCopter FRAME_CLASS -> motors
 FRAME_TEXT_ROTORS = {"QUAD": 4, "HEXA": 6, "OCTA": 8, "OCTA_QUAD": 8, "Y6": 6, "TRI": 3, "DODECAHEXA": 12, "DECA": 10}
@@ -97,6 +102,9 @@ def read_dataflash(path: str | Path, *, imu_instance: int = 0, ekf_core: int = 0
         why = f" ({damage[0]}{' ...' if len(damage) > 1 else ''})" if damage else ""
         raise LogFormatError(f"{path}: no timed DataFlash messages found{why}")
     meta.params.update({n: v for _, n, v in texts["PARM"]})
+    meta.start_time_utc_s = gps_start_utc_s(tables.get("GPS"))
+    if meta.start_time_utc_s is not None:
+        meta.extra["start_time_source"] = "gps"
     for t, text in texts["MSG"]:
         meta.messages.append(LogMessage(t, "info", text))
     _vehicle_meta(meta)
@@ -168,6 +176,8 @@ def _collect(reader, damage: list[str]):
     for name, (offs, c) in cols.items():
         if "TimeUS" in c:
             timed[name] = (offs, c["TimeUS"].astype(np.float64))
+        elif name == "GPS" and "T" in c:  # old logs: TimeMS is the GPS time of week, T the boot time in ms
+            continue
         elif "TimeMS" in c:
             timed[name] = (offs, c["TimeMS"] * 1000.0)
     if timed:
@@ -183,6 +193,8 @@ def _collect(reader, damage: list[str]):
     for name, (offs, c) in cols.items():
         if name in timed:
             t_s = (timed[name][1] - t0) * 1e-6
+        elif name == "GPS" and "T" in c and timed:
+            t_s = (c["T"] * 1000.0 - t0) * 1e-6
         elif timed:
             i = np.searchsorted(all_offs, offs) - 1
             t_s = np.where(i >= 0, (all_us[np.clip(i, 0, None)] - t0) * 1e-6, 0.0)
@@ -194,12 +206,27 @@ def _collect(reader, damage: list[str]):
             texts["MSG"] = [(t, text(m)) for t, m in zip(t_s, c["Message"])]
         elif name == "EV":
             events = [(t, int(e)) for t, e in zip(t_s, c["Id"])]
-        elif name in timed:
+        elif name in timed or name == "GPS":
             tab = {k: v for k, v in c.items() if v.dtype.kind != "S" and k not in ("TimeUS", "TimeMS")}
             tab["t_s"] = t_s
+            if name == "GPS" and "GMS" not in c and "TimeMS" in c:
+                tab["GMS"], tab["GWk"] = c["TimeMS"], c.get("Week", np.zeros_like(t_s))
             tab["_int"] = {k for k, ch in zip(fmts[name].columns, fmts[name].format) if ch in _INT_FORMATS}
             tables[name] = tab
     return tables, texts, events
+
+
+def gps_start_utc_s(gps: dict | None) -> float | None:
+    """POSIX UTC time of the log's t = 0 from its first GPS message with a 3-D fix, None without one."""
+    if not gps or not all(k in gps for k in ("GWk", "GMS", "Status", "t_s")):
+        return None
+    fix = np.flatnonzero((gps["Status"] >= 3) & (gps["GWk"] > 0))
+    if fix.size == 0:
+        return None
+    i = fix[0]
+    gps_s = GPS_EPOCH_POSIX_S + float(gps["GWk"][i]) * 604800.0 + float(gps["GMS"][i]) * 1e-3
+    leap = next((sec for since, sec in reversed(GPS_LEAP_SECONDS) if gps_s - sec >= since), 13)
+    return gps_s - leap - float(gps["t_s"][i])
 
 
 def _vehicle_meta(meta: LogMetadata) -> None:
