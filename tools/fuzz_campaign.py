@@ -7,8 +7,10 @@
 Seeded and resumable: input ``i`` of target ``T`` is a pure function of (seed, T, i) (tools/fuzz/targets.py,
 tools/fuzz/mutate.py); every finished input is one line of ``OUT/results.jsonl``, and a rerun with the same
 seed skips what is there. Workers (2 at most) run each input under a time and memory limit (tools/fuzz/worker.py);
-an input that ends in an internal error, a hang, a memory blow-up, a crash, a multi-line error message or a
-changed input file is kept under ``OUT/repro/TARGET/`` (internal errors minimised), with its recipe.
+an input that ends in an internal error, a hang, a memory blow-up, a crash, a multi-line error message, a
+changed input file or a silent loss is kept under ``OUT/repro/TARGET/`` (internal errors minimised), with its
+recipe. A silent loss: a damaged log that reads without any new report in meta.corruption/dropouts/warnings yet
+yields far fewer samples than its undamaged copy (limits in tools/fuzz/worker.py; the copy is kept beside it).
 Outcomes: ok (read), clean (a px4mix error with its exit code), and the failures above.
 """
 
@@ -262,7 +264,7 @@ def replay(out: Path, time_limit_s: float = 30.0) -> list[dict]:
     import warnings
 
     from tools.fuzz.targets import TARGETS, Input
-    from tools.fuzz.worker import run_one, write_input
+    from tools.fuzz.worker import run_one, silent_loss, write_input
 
     warnings.simplefilter("ignore")
     rows = []
@@ -272,9 +274,15 @@ def replay(out: Path, time_limit_s: float = 30.0) -> list[dict]:
         src = d / "minimised" if (d / "minimised").is_dir() else d / "input"
         files = {str(p.relative_to(src)): p.read_bytes() for p in sorted(src.rglob("*")) if p.is_file()}
         main = "." if info["target"].startswith("export") else next(iter(files))
+        clean = {str(p.relative_to(d / "clean")): p.read_bytes() for p in sorted((d / "clean").rglob("*"))
+                 if p.is_file()} or None
         with tempfile.TemporaryDirectory() as tmp:
-            path = write_input(Input(files, main), Path(tmp) / "in")
+            inp = Input(files, main, clean=clean)
+            path = write_input(inp, Path(tmp) / "in")
             outcome, det = run_one(TARGETS[info["target"]], path, time_limit_s)
+            if outcome == "ok" and (loss := silent_loss(TARGETS[info["target"]], inp, det.pop("result"),
+                                                        Path(tmp) / "clean", time_limit_s)):
+                outcome, det = "silent_loss", loss
         rows.append({"repro": str(d.relative_to(out)), "was": info["outcome"], "now": outcome,
                      "detail": det.get("signature") or det.get("error", "")[:120]})
     return rows

@@ -27,6 +27,9 @@ class Input:
     files: dict[str, bytes]  # relative name -> content; ``main`` names the one passed to ``run``
     main: str
     recipe: list[str] = field(default_factory=list)
+    # the same input before its damage mutations (after the cut): how much of it a damaged copy still yields is
+    # the silent-loss check (tools/fuzz/worker.py); None where no undamaged counterpart exists
+    clean: dict[str, bytes] | None = None
 
     @property
     def size(self) -> int:
@@ -78,8 +81,9 @@ def _make_ulog(rng, corpus) -> Input:
     if rng.random() < 0.94:  # mostly cuts (definitions + some data): quick; full real logs judge memory and time
         data, at = _prefix_at_message(rng, data, rng.choice((30_000, 60_000, 100_000, 250_000)))
         recipe.append(f"prefix {at} bytes (message boundary)")
+    clean = data
     data = _mutate(rng, data, M.ULOG_MUTATORS, recipe, p_struct=0.7)
-    return Input({"in.ulg": data}, "in.ulg", recipe)
+    return Input({"in.ulg": data}, "in.ulg", recipe, {"in.ulg": clean})
 
 
 def _run_log(path: Path, **kw):
@@ -107,8 +111,9 @@ def _make_tlog(rng, corpus) -> Input:
         start, end = recs[a][0], recs[b - 1][0] + recs[b - 1][1]
         data = data[start:end]
         recipe.append(f"records {a}..{b} (bytes {start}..{end})")
+    clean = data
     data = _mutate(rng, data, M.TLOG_MUTATORS, recipe)
-    return Input({"in.tlog": data}, "in.tlog", recipe)
+    return Input({"in.tlog": data}, "in.tlog", recipe, {"in.tlog": clean})
 
 
 def _dataflash_corpus(_work: Path) -> dict:
@@ -124,8 +129,9 @@ def _make_dataflash(rng, corpus) -> Input:
         at = rng.choice((20_000, 40_000, 80_000, 300_000))
         data = data[:at]
         recipe.append(f"prefix {at} bytes")
+    clean = data
     data = _mutate(rng, data, M.DATAFLASH_MUTATORS, recipe)
-    return Input({"in.bin": data}, "in.bin", recipe)
+    return Input({"in.bin": data}, "in.bin", recipe, {"in.bin": clean})
 
 
 # --- text tables ------------------------------------------------------------------------------------------------
@@ -141,15 +147,16 @@ def _make_csv_mapped(rng, corpus) -> Input:
     recipe = ["seed acsl/log_20240613_115633.log"]
     data = M.csv_lines(rng, corpus["log"], keep=rng.choice((30, 200, 1500)))
     recipe.append(f"line window ({data.count(NL) + 1} lines)")
-    files = {}
+    files, clean = {}, None
     if rng.random() < 0.25:
         doc, how = M.doc_mutation(rng, corpus["mapping"])
         files["map.toml"] = M.to_toml(doc).encode()
         recipe.append(f"mapping: {how}")
     else:
+        clean = {"in.log": data}
         data = _mutate(rng, data, (M.csv_quoting, M.text_damage), recipe, p_struct=0.8)
     files["in.log"] = data
-    return Input(files, "in.log", recipe)
+    return Input(files, "in.log", recipe, clean)
 
 
 def _run_csv_mapped(path: Path):
@@ -172,8 +179,9 @@ def _canonical_corpus(work: Path) -> dict:
 def _make_csv(rng, corpus) -> Input:
     recipe = ["seed sim_hover.ulg -> canonical CSV at 50 Hz"]
     data = M.csv_lines(rng, corpus["csv"], keep=rng.choice((20, 200, 1000)))
+    clean = data
     data = _mutate(rng, data, (M.csv_quoting, M.text_damage), recipe, p_struct=0.8)
-    return Input({"in.csv": data}, "in.csv", recipe)
+    return Input({"in.csv": data}, "in.csv", recipe, {"in.csv": clean})
 
 
 # --- vehicle, params, scenario ---------------------------------------------------------------------------------

@@ -29,9 +29,14 @@ import time
 import traceback
 from pathlib import Path
 
-OUTCOMES = ("ok", "clean", "internal", "hang", "memory", "crash", "bad_message", "modified_input")
+OUTCOMES = ("ok", "clean", "internal", "hang", "memory", "crash", "bad_message", "modified_input", "silent_loss")
 REPROS_PER_SIGNATURE = 3
-FAILURES = ("internal", "hang", "memory", "crash", "bad_message", "modified_input")
+FAILURES = ("internal", "hang", "memory", "crash", "bad_message", "modified_input", "silent_loss")
+# A damaged log read without any report of the damage may lose at most this share of the samples its undamaged
+# copy yields, plus SILENT_LOSS_PER_DAMAGE times the share of the file between the first and last changed byte
+# (a damaged message costs its own samples; a damaged definition, subscription or header may cost more, but
+# then the reader must say so in meta.corruption, meta.dropouts or meta.warnings).
+SILENT_LOSS_FLOOR, SILENT_LOSS_PER_DAMAGE = 0.25, 2.0
 
 
 class InputTimeout(BaseException):
@@ -115,8 +120,7 @@ def run_one(target, path: Path, time_limit_s: float) -> tuple[str, dict]:
     signal.signal(signal.SIGPROF, _on_alarm)
     signal.setitimer(signal.ITIMER_PROF, time_limit_s)  # CPU time: a loaded machine does not fake a hang
     try:
-        target.run(path)
-        return "ok", {}
+        return "ok", {"result": target.run(path)}
     except InputTimeout:
         return "hang", {"error": f"no result after {time_limit_s} s"}
     except MemoryError:
@@ -131,6 +135,59 @@ def run_one(target, path: Path, time_limit_s: float) -> tuple[str, dict]:
                             "traceback": "".join(traceback.format_exception(e))[-4000:]}
     finally:
         signal.setitimer(signal.ITIMER_PROF, 0)
+
+
+def damaged_share(clean: bytes, damaged: bytes) -> float:
+    """Share of ``clean`` between the first and the last byte where ``damaged`` differs from it."""
+    n = min(len(clean), len(damaged))
+    head = next((i for i in range(n) if clean[i] != damaged[i]), n)
+    tail = 0
+    while tail < n - head and clean[-1 - tail] == damaged[-1 - tail]:
+        tail += 1
+    return (max(len(clean), len(damaged)) - head - tail) / max(1, len(clean))
+
+
+def _damage_reports(flog) -> int:
+    m = flog.meta
+    return len(m.corruption) + len(m.dropouts) + len(m.warnings)
+
+
+def silent_loss(target, inp, result, work: Path, time_limit_s: float) -> dict | None:
+    """Compare a damaged log's read with its undamaged copy's: None when the loss is within what the damage
+    explains or the reader reported the damage; else the details of a silent loss."""
+    from px4mix.flightlog import FlightLog
+
+    if inp.clean is None or not isinstance(result, FlightLog):
+        return None
+    path = write_input(type(inp)(inp.clean, inp.main, inp.recipe), work)
+    outcome, det = run_one(target, path, time_limit_s)
+    if outcome != "ok" or not isinstance(det["result"], FlightLog):
+        return None  # the undamaged cut itself is not a readable log: nothing to compare against
+    base = det["result"]
+    want = sum(len(s) for s in base.signals.values())
+    got = sum(len(s) for s in result.signals.values())
+    if want == 0 or _damage_reports(result) > _damage_reports(base):
+        return None
+    share = damaged_share(inp.clean[inp.main], inp.files[inp.main])
+    lost = 1.0 - got / want
+    if lost <= SILENT_LOSS_FLOOR + SILENT_LOSS_PER_DAMAGE * share:
+        return None
+    return {"error": f"{100 * lost:.1f} % of the samples lost ({got} of {want}) without a damage report; "
+                     f"the damage spans {100 * share:.2f} % of the file",
+            "signature": f"silent_loss in {target.name}", "read_fraction": round(got / want, 4)}
+
+
+def check_after_run(target, inp, outcome: str, det: dict, root: Path, digest: str, work: Path,
+                    time_limit_s: float) -> tuple[str, dict]:
+    """The checks on a run that did not fail by itself: its input files unchanged (``digest`` taken before the
+    run), and no silent loss."""
+    if outcome in ("ok", "clean") and _digest(root) != digest:
+        return "modified_input", {"error": "the reader changed its input file"}
+    if outcome == "ok":
+        loss = silent_loss(target, inp, det.pop("result"), work, time_limit_s)
+        if loss is not None:
+            return "silent_loss", loss
+    return outcome, det
 
 
 def minimise(target, inp, work: Path, sig: str, time_limit_s: float, budget_s: float):
@@ -192,10 +249,10 @@ def save_reproducer(out: Path, target_name: str, seed: int, index: int, outcome:
     if not _repro_slots(out, target_name, outcome, det):  # a few examples per signature; the counts keep the rest
         return base
     d = base / f"i{index}"
-    for sub, which in (("input", inp), ("minimised", minimised)):
-        if which is None:
+    for sub, files in (("input", inp.files), ("minimised", minimised and minimised.files), ("clean", inp.clean)):
+        if not files:
             continue
-        for name, data in which.files.items():
+        for name, data in files.items():
             p = d / sub / name
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_bytes(data)
@@ -254,8 +311,7 @@ def worker_main(conn, seed: int, out: str, time_limit_s: float, mem_limit_mb: in
             outcome, det = run_one(target, path, time_limit_s)
             dt, cpu = time.perf_counter() - t1, time.process_time() - c1
             peak = max(0, peak_rss() - rss0)
-            if outcome in ("ok", "clean") and _digest(root) != digest:
-                outcome, det = "modified_input", {"error": "the reader changed its input file"}
+            outcome, det = check_after_run(target, inp, outcome, det, root, digest, work / "clean", time_limit_s)
             res = {"target": name, "index": index, "outcome": outcome, "seconds": round(dt, 4), "cpu_s": round(cpu, 4),
                    "make_seconds": round(t1 - t0, 4), "bytes": inp.size, "peak_bytes": peak,
                    "new_modules": len(sys.modules) - n_modules,  # > 0: the peak includes first-time imports
