@@ -363,14 +363,30 @@ def test_campaign16_findings_are_clean_now(tmp_path, corpus_dir, target, index, 
     _clean_now(tmp_path, corpus_dir, 16, target, index, what)
 
 
+# session 4: the campaign's silent-loss check (a damaged log reading far fewer samples than its undamaged copy,
+# with no report), seed 17
+CAMPAIGN17_FINDINGS = [
+    ("ulog", 303, "silent loss of 48 %: sensor_combined's subscription renumbered to multi_id 9, so no instance 0; "
+                  "specific force and the IMU gyro were dropped without a word"),
+]
+
+
+@needs_logs
+@pytest.mark.parametrize("target, index, what", CAMPAIGN17_FINDINGS)
+def test_campaign17_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
+    _clean_now(tmp_path, corpus_dir, 17, target, index, what)
+
+
 def _clean_now(tmp_path, corpus_dir, seed, target, index, what):
     t = TARGETS[target]
     inp = make_input(t, seed, index, t.corpus(corpus_dir))
     path = write_input(inp, tmp_path / "in")
-    from tools.fuzz.worker import peak_rss, reset_peak
+    from tools.fuzz.worker import _digest, check_after_run, peak_rss, reset_peak
 
+    digest = _digest(tmp_path / "in")
     rss0 = reset_peak()
     outcome, det = run_one(t, path, 20.0)
+    outcome, det = check_after_run(t, inp, outcome, det, tmp_path / "in", digest, tmp_path / "clean", 20.0)
     assert outcome in ("ok", "clean"), (what, inp.recipe, det)
     if inp.size > 1 << 20:  # the memory target on the big inputs: peak <= 10x the input size
         assert peak_rss() - rss0 <= 10 * inp.size, what

@@ -129,10 +129,24 @@ class Mapped:
 
 
 def get(topics: Topics, name: str, instance: int = 0) -> Topic | None:
-    for t in topics.get(name, []):
-        if t.instance == instance and len(t):
-            return t
-    return None
+    """Instance ``instance`` of topic ``name``; for instance 0 of a topic logged only under other instances (a
+    damaged subscription, or a logger that numbered it so), the lowest of those (the reader warns about it)."""
+    logged = [t for t in topics.get(name, []) if len(t)]
+    exact = next((t for t in logged if t.instance == instance), None)
+    if exact is not None or instance != 0:
+        return exact
+    return min(logged, key=lambda t: t.instance, default=None)
+
+
+def instance_zero_missing(topics: Topics) -> list[str]:
+    """One line per topic logged only under instances other than 0 (what ``get`` then reads instead)."""
+    lines = []
+    for name, logged in sorted(topics.items()):
+        inst = sorted(t.instance for t in logged if len(t))
+        if inst and inst[0] != 0:
+            lines.append(f"{name}: no instance 0 logged, only instance(s) {', '.join(map(str, inst))}: "
+                         f"instance {inst[0]} read in its place")
+    return lines
 
 
 def vehicle_kind(topics: Topics, params: dict[str, float]) -> tuple[str, int | None, str]:

@@ -41,7 +41,7 @@ import numpy as np
 from px4mix.errors import LogFormatError
 from px4mix.flightlog import Dropout, FlightLog, LogMessage, LogMetadata
 from px4mix.logs import ULOG_MAGIC, check_input_file
-from px4mix.logs.px4.topics import TOPICS, Topic, Topics, map_px4
+from px4mix.logs.px4.topics import TOPICS, Topic, Topics, instance_zero_missing, map_px4
 
 log = logging.getLogger(__name__)
 
@@ -663,6 +663,7 @@ def read_ulog(path: str | Path, *, segment: bool = True) -> FlightLog:
     data_list = _timed_data(path, u, meta)
     t0_us = _time_base(data_list, int(u.start_timestamp))
     topics = _topics(path, data_list, t0_us, meta)
+    meta.warnings.extend(instance_zero_missing(topics))
     params = numeric_params(path, u.initial_parameters, meta.corruption)
     t_end = max((float(t.t_s[-1]) for ts in topics.values() for t in ts), default=0.0)
     mapped = map_px4(topics, params, t_end)
