@@ -32,10 +32,11 @@ from pathlib import Path
 OUTCOMES = ("ok", "clean", "internal", "hang", "memory", "crash", "bad_message", "modified_input", "silent_loss")
 REPROS_PER_SIGNATURE = 3
 FAILURES = ("internal", "hang", "memory", "crash", "bad_message", "modified_input", "silent_loss")
-# A damaged log read without any report of the damage may lose at most this share of the samples its undamaged
+# A damaged log read without any new report of damage may lose at most this share of the samples its undamaged
 # copy yields, plus SILENT_LOSS_PER_DAMAGE times the share of the file between the first and last changed byte
 # (a damaged message costs its own samples; a damaged definition, subscription or header may cost more, but
-# then the reader must say so in meta.corruption, meta.dropouts or meta.warnings).
+# then the reader must say so: a meta.corruption or meta.warnings line the undamaged copy does not have, or more
+# meta.dropouts).
 SILENT_LOSS_FLOOR, SILENT_LOSS_PER_DAMAGE = 0.25, 2.0
 
 
@@ -147,9 +148,12 @@ def damaged_share(clean: bytes, damaged: bytes) -> float:
     return (max(len(clean), len(damaged)) - head - tail) / max(1, len(clean))
 
 
-def _damage_reports(flog) -> int:
-    m = flog.meta
-    return len(m.corruption) + len(m.dropouts) + len(m.warnings)
+def _reports_damage_beyond(flog, base) -> bool:
+    """Whether ``flog`` says something about damage that its undamaged copy ``base`` does not: a corruption or
+    warning line of its own, or more dropouts (a damaged copy can have fewer: its data, and their gaps, are gone)."""
+    said = set(flog.meta.corruption) | set(flog.meta.warnings)
+    return bool(said - set(base.meta.corruption) - set(base.meta.warnings)) or \
+        len(flog.meta.dropouts) > len(base.meta.dropouts)
 
 
 def silent_loss(target, inp, result, work: Path, time_limit_s: float) -> dict | None:
@@ -166,7 +170,7 @@ def silent_loss(target, inp, result, work: Path, time_limit_s: float) -> dict | 
     base = det["result"]
     want = sum(len(s) for s in base.signals.values())
     got = sum(len(s) for s in result.signals.values())
-    if want == 0 or _damage_reports(result) > _damage_reports(base):
+    if want == 0 or _reports_damage_beyond(result, base):
         return None
     share = damaged_share(inp.clean[inp.main], inp.files[inp.main])
     lost = 1.0 - got / want
