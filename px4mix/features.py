@@ -72,7 +72,7 @@ X2 = (
     "acc_d_mps2", "roll_rad", "pitch_rad", "yaw_rad", "roll_rate_radps", "pitch_rate_radps", "yaw_rate_radps",
     "p_radps", "q_radps", "r_radps", "p_dot_radps2", "q_dot_radps2", "r_dot_radps2", "v_axial_mps", "v_trans_mps",
 )
-FEATURE_SETS = {"none": (), "x1": X1, "x2": X2, "x2_battery": X2 + ("battery_v",)}
+FEATURE_SETS = {"none": (), "x1": X1, "x1_battery": X1 + ("battery_v",), "x2": X2, "x2_battery": X2 + ("battery_v",)}
 
 
 def feature_units(names) -> list[str]:

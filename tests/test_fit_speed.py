@@ -71,7 +71,7 @@ def test_uncapped_batch_covers_the_data_once_per_epoch():
 
 def test_rotorpy_aero_wrench_matches_rotorpy():
     """tools/validate_fit_rotorpy_effects.rotorpy_aero_frd against RotorPy's own compute_body_wrench (aero on
-    minus aero off), random airspeeds, rates and rotor speeds, in RotorPy's FLU frame and converted to FRD."""
+    minus aero off: rotor drag, frame drag, translational lift), random airspeeds, rates and rotor speeds, in RotorPy's FLU frame and converted to FRD."""
     pytest.importorskip("rotorpy")
     from rotorpy.vehicles.multirotor import Multirotor
     from rotorpy.vehicles.px4_sihsim_quadx_params import quad_params
@@ -79,10 +79,10 @@ def test_rotorpy_aero_wrench_matches_rotorpy():
     from tools.rotorpy_gen.vehicle import flu_to_frd
     from tools.validate_fit_rotorpy_effects import rotorpy_aero_frd
 
-    k_d, k_z, c_d = 1.1e-4, 0.6e-4, 0.03
-    qp = dict(quad_params, k_d=k_d, k_z=k_z, c_Dx=c_d, c_Dy=c_d, c_Dz=c_d, k_h=0.0, k_flap=0.0)
+    k_d, k_z, c_d, k_h = 1.1e-4, 0.6e-4, 0.03, 3e-3
+    qp = dict(quad_params, k_d=k_d, k_z=k_z, c_Dx=c_d, c_Dy=c_d, c_Dz=c_d, k_h=k_h, k_flap=0.0)
     on = Multirotor(qp, aero=True)
-    off = Multirotor(dict(qp, k_d=0.0, k_z=0.0, c_Dx=0.0, c_Dy=0.0, c_Dz=0.0), aero=False)
+    off = Multirotor(dict(qp, k_d=0.0, k_z=0.0, c_Dx=0.0, c_Dy=0.0, c_Dz=0.0, k_h=0.0), aero=False)
     rng = np.random.default_rng(1)
     m = 25
     v = rng.normal(0, 4, (m, 3))
@@ -96,12 +96,12 @@ def test_rotorpy_aero_wrench_matches_rotorpy():
         want_M.append(M1 - M0)
     want_F, want_M = np.array(want_F), np.array(want_M)
     pos_flu = np.asarray(on.rotor_geometry, dtype=float)
-    F, M = rotorpy_aero_frd(v, w, speeds, pos_flu, k_d, k_z, c_d)
+    F, M = rotorpy_aero_frd(v, w, speeds, pos_flu, k_d, k_z, c_d, k_h, frame="flu")
     np.testing.assert_allclose(F, want_F, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(M, want_M, rtol=1e-10, atol=1e-12)
     assert np.abs(want_F).max() > 0.05 and np.abs(want_M).max() > 1e-3  # the terms are not negligible here
     # the same in FRD (how the validation uses it on logged, PX4-frame states)
-    Ff, Mf = rotorpy_aero_frd(flu_to_frd(v), flu_to_frd(w), speeds, flu_to_frd(pos_flu), k_d, k_z, c_d)
+    Ff, Mf = rotorpy_aero_frd(flu_to_frd(v), flu_to_frd(w), speeds, flu_to_frd(pos_flu), k_d, k_z, c_d, k_h)
     np.testing.assert_allclose(Ff, flu_to_frd(want_F), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(Mf, flu_to_frd(want_M), rtol=1e-10, atol=1e-12)
 

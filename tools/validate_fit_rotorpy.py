@@ -6,7 +6,7 @@ Vehicles: ``--vehicles`` random RotorPy px4_sihsim quads, each with its own THR_
 U(0.7, 1.5) kg, k_eta (T_max) x U(0.8, 1.3) and motor time constant U(20, 60) ms; the log states mass, CT, SIH_T_TAU
 and SIH_KDV truthfully (SYS_HITL = 2). Flights per vehicle: a random mission (waypoints, circle, figure-8, climbs)
 and a throttle sweep (fast climbs and descents); each without and with RotorPy's aerodynamics (rotor drag + frame
-drag). Identification cases per vehicle: random mission alone; random + sweep; random + sweep with aerodynamics;
+drag + translational lift). Identification cases per vehicle: random mission alone; random + sweep; random + sweep with aerodynamics;
 random + sweep with the logged mass and CT perturbed at the stated prior uncertainty (a user's imperfect numbers).
 Models: ``--model-flights`` flights of one vehicle, without and with aerodynamics, flight-blocked split.
 
@@ -33,6 +33,8 @@ from tools.rotorpy_gen.vehicle import NominalVehicle  # noqa: E402
 
 AERO = ({"name": "rotor_drag", "params": {"c": 1.0e-4, "c_z": 0.5e-4}},
         {"name": "frame_drag", "params": {"c": 0.03}})
+# The coverage run's aerodynamic variant: every RotorPy aerodynamic force term on (drag and translational lift)
+AERO_COVERAGE = AERO + ({"name": "translational_lift", "params": {"k_h": 3e-3}},)
 
 
 def sweep_mission(rng) -> list[dict]:
@@ -63,7 +65,7 @@ def configs(n_vehicles: int, duration_s: float) -> list[FlightConfig]:
         m_sweep = tuple(sweep_mission(rng))
         for aero in (False, True):
             tag = "aero" if aero else "clean"
-            eff = AERO if aero else ()
+            eff = AERO_COVERAGE if aero else ()
             out.append(FlightConfig(f"v{i:02d}_random_{tag}", seed=1000 + 10 * i + aero, mission=m_rand, effects=eff,
                                     vehicle=veh))
             out.append(FlightConfig(f"v{i:02d}_sweep_{tag}", seed=2000 + 10 * i + aero, mission=m_sweep, effects=eff,

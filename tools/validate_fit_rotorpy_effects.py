@@ -9,6 +9,7 @@ mixer fitted on some flights applies to the others), flight-blocked split, kinem
   ground       ground effect (Cheeseman-Bennett on each rotor's height) on missions that fly at 0.1-0.3 m
   battery      the wrapper's battery sag (800 mAh 4S, 25 mOhm per cell, start charge 35-90 %): thrust x V / V_ref
   weak         motor 2 at 80 % thrust (a worn motor): a per-rotor gain, which the baseline already has
+  lift         RotorPy's translational lift k_h 3e-3 (T_i += k_h |v_air,i horizontal|^2 per rotor)
 
 ``oracle`` (aero group): the best a state-dependent map can do on the aerodynamic part. From the truth sidecar's
 coefficients and the logged state, RotorPy's own formulas give the aerodynamic wrench along the thrust axis and
@@ -40,7 +41,8 @@ from tools.rotorpy_gen.missions import random_mission  # noqa: E402
 VEHICLE = {"thr_mdl_fac": 0.37, "overrides": {"mass": 1.2, "k_eta": 6e-6, "tau_m": 0.034}}
 AERO = ({"name": "rotor_drag", "params": {"c": 1.0e-4, "c_z": 0.5e-4}},
         {"name": "frame_drag", "params": {"c": 0.03}})
-GROUPS = ("clean", "aero", "ground", "battery", "weak")
+LIFT = ({"name": "translational_lift", "params": {"k_h": 3e-3}},)
+GROUPS = ("clean", "aero", "ground", "battery", "weak", "lift")
 
 
 def low_mission(rng, duration_s: float) -> list[dict]:
@@ -73,6 +75,8 @@ def group_effects(group: str, k: int, rng) -> tuple:
                                                    "capacity_mah": 800.0, "r_cell_ohm": 0.025}},)
     if group == "weak":
         return ({"name": "motor_weak", "params": {"motor": 2, "eta": 0.8}},)
+    if group == "lift":
+        return LIFT
     return ()
 
 
@@ -114,29 +118,34 @@ def aero_wrench(ds, truths: list[dict], vehicle) -> np.ndarray:
         rows = ds.flight == fi
         if not rows.any():
             continue
-        c = {"k_d": 0.0, "k_z": 0.0, "c_D": 0.0}
+        c = {"k_d": 0.0, "k_z": 0.0, "c_D": 0.0, "k_h": 0.0}
         for e in tr["effects"]:
             if e["name"] == "rotor_drag":
                 c["k_d"], c["k_z"] = e["params"]["c"], e["params"]["c_z"]
             elif e["name"] == "frame_drag":
                 c["c_D"] = e["params"]["c"]
+            elif e["name"] == "translational_lift":
+                c["k_h"] = e["params"]["k_h"]
         nv = NominalVehicle(**tr["config"]["vehicle"])
         qp = nv.rotorpy_params()
         t_max, k_eta = nv.max_thrust_n(qp), float(qp["k_eta"])
         omega = np.sqrt(np.maximum(t_max * thrust_curve(ds.y[rows], nv.thr_mdl_fac), 0.0) / k_eta)  # (m, n)
-        F, M = rotorpy_aero_frd(v_b[rows], w_frd[rows], omega, pos, c["k_d"], c["k_z"], c["c_D"])
+        F, M = rotorpy_aero_frd(v_b[rows], w_frd[rows], omega, pos, c["k_d"], c["k_z"], c["c_D"], c["k_h"])
         out[rows, 0] = -F[:, 2]  # force along the thrust axis (up = -z FRD)
         out[rows, 1:] = M
     return out
 
 
 def rotorpy_aero_frd(v_body: np.ndarray, omega_body: np.ndarray, rotor_speed: np.ndarray, rotor_pos: np.ndarray,
-                     k_d: float, k_z: float, c_d: float) -> tuple[np.ndarray, np.ndarray]:
-    """RotorPy's rotor drag + parasitic drag (Multirotor.compute_body_wrench with k_h = k_flap = 0), vectorised:
-    body airspeed (m, 3) and rates (m, 3), rotor speeds (m, n) rad/s, rotor positions (n, 3), all in one body frame
-    (FLU or FRD: diag(k_d, k_d, k_z) is the same in both) -> (force (m, 3) N, moment (m, 3) N m) in that frame."""
+                     k_d: float, k_z: float, c_d: float, k_h: float = 0.0, frame: str = "frd") -> tuple[np.ndarray, np.ndarray]:
+    """RotorPy's rotor drag + parasitic drag + translational lift (Multirotor.compute_body_wrench with k_flap = 0),
+    vectorised: body airspeed (m, 3) and rates (m, 3), rotor speeds (m, n) rad/s, rotor positions (n, 3), all in
+    ``frame`` ("frd" or RotorPy's "flu"; diag(k_d, k_d, k_z) is the same in both) -> (force (m, 3) N, moment (m, 3)
+    N m) in that frame. Lift per rotor: k_h (v_air,x^2 + v_air,y^2) along the rotor axis (up: -z FRD, +z FLU)."""
     v_air = v_body[:, None, :] + np.cross(omega_body[:, None, :], rotor_pos[None, :, :])  # (m, n, 3)
     H = -rotor_speed[..., None] * v_air * np.array([k_d, k_d, k_z])
+    if k_h:
+        H[..., 2] += (-1.0 if frame == "frd" else 1.0) * k_h * (v_air[..., 0] ** 2 + v_air[..., 1] ** 2)
     D = -np.linalg.norm(v_body, axis=1, keepdims=True) * c_d * v_body
     return D + H.sum(axis=1), np.cross(rotor_pos[None, :, :], H).sum(axis=1)
 
@@ -202,6 +211,76 @@ def oracle_case(paths: list[str], kind: str = "aero") -> dict:
     res["baseline_residual_rms"] = float(np.sqrt(res["baseline"]))
     res["oracle_vs_baseline"] = res["baseline_on_true_static_wrench"] / res["baseline"]
     return res
+
+
+def fold_splits(ds, n_folds: int | None = None) -> list[dict]:
+    """Flight-wise rotation: fold k tests on flight k, validates (early stopping, member choice) on flight k + 1
+    and trains on the others, so every flight is held out once and no number rests on one test flight."""
+    flights = np.unique(ds.flight)
+    n = len(flights) if n_folds is None else min(n_folds, len(flights))
+    out = []
+    for k in range(n):
+        te, va = flights[k], flights[(k + 1) % len(flights)]
+        out.append({"train": np.flatnonzero((ds.flight != te) & (ds.flight != va)),
+                    "val": np.flatnonzero(ds.flight == va), "test": np.flatnonzero(ds.flight == te)})
+    return out
+
+
+NN_VARIANTS = {"x1 + battery (default)": None, "x2 + battery (paper)": "x2"}
+
+
+def folds_case(inputs, kind: str | None = None, vehicle=None, n_folds: int | None = None, epochs: int | None = None,
+               patience: int | None = None) -> dict:
+    """The four models with the defaults, the nn also on the paper's x2 (+ battery), and (``kind`` "aero" / "factor",
+    RotorPy flights with truth sidecars) the oracle, on every flight-wise fold: test MSE per fold and the pooled
+    ratio sum(model) / sum(baseline) over the folds."""
+    from dataclasses import replace
+
+    from px4mix.features import FEATURE_SETS
+    from px4mix.models.dataset import DatasetConfig, build_dataset
+    from px4mix.models.metrics import evaluate
+    from px4mix.models.pipeline import FitConfig, fit_models, load_logs, vehicle_for
+    from px4mix.models.thrust_curve import fit_thrust_curve
+    from px4mix.models.torch_models import default_spec
+    from px4mix.models.train import default_train_config, fit_model
+
+    logs = load_logs(inputs)
+    veh, _ = vehicle_for(logs, vehicle)
+    ds = build_dataset(logs, veh, DatasetConfig(wrench_source="kinematic"))
+    u_static = None
+    if kind is not None:
+        truths = [json.loads(Path(p).with_suffix(".truth.json").read_text())["truth"] for p in inputs]
+        u_static = ds.u - aero_wrench(ds, truths, veh) if kind == "aero" else ds.u / thrust_factor(ds, truths)[:, None]
+    battery = "battery_v" in ds.feature_names
+    rows = []
+    for k, split in enumerate(fold_splits(ds, n_folds)):
+        meta = {"kind": "flight", "unit": "flight", "fold": k}
+        curve = fit_thrust_curve(ds.subset(split["train"]), veh, seed=0, n_boot=0)
+        cfg = FitConfig(progress=False, epochs=epochs, patience=patience)
+        res, fitted, _ = fit_models(ds, split, meta, cfg, veh, curve)
+        test = {n: r["mse"]["test"] for n, r in res.items()}
+        info = {n: {"epochs_run": r["epochs_run"], "best_epoch": r["best_epoch"]} for n, r in res.items()}
+        for label, fs in NN_VARIANTS.items():
+            if fs is None:
+                continue
+            feats = tuple(FEATURE_SETS[fs]) + (("battery_v",) if battery else ())
+            r2, _, _ = fit_models(ds, split, meta, replace(cfg, models=("nn",), features=feats), veh, curve)
+            test[f"nn {label}"] = r2["nn"]["mse"]["test"]
+            info[f"nn {label}"] = {"epochs_run": r2["nn"]["epochs_run"], "best_epoch": r2["nn"]["best_epoch"]}
+        if u_static is not None:
+            d = replace(ds, u=u_static)
+            fm = fit_model(d, split, default_spec("baseline"), veh, default_train_config("baseline", seed=0), curve,
+                           progress=False)
+            test["oracle"] = evaluate(fm.artifact, d, split)["mse"]["test"]
+        rows.append({"fold": k, "test_flight": ds.flights[int(ds.flight[split["test"][0]])], "test_mse": test,
+                     "training": info})
+        print(f"  fold {k}: " + ", ".join(f"{n} {v / test['baseline']:.2f}" for n, v in test.items()),
+              file=sys.stderr, flush=True)
+    names = rows[0]["test_mse"].keys()
+    pooled = {n: float(sum(r["test_mse"][n] for r in rows) / sum(r["test_mse"]["baseline"] for r in rows)) for n in names}
+    per_fold = {n: [round(r["test_mse"][n] / r["test_mse"]["baseline"], 3) for r in rows] for n in names}
+    return {"flights": [str(p) if not hasattr(p, "meta") else p.meta.path for p in inputs], "n_samples": len(ds),
+            "vs_baseline_pooled": pooled, "vs_baseline_per_fold": per_fold, "folds": rows}
 
 
 def main() -> int:

@@ -22,7 +22,13 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output directory (models/, fit.json, report.html, px4_params.params)")
     p.add_argument("--json", action="store_true", help="print the JSON summary on stdout")
     p.add_argument("--features", default=None,
-                   help=f"feature set ({', '.join(FEATURE_SETS)}) or comma-separated names for baseline_features/nn")
+                   help=f"inputs of baseline_features and nn: a set ({', '.join(FEATURE_SETS)}) or comma-separated "
+                        "names. Default: nn x1 = state only (height above ground, axial/transverse speed, body "
+                        "rates) + battery_v when logged, which carries over to flights the network did not see; "
+                        "baseline_features x2 (+ battery_v) with a linear map. x2 is the paper's eq. 14 set: it "
+                        "adds absolute position, yaw and accelerations, from which a network learns where and when "
+                        "each training flight was (held-out nn/baseline 0.99 with x2 vs 0.36 with x1 + battery on "
+                        "RotorPy ground-effect flights)")
     p.add_argument("--feature-map", default=None, choices=["linear", "quadratic"],
                    help="baseline_features phi(x2) (default: quadratic with >= 100 training samples per weight)")
     p.add_argument("--compare-splits", action="store_true",
@@ -30,6 +36,9 @@ def register(sub) -> None:
     p.add_argument("--no-battery", action="store_true", help="do not add battery voltage to the feature models")
     p.add_argument("--ensemble", type=int, default=None, help="models trained at once per kind (default 4)")
     p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--patience", type=int, default=None,
+                   help="early stopping: stop after this many epochs without a gain on the validation split "
+                        "(held-out flights) (default 10 for nn, 8 for the baselines; 0: run every epoch)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hidden", default="10", help="NN hidden layer sizes, comma separated (default 10)")
     p.add_argument("--vehicle", default=None, help="vehicle preset or .params/.toml/.ulg (default: the log's params)")
@@ -92,7 +101,7 @@ def run_fit(args) -> int:
         split=args.split,
         dataset=DatasetConfig(target=args.target, wrench_source=args.wrench,
                               smoother=Smoother(args.smoother, args.window)),
-        ensemble=args.ensemble, epochs=args.epochs, seed=args.seed, battery=not args.no_battery,
+        ensemble=args.ensemble, epochs=args.epochs, patience=args.patience, seed=args.seed, battery=not args.no_battery,
         features=_features(args.features), hidden=hidden, feature_map=args.feature_map,
         compare_splits=args.compare_splits,
     )

@@ -37,6 +37,7 @@ class FitConfig:
     dataset: DatasetConfig = DatasetConfig()
     ensemble: int | None = None
     epochs: int | None = None
+    patience: int | None = None  # early stopping (epochs without a validation gain); None: per-model default, 0: off
     seed: int = 0
     battery: bool = True  # add battery voltage to the NN / baseline_features inputs when the logs have it
     features: tuple[str, ...] | None = None  # override the feature set of the feature models
@@ -50,6 +51,8 @@ class FitConfig:
         object.__setattr__(self, "split", SplitKind(self.split))
         if len(self.prior_sd) != 2 or not all(0 < v < 1 for v in self.prior_sd):
             raise ConfigError(f"prior_sd must be two relative standard deviations in (0, 1), got {self.prior_sd}")
+        if self.patience is not None and self.patience < 0:
+            raise ConfigError(f"patience must be >= 0 epochs (0: no early stopping), got {self.patience}")
         bad = [m for m in self.models if m not in COMPLEXITY]
         if bad:
             raise ConfigError(f"unknown model(s) {bad} (one of {', '.join(COMPLEXITY)}, or 'all')")
@@ -133,20 +136,10 @@ def recommend(models: dict, split_meta: dict, n_flights_train: int) -> tuple[str
     return choice, notes
 
 
-def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription | None = None,
-             out_dir: str | Path | None = None, mapping=None) -> dict:
-    """Fit every requested model; returns the JSON summary (and writes artifacts + report when out_dir is given)."""
-    logs = load_logs(inputs, mapping=mapping)
-    if not logs:
-        raise InsufficientDataError("no logs given")
-    vehicle, vehicle_src = vehicle_for(logs, vehicle)
-    ds = build_dataset(logs, vehicle, cfg.dataset)
-    split, split_meta = split_indices(ds, cfg.split, seed=cfg.seed)
-    sd_m, sd_t = cfg.prior_sd
-    curve_all = fit_thrust_curve(ds, vehicle, seed=cfg.seed, prior_sd_mass=sd_m, prior_sd_tmax=sd_t)
-    curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0, prior_sd_mass=sd_m,
-                                   prior_sd_tmax=sd_t)
-    autopilot = logs[0].meta.autopilot
+def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, vehicle: VehicleDescription,
+               curve_train) -> tuple[dict, dict, list[str]]:
+    """Train every model of ``cfg.models`` on ``split`` (in order of complexity: the feature baselines start from
+    the fitted sqrt baseline) and evaluate it on all splits: (results by name, FittedModel by name, notes)."""
     battery = cfg.battery and "battery_v" in ds.feature_names
     results, fitted, notes_pre = {}, {}, []
     n_train = len(split["train"])
@@ -166,14 +159,36 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
             notes_pre.append(f"{name}: features {missing} unavailable in these logs, fitted without them")
             spec = replace(spec, features=kept)
         tc = default_train_config(name, ensemble=cfg.ensemble, epochs=cfg.epochs, seed=cfg.seed)
+        if cfg.patience is not None:
+            tc = replace(tc, patience=cfg.patience or None)
         fm = fit_model(ds, split, spec, vehicle, tc, curve_train, progress=cfg.progress,
                        meta_extra={"split": split_meta},
                        start_from=fitted.get("baseline") if name in ("baseline_subset", "baseline_features") else None)
         metrics = evaluate(fm.artifact, ds, split)
         fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
         results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,
-                         "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs}
+                         "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs,
+                         "epochs_run": fm.history[-1]["epochs_run"], "stopped_early_at": fm.history[-1]["stopped_early_at"],
+                         "best_epoch": fm.history[-1]["best_epoch"][fm.best_member]}
         fitted[name] = fm
+    return results, fitted, notes_pre
+
+
+def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription | None = None,
+             out_dir: str | Path | None = None, mapping=None) -> dict:
+    """Fit every requested model; returns the JSON summary (and writes artifacts + report when out_dir is given)."""
+    logs = load_logs(inputs, mapping=mapping)
+    if not logs:
+        raise InsufficientDataError("no logs given")
+    vehicle, vehicle_src = vehicle_for(logs, vehicle)
+    ds = build_dataset(logs, vehicle, cfg.dataset)
+    split, split_meta = split_indices(ds, cfg.split, seed=cfg.seed)
+    sd_m, sd_t = cfg.prior_sd
+    curve_all = fit_thrust_curve(ds, vehicle, seed=cfg.seed, prior_sd_mass=sd_m, prior_sd_tmax=sd_t)
+    curve_train = fit_thrust_curve(ds.subset(split["train"]), vehicle, seed=cfg.seed, n_boot=0, prior_sd_mass=sd_m,
+                                   prior_sd_tmax=sd_t)
+    autopilot = logs[0].meta.autopilot
+    results, fitted, notes_pre = fit_models(ds, split, split_meta, cfg, vehicle, curve_train)
     n_train_flights = len(np.unique(ds.flight[split["train"]]))
     if not results:
         raise InsufficientDataError("no model could be fitted: " + "; ".join(notes_pre))

@@ -51,21 +51,31 @@ class ModelSpec:
             raise ConfigError(f"{self.kind.value} needs feature_map 'linear' or 'quadratic'")
 
 
+# The network's default inputs: the vehicle's own state (height above ground, axial and transverse airspeed along
+# the thrust axis, body rates; battery voltage when logged) = x1 (+ battery_v). These carry over to a flight the
+# network did not see. The paper's x2 adds absolute north/east/down position, yaw and accelerations, with which
+# the network learns where and when each training flight was: on held-out RotorPy ground-effect flights nn /
+# baseline was 0.99 with x2 and 0.36 with this set (BENCHMARKS.md "## fitting (session 3)"). x2 stays selectable.
+NN_DEFAULT_FEATURES = "x1"
+
+
 def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int, ...] = (10,),
                  features: tuple[str, ...] | None = None, feature_map: str | None = None) -> ModelSpec:
-    """Paper defaults. baseline_features defaults to x2 with a *linear* map: the quadratic map of x2's 24 features
-    has 324 terms per motor, many products of near-collinear inputs (pos_d and z, Euler and body rates), which
-    overfits the few flights a real user has; ``px4mix.models.pipeline`` switches to the paper's quadratic map
-    once there are 100 training samples per weight. Battery voltage joins x2 when the data has it."""
+    """Defaults. baseline_subset: the paper's x1 with the quadratic map. baseline_features: the paper's x2 with a
+    *linear* map: the quadratic map of x2's 24 features has 324 terms per motor, many products of near-collinear
+    inputs (pos_d and z, Euler and body rates), which overfits the few flights a real user has;
+    ``px4mix.models.pipeline`` switches to the paper's quadratic map once there are 100 training samples per
+    weight. nn: the state-only set ``NN_DEFAULT_FEATURES`` (not the paper's x2: see above). Battery voltage joins
+    the feature models' inputs when the data has it."""
     kind = ModelKind(kind)
-    x2 = FEATURE_SETS["x2_battery"] if battery else FEATURE_SETS["x2"]
+    bat = ("battery_v",) if battery else ()
     if kind is ModelKind.BASELINE:
         return ModelSpec(kind)
     if kind is ModelKind.BASELINE_SUBSET:
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x1"]), feature_map or "quadratic")
     if kind is ModelKind.BASELINE_FEATURES:
-        return ModelSpec(kind, tuple(features or x2), feature_map or "linear")
-    return ModelSpec(kind, tuple(features or x2), "none", tuple(hidden))
+        return ModelSpec(kind, tuple(features or FEATURE_SETS["x2"] + bat), feature_map or "linear")
+    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden))
 
 
 def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
@@ -125,6 +135,9 @@ class EnsembleMixer(nn.Module):
                 bound = 1.0 / np.sqrt(fan_in)
                 W = (torch.rand((K, out, fan_in), generator=gen) * 2 - 1) * bound
                 bb = (torch.rand((K, out), generator=gen) * 2 - 1) * bound
+                if f"W{i}" in init:  # a warm start (train.mlp_sqrt_init: the thrust curve as a ReLU spline)
+                    W = torch.as_tensor(np.asarray(init[f"W{i}"]), dtype=torch.float32).reshape(K, out, fan_in).clone()
+                    bb = torch.as_tensor(np.asarray(init[f"b{i}"]), dtype=torch.float32).reshape(K, out).clone()
                 setattr(self, f"W{i}", nn.Parameter(W))
                 setattr(self, f"b{i}", nn.Parameter(bb))
                 fan_in = out

@@ -1,6 +1,7 @@
 """Training: physics-informed initialisation, mini-batch SGD with per-epoch decay (baselines) or Adam with a
-cosine schedule (network), K ensemble members in one batched pass, each member's best-by-validation weights kept.
-Deterministic for a given seed (torch generator for init and shuffling; single-process data path)."""
+cosine schedule (network), K ensemble members in one batched pass, each member's best-by-validation weights kept,
+early stopping once no member has improved on the validation split (whole held-out flights where there are >= 3
+flights: ``dataset.split_indices``) for ``patience`` epochs. Deterministic for a given seed (torch generator for init and shuffling; single-process data path)."""
 
 from __future__ import annotations
 
@@ -48,6 +49,9 @@ class TrainConfig:
     init_spread: float = 0.05  # relative spread of the physics initialisation across members
     weight_decay: float = 0.0
     lr_spread: float = 2.0  # SGD: member learning rates spread geometrically over [lr / spread, lr * spread]
+    patience: int | None = None  # stop after this many epochs in which no member's validation loss fell below
+    # its best by more than min_rel_improvement; None: run every epoch
+    min_rel_improvement: float = 1e-3
     threads: int | None = 1  # torch intra-op threads; 1 by default: on the shared 2-core machine 2 threads ran
     # the NN 9x slower (tools/bench_fit.py, BENCHMARKS.md); None: 1 for small batches, else torch's default
 
@@ -58,16 +62,20 @@ class TrainConfig:
                               f"{self.batch_size}")
         if not (self.lr > 0):
             raise ConfigError(f"learning rate must be > 0, got {self.lr}")
+        if self.patience is not None and self.patience < 1:
+            raise ConfigError(f"patience must be >= 1 epoch (or None: no early stopping), got {self.patience}")
 
 
 def default_train_config(kind: ModelKind | str, **overrides) -> TrainConfig:
     if ModelKind(kind) is ModelKind.NN:
         # batches of at most 512: the cost of an Adam step is its batch, and on 600k training samples batches of
         # 512 reached the held-out MSE of batches of 3000 in a sixth of the CPU time (BENCHMARKS.md, session 3)
+        # early stopping after 10 epochs without a validation gain (the cosine schedule still decays over `epochs`)
         base = TrainConfig(optimiser=Optimiser.ADAM, epochs=60, lr=1e-2, weight_decay=0.0, max_batch_size=512,
-                           max_val_samples=100_000)
+                           max_val_samples=100_000, patience=10)
     else:
-        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.04, lr_decay=0.93, max_val_samples=100_000)
+        base = TrainConfig(optimiser=Optimiser.SGD, epochs=30, lr=0.04, lr_decay=0.93, max_val_samples=100_000,
+                           patience=8)
     return replace(base, **{k: v for k, v in overrides.items() if v is not None})
 
 
@@ -147,7 +155,38 @@ def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dic
     s = k1[0][None, :] + u_n_train @ (c[0][:, None] * P_n).T
     mu, sd = float(s.mean()), float(s.std() or 1.0)
     init = {"m": init["m"] / sd, "g": init["g"], "b": (k1 - mu) / sd}
-    return init, float(y_train.mean()), float(y_train.std() or 1.0)
+    off, sc = float(y_train.mean()), float(y_train.std() or 1.0)
+    if len(spec.hidden) == 1 and spec.hidden[0] >= 2:
+        sub = u_n_train[:: max(1, len(u_n_train) // 20_000)]
+        o = [((k1[k][None, :] + sub @ (c[k][:, None] * P_n).T) - mu) / sd for k in range(K)]  # (m, n) per member
+        init.update(mlp_sqrt_init(o, [lambda o_, k=k: (k0[k][0] + np.sqrt(np.maximum(mu + sd * o_, 0.0)) - off) / sc
+                                      for k in range(K)], spec.hidden[0], len(spec.features), rng))
+    return init, off, sc
+
+
+def mlp_sqrt_init(o_by_member: list[np.ndarray], curve_by_member: list, H: int, nx: int,
+                  rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The network's first layer and output as a ReLU spline of the thrust curve in its sqrt argument o, the state
+    inputs' weights zero: at epoch 0 the network is the physics curve (as the baselines are), so early stopping
+    and best-by-validation start from that curve instead of from a random net that must first learn the square
+    root. Unit 0 is linear over the whole range of o; units 1..H-1 have their knots evenly spaced over it; the output
+    weights are the least-squares fit of the curve on the training rows. Members k >= 1 get state weights of
+    1e-3 (tiny, but their gradients differ)."""
+    K = len(o_by_member)
+    W1, b1, W2, b2 = (np.zeros((K, H, 1 + nx)), np.zeros((K, H)), np.zeros((K, 1, H)), np.zeros((K, 1)))
+    for k, (o, f) in enumerate(zip(o_by_member, curve_by_member)):
+        o = np.asarray(o, dtype=float).ravel()
+        lo, hi = float(o.min()), float(o.max())
+        # evenly spaced: quantile knots leave the steep low-thrust tail of the square root to a single segment
+        knots = np.r_[lo - 0.1 * (hi - lo + 1e-9), np.linspace(lo, hi, H + 1)[1:-1]]
+        grid = np.r_[o[:: max(1, len(o) // 20_000)], np.linspace(lo, hi, 200)]
+        basis = np.column_stack([np.maximum(grid[:, None] - knots[None, :], 0.0), np.ones(len(grid))])
+        coef = np.linalg.lstsq(basis, f(grid), rcond=None)[0]
+        W1[k, :, 0], b1[k] = 1.0, -knots
+        W2[k, 0], b2[k, 0] = coef[:H], coef[H]
+        if k > 0 and nx:
+            W1[k, :, 1:] = 1e-3 * rng.standard_normal((H, nx))
+    return {"W1": W1, "b1": b1, "W2": W2, "b2": b2}
 
 
 def _calibrate_scale(k0, c, u_n, norm, P, y, iters: int = 40) -> np.ndarray:
@@ -241,6 +280,7 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
     best_state = {name: p.detach().clone() for name, p in model.named_parameters()}
     best_epoch = torch.zeros(model.K, dtype=torch.long)
     history = [{"epoch": 0, "val": best.tolist()}]
+    since_gain, stopped = 0, None
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(range(1, cfg.epochs + 1), desc=desc or model.spec.kind.value, disable=not show, file=sys.stderr,
                leave=False)
@@ -259,6 +299,7 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
             steps += 1
         sched.step()
         vl = member_losses(model, *val, y_scale)
+        gain = bool((vl < best * (1 - cfg.min_rel_improvement)).any())
         better = vl < best
         if better.any():
             for name, p in model.named_parameters():
@@ -268,12 +309,20 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
         history.append({"epoch": epoch, "train": (run / max(steps, 1)).tolist(), "val": vl.tolist(),
                         "lr": opt.param_groups[0]["lr"], "steps": steps, "batch": batch, "n_val": int(val[0].shape[0])})
         bar.set_postfix(val=f"{float(torch.nan_to_num(best, nan=np.inf).min()):.4g}")
+        since_gain = 0 if gain else since_gain + 1
+        if cfg.patience is not None and since_gain >= cfg.patience and epoch < cfg.epochs:
+            stopped = epoch
+            log.info("%s: early stop at epoch %d of %d (no validation gain for %d epochs)", desc or model.spec.kind.value,
+                     epoch, cfg.epochs, cfg.patience)
+            break
+    bar.close()
     for h in hooks:
         h.remove()
     with torch.no_grad():
         for name, p in model.named_parameters():
             p.copy_(best_state[name])
-    history.append({"best_val": best.tolist(), "best_epoch": best_epoch.tolist()})
+    history.append({"best_val": best.tolist(), "best_epoch": best_epoch.tolist(),
+                    "epochs_run": int(history[-1]["epoch"]), "stopped_early_at": stopped})
     return history
 
 
@@ -316,7 +365,9 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
         "allocation_matrix": vehicle.allocation_matrix().tolist(),
         "training": {"optimiser": cfg.optimiser.value, "epochs": cfg.epochs, "lr": cfg.lr, "lr_decay": cfg.lr_decay,
                      "ensemble": cfg.ensemble, "seed": cfg.seed, "best_member": best,
-                     "best_epoch": history[-1]["best_epoch"][best], "member_val_loss": vl},
+                     "best_epoch": history[-1]["best_epoch"][best], "member_val_loss": vl,
+                     "epochs_run": history[-1]["epochs_run"], "patience": cfg.patience,
+                     "stopped_early_at": history[-1]["stopped_early_at"]},
         "data": {"fingerprint": ds.fingerprint(), "n_train": int(len(split["train"])), "n_val": int(len(split["val"])),
                  "target": ds.config.target.value, "wrench_source": ds.config.wrench_source.value,
                  "flights": ds.flights},
