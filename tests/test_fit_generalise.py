@@ -125,3 +125,28 @@ def test_nn_epoch0_equals_the_baselines_physics_curve_on_real_data():
     assert val0["baseline"] < 1e-4  # the physics curve alone explains these noise-free flights
     assert val0["nn"] < 2 * val0["baseline"]
     assert cold > 1000 * val0["nn"]
+
+
+def test_nn_warm_start_from_the_trained_baseline():
+    """Given the trained sqrt baseline (as fit_logs passes it), the network starts where the baseline ended: its
+    validation loss before the first step is the baseline's best within 10 %, below the prior curve's start
+    (THR_MDL_FAC 0 stated, the flights' is 0.4; the prior's scale is calibrated to the mean command)."""
+    from px4mix.models.dataset import build_dataset, split_indices
+    from px4mix.models.synthetic import SyntheticEffects, synthetic_flight
+    from px4mix.models.train import fit_model
+    from px4mix.vehicle import preset
+
+    veh = preset("sih_quadx")
+    logs = [synthetic_flight(veh, duration_s=15, seed=s, thr_mdl_fac=0.4, height_range_m=(0.5, 3),
+                             effects=SyntheticEffects(battery_sag=True, noise_std=0.002)).log for s in range(3)]
+    ds = build_dataset(logs, veh.with_params(THR_MDL_FAC=0.0))
+    split, _ = split_indices(ds, "flight", seed=0)
+    # no thrust-curve fit: the prior curve is the vehicle's (THR_MDL_FAC 0, far from the true 0.4)
+    b = fit_model(ds, split, default_spec("baseline"), veh.with_params(THR_MDL_FAC=0.0), default_train_config("baseline"),
+                  None, progress=False)
+    spec, cfg = default_spec("nn", battery=True), default_train_config("nn", epochs=1)
+    prior = fit_model(ds, split, spec, veh.with_params(THR_MDL_FAC=0.0), cfg, None, progress=False)
+    warm = fit_model(ds, split, spec, veh.with_params(THR_MDL_FAC=0.0), cfg, None, progress=False, start_from=b)
+    best_b = b.history[-1]["best_val"][b.best_member]
+    assert warm.history[0]["val"][0] == pytest.approx(best_b, rel=0.1)
+    assert warm.history[0]["val"][0] < 0.9 * prior.history[0]["val"][0]

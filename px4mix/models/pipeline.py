@@ -163,7 +163,7 @@ def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, 
             tc = replace(tc, patience=cfg.patience or None)
         fm = fit_model(ds, split, spec, vehicle, tc, curve_train, progress=cfg.progress,
                        meta_extra={"split": split_meta},
-                       start_from=fitted.get("baseline") if name in ("baseline_subset", "baseline_features") else None)
+                       start_from=fitted.get("baseline") if name in ("baseline_subset", "baseline_features", "nn") else None)
         metrics = evaluate(fm.artifact, ds, split)
         fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
         results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,

@@ -164,6 +164,40 @@ def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dic
     return init, off, sc
 
 
+def nn_from_baseline(bp: dict, P_n: np.ndarray, u_n_train: np.ndarray, K: int, H: int, nx: int, off: float,
+                     sc: float, base_out: dict, rng: np.random.Generator, spread: float) -> dict[str, np.ndarray]:
+    """The network's warm start from a trained sqrt baseline (same split and normalisation). Per motor the
+    baseline is t_i(z_i) = w0_i + (sqrt(1 + 2 r_i z_i) - 1) / r_i with z_i = g_i (P_i * m) . u_n. A motor-shared
+    MLP holds one curve, so it takes the motors' mean curve C (mean w0, mean r) and per motor the affine map of z_i
+    that brings C closest to t_i over the training rows (least squares of C^-1(t_i(z_i)) on z_i: exact when the
+    motors' curvatures agree); o_i is that affine map standardised, and the MLP the ReLU spline of C. So the network
+    starts where the baseline ended, not at the prior curve. Members k >= 1 are spread by ``spread`` / 5."""
+    from px4mix.models.torch_models import R_MIN
+
+    r = np.maximum(np.asarray(bp["r"], dtype=float), R_MIN)
+    g, m, w0 = (np.asarray(bp[k], dtype=float) for k in ("g", "m", "w0"))
+    off_b, sc_b = float(base_out.get("offset", 0.0)), float(base_out.get("scale", 1.0))
+    sub = u_n_train[:: max(1, len(u_n_train) // 20_000)]
+    z = sub @ (g[:, None] * P_n * m[None, :]).T  # (rows, n)
+    t = w0 + (np.sqrt(np.maximum(1.0 + 2.0 * r * z, 0.0)) - 1.0) / r
+    rb, wb = float(r.mean()), float(w0.mean())
+    y = ((np.maximum(rb * (t - wb) + 1.0, 0.0)) ** 2 - 1.0) / (2.0 * rb)  # C^-1(t)
+    alpha, beta = np.empty(len(r)), np.empty(len(r))
+    for i in range(len(r)):
+        alpha[i], beta[i] = np.polyfit(z[:, i], y[:, i], 1)
+    yl = alpha * z + beta
+    mu, sd = float(yl.mean()), float(yl.std() or 1.0)
+    rep = lambda v: np.repeat(np.asarray(v, dtype=float)[None], K, axis=0)  # noqa: E731
+    out = {"m": rep(m), "g": rep(alpha * g / sd), "b": rep((beta - mu) / sd)}
+    for k in ("m", "g", "b"):
+        out[k][1:] *= np.exp(0.2 * spread * rng.standard_normal(out[k][1:].shape))
+    o = [((sub @ (out["g"][k][:, None] * P_n * out["m"][k][None, :]).T) + out["b"][k][None, :]) for k in range(K)]
+    curve = lambda o_: (off_b + sc_b * (wb + (np.sqrt(np.maximum(1.0 + 2.0 * rb * (mu + sd * o_), 0.0)) - 1.0) / rb)  # noqa: E731
+                        - off) / sc
+    out.update(mlp_sqrt_init(o, [curve] * K, H, nx, rng))
+    return out
+
+
 def mlp_sqrt_init(o_by_member: list[np.ndarray], curve_by_member: list, H: int, nx: int,
                   rng: np.random.Generator) -> dict[str, np.ndarray]:
     """The network's first layer and output as a ReLU spline of the thrust curve in its sqrt argument o, the state
@@ -349,11 +383,25 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
             rep[1:] *= np.exp(cfg.init_spread * 0.2 * rng.standard_normal(rep[1:].shape))
             init[k] = rep
     P_n = vehicle.allocation_matrix() * np.asarray(norm["wrench_std"])[None, :]
+    y_scale = float(ds.y[split["train"]].std() or 1.0)
+    if (start_from is not None and spec.kind is ModelKind.NN and start_from.member_params
+            and len(spec.hidden) == 1 and spec.hidden[0] >= 2):
+        warm = dict(init)
+        warm.update(nn_from_baseline(start_from.member_params, P_n, train[0].numpy().astype(float), cfg.ensemble,
+                                     spec.hidden[0], len(spec.features), off, scale, start_from.artifact.meta["output"],
+                                     np.random.default_rng(cfg.seed + 2), cfg.init_spread))
+        # a motor-shared MLP holds the baseline only when its motors' curves are alike (a near-linear motor's
+        # offset k0 = w0 - 1/r is far from the others'): keep whichever start fits the training rows better
+        rows = slice(None, None, max(1, train[0].shape[0] // 20_000))
+        sub = tuple(t[rows] for t in train)
+        loss = [float(member_losses(EnsembleMixer(spec, cfg.ensemble, P_n, i, off, scale, seed=cfg.seed), *sub,
+                                    y_scale)[0]) for i in (init, warm)]
+        if np.isfinite(loss[1]) and loss[1] < loss[0]:
+            init = warm
     phi_scale = None
     if spec.kind is not ModelKind.NN and spec.feature_map != "none":
         phi_scale = phi_std(train[1].numpy().astype(float), spec.feature_map)
     model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale)
-    y_scale = float(ds.y[split["train"]].std() or 1.0)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
     vl = history[-1]["best_val"]
     best = int(np.nanargmin(np.where(np.isfinite(vl), vl, np.inf)))
