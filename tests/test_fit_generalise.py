@@ -150,3 +150,53 @@ def test_nn_warm_start_from_the_trained_baseline():
     best_b = b.history[-1]["best_val"][b.best_member]
     assert warm.history[0]["val"][0] == pytest.approx(best_b, rel=0.1)
     assert warm.history[0]["val"][0] < 0.9 * prior.history[0]["val"][0]
+
+
+def _ground_effect_flight(k: int):
+    """px4mix's simulator: low hovers (CoM 0.15-0.3 m) at a different place, heading and height on every flight,
+    with climbs out of ground effect in between; ground effect on. Absolute position and yaw say which flight a
+    sample is from, not how much ground effect it has."""
+    import px4mix.sim as sim
+    from px4mix.sim.scenario import scenario_from_dict
+
+    rng = np.random.default_rng([k, 3])
+    m = [{"type": "takeoff", "height_m": 0.3, "duration_s": 3.0}]
+    for _ in range(3):
+        n, e = (float(v) for v in np.round(rng.uniform(-15, 15, 2), 1))
+        m += [{"type": "hover", "north_m": n, "east_m": e, "height_m": 1.5, "duration_s": 1.0},
+              {"type": "hover", "height_m": round(float(rng.uniform(0.15, 0.3)), 2), "duration_s": 3.0},
+              {"type": "doublet", "axis": "thrust", "amplitude": 0.05, "period_s": 0.8, "repeats": 1},
+              {"type": "yaw_turn", "angle_deg": round(float(rng.uniform(-120, 120))), "rate_dps": 60.0},
+              {"type": "hover", "height_m": round(float(rng.uniform(1.0, 3.0)), 1), "duration_s": 2.0}]
+    m.append({"type": "land"})
+    sc = scenario_from_dict({"name": f"ge{k}", "vehicle": "sih_quadx", "seed": 10 + k, "mission": m,
+                             "effects": [{"name": "ground_effect"}]})
+    return sim.simulate(sc).flightlog, sc.vehicle
+
+
+@pytest.mark.slow
+def test_state_only_default_beats_the_papers_x2_on_a_held_out_ground_effect_flight():
+    """Held-out flight of px4mix's simulator with ground effect: the network on the default state-only inputs is
+    well below the baseline and below the same network on the paper's x2 (+ battery), which also sees absolute
+    position, yaw and accelerations."""
+    from dataclasses import replace
+
+    from px4mix.models.dataset import DatasetConfig, build_dataset, split_indices
+    from px4mix.models.pipeline import FitConfig, fit_models
+    from px4mix.models.thrust_curve import fit_thrust_curve
+
+    flights = [_ground_effect_flight(k) for k in range(4)]
+    veh = flights[0][1]
+    ds = build_dataset([f for f, _ in flights], veh, DatasetConfig(wrench_source="kinematic"))
+    ds = ds.subset(np.arange(0, len(ds), 3))  # every 3rd row of the 250 Hz log: the test's time, same result
+    split, meta = split_indices(ds, "flight", seed=0)
+    assert meta["unit"] == "flight"
+    curve = fit_thrust_curve(ds.subset(split["train"]), veh, seed=0, n_boot=0)
+    cfg = FitConfig(models=("baseline", "nn"), progress=False)
+    res, _, _ = fit_models(ds, split, meta, cfg, veh, curve)
+    assert res["nn"]["features"] == list(FEATURE_SETS["x1"] + ("battery_v",))
+    paper, _, _ = fit_models(ds, split, meta, replace(cfg, models=("nn",), features=FEATURE_SETS["x2"] + ("battery_v",)),
+                             veh, curve)
+    base, nn, nn_x2 = res["baseline"]["mse"]["test"], res["nn"]["mse"]["test"], paper["nn"]["mse"]["test"]
+    assert nn < 0.5 * base
+    assert nn < 0.8 * nn_x2

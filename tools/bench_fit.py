@@ -77,6 +77,7 @@ def main() -> int:
     curve = fit_thrust_curve(ds.subset(split["train"]), veh, n_boot=100)
     timings["thrust_curve"], cpu["thrust_curve"] = time.perf_counter() - t0, time.process_time() - c0
     mem["thrust_curve"] = [round(rss_mb()), round(peak_mb())]
+    base, epochs_run = None, {}
     for kind in ("baseline", "baseline_subset", "baseline_features", "nn"):
         nn = kind == "nn"
         spec = default_spec(kind, battery=True, feature_map="quadratic" if kind == "baseline_features" else None)
@@ -84,10 +85,14 @@ def main() -> int:
                                    ensemble=args.ensemble_nn if nn else args.ensemble_baseline,
                                    threads=args.threads)
         t0, c0 = time.perf_counter(), time.process_time()
-        fm = fit_model(ds, split, spec, veh, cfg, curve, progress=False)
+        # as px4mix.models.pipeline.fit_models: the feature variants and the network start from the fitted baseline
+        fm = fit_model(ds, split, spec, veh, cfg, curve, progress=False, start_from=base)
+        if kind == "baseline":
+            base = fm
         m = evaluate(fm.artifact, ds, split)
         timings[kind], cpu[kind] = time.perf_counter() - t0, time.process_time() - c0
         mse[kind] = m["mse"]
+        epochs_run[kind] = fm.history[-1]["epochs_run"]
         mem[kind] = [round(rss_mb()), round(peak_mb())]
         del fm
     wall, cpu_all = time.perf_counter() - t_all, time.process_time() - c_all
@@ -97,7 +102,7 @@ def main() -> int:
         "cpu_s_fit_all": round(cpu_all, 2), "cpu_s": {k: round(v, 2) for k, v in cpu.items()},
         "rss_mb_after_stage_[current,peak]": mem,
         "data_gen_s": round(t_gen, 2), "dataset_s": round(t_ds, 2), "peak_rss_mb": round(peak_mb(), 1),
-        "test_mse": {k: v["test"] for k, v in mse.items()},
+        "test_mse": {k: v["test"] for k, v in mse.items()}, "epochs_run": epochs_run,
         "epochs": {"baselines": args.epochs_baseline, "nn": args.epochs_nn},
         "ensemble": {"baselines": args.ensemble_baseline, "nn": args.ensemble_nn},
         "thr_mdl_fac_true": 0.4, "thr_mdl_fac_lsq": round(curve.thr_mdl_fac.value, 4),
