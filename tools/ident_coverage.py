@@ -52,20 +52,33 @@ def _px4mix_flight(path, tau, delay, seed):
     write_outputs(res, path)
     phys = sc.physics
     d_log = round(delay * phys.rate_hz) / phys.rate_hz - 0.5 / phys.rate_hz
-    return {"roll": sc.vehicle.inertia_kgm2[0], "pitch": sc.vehicle.inertia_kgm2[1]}, tau, d_log
+    I = sc.vehicle.inertia_kgm2
+    return {"roll": I[0], "pitch": I[1], "yaw": I[2]}, tau, d_log
 
 
-def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s=60.0):
+def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s=60.0, inertia_scale=None):
+    """One RotorPy flight (cached by its config in the generator's cache). ``inertia_scale`` (3,) multiplies the
+    preset's Ixx, Iyy, Izz: the vehicle is that heavy in RotorPy, its SE3 controller knows it (its moments are
+    I times the gains, so the closed loop keeps its shape), and the logged SIH_I* say so (ident never reads them:
+    its inertia comes from K and the allocation's CA_ROTORn_*)."""
     from tools.rotorpy_gen import FlightConfig, NominalVehicle
     from tools.rotorpy_gen.suites import generate_flight
 
+    over = {"kp_att": kp_att, "kd_att": kd_att}
+    if inertia_scale is not None:
+        base = NominalVehicle().rotorpy_params()
+        over.update({k: float(base[k]) * float(f) for k, f in zip(("Ixx", "Iyy", "Izz"), inertia_scale)})
     cfg = FlightConfig(f"cov{seed}", seed=seed, duration_s=duration_s, effects=(
         {"name": "motor_lag", "params": {"tau_s": tau}}, {"name": "actuator_delay", "params": {"delay_s": delay}}),
-        vehicle={"overrides": {"kp_att": kp_att, "kd_att": kd_att}})
-    generate_flight(cfg, path, cache_dir=None)
-    p = NominalVehicle().px4_params()
-    # RotorPy delay: the ESC command is held back round(delay / dt) control steps (tools/rotorpy_gen/fly.py)
-    return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, round(delay * cfg.rate_hz) / cfg.rate_hz
+        vehicle={"overrides": over})
+    generate_flight(cfg, path)
+    p = NominalVehicle(overrides=over).px4_params()
+    # RotorPy delay: the ESC command is held back round(delay / dt) control steps, plus the one step every flight
+    # has (tools/rotorpy_gen/fly.py: the command computed at step k enters the buffer after x_{k-1} is popped, so it
+    # drives the rotors over [t_{k+1}, t_{k+2}); the torque setpoint stamped t_k first moves the rate stamped
+    # t_{k+2}; a zero delay in ident's model moves the next sample): truth = (round(delay / dt) + 1) dt
+    return ({"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"], "yaw": p["SIH_IZZ"]}, tau,
+            (round(delay * cfg.rate_hz) + 1) / cfg.rate_hz)
 
 
 def _mean(x) -> float | None:
@@ -93,6 +106,10 @@ def main() -> int:
     ap.add_argument("--kd-att", type=float, default=16.0, help="RotorPy SE3 rate gain (RotorPy default 57)")
     ap.add_argument("--duration", type=float, default=60.0, help="RotorPy mission length, s")
     ap.add_argument("--delay-max", type=float, default=0.03, help="actuator delay drawn in [0, this] s")
+    ap.add_argument("--axes", default="roll,pitch,yaw")
+    ap.add_argument("--inertia-min", type=float, default=1.0, help="RotorPy: inertia scale drawn in [min, max]")
+    ap.add_argument("--inertia-max", type=float, default=1.0)
+    ap.add_argument("--generate-only", action="store_true", help="RotorPy: only fly (fill the generator's cache)")
     ap.add_argument("--out", help="write the JSON summary (rows included) here")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
@@ -107,14 +124,20 @@ def main() -> int:
         tau = float(rng.uniform(0.02, 0.08))
         delay = float(rng.uniform(0.0, args.delay_max))
         path = os.path.join(tmp, f"f{i}.ulg")
+        scale = rng.uniform(args.inertia_min, args.inertia_max, 3) if args.inertia_min != 1 or args.inertia_max != 1 \
+            else None
         if args.rotorpy:
             inertia, tau_t, delay_t = _rotorpy_flight(path, tau, delay, args.seed * 1000 + i, args.kp_att,
-                                                      args.kd_att, args.duration)
+                                                      args.kd_att, args.duration, scale)
+            if args.generate_only:
+                print(json.dumps({"flight": i, "tau_s": tau_t, "delay_s": delay_t, "inertia": inertia,
+                                  "wall_s": round(time.perf_counter() - t0, 1)}), file=sys.stderr, flush=True)
+                continue
         else:
             inertia, tau_t, delay_t = _px4mix_flight(path, tau, delay, args.seed * 1000 + i)
         flog = read_log(path)
         sat = _saturated_fraction(flog)
-        for ax in ("roll", "pitch"):
+        for ax in args.axes.split(","):
             p = physical_parameters([flog], ax, IdentConfig(loop=Loop.RATE, block_s=6.0))
             ci = p["intervals"]
             row = {"flight": i, "axis": ax, "saturated_fraction": sat, "resolved": p.get("resolved", {}),
@@ -132,6 +155,8 @@ def main() -> int:
                           "rel_err": abs(p[k] - row["truth"][k]) / abs(row["truth"][k]) if row["truth"][k] else None}
             rows.append(row)
         print(json.dumps(rows[-2:]), file=sys.stderr, flush=True)
+    if args.generate_only:
+        return 0
     summary = {k: {"coverage": float(np.mean([r[k]["covered"] for r in rows])),
                    "median_rel_err": float(np.median([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
                    "max_rel_err": float(np.max([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),

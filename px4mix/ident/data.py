@@ -75,6 +75,8 @@ class Block:
     y: np.ndarray  # (N,) output
     role: str = "train"
     aux: np.ndarray | None = None  # (N,) collective thrust setpoint (rate loop), for the CoM-offset coupling
+    gyro: np.ndarray | None = None  # (N,) product of the other two body rates (rate loop; roll q r, pitch p r,
+    # yaw p q, rad^2/s^2): the gyroscopic moment -w x I w that no torque setpoint of PX4 carries
 
 
 @dataclass
@@ -241,6 +243,13 @@ def flight_pieces(flog: FlightLog, axis: str, loop: Loop, cfg: PrepConfig, rate_
             gap = max(cfg.max_gap_s, 2.5 / max(th.rate_hz, 1e-9))  # slow thrust logs (ArduPilot CTUN ~10 Hz)
             ff, _ = interpolate_signal(th.t_s, -th.values[:, 2:3], t, "linear", gap)
             ok &= np.isfinite(ff[:, 0])
+        gg = None
+        if loop == Loop.RATE and flog.has(S.ANGULAR_VELOCITY):
+            w = flog[S.ANGULAR_VELOCITY]
+            ww, _ = interpolate_signal(w.t_s, w.values[:, :3], t, "linear", cfg.max_gap_s)
+            i, j = [c for c in range(3) if c != AXES.index(axis)]
+            gg = ww[:, i:i + 1] * ww[:, j:j + 1]
+            ok &= np.isfinite(gg[:, 0])
         if cfg.drop_saturated and loop == Loop.RATE:
             ok &= ~_saturated(flog, t, cfg.saturation_margin_s)
         for i0, i1 in _runs(ok):
@@ -248,11 +257,14 @@ def flight_pieces(flog: FlightLog, axis: str, loop: Loop, cfg: PrepConfig, rate_
                 continue
             pu, py = uu[i0:i1, 0], yy[i0:i1, 0]
             pf = None if ff is None else ff[i0:i1, 0]
+            pg = None if gg is None else gg[i0:i1, 0]
             if k > 1:
                 sos = butter(4, 0.8 * (rate / 2) / (fine / 2), output="sos")
                 pu, py = sosfiltfilt(sos, pu), sosfiltfilt(sos, py)
                 pf = None if pf is None else sosfiltfilt(sos, pf)
-            pieces.append((float(t[i0]), pu[::k].copy(), py[::k].copy(), None if pf is None else pf[::k].copy()))
+                pg = None if pg is None else sosfiltfilt(sos, pg)
+            pieces.append((float(t[i0]), pu[::k].copy(), py[::k].copy(), None if pf is None else pf[::k].copy(),
+                           None if pg is None else pg[::k].copy()))
     return pieces, rate, src, din, dout
 
 
@@ -260,7 +272,7 @@ def _cut(pieces, flight: int, rate: float, cfg: PrepConfig, block_s: float) -> l
     out = []
     n_block = max(int(round(block_s * rate)), 2)
     n_min = int(round(cfg.min_block_s * rate))
-    for t0, u, y, f in pieces:
+    for t0, u, y, f, g in pieces:
         n = u.size
         starts = list(range(0, n, n_block))
         for j, s in enumerate(starts):
@@ -271,8 +283,11 @@ def _cut(pieces, flight: int, rate: float, cfg: PrepConfig, block_s: float) -> l
                     prev.u, prev.y = np.concatenate([prev.u, u[s:e]]), np.concatenate([prev.y, y[s:e]])
                     if prev.aux is not None and f is not None:
                         prev.aux = np.concatenate([prev.aux, f[s:e]])
+                    if prev.gyro is not None and g is not None:
+                        prev.gyro = np.concatenate([prev.gyro, g[s:e]])
                 continue
-            out.append(Block(flight, t0 + s / rate, u[s:e], y[s:e], aux=None if f is None else f[s:e]))
+            out.append(Block(flight, t0 + s / rate, u[s:e], y[s:e], aux=None if f is None else f[s:e],
+                             gyro=None if g is None else g[s:e]))
     return out
 
 

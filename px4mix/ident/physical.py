@@ -40,10 +40,13 @@ class GreyBox:
     sse: float
     n: int
     thrust_coupling: float | None = None  # input units per unit of collective thrust setpoint (CoM offset)
+    gyro_coupling: float | None = None  # 1/rad of omega_dot per product of the other two rates, e.g. roll:
+    # (Iyy - Izz) / Ixx in omega_dot_x = ... + g q r (the gyroscopic moment; PX4's rate controller does not cancel it)
 
     def to_dict(self) -> dict:
         return {"K": self.K, "tau_s": self.tau_s, "delay_s": self.delay_s, "damping_per_s": self.damping_per_s,
-                "input_offset": self.offset, "thrust_coupling": self.thrust_coupling}
+                "input_offset": self.offset, "thrust_coupling": self.thrust_coupling,
+                "gyro_coupling": self.gyro_coupling}
 
 
 @dataclass
@@ -55,6 +58,7 @@ class Stacked:
     f: np.ndarray | None  # collective thrust setpoint (None: not in every block)
     start: np.ndarray  # index of each block's first sample
     group: np.ndarray  # (N,) block index of each sample
+    g: np.ndarray | None = None  # product of the other two body rates (None: not in every block)
 
     @classmethod
     def of(cls, blocks: list[Block], rate_hz: float | None = None) -> "Stacked":
@@ -67,12 +71,14 @@ class Stacked:
 
             sos = butter(2, PREFILTER_HZ / (rate_hz / 2), output="sos")
             filt = lambda x: None if x is None else (sosfiltfilt(sos, x) if x.size > 15 else x)  # noqa: E731
-            blocks = [Block(b.flight, b.t0_s, filt(b.u), filt(b.y), b.role, filt(b.aux)) for b in blocks]
+            blocks = [Block(b.flight, b.t0_s, filt(b.u), filt(b.y), b.role, filt(b.aux), filt(b.gyro))
+                      for b in blocks]
         sizes = [b.u.size for b in blocks]
         start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
         f = np.concatenate([b.aux for b in blocks]) if all(b.aux is not None for b in blocks) else None
+        g = np.concatenate([b.gyro for b in blocks]) if all(b.gyro is not None for b in blocks) else None
         return cls(np.concatenate([b.u for b in blocks]), np.concatenate([b.y for b in blocks]), f, start,
-                   np.repeat(np.arange(len(blocks)), sizes))
+                   np.repeat(np.arange(len(blocks)), sizes), g)
 
     def rows(self, T: float, keep_groups: np.ndarray | None = None) -> np.ndarray:
         """Rows k whose target y(k+1), lags and lag state lie well inside one block."""
@@ -120,13 +126,17 @@ def _z_series(u: np.ndarray, T: float, tau: float, delay: float) -> np.ndarray:
 
 
 def _solve(st: Stacked, rows: np.ndarray, T: float, tau: float, delay: float, offset: bool):
-    """(SSE, theta, n) of omega(k+1) = a omega(k) + K z(k) [+ c T + kf zf(k)] on the given rows; zf is the same
-    lag and delay applied to the collective thrust setpoint (a CoM offset turns thrust into torque)."""
+    """(SSE, theta, n) of omega(k+1) = a omega(k) + K z(k) [+ c T + kf zf(k)] [+ g T w_i w_j(k)] on the given
+    rows; zf is the same lag and delay applied to the collective thrust setpoint (a CoM offset turns thrust into
+    torque); w_i w_j the product of the other two body rates (the gyroscopic moment acts at once, not through the
+    motors). theta = [a, K, (c T, kf), (g T)]."""
     z = _z_series(st.u, T, tau, delay)
     idx = rows if rows.dtype != bool else np.flatnonzero(rows)
     cols = [st.y[idx], z[idx]] + ([np.full(idx.size, T)] if offset else [])
     if offset and st.f is not None:
         cols.append(_z_series(st.f - float(st.f.mean()), T, tau, delay)[idx])
+    if st.g is not None:
+        cols.append(T * st.g[idx])
     Y = st.y[idx + 1]
     p = len(cols)
     G, h = np.empty((p, p)), np.empty(p)
@@ -181,7 +191,8 @@ def fit_rate_plant(blocks: list[Block] | Stacked, rate_hz: float, *, offset: boo
     a, K = float(theta[0]), float(theta[1])
     d0 = float(theta[2]) / K if offset and abs(K) > 1e-12 else 0.0
     kf = float(theta[3]) / K if offset and st.f is not None and abs(K) > 1e-12 else None
-    return GreyBox(K, tau, d, -math.log(max(a, 1e-9)) / T, d0, sse, n, kf)
+    gc = float(theta[-1]) if st.g is not None else None
+    return GreyBox(K, tau, d, -math.log(max(a, 1e-9)) / T, d0, sse, n, kf, gc)
 
 
 def inertia_from_gain(K: float, moment_per_unit_nm: float) -> float:
