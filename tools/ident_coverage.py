@@ -8,7 +8,15 @@ the physical fit with jackknife intervals. Coverage = fraction of (flight, axis)
 a calibrated 95 % interval covers ~95 % (binomial 95 % range for n = 40 is about 88-100 %).
 Truth of the delay as logged (px4mix sim): actuator delay - half a physics step (the motor lag is applied at the
 end of each step). The recorder stamps the rate after a step with the step's end time since session 3 (before, it
-stamped the start time and the logged delay was one controller period shorter).
+stamped the start time and the logged delay was one controller period shorter). RotorPy: (round(delay / dt) + 1)
+dt, the generator's ESC buffer holding every command one control step on top of the configured delay (session 3
+compared with round(delay / dt) dt and read that step as a +2-4 ms estimation bias).
+
+Quantities: inertia, tau, delay and delay + tau (effective_lag_s), per axis (--axes, default roll,pitch,yaw);
+``--inertia-min/--inertia-max`` draw each of RotorPy's Ixx, Iyy, Izz independently (x0.6-1.6 in session 4), which
+makes the gyroscopic moment w x I w matter. RotorPy flights are cached in the generator's cache
+(~/.cache/px4mix-rotorpy, keyed by config and generator code): ``--generate-only`` fills it in the background, a
+later run with the same --seed/--n reads them back. The JSON summary gives coverage and widths overall and per axis.
 
 RotorPy flights fly RotorPy's SE3 controller with softer attitude gains than its defaults (kp_att 310, kd_att 57
 limit-cycle into motor saturation with any actuator delay on top of the 50 ms rotor lag: 50 % of in-air samples
@@ -97,6 +105,27 @@ def _saturated_fraction(flog) -> float:
     return round(float(((v >= 0.999) | (v <= 1e-3)).any(axis=1).mean()), 4) if v.size else float("nan")
 
 
+QUANTITIES = ("inertia_kgm2", "tau_s", "delay_s", "effective_lag_s")
+
+
+def _summary(rows: list[dict], k: str) -> dict:
+    ok = [r for r in rows if r[k]["abs_err"] is not None]
+    med = lambda x: float(np.median(x)) if len(x) else None  # noqa: E731
+    return {"n": len(rows), "coverage": _mean([r[k]["covered"] for r in rows]),
+            "median_rel_err": med([r[k]["rel_err"] for r in ok if r[k]["rel_err"] is not None]),
+            "max_rel_err": float(np.max([r[k]["rel_err"] for r in ok if r[k]["rel_err"] is not None]))
+            if ok else None,
+            "median_abs_err": med([r[k]["abs_err"] for r in ok]),
+            "median_ci_width": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok]),
+            "median_rel_ci_width": med([(r[k]["ci95"][1] - r[k]["ci95"][0]) / abs(r["truth"][k]) for r in ok
+                                        if r["truth"][k]]),
+            "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
+            # coverage over the estimates ident itself calls resolved (not at a search bound); since session 4 an
+            # unresolved trade-off widens its intervals to the whole delay + tau trade-off instead of collapsing
+            "coverage_resolved": _mean([r[k]["covered"] for r in rows if r["resolved"].get(k, True)]),
+            "n_flagged_unresolved": int(sum(not r["resolved"].get(k, True) for r in rows))}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20)
@@ -141,10 +170,10 @@ def main() -> int:
             p = physical_parameters([flog], ax, IdentConfig(loop=Loop.RATE, block_s=6.0))
             ci = p["intervals"]
             row = {"flight": i, "axis": ax, "saturated_fraction": sat, "resolved": p.get("resolved", {}),
-                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t},
                    # delay + tau: the part of the phase a closed-loop flight pins down (run.py: effective_lag_s)
-                   "effective_lag_s": {"estimate": p.get("effective_lag_s"), "truth": tau_t + delay_t}}
-            for k in ("inertia_kgm2", "tau_s", "delay_s"):
+                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t,
+                             "effective_lag_s": tau_t + delay_t}}
+            for k in QUANTITIES:
                 lo, hi = (ci.get(k) or {}).get("ci95") or (None, None)
                 if p.get(k) is None or lo is None or hi is None:
                     row[k] = {"estimate": p.get(k), "ci95": [lo, hi], "covered": False, "abs_err": None,
@@ -157,22 +186,9 @@ def main() -> int:
         print(json.dumps(rows[-2:]), file=sys.stderr, flush=True)
     if args.generate_only:
         return 0
-    summary = {k: {"coverage": float(np.mean([r[k]["covered"] for r in rows])),
-                   "median_rel_err": float(np.median([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
-                   "max_rel_err": float(np.max([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
-                   "median_abs_err": float(np.median([r[k]["abs_err"] for r in rows if r[k]["abs_err"] is not None])),
-                   "median_ci_width": float(np.median([r[k]["ci95"][1] - r[k]["ci95"][0] for r in rows
-                                                       if r[k]["abs_err"] is not None])),
-                   "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
-                   # coverage over the estimates ident itself calls resolved (not at a search bound): an interval
-                   # at a bound collapses (every jackknife replicate sits on it) and says nothing
-                   "coverage_resolved": _mean([r[k]["covered"] for r in rows if r["resolved"].get(k, True)]),
-                   "n_flagged_unresolved": int(sum(not r["resolved"].get(k, True) for r in rows))}
-               for k in ("inertia_kgm2", "tau_s", "delay_s")}
-    eff = [abs(r["effective_lag_s"]["estimate"] - r["effective_lag_s"]["truth"]) for r in rows
-           if r["effective_lag_s"]["estimate"] is not None]
-    summary["effective_lag_s"] = {"median_abs_err": float(np.median(eff)) if eff else None,
-                                  "max_abs_err": float(np.max(eff)) if eff else None}
+    summary = {k: _summary(rows, k) for k in QUANTITIES}
+    summary["per_axis"] = {ax: {k: _summary([r for r in rows if r["axis"] == ax], k) for k in QUANTITIES}
+                           for ax in args.axes.split(",")}
     doc = {"simulator": "rotorpy" if args.rotorpy else "px4mix", "n_intervals": len(rows), "summary": summary,
            "wall_s": round(time.perf_counter() - t0, 1), "loadavg": round(os.getloadavg()[0], 1),
            "args": vars(args)}

@@ -4,7 +4,8 @@ The simulator side is a simulator log given as a file, or the simulator's replay
 (px4mix.sim.replay) with a vehicle description (preset, .params, .toml, .ulg, or ``log`` for the log's parameters).
 Per axis the physical parameters (gain K, motor time constant tau, delay, constant input offset) are compared;
 a parameter either side could not resolve never counts as a difference. Each side's 95 % interval is its
-jackknife interval, the difference's interval is diff +- 1.96 sqrt(se_real^2 + se_sim^2) (independent flights),
+physical.intervals interval (jackknife + model-form spread + delay time-stamp quantisation), the difference's
+interval is diff +- sqrt(h_real^2 + h_sim^2) with h each side's 95 % half-width (independent flights),
 and a parameter "differs" when that interval excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
 lag show up as phase, a CoM offset or steady wind as an input offset, a thrust or inertia error as gain.
 """
@@ -46,17 +47,25 @@ def _sim_logs(logs, against: str, cfg):
     return out, f"px4mix simulator replay of the same mission(s) with vehicle {name} ({plan.source})"
 
 
+def _half(ci: dict | None) -> float:
+    """95 % half-width of one side's interval (physical.intervals' half_width; else 1.96 se)."""
+    if not ci:
+        return float("nan")
+    if ci.get("half_width") is not None:
+        return float(ci["half_width"])
+    return 1.96 * ci["se"] if ci.get("se") is not None else float("nan")
+
+
 def _param_row(real: dict, sim: dict, key: str, ci_key: str) -> dict | None:
     rv, sv = real.get(key), sim.get(key)
     if rv is None or sv is None:
         return None
     rci = real.get("intervals", {}).get(ci_key)
     sci = sim.get("intervals", {}).get(ci_key)
-    se_r = rci["se"] if rci and rci.get("se") is not None else float("nan")
-    se_s = sci["se"] if sci and sci.get("se") is not None else float("nan")
+    h_r, h_s = _half(rci), _half(sci)
     diff = rv - sv
-    se = math.sqrt(se_r ** 2 + se_s ** 2) if math.isfinite(se_r) and math.isfinite(se_s) else float("nan")
-    lo, hi = (diff - 1.96 * se, diff + 1.96 * se) if math.isfinite(se) else (None, None)
+    half = math.sqrt(h_r ** 2 + h_s ** 2) if math.isfinite(h_r) and math.isfinite(h_s) else float("nan")
+    lo, hi = (diff - half, diff + half) if math.isfinite(half) else (None, None)
     return {"real": rv, "sim": sv, "diff": diff, "ratio": (rv / sv) if sv else None,
             "real_ci95": rci["ci95"] if rci else None, "sim_ci95": sci["ci95"] if sci else None,
             "ci95": [lo, hi], "differs": bool(lo is not None and (lo > 0 or hi < 0))}
@@ -102,8 +111,9 @@ def compare_against(logs, against: str, cfg, out_dir=None) -> dict:
     cmp = compare_physical(real["axes"], sim["axes"])
     cmp["sim_source"] = desc
     cmp["fit_percent"] = {ax: {"real": _arx_fit(real, ax), "sim": _arx_fit(sim, ax)} for ax in AXES}
-    cmp["interval_method"] = ("each side: delete-one-group jackknife over training blocks; difference: +- 1.96 "
-                              "sqrt(se_real^2 + se_sim^2)")
+    cmp["interval_method"] = ("each side: jackknife over training blocks + model-form spread + delay time-stamp "
+                              "quantisation (physical.intervals); difference: +- sqrt(h_real^2 + h_sim^2), h = each "
+                              "side's 95 % half-width")
     if out_dir is not None and not Path(against).suffix.lower() in (".ulg", ".tlog", ".bin", ".csv", ".log"):
         from px4mix.sim.replay import write_replay_report
 

@@ -9,7 +9,8 @@ The discretisation is exact for a zero-order-hold input with a fractional delay:
 K z(k) + K d0 T with z(k) the integral of the unit-gain lag output over the period (a = exp(-c T)); (a, K, K d0 T)
 are linear least squares given (tau, delay), which a grid plus Nelder-Mead search finds. Inertia follows from K and
 the moment per unit setpoint of the log's allocation (PX4: M = s / scale, scale from CA_ROTORn_*):
-I = 1 / (scale K). Intervals: delete-one-block jackknife over the training blocks (t quantile, n - 1 dof).
+I = 1 / (scale K). Intervals (``intervals``): delete-one-block jackknife over the training blocks plus the
+model-form spread over pre-filter / offset choices plus time-stamp quantisation of the delay.
 """
 
 from __future__ import annotations
@@ -61,15 +62,16 @@ class Stacked:
     g: np.ndarray | None = None  # product of the other two body rates (None: not in every block)
 
     @classmethod
-    def of(cls, blocks: list[Block], rate_hz: float | None = None) -> "Stacked":
+    def of(cls, blocks: list[Block], rate_hz: float | None = None, prefilter_hz: float | None = None) -> "Stacked":
         """Blocks stacked; with ``rate_hz`` >= 2.5 PREFILTER_HZ every block's input, output and thrust are first
         low-passed by the same zero-phase filter: the model is linear and shift-invariant, so its equation holds for
         the filtered sequences too, while the gyro noise in the output regressor (fed back into the input by the
         controller: errors in variables that bias damping, tau and delay) drops by the bandwidth ratio."""
-        if rate_hz is not None and rate_hz >= 2.5 * PREFILTER_HZ:
+        hz = PREFILTER_HZ if prefilter_hz is None else float(prefilter_hz)
+        if rate_hz is not None and rate_hz >= 2.5 * hz:
             from scipy.signal import butter, sosfiltfilt
 
-            sos = butter(2, PREFILTER_HZ / (rate_hz / 2), output="sos")
+            sos = butter(2, hz / (rate_hz / 2), output="sos")
             filt = lambda x: None if x is None else (sosfiltfilt(sos, x) if x.size > 15 else x)  # noqa: E731
             blocks = [Block(b.flight, b.t0_s, filt(b.u), filt(b.y), b.role, filt(b.aux), filt(b.gyro))
                       for b in blocks]
@@ -199,12 +201,21 @@ def inertia_from_gain(K: float, moment_per_unit_nm: float) -> float:
     return moment_per_unit_nm / K if K > 0 else float("nan")
 
 
+def _value(e: GreyBox, name: str, moment_per_unit_nm: float | None) -> float:
+    if name == "inertia_kgm2":
+        return inertia_from_gain(e.K, moment_per_unit_nm)
+    if name == "effective_lag_s":
+        return e.tau_s + e.delay_s
+    return getattr(e, name)
+
+
 def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True, min_delay_s=None,
-              moment_per_unit_nm: float | None = None, max_blocks: int = 8) -> dict:
-    """95 % intervals of K, tau, delay, offset (and inertia) by deleting one group of blocks at a time."""
+              moment_per_unit_nm: float | None = None, max_blocks: int = 12, st: Stacked | None = None) -> dict:
+    """Sampling part of the intervals: delete-one-group jackknife over the training blocks (t quantile, g - 1
+    dof). Only the sampling spread: see ``intervals`` for the model-form and time-stamp parts."""
     from scipy.stats import t as student_t
 
-    st = Stacked.of(blocks, rate_hz)
+    st = st if st is not None else Stacked.of(blocks, rate_hz)
     g = min(max_blocks, len(blocks))
     if g < 3:
         return {}
@@ -214,20 +225,107 @@ def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: boo
         keep = np.flatnonzero(group_of_block != i)
         ests.append(fit_rate_plant(st, rate_hz, offset=offset, start=(full.tau_s, full.delay_s), max_iter=20,
                                    keep_groups=keep, min_delay_s=min_delay_s))
-    names = ["K", "tau_s", "delay_s", "offset"]
+    names = ["K", "tau_s", "delay_s", "effective_lag_s", "offset"]
     out = {}
     q = float(student_t.ppf(0.975, g - 1))
     for nm in names + (["inertia_kgm2"] if moment_per_unit_nm else []):
-        if nm == "inertia_kgm2":
-            vals = np.array([inertia_from_gain(e.K, moment_per_unit_nm) for e in ests])
-            theta = inertia_from_gain(full.K, moment_per_unit_nm)
-        else:
-            vals = np.array([getattr(e, nm) for e in ests])
-            theta = getattr(full, nm)
+        vals = np.array([_value(e, nm, moment_per_unit_nm) for e in ests])
+        theta = _value(full, nm, moment_per_unit_nm)
         pseudo = g * theta - (g - 1) * vals
         se = float(np.std(pseudo, ddof=1) / math.sqrt(g))
         out[nm] = {"estimate": float(theta), "se": se, "ci95": [float(theta - q * se), float(theta + q * se)]}
     out["method"] = f"delete-one-group jackknife over {g} groups of training blocks"
+    out["t_quantile"] = q
+    return out
+
+
+MODEL_FORM_PREFILTERS_HZ = (25.0, 60.0)  # the grey box refitted with these pre-filters (and without the offset)
+Z95 = 1.959964
+VALLEY_POINTS = 6  # (tau, delay) points along tau + delay = const where an unresolved trade-off is evaluated
+
+
+def _variants(blocks: list[Block], rate_hz: float, full: GreyBox, min_delay_s) -> list[GreyBox]:
+    """The grey box under other equally defensible modelling choices: the pre-filter corner (25 / 60 Hz around
+    the default 40 Hz, where the source rate allows it), which trades the gyro noise in the regressor (errors in
+    variables) against the model's fit of the fast motor dynamics. Their spread is model-form error that no
+    resampling of one model's residuals sees. (Dropping the input-offset term is not such a choice: with a CoM
+    offset it moves K by tens of percent.)"""
+    out = []
+    for hz in MODEL_FORM_PREFILTERS_HZ:
+        if rate_hz < 2.5 * hz:
+            continue
+        out.append(fit_rate_plant(Stacked.of(blocks, rate_hz, hz), rate_hz, start=(full.tau_s, full.delay_s),
+                                  max_iter=40, min_delay_s=min_delay_s))
+    return out
+
+
+def intervals(blocks: list[Block], rate_hz: float, full: GreyBox, *, min_delay_s: float | None = None,
+              moment_per_unit_nm: float | None = None, tau_resolved: bool = True,
+              delay_resolved: bool = True) -> dict:
+    """95 % intervals of K, tau, delay, offset and inertia with three parts added in quadrature:
+
+    * sampling: the delete-one-group jackknife (``jackknife``);
+    * model form: the largest change of each estimate under the ``_variants`` modelling choices (none below
+      62.5 Hz, where no pre-filter applies);
+    * time stamps (delay only): T / sqrt(12), the uniform half-period within which a logged stamp locates its
+      sample (true delays are not multiples of the log period, and input and output are sampled apart);
+
+    se = sqrt(se_jk^2 + mf^2 + (T/sqrt 12)^2); the interval's half-width is sqrt((t se_jk)^2 + (1.96 mf)^2 +
+    (1.96 T/sqrt 12)^2) with t = t(0.975, g - 1) (only the jackknife part is estimated from g replicates), tau and
+    delay clipped at their lower search bound. Where tau or delay sits at a search bound the data cannot split the lag between
+    them: both intervals then span [bound, delay + tau + its margin], and the K / inertia intervals cover the K
+    fitted at VALLEY_POINTS points along delay + tau = const (the trade-off moves K too)."""
+    T = 1.0 / rate_hz
+    lo_d = -2.0 * T if min_delay_s is None else float(min_delay_s)
+    st = Stacked.of(blocks, rate_hz)
+    jk = jackknife(blocks, rate_hz, full, min_delay_s=min_delay_s, moment_per_unit_nm=moment_per_unit_nm, st=st)
+    if not jk:
+        return {}
+    q = jk.pop("t_quantile")
+    variants = _variants(blocks, rate_hz, full, min_delay_s)
+    out = {}
+    for nm, item in list(jk.items()):
+        if not isinstance(item, dict):
+            continue
+        vals = [_value(v, nm, moment_per_unit_nm) for v in variants]
+        theta = item["estimate"]
+        mf = max((abs(v - theta) for v in vals if math.isfinite(v)), default=0.0)
+        stamp = T / math.sqrt(12.0) if nm in ("delay_s", "effective_lag_s") else 0.0
+        se = math.sqrt(item["se"] ** 2 + mf ** 2 + stamp ** 2)
+        # the t quantile widens only the part estimated from g replicates; the model-form and time-stamp parts
+        # are not sample estimates and take the normal quantile
+        half = math.sqrt((q * item["se"]) ** 2 + (Z95 * mf) ** 2 + (Z95 * stamp) ** 2)
+        lo, hi = theta - half, theta + half
+        if nm == "tau_s":
+            lo = max(lo, 0.0)
+        if nm in ("delay_s", "effective_lag_s"):
+            lo = max(lo, lo_d)
+        out[nm] = {"estimate": theta, "se": se, "half_width": half, "ci95": [float(lo), float(hi)],
+                   "se_parts": {"jackknife": item["se"], "model_form": mf, "time_stamp": stamp}}
+    if not (tau_resolved and delay_resolved):
+        lag = full.tau_s + full.delay_s
+        top = out["effective_lag_s"]["ci95"][1]
+        out["tau_s"]["ci95"] = [0.0, float(max(top - lo_d, out["tau_s"]["ci95"][1]))]
+        out["delay_s"]["ci95"] = [lo_d, float(max(top, out["delay_s"]["ci95"][1]))]
+        rows = np.flatnonzero(st.rows(T))
+        ks = []
+        for tau in np.linspace(0.25 * T, max(lag - lo_d, 0.25 * T), VALLEY_POINTS):
+            theta = _solve(st, rows, T, float(tau), float(max(lag - tau, lo_d)), True)[1]
+            if theta is not None:
+                ks.append(float(theta[1]))
+        for nm, conv in (("K", lambda k: k), ("inertia_kgm2", lambda k: inertia_from_gain(k, moment_per_unit_nm))):
+            if nm in out and ks:
+                v = [conv(k) for k in ks if math.isfinite(conv(k))]
+                m = out[nm]["half_width"]
+                if v:
+                    out[nm]["ci95"] = [float(min(out[nm]["ci95"][0], min(v) - m)),
+                                       float(max(out[nm]["ci95"][1], max(v) + m))]
+        out["trade_off"] = ("tau and delay not resolved: their intervals span the delay + tau trade-off, K and "
+                            "inertia the gains fitted along it")
+    out["method"] = (f"{jk['method']} (sampling) + model-form spread (pre-filter "
+                     f"{'/'.join(f'{h:.0f}' for h in MODEL_FORM_PREFILTERS_HZ)} Hz where the rate allows) + time-stamp "
+                     f"quantisation T/sqrt(12) on the delay, in quadrature (t({min(len(blocks), 12)} - 1) quantile on the "
+                     "jackknife part, 1.96 on the others)")
     return out
 
 

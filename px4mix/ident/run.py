@@ -194,7 +194,7 @@ def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
 
 def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> dict:
     """Grey-box rate plant at the source rate (<= 250 Hz) on training blocks, scored on held-out blocks."""
-    from px4mix.ident.physical import TAU_MAX_S, fit_rate_plant, jackknife
+    from px4mix.ident.physical import TAU_MAX_S, fit_rate_plant, intervals
 
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
@@ -222,7 +222,7 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
         com = sign * gb.thrust_coupling * float(scale[0]) / float(scale[1 + AXES.index(axis)])
     model = ("omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0 + k_f lag_tau(f(t - delay) - mean f)), "
              "f = collective thrust setpoint")
-    out = {"rate_hz": data.rate_hz, "model": model,
+    out = {"rate_hz": data.rate_hz, "source_rate_hz": data.source_rate_hz, "model": model,
            **gb.to_dict(), "delay_s": gb.delay_s + shift,
            "inertia_kgm2": inertia, "moment_per_unit_nm": mpu,
            "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
@@ -244,10 +244,12 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
                                            f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
                                            "as upper bounds and their trade-off as unresolved")
     if cfg.intervals:
-        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay)
-        if "delay_s" in ci:
-            ci["delay_s"]["estimate"] += shift
-            ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
+        ci = intervals(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay,
+                       tau_resolved=out["resolved"]["tau_s"], delay_resolved=out["resolved"]["delay_s"])
+        for k in ("delay_s", "effective_lag_s"):
+            if k in ci:
+                ci[k]["estimate"] += shift
+                ci[k]["ci95"] = [v + shift for v in ci[k]["ci95"]]
         out["intervals"] = ci
         if not ci:
             out.setdefault("notes", []).append("no intervals: the jackknife needs >= 3 training blocks")
