@@ -122,8 +122,16 @@ def _summary(rows: list[dict], k: str) -> dict:
             "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
             # coverage over the estimates ident itself calls resolved (not at a search bound); since session 4 an
             # unresolved trade-off widens its intervals to the whole delay + tau trade-off instead of collapsing
-            "coverage_resolved": _mean([r[k]["covered"] for r in rows if r["resolved"].get(k, True)]),
-            "n_flagged_unresolved": int(sum(not r["resolved"].get(k, True) for r in rows))}
+            "coverage_resolved": _mean([r[k]["covered"] for r in rows if _resolved(r, k)]),
+            "median_ci_width_resolved": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok if _resolved(r, k)]),
+            "n_flagged_unresolved": int(sum(not _resolved(r, k) for r in rows))}
+
+
+def _resolved(row: dict, k: str) -> bool:
+    """ident's own flag: inertia with K, delay + tau with K (its sum is resolved when the gain is)."""
+    res = row["resolved"]
+    key = {"inertia_kgm2": "K", "effective_lag_s": "K"}.get(k, k)
+    return bool(res.get(key, True))
 
 
 def main() -> int:

@@ -144,7 +144,7 @@ def _solve(st: Stacked, rows: np.ndarray, T: float, tau: float, delay: float, of
     G, h = np.empty((p, p)), np.empty(p)
     for i in range(p):  # einsum, not BLAS: OpenBLAS threads its dot products and contends on a loaded machine
         h[i] = np.einsum("i,i->", cols[i], Y)  # (33 ms vs 0.03 ms per 40k-sample dot at load 12 on 2 cores)
-        for j in range(i, p):
+        for j in range(i, p):  # (einsum "ni,nj->ij" on the stacked columns is 4x slower than this loop)
             G[i, j] = G[j, i] = np.einsum("i,i->", cols[i], cols[j])
     try:
         theta = np.linalg.solve(G, h)
@@ -210,7 +210,7 @@ def _value(e: GreyBox, name: str, moment_per_unit_nm: float | None) -> float:
 
 
 def jackknife(blocks: list[Block], rate_hz: float, full: GreyBox, *, offset: bool = True, min_delay_s=None,
-              moment_per_unit_nm: float | None = None, max_blocks: int = 12, st: Stacked | None = None) -> dict:
+              moment_per_unit_nm: float | None = None, max_blocks: int = 8, st: Stacked | None = None) -> dict:
     """Sampling part of the intervals: delete-one-group jackknife over the training blocks (t quantile, g - 1
     dof). Only the sampling spread: see ``intervals`` for the model-form and time-stamp parts."""
     from scipy.stats import t as student_t
@@ -255,7 +255,7 @@ def _variants(blocks: list[Block], rate_hz: float, full: GreyBox, min_delay_s) -
         if rate_hz < 2.5 * hz:
             continue
         out.append(fit_rate_plant(Stacked.of(blocks, rate_hz, hz), rate_hz, start=(full.tau_s, full.delay_s),
-                                  max_iter=40, min_delay_s=min_delay_s))
+                                  max_iter=25, min_delay_s=min_delay_s))
     return out
 
 
@@ -324,7 +324,7 @@ def intervals(blocks: list[Block], rate_hz: float, full: GreyBox, *, min_delay_s
                             "inertia the gains fitted along it")
     out["method"] = (f"{jk['method']} (sampling) + model-form spread (pre-filter "
                      f"{'/'.join(f'{h:.0f}' for h in MODEL_FORM_PREFILTERS_HZ)} Hz where the rate allows) + time-stamp "
-                     f"quantisation T/sqrt(12) on the delay, in quadrature (t({min(len(blocks), 12)} - 1) quantile on the "
+                     f"quantisation T/sqrt(12) on the delay, in quadrature (t({min(len(blocks), 8)} - 1) quantile on the "
                      "jackknife part, 1.96 on the others)")
     return out
 

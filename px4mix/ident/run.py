@@ -241,8 +241,9 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
                         "for the smoothed (not held) input"]
     if data.rate_hz < 100:
         out.setdefault("notes", []).append(f"{data.rate_hz:.0f} Hz: a motor lag or delay shorter than "
-                                           f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
-                                           "as upper bounds and their trade-off as unresolved")
+                                           f"~{2000 / data.rate_hz:.0f} ms is not resolved; tau and delay are "
+                                           "reported as unresolved, their intervals span the delay + tau trade-off")
+        out["resolved"]["tau_s"] = out["resolved"]["delay_s"] = False
     if cfg.intervals:
         ci = intervals(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay,
                        tau_resolved=out["resolved"]["tau_s"], delay_resolved=out["resolved"]["delay_s"])
@@ -255,6 +256,16 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
             out.setdefault("notes", []).append("no intervals: the jackknife needs >= 3 training blocks")
         k_ci = ci.get("K", {}).get("ci95")
         out["resolved"]["K"] = bool(k_ci and k_ci[0] > 0)
+        if ci and not out["resolved"]["K"]:
+            # a gain whose interval reaches 0: the axis was not excited enough for any of its parameters; the lag
+            # intervals become the whole search range and the inertia's is unbounded above
+            out["resolved"]["tau_s"] = out["resolved"]["delay_s"] = False
+            ci["tau_s"]["ci95"] = [0.0, TAU_MAX_S]
+            ci["delay_s"]["ci95"] = [lo + shift, 0.08 + T + shift]
+            ci["effective_lag_s"]["ci95"] = [lo + shift, TAU_MAX_S + 0.08 + T + shift]
+            if "inertia_kgm2" in ci:
+                ci["inertia_kgm2"]["ci95"] = [mpu / k_ci[1] if k_ci and k_ci[1] > 0 else 0.0, None]
+            ci["unexcited"] = "K's interval reaches 0: tau, delay and inertia intervals are the search range"
     if not all(out["resolved"].values()):
         bad = [k for k, v in out["resolved"].items() if not v]
         out.setdefault("notes", []).append(f"not resolved by this data: {', '.join(bad)} (at a search bound or an "
