@@ -1,21 +1,20 @@
 #!/usr/bin/env python3
-"""Is ident's low free-run fit on real 50 Hz rate loops the data or the method? A data-only ceiling per axis.
+"""Is ident's low free-run fit on real 50 Hz rate loops the data or the method? A logging/disturbance ladder.
 
 For each log and axis (rate loop: torque setpoint -> body rate, ident's own data preparation at --rate Hz, in-air,
-unsaturated, every block) this computes the **linear-predictability ceiling** of the output from the input:
-
-    R^2 = sum_f gamma^2(f) S_yy(f) / sum_f S_yy(f),   ceiling fit % = 100 (1 - sqrt(1 - R^2))
-
-with gamma^2 the magnitude-squared coherence and S_yy the output spectrum (Welch, --nperseg samples, averaged
-over every block). It is the NRMSE fit of the best linear filter from the whole input record to the output, causal
-or not (the non-causal Wiener filter), so no linear model (ARX, ARMAX, any order or delay) fits held-out data
-better in expectation; a NARX model could only beat it through nonlinearity. Beside it: ident's ARX (and, with
---models, the other black boxes) held-out free-run fit on the same data. Ceiling low and ARX near it: the data
-(rate, closed loop, input content) limits the fit. Ceiling high and ARX far below: the method.
+unsaturated, every block) it prints ident's held-out one-step and free-run fit per black-box model (ARX, polynomial
+NARX, the NARX net) and data-only numbers: the magnitude-squared coherence between setpoint and rate at 1 Hz and
+5 Hz and its median below a quarter of the rate (Welch, --nperseg samples, linear detrend, every block), and the
+coherence-weighted R^2 of the detrended content, sum gamma^2 S_yy / sum S_yy. That R^2 is NOT a bound on the
+free-run fit: the Welch segments (2.6 s) drop the integrator's slowest content, which a model does predict
+(RotorPy: R^2 0.84, "fit" 59 %, ARX 98 %). Low coherence at 1 Hz with a high one-step fit says the slow part of
+the rate is moved by something the logged setpoint does not carry.
 
 ``--rotorpy-ladder DIR`` first flies one RotorPy flight (tools/rotorpy_gen, nominal vehicle, no effects) twice,
 logged at the high profile (250 Hz) and at PX4's default logger profile (50 Hz rates and setpoints, 10 Hz motor
-outputs), so the same physics is seen at both logging rates; add those logs to the table.
+outputs), so the same physics is seen at both logging rates, and a third time at the default profile with gusty
+wind (4 m/s, gust sigma 2 m/s) acting through blade flapping and rotor drag: torque disturbances the controller
+rejects, which no logged setpoint carries; add those logs to the table.
 
   python tools/ident_data_limit.py [LOG...] [--rotorpy-ladder DIR] [--rate 50] [--models arx] [--out F.json]
 """
@@ -24,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -35,7 +33,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 
-def ceiling(blocks, rate_hz: float, nperseg: int) -> dict:
+def coherence(blocks, rate_hz: float, nperseg: int) -> dict:
     """Welch coherence ceiling over blocks (each block's spectra averaged, weighted by its segment count)."""
     from scipy.signal import csd, welch
 
@@ -54,12 +52,11 @@ def ceiling(blocks, rate_hz: float, nperseg: int) -> dict:
         suy = puy * w if suy is None else suy + puy * w
         n_used += w
     if suu is None:
-        return {"ceiling_fit_percent": None, "segments": 0}
+        return {"coherence_weighted_r2_detrended": None, "segments": 0}
     g2 = np.abs(suy) ** 2 / np.maximum(suu * syy, 1e-300)
     r2 = float(np.sum(g2 * syy) / np.sum(syy))
-    fit = 100.0 * (1.0 - math.sqrt(max(1.0 - r2, 0.0)))
     band = f <= rate_hz / 4
-    return {"ceiling_fit_percent": round(fit, 1), "r2": round(r2, 3), "segments": int(n_used),
+    return {"coherence_weighted_r2_detrended": round(r2, 3), "segments": int(n_used),
             "median_coherence_below_quarter_rate": round(float(np.median(g2[band])), 3),
             "coherence_at_1hz": round(float(np.interp(1.0, f, g2)), 3),
             "coherence_at_5hz": round(float(np.interp(5.0, f, g2)), 3)}
@@ -70,9 +67,15 @@ def rotorpy_ladder(out_dir: str) -> list[str]:
     from tools.rotorpy_gen.suites import generate_flight
 
     paths = []
-    for rates in ("high", "default"):
-        cfg = FlightConfig(f"ladder_{rates}", seed=5, duration_s=90.0, rates=rates)
-        p = os.path.join(out_dir, f"rotorpy_nominal_{rates}.ulg")
+    gusty = ({"name": "wind", "params": {"speed": 4.0, "heading_deg": 0.0, "down": 0.0, "gust_sigma": 2.0,
+                                         "gust_altitude_m": 2.0}},
+             {"name": "blade_flapping", "params": {"k_flap": 4e-6}},
+             {"name": "rotor_drag", "params": {"c": 1.0e-4, "c_z": 0.0}})
+    for rates, effects, tag in (("high", (), "nominal_high"), ("default", (), "nominal_default"),
+                                ("default", gusty, "gusty_default")):
+        cfg = FlightConfig(f"ladder_{tag}" if tag != "nominal_high" and tag != "nominal_default" else
+                           f"ladder_{rates}", seed=5, duration_s=90.0, rates=rates, effects=effects)
+        p = os.path.join(out_dir, f"rotorpy_{tag}.ulg")
         generate_flight(cfg, p)
         paths.append(p)
     return paths
@@ -117,7 +120,7 @@ def main() -> int:
             row = {"log": os.path.basename(path), "axis": ax, "rate_hz": data.rate_hz,
                    "source_rate_hz": round(data.source_rate_hz, 1), "seconds": round(sum(b.u.size for b in data.blocks)
                                                                                     / data.rate_hz, 1),
-                   **ceiling(data.blocks, data.rate_hz, args.nperseg),
+                   **coherence(data.blocks, data.rate_hz, args.nperseg),
                    "heldout_free_run": {m: round(v["fit_percent"]["heldout_free_run"], 1)
                                         for m, v in a["models"].items()},
                    "heldout_one_step": {m: round(v["fit_percent"]["heldout_one_step"], 1)
