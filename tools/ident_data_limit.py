@@ -62,6 +62,10 @@ def coherence(blocks, rate_hz: float, nperseg: int) -> dict:
             "coherence_at_5hz": round(float(np.interp(5.0, f, g2)), 3)}
 
 
+def _r(v):
+    return None if v is None else round(float(v), 1)
+
+
 def rotorpy_ladder(out_dir: str) -> list[str]:
     from tools.rotorpy_gen import FlightConfig
     from tools.rotorpy_gen.suites import generate_flight
@@ -121,10 +125,8 @@ def main() -> int:
                    "source_rate_hz": round(data.source_rate_hz, 1), "seconds": round(sum(b.u.size for b in data.blocks)
                                                                                     / data.rate_hz, 1),
                    **coherence(data.blocks, data.rate_hz, args.nperseg),
-                   "heldout_free_run": {m: round(v["fit_percent"]["heldout_free_run"], 1)
-                                        for m, v in a["models"].items()},
-                   "heldout_one_step": {m: round(v["fit_percent"]["heldout_one_step"], 1)
-                                        for m, v in a["models"].items()},
+                   "heldout_free_run": {m: _r(v["fit_percent"]["heldout_free_run"]) for m, v in a["models"].items()},
+                   "heldout_one_step": {m: _r(v["fit_percent"]["heldout_one_step"]) for m, v in a["models"].items()},
                    "cpu_s": round(time.process_time() - t0, 1)}
             rows.append(row)
             print(json.dumps(row), flush=True)
