@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -116,15 +117,21 @@ def _summary(rows: list[dict], k: str) -> dict:
             "max_rel_err": float(np.max([r[k]["rel_err"] for r in ok if r[k]["rel_err"] is not None]))
             if ok else None,
             "median_abs_err": med([r[k]["abs_err"] for r in ok]),
-            "median_ci_width": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok]),
+            "median_ci_width": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok if _bounded(r[k])]),
             "median_rel_ci_width": med([(r[k]["ci95"][1] - r[k]["ci95"][0]) / abs(r["truth"][k]) for r in ok
-                                        if r["truth"][k]]),
+                                        if r["truth"][k] and _bounded(r[k])]),
+            "n_unbounded": int(sum(not _bounded(r[k]) for r in ok)),
             "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
             # coverage over the estimates ident itself calls resolved (not at a search bound); since session 4 an
             # unresolved trade-off widens its intervals to the whole delay + tau trade-off instead of collapsing
             "coverage_resolved": _mean([r[k]["covered"] for r in rows if _resolved(r, k)]),
-            "median_ci_width_resolved": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok if _resolved(r, k)]),
+            "median_ci_width_resolved": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok
+                                             if _resolved(r, k) and _bounded(r[k])]),
             "n_flagged_unresolved": int(sum(not _resolved(r, k) for r in rows))}
+
+
+def _bounded(item: dict) -> bool:
+    return all(math.isfinite(v) for v in item["ci95"])
 
 
 def _resolved(row: dict, k: str) -> bool:
@@ -183,6 +190,10 @@ def main() -> int:
                              "effective_lag_s": tau_t + delay_t}}
             for k in QUANTITIES:
                 lo, hi = (ci.get(k) or {}).get("ci95") or (None, None)
+                if p.get(k) is not None and (lo is not None or hi is not None) and (ci.get(k) or {}).get("ci95"):
+                    # one open end: ident's "unbounded" (an unexcited axis' inertia is only bounded below)
+                    lo = -math.inf if lo is None else lo
+                    hi = math.inf if hi is None else hi
                 if p.get(k) is None or lo is None or hi is None:
                     row[k] = {"estimate": p.get(k), "ci95": [lo, hi], "covered": False, "abs_err": None,
                               "rel_err": None}
