@@ -8,7 +8,15 @@ the physical fit with jackknife intervals. Coverage = fraction of (flight, axis)
 a calibrated 95 % interval covers ~95 % (binomial 95 % range for n = 40 is about 88-100 %).
 Truth of the delay as logged (px4mix sim): actuator delay - half a physics step (the motor lag is applied at the
 end of each step). The recorder stamps the rate after a step with the step's end time since session 3 (before, it
-stamped the start time and the logged delay was one controller period shorter).
+stamped the start time and the logged delay was one controller period shorter). RotorPy: (round(delay / dt) + 1)
+dt, the generator's ESC buffer holding every command one control step on top of the configured delay (session 3
+compared with round(delay / dt) dt and read that step as a +2-4 ms estimation bias).
+
+Quantities: inertia, tau, delay and delay + tau (effective_lag_s), per axis (--axes, default roll,pitch,yaw);
+``--inertia-min/--inertia-max`` draw each of RotorPy's Ixx, Iyy, Izz independently (x0.6-1.6 in session 4), which
+makes the gyroscopic moment w x I w matter. RotorPy flights are cached in the generator's cache
+(~/.cache/px4mix-rotorpy, keyed by config and generator code): ``--generate-only`` fills it in the background, a
+later run with the same --seed/--n reads them back. The JSON summary gives coverage and widths overall and per axis.
 
 RotorPy flights fly RotorPy's SE3 controller with softer attitude gains than its defaults (kp_att 310, kd_att 57
 limit-cycle into motor saturation with any actuator delay on top of the 50 ms rotor lag: 50 % of in-air samples
@@ -24,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -52,20 +61,33 @@ def _px4mix_flight(path, tau, delay, seed):
     write_outputs(res, path)
     phys = sc.physics
     d_log = round(delay * phys.rate_hz) / phys.rate_hz - 0.5 / phys.rate_hz
-    return {"roll": sc.vehicle.inertia_kgm2[0], "pitch": sc.vehicle.inertia_kgm2[1]}, tau, d_log
+    I = sc.vehicle.inertia_kgm2
+    return {"roll": I[0], "pitch": I[1], "yaw": I[2]}, tau, d_log
 
 
-def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s=60.0):
+def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s=60.0, inertia_scale=None):
+    """One RotorPy flight (cached by its config in the generator's cache). ``inertia_scale`` (3,) multiplies the
+    preset's Ixx, Iyy, Izz: the vehicle is that heavy in RotorPy, its SE3 controller knows it (its moments are
+    I times the gains, so the closed loop keeps its shape), and the logged SIH_I* say so (ident never reads them:
+    its inertia comes from K and the allocation's CA_ROTORn_*)."""
     from tools.rotorpy_gen import FlightConfig, NominalVehicle
     from tools.rotorpy_gen.suites import generate_flight
 
+    over = {"kp_att": kp_att, "kd_att": kd_att}
+    if inertia_scale is not None:
+        base = NominalVehicle().rotorpy_params()
+        over.update({k: float(base[k]) * float(f) for k, f in zip(("Ixx", "Iyy", "Izz"), inertia_scale)})
     cfg = FlightConfig(f"cov{seed}", seed=seed, duration_s=duration_s, effects=(
         {"name": "motor_lag", "params": {"tau_s": tau}}, {"name": "actuator_delay", "params": {"delay_s": delay}}),
-        vehicle={"overrides": {"kp_att": kp_att, "kd_att": kd_att}})
-    generate_flight(cfg, path, cache_dir=None)
-    p = NominalVehicle().px4_params()
-    # RotorPy delay: the ESC command is held back round(delay / dt) control steps (tools/rotorpy_gen/fly.py)
-    return {"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"]}, tau, round(delay * cfg.rate_hz) / cfg.rate_hz
+        vehicle={"overrides": over})
+    generate_flight(cfg, path)
+    p = NominalVehicle(overrides=over).px4_params()
+    # RotorPy delay: the ESC command is held back round(delay / dt) control steps, plus the one step every flight
+    # has (tools/rotorpy_gen/fly.py: the command computed at step k enters the buffer after x_{k-1} is popped, so it
+    # drives the rotors over [t_{k+1}, t_{k+2}); the torque setpoint stamped t_k first moves the rate stamped
+    # t_{k+2}; a zero delay in ident's model moves the next sample): truth = (round(delay / dt) + 1) dt
+    return ({"roll": p["SIH_IXX"], "pitch": p["SIH_IYY"], "yaw": p["SIH_IZZ"]}, tau,
+            (round(delay * cfg.rate_hz) + 1) / cfg.rate_hz)
 
 
 def _mean(x) -> float | None:
@@ -84,6 +106,41 @@ def _saturated_fraction(flog) -> float:
     return round(float(((v >= 0.999) | (v <= 1e-3)).any(axis=1).mean()), 4) if v.size else float("nan")
 
 
+QUANTITIES = ("inertia_kgm2", "tau_s", "delay_s", "effective_lag_s")
+
+
+def _summary(rows: list[dict], k: str) -> dict:
+    ok = [r for r in rows if r[k]["abs_err"] is not None]
+    med = lambda x: float(np.median(x)) if len(x) else None  # noqa: E731
+    return {"n": len(rows), "coverage": _mean([r[k]["covered"] for r in rows]),
+            "median_rel_err": med([r[k]["rel_err"] for r in ok if r[k]["rel_err"] is not None]),
+            "max_rel_err": float(np.max([r[k]["rel_err"] for r in ok if r[k]["rel_err"] is not None]))
+            if ok else None,
+            "median_abs_err": med([r[k]["abs_err"] for r in ok]),
+            "median_ci_width": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok if _bounded(r[k])]),
+            "median_rel_ci_width": med([(r[k]["ci95"][1] - r[k]["ci95"][0]) / abs(r["truth"][k]) for r in ok
+                                        if r["truth"][k] and _bounded(r[k])]),
+            "n_unbounded": int(sum(not _bounded(r[k]) for r in ok)),
+            "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
+            # coverage over the estimates ident itself calls resolved (not at a search bound); since session 4 an
+            # unresolved trade-off widens its intervals to the whole delay + tau trade-off instead of collapsing
+            "coverage_resolved": _mean([r[k]["covered"] for r in rows if _resolved(r, k)]),
+            "median_ci_width_resolved": med([r[k]["ci95"][1] - r[k]["ci95"][0] for r in ok
+                                             if _resolved(r, k) and _bounded(r[k])]),
+            "n_flagged_unresolved": int(sum(not _resolved(r, k) for r in rows))}
+
+
+def _bounded(item: dict) -> bool:
+    return all(math.isfinite(v) for v in item["ci95"])
+
+
+def _resolved(row: dict, k: str) -> bool:
+    """ident's own flag: inertia with K, delay + tau with K (its sum is resolved when the gain is)."""
+    res = row["resolved"]
+    key = {"inertia_kgm2": "K", "effective_lag_s": "K"}.get(k, k)
+    return bool(res.get(key, True))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20)
@@ -93,6 +150,10 @@ def main() -> int:
     ap.add_argument("--kd-att", type=float, default=16.0, help="RotorPy SE3 rate gain (RotorPy default 57)")
     ap.add_argument("--duration", type=float, default=60.0, help="RotorPy mission length, s")
     ap.add_argument("--delay-max", type=float, default=0.03, help="actuator delay drawn in [0, this] s")
+    ap.add_argument("--axes", default="roll,pitch,yaw")
+    ap.add_argument("--inertia-min", type=float, default=1.0, help="RotorPy: inertia scale drawn in [min, max]")
+    ap.add_argument("--inertia-max", type=float, default=1.0)
+    ap.add_argument("--generate-only", action="store_true", help="RotorPy: only fly (fill the generator's cache)")
     ap.add_argument("--out", help="write the JSON summary (rows included) here")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
@@ -107,22 +168,32 @@ def main() -> int:
         tau = float(rng.uniform(0.02, 0.08))
         delay = float(rng.uniform(0.0, args.delay_max))
         path = os.path.join(tmp, f"f{i}.ulg")
+        scale = rng.uniform(args.inertia_min, args.inertia_max, 3) if args.inertia_min != 1 or args.inertia_max != 1 \
+            else None
         if args.rotorpy:
             inertia, tau_t, delay_t = _rotorpy_flight(path, tau, delay, args.seed * 1000 + i, args.kp_att,
-                                                      args.kd_att, args.duration)
+                                                      args.kd_att, args.duration, scale)
+            if args.generate_only:
+                print(json.dumps({"flight": i, "tau_s": tau_t, "delay_s": delay_t, "inertia": inertia,
+                                  "wall_s": round(time.perf_counter() - t0, 1)}), file=sys.stderr, flush=True)
+                continue
         else:
             inertia, tau_t, delay_t = _px4mix_flight(path, tau, delay, args.seed * 1000 + i)
         flog = read_log(path)
         sat = _saturated_fraction(flog)
-        for ax in ("roll", "pitch"):
+        for ax in args.axes.split(","):
             p = physical_parameters([flog], ax, IdentConfig(loop=Loop.RATE, block_s=6.0))
             ci = p["intervals"]
             row = {"flight": i, "axis": ax, "saturated_fraction": sat, "resolved": p.get("resolved", {}),
-                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t},
                    # delay + tau: the part of the phase a closed-loop flight pins down (run.py: effective_lag_s)
-                   "effective_lag_s": {"estimate": p.get("effective_lag_s"), "truth": tau_t + delay_t}}
-            for k in ("inertia_kgm2", "tau_s", "delay_s"):
+                   "truth": {"inertia_kgm2": inertia[ax], "tau_s": tau_t, "delay_s": delay_t,
+                             "effective_lag_s": tau_t + delay_t}}
+            for k in QUANTITIES:
                 lo, hi = (ci.get(k) or {}).get("ci95") or (None, None)
+                if p.get(k) is not None and (lo is not None or hi is not None) and (ci.get(k) or {}).get("ci95"):
+                    # one open end: ident's "unbounded" (an unexcited axis' inertia is only bounded below)
+                    lo = -math.inf if lo is None else lo
+                    hi = math.inf if hi is None else hi
                 if p.get(k) is None or lo is None or hi is None:
                     row[k] = {"estimate": p.get(k), "ci95": [lo, hi], "covered": False, "abs_err": None,
                               "rel_err": None}
@@ -132,22 +203,11 @@ def main() -> int:
                           "rel_err": abs(p[k] - row["truth"][k]) / abs(row["truth"][k]) if row["truth"][k] else None}
             rows.append(row)
         print(json.dumps(rows[-2:]), file=sys.stderr, flush=True)
-    summary = {k: {"coverage": float(np.mean([r[k]["covered"] for r in rows])),
-                   "median_rel_err": float(np.median([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
-                   "max_rel_err": float(np.max([r[k]["rel_err"] for r in rows if r[k]["rel_err"] is not None])),
-                   "median_abs_err": float(np.median([r[k]["abs_err"] for r in rows if r[k]["abs_err"] is not None])),
-                   "median_ci_width": float(np.median([r[k]["ci95"][1] - r[k]["ci95"][0] for r in rows
-                                                       if r[k]["abs_err"] is not None])),
-                   "unresolved": int(sum(r[k]["abs_err"] is None for r in rows)),
-                   # coverage over the estimates ident itself calls resolved (not at a search bound): an interval
-                   # at a bound collapses (every jackknife replicate sits on it) and says nothing
-                   "coverage_resolved": _mean([r[k]["covered"] for r in rows if r["resolved"].get(k, True)]),
-                   "n_flagged_unresolved": int(sum(not r["resolved"].get(k, True) for r in rows))}
-               for k in ("inertia_kgm2", "tau_s", "delay_s")}
-    eff = [abs(r["effective_lag_s"]["estimate"] - r["effective_lag_s"]["truth"]) for r in rows
-           if r["effective_lag_s"]["estimate"] is not None]
-    summary["effective_lag_s"] = {"median_abs_err": float(np.median(eff)) if eff else None,
-                                  "max_abs_err": float(np.max(eff)) if eff else None}
+    if args.generate_only:
+        return 0
+    summary = {k: _summary(rows, k) for k in QUANTITIES}
+    summary["per_axis"] = {ax: {k: _summary([r for r in rows if r["axis"] == ax], k) for k in QUANTITIES}
+                           for ax in args.axes.split(",")}
     doc = {"simulator": "rotorpy" if args.rotorpy else "px4mix", "n_intervals": len(rows), "summary": summary,
            "wall_s": round(time.perf_counter() - t0, 1), "loadavg": round(os.getloadavg()[0], 1),
            "args": vars(args)}

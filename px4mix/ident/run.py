@@ -166,6 +166,15 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
         if v is not None and math.isfinite(v) and v > best_val:
             best, best_val = name, v
     out["best"] = best
+    fits = [m.get("fit_percent") or {} for m in out["models"].values()]
+    if cfg.loop == Loop.RATE and any((f.get("heldout_one_step") or 0) >= 80 and (f.get("heldout_free_run") or 0) < 50
+                                     for f in fits):
+        out["notes"].append(
+            "held-out free run far below one step: the slow part of the rate is moved by torque the logged setpoint "
+            "does not carry (disturbances the closed loop rejects: wind, prop wash), so any model driven by the "
+            "setpoint alone drifts; measured on RotorPy at PX4's default 50 Hz logging: ARX free run 97-98 % "
+            "without wind, 6 % with gusts acting through blade flapping and rotor drag, one step 96 % in both "
+            "(BENCHMARKS.md, identification (session 4)): the data, not the 50 Hz rate or the model class")
     out["best_rule"] = "highest validation free-run fit (the held-out test blocks are never used for a choice)"
     if cfg.physical and cfg.loop == Loop.RATE:
         try:
@@ -194,7 +203,7 @@ def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
 
 def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> dict:
     """Grey-box rate plant at the source rate (<= 250 Hz) on training blocks, scored on held-out blocks."""
-    from px4mix.ident.physical import TAU_MAX_S, fit_rate_plant, jackknife
+    from px4mix.ident.physical import TAU_MAX_S, fit_rate_plant, intervals
 
     pcfg = PrepConfig(rate_hz=None, split=cfg.split, block_s=cfg.block_s)
     data = prepare_axis(logs, axis, Loop.RATE, pcfg)
@@ -222,7 +231,7 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
         com = sign * gb.thrust_coupling * float(scale[0]) / float(scale[1 + AXES.index(axis)])
     model = ("omega_dot = -c omega + K (lag_tau(u(t - delay)) + d0 + k_f lag_tau(f(t - delay) - mean f)), "
              "f = collective thrust setpoint")
-    out = {"rate_hz": data.rate_hz, "model": model,
+    out = {"rate_hz": data.rate_hz, "source_rate_hz": data.source_rate_hz, "model": model,
            **gb.to_dict(), "delay_s": gb.delay_s + shift,
            "inertia_kgm2": inertia, "moment_per_unit_nm": mpu,
            "com_offset_m": com, "com_offset_axis": {"roll": "body y (FRD)", "pitch": "body x (FRD)"}.get(axis),
@@ -241,18 +250,31 @@ def physical_parameters(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> d
                         "for the smoothed (not held) input"]
     if data.rate_hz < 100:
         out.setdefault("notes", []).append(f"{data.rate_hz:.0f} Hz: a motor lag or delay shorter than "
-                                           f"~{2000 / data.rate_hz:.0f} ms is not resolved; treat tau and delay "
-                                           "as upper bounds and their trade-off as unresolved")
+                                           f"~{2000 / data.rate_hz:.0f} ms is not resolved; tau and delay are "
+                                           "reported as unresolved, their intervals span the delay + tau trade-off")
+        out["resolved"]["tau_s"] = out["resolved"]["delay_s"] = False
     if cfg.intervals:
-        ci = jackknife(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay)
-        if "delay_s" in ci:
-            ci["delay_s"]["estimate"] += shift
-            ci["delay_s"]["ci95"] = [v + shift for v in ci["delay_s"]["ci95"]]
+        ci = intervals(data.role("train"), data.rate_hz, gb, moment_per_unit_nm=mpu, min_delay_s=min_delay,
+                       tau_resolved=out["resolved"]["tau_s"], delay_resolved=out["resolved"]["delay_s"])
+        for k in ("delay_s", "effective_lag_s"):
+            if k in ci:
+                ci[k]["estimate"] += shift
+                ci[k]["ci95"] = [v + shift for v in ci[k]["ci95"]]
         out["intervals"] = ci
         if not ci:
             out.setdefault("notes", []).append("no intervals: the jackknife needs >= 3 training blocks")
         k_ci = ci.get("K", {}).get("ci95")
         out["resolved"]["K"] = bool(k_ci and k_ci[0] > 0)
+        if ci and not out["resolved"]["K"]:
+            # a gain whose interval reaches 0: the axis was not excited enough for any of its parameters; the lag
+            # intervals become the whole search range and the inertia's is unbounded above
+            out["resolved"]["tau_s"] = out["resolved"]["delay_s"] = False
+            ci["tau_s"]["ci95"] = [0.0, TAU_MAX_S]
+            ci["delay_s"]["ci95"] = [lo + shift, 0.08 + T + shift]
+            ci["effective_lag_s"]["ci95"] = [lo + shift, TAU_MAX_S + 0.08 + T + shift]
+            if "inertia_kgm2" in ci:
+                ci["inertia_kgm2"]["ci95"] = [mpu / k_ci[1] if k_ci and k_ci[1] > 0 else 0.0, None]
+            ci["unexcited"] = "K's interval reaches 0: tau, delay and inertia intervals are the search range"
     if not all(out["resolved"].values()):
         bad = [k for k, v in out["resolved"].items() if not v]
         out.setdefault("notes", []).append(f"not resolved by this data: {', '.join(bad)} (at a search bound or an "
