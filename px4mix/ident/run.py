@@ -173,7 +173,7 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
             "held-out free run far below one step: the slow part of the rate is moved by torque the logged setpoint "
             "does not carry (disturbances the closed loop rejects: wind, prop wash), so any model driven by the "
             "setpoint alone drifts; measured on RotorPy at PX4's default 50 Hz logging: ARX free run 97-98 % "
-            "without wind, 6 % with gusts acting through blade flapping and rotor drag, one step 96 % in both "
+            "without wind, 6 % with gusts acting through blade flapping and rotor drag, one step 96-98 % in both "
             "(BENCHMARKS.md, identification (session 4)): the data, not the 50 Hz rate or the model class")
     out["best_rule"] = "highest validation free-run fit (the held-out test blocks are never used for a choice)"
     if cfg.physical and cfg.loop == Loop.RATE:
