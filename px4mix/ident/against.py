@@ -6,8 +6,9 @@ Per axis the physical parameters (gain K, motor time constant tau, delay, consta
 a parameter either side could not resolve never counts as a difference. Each side's 95 % interval is its
 physical.intervals interval (jackknife + model-form spread + delay time-stamp quantisation), the difference's
 interval is diff +- sqrt(h_real^2 + h_sim^2) with h each side's 95 % half-width (independent flights),
-and a parameter "differs" when that interval excludes 0. The differences are mapped to the simulator effects that produce them (gap evidence): delay and motor
-lag show up as phase, a CoM offset or steady wind as an input offset, a thrust or inertia error as gain.
+and a parameter "differs" when that interval excludes 0. The differences are mapped to the simulator effects that
+produce them (gap evidence): delay and motor lag show up as phase, a CoM offset or steady wind as an input offset,
+a thrust or inertia error as gain.
 """
 
 from __future__ import annotations

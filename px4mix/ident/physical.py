@@ -271,10 +271,10 @@ def intervals(blocks: list[Block], rate_hz: float, full: GreyBox, *, min_delay_s
       sample (true delays are not multiples of the log period, and input and output are sampled apart);
 
     se = sqrt(se_jk^2 + mf^2 + (T/sqrt 12)^2); the interval's half-width is sqrt((t se_jk)^2 + (1.96 mf)^2 +
-    (1.96 T/sqrt 12)^2) with t = t(0.975, g - 1) (only the jackknife part is estimated from g replicates), tau and
-    delay clipped at their lower search bound. Where tau or delay sits at a search bound the data cannot split the lag between
-    them: both intervals then span [bound, delay + tau + its margin], and the K / inertia intervals cover the K
-    fitted at VALLEY_POINTS points along delay + tau = const (the trade-off moves K too)."""
+    (1.96 T/sqrt 12)^2) with t = t(0.975, g - 1) (only the jackknife part is estimated from g replicates), tau
+    and delay clipped at their lower search bound. Where tau or delay sits at a search bound the data cannot split
+    the lag between them: both intervals then span [bound, delay + tau + its margin], and the K / inertia intervals
+    cover the K fitted at VALLEY_POINTS points along delay + tau = const (the trade-off moves K too)."""
     T = 1.0 / rate_hz
     lo_d = -2.0 * T if min_delay_s is None else float(min_delay_s)
     st = Stacked.of(blocks, rate_hz)
@@ -322,10 +322,10 @@ def intervals(blocks: list[Block], rate_hz: float, full: GreyBox, *, min_delay_s
                                        float(max(out[nm]["ci95"][1], max(v) + m))]
         out["trade_off"] = ("tau and delay not resolved: their intervals span the delay + tau trade-off, K and "
                             "inertia the gains fitted along it")
-    out["method"] = (f"{jk['method']} (sampling) + model-form spread (pre-filter "
-                     f"{'/'.join(f'{h:.0f}' for h in MODEL_FORM_PREFILTERS_HZ)} Hz where the rate allows) + time-stamp "
-                     f"quantisation T/sqrt(12) on the delay, in quadrature (t({min(len(blocks), 8)} - 1) quantile on the "
-                     "jackknife part, 1.96 on the others)")
+    corners = "/".join(f"{h:.0f}" for h in MODEL_FORM_PREFILTERS_HZ)
+    out["method"] = (f"{jk['method']} (sampling) + model-form spread (pre-filter {corners} Hz where the rate "
+                     f"allows) + time-stamp quantisation T/sqrt(12) on the delay, in quadrature "
+                     f"(t({min(len(blocks), 8)} - 1) quantile on the jackknife part, 1.96 on the others)")
     return out
 
 
