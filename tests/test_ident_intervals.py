@@ -163,3 +163,27 @@ def test_gap_evidence_says_when_the_data_cannot_tell():
     assert not bound["can_tell"]["delay_vs_tau"] and any("not split" in r for r in bound["reasons"])
     err = lag_verdicts({"axes": {"yaw": {"error": "only 2 s of data"}}}, 0.03)["yaw"]
     assert {x["verdict"] for x in err.values()} == {Verdict.CANNOT_TELL.value}
+
+
+def test_against_evidence_carries_intervals_and_what_it_cannot_tell():
+    from px4mix.ident.against import compare_physical, summary_lines
+
+    def side(delay, delay_ok=True):
+        return {"physical": {"K": 50.0, "tau_s": 0.03, "delay_s": delay, "input_offset": 0.0,
+                             "resolved": {"tau_s": True, "delay_s": delay_ok, "K": True},
+                             "intervals": {"K": {"ci95": [48.0, 52.0], "half_width": 2.0},
+                                           "tau_s": {"ci95": [0.028, 0.032], "half_width": 0.002},
+                                           "delay_s": {"ci95": [delay - 0.002, delay + 0.002], "half_width": 0.002},
+                                           "offset": {"ci95": [-0.001, 0.001], "half_width": 0.001}}}}
+
+    cmp = compare_physical({"roll": side(0.02), "pitch": side(0.02, delay_ok=False)},
+                           {"roll": side(0.004), "pitch": side(0.004)})
+    ev = cmp["gap_evidence"]
+    assert [(e["axis"], e["parameter"]) for e in ev] == [("roll", "delay_s")]
+    assert ev[0]["diff"] == pytest.approx(0.016)
+    h = 0.002 * math.sqrt(2)  # each side's half-width in quadrature
+    assert ev[0]["diff_ci95"] == [pytest.approx(0.016 - h), pytest.approx(0.016 + h)]
+    assert ev[0]["real_ci95"] == [pytest.approx(0.018), pytest.approx(0.022)] and "actuator_delay" in ev[0]["effects"]
+    assert cmp["cannot_tell"] == [{"axis": "pitch", "parameter": "delay_s", "effects": ["actuator_delay"],
+                                   "why": "not resolved on the real side"}]
+    assert any(line.startswith("   cannot tell: pitch delay_s") for line in summary_lines({**cmp, "sim_source": "x"}))

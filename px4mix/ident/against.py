@@ -73,7 +73,10 @@ def _param_row(real: dict, sim: dict, key: str, ci_key: str) -> dict | None:
 
 
 def compare_physical(real_axes: dict, sim_axes: dict) -> dict:
-    out, evidence = {}, []
+    """Per-axis parameter differences. ``gap_evidence``: each difference whose 95 % interval excludes 0, with the
+    difference, its interval and both sides' intervals; ``cannot_tell``: each parameter either side could not
+    resolve (search bound, < 100 Hz, gain through 0), which is evidence neither way."""
+    out, evidence, cannot = {}, [], []
     for ax in AXES:
         r = (real_axes.get(ax) or {}).get("physical")
         s = (sim_axes.get(ax) or {}).get("physical")
@@ -92,10 +95,17 @@ def compare_physical(real_axes: dict, sim_axes: dict) -> dict:
             rows[key] = row
             if row["differs"]:
                 evidence.append({"axis": ax, "parameter": key, "effects": effects, "why": f"{what}: real "
-                                 f"{row['real']:.4g} vs sim {row['sim']:.4g}"})
+                                 f"{row['real']:.4g} vs sim {row['sim']:.4g}", "diff": row["diff"],
+                                 "diff_ci95": row["ci95"], "real_ci95": row["real_ci95"],
+                                 "sim_ci95": row["sim_ci95"]})
+            elif not both:
+                sides = [name for name, d in (("real", r), ("sim", s))
+                         if not d.get("resolved", {}).get(res_key, True)]
+                cannot.append({"axis": ax, "parameter": key, "effects": effects,
+                               "why": "not resolved on the " + " and ".join(sides) + " side"})
         bw_r, bw_s = r.get("motor_bandwidth_hz"), s.get("motor_bandwidth_hz")
         out[ax] = {"parameters": rows, "motor_bandwidth_hz": {"real": bw_r, "sim": bw_s}}
-    return {"axes": out, "gap_evidence": evidence}
+    return {"axes": out, "gap_evidence": evidence, "cannot_tell": cannot}
 
 
 def compare_against(logs, against: str, cfg, out_dir=None) -> dict:
@@ -146,4 +156,6 @@ def summary_lines(cmp: dict) -> list[str]:
         lines.append(f"   evidence: {e['axis']} {e['parameter']} -> {', '.join(e['effects'])} ({e['why']})")
     if not cmp["gap_evidence"]:
         lines.append("   no physical parameter differs beyond its 95 % interval")
+    for e in cmp.get("cannot_tell", []):
+        lines.append(f"   cannot tell: {e['axis']} {e['parameter']} ({e['why']})")
     return lines
