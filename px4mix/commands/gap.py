@@ -22,6 +22,9 @@ def register(sub) -> None:
                    "for several logs)")
     p.add_argument("--boot", type=int, default=200, help="bootstrap resamples (default 200)")
     p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    p.add_argument("--ident-evidence", action="store_true",
+                   help="also identify the rate plant (as `px4mix ident`) and say whether its delay and motor lag "
+                        "agree with the timing effects gap names (reported beside the verdict; a few s per log)")
     add_mapping_option(p)
     p.set_defaults(func=run)
 
@@ -101,11 +104,23 @@ def run(args) -> int:
     for k, flog in enumerate(flogs):
         keep = {} if args.report else None
         r = diagnose_gap(flog, vehicle, n_boot=args.boot, seed=args.seed, keep=keep, nominal=nominal)
+        if args.ident_evidence and r["verdict"].get("supported") is not False:
+            from px4mix.gap.ident_evidence import timing_evidence
+
+            try:
+                r["ident_evidence"] = timing_evidence(flog, r)
+            except InsufficientDataError as e:
+                r["ident_evidence"] = {"error": str(e)}
         results.append(r)
         if args.report:
             out = args.report if len(flogs) == 1 else str(Path(args.report) / f"{k:02d}_{Path(flog.meta.path).stem}")
             write_report(r, out, keep)
         _print_result(r, header=f"== {flog.meta.path}" if len(flogs) > 1 else None)
+        if "ident_evidence" in r:
+            from px4mix.gap.ident_evidence import summary_lines
+
+            ev = r["ident_evidence"]
+            print("\n".join(summary_lines(ev)) if "error" not in ev else f"ident rate plant: {ev['error']}")
     if args.json_out:
         atomic_write_text(args.json_out, json.dumps(results[0] if len(results) == 1 else results, indent=2))
     if any(r["verdict"].get("supported") is False for r in results):
