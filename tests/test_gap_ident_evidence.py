@@ -37,14 +37,14 @@ def test_the_dynamics_agree_with_a_delay_gap_names(delayed_flight, tmp_path, cap
     ev = r["ident_evidence"]
     assert ev["nominal_delay_s"] == r["nominal"]["timing_alignment_s"]
     delay = ev["effects"]["actuator_delay"]
-    assert delay == {**delay, "gap_names_it": True, "ident": "shows_more", "agreement": "agrees"}
+    assert delay == {**delay, "gap_names_it": True, "ident": "shows_it", "agreement": "agrees"}
     for ax in ("roll", "pitch"):  # 20 ms less half a 1 kHz step, as logged; the excess is over gap's alignment
         lo, hi = delay["per_axis"][ax]["excess_ci95"]
         assert lo <= 0.0195 - ev["nominal_delay_s"] <= hi
     lag = ev["effects"]["motor_lag"]
     assert (lag["gap_names_it"], lag["ident"], lag["agreement"]) == (False, "shows_none", "agrees")
     text = capsys.readouterr().out
-    assert "actuator_delay: gap names it; the dynamics shows more: agrees" in text
+    assert "actuator_delay: gap names it; the dynamics show it: agrees" in text
 
 
 def _axis(delay, tau, lag):
@@ -53,13 +53,16 @@ def _axis(delay, tau, lag):
 
 def test_status_falls_back_to_the_total_lag_and_says_so():
     both = {"roll": _axis("consistent", "more", "more"), "pitch": _axis("cannot_tell", "consistent", "more")}
-    assert _ident_status(both, "motor_lag") == ("shows_more", "motor_lag")
+    assert _ident_status(both, "motor_lag") == ("shows_it", "motor_lag")
     assert _ident_status(both, "actuator_delay") == ("shows_none", "actuator_delay")
+    faster = {"roll": _axis("less", "less", "less")}  # a faster motor is a motor_lag too; a negative delay is not
+    assert _ident_status(faster, "motor_lag") == ("shows_it", "motor_lag")
+    assert _ident_status(faster, "actuator_delay") == ("shows_none", "actuator_delay")
     unsplit = {"roll": _axis("cannot_tell", "cannot_tell", "more")}
-    assert _ident_status(unsplit, "actuator_delay") == ("shows_more", "lag")
+    assert _ident_status(unsplit, "actuator_delay") == ("shows_it", "lag")
     blind = {"roll": _axis("cannot_tell", "cannot_tell", "cannot_tell")}
     assert _ident_status(blind, "motor_lag") == ("cannot_tell", "lag")
     lines = summary_lines({"nominal_delay_s": 0.004, "nominal_tau_s": 0.05, "axes": {"roll": "roll: ..."},
                            "effects": {"motor_lag": {"gap_names_it": True, "ident": "shows_none",
                                                      "decided_by": "motor_lag", "agreement": "disagrees"}}})
-    assert lines[-1] == "  motor_lag: gap names it; the dynamics shows none: disagrees"
+    assert lines[-1] == "  motor_lag: gap names it; the dynamics show none: disagrees"

@@ -2,7 +2,7 @@
 
 gap names timing effects (``actuator_delay``, ``motor_lag``) from the translational and rotational residuals;
 ident (px4mix.ident.evidence) fits the rate plant's delay and motor time constant with calibrated 95 % intervals.
-Here they meet: per timing effect, whether ident sees more delay (or lag) than gap's nominal model has, and whether
+Here they meet: per timing effect, whether ident sees more delay, or a motor lag other than the nominal one, and whether
 that agrees with gap naming the effect. The nominal delay is gap's own timing alignment (the stamping shift it
 treats as part of the nominal; an actuator delay is reported whole, that shift included), the nominal motor time
 constant gap's ``motor_tau_s``. Roll and pitch only: yaw's moment is too weak in most flights to split the lag.
@@ -20,8 +20,13 @@ TIMING_EFFECTS = ("actuator_delay", "motor_lag")
 AXES = ("roll", "pitch")
 
 
+# which ident verdicts show the effect: a delay beyond the nominal timing; a motor time constant off the nominal
+# either way (gap's motor_lag is "a tau instead of the nominal one", slower or faster)
+SHOWN_BY = {"actuator_delay": ("more",), "motor_lag": ("more", "less"), "lag": ("more", "less")}
+
+
 def _ident_status(per_axis: dict, effect: str) -> tuple[str, str]:
-    """(shows_more | shows_none | cannot_tell, which ident quantity decided) over the axes."""
+    """(shows_it | shows_none | cannot_tell, which ident quantity decided) over the axes."""
     told = {ax: v[effect]["verdict"] for ax, v in per_axis.items() if v[effect]["verdict"] != "cannot_tell"}
     what = effect
     if not told:  # delay and tau not split: only their sum speaks
@@ -29,7 +34,7 @@ def _ident_status(per_axis: dict, effect: str) -> tuple[str, str]:
         what = "lag"
     if not told:
         return "cannot_tell", what
-    return ("shows_more" if "more" in told.values() else "shows_none"), what
+    return ("shows_it" if any(v in SHOWN_BY[what] for v in told.values()) else "shows_none"), what
 
 
 def timing_evidence(flog: FlightLog, result: dict, axes: tuple[str, ...] = AXES) -> dict:
@@ -48,7 +53,7 @@ def timing_evidence(flog: FlightLog, result: dict, axes: tuple[str, ...] = AXES)
         status, what = _ident_status(per_axis, effect)
         gap_names = effect in named
         agreement = "cannot_tell" if status == "cannot_tell" else \
-            "agrees" if (status == "shows_more") == gap_names else "disagrees"
+            "agrees" if (status == "shows_it") == gap_names else "disagrees"
         effects[effect] = {"gap_names_it": gap_names, "ident": status, "decided_by": what, "agreement": agreement,
                            "per_axis": {ax: v[what if what == "lag" else effect] for ax, v in per_axis.items()}}
     return {"schema": SCHEMA, "nominal_tau_s": tau_s, "nominal_delay_s": delay_s, "effects": effects,
@@ -61,7 +66,7 @@ def summary_lines(evidence: dict) -> list[str]:
     lines += [f"    {text}" for text in evidence["axes"].values()]
     for effect, e in evidence["effects"].items():
         said = "gap names it" if e["gap_names_it"] else "gap does not name it"
-        shown = {"shows_more": "shows more", "shows_none": "shows none", "cannot_tell": "cannot tell"}[e["ident"]]
+        shown = {"shows_it": "show it", "shows_none": "show none", "cannot_tell": "cannot tell"}[e["ident"]]
         via = " (from delay + tau)" if e["decided_by"] == "lag" else ""
         lines.append(f"  {effect}: {said}; the dynamics {shown}{via}: {e['agreement'].replace('_', ' ')}")
     return lines
