@@ -35,6 +35,7 @@ def _refused(capsys, argv: list[str], code: int, *needles: str) -> str:
     (["ident", "LOG", "--rate", "5000"], 6, ["--rate 5000.0", "1..1000 Hz"]),
     (["sim", "--out", "OUT"], 6, ["needs a SCENARIO"]),
     (["sim", "hover", "--vehicle", "sih_quadx", "--out", "OUT"], 6, ["--vehicle goes with --replay"]),
+    (["sim", "hover", "--mapping", "acsl", "--out", "OUT"], 6, ["--mapping goes with --replay"]),
     (["sim", "hover", "--duration", "-1", "--out", "OUT"], 6, ["--duration -1.0", "> 0 s"]),
     (["sim", "hover", "--mixer", "no_such_dir", "--out", "OUT"], 6, ["--mixer no_such_dir", "neither 'px4'"]),
 ])

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import sys
 
+from px4mix.commands import add_mapping_option
+
 MODEL_CHOICES = {"arx": ("arx",), "armax": ("armax",), "narx": ("narx_poly", "narx_net"),
                  "all": ("arx", "armax", "narx_poly", "narx_net")}
 
@@ -36,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--params", metavar="FILE", help="write suggested rate-loop gains as a QGroundControl .params "
                    "snippet (never applied)")
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout instead of the summary")
-    p.add_argument("--mapping", help="column mapping for CSV/text logs (bundled name, e.g. acsl, or a .toml)")
+    add_mapping_option(p)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 

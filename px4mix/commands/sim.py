@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from px4mix.commands import add_mapping_option
 from px4mix.errors import ConfigError
 
 
@@ -23,6 +24,7 @@ def register(sub) -> None:
     p.add_argument("--replay", metavar="LOG", help="fly LOG's own mission (setpoints, on its clock) instead of a "
                    "scenario; writes the ULog and an overlay report (<out>.replay/replay.html)")
     p.add_argument("--vehicle", help="with --replay: preset, .params, .toml or .ulg (default: the log's parameters)")
+    add_mapping_option(p)
     p.set_defaults(func=run_sim)
 
     b = sub.add_parser("sim-batch", help="simulate many randomised flights across worker processes")
@@ -59,6 +61,8 @@ def _mixer(spec: str, vehicle):
 def run_sim(args) -> int:
     if args.replay:
         return _run_replay(args)
+    if args.mapping:
+        raise ConfigError("--mapping goes with --replay LOG (a scenario reads no log)")
     if not args.scenario:
         raise ConfigError("sim needs a SCENARIO (or --replay LOG)")
     if args.vehicle:
@@ -139,7 +143,7 @@ def _run_replay(args) -> int:
 
     if args.scenario:
         raise ConfigError("give either a SCENARIO or --replay LOG, not both")
-    real = read_log(args.replay)
+    real = read_log(args.replay, mapping=args.mapping)
     vehicle = load_vehicle(args.vehicle) if args.vehicle else None
     res, plan = replay(real, vehicle, seed=args.seed or 0, effects=parse_effects(args.effects))
     paths = write_outputs(res, args.out, tlog_path=args.tlog)
