@@ -53,7 +53,8 @@ def parse_result(r: dict) -> dict:
         name = a.get("effect") or a.get("name")
         if name not in NON_EFFECTS:
             reported.append({"effect": name, "motor": motor_of(a), "onset_s": onset_of(name, a),
-                             "share": a.get("share"), "primary": False})
+                             "share": a.get("share"), "primary": False,
+                             "ambiguous_with": list(a.get("ambiguous_with") or [])})
     shrink = r.get("shrink") or {}
     return {"primary": primary if primary is not None else "none", "motor": motor_of(v),
             "confidence": float(v.get("confidence") or 0.0), "reported": reported,
@@ -75,6 +76,9 @@ def score_flight(truth: list[dict], parsed: dict) -> dict:
     else:
         top1 = parsed["primary"] != "ambiguous" and prim is not None and any(_match(t, prim) for t in truth)
     found = [any(_match(t, x) for x in rep) for t in truth]
+    # ... or named as the alternative of a member flagged ambiguous (thrust scale / mass change the log cannot
+    # tell apart): reported beside the strict count, never instead of it
+    found_amb = [f or any(t["name"] in x.get("ambiguous_with", []) for x in rep) for f, t in zip(found, truth)]
     onset_err = []
     for t in truth:
         if t.get("onset_s") is None:
@@ -82,7 +86,7 @@ def score_flight(truth: list[dict], parsed: dict) -> dict:
         hit = next((x for x in rep if _match(t, x)), None)
         onset_err.append(None if hit is None or hit["onset_s"] is None else abs(hit["onset_s"] - t["onset_s"]))
     fp = [x["effect"] for x in rep if not any(_match(t, x) for t in truth)]
-    return {"top1": bool(top1), "found": found, "onset_err_s": onset_err, "false_effects": fp}
+    return {"top1": bool(top1), "found": found, "found_or_ambiguous": found_amb, "onset_err_s": onset_err, "false_effects": fp}
 
 
 def calibration(conf: list[float], correct: list[bool], n_bins: int = 10) -> tuple[list[dict], float | None]:
@@ -139,6 +143,8 @@ def summarise(rows: list[dict], library: set[str]) -> dict:
         "top1_pairs_primary_in_truth": mean([r["score"]["top1"] for r in pairs]),
         "recall_true_effects": mean(all_true),
         "pairs_both_found": mean([all(r["score"]["found"]) for r in pairs]),
+        "pairs_both_found_or_ambiguous": mean([all(r["score"].get("found_or_ambiguous", r["score"]["found"]))
+                                               for r in pairs]),
         "none_false_positive_rate": mean([not r["score"]["top1"] for r in none]),
         "onset_found": len([e for e in errs if e is not None]), "onset_total": len(errs),
         "onset_mean_abs_err_s": mean(errs), "onset_within_0p5": mean([e is not None and e <= 0.5 for e in errs]),
@@ -180,6 +186,8 @@ def markdown(s: dict, generator: str, header: str = "") -> str:
              f"| top-1, faults with an onset | {_f(s['top1_onset'], True)} | |",
              f"| pairs: primary is one of the two | {_f(s['top1_pairs_primary_in_truth'], True)} | |",
              f"| pairs: both effects reported | {_f(s['pairs_both_found'], True)} | >= {T['pairs_both']:.0%} |",
+             f"| pairs: both reported, or one as a flagged ambiguous alternative | "
+             f"{_f(s.get('pairs_both_found_or_ambiguous'), True)} | |",
              f"| recall of every true effect | {_f(s['recall_true_effects'], True)} | |",
              f"| `none` false positives | {_f(s['none_false_positive_rate'], True)} | <= {T['none_fp']:.0%} |",
              f"| onset found / within 0.5 s / mean error | {s['onset_found']}/{s['onset_total']} / "

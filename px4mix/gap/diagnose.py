@@ -19,7 +19,8 @@ from px4mix.gap.regimes import where as where_gap
 from px4mix.gap.residuals import CHANNELS, prepare
 from px4mix.gap.confidence import apply_confidence
 from px4mix.gap.multi import SetFit, forward_select
-from px4mix.gap.select import EffectScore, Prepared, VerdictRule, decide, prepare_stats, residual_checks, score_effects
+from px4mix.gap.select import (SEPARATING_MANOEUVRES, EffectScore, Prepared, VerdictRule, decide, prepare_stats,
+                              residual_checks, score_effects)
 from px4mix.gap.shrink import shrink as shrink_gap
 from px4mix.vehicle import VehicleDescription, load_vehicle, vehicle_from_params
 
@@ -213,6 +214,9 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
                     "note": "no effect added (verdict none)"}
         verdict.update({"also": [], "onset_s": None, "rotor_index": None, "share": None, "share_ci": None})
     apply_confidence(verdict, shrink_d, scores, info)
+    if verdict.get("kind") == "effect" and verdict["effect"] in SCALE_PAIR and any(
+            m["effect"] == verdict["effect"] and m.get("ambiguous_with") for m in verdict.get("members", [])):
+        verdict["confidence"] = min(verdict["confidence"], SCALE_AMBIGUOUS_CONFIDENCE)
     members = {m["effect"]: m for m in verdict.pop("members", [])}
     where_d = where_gap(data, model)
     effects = [effect_entry(prep, s, members.get(s.name.value)) for s in scores]
@@ -254,6 +258,10 @@ def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[Eff
                         "params": params, "param_intervals": pci, "onset_s": c.onset_s, "onset_ci": c.onset_ci,
                         "summary": describe_params(m.name, params, pci, onset)})
     members.sort(key=lambda d: -d["share"])
+    _mark_scale_ambiguity(verdict, members, fit.scale_test)
+    for h in fit.history:
+        if h.get("replaces"):
+            verdict["reason"] += f"; {h['candidate']} replaces {h['replaces']}: {h['reason']}"
     verdict["members"] = members
     p = members[0]
     if verdict["kind"] == "effect":
@@ -270,6 +278,31 @@ def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[Eff
                         "onset_s": m["onset_s"], "keep_freq": m["keep_freq"], "summary": m["summary"]}
                        for m in (members[1:] if verdict["kind"] == "effect" else
                                  [x for x in members if x["effect"] not in verdict.get("ambiguous_with", [])])]
+    for a, m in zip(verdict["also"], members[1:] if verdict["kind"] == "effect" else []):
+        if m.get("ambiguous_with"):
+            a.update({"ambiguous_with": m["ambiguous_with"], "separating_manoeuvre": m["separating_manoeuvre"]})
+
+
+SCALE_PAIR = ("thrust_scale", "mass_change")
+SCALE_AMBIGUOUS_CONFIDENCE = 0.5  # a primary that may as well be the other scale: at most a coin's worth
+
+
+def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None) -> None:
+    """Flag a thrust scale or mass change that the log's moments cannot tell from the other (multi.scale_authority):
+    the member names the better force-channel fit, ``ambiguous_with`` the other, with the separating manoeuvre."""
+    verdict["scale_test"] = test
+    if test is None or test["separable"]:
+        return
+    for m in members:
+        if m["effect"] in SCALE_PAIR:
+            other = SCALE_PAIR[1 - SCALE_PAIR.index(m["effect"])]
+            m["ambiguous_with"] = [other]
+            m["separating_manoeuvre"] = SEPARATING_MANOEUVRES[frozenset(SCALE_PAIR)]
+            verdict["reason"] += (
+                f"; {m['effect']} or {other}: not separable on this log (the moment channels keep "
+                f"{test['moment_rest_over_noise_power']:.0f} noise powers the set does not explain, moment/force "
+                f"scale {test['moment_over_force']:.2f}; 1 = thrust error, 0 = mass change); to separate: "
+                f"{m['separating_manoeuvre']}")
 
 
 def _int(x):

@@ -45,6 +45,12 @@ class SelectionRule:
     # fifth (16-23 % on A/B)
     min_gain_over_noise: float = 6.0
     min_share_of_excess: float = 0.5
+    # thrust scale vs mass change (scale_authority): the moment channels tell them apart only when what the set
+    # leaves there is near the noise. RotorPy A/B (session 4): separable flights (single thrust scales and
+    # payloads, a thrust scale next to a CoM offset) left 0.2-16 noise powers per sample in the moment channels,
+    # with a moment/force scale ratio of 1.00 +- 0.01 (thrust) and 0.00 (mass); next to a 120-150 ms motor lag
+    # the lag's misfit leaves 97-278 and biases the ratio to -0.06 and 0.33 (truth 1): not separable
+    max_moment_rest_for_scale: float = 40.0
 
 
 @dataclass
@@ -82,16 +88,77 @@ class JointStats:
         return self.s - 2 * self.h @ theta + np.einsum("bij,i,j->b", self.G, theta, theta)
 
 
+# Effects that scale the rotor thrust (all channels) or the rotor specific force (force channels only), and the
+# effects that change the thrust's timing (a lag, a delay: a fixed offset T_timed - T_nom on the thrust's
+# channels). With both in a set, the scale acts on the timed thrust: its column is eps * T_timed, not
+# eps * T_nom (the offset's scaled copy is added to the column). Without it a thrust scale next to a 130 ms
+# motor lag scaled the unlagged moments, which the data contradict, and a mass change (force channels only)
+# took its place (RotorPy tuning suites A and B, session 4: motor_lag + thrust_scale -> motor_lag + mass_change).
+# Subsets of a set (Shapley shares) keep the timed column: second order (eps times the timing's correction).
+SCALES_THRUST = {EffectName.THRUST_SCALE: slice(0, 6), EffectName.MASS_CHANGE: slice(0, 3)}
+TIMES_THRUST = (EffectName.MOTOR_LAG, EffectName.ACTUATOR_DELAY)
+
+
+def _timing_offset(prep: Prepared, members: list[Member], raw: bool = False) -> np.ndarray | None:
+    """The offset (filtered and weighted, or ``raw``) of the set's thrust-timing member, if it has one."""
+    for m in members:
+        if m.name in TIMES_THRUST:
+            c = prep.cands[m.name][m.cand]
+            return c.offset if raw else prep.filtered[m.name][m.cand][1]
+    return None
+
+
+def _timed_column(prep: Prepared, m: Member, X: np.ndarray, timing: np.ndarray | None) -> np.ndarray:
+    """A thrust-scaling member's column on the timed thrust (SCALES_THRUST); others unchanged."""
+    c = prep.cands[m.name][m.cand]
+    if timing is None or m.name not in SCALES_THRUST or c.onset_s is not None or c.X.shape[2] != 1:
+        return X
+    X = X.copy()
+    X[:, SCALES_THRUST[m.name], 0] += timing[:, SCALES_THRUST[m.name]]
+    return X
+
+
+def own_channels(prep: Prepared, m: Member) -> np.ndarray:
+    """(6,) bool: the residual channels a member's columns (or fixed part) act on."""
+    Xf, of = prep.filtered[m.name][m.cand]
+    e = np.zeros(prep.y.shape[1])
+    if Xf is not None:
+        e += np.einsum("nck,nck->c", Xf, Xf)
+    if of is not None:
+        e += np.einsum("nc,nc->c", of, of)
+    return e > 1e-9 * max(float(e.max()), 1e-300)
+
+
+def channel_fraction(prep: Prepared, members: list[Member], theta: np.ndarray, channels: np.ndarray) -> float:
+    """Fraction of the set's (in-sample) residual SSE that lies in ``channels``."""
+    # theta laid out as joint_stats lays out its columns: each member's free columns, then its fixed part
+    timing = _timing_offset(prep, members)
+    pred = np.zeros_like(prep.y)
+    k = 0
+    for m in members:
+        Xf, of = prep.filtered[m.name][m.cand]
+        nk = prep.cands[m.name][m.cand].X.shape[2]
+        if nk:
+            pred += np.einsum("nck,k->nc", _timed_column(prep, m, Xf, timing), theta[k:k + nk])
+            k += nk
+        if of is not None:
+            pred += of * theta[k]
+            k += 1
+    r2 = np.sum((prep.y - pred) ** 2, axis=0)
+    return float(r2[channels].sum() / max(r2.sum(), 1e-300))
+
+
 def joint_stats(prep: Prepared, members: list[Member]) -> JointStats:
     starts = np.flatnonzero(np.r_[True, np.diff(prep.block_of_row) != 0])
     parts, cols, fixed, sign = [], [], [], []
     k = 0
+    timing = _timing_offset(prep, members)
     for m in members:
         c = prep.cands[m.name][m.cand]
         Xf, of = prep.filtered[m.name][m.cand]
         nk = c.X.shape[2]
         if nk:
-            parts.append(Xf)
+            parts.append(_timed_column(prep, m, Xf, timing))
             cols.append(np.arange(k, k + nk))
             sign += list(c.sign)
             k += nk
@@ -137,6 +204,7 @@ class SetFit:
     params: list[dict] = field(default_factory=list)
     param_ci: list[dict] = field(default_factory=list)
     history: list[dict] = field(default_factory=list)
+    scale_test: dict | None = None  # scale_authority's measurement when a thrust scale or mass change is in
 
     @property
     def members(self) -> list[Member]:
@@ -152,11 +220,15 @@ class SetFit:
         corr = np.zeros((data.n, 6))
         mask = np.zeros(data.n, dtype=bool)
         blocks = np.unique(data.block[prep.rows])
+        timing = _timing_offset(prep, self.members, raw=True)
         for f, th in zip(folds(prep.n_blocks, len(self.fold_thetas)), self.fold_thetas):
             rows = np.isin(data.block, blocks[f])
             pred = np.zeros((data.n, 6))
             for i, m in enumerate(self.members):
-                pred += prep.cands[m.name][m.cand].predict(self.member_theta(i, th))
+                c = prep.cands[m.name][m.cand]
+                Xt = _timed_column(prep, m, c.X, timing)
+                pred += (c.offset if c.offset is not None else 0.0) + (
+                    np.einsum("nck,k->nc", Xt, self.member_theta(i, th)) if Xt.shape[2] else 0.0)
             corr[rows] = pred[rows]
             mask |= rows
         return corr, mask
@@ -219,14 +291,21 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         d = cur - t
         pos = float(np.mean([w @ d > 0 for w in boots]))
         over_noise = gain / (n * noise_floor ** 2) if noise_floor else float("inf")
-        excess = cur.sum() - n * noise_floor ** 2 if noise_floor else cur.sum()
+        # the rest and its excess over the noise in the channels the new effect acts on (a frame drag: the
+        # force channels), not in all six: a CoM offset's moment misfit (100+ noise powers in wdot) otherwise
+        # hides a frame drag that takes 80 % of the force channels' excess (RotorPy tuning suite A, session 4)
+        own = own_channels(prep, trial[-1])
+        rest_own = cur.sum() * channel_fraction(prep, members, js.fit(np.ones(nb)), own)
+        excess = rest_own - own.sum() * len(prep.rows) * noise_floor ** 2 if noise_floor else rest_own
         share_excess = gain / excess if excess > 0 else float("inf")
-        ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * cur.sum()
+        ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * rest_own
               and pos >= rule.min_boot_positive
               and (over_noise >= rule.min_gain_over_noise or share_excess >= rule.min_share_of_excess)
               and bic(jt, n_params(trial)) < bic(js, n_params(members)))
         history.append({"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
-                        "gain_of_rest": gain / max(cur.sum(), 1e-300), "boot_positive": pos,
+                        "gain_of_rest": gain / max(cur.sum(), 1e-300),
+                        "gain_of_rest_in_its_channels": gain / max(rest_own, 1e-300),
+                        "its_channels": [int(i) for i in np.flatnonzero(own)], "boot_positive": pos,
                         "gain_over_noise_power": over_noise if noise_floor else None,
                         "rest_over_noise_power": cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
                         "share_of_excess_over_noise": share_excess if np.isfinite(share_excess) else None,
@@ -234,7 +313,33 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         if not ok:
             break
         members, js, cur, cur_fits = trial, jt, t, fits
-    out = SetFit(js, js.fit(np.ones(nb)), cur_fits, cur, history=history)
+    test = scale_authority(prep, members, boots, noise_floor, rule)
+    if test is not None and not test["separable"] and sum(m.name in SCALES_THRUST for m in members) > 1:
+        # thrust scale and mass change both in, while the moments cannot tell them apart: one force-channel
+        # scale (the first taken), flagged ambiguous in the verdict
+        drop = [m for m in members if m.name in SCALES_THRUST][1]
+        members = [m for m in members if m is not drop]
+        js = joint_stats(prep, members)
+        cur, cur_fits = cv_sse(prep, js)
+        history.append({"candidate": drop.name.value, "accepted": False, "dropped": True,
+                        "reason": "thrust scale and mass change not separable on this log (moment channels)"})
+        test = scale_authority(prep, members, boots, noise_floor, rule)
+    if test is not None and test["separable"]:
+        # the moments name the scale: a member of the other name (fitted on the force channels alone, or with
+        # the unlagged moments) is replaced by the one they name, throughout-candidates only (onset forms differ)
+        wrong = [m for m in members if m.name in SCALES_THRUST and m.name.value != test["says"]
+                 and prep.cands[m.name][m.cand].onset_s is None]
+        right = EffectName(test["says"])
+        if wrong and right not in {m.name for m in members} and right in prep.cands:
+            ci = next((i for i, c in enumerate(prep.cands[right]) if c.onset_s is None), None)
+            if ci is not None:
+                members = [Member(right, ci) if m is wrong[0] else m for m in members]
+                js = joint_stats(prep, members)
+                cur, cur_fits = cv_sse(prep, js)
+                history.append({"candidate": right.value, "accepted": True, "replaces": wrong[0].name.value,
+                                "reason": f"the moment channels scale by {test['moment_over_force']:.2f} of the "
+                                          f"force channels (1 = thrust error, 0 = mass change)"})
+    out = SetFit(js, js.fit(np.ones(nb)), cur_fits, cur, history=history, scale_test=test)
     _shares(prep, out, boots)
     _member_params(prep, out, boots, n_eff, n)
     return out
@@ -295,3 +400,57 @@ def _member_params(prep: Prepared, fit: SetFit, boots: list[np.ndarray], n_eff: 
                                                                      float(np.percentile(v, 97.5))]}
                              for key, v in samples[i].items()})
     fit.keep_freq = [float(x / len(boots)) for x in keep]
+
+
+def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarray], noise_floor: float | None,
+                    rule: SelectionRule = SelectionRule()) -> dict | None:
+    """Thrust scale or mass change? A thrust error scales the rotors' moment authority (angular acceleration per
+    command) as well as the specific force; a mass change (payload at the centre of mass) only the specific force.
+    With the set's other members in, fit the thrust's column split in two, a force-channel scale eps_f and a
+    moment-channel scale eps_m: eps_m / eps_f is 1 for a thrust error, 0 for a mass change. The ratio is
+    trusted only when the moment channels' rest is within ``max_moment_rest_for_scale`` white-noise powers per
+    sample (else the other members' misfit there biases it: not separable). None when no scale is in the set."""
+    scales = [m for m in members if m.name in SCALES_THRUST]
+    if not scales or EffectName.THRUST_SCALE not in prep.filtered or not noise_floor:
+        return None
+    others = [m for m in members if m.name not in SCALES_THRUST]
+    on = next((prep.cands[m.name][m.cand].onset_s for m in scales), None)
+    base = next((i for i, c in enumerate(prep.cands[EffectName.THRUST_SCALE]) if c.onset_s == on), 0)
+    Xts = _timed_column(prep, Member(EffectName.THRUST_SCALE, base), prep.filtered[EffectName.THRUST_SCALE][base][0],
+                        _timing_offset(prep, others))[:, :, 0]
+    y = prep.y.copy()
+    cols = []
+    for m in others:
+        Xf, of = prep.filtered[m.name][m.cand]
+        if of is not None:
+            y = y - of
+        if Xf is not None:
+            cols += [Xf[:, :, k] for k in range(Xf.shape[2])]
+    F, M = Xts.copy(), Xts.copy()
+    F[:, 3:] = 0.0
+    M[:, :3] = 0.0
+    Z = np.stack(cols + [F, M], axis=2)
+    starts = np.flatnonzero(np.r_[True, np.diff(prep.block_of_row) != 0])
+    G = np.add.reduceat(np.einsum("nci,ncj->nij", Z, Z), starts, axis=0)
+    h = np.add.reduceat(np.einsum("nci,nc->ni", Z, y), starts, axis=0)
+
+    def fit(w):
+        return np.linalg.lstsq(np.einsum("b,bij->ij", w, G), w @ h, rcond=None)[0][-2:]
+
+    eps_f, eps_m = fit(np.ones(prep.n_blocks))
+    th = np.linalg.lstsq(G.sum(0), h.sum(0), rcond=None)[0]
+    rest = y - np.einsum("nck,k->nc", Z, th)
+    moment_rest = float(np.mean(rest[:, 3:] ** 2) / noise_floor ** 2)
+    ratios = []
+    for w in boots:
+        ef, em = fit(w)
+        ratios.append(em / ef if abs(ef) > 1e-12 else np.nan)
+    ratio = float(eps_m / eps_f) if abs(eps_f) > 1e-12 else float("nan")
+    lo, hi = (float(x) for x in np.nanpercentile(ratios, [2.5, 97.5])) if np.isfinite(ratios).any() else (np.nan,) * 2
+    separable = bool(moment_rest <= rule.max_moment_rest_for_scale and np.isfinite(lo))
+    says = None
+    if separable:
+        says = ("thrust_scale" if lo > 0.5 else "mass_change" if hi < 0.5 else None)
+    return {"eps_force": float(eps_f), "eps_moment": float(eps_m), "moment_over_force": ratio,
+            "moment_over_force_ci95": [lo, hi], "moment_rest_over_noise_power": moment_rest,
+            "separable": separable and says is not None, "says": says}

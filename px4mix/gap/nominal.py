@@ -413,7 +413,7 @@ def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: l
                 "the quasi-static moment balance the effects are tested on does not depend on it",))
         else:
             gains = np.ones(3)
-            parts = []
+            parts, kept = [], []
             for d in dyn:
                 T = model.rotor_thrust_n(d.u, d.dt_s)
                 x_all = d.lp(T @ model.thrust_jacobian.T)
@@ -427,9 +427,13 @@ def identify_missing_multi(model: NominalModel, sets: list[IdentSet], missing: l
                     gains[ax] = g
                     ident.append(Identified(f"thrust-to-angular-acceleration gain {'xyz'[ax]} (1/inertia ratio)", g,
                                             std, "least squares of angular acceleration on rotor moments", r2))
-                else:
-                    log.info("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
+                else:  # detail for the nominal's notes, not a line every `inspect` user reads
+                    log.debug("inertia axis %s not identifiable from this log (r2 %.2f)", "xyz"[ax], r2)
+                    kept.append(f"{'xyz'[ax]} (r2 {r2:.2f})")
             model = replace(model, moment_gain=gains)
+            if kept:
+                model = replace(model, assumed=model.assumed + (
+                    "inertia: PX4 defaults kept on axis " + ", ".join(kept) + ": not identifiable from this log",))
     if "angular_drag" in missing and not any(not d.interval_means for d in sets):
         model = replace(model, drag_angular_nm_per_radps=0.0, assumed=model.assumed + (
             "no angular drag: not identifiable from interval means (the mean body rate is ~0)",))
