@@ -18,7 +18,7 @@ from px4mix.gap.segments import GapMode, gap_plan
 from px4mix.gap.regimes import where as where_gap
 from px4mix.gap.residuals import CHANNELS, prepare
 from px4mix.gap.confidence import apply_confidence
-from px4mix.gap.multi import SetFit, forward_select
+from px4mix.gap.multi import SelectionRule, SetFit, forward_select
 from px4mix.gap.select import (SEPARATING_MANOEUVRES, EffectScore, Prepared, VerdictRule, decide, prepare_stats,
                               residual_checks, score_effects)
 from px4mix.gap.shrink import shrink as shrink_gap
@@ -284,6 +284,7 @@ def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[Eff
 
 
 SCALE_PAIR = ("thrust_scale", "mass_change")
+MOMENT_GATE = SelectionRule().max_moment_rest_for_scale
 SCALE_AMBIGUOUS_CONFIDENCE = 0.5  # a primary that may as well be the other scale: at most a coin's worth
 
 
@@ -298,10 +299,13 @@ def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None)
             other = SCALE_PAIR[1 - SCALE_PAIR.index(m["effect"])]
             m["ambiguous_with"] = [other]
             m["separating_manoeuvre"] = SEPARATING_MANOEUVRES[frozenset(SCALE_PAIR)]
+            why = ("the moment channels are not in this log" if not test["moments_logged"] else
+                   f"the moment channels keep {test['moment_rest_over_noise_power']:.0f} noise powers the set does "
+                   f"not explain" if test["timing_member"] and test["moment_rest_over_noise_power"] > MOMENT_GATE else
+                   f"moment/force scale CI {test['moment_over_force_ci95'][0]:.2f}..{test['moment_over_force_ci95'][1]:.2f}")
             verdict["reason"] += (
-                f"; {m['effect']} or {other}: not separable on this log (the moment channels keep "
-                f"{test['moment_rest_over_noise_power']:.0f} noise powers the set does not explain, moment/force "
-                f"scale {test['moment_over_force']:.2f}; 1 = thrust error, 0 = mass change); to separate: "
+                f"; {m['effect']} or {other}: not separable on this log ({why}; moment/force scale "
+                f"{test['moment_over_force']:.2f}, 1 = thrust error, 0 = mass change); to separate: "
                 f"{m['separating_manoeuvre']}")
 
 

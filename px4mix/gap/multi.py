@@ -408,8 +408,9 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
     command) as well as the specific force; a mass change (payload at the centre of mass) only the specific force.
     With the set's other members in, fit the thrust's column split in two, a force-channel scale eps_f and a
     moment-channel scale eps_m: eps_m / eps_f is 1 for a thrust error, 0 for a mass change. The ratio is
-    trusted only when the moment channels' rest is within ``max_moment_rest_for_scale`` white-noise powers per
-    sample (else the other members' misfit there biases it: not separable). None when no scale is in the set."""
+    trusted when the moment channels are logged, its bootstrap interval lies on one side of 0.5, and, with a lag
+    or delay in the set, the moment channels' rest is within ``max_moment_rest_for_scale`` white-noise powers
+    per sample (else that member's misfit there biases it: not separable). None when no scale is in the set."""
     scales = [m for m in members if m.name in SCALES_THRUST]
     if not scales or EffectName.THRUST_SCALE not in prep.filtered or not noise_floor:
         return None
@@ -441,16 +442,26 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
     th = np.linalg.lstsq(G.sum(0), h.sum(0), rcond=None)[0]
     rest = y - np.einsum("nck,k->nc", Z, th)
     moment_rest = float(np.mean(rest[:, 3:] ** 2) / noise_floor ** 2)
+    # what a thrust error of the force channels' size would put in the moment channels, against their rest
+    signal_over_rest = float(eps_f ** 2 * np.sum(M ** 2) / max(float(np.sum(rest[:, 3:] ** 2)), 1e-300))
     ratios = []
     for w in boots:
         ef, em = fit(w)
         ratios.append(em / ef if abs(ef) > 1e-12 else np.nan)
     ratio = float(eps_m / eps_f) if abs(eps_f) > 1e-12 else float("nan")
     lo, hi = (float(x) for x in np.nanpercentile(ratios, [2.5, 97.5])) if np.isfinite(ratios).any() else (np.nan,) * 2
-    separable = bool(moment_rest <= rule.max_moment_rest_for_scale and np.isfinite(lo))
+    # the bias comes from a timing member's misfit, which lives in the moments as the column does; without one,
+    # what the moments keep (default-profile interval means: 230-480 noise powers on A/B) is not correlated
+    # with the column, and the bootstrap interval carries it (ratio 1.07, CI 1.00..1.12; 0.93, 0.59..1.22)
+    timed = any(m.name in TIMES_THRUST for m in others)
+    measurable = float(np.sum(M ** 2)) > 1e-6 * float(np.sum(F ** 2))  # the moment channels are in the log
+    separable = bool(measurable and np.isfinite(lo)
+                     and (moment_rest <= rule.max_moment_rest_for_scale or not timed))
     says = None
     if separable:
         says = ("thrust_scale" if lo > 0.5 else "mass_change" if hi < 0.5 else None)
     return {"eps_force": float(eps_f), "eps_moment": float(eps_m), "moment_over_force": ratio,
             "moment_over_force_ci95": [lo, hi], "moment_rest_over_noise_power": moment_rest,
+            "moment_signal_over_rest": signal_over_rest,
+            "moments_logged": measurable, "timing_member": timed,
             "separable": separable and says is not None, "says": says}
