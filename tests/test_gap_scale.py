@@ -105,7 +105,11 @@ def test_a_secondary_is_judged_in_the_channels_it_acts_on():
     assert own_channels(prep, fd).tolist() == [True, True, True, False, False, False]
     assert own_channels(prep, fit.members[0]).tolist()[3:] == [True, True, False]  # roll, pitch: r x F_z
     step = next(h for h in r["selection"]["forward"] if h.get("candidate") == "frame_drag")
-    assert step["its_channels"] == [0, 1, 2] and step["accepted"]
+    assert step["judged_in_channels"] == [0, 1, 2] and step["accepted"]
+    # a newcomer acting where a member already acts (after the frame drag, anything on the force channels or,
+    # like the CoM offset, on roll/pitch) may only refine that member's law: judged on the whole rest
+    later = [h for h in r["selection"]["forward"][2:] if "judged_in_channels" in h]
+    assert later and all(h["judged_in_channels"] == [0, 1, 2, 3, 4, 5] for h in later)
     # the rest in the force channels is a part of the whole rest: its gain share there is the larger one
     assert step["gain_of_rest_in_its_channels"] >= step["gain_of_rest"]
     js = joint_stats(prep, fit.members[:1])

@@ -292,9 +292,17 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         pos = float(np.mean([w @ d > 0 for w in boots]))
         over_noise = gain / (n * noise_floor ** 2) if noise_floor else float("inf")
         # the rest and its excess over the noise in the channels the new effect acts on (a frame drag: the
-        # force channels), not in all six: a CoM offset's moment misfit (100+ noise powers in wdot) otherwise
-        # hides a frame drag that takes 80 % of the force channels' excess (RotorPy tuning suite A, session 4)
+        # force channels), not in all six, when no member of the set acts there: a CoM offset's moment misfit
+        # (166 noise powers in wdot) otherwise hides a frame drag that takes 75 % of the force channels' rest
+        # (RotorPy tuning suite A, session 4). Where a member already acts (a frame drag after a rotor drag),
+        # the newcomer may only be refining that member's law: judged on the whole rest, as before (B: a false
+        # frame drag after battery_sag + rotor_drag takes all of the force channels' small excess)
         own = own_channels(prep, trial[-1])
+        served = np.zeros_like(own)
+        for m in members:
+            served |= own_channels(prep, m)
+        if (own & served).any():
+            own = np.ones_like(own)
         rest_own = cur.sum() * channel_fraction(prep, members, js.fit(np.ones(nb)), own)
         excess = rest_own - own.sum() * len(prep.rows) * noise_floor ** 2 if noise_floor else rest_own
         share_excess = gain / excess if excess > 0 else float("inf")
@@ -305,7 +313,7 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         history.append({"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
                         "gain_of_rest": gain / max(cur.sum(), 1e-300),
                         "gain_of_rest_in_its_channels": gain / max(rest_own, 1e-300),
-                        "its_channels": [int(i) for i in np.flatnonzero(own)], "boot_positive": pos,
+                        "judged_in_channels": [int(i) for i in np.flatnonzero(own)], "boot_positive": pos,
                         "gain_over_noise_power": over_noise if noise_floor else None,
                         "rest_over_noise_power": cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
                         "share_of_excess_over_noise": share_excess if np.isfinite(share_excess) else None,
