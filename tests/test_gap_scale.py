@@ -132,3 +132,16 @@ def test_inertia_not_identifiable_is_a_note_not_an_info_line(shared_logs, caplog
             inspect_log(flog)
     inertia = [r for r in caplog.records if "inertia axis" in r.getMessage()]
     assert len(inertia) == 3 and all(r.levelno == logging.DEBUG for r in inertia)
+
+
+def test_the_text_output_names_the_alternative_of_an_ambiguous_secondary(capsys):
+    from px4mix.commands.gap import _print_result
+
+    also = {"effect": "mass_change", "summary": "mass 1.054 kg", "share": 0.069, "share_ci": [0.055, 0.075],
+            "ambiguous_with": ["thrust_scale"]}
+    _print_result({"verdict": {"effect": "motor_lag", "confidence": 0.98, "motor": None, "share": 0.92,
+                               "also": [also, {**also, "effect": "wind", "ambiguous_with": []}], "reason": "r"},
+                   "effects": [], "shrink": {}})
+    out = capsys.readouterr().out
+    assert "also mass_change (or thrust_scale: not separable on this log): mass 1.054 kg" in out
+    assert "also wind: mass" in out

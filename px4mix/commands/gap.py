@@ -42,7 +42,8 @@ def _print_result(result: dict, header: str | None = None) -> None:
     if v.get("summary"):
         print(f"  {v['effect']}: {v['summary']}")
     for a in v.get("also", []):
-        print(f"  also {a['effect']}: {a['summary']}  (share of the gap {_pct(a['share'])}, "
+        alt = f" (or {' / '.join(a['ambiguous_with'])}: not separable on this log)" if a.get("ambiguous_with") else ""
+        print(f"  also {a['effect']}{alt}: {a['summary']}  (share of the gap {_pct(a['share'])}, "
               f"CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):
