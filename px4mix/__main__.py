@@ -1,3 +1,3 @@
-from px4mix.cli import main
+from px4mix.cli import run
 
-raise SystemExit(main())
+raise SystemExit(run())

@@ -89,6 +89,36 @@ def build_parser(command: str | None = None, *, every_module: bool = False) -> a
     return parser
 
 
+# glibc mallopt(3) parameters
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_BYTES = 32 << 20  # glibc's upper limit on 64-bit
+TRIM_THRESHOLD_BYTES = 1 << 30
+
+
+def keep_freed_memory_in_heap() -> bool:
+    """Serve numpy's large temporaries from the heap and keep freed memory there (glibc only; else a no-op).
+
+    By default glibc maps every allocation above 128 kB afresh and unmaps it on free, so each large temporary
+    costs page faults on first touch; its threshold adapts only after frees, which a short process never
+    amortises. A 3-minute `gap` run took 244k faults and 1.3 s of system time, 77k and 0.6 s with this (wall
+    8.2 -> 7.1 s, peak RSS +4 MB; BENCHMARKS.md "CLI start-up"). Set for the command-line process only, not on
+    import: a library does not change its host's allocator."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+                    and libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+    except (OSError, AttributeError):
+        return False
+
+
+def run() -> int:
+    """The `px4mix` program (console script and ``python -m px4mix``)."""
+    keep_freed_memory_in_heap()
+    return main()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(_chosen_command(argv))

@@ -34,6 +34,11 @@ SHARED_LOGS = REPO.parent / "shared" / "logs"
 
 ANALYSIS_PROBE = """
 import statistics, sys, time
+try:  # the allocator setting the px4mix program makes (absent from checkouts before it existed)
+    from px4mix.cli import keep_freed_memory_in_heap
+    keep_freed_memory_in_heap()
+except ImportError:
+    pass
 from px4mix.logs import read_log
 from px4mix.gap.diagnose import diagnose_gap
 log = sys.argv[1]
