@@ -43,6 +43,25 @@ def pytest_collection_modifyitems(config, items):
                 suppress_health_check=list(own.suppress_health_check) + list(fuzz.suppress_health_check))
 
 
+def simulate_rate_chirps(path: Path, effects: str):
+    """A ~30 s px4mix flight of roll/pitch chirps (which excite the rate plant for ident), with ``effects``
+    (px4mix.sim.effects syntax), written to the ULog ``path``; returns the scenario."""
+    from px4mix.sim.effects import parse_effects
+    from px4mix.sim.recorder import write_outputs
+    from px4mix.sim.scenario import scenario_from_dict
+    from px4mix.sim.simulator import simulate
+
+    chirps = []
+    for _ in range(2):
+        chirps += [{"type": "chirp", "axis": ax, "amplitude": 0.8, "f0_hz": 0.5, "f1_hz": 6.0, "duration_s": 6.0}
+                   for ax in ("roll", "pitch")]
+    sc = scenario_from_dict({"name": "evidence", "vehicle": "sih_quadx", "seed": 3, "mission": [
+        {"type": "takeoff", "height_m": 4.0, "duration_s": 3.0}, {"type": "hover", "duration_s": 1.0}, *chirps,
+        {"type": "land"}]})
+    write_outputs(simulate(sc, effects=parse_effects(effects)), path)
+    return sc
+
+
 @pytest.fixture
 def shared_logs() -> Path:
     if not SHARED_LOGS.is_dir():

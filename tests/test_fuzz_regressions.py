@@ -339,12 +339,6 @@ def corpus_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("fz_corpus")  # generated seeds (canonical CSV, export) built once
 
 
-@needs_logs
-@pytest.mark.parametrize("target, index, what", CAMPAIGN_FINDINGS)
-def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
-    _clean_now(tmp_path, corpus_dir, 15, target, index, what)
-
-
 # the fresh campaign (seed 16, session 3)
 CAMPAIGN16_FINDINGS = [
     ("ulog", 284, "memory 138x (355 MB for 2.5 MB) and RecursionError for the whole file: vehicle_local_position "
@@ -357,12 +351,6 @@ CAMPAIGN16_FINDINGS = [
 ]
 
 
-@needs_logs
-@pytest.mark.parametrize("target, index, what", CAMPAIGN16_FINDINGS)
-def test_campaign16_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
-    _clean_now(tmp_path, corpus_dir, 16, target, index, what)
-
-
 # session 4: the campaign's silent-loss check (a damaged log reading far fewer samples than its undamaged copy,
 # with no report), seed 17
 CAMPAIGN17_FINDINGS = [
@@ -372,12 +360,10 @@ CAMPAIGN17_FINDINGS = [
 
 
 @needs_logs
-@pytest.mark.parametrize("target, index, what", CAMPAIGN17_FINDINGS)
-def test_campaign17_findings_are_clean_now(tmp_path, corpus_dir, target, index, what):
-    _clean_now(tmp_path, corpus_dir, 17, target, index, what)
-
-
-def _clean_now(tmp_path, corpus_dir, seed, target, index, what):
+@pytest.mark.parametrize("seed, target, index, what", [(15, *f) for f in CAMPAIGN_FINDINGS]
+                         + [(16, *f) for f in CAMPAIGN16_FINDINGS] + [(17, *f) for f in CAMPAIGN17_FINDINGS])
+def test_campaign_findings_are_clean_now(tmp_path, corpus_dir, seed, target, index, what):
+    """Each input the campaigns (seeds 15, 16, 17) found failing, rebuilt from its (seed, target, index)."""
     t = TARGETS[target]
     inp = make_input(t, seed, index, t.corpus(corpus_dir))
     path = write_input(inp, tmp_path / "in")

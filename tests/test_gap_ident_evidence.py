@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from conftest import simulate_rate_chirps
 from px4mix.cli import main
 from px4mix.gap.ident_evidence import _ident_status, summary_lines
 
@@ -11,21 +12,8 @@ from px4mix.gap.ident_evidence import _ident_status, summary_lines
 @pytest.fixture(scope="module")
 def delayed_flight(tmp_path_factory):
     """A px4mix flight with roll/pitch chirps (which excite the rate plant) and a 20 ms actuator delay."""
-    from px4mix.sim.effects import parse_effects
-    from px4mix.sim.recorder import write_outputs
-    from px4mix.sim.scenario import scenario_from_dict
-    from px4mix.sim.simulator import simulate
-
-    chirps = []
-    for _ in range(2):
-        chirps += [{"type": "chirp", "axis": ax, "amplitude": 0.8, "f0_hz": 0.5, "f1_hz": 6.0, "duration_s": 6.0}
-                   for ax in ("roll", "pitch")]
-    sc = scenario_from_dict({"name": "evidence", "vehicle": "sih_quadx", "seed": 3, "mission": [
-        {"type": "takeoff", "height_m": 4.0, "duration_s": 3.0}, {"type": "hover", "duration_s": 1.0}, *chirps,
-        {"type": "land"}]})
-    res = simulate(sc, effects=parse_effects("actuator_delay:delay_s=0.02"))
     path = tmp_path_factory.mktemp("gap_ident") / "flight.ulg"
-    write_outputs(res, path)
+    simulate_rate_chirps(path, "actuator_delay:delay_s=0.02")
     return path
 
 

@@ -100,22 +100,10 @@ def test_an_unresolved_trade_off_spans_delay_plus_tau_and_the_gains_along_it():
 @pytest.fixture(scope="module")
 def delayed_flight(tmp_path_factory):
     """A 30 s px4mix flight with roll/pitch chirps, 30 ms motor lag and 20 ms actuator delay."""
-    from px4mix.sim.effects import parse_effects
-    from px4mix.sim.recorder import write_outputs
-    from px4mix.sim.scenario import scenario_from_dict
-    from px4mix.sim.simulator import simulate
+    from conftest import simulate_rate_chirps
 
-    chirps = []
-    for _ in range(2):
-        chirps += [{"type": "chirp", "axis": ax, "amplitude": 0.8, "f0_hz": 0.5, "f1_hz": 6.0, "duration_s": 6.0}
-                   for ax in ("roll", "pitch")]
-    sc = scenario_from_dict({"name": "evidence", "vehicle": "sih_quadx", "seed": 3, "mission": [
-        {"type": "takeoff", "height_m": 4.0, "duration_s": 3.0}, {"type": "hover", "duration_s": 1.0}, *chirps,
-        {"type": "land"}]})
-    res = simulate(sc, effects=parse_effects("motor_lag:tau_s=0.03,actuator_delay:delay_s=0.02"))
     path = tmp_path_factory.mktemp("evidence") / "flight.ulg"
-    write_outputs(res, path)
-    return path, sc
+    return path, simulate_rate_chirps(path, "motor_lag:tau_s=0.03,actuator_delay:delay_s=0.02")
 
 
 def test_gap_evidence_api_calls_the_delay_and_keeps_the_lag_nominal(delayed_flight):
