@@ -123,7 +123,10 @@ def _pymavlink_utc_of_first(path: Path, msg_type: str) -> float:
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(str(path))
-    return float(conn.recv_match(type=[msg_type])._timestamp)
+    try:
+        return float(conn.recv_match(type=[msg_type])._timestamp)
+    finally:
+        conn.close()  # else its file is closed by the collector inside a later test's warning capture
 
 
 def test_start_time_from_the_first_gps_fix(copter):
