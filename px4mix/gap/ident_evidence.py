@@ -55,7 +55,7 @@ def timing_evidence(flog: FlightLog, result: dict, axes: tuple[str, ...] = AXES)
         agreement = "cannot_tell" if status == "cannot_tell" else \
             "agrees" if (status == "shows_it") == gap_names else "disagrees"
         effects[effect] = {"gap_names_it": gap_names, "ident": status, "decided_by": what, "agreement": agreement,
-                           "per_axis": {ax: v[what if what == "lag" else effect] for ax, v in per_axis.items()}}
+                           "per_axis": {ax: v[what] for ax, v in per_axis.items()}}
     return {"schema": SCHEMA, "nominal_tau_s": tau_s, "nominal_delay_s": delay_s, "effects": effects,
             "axes": {ax: summary_line(ev, ax) for ax in ev["axes"]}, "caveats": ev.get("caveats", [])}
 
