@@ -20,8 +20,6 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -30,12 +28,9 @@ def flight_rows(n: int, seed: int, work: Path):
     from px4mix.gap.diagnose import diagnose_gap
     from px4mix.gap.ident_evidence import timing_evidence
     from px4mix.logs import read_log
-    from tools.ident_coverage import _rotorpy_flight
+    from tools.ident_coverage import _rotorpy_flight, flight_draws
 
-    rng = np.random.default_rng(seed)  # the same draws, in the same order, as ident_coverage.py
-    for i in range(n):
-        tau, delay = float(rng.uniform(0.02, 0.08)), float(rng.uniform(0.0, 0.03))
-        scale = rng.uniform(0.6, 1.6, 3)
+    for i, tau, delay, scale in flight_draws(n, seed, inertia_min=0.6, inertia_max=1.6):
         path = work / f"f{i}.ulg"
         _rotorpy_flight(path, tau, delay, seed * 1000 + i, 60.0, 16.0, 60.0, scale)
         flog = read_log(path)

@@ -90,6 +90,17 @@ def _rotorpy_flight(path, tau, delay, seed, kp_att=60.0, kd_att=16.0, duration_s
             (round(delay * cfg.rate_hz) + 1) / cfg.rate_hz)
 
 
+def flight_draws(n: int, seed: int, delay_max: float = 0.03, inertia_min: float = 1.0, inertia_max: float = 1.0):
+    """(index, tau_s, delay_s, inertia scale (3,) or None) of each random flight, in the order the seed draws them
+    (tools/gap_ident_agreement.py flies the same flights)."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        tau = float(rng.uniform(0.02, 0.08))
+        delay = float(rng.uniform(0.0, delay_max))
+        scale = rng.uniform(inertia_min, inertia_max, 3) if inertia_min != 1 or inertia_max != 1 else None
+        yield i, tau, delay, scale
+
+
 def _mean(x) -> float | None:
     return float(np.mean(x)) if len(x) else None
 
@@ -161,15 +172,10 @@ def main() -> int:
     from px4mix.ident.run import IdentConfig, physical_parameters
     from px4mix.logs import read_log
 
-    rng = np.random.default_rng(args.seed)
     tmp = tempfile.mkdtemp()
     rows, t0 = [], time.perf_counter()
-    for i in range(args.n):
-        tau = float(rng.uniform(0.02, 0.08))
-        delay = float(rng.uniform(0.0, args.delay_max))
+    for i, tau, delay, scale in flight_draws(args.n, args.seed, args.delay_max, args.inertia_min, args.inertia_max):
         path = os.path.join(tmp, f"f{i}.ulg")
-        scale = rng.uniform(args.inertia_min, args.inertia_max, 3) if args.inertia_min != 1 or args.inertia_max != 1 \
-            else None
         if args.rotorpy:
             inertia, tau_t, delay_t = _rotorpy_flight(path, tau, delay, args.seed * 1000 + i, args.kp_att,
                                                       args.kd_att, args.duration, scale)
