@@ -275,6 +275,16 @@ def _mission_client(listen_port: int, duration_s: float, out_q) -> None:
     out_q.put({"mission_acked": acked, "items_reached": reached})
 
 
+def _time_the_flight(state: dict, armed: bool, t_s: float, clock_name: str, clock, stop) -> None:
+    """Stamp arming and the disarm after it in simulated time and on ``clock`` (state keys t_armed / t_done and
+    <clock_name>_armed / _done); the disarm sets ``stop``."""
+    if armed and state["t_armed"] is None:
+        state["t_armed"], state[f"{clock_name}_armed"] = t_s, clock()
+    if state["t_armed"] is not None and not armed and state["t_done"] is None:
+        state["t_done"], state[f"{clock_name}_done"] = t_s, clock()
+        stop.set()
+
+
 def bench_mission(args) -> dict:
     """Lockstep as fast as possible while a mission flies: ground station (uploads, starts) and a GCS-link telemetry
     client in separate processes, the vehicle recording its armed-period ULog as `px4mix serve` does."""
@@ -300,12 +310,7 @@ def bench_mission(args) -> dict:
     state = {"t_armed": None, "t_done": None, "wall_armed": None}
 
     def on_tick(veh, t_s):
-        c = veh.commander
-        if c.armed and state["t_armed"] is None:
-            state["t_armed"], state["wall_armed"] = t_s, time.perf_counter()
-        if state["t_armed"] is not None and not c.armed and state["t_done"] is None:
-            state["t_done"], state["wall_done"] = t_s, time.perf_counter()
-            stop.set()
+        _time_the_flight(state, veh.commander.armed, t_s, "wall", time.perf_counter, stop)
 
     with tempfile.TemporaryDirectory() as d:
         prof = None
@@ -409,12 +414,7 @@ def run_mission_inprocess(physics_rate_hz: float = 500.0, vehicle: str = "sih_qu
                         enc.command_long_send(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
                         st["phase"] = "flying"
         gcs_c.recv(4096)
-        c = veh.commander
-        if c.armed and st["t_armed"] is None:
-            st["t_armed"], st["cpu_armed"] = t_s, time.process_time()
-        if st["t_armed"] is not None and not c.armed and st["t_done"] is None:
-            st["t_done"], st["cpu_done"] = t_s, time.process_time()
-            stop.set()
+        _time_the_flight(st, veh.commander.armed, t_s, "cpu", time.process_time, stop)
 
     backend = SimBackend(preset(vehicle), physics=PhysicsConfig(rate_hz=physics_rate_hz), record=True)
     reached = []
