@@ -3,6 +3,7 @@ messages, gaps between messages, a cut last message. Each finding is one line na
 
 from __future__ import annotations
 
+import contextlib
 import re
 import struct
 import tempfile
@@ -34,6 +35,20 @@ def _one_line(message) -> str:
     return " ".join(str(message).split())
 
 
+def _binary_reader(DFReader, filename: str):
+    """pymavlink's DFReader_binary(filename); where its constructor fails on a broken log, the file and map it had
+    opened are closed here (pymavlink leaves them to the garbage collector, with a ResourceWarning)."""
+    reader = DFReader.DFReader_binary.__new__(DFReader.DFReader_binary)
+    try:
+        reader.__init__(filename, zero_time_base=False)
+    except BaseException:
+        for name in ("data_map", "filehandle"):
+            with contextlib.suppress(AttributeError, BufferError):  # not opened yet / still viewed: left to the GC
+                getattr(reader, name).close()
+        raise
+    return reader
+
+
 def open_reader(path: Path, DFReader):
     """pymavlink's reader, and damage found opening it. What pymavlink cannot get past is taken out of a private
     temporary copy (the input is never modified), so only the damaged part is lost:
@@ -54,7 +69,7 @@ def open_reader(path: Path, DFReader):
     first, reader = None, None
     if walked is None:
         try:
-            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
+            reader = _binary_reader(DFReader, str(path))
         except Exception as e:  # pymavlink raises bare errors on broken FMT records
             first = f"{path}: DataFlash log unreadable: {type(e).__name__}: {_one_line(e)}"
         else:
@@ -66,7 +81,7 @@ def open_reader(path: Path, DFReader):
     short, undefined, missized = walked if walked is not None else walk_messages(data)
     if reader is not None and not (undefined or short or missized):  # the index ended at something else
         del data
-        return DFReader.DFReader_binary(str(path), zero_time_base=False), []
+        return _binary_reader(DFReader, str(path)), []
     if first is not None and not (bad or short or undefined or missized):
         raise LogFormatError(first)
     damage = []
@@ -92,7 +107,7 @@ def open_reader(path: Path, DFReader):
         tmp.flush()
         del data
         try:
-            reader = DFReader.DFReader_binary(tmp.name, zero_time_base=False)  # maps the file: unlinking is safe
+            reader = _binary_reader(DFReader, tmp.name)  # maps the file: unlinking is safe
         except Exception as e:
             what = f"{type(e).__name__}: {_one_line(e)}"
             skipped = damage[0] if damage else f"corrupt FMT record at byte offset {missized[0][0]}: {missized[0][2]}"
