@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from px4mix.blas import with_one_blas_thread
 from px4mix.errors import InsufficientDataError, Px4mixError
 from px4mix.flightlog import FlightLog
 from px4mix.gap.effects import EffectName, build_candidates
@@ -85,6 +86,7 @@ def nominal_model(flog: FlightLog, vehicle=None, *, rate_hz: float | None = None
     return model, missing, plan
 
 
+@with_one_blas_thread  # small and skinny products: BLAS threads cost more than they give (px4mix/blas.py)
 def identify_vehicle(flogs: list[FlightLog], vehicle=None, *, rate_hz: float | None = None) -> NominalModel:
     """One vehicle's nominal model identified once across its flights (the first log's parameters describe the
     vehicle). Raises InsufficientDataError when none of the logs can serve."""
@@ -162,6 +164,7 @@ def supports_gap(flog: FlightLog) -> dict:
     return out
 
 
+@with_one_blas_thread  # small and skinny products: BLAS threads cost more than they give (px4mix/blas.py)
 def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: float | None = None, seed: int = 0,
                  window_s: float = 1.0, rule: VerdictRule = VerdictRule(), keep: dict | None = None,
                  nominal: NominalModel | None = None, reference: FlightLog | None = None) -> dict:
