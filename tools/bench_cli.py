@@ -1,6 +1,6 @@
 """CLI start-up benchmark (issue 10): wall time of whole `px4mix` processes, median of --runs runs.
 
-    python tools/bench_cli.py [--runs 7] [--old OLD_CHECKOUT] [--json OUT]
+    python tools/bench_cli.py [--runs 7] [--old OLD_CHECKOUT] [--cases help,inspect,gap] [--gap-log LOG] [--json OUT]
 
 Cases: `px4mix --help`; `px4mix inspect LOG` of every real ULog in ../shared/logs; `px4mix gap LOG` on a
 3-minute simulated flight (generated once into a temp dir). The gap start-up overhead is the process wall time minus
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -43,12 +44,13 @@ from px4mix.logs import read_log
 from px4mix.gap.diagnose import diagnose_gap
 log = sys.argv[1]
 diagnose_gap(read_log(log), None, n_boot=200, seed=0)  # warm-up: every lazy import is done after this
-times = []
+times, cpus = [], []
 for _ in range(3):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     diagnose_gap(read_log(log), None, n_boot=200, seed=0)
     times.append(time.perf_counter() - t)
-print(statistics.median(times))
+    cpus.append(time.process_time() - c)
+print(statistics.median(times), statistics.median(cpus))
 """
 
 
@@ -60,20 +62,26 @@ def compile_bytecode(checkout: Path) -> None:
     subprocess.run([sys.executable, "-m", "compileall", "-q", str(checkout / "px4mix")], check=True)
 
 
-def wall_s(checkout: Path, argv: list[str]) -> float:
+def wall_s(checkout: Path, argv: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of one whole process; CPU (user + system, all threads) is less inflated by the shared
+    machine's load than wall time."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "px4mix", "-q", *argv], env=_env(checkout), cwd=checkout,
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False)
     elapsed = time.perf_counter() - t
     if done.returncode not in (0, 5):  # 5: the log cannot support the operation, a normal answer
         raise RuntimeError(f"px4mix {' '.join(argv)} ({checkout}) exited {done.returncode}: {done.stderr.strip()}")
-    return elapsed
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return elapsed, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
 
 
-def analysis_s(checkout: Path, log: Path) -> float:
+def analysis_s(checkout: Path, log: Path) -> tuple[float, float]:
+    """(wall, CPU) seconds of read_log + diagnose_gap in a warm process, median of 3."""
     out = subprocess.run([sys.executable, "-c", ANALYSIS_PROBE, str(log)], env=_env(checkout), cwd=checkout,
                          capture_output=True, text=True, check=True)
-    return float(out.stdout.strip().splitlines()[-1])
+    wall, cpu = out.stdout.strip().splitlines()[-1].split()
+    return float(wall), float(cpu)
 
 
 def make_gap_log(tmp: Path) -> Path:
@@ -88,15 +96,23 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--old", type=Path, help="another px4mix checkout to compare against, run alternately")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--cases", default="help,inspect,gap", help="comma-separated subset of help, inspect, gap")
+    ap.add_argument("--gap-log", type=Path, help="the gap case's log (default: simulate the 3-minute flight)")
     args = ap.parse_args()
     checkouts = {"new": REPO} | ({"old": args.old.resolve()} if args.old else {})
     for path in checkouts.values():
         compile_bytecode(path)
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        gap_log = make_gap_log(Path(tmp))
-        cases = [("--help", ["--help"])]
-        cases += [(f"inspect {p.name}", ["inspect", str(p)]) for p in sorted((SHARED_LOGS / "px4").glob("*.ulg"))]
-        cases += [("gap (3-min simulated flight)", ["gap", str(gap_log), "--json", str(Path(tmp) / "gap.json")])]
+        which = set(args.cases.split(","))
+        if which - {"help", "inspect", "gap"}:
+            ap.error(f"--cases: unknown {sorted(which - {'help', 'inspect', 'gap'})}")
+        cases = [("--help", ["--help"])] if "help" in which else []
+        if "inspect" in which:
+            cases += [(f"inspect {p.name}", ["inspect", str(p)]) for p in sorted((SHARED_LOGS / "px4").glob("*.ulg"))]
+        if "gap" in which:
+            gap_log = args.gap_log or make_gap_log(Path(tmp))
+            cases += [("gap (3-min simulated flight)", ["gap", str(gap_log), "--json", str(Path(tmp) / "gap.json")])]
         samples = {(name, c): [] for name, _ in cases for c in checkouts}
         with tqdm(total=args.runs * len(cases) * len(checkouts), desc="px4mix processes", unit="run") as bar:
             for _ in range(args.runs):
@@ -104,24 +120,31 @@ def main() -> int:
                     for c, path in checkouts.items():  # alternate checkouts run by run: same load for both
                         samples[(name, c)].append(wall_s(path, argv))
                         bar.update()
-        analysis = {c: analysis_s(path, gap_log) for c, path in checkouts.items()}
-    results = {"runs": args.runs, "load_avg": os.getloadavg(), "cases": {}}
+        analysis = {c: analysis_s(path, gap_log) for c, path in checkouts.items()} if "gap" in which else {}
+    results = {"runs": args.runs, "load_avg_before": load_before, "load_avg": os.getloadavg(), "cases": {}}
     for name, _ in cases:
-        row = {c: statistics.median(samples[(name, c)]) for c in checkouts}
+        row = {c: statistics.median(w for w, _ in samples[(name, c)]) for c in checkouts}
         results["cases"][name] = row
-    for c in checkouts:
+        results.setdefault("cases_cpu_s", {})[name] = {c: statistics.median(u for _, u in samples[(name, c)])
+                                                       for c in checkouts}
+    for c in analysis:
         gap_wall = results["cases"]["gap (3-min simulated flight)"][c]
-        results.setdefault("gap_overhead_s", {})[c] = gap_wall - analysis[c]
-        results.setdefault("gap_analysis_s", {})[c] = analysis[c]
-    print(f"median wall seconds of {args.runs} runs (load {results['load_avg'][0]:.1f})")
+        gap_cpu = results["cases_cpu_s"]["gap (3-min simulated flight)"][c]
+        results.setdefault("gap_overhead_s", {})[c] = gap_wall - analysis[c][0]
+        results.setdefault("gap_analysis_s", {})[c] = analysis[c][0]
+        results.setdefault("gap_overhead_cpu_s", {})[c] = gap_cpu - analysis[c][1]
+        results.setdefault("gap_analysis_cpu_s", {})[c] = analysis[c][1]
+    print(f"median wall seconds of {args.runs} runs (load {load_before[0]:.1f} before, "
+          f"{results['load_avg'][0]:.1f} after)")
     head = "".join(f"{c:>9}" for c in checkouts) + ("    old/new" if "old" in checkouts else "")
     print(f"{'case':<52}{head}")
     for name, row in results["cases"].items():
         ratio = f"{row['old'] / row['new']:>10.1f}x" if "old" in row else ""
         print(f"{name:<52}" + "".join(f"{row[c]:>9.2f}" for c in checkouts) + ratio)
-    for c in checkouts:
+    for c in analysis:
         print(f"gap start-up overhead ({c}): {results['gap_overhead_s'][c]:.2f} s beyond "
-              f"{results['gap_analysis_s'][c]:.2f} s of analysis (read_log + diagnose_gap, warm process)")
+              f"{results['gap_analysis_s'][c]:.2f} s of analysis (read_log + diagnose_gap, warm process); CPU "
+              f"{results['gap_overhead_cpu_s'][c]:.2f} s beyond {results['gap_analysis_cpu_s'][c]:.2f} CPU-s")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

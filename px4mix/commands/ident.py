@@ -40,6 +40,8 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the result JSON on stdout instead of the summary")
     add_mapping_option(p)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="processes for the axes: 0 = one per core (default), 1 = serial; same result either way")
     p.set_defaults(func=run)
 
 
@@ -92,11 +94,14 @@ def run(args) -> int:
     from px4mix.io import atomic_write_text
     from px4mix.logs import read_log
 
+    if args.workers < 0:
+        raise ConfigError(f"--workers {args.workers}: must be >= 0 (0 = one per core)")
     if not (1.0 <= args.rate <= 1000.0):
         raise ConfigError(f"--rate {args.rate}: must be within 1..1000 Hz")
     cfg = IdentConfig(axes=AXES if args.axis == "all" else (args.axis,), models=MODEL_CHOICES[args.model],
                       loop=Loop(args.loop), split=Split(args.split), rate_hz=args.rate,
-                      intervals=not args.no_intervals, offset=args.offset, seed=args.seed)
+                      intervals=not args.no_intervals, offset=args.offset, seed=args.seed,
+                      workers=args.workers)
     logs = [read_log(p, mapping=args.mapping) if args.mapping else read_log(p) for p in args.logs]
     keep = {} if args.out else None
     result = identify(logs, cfg, keep=keep)

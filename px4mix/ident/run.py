@@ -42,6 +42,9 @@ class IdentConfig:
     offset: str = "auto"  # "auto" (experiment, keep if it helps), "on", "off"
     block_s: float = 10.0
     seed: int = 0
+    # processes for the axes (each axis's black-box models and its physical fit are separate tasks): 1 = serial in
+    # this process, 0 = one per core (at most one per task). Results equal the serial run's (parallel.py).
+    workers: int = 1
 
 
 def _clean(x):
@@ -91,7 +94,10 @@ def _with_offset_experiment(fit_fn, cfg: IdentConfig, data: AxisData):
     return (m1 if keep else m0), exp
 
 
-def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict | None = None) -> dict:
+def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict | None = None,
+                  physical: bool = True) -> dict:
+    """One axis: every requested model, scored; with ``physical`` (and cfg.physical on the rate loop) the grey-box
+    parameters too (a parallel run computes them as their own task: ``physical_parameters``)."""
     from px4mix.ident.narx import PolyNarx
     from px4mix.ident.net import NetNarx
     from px4mix.ident.physical import characterise
@@ -176,15 +182,23 @@ def identify_axis(logs: list[FlightLog], axis: str, cfg: IdentConfig, keep: dict
             "without wind, 6 % with gusts acting through blade flapping and rotor drag, one step 96-98 % in both "
             "(BENCHMARKS.md, identification (session 4)): the data, not the 50 Hz rate or the model class")
     out["best_rule"] = "highest validation free-run fit (the held-out test blocks are never used for a choice)"
-    if cfg.physical and cfg.loop == Loop.RATE:
-        try:
-            out["physical"] = physical_parameters(logs, axis, cfg)
-        except InsufficientDataError as e:
-            out["physical"] = {"error": str(e)}
+    if physical and wants_physical(cfg):
+        out["physical"] = physical_or_error(logs, axis, cfg)
     out["seconds"] = time.perf_counter() - t0
     if keep is not None:
         keep[axis] = {"data": data, "models": {k: v[0] for k, v in fitted.items()}}
     return out
+
+
+def wants_physical(cfg: IdentConfig) -> bool:
+    return cfg.physical and cfg.loop == Loop.RATE
+
+
+def physical_or_error(logs: list[FlightLog], axis: str, cfg: IdentConfig) -> dict:
+    try:
+        return physical_parameters(logs, axis, cfg)
+    except InsufficientDataError as e:
+        return {"error": str(e)}
 
 
 def moment_per_unit(flog: FlightLog, axis: str) -> tuple[float, str]:
@@ -292,17 +306,19 @@ def identify(logs: list[FlightLog], cfg: IdentConfig | None = None, keep: dict |
     if not logs:
         raise ConfigError("no logs to identify")
     t0 = time.perf_counter()
+    from px4mix.ident.parallel import identify_axes
+
     axes = {}
-    for i, ax in enumerate(cfg.axes):
-        try:
-            axes[ax] = identify_axis(logs, ax, cfg, keep)
-        except InsufficientDataError as e:
+    for i, (ax, res) in enumerate(identify_axes(logs, cfg, keep)):
+        if isinstance(res, InsufficientDataError):
             if len(cfg.axes) == 1:
-                raise
-            log.warning("%s: %s", ax, e)
-            axes[ax] = {"error": str(e)}
+                raise res
+            log.warning("%s: %s", ax, res)
+            res = {"error": str(res)}
+        axes[ax] = res
         if progress:
             progress(i + 1, len(cfg.axes))
+    axes = {ax: axes[ax] for ax in cfg.axes}  # the requested order, whichever finished first
     if all("error" in a for a in axes.values()):
         raise InsufficientDataError("; ".join(a["error"] for a in axes.values()))
     first = next(a for a in axes.values() if "error" not in a)
