@@ -72,3 +72,12 @@ def test_an_axis_without_data_is_reported_and_the_others_identified(chirp_log, m
     assert res["axes"]["yaw"] == {"error": "yaw: no rate data in this test"}
     assert res["axes"]["roll"]["models"]["arx"]["fit_percent"]["heldout_one_step"] > 80
     assert "K" in res["axes"]["pitch"]["physical"]
+
+
+def test_cli_refuses_a_negative_worker_count_in_one_line(chirp_log, capsys):
+    from px4mix.cli import main
+    from px4mix.errors import ConfigError
+
+    assert main(["ident", str(chirp_log.meta.path), "--workers", "-1"]) == ConfigError.exit_code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--workers -1" in err[0]
