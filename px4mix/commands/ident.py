@@ -102,7 +102,12 @@ def run(args) -> int:
                       loop=Loop(args.loop), split=Split(args.split), rate_hz=args.rate,
                       intervals=not args.no_intervals, offset=args.offset, seed=args.seed,
                       workers=args.workers)
-    logs = [read_log(p, mapping=args.mapping) if args.mapping else read_log(p) for p in args.logs]
+    from px4mix.ident.parallel import n_tasks, read_beside_imports
+
+    # a parallel run reads the logs in a forked child while this process imports ident's heavy modules
+    logs = read_beside_imports(
+        lambda: [read_log(p, mapping=args.mapping) if args.mapping else read_log(p) for p in args.logs],
+        cfg.workers, n_tasks(cfg))
     keep = {} if args.out else None
     result = identify(logs, cfg, keep=keep)
     comparison = None

@@ -13,6 +13,10 @@ Fork, not spawn: the workers inherit the logs and the imported modules (scipy.op
 1-2 s of imports that a spawned worker would pay again) instead of pickling them. The pool forks every worker
 before it starts its own threads. Where fork is missing (Windows, macOS's default), inside a daemonic worker
 (a fleet pool) or with ``workers=1``, the axes run serially in this process.
+
+Before that, `px4mix ident` reads its logs in a forked child while this process does those imports
+(``read_beside_imports``): the two serial steps ahead of the pool overlap on the second core, and no work is
+done twice (the logs come back as one pickle: 15 MB, ~40 ms for a 3-minute 250 Hz log).
 """
 
 from __future__ import annotations
@@ -20,8 +24,10 @@ from __future__ import annotations
 import importlib
 import multiprocessing
 import os
+import pickle
+import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from px4mix.blas import one_blas_thread
 from px4mix.errors import InsufficientDataError
@@ -34,6 +40,13 @@ _LAZY_MODULES = ("px4mix.ident.narx", "px4mix.ident.net", "px4mix.ident.physical
 _JOB = None  # (logs, cfg, keep wanted): set in the parent just before the fork, read by the workers
 
 
+def n_tasks(cfg) -> int:
+    """Tasks of a run: per axis its models, and its physical plant where the run wants one."""
+    from px4mix.ident.run import wants_physical
+
+    return len(cfg.axes) * (2 if wants_physical(cfg) else 1)
+
+
 def worker_count(workers: int, n_tasks: int) -> int:
     """Processes to use: ``workers`` (0 = one per core), at most one per task; 1 where fork cannot serve."""
     if workers == 1 or n_tasks < 2:
@@ -42,6 +55,53 @@ def worker_count(workers: int, n_tasks: int) -> int:
         return 1
     n = workers if workers > 0 else (os.cpu_count() or 1)
     return max(1, min(n, n_tasks))
+
+
+def preload() -> None:
+    """Import what identify_axis imports on first use (once, before the workers fork)."""
+    for name in _LAZY_MODULES:
+        importlib.import_module(name)
+
+
+def read_beside_imports(read: Callable[[], list], workers: int, n_tasks: int) -> list:
+    """``read()`` (the logs) in a forked child while this process runs ``preload``; where the run is serial
+    (``worker_count`` is 1) just ``read()``. Whatever ``read`` raises is raised here (px4mix's errors carry their
+    exit code; a traceback is not carried)."""
+    if worker_count(workers, n_tasks) == 1:
+        return read()
+    fd, path = tempfile.mkstemp(prefix="px4mix-ident-logs-", suffix=".pickle")
+    os.close(fd)
+    try:
+        pid = os.fork()
+        if pid == 0:  # the child: read, hand the logs (or the error) back, exit without any cleanup of the parent's
+            code = 0
+            try:
+                try:
+                    res = ("ok", read())
+                except BaseException as e:  # noqa: BLE001 - every outcome goes back to the parent
+                    res = ("error", e)
+                with open(path, "wb") as f:
+                    try:
+                        pickle.dump(res, f, protocol=pickle.HIGHEST_PROTOCOL)
+                    except Exception as e:  # noqa: BLE001 - an error that does not pickle
+                        f.seek(0)
+                        f.truncate()
+                        pickle.dump(("error", RuntimeError(f"reading the logs failed: {e!r}")), f)
+            except BaseException:  # noqa: BLE001
+                code = 1
+            finally:
+                os._exit(code)
+        preload()
+        _, status = os.waitpid(pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0 or os.path.getsize(path) == 0:
+            raise RuntimeError(f"the process reading the logs ended with status {os.waitstatus_to_exitcode(status)}")
+        with open(path, "rb") as f:
+            kind, value = pickle.load(f)
+    finally:
+        os.unlink(path)
+    if kind == "error":
+        raise value
+    return value
 
 
 def _run_task(task: tuple[str, str]):
@@ -89,8 +149,7 @@ def identify_axes(logs, cfg, keep: dict | None) -> Iterator[tuple[str, dict | In
                 yield ax, res
         return
     global _JOB
-    for name in _LAZY_MODULES:
-        importlib.import_module(name)
+    preload()
     _JOB = (logs, cfg, keep is not None)
     done: dict[str, dict] = {ax: {} for ax in cfg.axes}
     try:
