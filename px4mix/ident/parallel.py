@@ -91,8 +91,10 @@ def read_beside_imports(read: Callable[[], list], workers: int, n_tasks: int) ->
                 code = 1
             finally:
                 os._exit(code)
-        preload()
-        _, status = os.waitpid(pid, 0)
+        try:
+            preload()
+        finally:  # the child is always waited for, and done with the file before it is removed
+            _, status = os.waitpid(pid, 0)
         if os.waitstatus_to_exitcode(status) != 0 or os.path.getsize(path) == 0:
             raise RuntimeError(f"the process reading the logs ended with status {os.waitstatus_to_exitcode(status)}")
         with open(path, "rb") as f:
