@@ -138,7 +138,7 @@ def px4mix_suite(suites: list[str], args) -> list[dict]:
     return flights
 
 
-def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
+def _px4mix_fly(f: dict, out_dir: str) -> str:
     from px4mix.sim import make_effect, scenario_from_dict, simulate
     from px4mix.sim.recorder import write_outputs
 
@@ -148,7 +148,41 @@ def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
     res = simulate(sc, effects=effs, seed=f["seed"])
     path = Path(out_dir) / f"{f['name']}.ulg"
     write_outputs(res, path)
-    return _diagnose(str(path), f, boot, seed)
+    return str(path)
+
+
+def _px4mix_job(f: dict, out_dir: str, boot: int, seed: int) -> dict:
+    if f.get("ulog"):  # flown earlier (--generate-only), diagnosed now
+        _nice()
+        return _diagnose(f["ulog"], f, boot, seed)
+    return _diagnose(_px4mix_fly(f, out_dir), f, boot, seed)
+
+
+PX4MIX_INDEX = "px4mix_flights.json"
+
+
+def px4mix_generate_only(suites: list[str], args) -> int:
+    """Fly a px4mix suite into ``args.generate_only`` without diagnosing it (a held-out suite, generated first and
+    diagnosed once at the end with ``--from-dir``): the ULogs plus an index of the flights and their truth."""
+    out = Path(args.generate_only)
+    out.mkdir(parents=True, exist_ok=True)
+    flights = px4mix_suite(suites, args)
+    with ProcessPoolExecutor(max_workers=max(1, min(args.workers, 2))) as ex:
+        paths = list(ex.map(_px4mix_fly, flights, [str(out)] * len(flights)))
+    for f, p in zip(flights, paths):
+        f["ulog"] = p
+    from px4mix.io import atomic_write_text
+
+    atomic_write_text(out / PX4MIX_INDEX, json.dumps({"seed": args.seed, "suites": suites, "flights": flights},
+                                                      indent=1, default=str) + "\n")
+    print(f"flew {len(flights)} px4mix flights into {out}", file=sys.stderr)
+    return 0
+
+
+def px4mix_from_dir(d: str) -> list[dict]:
+    flights = json.loads((Path(d) / PX4MIX_INDEX).read_text())["flights"]
+    print(f"{len(flights)} px4mix flights from {d}", file=sys.stderr)
+    return flights
 
 
 # --- RotorPy generator -------------------------------------------------------------------------------------------
@@ -303,7 +337,10 @@ def run(args) -> dict:
     with tempfile.TemporaryDirectory(prefix="gap_bench_") as tmp:
         args.tmp = tmp
         t0 = time.perf_counter()
-        flights = rotorpy_suite(suites, args) if args.generator == "rotorpy" else px4mix_suite(suites, args)
+        if args.generator == "rotorpy":
+            flights = rotorpy_suite(suites, args)
+        else:
+            flights = px4mix_from_dir(args.from_dir) if args.from_dir else px4mix_suite(suites, args)
         if args.max_flights:
             flights = flights[: args.max_flights]
         out_dir = Path(args.keep or tmp) / args.generator
@@ -348,7 +385,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2, help="worker processes (at most 2)")
     p.add_argument("--max-flights", type=int, default=0, help="only the first N flights (a quick look)")
-    p.add_argument("--from-dir", help="RotorPy: diagnose the flights already in this directory (no generation)")
+    p.add_argument("--from-dir", help="diagnose the flights already in this directory (no generation; px4mix: "
+                                      "one written by --generate-only)")
+    p.add_argument("--generate-only", metavar="DIR", help="px4mix: fly the suite into DIR, do not diagnose")
     p.add_argument("--rescore", help="re-summarise the rows of an earlier --json (with --from-dir for the logs)")
     p.add_argument("--cached-only", action="store_true", help="RotorPy: only flights already in the cache")
     p.add_argument("--cache", default=None, help="RotorPy flight cache (default ~/.cache/px4mix-rotorpy)")
@@ -361,6 +400,10 @@ def main(argv=None) -> int:
         from tools.rotorpy_gen.suites import DEFAULT_CACHE
 
         args.cache = str(DEFAULT_CACHE)
+    if args.generate_only:
+        if args.generator != "px4mix":
+            raise SystemExit("--generate-only is for --generator px4mix (RotorPy: tools/rotorpy_gen/generate.py)")
+        return px4mix_generate_only([x for x in args.suites.split(",") if x and x != "default"], args)
     s = rescore(args.rescore, args.from_dir) if args.rescore else run(args)
     load = os.getloadavg()
     if args.rescore:
