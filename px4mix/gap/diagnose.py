@@ -300,7 +300,10 @@ def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None)
             other = SCALE_PAIR[1 - SCALE_PAIR.index(m["effect"])]
             m["ambiguous_with"] = [other]
             m["separating_manoeuvre"] = SEPARATING_MANOEUVRES[frozenset(SCALE_PAIR)]
+            ci = test["moment_over_force_ci95"]
             why = ("the moment channels are not in this log" if not test["moments_logged"] else
+                   f"moment/force scale CI {ci[0]:.2f}..{ci[1]:.2f} lies outside 0..1: the moments contradict both "
+                   f"readings" if not test.get("ratio_plausible", True) else
                    f"the moment channels keep {test['moment_rest_over_noise_power']:.0f} noise powers the set does "
                    f"not explain" if test["timing_member"] and test["moment_rest_over_noise_power"] > MOMENT_GATE else
                    f"moment/force scale CI {test['moment_over_force_ci95'][0]:.2f}..{test['moment_over_force_ci95'][1]:.2f}")

@@ -51,6 +51,8 @@ class SelectionRule:
     # with a moment/force scale ratio of 1.00 +- 0.01 (thrust) and 0.00 (mass); next to a 120-150 ms motor lag
     # the lag's misfit leaves 97-278 and biases the ratio to -0.06 and 0.33 (truth 1): not separable
     max_moment_rest_for_scale: float = 40.0
+    # ... and when the ratio's interval reaches [0, 1] (a thrust error 1, a payload 0) within this margin
+    scale_ratio_margin: float = 0.15
 
 
 @dataclass
@@ -244,6 +246,15 @@ def _options(prep: Prepared, score: EffectScore) -> list[int]:
     return [int(i) for i in order[max(j - GRID_NEIGHBOURS, 0):j + GRID_NEIGHBOURS + 1]]
 
 
+def _options_around(prep: Prepared, m: Member, k: int = GRID_NEIGHBOURS) -> list[int]:
+    """A grid member's candidate and its ``k`` neighbours on each side (sorted by the grid parameter)."""
+    cands = prep.cands[m.name]
+    key = cands[m.cand].grid
+    order = np.argsort([c.fixed[key] for c in cands])
+    j = int(np.flatnonzero(order == m.cand)[0])
+    return [int(i) for i in order[max(j - k, 0):j + k + 1]]
+
+
 def _with(members: list[Member], new: Member) -> list[Member]:
     nested = NESTS.get(new.name, set())
     return [m for m in members if m.name not in nested] + [new]
@@ -265,30 +276,24 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
     history = [{"added": primary.name.value, "heldout_reduction": 1.0 - cur.sum() / s0}]
     by_name = {s.name: s for s in scores}
 
-    def bic(js_, p):
-        sse = float(js_.sse_blocks(js_.fit(np.ones(nb))).sum())
-        return n_eff * math.log(max(sse, 1e-300) / n) + p * math.log(n_eff)
+    def bic(js_, p, ms=None, channels=None):
+        """BIC of a set; on ``channels`` only when a newcomer is judged there (the rest elsewhere, another
+        member's misfit, would otherwise drown its gain in the log-likelihood)."""
+        th = js_.fit(np.ones(nb))
+        sse, frac = float(js_.sse_blocks(th).sum()), 1.0
+        if channels is not None and not channels.all():
+            frac = channels.sum() / channels.size
+            sse *= channel_fraction(prep, ms, th, channels)
+        return n_eff * math.log(max(sse, 1e-300) / (n * frac)) + p * math.log(n_eff)
 
     def n_params(ms):
         return sum(prep.cands[m.name][m.cand].n_params for m in ms)
 
-    while len(members) < rule.max_effects:
-        have = {m.name for m in members}
-        best = None
-        for name, sc in by_name.items():
-            if name in have or any(name in NESTS.get(h, ()) for h in have):
-                continue
-            for ci in _options(prep, sc):
-                trial = _with(members, Member(name, ci))
-                jt = joint_stats(prep, trial)
-                t, fits = cv_sse(prep, jt)
-                gain = cur.sum() - t.sum()
-                if best is None or gain > best[0]:
-                    best = (gain, trial, jt, t, fits)
-        if best is None:
-            break
-        gain, trial, jt, t, fits = best
-        d = cur - t
+    def judge(trial, jt, t, base_members, base_js, base_cur, gain=None, extra=None, served_by=None):
+        """The stopping rule for ``trial`` (the base set plus one newcomer, last): (accepted, history entry).
+        ``served_by``: the members whose channels count as taken (default the base set's)."""
+        gain = base_cur.sum() - t.sum() if gain is None else gain
+        d = base_cur - t
         pos = float(np.mean([w @ d > 0 for w in boots]))
         over_noise = gain / (n * noise_floor ** 2) if noise_floor else float("inf")
         # the rest and its excess over the noise in the channels the new effect acts on (a frame drag: the
@@ -299,25 +304,121 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         # frame drag after battery_sag + rotor_drag takes all of the force channels' small excess)
         own = own_channels(prep, trial[-1])
         served = np.zeros_like(own)
-        for m in members:
+        for m in (base_members if served_by is None else served_by):
             served |= own_channels(prep, m)
         if (own & served).any():
             own = np.ones_like(own)
-        rest_own = cur.sum() * channel_fraction(prep, members, js.fit(np.ones(nb)), own)
+        rest_own = base_cur.sum() * channel_fraction(prep, base_members, base_js.fit(np.ones(nb)), own)
         excess = rest_own - own.sum() * len(prep.rows) * noise_floor ** 2 if noise_floor else rest_own
         share_excess = gain / excess if excess > 0 else float("inf")
         ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * rest_own
               and pos >= rule.min_boot_positive
               and (over_noise >= rule.min_gain_over_noise or share_excess >= rule.min_share_of_excess)
-              and bic(jt, n_params(trial)) < bic(js, n_params(members)))
-        history.append({"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
-                        "gain_of_rest": gain / max(cur.sum(), 1e-300),
-                        "gain_of_rest_in_its_channels": gain / max(rest_own, 1e-300),
-                        "judged_in_channels": [int(i) for i in np.flatnonzero(own)], "boot_positive": pos,
-                        "gain_over_noise_power": over_noise if noise_floor else None,
-                        "rest_over_noise_power": cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
-                        "share_of_excess_over_noise": share_excess if np.isfinite(share_excess) else None,
-                        "accepted": bool(ok)})
+              and bic(jt, n_params(trial), trial, own) < bic(base_js, n_params(base_members), base_members, own))
+        h = {"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
+             "gain_of_rest": gain / max(base_cur.sum(), 1e-300),
+             "gain_of_rest_in_its_channels": gain / max(rest_own, 1e-300),
+             "judged_in_channels": [int(i) for i in np.flatnonzero(own)], "boot_positive": pos,
+             "gain_over_noise_power": over_noise if noise_floor else None,
+             "rest_over_noise_power": base_cur.sum() / (n * noise_floor ** 2) if noise_floor else None,
+             "share_of_excess_over_noise": share_excess if np.isfinite(share_excess) else None,
+             "accepted": bool(ok)}
+        h.update(extra or {})
+        return ok, h
+
+    def reprofiled(base: list[Member], new: Member | None):
+        """``base`` (+ ``new``) with each grid member of ``base`` (a lag's tau, a delay) re-profiled over its grid
+        neighbours: (cv total, set, stats, per-block cv, fold fits) of the best. A grid member was placed alone, where
+        a second effect's signature pulls it: a 149 ms lag next to an 11 % thrust error fits 124 ms alone, which
+        leaves the thrust error's moments contradicting the data, and a mass change (force only) takes its place
+        (px4mix generator seeds 3-4, session 5: motor_lag + thrust_scale -> motor_lag + mass_change)."""
+        opts = [[m] if prep.cands[m.name][m.cand].grid is None else
+                [Member(m.name, ci) for ci in _options_around(prep, m)] for m in base]
+        best_ = None
+        for combo in itertools.product(*opts):
+            trial = list(combo) if new is None else _with(list(combo), new)
+            jt = joint_stats(prep, trial)
+            t, fits = cv_sse(prep, jt)
+            if best_ is None or t.sum() < best_[0]:
+                best_ = (float(t.sum()), trial, jt, t, fits)
+        return best_
+
+    while len(members) < rule.max_effects:
+        have = {m.name for m in members}
+        regrid = any(prep.cands[m.name][m.cand].grid is not None for m in members)
+        if regrid:  # the set's own best grid point first, so a newcomer's gain is not the re-profiling's
+            _, members, js, cur, cur_fits = reprofiled(members, None)
+        trials = {}  # best trial per effect name
+        for name, sc in by_name.items():
+            if name in have or any(name in NESTS.get(h, ()) for h in have):
+                continue
+            through = None  # the best throughout form, which an onset form must beat by the rule
+            for ci in _options(prep, sc):
+                trial = _with(members, Member(name, ci))
+                jt = joint_stats(prep, trial)
+                t, fits = cv_sse(prep, jt)
+                # among one effect's candidates, a throughout form against an onset (one parameter more, its
+                # onset placed on all the data): the held-out SSE with the BIC penalty, as fit_effect chooses
+                crit = n_eff * math.log(max(float(t.sum()), 1e-300)) + n_params(trial) * math.log(n_eff)
+                entry = (cur.sum() - t.sum(), trial, jt, t, fits, crit)
+                if prep.cands[name][ci].onset_s is None and (through is None or crit < through[5]):
+                    through = entry
+                if name not in trials or crit < trials[name][5]:
+                    trials[name] = entry
+            if name in trials and through is not None and trials[name] is not through:
+                # a secondary's onset (a step in time fits any regime change of the flight) must earn its time
+                # parameter against the same effect throughout, by the rule a secondary meets: next to a RotorPy
+                # 130 ms motor lag a thrust error was placed "from 17.7 s" (suite D, session 5)
+                o = trials[name]
+                ok_on, h_on = judge(o[1], o[2], o[3], through[1], through[2], through[3],
+                                    extra={"against_throughout": name.value}, served_by=members)
+                history.append(h_on)
+                if not ok_on:
+                    trials[name] = through
+            if regrid and name in trials:  # its best candidate with the set's grid members re-profiled
+                _, trial, jt, t, fits = reprofiled(members, trials[name][1][-1])
+                crit = n_eff * math.log(max(float(t.sum()), 1e-300)) + n_params(trial) * math.log(n_eff)
+                if crit < trials[name][5]:
+                    trials[name] = (cur.sum() - t.sum(), trial, jt, t, fits, crit)
+        if not trials:
+            break
+        order = sorted(trials, key=lambda k: -trials[k][0])
+
+        def unnest(pick):
+            # an effect that nests another (wind: drag plus a world-frame force; battery sag: a thrust scale plus
+            # the voltage) must earn its extra columns against the one it nests, by the rule a secondary meets: on
+            # the px4mix generator a drag next to another effect was named wind (0.97-0.98) whose world-frame force
+            # added nothing held out (the same 747 or 112 noise powers as the drag alone, seeds 3-4)
+            inner = [k for k in NESTS.get(pick, ()) if k in trials]
+            if not inner:
+                return pick
+            k = max(inner, key=lambda k: trials[k][0])
+            if n_params(trials[pick][1]) <= n_params(trials[k][1]):
+                return pick  # no extra parameter to earn (battery sag's one-parameter form against a thrust scale)
+            _, tr_in, jt_in, t_in, _, _ = trials[k]
+            ok_in, h_in = judge(trials[pick][1], trials[pick][2], trials[pick][3], tr_in, jt_in, t_in,
+                                extra={"against_nested": k.value}, served_by=members)
+            history.append(h_in)
+            return pick if ok_in else k
+
+        pick = unnest(order[0])
+        gain, trial, jt, t, fits, _ = trials[pick]
+        ok, h = judge(trial, jt, t, members, js, cur, gain)
+        history.append(h)
+        if not ok:
+            # the largest gain may be a member's misfit taken up in the channels that member acts on (a blade
+            # flapping moment leaves its gust-driven part in roll/pitch, which a thrust scale trims); an effect
+            # acting only where no member does is then judged there (the wind's world-frame force beside blade
+            # flapping: 93 % of the force channels' rest, px4mix generator seeds 3-4)
+            served = np.zeros(prep.y.shape[1], dtype=bool)
+            for m in members:
+                served |= own_channels(prep, m)
+            apart = [k for k in order if k != pick and not (own_channels(prep, trials[k][1][-1]) & served).any()]
+            if apart:
+                pick = unnest(apart[0])
+                gain, trial, jt, t, fits, _ = trials[pick]
+                ok, h = judge(trial, jt, t, members, js, cur, gain, extra={"in_channels_no_member_serves": True})
+                history.append(h)
         if not ok:
             break
         members, js, cur, cur_fits = trial, jt, t, fits
@@ -435,6 +536,15 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
             y = y - of
         if Xf is not None:
             cols += [Xf[:, :, k] for k in range(Xf.shape[2])]
+        grid = prep.cands[m.name][m.cand].grid
+        if grid is not None and of is not None:
+            # the grid member's parameter made continuous here (a lag's tau between its 15 % grid steps): the
+            # offset's slope along the grid as a free column. At a grid point 5 % off, a 149 ms lag's misfit
+            # biases the moment/force ratio of an 11 % thrust error to 0.77 or 1.47 (px4mix generator seed 3)
+            nb_ = _options_around(prep, m, 1)
+            lo_, hi_ = prep.filtered[m.name][nb_[0]][1], prep.filtered[m.name][nb_[-1]][1]
+            if len(nb_) > 1 and lo_ is not None and hi_ is not None:
+                cols.append(hi_ - lo_)
     F, M = Xts.copy(), Xts.copy()
     F[:, 3:] = 0.0
     M[:, :3] = 0.0
@@ -463,7 +573,12 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
     # with the column, and the bootstrap interval carries it (ratio 1.07, CI 1.00..1.12; 0.93, 0.59..1.22)
     timed = any(m.name in TIMES_THRUST for m in others)
     measurable = float(np.sum(M ** 2)) > 1e-6 * float(np.sum(F ** 2))  # the moment channels are in the log
-    separable = bool(measurable and np.isfinite(lo)
+    # a thrust error gives 1, a payload 0, both at once a ratio between: an interval that lies clear outside
+    # [0, 1] says the moments contradict both readings (a member's misfit, not the scale, sets it), and the
+    # test reads nothing (RotorPy C, session 4's confident wrong pair: a 130 ms lag + 10 % thrust error gave
+    # -0.34, CI -0.46..-0.19, and was named mass_change at 0.98)
+    plausible = bool(np.isfinite(lo) and hi >= -rule.scale_ratio_margin and lo <= 1.0 + rule.scale_ratio_margin)
+    separable = bool(measurable and np.isfinite(lo) and plausible
                      and (moment_rest <= rule.max_moment_rest_for_scale or not timed))
     says = None
     if separable:
@@ -471,5 +586,5 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
     return {"eps_force": float(eps_f), "eps_moment": float(eps_m), "moment_over_force": ratio,
             "moment_over_force_ci95": [lo, hi], "moment_rest_over_noise_power": moment_rest,
             "moment_signal_over_rest": signal_over_rest,
-            "moments_logged": measurable, "timing_member": timed,
+            "moments_logged": measurable, "timing_member": timed, "ratio_plausible": plausible,
             "separable": separable and says is not None, "says": says}

@@ -127,15 +127,18 @@ def synthetic_flight(effect: str | list | None = None, params: dict | None = Non
         meas[:, :3] += -P["rotor_drag"].get("c", 1.5e-4) * omega.sum(axis=1)[:, None] * vp / v.mass_kg
     if "frame_drag" in P:
         meas[:, :3] += frame_drag_force(vb, P["frame_drag"].get("c", 0.03)) / v.mass_kg
-    if "blade_flapping" in P:
-        M = blade_flapping_moment(omega, vb, P["blade_flapping"].get("k_flap", 2e-5), v.rotor_axes_frd.mean(axis=0))
-        meas[:, 3:] += np.linalg.solve(v.inertia_matrix, M.T).T
+    wind_ned = np.zeros_like(vel)
     if "wind" in P:
         pp = P["wind"]
         hd = np.radians(pp.get("heading_deg", 60.0))
         wind_ned = pp.get("speed", 4.0) * np.array([np.cos(hd), np.sin(hd), 0.0])
         wind_ned = wind_ned + _smooth(rng, n, dt, 5.0, pp.get("gust_sigma", 0.3), 3)
-        f_ned = frame_drag_force(vel - wind_ned, pp.get("drag_c", 0.03))
+    if "blade_flapping" in P:  # on the air velocity (with a wind, its gusts move the moment too)
+        v_air_b = np.einsum("nji,nj->ni", Rm, vel - wind_ned)
+        M = blade_flapping_moment(omega, v_air_b, P["blade_flapping"].get("k_flap", 2e-5), v.rotor_axes_frd.mean(axis=0))
+        meas[:, 3:] += np.linalg.solve(v.inertia_matrix, M.T).T
+    if "wind" in P:
+        f_ned = frame_drag_force(vel - wind_ned, P["wind"].get("drag_c", 0.03))
         meas[:, :3] += np.einsum("nji,nj->ni", Rm, f_ned) / v.mass_kg
     if "com_offset" in P:
         F = T @ v.rotor_axes_frd
