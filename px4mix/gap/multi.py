@@ -53,6 +53,9 @@ class SelectionRule:
     max_moment_rest_for_scale: float = 40.0
     # ... and when the ratio's interval reaches [0, 1] (a thrust error 1, a payload 0) within this margin
     scale_ratio_margin: float = 0.15
+    # ... and a scale member whose ratio is implausible and whose force-channel scale is below this (1 %) is
+    # dropped: a thrust error or a payload moves the specific force, a moment-only "scale" is a misfit
+    min_force_scale: float = 0.01
 
 
 @dataclass
@@ -425,14 +428,25 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
     test = scale_authority(prep, members, boots, noise_floor, rule)
     if test is not None and not test["separable"] and sum(m.name in SCALES_THRUST for m in members) > 1:
         # thrust scale and mass change both in, while the moments cannot tell them apart: one force-channel
-        # scale (the first taken), flagged ambiguous in the verdict
-        drop = [m for m in members if m.name in SCALES_THRUST][1]
-        members = [m for m in members if m is not drop]
-        js = joint_stats(prep, members)
-        cur, cur_fits = cv_sse(prep, js)
+        # scale, the one whose set fits better held out (grid members re-profiled), flagged ambiguous
+        options = []
+        for drop in [m for m in members if m.name in SCALES_THRUST]:
+            options.append((reprofiled([m for m in members if m is not drop], None), drop))
+        (_, members, js, cur, cur_fits), drop = min(options, key=lambda o: o[0][0])
         history.append({"candidate": drop.name.value, "accepted": False, "dropped": True,
                         "reason": "thrust scale and mass change not separable on this log (moment channels)"})
         test = scale_authority(prep, members, boots, noise_floor, rule)
+    if (test is not None and not test.get("ratio_plausible", True)
+            and abs(test["eps_force"]) < rule.min_force_scale):
+        # a "scale" that moves the moments by a ratio clear of [0, 1] and the specific force by less than
+        # min_force_scale is neither a thrust error nor a payload (both move the vertical specific force): a
+        # member's misfit in the moments (a RotorPy 96 ms lag's: eps_force -0.005, ratio 23, suite C)
+        for m in [m for m in members if m.name in SCALES_THRUST]:
+            history.append({"candidate": m.name.value, "accepted": False, "dropped": True,
+                            "reason": f"moment-only scale (force {test['eps_force']:+.3f}, moment/force ratio "
+                                      f"{test['moment_over_force']:.1f}): not a thrust error or a payload"})
+        _, members, js, cur, cur_fits = reprofiled([m for m in members if m.name not in SCALES_THRUST], None)
+        test = None
     if test is not None and test["separable"]:
         # the moments name the scale: a member of the other name (fitted on the force channels alone, or with
         # the unlagged moments) is replaced by the one they name, throughout-candidates only (onset forms differ)
