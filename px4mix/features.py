@@ -88,3 +88,51 @@ def compute_features(names, state: dict[str, np.ndarray]) -> np.ndarray:
         n = next(iter(state.values())).shape[0] if state else 0
         return np.zeros((n, 0))
     return np.stack([np.asarray(FEATURES[n][1](state), dtype=float) for n in names], axis=1)
+
+
+# --- per-motor inputs (issue 12) ---------------------------------------------------------------------------------
+# The paper's network is one MLP shared by all motors on [o_i, x]: for one state it gives every motor the same
+# correction, so it cannot make the per-motor, rate-dependent corrections of rotor drag (a rotor's drag depends on
+# its own air velocity v + omega x r_i). A per-motor input is what rotor i sees of the vehicle's motion, fed to the
+# shared MLP beside o_i. Each is a fixed linear function of the state features (its coefficients come from the
+# vehicle's rotor geometry), so no new signal is logged and the exporter folds it into per-motor first-layer
+# weights (``px4mix.models.artifact.first_layer_per_motor``).
+MOTOR_INPUTS: dict[str, tuple[str, str]] = {
+    "rotor_v_axial_mps": ("m/s", "velocity of rotor i's hub along its thrust axis, v_axial + omega . (r_i x a_i) "
+                                 "(r_i rotor position FRD, a_i thrust direction; v_axial taken along the body's "
+                                 "thrust axis, exact for untilted rotors)"),
+    "rotor_yaw_rate_radps": ("rad/s", "body yaw rate r signed by rotor i's spin direction sign(km_i): the rotor "
+                                      "drag moment about z acts through each rotor's yaw share"),
+}
+MOTOR_INPUT_SETS = {"none": (), "rotor": ("rotor_v_axial_mps", "rotor_yaw_rate_radps"),
+                    "rotor_v_axial": ("rotor_v_axial_mps",)}
+MOTOR_INPUT_NEEDS = {"rotor_v_axial_mps": ("v_axial_mps", "p_radps", "q_radps", "r_radps"),
+                      "rotor_yaw_rate_radps": ("r_radps",)}
+
+
+def motor_input_coefficients(names, features, rotor_positions_frd_m, rotor_axes_frd, km_m) -> np.ndarray:
+    """C (n_motors, len(names), len(features)): per-motor input m of motor i = C[i, m] . x (physical units).
+    Fails (ConfigError) when a per-motor input needs a state feature the model does not have."""
+    names, features = list(names), list(features)
+    unknown = [n for n in names if n not in MOTOR_INPUTS]
+    if unknown:
+        raise ConfigError(f"unknown per-motor inputs {unknown}; known: {', '.join(MOTOR_INPUTS)}")
+    for n in names:
+        lacking = [f for f in MOTOR_INPUT_NEEDS[n] if f not in features]
+        if lacking:
+            raise ConfigError(f"per-motor input {n} needs the features {lacking} among the model's inputs")
+    r = np.asarray(rotor_positions_frd_m, dtype=float).reshape(-1, 3)
+    a = np.asarray(rotor_axes_frd, dtype=float).reshape(-1, 3)
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    km = np.asarray(km_m, dtype=float).reshape(-1)
+    C = np.zeros((len(r), len(names), len(features)))
+    col = {f: j for j, f in enumerate(features)}
+    lever = np.cross(r, a)  # omega . (r x a) = (omega x r) . a
+    for m, n in enumerate(names):
+        if n == "rotor_v_axial_mps":
+            C[:, m, col["v_axial_mps"]] = 1.0
+            for k, f in enumerate(("p_radps", "q_radps", "r_radps")):
+                C[:, m, col[f]] = lever[:, k]
+        elif n == "rotor_yaw_rate_radps":
+            C[:, m, col["r_radps"]] = np.sign(km)
+    return C

@@ -6,6 +6,7 @@ network (normalisation folded, state term shared: the fair float baseline) built
 the ctypes build vs the numpy int64 reference in the same process; accuracy vs the float model.
 
     python tools/bench_export.py [--json]
+    python tools/bench_export.py --per-motor-only [--json]   # issue 12: the nn with per-motor inputs vs without
 """
 
 from __future__ import annotations
@@ -78,14 +79,48 @@ def trained_models(work: Path) -> dict:
     return out
 
 
+def per_motor_cost(work: Path) -> dict:
+    """Issue 12: the fit's default nn inputs (x1 + battery, 7 features, 10 hidden, 4 motors) with and without the
+    per-motor inputs (rotor hub axial speed, spin-signed yaw rate): M4/M7 instructions per control cycle (DSP -O3,
+    and the portable path), flash, accuracy and bit-exactness on host and target (px4mix verify)."""
+    from px4mix.export.examples import PER_MOTOR_FEATURES, per_motor_nn_artifact
+    from px4mix.export.verify import VerifyOptions, verify
+
+    out = {}
+    u_cal, x_cal = sample_inputs(25000, 1, PER_MOTOR_FEATURES)
+    u_h, x_h = sample_inputs(20, 77, PER_MOTOR_FEATURES)
+    for label, art in (("shared (format 1)", paper_nn_artifact(features=PER_MOTOR_FEATURES)),
+                       ("per-motor inputs (format 2)", per_motor_nn_artifact())):
+        tag = "pm" if "per" in label else "sh"
+        save_artifact(work / f"m_{tag}", art)
+        exp = load_export(export_model(work / f"m_{tag}", work / f"e_{tag}", calibration=(u_cal, x_cal)).directory)
+        r = verify(exp.directory, VerifyOptions(n_vectors=100_000, targets=("cortex-m4", "cortex-m7")))
+        q = np.concatenate(quantize_inputs(exp.plan, u_h, x_h), axis=1)
+        P = exp.prefix.upper()
+        row = {"verify_ok": r["ok"], "max_err_percent_of_range": r["accuracy"]["max_err_percent_of_range"]}
+        for cpu in ("cortex-m4", "cortex-m7"):
+            row[cpu] = {"dsp_O3": arm_cost(exp.sources(), exp.directory, cpu, f"{exp.prefix}_mix", [], q[:, :4], q[:, 4:], "<i2"),
+                        "portable_O3": arm_cost(exp.sources(), exp.directory, cpu, f"{exp.prefix}_mix",
+                                                [f"-D{P}_FORCE_PORTABLE"], q[:, :4], q[:, 4:], "<i2"),
+                        "verify_instructions_per_cycle": r["targets"][cpu].get("instructions_per_cycle")}
+        out[label] = row
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--vectors", type=int, default=1_000_000)
     ap.add_argument("--trained", action="store_true",
                     help="also fit every model kind on 3 synthetic flights (px4mix.models) and export + verify each")
+    ap.add_argument("--per-motor-only", action="store_true",
+                    help="only the issue-12 comparison: the nn with per-motor inputs vs the same net without")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench-export-"))
+    if args.per_motor_only:
+        res = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "per_motor": per_motor_cost(work)}
+        print(json.dumps(res, indent=2) if args.json else json.dumps(res["per_motor"], indent=1))
+        return 0
     art = paper_nn_artifact()
     save_artifact(work / "m", art)
     u_cal, x_cal = sample_inputs(25000, 1)

@@ -8,7 +8,7 @@ import sys
 from px4mix.commands import add_mapping_option
 from px4mix.dynamics import Smoother
 from px4mix.errors import ConfigError
-from px4mix.features import FEATURE_SETS, FEATURES
+from px4mix.features import FEATURE_SETS, FEATURES, MOTOR_INPUT_SETS, MOTOR_INPUTS
 from px4mix.models.dataset import DatasetConfig, SplitKind, Target, WrenchSource
 from px4mix.models.pipeline import COMPLEXITY, FitConfig, evaluate_model, fit_logs
 
@@ -41,6 +41,12 @@ def register(sub) -> None:
                         "(held-out flights) (default 10 for nn, 8 for the baselines; 0: run every epoch)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hidden", default="10", help="NN hidden layer sizes, comma separated (default 10)")
+    p.add_argument("--motor-inputs", default=None, metavar="SET_OR_NAMES",
+                   help=f"nn per-motor inputs beside o_i ({', '.join(MOTOR_INPUT_SETS)}, or comma-separated names of "
+                        f"{', '.join(MOTOR_INPUTS)}): what each rotor sees of the motion (its hub's axial speed "
+                        "v_axial + omega . (r_i x a_i), the yaw rate signed by its spin), so the shared network can "
+                        "make per-motor, rate-dependent corrections such as rotor drag. Default: none (see "
+                        "BENCHMARKS.md '## fitting (session 5)' for the held-out measurements)")
     p.add_argument("--vehicle", default=None, help="vehicle preset or .params/.toml/.ulg (default: the log's params)")
     p.add_argument("--target", default="motor_output", choices=[t.value for t in Target])
     p.add_argument("--wrench", default="auto", choices=[w.value for w in WrenchSource],
@@ -76,6 +82,19 @@ def _features(spec: str | None):
     return names
 
 
+def _motor_inputs(spec: str | None):
+    if spec is None:
+        return None
+    if spec in MOTOR_INPUT_SETS:
+        return tuple(MOTOR_INPUT_SETS[spec])
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    unknown = [n for n in names if n not in MOTOR_INPUTS]
+    if unknown:
+        raise ConfigError(f"--motor-inputs: unknown {unknown} (sets: {', '.join(MOTOR_INPUT_SETS)}; names: "
+                          f"{', '.join(MOTOR_INPUTS)})")
+    return names
+
+
 def _vehicle(spec):
     if spec is None:
         return None
@@ -103,7 +122,7 @@ def run_fit(args) -> int:
                               smoother=Smoother(args.smoother, args.window)),
         ensemble=args.ensemble, epochs=args.epochs, patience=args.patience, seed=args.seed, battery=not args.no_battery,
         features=_features(args.features), hidden=hidden, feature_map=args.feature_map,
-        compare_splits=args.compare_splits,
+        motor_inputs=_motor_inputs(args.motor_inputs), compare_splits=args.compare_splits,
     )
     summary = fit_logs(args.inputs, cfg, vehicle=_vehicle(args.vehicle), out_dir=args.out, mapping=args.mapping)
     if args.json:

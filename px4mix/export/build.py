@@ -37,7 +37,8 @@ def _harness_file(exp: ExportDir, dest: Path) -> Path:
     plan = exp.plan
     h1 = plan.layers[0].W.shape[0] if plan.kind == "nn" else 1
     path = dest / f"{exp.prefix}_harness.c"
-    path.write_text(host_harness(exp.prefix, plan.n_x, plan.n_motors, plan.kind == "nn", h1))
+    path.write_text(host_harness(exp.prefix, plan.n_x, plan.n_motors, plan.kind == "nn", h1,
+                                 plan.kind == "nn" and plan.per_motor_state))
     return path
 
 
@@ -115,7 +116,7 @@ class KernelLib:
         self._motor = None
         if self.plan.kind == "nn":
             self._motor = getattr(self.lib, f"{p}_batch_motor")
-            self._motor.argtypes = [ctypes.c_void_p, i16p, i16p, ctypes.c_int32]
+            self._motor.argtypes = [ctypes.c_void_p, i16p, i16p, ctypes.c_int32, ctypes.c_int32]
             self._motor.restype = None
 
     def mix(self, u_q: np.ndarray, x_q: np.ndarray | None) -> np.ndarray:
@@ -133,11 +134,13 @@ class KernelLib:
         """One vector, caller-owned int16 buffers (no allocation; the simulator's per-step path)."""
         self._mix(u_q, x_q.ctypes.data if self.plan.n_x else None, out, 1)
 
-    def motor_sweep(self, x_q_one: np.ndarray, o_q: np.ndarray) -> np.ndarray:
+    def motor_sweep(self, x_q_one: np.ndarray, o_q: np.ndarray, motor: int = 0) -> np.ndarray:
+        """Motor ``motor``'s commands for one state and many motor-input codes (every motor has the same network
+        unless the model has per-motor inputs)."""
         x = np.ascontiguousarray(x_q_one, dtype=np.int16).reshape(-1)
         o = np.ascontiguousarray(o_q, dtype=np.int16)
         out = np.empty(len(o), dtype=np.int16)
-        self._motor(x.ctypes.data if x.size else None, o, out, len(o))
+        self._motor(x.ctypes.data if x.size else None, o, out, len(o), int(motor))
         return out
 
 

@@ -78,6 +78,8 @@ def generate_header(plan: QuantPlan, prefix: str) -> str:
           f"#define {P}_OUT_Q_HI {plan.out_q_hi}\n")
     if plan.kind == "nn":
         h += f"#define {P}_N_HIDDEN1 {plan.layers[0].W.shape[0]}\n#define {P}_O_FRAC {int(plan.alloc.frac_out[0])}\n"
+        h += (f"/* first-layer state accumulators per cycle: {'one set per motor (per-motor inputs folded into each motor' + chr(39) + 's state columns)' if plan.per_motor_state else 'one set shared by all motors'} */\n"
+              f"#define {P}_N_STATE {plan.n_state}\n")
     h += "\n/* Input codes. Each physical input v (SI units below) enters as an int16 code\n"
     h += " *   q = saturate(floor((v - offset) * 2^frac + 0.5), code_lo, code_hi)\n"
     h += " * i.e. round half up, saturated at the calibrated range (see <prefix>_quant.h for a float helper).\n"
@@ -92,7 +94,9 @@ def generate_header(plan: QuantPlan, prefix: str) -> str:
     h += (f"\n/* One control cycle: all motors. x_q may be NULL when {P}_N_X is 0. No allocation, no libc, no float. */\n"
           f"void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q);\n")
     if plan.kind == "nn":
-        h += (f"/* The parts of {p}_mix, for tests and custom schedules: the state term is shared by all motors. */\n"
+        h += (f"/* The parts of {p}_mix, for tests and custom schedules: {p}_state_term fills {P}_N_STATE accumulators "
+              f"({'motor i' + chr(39) + 's at s_acc + i * ' + P + '_N_HIDDEN1' if plan.per_motor_state else 'shared by all motors'});\n"
+              f" * {p}_motor takes the {P}_N_HIDDEN1 accumulators of its motor. */\n"
               f"void {p}_state_term(const int16_t *x_q, int32_t *s_acc);\n"
               f"void {p}_motor_inputs(const int16_t *u_q, int16_t *o_q);\n"
               f"int16_t {p}_motor(const int32_t *s_acc, int16_t o_q);\n")
@@ -218,15 +222,18 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
         return c + _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W) + _baseline_body(plan, p, P)
     l1 = plan.layers[0]
     nx, H1 = plan.n_x, l1.W.shape[0]
-    c += _table(P, f"{p}_l1x_b", "int32_t", l1.b)
+    sets = plan.layer1_motors or (l1,)  # first-layer state rows: one set per motor, or one shared set
+    ns = len(sets)
+    c += _table(P, f"{p}_l1x_b", "int32_t", np.concatenate([q.b for q in sets]))
     for li, layer in enumerate(plan.layers[1:], start=2):
         c += _table(P, f"{p}_l{li}_b", "int32_t", layer.b)
     c += f"\n#if {P}_DSP\n" + dsp_tables(plan, p, P) + "#else\n"
     c += _table(P, f"{p}_alloc_w", "int16_t", plan.alloc.W)
     c += _table(P, f"{p}_alloc_shift", "uint8_t", plan.alloc.shift)
-    c += f"/* layer 1, state columns (shared by all motors), rows {H1} x {nx} */\n"
+    c += (f"/* layer 1, state columns ({'motor after motor' if ns > 1 else 'shared by all motors'}), rows "
+          f"{ns * H1} x {nx} */\n")
     if nx:
-        c += _table(P, f"{p}_l1x_w", "int16_t", l1.W[:, :nx])
+        c += _table(P, f"{p}_l1x_w", "int16_t", np.concatenate([q.W[:, :nx] for q in sets]))
     c += _table(P, f"{p}_l1o_w", "int16_t", l1.W[:, nx])
     c += _table(P, f"{p}_l1_shift", "uint8_t", l1.shift)
     for li, layer in enumerate(plan.layers[1:], start=2):
@@ -237,7 +244,7 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
     c += f"\nstatic inline void {p}_state_term_i(const int16_t *x_q, int32_t *s_acc)\n{{\n#if {P}_DSP\n"
     c += dsp_state_term(plan, p, P)
     c += "#else\n    int k, j;\n"
-    c += f"    for (k = 0; k < {H1}; ++k) {{\n        int32_t a = {p}_l1x_b[k];\n"
+    c += f"    for (k = 0; k < {ns * H1}; ++k) {{\n        int32_t a = {p}_l1x_b[k];\n"
     c += (f"        for (j = 0; j < {nx}; ++j) a += (int32_t){p}_l1x_w[k][j] * x_q[j];\n" if nx else
           "        (void)j;\n        (void)x_q;\n")
     c += "        s_acc[k] = a;\n    }\n#endif\n}\n"
@@ -274,19 +281,22 @@ def generate_source(plan: QuantPlan, prefix: str) -> str:
           f"void {p}_motor_inputs(const int16_t *u_q, int16_t *o_q) {{ {p}_motor_inputs_i(u_q, o_q); }}\n"
           f"int16_t {p}_motor(const int32_t *s_acc, int16_t o_q) {{ return {p}_motor_i(s_acc, o_q); }}\n\n"
           f"void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q)\n{{\n"
-          f"    int32_t s_acc[{H1}];\n    int16_t o_q[{n}];\n    int i;\n"
+          f"    int32_t s_acc[{ns * H1}];\n    int16_t o_q[{n}];\n    int i;\n"
           f"    {p}_state_term_i(x_q, s_acc);\n    {p}_motor_inputs_i(u_q, o_q);\n")
     if len(plan.layers) == 2 and n >= 2:
-        c += (f"#if {P}_DSP\n    (void)i;\n" + "".join(f"    {p}_motor2_i(s_acc, o_q[{i}], o_q[{i + 1}], &cmd_q[{i}], &cmd_q[{i + 1}]);\n"
+        sp = (lambda i: f"s_acc + {i * H1}") if ns > 1 else (lambda i: "s_acc")
+        sa = (lambda i: f"{sp(i)}, {sp(i + 1)}") if ns > 1 else (lambda i: "s_acc")
+        c += (f"#if {P}_DSP\n    (void)i;\n" + "".join(f"    {p}_motor2_i({sa(i)}, o_q[{i}], o_q[{i + 1}], &cmd_q[{i}], &cmd_q[{i + 1}]);\n"
                                           for i in range(0, n - 1, 2))
-              + (f"    cmd_q[{n - 1}] = {p}_motor_i(s_acc, o_q[{n - 1}]);\n" if n % 2 else "")
-              + f"#else\n    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i(s_acc, o_q[i]);\n#endif\n}}\n")
-        pair = (f"\n#if {P}_DSP\n/* two motors per pass: each state accumulator and weight word is loaded once for both */\n"
-                f"static inline void {p}_motor2_i(const int32_t *s_acc, int16_t oa, int16_t ob, int16_t *ca, int16_t *cb)"
+              + (f"    cmd_q[{n - 1}] = {p}_motor_i({sp(n - 1)}, o_q[{n - 1}]);\n" if n % 2 else "")
+              + f"#else\n    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i({'s_acc + i * ' + str(H1) if ns > 1 else 's_acc'}, o_q[i]);\n#endif\n}}\n")
+        args = "const int32_t *sa, const int32_t *sb" if ns > 1 else "const int32_t *s_acc"
+        pair = (f"\n#if {P}_DSP\n/* two motors per pass: each {'weight word' if ns > 1 else 'state accumulator and weight word'} is loaded once for both */\n"
+                f"static inline void {p}_motor2_i({args}, int16_t oa, int16_t ob, int16_t *ca, int16_t *cb)"
                 f"\n{{\n" + dsp_motor_pair(plan, p, P) + "}\n#endif\n")
         c = c.replace("\nvoid " + p + "_state_term(const int16_t", pair + "\nvoid " + p + "_state_term(const int16_t", 1)
     else:
-        c += f"    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i(s_acc, o_q[i]);\n}}\n"
+        c += f"    for (i = 0; i < {n}; ++i) cmd_q[i] = {p}_motor_i({'s_acc + i * ' + str(H1) if ns > 1 else 's_acc'}, o_q[i]);\n}}\n"
     return c
 
 

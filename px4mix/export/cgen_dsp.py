@@ -38,12 +38,13 @@ def dsp_tables(plan: QuantPlan, p: str, P: str) -> str:
     nx, H1 = plan.n_x, l1.W.shape[0]
     c = _u32_table(P, f"{p}_alloc_wp", [w for row in plan.alloc.W for w in pack_pairs(row)], f"[{plan.n_motors * 2}]")
     words = []
-    for g0 in range(0, H1, GROUP):
-        rows = range(g0, min(g0 + GROUP, H1))
-        packed = [pack_pairs(l1.W[k, :nx]) for k in rows]
-        for jp in range((nx + 1) // 2):
-            words += [packed[i][jp] for i in range(len(rows))]
-    c += f"/* layer 1 state columns, packed pairs in groups of {GROUP} rows: [group][pair][row] */\n"
+    for layer in plan.layer1_motors or (l1,):  # per-motor sets one after the other (the state term walks them)
+        for g0 in range(0, H1, GROUP):
+            rows = range(g0, min(g0 + GROUP, H1))
+            packed = [pack_pairs(layer.W[k, :nx]) for k in rows]
+            for jp in range((nx + 1) // 2):
+                words += [packed[i][jp] for i in range(len(rows))]
+    c += f"/* layer 1 state columns, packed pairs in groups of {GROUP} rows: [motor set][group][pair][row] */\n"
     c += _u32_table(P, f"{p}_l1x_wp", words, f"[{max(len(words), 1)}]")
     c += _u32_table(P, f"{p}_l1o_wp", pack_pairs(l1.W[:, nx]), f"[{(H1 + 1) // 2}]")
     for li, layer in enumerate(plan.layers[1:], start=2):
@@ -59,8 +60,9 @@ def dsp_state_term(plan: QuantPlan, p: str, P: str) -> str:
     nx, H1 = plan.n_x, l1.W.shape[0]
     c = f"    const uint32_t *w = {p}_l1x_wp;\n    const int32_t *b = {p}_l1x_b;\n    {P}_OPAQUE(w);\n    {P}_OPAQUE(b);\n"
     npair = (nx + 1) // 2
-    for g0 in range(0, H1, GROUP):
-        rows = list(range(g0, min(g0 + GROUP, H1)))
+    ns = len(plan.layer1_motors) or 1  # per-motor state sets, motor after motor (the table's order)
+    groups = [list(range(m * H1 + g0, m * H1 + min(g0 + GROUP, H1))) for m in range(ns) for g0 in range(0, H1, GROUP)]
+    for rows in groups:
         g = len(rows)
         regs = LDM_REGS[:g]
         c += "    {\n" + "".join(f"        int32_t a{i} = b[{k}];\n" for i, k in enumerate(rows))
@@ -80,7 +82,7 @@ def dsp_state_term(plan: QuantPlan, p: str, P: str) -> str:
             c += "        }\n"
         c += "".join(f"        s_acc[{k}] = a{i};\n" for i, k in enumerate(rows)) + "    }\n"
     if not nx:
-        c += f"    (void)x_q;\n    (void)w;\n" + "".join(f"    s_acc[{k}] = b[{k}];\n" for k in range(H1))
+        c += f"    (void)x_q;\n    (void)w;\n" + "".join(f"    s_acc[{k}] = b[{k}];\n" for k in range(ns * H1))
     return c
 
 
@@ -124,17 +126,22 @@ def dsp_motor_pair(plan: QuantPlan, p: str, P: str) -> str:
     """Two motors per pass (one hidden layer): each s_acc and weight word is loaded once for both motors."""
     l1, out = plan.layers
     H1 = l1.W.shape[0]
+    two = plan.per_motor_state  # each motor its own state accumulators (sa, sb), else one shared s_acc
+    sa, sb = ("sa", "sb") if two else ("s_acc", "s_acc")
     c = (f"    const uint32_t *w = {p}_l1o_wp;\n    const uint32_t *v = {p}_l2_wp;\n    const int32_t a = oa, b = ob;\n"
          f"    int32_t ya = {p}_l2_b[0], yb = {p}_l2_b[0];\n    {P}_OPAQUE(w);\n    {P}_OPAQUE(v);\n")
     for kp in range((H1 + 1) // 2):
         k0, k1 = 2 * kp, 2 * kp + 1
-        c += f"    {{\n        const uint32_t wk = w[{kp}], vk = v[{kp}];\n        const int32_t s0 = s_acc[{k0}];\n"
-        c += (f"        const uint32_t ha0 = {P}_USAT15U({P}_SMLABB(wk, a, s0) >> {int(l1.shift[k0])});\n"
-              f"        const uint32_t hb0 = {P}_USAT15U({P}_SMLABB(wk, b, s0) >> {int(l1.shift[k0])});\n")
+        s0a, s0b = ("s0a", "s0b") if two else ("s0", "s0")
+        s1a, s1b = ("s1a", "s1b") if two else ("s1", "s1")
+        c += f"    {{\n        const uint32_t wk = w[{kp}], vk = v[{kp}];\n"
+        c += (f"        const int32_t s0a = {sa}[{k0}], s0b = {sb}[{k0}];\n" if two else f"        const int32_t s0 = s_acc[{k0}];\n")
+        c += (f"        const uint32_t ha0 = {P}_USAT15U({P}_SMLABB(wk, a, {s0a}) >> {int(l1.shift[k0])});\n"
+              f"        const uint32_t hb0 = {P}_USAT15U({P}_SMLABB(wk, b, {s0b}) >> {int(l1.shift[k0])});\n")
         if k1 < H1:
-            c += (f"        const int32_t s1 = s_acc[{k1}];\n"
-                  f"        const uint32_t ha1 = {P}_USAT15U({P}_SMLATB(wk, a, s1) >> {int(l1.shift[k1])});\n"
-                  f"        const uint32_t hb1 = {P}_USAT15U({P}_SMLATB(wk, b, s1) >> {int(l1.shift[k1])});\n"
+            c += (f"        const int32_t s1a = {sa}[{k1}], s1b = {sb}[{k1}];\n" if two else f"        const int32_t s1 = s_acc[{k1}];\n")
+            c += (f"        const uint32_t ha1 = {P}_USAT15U({P}_SMLATB(wk, a, {s1a}) >> {int(l1.shift[k1])});\n"
+                  f"        const uint32_t hb1 = {P}_USAT15U({P}_SMLATB(wk, b, {s1b}) >> {int(l1.shift[k1])});\n"
                   f"        ya = {P}_SMLAD(ha0 | (ha1 << 16), vk, ya);\n        yb = {P}_SMLAD(hb0 | (hb1 << 16), vk, yb);\n")
         else:
             c += f"        ya = {P}_SMLAD(ha0, vk, ya);\n        yb = {P}_SMLAD(hb0, vk, yb);\n"

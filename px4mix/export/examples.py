@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from px4mix.features import FEATURES, X2
+from px4mix.features import FEATURES, X1, X2, motor_input_coefficients
 from px4mix.models.artifact import MixerArtifact
 
 MASS_KG = 1.5  # example quad, PX4 SIH default SIH_MASS = 1.0 kg scaled to a typical 450 mm frame
@@ -27,7 +27,7 @@ _ENVELOPE = {
     "roll_rate_radps": (0.0, 1.5), "pitch_rate_radps": (0.0, 1.5), "yaw_rate_radps": (0.0, 1.0),
     "p_radps": (0.0, 1.5), "q_radps": (0.0, 1.5), "r_radps": (0.0, 1.0),
     "p_dot_radps2": (0.0, 15.0), "q_dot_radps2": (0.0, 15.0), "r_dot_radps2": (0.0, 8.0),
-    "v_axial_mps": (0.0, 1.5), "v_trans_mps": (2.0, 2.0),
+    "v_axial_mps": (0.0, 1.5), "v_trans_mps": (2.0, 2.0), "battery_v": (15.4, 1.2),
 }
 # quad-X allocation in the paper's form (rows: motor, cols: F_z, M_x, M_y, M_z), thrust per motor in N
 _ALLOC = np.array([[0.25, -1, 1, 1], [0.25, 1, -1, 1], [0.25, 1, 1, -1], [0.25, -1, -1, -1]]) * \
@@ -119,3 +119,52 @@ def feature_baseline(fm: str, feats: list[str], seed: int = 0) -> tuple[MixerArt
                                    feature_std=x.std(0).tolist()))
     wf = np.random.default_rng(seed).normal(0, 0.01, (4, n_phi(len(feats), fm)))
     return MixerArtifact(meta, dict(art.weights, Wf=wf)), u, x
+
+
+# rotor geometry of the example quad-X (FRD, m), consistent with _ALLOC: roll share -y, pitch share +x, yaw = spin
+ROTOR_POS_FRD_M = np.column_stack([np.sign(_ALLOC[:, 2]) * ARM_M, -np.sign(_ALLOC[:, 1]) * ARM_M, np.zeros(4)])
+ROTOR_AXES_FRD = np.tile([0.0, 0.0, -1.0], (4, 1))
+ROTOR_KM_M = np.sign(_ALLOC[:, 3]) * KM_M
+PER_MOTOR_FEATURES = X1 + ("battery_v",)  # 7 inputs: the odd count takes the DSP path's tail too
+
+
+def per_motor_nn_artifact(n_samples: int = 20000, seed: int = 0, hidden: int = 10,
+                          motor_inputs=("rotor_v_axial_mps", "rotor_yaw_rate_radps")) -> MixerArtifact:
+    """A format-2 nn with per-motor inputs (the fit's default state inputs x1 + battery): random first layer, output
+    least-squares fitted to sqrt(T_i / T_max) with a rotor-drag-like per-motor term T_i (1 - 0.05 v_axial_i), v_axial_i
+    the axial speed at rotor i, which only the per-motor inputs let the shared network make."""
+    features = PER_MOTOR_FEATURES
+    rng = np.random.default_rng(seed + 1)
+    u, x = sample_inputs(n_samples, seed, features)
+    Cm = motor_input_coefficients(motor_inputs, features, ROTOR_POS_FRD_M, ROTOR_AXES_FRD, ROTOR_KM_M)
+    d = np.einsum("bj,imj->bim", x, Cm)  # (N, 4, npm) physical
+    T = (u @ _ALLOC.T) * (1 - 0.05 * d[:, :, 0])
+    y = np.sqrt(np.clip(T / T_MAX_N, 0, None))
+    mu_u, sd_u = u.mean(0), u.std(0)
+    mu_x, sd_x = x.mean(0), x.std(0) + 1e-12
+    dd = d.reshape(-1, d.shape[2])
+    mu_d, sd_d = dd.mean(0), dd.std(0) + 1e-12
+    A = _ALLOC / np.abs(_ALLOC).max(axis=0) * 0.8
+    u_n, x_n, d_n = (u - mu_u) / sd_u, (x - mu_x) / sd_x, (d - mu_d) / sd_d
+    b = rng.normal(0, 0.1, 4)
+    o = u_n @ A.T + b
+    nx, npm = len(features), len(motor_inputs)
+    W1 = np.concatenate([rng.normal(1.2, 0.3, (hidden, 1)) * rng.choice([-1, 1], (hidden, 1)),
+                         rng.normal(0, 0.3 / np.sqrt(nx), (hidden, nx)), rng.normal(0, 0.5, (hidden, npm))], axis=1)
+    b1 = rng.normal(0, 0.8, hidden)
+    z = np.concatenate([o.reshape(-1, 1), np.repeat(x_n, 4, axis=0), d_n.reshape(-1, npm)], axis=1)
+    h = np.maximum(z @ W1.T + b1, 0)
+    yy = y.reshape(-1)
+    y_mean, y_std = float(yy.mean()), float(yy.std())
+    coef, *_ = np.linalg.lstsq(np.column_stack([h, np.ones(len(h))]), (yy - y_mean) / y_std, rcond=None)
+    meta = {
+        "format_version": 2, "kind": "nn", "n_motors": 4, "features": list(features),
+        "feature_units": [FEATURES[f][0] for f in features], "activation": "relu", "hidden": [hidden],
+        "motor_inputs": list(motor_inputs),
+        "normalisation": {"wrench_mean": mu_u.tolist(), "wrench_std": sd_u.tolist(), "feature_mean": mu_x.tolist(),
+                          "feature_std": sd_x.tolist(), "motor_input_mean": mu_d.tolist(),
+                          "motor_input_std": sd_d.tolist()},
+        "output": {"scale": y_std, "offset": y_mean, "range": [0.0, 1.0], "units": "normalised ESC command"},
+        "source": "px4mix.export.examples.per_motor_nn_artifact (synthetic, least-squares output layer)",
+    }
+    return MixerArtifact(meta, {"A": A, "b": b, "W1": W1, "b1": b1, "W2": coef[:-1][None, :], "b2": coef[-1:], "Cm": Cm})

@@ -14,13 +14,14 @@ void @P@_batch_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q, int32
 }
 
 #if @NN@
-/* one state, many motor-input codes: the exhaustive motor-input sweep */
-void @P@_batch_motor(const int16_t *x_q, const int16_t *o_q, int16_t *cmd_q, int32_t n)
+/* one state, many motor-input codes for motor m (its own state accumulators when the model has per-motor
+   inputs): the exhaustive motor-input sweep */
+void @P@_batch_motor(const int16_t *x_q, const int16_t *o_q, int16_t *cmd_q, int32_t n, int32_t m)
 {
-    int32_t s_acc[@H1@];
+    int32_t s_acc[@NS@];
     int32_t i;
     @P@_state_term(x_q, s_acc);
-    for (i = 0; i < n; ++i) cmd_q[i] = @P@_motor(s_acc, o_q[i]);
+    for (i = 0; i < n; ++i) cmd_q[i] = @P@_motor(s_acc + @STRIDE@ * m, o_q[i]);
 }
 #endif
 
@@ -85,6 +86,8 @@ void @P@_float_mix(const float *u, const float *x, float *cmd)
 """
 
 
-def host_harness(prefix: str, n_x: int, n_motors: int, nn: bool, h1: int) -> str:
+def host_harness(prefix: str, n_x: int, n_motors: int, nn: bool, h1: int, per_motor_state: bool = False) -> str:
+    ns = max(h1, 1) * (n_motors if per_motor_state else 1)
     return (HOST_HARNESS.replace("@P@", prefix).replace("@NX@", str(n_x)).replace("@NM@", str(n_motors))
-            .replace("@NN@", "1" if nn else "0").replace("@H1@", str(max(h1, 1))))
+            .replace("@NN@", "1" if nn else "0").replace("@H1@", str(max(h1, 1))).replace("@NS@", str(ns))
+            .replace("@STRIDE@", str(max(h1, 1) if per_motor_state else 0)))

@@ -53,9 +53,10 @@ def motor_inputs(plan: QuantPlan, u_q: np.ndarray) -> np.ndarray:
     return activate(plan.alloc, acc, plan)
 
 
-def state_term(plan: QuantPlan, x_q: np.ndarray) -> np.ndarray:
-    """nn: first-layer accumulators without the motor term, (N, H1): computed once per control cycle."""
-    l1 = plan.layers[0]
+def state_term(plan: QuantPlan, x_q: np.ndarray, motor: int = 0) -> np.ndarray:
+    """nn: first-layer accumulators without the motor term, (N, H1): computed once per control cycle (with
+    per-motor inputs once per motor: ``motor`` picks whose; the C's s_acc holds them motor after motor)."""
+    l1 = plan.layer1_motors[motor] if plan.per_motor_state else plan.layers[0]
     x_q = _as_codes(x_q, plan.n_x, "feature")
     return _check32(x_q @ l1.W[:, : plan.n_x].T + l1.b, "state term")
 
@@ -104,7 +105,7 @@ def int_forward(plan: QuantPlan, u_q: np.ndarray, x_q: np.ndarray | None = None)
     o = motor_inputs(plan, u_q)
     cmd = np.empty((N, n), dtype=np.int64)
     for i in range(n):
-        cmd[:, i] = motor_term(plan, s, o[:, i])
+        cmd[:, i] = motor_term(plan, state_term(plan, x_q, i) if plan.per_motor_state else s, o[:, i])
     return cmd
 
 

@@ -17,7 +17,7 @@ from onnx import TensorProto, helper, numpy_helper
 from px4mix import __version__
 from px4mix.errors import ExportError
 from px4mix.io import atomic_write_bytes
-from px4mix.models.artifact import MixerArtifact, forward, mlp_layers
+from px4mix.models.artifact import MixerArtifact, first_layer_per_motor, forward, mlp_layers
 
 OPSET = 17
 MAX_REL_ERR = 1e-5
@@ -60,13 +60,26 @@ def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
             raise ExportError(f"activation {art.meta.get('activation')!r} not supported (relu only)")
         o = g.op("Add", [g.op("MatMul", [u_n, g.const("A_T", w["A"].T)]), g.const("b", w["b"])])
         z = g.op("Reshape", [o, g.const("shape_col", [-1, 1])])
-        if nx:
+        if nx and not art.motor_inputs:
             xr = g.op("Expand", [g.op("Unsqueeze", [x_n, g.const("ax1", [1])]), g.const("shape_rep", [1, n, 1])])
             xr = g.op("Reshape", [xr, g.const("shape_feat", [-1, nx])])
             z = g.op("Concat", [z, xr], axis=1)
         layers = mlp_layers(art)
+        if art.motor_inputs:
+            # per-motor inputs folded into per-motor state weights (artifact.first_layer_per_motor):
+            # pre[s, i, :] = W1o o[s, i] + Wx[i] x_n[s] + b[i], rows (sample, motor) as the Gemm path below
+            W1o, Wx, bm = first_layer_per_motor(art)
+            H = W1o.shape[0]
+            hx = g.op("MatMul", [x_n, g.const("W1x_motors_T", Wx.transpose(2, 0, 1).reshape(nx, n * H))])
+            hx = g.op("Reshape", [g.op("Add", [hx, g.const("b1_motors", bm.reshape(-1))]), g.const("shape_h1", [-1, H])])
+            z = g.op("Add", [g.op("Mul", [z, g.const("W1o", W1o[None, :])]), hx])
+            z = g.op("Relu", [z])
+            layers = layers[1:]
+            first = 2
+        else:
+            first = 1
         for i, (W, b) in enumerate(layers):
-            z = g.op("Gemm", [z, g.const(f"W{i + 1}", W), g.const(f"b{i + 1}", b)], transB=1)
+            z = g.op("Gemm", [z, g.const(f"W{i + first}", W), g.const(f"b{i + first}", b)], transB=1)
             if i < len(layers) - 1:
                 z = g.op("Relu", [z])
         raw = g.op("Reshape", [z, g.const("shape_out", [-1, n])])
@@ -99,7 +112,8 @@ def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
                               producer_version=__version__)
     model.ir_version = min(model.ir_version, 9)
     helper.set_model_props(model, {"model_weights_sha256": art.weights_sha256(), "kind": art.kind,
-                                   "features": ",".join(art.features), "units_u": "N,N m,N m,N m"})
+                                   "features": ",".join(art.features),
+                                   "motor_inputs": ",".join(art.motor_inputs), "units_u": "N,N m,N m,N m"})
     onnx.checker.check_model(model)
     return model
 

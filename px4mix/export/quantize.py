@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from px4mix.errors import ConfigError, ExportError
-from px4mix.models.artifact import WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, mlp_layers, normalise_inputs
+from px4mix.models.artifact import (WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, first_layer_per_motor, mlp_layers,
+                                    normalise_inputs)
 
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 INT32_MAX = (1 << 31) - 1
@@ -104,6 +105,20 @@ class QuantPlan:
     norm: QDense | None = None  # quadratic map: x_n codes, elementwise n_j = sat16((b_j + W_j x_q_j) >> shift_j)
     prod_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))  # (i, j), i <= j
     prod_shift: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # p = sat16((n_i n_j + half) >> s)
+    # nn with per-motor inputs: motor i's first layer (its own state columns and bias; the motor column, frac_acc
+    # and frac_out are the same for every motor, so layer 2 on stays shared); layers[0] is motor 0's. Empty: one
+    # first layer shared by all motors (format 1 artifacts)
+    layer1_motors: tuple[QDense, ...] = ()
+
+    @property
+    def per_motor_state(self) -> bool:
+        return bool(self.layer1_motors)
+
+    @property
+    def n_state(self) -> int:
+        """Number of first-layer state accumulators per control cycle (H1, or n_motors * H1 per motor)."""
+        h1 = self.layers[0].W.shape[0] if self.kind == "nn" else 0
+        return h1 * (self.n_motors if self.per_motor_state else 1)
 
     @property
     def out_q_lo(self) -> int:
@@ -125,7 +140,7 @@ class QuantPlan:
                 "out_frac": self.out_frac, "out_lo": self.out_lo, "out_hi": self.out_hi,
                 "model_sha256": self.model_sha256, "feature_map": self.feature_map,
                 "norm": self.norm.to_json() if self.norm else None, "prod_pairs": self.prod_pairs.tolist(),
-                "prod_shift": self.prod_shift.tolist()}
+                "prod_shift": self.prod_shift.tolist(), "layer1_motors": [l.to_json() for l in self.layer1_motors]}
 
     @staticmethod
     def from_json(d: dict) -> "QuantPlan":
@@ -138,7 +153,8 @@ class QuantPlan:
                          float(d["out_hi"]), d["model_sha256"], d.get("feature_map", "none"),
                          QDense.from_json(d["norm"]) if d.get("norm") else None,
                          np.asarray(d.get("prod_pairs", []), dtype=np.int64).reshape(-1, 2),
-                         np.asarray(d.get("prod_shift", []), dtype=np.int64))
+                         np.asarray(d.get("prod_shift", []), dtype=np.int64),
+                         tuple(QDense.from_json(l) for l in d.get("layer1_motors", [])))
 
 
 # --- calibration -----------------------------------------------------------------------------------------------
@@ -186,10 +202,11 @@ def input_box(specs: tuple[InputSpec, ...]) -> np.ndarray:
 # --- one row: exponent, quantisation, headroom proof -----------------------------------------------------------
 
 def quantize_row(w: np.ndarray, in_frac: np.ndarray, box_abs: np.ndarray, bias: float, frac_out: int,
-                 where: str) -> tuple[np.ndarray, int, int, int]:
+                 where: str, fa_cap: int = MAX_FRAC_ACC) -> tuple[np.ndarray, int, int, int]:
     """(W_q, b_q incl. rounding half, frac_acc, frac_out) for one row, with the int32 headroom proven.
 
-    ``frac_out`` is lowered when the accumulator cannot hold at least one bit more than the output.
+    ``frac_out`` is lowered when the accumulator cannot hold at least one bit more than the output; ``frac_acc``
+    is at most ``fa_cap`` (rows that must share an exponent: ``dense_per_motor``).
     """
     w = np.asarray(w, dtype=np.float64)
     nz = np.abs(w) > 0
@@ -197,7 +214,7 @@ def quantize_row(w: np.ndarray, in_frac: np.ndarray, box_abs: np.ndarray, bias: 
         fa = int(np.min(in_frac[nz] + np.floor(np.log2(INT16_MAX / np.abs(w[nz])))))
     else:
         fa = MAX_FRAC_ACC
-    fa = min(fa, MAX_FRAC_ACC)
+    fa = min(fa, MAX_FRAC_ACC, int(fa_cap))
     while True:
         wq = np.round(w * 2.0 ** (fa - in_frac)).astype(np.int64)
         fo = min(frac_out, fa - 1)
@@ -226,6 +243,25 @@ def dense(name: str, W: np.ndarray, b: np.ndarray, in_frac: np.ndarray, box_abs:
     return QDense(name, np.stack([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=np.int64),
                   np.array([r[2] for r in rows], dtype=np.int64), np.array([r[3] for r in rows], dtype=np.int64),
                   act)
+
+
+def dense_per_motor(name: str, Ws: np.ndarray, bs: np.ndarray, in_frac: np.ndarray, box_abs: np.ndarray,
+                    frac_out: np.ndarray, act: Activation) -> tuple[QDense, ...]:
+    """One QDense per motor (Ws (n, rows, cols), bs (n, rows)) whose rows share frac_acc and frac_out across the
+    motors: each row's exponent is the lowest any motor's headroom proof needs, so columns equal in float (the motor
+    column) are equal as integers and the layers after stay shared."""
+    n, rows = Ws.shape[:2]
+    cap = np.full(rows, MAX_FRAC_ACC, dtype=np.int64)
+    while True:
+        res = [[quantize_row(Ws[i, k], in_frac, box_abs, float(bs[i, k]), int(frac_out[k]),
+                             f"{name} motor {i} row {k}", fa_cap=int(cap[k])) for k in range(rows)] for i in range(n)]
+        fa = np.array([[r[2] for r in ri] for ri in res], dtype=np.int64)
+        if np.all(fa == fa.min(axis=0)):
+            break
+        cap = fa.min(axis=0)
+    return tuple(QDense(name, np.stack([r[0] for r in ri]), np.array([r[1] for r in ri], dtype=np.int64),
+                        np.array([r[2] for r in ri], dtype=np.int64), np.array([r[3] for r in ri], dtype=np.int64), act)
+                 for ri in res)
 
 
 # --- whole model -----------------------------------------------------------------------------------------------
@@ -309,10 +345,30 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
     N = len(u_cal)
     z = np.concatenate([np.repeat(x_n, n, axis=0), o_cal.reshape(N * n, 1)], axis=1)  # state cols first
     qlayers: list[QDense] = []
+    l1_motors: tuple[QDense, ...] = ()
     in_frac = np.concatenate([[s.frac for s in inputs_x], [frac_o]]).astype(np.int64)
     box = np.full(nx + 1, 1 << 15, dtype=np.int64)
     for li, (W, b) in enumerate(layers_f):
         last = li == len(layers_f) - 1
+        if li == 0 and art.motor_inputs:
+            # per-motor inputs folded into per-motor state columns and bias (artifact.first_layer_per_motor)
+            W1o, Wx, bm = first_layer_per_motor(art)
+            off_x = np.array([s.offset for s in inputs_x])
+            Ws = np.concatenate([Wx / sd_x[None, None, :], np.broadcast_to(W1o[None, :, None], (n, len(W1o), 1))], axis=2)
+            bs = bm + np.einsum("ihj,j->ih", Wx / sd_x[None, None, :], off_x - mu_x)
+            zf = np.concatenate([z[:, :nx] * sd_x + mu_x - off_x, z[:, nx:]], axis=1).reshape(N, n, nx + 1)
+            pre = np.einsum("bij,ihj->bih", zf, Ws) + bs[None]  # (N, n, H)
+            h = np.maximum(pre, 0.0).reshape(N * n, -1)
+            hmax = h.max(axis=0) * (1 + opts.hidden_margin)
+            fr = np.array([frac_for_abs_max(v) if v > 0 else 14 for v in hmax], dtype=np.int64)
+            l1_motors = dense_per_motor("layer1", Ws, bs, in_frac, box, fr, Activation.RELU)
+            ql = l1_motors[0]
+            assert all(np.array_equal(q.W[:, nx], ql.W[:, nx]) and np.array_equal(q.shift, ql.shift) for q in l1_motors)
+            in_frac = ql.frac_out.copy()
+            box = np.full(W.shape[0], INT16_MAX, dtype=np.int64)
+            z = h
+            qlayers.append(ql)
+            continue
         if li == 0:
             W_raw = np.concatenate([W[:, 1:] / sd_x, W[:, :1]], axis=1) if nx else W[:, :1].copy()
             b_raw = b + (W[:, 1:] / sd_x) @ (np.array([s.offset for s in inputs_x]) - mu_x) if nx else b.copy()
@@ -339,7 +395,7 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
             z = h
         qlayers.append(ql)
     return QuantPlan("nn", n, inputs_u, inputs_x, alloc, tuple(qlayers), np.zeros(0, dtype=np.int64), out_frac,
-                     out_lo, out_hi, art.weights_sha256())
+                     out_lo, out_hi, art.weights_sha256(), layer1_motors=l1_motors)
 
 
 def check_out_frac(layer: QDense, out_frac: int) -> None:

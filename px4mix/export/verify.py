@@ -206,10 +206,13 @@ def exhaustive_motor_sweep(lib: build.KernelLib, plan: QuantPlan, seed: int) -> 
     for st in motor_sweep_states(plan, seed):
         if plan.kind == "nn":
             x_q = st[4:]
-            got = lib.motor_sweep(x_q, codes).astype(np.int64)
-            s = state_term(plan, np.repeat(x_q[None, :], len(codes), axis=0))
-            ref = motor_term(plan, s, codes)
-            bad += int((got != ref).sum())
+            for m in range(plan.n_motors if plan.per_motor_state else 1):  # per-motor inputs: every motor's net
+                got = lib.motor_sweep(x_q, codes, m).astype(np.int64)
+                s = state_term(plan, np.repeat(x_q[None, :], len(codes), axis=0), m)
+                ref = motor_term(plan, s, codes)
+                bad += int((got != ref).sum())
+                n += len(codes)
+            continue
         else:
             v = np.repeat(st[None, :], len(codes), axis=0)
             v[:, 0] = codes

@@ -11,8 +11,12 @@ Math, with u_n = (u - wrench_mean) / wrench_std and x_n = (x - feature_mean) / f
   baseline             raw = k0 + sqrt(relu(k1 + A u_n))                        (paper eq. 10)
   baseline_subset      raw = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))          (eq. 12, phi quadratic)
   baseline_features    raw = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))          (eq. 14, phi per feature_map)
-  nn                   o = A u_n + b; raw_i = f([o_i, x_n]) for each motor i     (eq. 15-16), f an MLP shared
+  nn                   o = A u_n + b; raw_i = f([o_i, x_n, d_i]) for each motor i (eq. 15-16), f an MLP shared
                        by all motors: h = relu(W1 z + b1) ... raw = W_L h + b_L
+  per-motor inputs     (format_version 2, nn only; ``meta["motor_inputs"]`` names them, px4mix.features.MOTOR_INPUTS)
+                       d_i = (Cm[i] x - motor_input_mean) / motor_input_std with x the physical features and Cm
+                       (n, n_motor_inputs, n_features) fixed by the rotor geometry (not trained); W1's columns are
+                       [o, x, d]. Without them d is empty and the artifact is format_version 1 as before.
   output               w = output_offset + output_scale * raw, motor command in ``meta["output"]["range"]``.
 """
 
@@ -33,7 +37,7 @@ from px4mix.errors import ConfigError, InputFileError, LogFormatError
 from px4mix.io import atomic_output_dir
 
 FORMAT = "px4mix-mixer"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-motor inputs (nn); an artifact without them is still written as 1
 KINDS = ("baseline", "baseline_subset", "baseline_features", "nn")
 FEATURE_MAPS = ("none", "linear", "quadratic")
 WRENCH_INPUTS = ("F_z", "M_x", "M_y", "M_z")
@@ -56,6 +60,10 @@ class MixerArtifact:
     @property
     def features(self) -> list[str]:
         return list(self.meta.get("features", []))
+
+    @property
+    def motor_inputs(self) -> list[str]:
+        return list(self.meta.get("motor_inputs", []))
 
     @property
     def n_layers(self) -> int:
@@ -119,6 +127,41 @@ def normalise_inputs(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None) ->
     return u_n, x_n
 
 
+def motor_inputs_n(art: MixerArtifact, x_n: np.ndarray) -> np.ndarray:
+    """Normalised per-motor inputs (N, n_motors, n_motor_inputs) from normalised features x_n (N, n_features)."""
+    names = art.motor_inputs
+    if not names:
+        return np.zeros((x_n.shape[0], art.n_motors, 0))
+    nm = art.meta["normalisation"]
+    x = x_n * np.asarray(nm["feature_std"]) + np.asarray(nm["feature_mean"])
+    d = np.einsum("bj,imj->bim", x, art.weights["Cm"])
+    return (d - np.asarray(nm["motor_input_mean"])) / np.asarray(nm["motor_input_std"])
+
+
+def first_layer_per_motor(art: MixerArtifact) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nn's first layer with the per-motor inputs folded in: (W1o (H,), Wx (n, H, n_features), b (n, H)), so
+    pre-activation_i = W1o o_i + Wx[i] x_n + b[i]. Without per-motor inputs every motor gets the same Wx and b.
+    This is what the exporters (C, ONNX) compute; ``forward`` computes d_i explicitly (tests check they agree)."""
+    W1, b1 = art.weights["W1"], art.weights["b1"]
+    n, nx, npm = art.n_motors, len(art.features), len(art.motor_inputs)
+    Wx = np.repeat(W1[None, :, 1:1 + nx], n, axis=0)
+    b = np.repeat(b1[None, :], n, axis=0)
+    if npm:
+        nm = art.meta["normalisation"]
+        sd_x, mu_x = np.asarray(nm["feature_std"]), np.asarray(nm["feature_mean"])
+        mu_d, sd_d = np.asarray(nm["motor_input_mean"]), np.asarray(nm["motor_input_std"])
+        Cm, Wd = art.weights["Cm"], W1[:, 1 + nx:]
+        E = Cm * sd_x[None, None, :] / sd_d[None, :, None]  # (n, npm, nx): d_n = E x_n + f
+        f = (Cm @ mu_x - mu_d[None, :]) / sd_d[None, :]  # (n, npm)
+        Wx = Wx + np.einsum("hm,imj->ihj", Wd, E)
+        b = b + f @ Wd.T
+    return W1[:, 0].copy(), Wx, b
+
+
+def required_format_version(meta: dict) -> int:
+    return 2 if meta.get("motor_inputs") else 1
+
+
 def mlp_layers(art: MixerArtifact) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(art.weights[f"W{i}"], art.weights[f"b{i}"]) for i in range(1, art.n_layers + 1)]
 
@@ -134,7 +177,10 @@ def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, c
         W1, b1 = layers[0]
         # first layer on [o_i, x]: the state term x W1x^T + b1 once per sample, the o_i column per motor
         z = o[:, :, None] * W1[:, 0]  # (N, n, H1); the same sums in place (no temporaries of that size)
-        z += (x_n @ W1[:, 1:].T + b1)[:, None, :]
+        nx = x_n.shape[1]
+        z += (x_n @ W1[:, 1:1 + nx].T + b1)[:, None, :]
+        if art.motor_inputs:  # each motor's own inputs d_i (format_version 2)
+            z += motor_inputs_n(art, x_n) @ W1[:, 1 + nx:].T
         z = z.reshape(N * n, -1)
         for W, b in layers[1:]:
             np.maximum(z, 0.0, out=z)
@@ -164,9 +210,12 @@ def expected_shapes(meta: dict, weights: dict[str, np.ndarray]) -> dict[str, tup
     nx = len(meta.get("features", []))
     kind = meta["kind"]
     shapes: dict[str, tuple[int, ...]] = {"A": (n, 4)}
+    npm = len(meta.get("motor_inputs", []))
     if kind == "nn":
         shapes["b"] = (n,)
-        fan_in = 1 + nx
+        fan_in = 1 + nx + npm
+        if npm:
+            shapes["Cm"] = (n, npm, nx)
         i = 1
         while f"W{i}" in weights:
             W = weights[f"W{i}"]
@@ -219,7 +268,18 @@ def validate(art: MixerArtifact, where: str = "model") -> None:
     _check_output(m["output"], where)
     nx = len(m.get("features", []))
     nm = m["normalisation"]
-    for key, size in (("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)):
+    mi = m.get("motor_inputs", [])
+    if not isinstance(mi, list) or not all(isinstance(v, str) for v in mi):
+        raise LogFormatError(f"{where}: model.json 'motor_inputs' must be a list of names")
+    if mi and m["kind"] != "nn":
+        raise LogFormatError(f"{where}: per-motor inputs are an nn feature, not of kind {m['kind']!r}")
+    if mi and int(m.get("format_version", 1)) < 2:
+        raise LogFormatError(f"{where}: per-motor inputs need format_version 2, the file says {m.get('format_version')}")
+    npm = len(mi)
+    sizes = [("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)]
+    if npm:
+        sizes += [("motor_input_mean", npm), ("motor_input_std", npm)]
+    for key, size in sizes:
         arr = np.asarray(nm.get(key, []), dtype=float)
         if arr.shape != (size,):
             raise LogFormatError(f"{where}: normalisation.{key} has shape {arr.shape}, expected ({size},)")
@@ -240,7 +300,7 @@ def validate(art: MixerArtifact, where: str = "model") -> None:
 def save_artifact(directory: str | Path, art: MixerArtifact) -> Path:
     """Write model.json + weights.npz atomically (the directory appears complete or not at all)."""
     art.meta.setdefault("format", FORMAT)
-    art.meta.setdefault("format_version", FORMAT_VERSION)
+    art.meta.setdefault("format_version", required_format_version(art.meta))
     art.meta["weights_sha256"] = art.weights_sha256()
     validate(art, str(directory))
     directory = Path(directory)

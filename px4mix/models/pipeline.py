@@ -42,6 +42,7 @@ class FitConfig:
     battery: bool = True  # add battery voltage to the NN / baseline_features inputs when the logs have it
     features: tuple[str, ...] | None = None  # override the feature set of the feature models
     hidden: tuple[int, ...] = (10,)
+    motor_inputs: tuple[str, ...] | None = None  # nn per-motor inputs (features.MOTOR_INPUTS); None: the default
     feature_map: str | None = None  # baseline_features: 'linear' / 'quadratic'; None: by data size
     compare_splits: bool = False  # also fit on the other split kind and report both test MSEs
     progress: bool | None = None
@@ -149,7 +150,8 @@ def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, 
             fmap = cfg.feature_map or auto_feature_map(n_train, len(cfg.features or default_spec(name, battery).features))
             notes_pre.append(f"baseline_features: {fmap} feature map ({n_train} training samples)")
         spec = default_spec(name, battery=battery, hidden=cfg.hidden, feature_map=fmap,
-                            features=cfg.features if name in ("baseline_features", "nn") else None)
+                            features=cfg.features if name in ("baseline_features", "nn") else None,
+                            motor_inputs=cfg.motor_inputs)
         missing = [f for f in spec.features if f not in ds.feature_names]
         if missing:
             kept = tuple(f for f in spec.features if f in ds.feature_names)
@@ -158,6 +160,13 @@ def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, 
                 continue
             notes_pre.append(f"{name}: features {missing} unavailable in these logs, fitted without them")
             spec = replace(spec, features=kept)
+        if spec.motor_inputs:
+            from px4mix.features import MOTOR_INPUT_NEEDS
+
+            lost = [m for m in spec.motor_inputs if not set(MOTOR_INPUT_NEEDS[m]) <= set(spec.features)]
+            if lost:
+                notes_pre.append(f"{name}: per-motor inputs {lost} need features these logs lack, fitted without them")
+                spec = replace(spec, motor_inputs=tuple(m for m in spec.motor_inputs if m not in lost))
         tc = default_train_config(name, ensemble=cfg.ensemble, epochs=cfg.epochs, seed=cfg.seed)
         if cfg.patience is not None:
             tc = replace(tc, patience=cfg.patience or None)
@@ -167,6 +176,7 @@ def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, 
         metrics = evaluate(fm.artifact, ds, split)
         fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
         results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,
+                         **({"motor_inputs": list(spec.motor_inputs)} if spec.motor_inputs else {}),
                          "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs,
                          "epochs_run": fm.history[-1]["epochs_run"], "stopped_early_at": fm.history[-1]["stopped_early_at"],
                          "best_epoch": fm.history[-1]["best_epoch"][fm.best_member]}

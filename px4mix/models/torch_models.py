@@ -4,7 +4,8 @@ Same math as ``px4mix.models.artifact.forward`` (the float64 reference), with in
   A = diag(g) P diag(m): P (n, 4) the vehicle's allocation (per-rotor thrust per unit wrench, any rotor count)
   scaled by the wrench std, m four column scales (thrust, roll, pitch, yaw), g per-rotor gains (a weak rotor).
   baseline*: w = k0 + sqrt(relu(k1 + A u_n + Wf phi(x_n)))            eq. 10 / 12 / 14
-  nn:        o = A u_n + b; w_i = f([o_i, x_n]) shared MLP per motor   eq. 15-16
+  nn:        o = A u_n + b; w_i = f([o_i, x_n, d_i]) shared MLP per motor   eq. 15-16
+             d_i = E_i x_n + f_i motor i's own inputs (``spec.motor_inputs``, fixed by the rotor geometry)
 The first NN layer is split into its o column and its x columns so the state term is computed once per sample
 for all motors (same result, n_motors times less work).
 """
@@ -40,9 +41,13 @@ class ModelSpec:
     features: tuple[str, ...] = ()
     feature_map: str = "none"
     hidden: tuple[int, ...] = (10,)
+    motor_inputs: tuple[str, ...] = ()  # nn: per-motor inputs (px4mix.features.MOTOR_INPUTS)
 
     def __post_init__(self):
         object.__setattr__(self, "kind", ModelKind(self.kind))
+        object.__setattr__(self, "motor_inputs", tuple(self.motor_inputs))
+        if self.motor_inputs and self.kind is not ModelKind.NN:
+            raise ConfigError(f"per-motor inputs are for the nn, not {self.kind.value}")
         if self.kind is ModelKind.BASELINE and (self.features or self.feature_map != "none"):
             raise ConfigError("the baseline takes no features")
         if self.kind is ModelKind.NN and not self.hidden:
@@ -57,10 +62,13 @@ class ModelSpec:
 # the network learns where and when each training flight was: on held-out RotorPy ground-effect flights nn /
 # baseline was 0.99 with x2 and 0.36 with this set (BENCHMARKS.md "## fitting (session 3)"). x2 stays selectable.
 NN_DEFAULT_FEATURES = "x1"
+# Per-motor inputs of the nn by default (px4mix.features.MOTOR_INPUT_SETS); see BENCHMARKS.md "## fitting (session 5)"
+NN_DEFAULT_MOTOR_INPUTS: tuple[str, ...] = ()
 
 
 def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int, ...] = (10,),
-                 features: tuple[str, ...] | None = None, feature_map: str | None = None) -> ModelSpec:
+                 features: tuple[str, ...] | None = None, feature_map: str | None = None,
+                 motor_inputs: tuple[str, ...] | None = None) -> ModelSpec:
     """Defaults. baseline_subset: the paper's x1 with the quadratic map. baseline_features: the paper's x2 with a
     *linear* map: the quadratic map of x2's 24 features has 324 terms per motor, many products of near-collinear
     inputs (pos_d and z, Euler and body rates), which overfits the few flights a real user has;
@@ -75,7 +83,8 @@ def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x1"]), feature_map or "quadratic")
     if kind is ModelKind.BASELINE_FEATURES:
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x2"] + bat), feature_map or "linear")
-    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden))
+    mi = NN_DEFAULT_MOTOR_INPUTS if motor_inputs is None else tuple(motor_inputs)
+    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden), mi)
 
 
 def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
@@ -108,7 +117,10 @@ class EnsembleMixer(nn.Module):
 
     def __init__(self, spec: ModelSpec, K: int, P_n: np.ndarray, init: dict[str, np.ndarray],
                  output_offset: float = 0.0, output_scale: float = 1.0, seed: int = 0,
-                 phi_scale: np.ndarray | None = None):
+                 phi_scale: np.ndarray | None = None, motor_E: np.ndarray | None = None,
+                 motor_f: np.ndarray | None = None):
+        """``motor_E`` (n, n_motor_inputs, n_features), ``motor_f`` (n, n_motor_inputs): the per-motor inputs in
+        normalised units, d_i = E_i x_n + f_i (nn with ``spec.motor_inputs``)."""
         super().__init__()
         self.spec, self.K = spec, K
         n = P_n.shape[0]
@@ -128,7 +140,14 @@ class EnsembleMixer(nn.Module):
         nx = len(spec.features)
         if spec.kind is ModelKind.NN:
             par("b", (K, n))
-            fan_in = 1 + nx
+            npm = len(spec.motor_inputs)
+            self.npm = npm
+            if npm:
+                if motor_E is None or motor_f is None:
+                    raise ConfigError("per-motor inputs need their coefficients (motor_E, motor_f)")
+                self.register_buffer("mE", torch.as_tensor(np.asarray(motor_E).reshape(n, npm, nx), dtype=torch.float32))
+                self.register_buffer("mf", torch.as_tensor(np.asarray(motor_f).reshape(n, npm), dtype=torch.float32))
+            fan_in = 1 + nx + npm
             sizes = list(spec.hidden) + [1]
             self.n_layers = len(sizes)
             for i, out in enumerate(sizes, 1):
@@ -136,7 +155,12 @@ class EnsembleMixer(nn.Module):
                 W = (torch.rand((K, out, fan_in), generator=gen) * 2 - 1) * bound
                 bb = (torch.rand((K, out), generator=gen) * 2 - 1) * bound
                 if f"W{i}" in init:  # a warm start (train.mlp_sqrt_init: the thrust curve as a ReLU spline)
-                    W = torch.as_tensor(np.asarray(init[f"W{i}"]), dtype=torch.float32).reshape(K, out, fan_in).clone()
+                    Wi = np.asarray(init[f"W{i}"], dtype=float).reshape(K, out, -1)
+                    if i == 1 and Wi.shape[2] < fan_in:  # per-motor columns start at 0 (members >= 1: tiny)
+                        pad = 1e-3 * np.asarray(torch.randn((K, out, fan_in - Wi.shape[2]), generator=gen))
+                        pad[0] = 0.0
+                        Wi = np.concatenate([Wi, pad], axis=2)
+                    W = torch.as_tensor(Wi, dtype=torch.float32).clone()
                     bb = torch.as_tensor(np.asarray(init[f"b{i}"]), dtype=torch.float32).reshape(K, out).clone()
                 setattr(self, f"W{i}", nn.Parameter(W))
                 setattr(self, f"b{i}", nn.Parameter(bb))
@@ -166,8 +190,12 @@ class EnsembleMixer(nn.Module):
         if self.spec.kind is ModelKind.NN:
             o = s + self.b[:, None, :]
             W1 = self.W1
-            hx = _shared_gemm(x_n, W1[:, :, 1:]) + self.b1[:, None, :]  # state term, once per sample: (K, B, H)
+            nx = x_n.shape[1]
+            hx = _shared_gemm(x_n, W1[:, :, 1:1 + nx]) + self.b1[:, None, :]  # state term, once per sample: (K, B, H)
             z = o[..., None] * W1[:, None, None, :, 0] + hx[:, :, None, :]  # (K, B, n, H)
+            if self.npm:  # each motor's own inputs d_i (B, n, npm) through W1's last columns
+                d = torch.einsum("bj,imj->bim", x_n, self.mE) + self.mf[None]
+                z = z + torch.einsum("bim,khm->kbih", d, W1[:, :, 1 + nx:])
             for i in range(2, self.n_layers + 1):
                 z = torch.relu(z)
                 W, b = getattr(self, f"W{i}"), getattr(self, f"b{i}")
@@ -204,8 +232,10 @@ class EnsembleMixer(nn.Module):
                 w["Wf"] = g(self.Wf) * (2.0 / r)[:, None] * self.phi_inv_scale.double().numpy()[None, :]
         return w
 
-    def to_artifact(self, k: int, normalisation: dict, meta_extra: dict | None = None) -> MixerArtifact:
-        from px4mix.features import feature_units
+    def to_artifact(self, k: int, normalisation: dict, meta_extra: dict | None = None,
+                    motor_coef: np.ndarray | None = None) -> MixerArtifact:
+        """``motor_coef``: Cm (n, n_motor_inputs, n_features) in physical units (nn with per-motor inputs)."""
+        from px4mix.features import MOTOR_INPUTS, feature_units
 
         meta = {
             "kind": self.spec.kind.value,
@@ -220,5 +250,11 @@ class EnsembleMixer(nn.Module):
             "wrench_units": ["N", "N m", "N m", "N m"],
             "hidden": list(self.spec.hidden) if self.spec.kind is ModelKind.NN else [],
         }
+        weights = self.member_weights(k)
+        if self.spec.motor_inputs:
+            meta["motor_inputs"] = list(self.spec.motor_inputs)
+            meta["motor_input_units"] = [MOTOR_INPUTS[m][0] for m in self.spec.motor_inputs]
+            meta["format_version"] = 2
+            weights["Cm"] = np.asarray(motor_coef, dtype=np.float64)
         meta.update(meta_extra or {})
-        return MixerArtifact(meta, self.member_weights(k))
+        return MixerArtifact(meta, weights)

@@ -115,6 +115,27 @@ def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) 
             "feature_std": fs.tolist()}
 
 
+def motor_input_terms(spec: ModelSpec, vehicle: VehicleDescription, norm: dict,
+                      x_n_train: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """Per-motor inputs of an nn spec: (Cm physical coefficients, E, f with d_n = E x_n + f); adds the inputs' mean
+    and std over the training rows and all motors (one scale per input, shared by the motors) to ``norm``."""
+    if spec.kind is not ModelKind.NN or not spec.motor_inputs:
+        return None, None, None
+    from px4mix.features import motor_input_coefficients
+
+    Cm = motor_input_coefficients(spec.motor_inputs, spec.features, vehicle.rotor_positions_frd_m,
+                                  vehicle.rotor_axes_frd, vehicle.km_m)
+    mu_x, sd_x = np.asarray(norm["feature_mean"]), np.asarray(norm["feature_std"])
+    sub = x_n_train[:: max(1, len(x_n_train) // 200_000)] * sd_x + mu_x
+    d = np.einsum("bj,imj->bim", sub, Cm).reshape(-1, len(spec.motor_inputs))
+    mu_d, sd_d = d.mean(axis=0), d.std(axis=0)
+    sd_d = np.where(sd_d > 1e-9, sd_d, 1.0)
+    norm["motor_input_mean"], norm["motor_input_std"] = mu_d.tolist(), sd_d.tolist()
+    E = Cm * sd_x[None, None, :] / sd_d[None, :, None]
+    f = (Cm @ mu_x - mu_d[None, :]) / sd_d[None, :]
+    return Cm, E, f
+
+
 def physics_init(spec: ModelSpec, K: int, vehicle: VehicleDescription, norm: dict, u_n_train: np.ndarray,
                  y_train: np.ndarray, curve: ThrustCurveFit | None, spread: float, seed: int) -> tuple[dict, float, float]:
     """Initial weights (K leading axis) from the thrust curve x = k0 + sqrt(k0^2 + T / (f T_max)):
@@ -374,6 +395,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     norm = normalisation(ds, split["train"], spec.features)
     train = _tensors(ds, split["train"], norm, spec.features)
     val = _tensors(ds, split["val"], norm, spec.features)
+    Cm, mE, mf = motor_input_terms(spec, vehicle, norm, train[1].numpy().astype(float))
     init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
                                     ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
     if start_from is not None and spec.kind is not ModelKind.NN and start_from.member_params:
@@ -394,14 +416,16 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
         # offset k0 = w0 - 1/r is far from the others'): keep whichever start fits the training rows better
         rows = slice(None, None, max(1, train[0].shape[0] // 20_000))
         sub = tuple(t[rows] for t in train)
-        loss = [float(member_losses(EnsembleMixer(spec, cfg.ensemble, P_n, i, off, scale, seed=cfg.seed), *sub,
+        loss = [float(member_losses(EnsembleMixer(spec, cfg.ensemble, P_n, i, off, scale, seed=cfg.seed,
+                                                  motor_E=mE, motor_f=mf), *sub,
                                     y_scale)[0]) for i in (init, warm)]
         if np.isfinite(loss[1]) and loss[1] < loss[0]:
             init = warm
     phi_scale = None
     if spec.kind is not ModelKind.NN and spec.feature_map != "none":
         phi_scale = phi_std(train[1].numpy().astype(float), spec.feature_map)
-    model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale)
+    model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale,
+                          motor_E=mE, motor_f=mf)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
     vl = history[-1]["best_val"]
     best = int(np.nanargmin(np.where(np.isfinite(vl), vl, np.inf)))
@@ -422,7 +446,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
         "versions": {"px4mix": __version__, "torch": torch.__version__, "numpy": np.__version__},
     }
     meta.update(meta_extra or {})
-    art = model.to_artifact(best, norm, meta)
+    art = model.to_artifact(best, norm, meta, motor_coef=Cm)
     params = {k: getattr(model, k)[best].detach().double().numpy().copy() for k in ("m", "g", "w0", "r")
               if hasattr(model, k)}
     return FittedModel(name, spec, art, best, [float(v) for v in vl], history, params)
