@@ -80,7 +80,7 @@ def test_torch_matches_the_saved_format2_artifact_for_every_member(data, tmp_pat
         out = model(u_n, x_n).double().numpy()
     np.testing.assert_allclose(out[fm.best_member], forward(art, u, x), atol=2e-6)
     for k in range(3):  # each member alone equals its slice of the batched pass
-        a_k = model.to_artifact(k, art.meta["normalisation"], {}, motor_coef=art.weights["Cm"])
+        a_k = model.to_artifact(k, art.meta["normalisation"], {})
         np.testing.assert_allclose(out[k], forward(a_k, u, x), atol=2e-6)
     # the per-motor columns are trained, not left at their zero start
     assert np.abs(art.weights["W1"][:, 8:]).max() > 1e-3
@@ -125,3 +125,26 @@ def test_per_motor_inputs_make_a_per_motor_rate_correction_the_shared_inputs_can
     term_mse = float(np.mean((0.02 * term[split["test"]]) ** 2))
     assert mse["per_motor"] < 0.4 * mse["shared"], (mse, term_mse)
     assert mse["shared"] > 0.3 * term_mse, (mse, term_mse)  # the shared inputs leave most of the per-motor term in the error
+
+
+def test_auto_mode_lets_the_validation_flights_choose(data, tmp_path):
+    """Default nn spec: half the members have the per-motor inputs. With a spin-signed yaw-rate term in the
+    commands the chosen member is one of them (format 2 artifact); without it, a shared-input member wins on
+    these flights and the artifact is format 1 with no per-motor columns left over."""
+    ds, split = data
+    spec = default_spec("nn", battery=True)
+    assert spec.motor_inputs == PM and spec.motor_inputs_auto
+    r = ds.features(("r_radps",))[:, 0]
+    withterm = dataclasses.replace(ds, y=ds.y + 0.02 * np.sign(VEH.km_m)[None, :] * (r / r.std())[:, None])
+    base = fit_model(ds, split, default_spec("baseline"), VEH, default_train_config("baseline", epochs=6), progress=False)
+    cfg = default_train_config("nn", epochs=8, ensemble=4, patience=None)
+    for d, want in ((withterm, True), (ds, False)):
+        fm = fit_model(d, split, spec, VEH, cfg, progress=False, start_from=base)
+        save_artifact(tmp_path / str(want), fm.artifact)
+        art = load_artifact(tmp_path / str(want))
+        auto = art.meta["motor_inputs_auto"]
+        assert auto["members_with"] == [1, 3] and auto["chosen"] is want, (auto, fm.member_val_loss)
+        assert (fm.best_member % 2 == 1) is want
+        assert art.meta["format_version"] == (2 if want else 1)
+        assert art.weights["W1"].shape[1] == 1 + 7 + (2 if want else 0)
+        assert art.motor_inputs == (list(PM) if want else [])

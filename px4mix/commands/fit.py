@@ -41,12 +41,14 @@ def register(sub) -> None:
                         "(held-out flights) (default 10 for nn, 8 for the baselines; 0: run every epoch)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hidden", default="10", help="NN hidden layer sizes, comma separated (default 10)")
-    p.add_argument("--motor-inputs", default=None, metavar="SET_OR_NAMES",
-                   help=f"nn per-motor inputs beside o_i ({', '.join(MOTOR_INPUT_SETS)}, or comma-separated names of "
-                        f"{', '.join(MOTOR_INPUTS)}): what each rotor sees of the motion (its hub's axial speed "
-                        "v_axial + omega . (r_i x a_i), the yaw rate signed by its spin), so the shared network can "
-                        "make per-motor, rate-dependent corrections such as rotor drag. Default: none (see "
-                        "BENCHMARKS.md '## fitting (session 5)' for the held-out measurements)")
+    p.add_argument("--motor-inputs", default="auto", metavar="SET_OR_NAMES",
+                   help=f"nn per-motor inputs beside o_i: auto, {', '.join(MOTOR_INPUT_SETS)}, or comma-separated "
+                        f"names of {', '.join(MOTOR_INPUTS)}. What each rotor sees of the motion (its hub's axial "
+                        "speed v_axial + omega . (r_i x a_i), the yaw rate signed by its spin), so the shared network "
+                        "can make per-motor, rate-dependent corrections such as rotor drag (held-out RotorPy drag "
+                        "flights: nn/baseline 0.77 -> 0.07); they hurt on translational lift (0.82 -> 0.91). auto "
+                        "(default): half the ensemble members get the 'rotor' set and the validation flights pick; "
+                        "the model says which (model.json motor_inputs, format_version 2 when used)")
     p.add_argument("--vehicle", default=None, help="vehicle preset or .params/.toml/.ulg (default: the log's params)")
     p.add_argument("--target", default="motor_output", choices=[t.value for t in Target])
     p.add_argument("--wrench", default="auto", choices=[w.value for w in WrenchSource],
@@ -83,7 +85,7 @@ def _features(spec: str | None):
 
 
 def _motor_inputs(spec: str | None):
-    if spec is None:
+    if spec is None or spec == "auto":
         return None
     if spec in MOTOR_INPUT_SETS:
         return tuple(MOTOR_INPUT_SETS[spec])

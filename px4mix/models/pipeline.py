@@ -42,7 +42,8 @@ class FitConfig:
     battery: bool = True  # add battery voltage to the NN / baseline_features inputs when the logs have it
     features: tuple[str, ...] | None = None  # override the feature set of the feature models
     hidden: tuple[int, ...] = (10,)
-    motor_inputs: tuple[str, ...] | None = None  # nn per-motor inputs (features.MOTOR_INPUTS); None: the default
+    motor_inputs: tuple[str, ...] | None = None  # nn per-motor inputs (features.MOTOR_INPUTS); None: auto (half the
+    # ensemble members have the default set, the validation split picks: torch_models.NN_DEFAULT_MOTOR_INPUTS)
     feature_map: str | None = None  # baseline_features: 'linear' / 'quadratic'; None: by data size
     compare_splits: bool = False  # also fit on the other split kind and report both test MSEs
     progress: bool | None = None
@@ -176,7 +177,9 @@ def fit_models(ds: MixerDataset, split: dict, split_meta: dict, cfg: FitConfig, 
         metrics = evaluate(fm.artifact, ds, split)
         fm.artifact.meta["metrics"] = {k: metrics[k] for k in ("mse", "mse_normalised", "per_motor", "fit_percent")}
         results[name] = {**metrics, "features": list(spec.features), "feature_map": spec.feature_map,
-                         **({"motor_inputs": list(spec.motor_inputs)} if spec.motor_inputs else {}),
+                         **({"motor_inputs": fm.artifact.motor_inputs} if spec.motor_inputs else {}),
+                         **({"motor_inputs_auto": fm.artifact.meta["motor_inputs_auto"]}
+                            if "motor_inputs_auto" in fm.artifact.meta else {}),
                          "ensemble": tc.ensemble, "best_member": fm.best_member, "epochs": tc.epochs,
                          "epochs_run": fm.history[-1]["epochs_run"], "stopped_early_at": fm.history[-1]["stopped_early_at"],
                          "best_epoch": fm.history[-1]["best_epoch"][fm.best_member]}

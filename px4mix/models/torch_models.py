@@ -42,6 +42,9 @@ class ModelSpec:
     feature_map: str = "none"
     hidden: tuple[int, ...] = (10,)
     motor_inputs: tuple[str, ...] = ()  # nn: per-motor inputs (px4mix.features.MOTOR_INPUTS)
+    # True: only the odd ensemble members get the per-motor inputs (the even ones are the shared network), so the
+    # member choice on the validation split (held-out flights) decides whether a fit uses them
+    motor_inputs_auto: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "kind", ModelKind(self.kind))
@@ -62,8 +65,11 @@ class ModelSpec:
 # the network learns where and when each training flight was: on held-out RotorPy ground-effect flights nn /
 # baseline was 0.99 with x2 and 0.36 with this set (BENCHMARKS.md "## fitting (session 3)"). x2 stays selectable.
 NN_DEFAULT_FEATURES = "x1"
-# Per-motor inputs of the nn by default (px4mix.features.MOTOR_INPUT_SETS); see BENCHMARKS.md "## fitting (session 5)"
-NN_DEFAULT_MOTOR_INPUTS: tuple[str, ...] = ()
+# Per-motor inputs of the nn by default (px4mix.features.MOTOR_INPUT_SETS "rotor"), in "auto" mode: half the
+# ensemble members have them, and the validation split picks. On held-out RotorPy flights they took rotor + frame
+# drag from 0.77 to 0.07 of the baseline but made translational lift worse (0.82 -> 0.91): BENCHMARKS.md
+# "## fitting (session 5): per-motor input".
+NN_DEFAULT_MOTOR_INPUTS: tuple[str, ...] = ("rotor_v_axial_mps", "rotor_yaw_rate_radps")
 
 
 def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int, ...] = (10,),
@@ -84,7 +90,8 @@ def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int
     if kind is ModelKind.BASELINE_FEATURES:
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x2"] + bat), feature_map or "linear")
     mi = NN_DEFAULT_MOTOR_INPUTS if motor_inputs is None else tuple(motor_inputs)
-    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden), mi)
+    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden), mi,
+                     motor_inputs_auto=motor_inputs is None and bool(mi))
 
 
 def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
@@ -118,10 +125,12 @@ class EnsembleMixer(nn.Module):
     def __init__(self, spec: ModelSpec, K: int, P_n: np.ndarray, init: dict[str, np.ndarray],
                  output_offset: float = 0.0, output_scale: float = 1.0, seed: int = 0,
                  phi_scale: np.ndarray | None = None, motor_E: np.ndarray | None = None,
-                 motor_f: np.ndarray | None = None):
+                 motor_f: np.ndarray | None = None, motor_coef: np.ndarray | None = None):
         """``motor_E`` (n, n_motor_inputs, n_features), ``motor_f`` (n, n_motor_inputs): the per-motor inputs in
-        normalised units, d_i = E_i x_n + f_i (nn with ``spec.motor_inputs``)."""
+        normalised units, d_i = E_i x_n + f_i (nn with ``spec.motor_inputs``); ``motor_coef`` their physical
+        coefficients Cm (the artifact's), d_i = Cm[i] x before normalisation."""
         super().__init__()
+        self.motor_coef = None if motor_coef is None else np.asarray(motor_coef, dtype=np.float64)
         self.spec, self.K = spec, K
         n = P_n.shape[0]
         self.n = n
@@ -147,6 +156,8 @@ class EnsembleMixer(nn.Module):
                     raise ConfigError("per-motor inputs need their coefficients (motor_E, motor_f)")
                 self.register_buffer("mE", torch.as_tensor(np.asarray(motor_E).reshape(n, npm, nx), dtype=torch.float32))
                 self.register_buffer("mf", torch.as_tensor(np.asarray(motor_f).reshape(n, npm), dtype=torch.float32))
+                on = (np.arange(K) % 2 == 1) if spec.motor_inputs_auto else np.ones(K, dtype=bool)
+                self.register_buffer("pm_on", torch.as_tensor(on.reshape(K, 1, 1), dtype=torch.float32))
             fan_in = 1 + nx + npm
             sizes = list(spec.hidden) + [1]
             self.n_layers = len(sizes)
@@ -159,6 +170,8 @@ class EnsembleMixer(nn.Module):
                     if i == 1 and Wi.shape[2] < fan_in:  # per-motor columns start at 0 (members >= 1: tiny)
                         pad = 1e-3 * np.asarray(torch.randn((K, out, fan_in - Wi.shape[2]), generator=gen))
                         pad[0] = 0.0
+                        if spec.motor_inputs_auto:  # members without per-motor inputs: columns exactly zero
+                            pad[np.arange(K) % 2 == 0] = 0.0
                         Wi = np.concatenate([Wi, pad], axis=2)
                     W = torch.as_tensor(Wi, dtype=torch.float32).clone()
                     bb = torch.as_tensor(np.asarray(init[f"b{i}"]), dtype=torch.float32).reshape(K, out).clone()
@@ -195,7 +208,7 @@ class EnsembleMixer(nn.Module):
             z = o[..., None] * W1[:, None, None, :, 0] + hx[:, :, None, :]  # (K, B, n, H)
             if self.npm:  # each motor's own inputs d_i (B, n, npm) through W1's last columns
                 d = torch.einsum("bj,imj->bim", x_n, self.mE) + self.mf[None]
-                z = z + torch.einsum("bim,khm->kbih", d, W1[:, :, 1 + nx:])
+                z = z + torch.einsum("bim,khm->kbih", d, W1[:, :, 1 + nx:] * self.pm_on)
             for i in range(2, self.n_layers + 1):
                 z = torch.relu(z)
                 W, b = getattr(self, f"W{i}"), getattr(self, f"b{i}")
@@ -216,6 +229,9 @@ class EnsembleMixer(nn.Module):
             raw = self.w0[:, None, :] + (safe_sqrt(1.0 + 2.0 * r * s) - 1.0) / r
         return self.output_offset + self.output_scale * raw
 
+    def member_has_motor_inputs(self, k: int) -> bool:
+        return self.spec.kind is ModelKind.NN and bool(self.spec.motor_inputs) and bool(self.pm_on[k, 0, 0] > 0)
+
     def member_weights(self, k: int) -> dict[str, np.ndarray]:
         """Member k's weights in artifact names (float64)."""
         g = lambda t: t[k].detach().cpu().double().numpy().copy()  # noqa: E731
@@ -224,6 +240,8 @@ class EnsembleMixer(nn.Module):
             w["b"] = g(self.b)
             for i in range(1, self.n_layers + 1):
                 w[f"W{i}"], w[f"b{i}"] = g(getattr(self, f"W{i}")), g(getattr(self, f"b{i}"))
+            if self.spec.motor_inputs and not self.member_has_motor_inputs(k):  # a shared-input member
+                w["W1"] = w["W1"][:, : 1 + len(self.spec.features)]
         else:
             r = np.maximum(g(self.r), R_MIN)
             w["A"] = w["A"] * (2.0 / r)[:, None]
@@ -251,10 +269,14 @@ class EnsembleMixer(nn.Module):
             "hidden": list(self.spec.hidden) if self.spec.kind is ModelKind.NN else [],
         }
         weights = self.member_weights(k)
-        if self.spec.motor_inputs:
+        if self.spec.motor_inputs_auto:
+            meta["motor_inputs_auto"] = {"candidates": list(self.spec.motor_inputs),
+                                         "members_with": [j for j in range(self.K) if self.member_has_motor_inputs(j)],
+                                         "chosen": self.member_has_motor_inputs(k)}
+        if self.member_has_motor_inputs(k):
             meta["motor_inputs"] = list(self.spec.motor_inputs)
             meta["motor_input_units"] = [MOTOR_INPUTS[m][0] for m in self.spec.motor_inputs]
             meta["format_version"] = 2
-            weights["Cm"] = np.asarray(motor_coef, dtype=np.float64)
+            weights["Cm"] = np.asarray(self.motor_coef if motor_coef is None else motor_coef, dtype=np.float64)
         meta.update(meta_extra or {})
         return MixerArtifact(meta, weights)

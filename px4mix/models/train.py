@@ -425,7 +425,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     if spec.kind is not ModelKind.NN and spec.feature_map != "none":
         phi_scale = phi_std(train[1].numpy().astype(float), spec.feature_map)
     model = EnsembleMixer(spec, cfg.ensemble, P_n, init, off, scale, seed=cfg.seed, phi_scale=phi_scale,
-                          motor_E=mE, motor_f=mf)
+                          motor_E=mE, motor_f=mf, motor_coef=Cm)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
     vl = history[-1]["best_val"]
     best = int(np.nanargmin(np.where(np.isfinite(vl), vl, np.inf)))
@@ -446,7 +446,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
         "versions": {"px4mix": __version__, "torch": torch.__version__, "numpy": np.__version__},
     }
     meta.update(meta_extra or {})
-    art = model.to_artifact(best, norm, meta, motor_coef=Cm)
+    art = model.to_artifact(best, norm, meta)
     params = {k: getattr(model, k)[best].detach().double().numpy().copy() for k in ("m", "g", "w0", "r")
               if hasattr(model, k)}
     return FittedModel(name, spec, art, best, [float(v) for v in vl], history, params)
