@@ -26,8 +26,8 @@ def _tab(name: str, a: np.ndarray) -> str:
 
 
 def float_kernel_source(art: MixerArtifact, prefix: str) -> str:
-    if art.kind != "nn" or art.n_layers != 2 or not art.features:
-        raise ExportError("the float32 comparison kernel covers the one-hidden-layer nn with features only")
+    if art.kind != "nn" or art.n_layers != 2 or not art.features or art.motor_inputs:
+        raise ExportError("the float32 comparison kernel covers the one-hidden-layer nn with shared features only")
     nm, w, out = art.meta["normalisation"], art.weights, art.meta["output"]
     mu_u, sd_u = np.asarray(nm["wrench_mean"]), np.asarray(nm["wrench_std"])
     mu_x, sd_x = np.asarray(nm["feature_mean"]), np.asarray(nm["feature_std"])
