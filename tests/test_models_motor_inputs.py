@@ -148,3 +148,22 @@ def test_auto_mode_lets_the_validation_flights_choose(data, tmp_path):
         assert art.meta["format_version"] == (2 if want else 1)
         assert art.weights["W1"].shape[1] == 1 + 7 + (2 if want else 0)
         assert art.motor_inputs == (list(PM) if want else [])
+
+
+def test_auto_choice_needs_a_clear_validation_gain():
+    """A per-motor member is taken only when its validation loss beats the best shared member's by
+    MOTOR_INPUTS_MIN_GAIN; otherwise the simpler shared network is kept (ties and noise go to it)."""
+    from px4mix.models.torch_models import EnsembleMixer
+    from px4mix.models.train import MOTOR_INPUTS_MIN_GAIN, pick_member
+
+    spec = default_spec("nn", battery=True)
+    nx = len(spec.features)
+    m = EnsembleMixer(spec, 4, np.ones((4, 4)), {}, motor_E=np.zeros((4, 2, nx)), motor_f=np.zeros((4, 2)))
+    assert [m.member_has_motor_inputs(k) for k in range(4)] == [False, True, False, True]
+    g = MOTOR_INPUTS_MIN_GAIN
+    assert pick_member([1.0, 1.0 - 0.5 * g, 1.2, 1.3], m) == 0
+    assert pick_member([1.2, 1.3, 1.0, 1.0 - 2 * g], m) == 3
+    assert pick_member([1.0, np.nan, 0.9, 1.1], m) == 2
+    on = EnsembleMixer(dataclasses.replace(spec, motor_inputs_auto=False), 4, np.ones((4, 4)), {},
+                       motor_E=np.zeros((4, 2, nx)), motor_f=np.zeros((4, 2)))
+    assert pick_member([1.0, 1.0 - 0.5 * g, 1.2, 1.3], on) == 1  # all members have them: plain argmin

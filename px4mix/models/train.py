@@ -381,6 +381,25 @@ def _train(model, train, val, cfg, y_scale, desc, progress, batch) -> list[dict]
     return history
 
 
+# auto per-motor inputs: a member with them is chosen only if its validation loss is this much below the best
+# shared-input member's (the simpler network wins ties, as the recommendation's 5 % rule; BENCHMARKS.md session 5)
+MOTOR_INPUTS_MIN_GAIN = 0.05
+
+
+def pick_member(val_loss, model: EnsembleMixer) -> int:
+    """The member with the lowest validation loss; in auto per-motor mode the per-motor members must beat the best
+    shared one by MOTOR_INPUTS_MIN_GAIN."""
+    vl = np.where(np.isfinite(val_loss), np.asarray(val_loss, dtype=float), np.inf)
+    best = int(np.argmin(vl))
+    if model.spec.motor_inputs_auto and model.member_has_motor_inputs(best):
+        shared = [k for k in range(model.K) if not model.member_has_motor_inputs(k)]
+        if shared:
+            ks = min(shared, key=lambda k: vl[k])
+            if not vl[best] < (1.0 - MOTOR_INPUTS_MIN_GAIN) * vl[ks]:
+                best = ks
+    return best
+
+
 def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, vehicle: VehicleDescription,
               cfg: TrainConfig, curve: ThrustCurveFit | None = None, name: str | None = None,
               progress: bool | None = None, meta_extra: dict | None = None,
@@ -428,7 +447,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
                           motor_E=mE, motor_f=mf, motor_coef=Cm)
     history = train_ensemble(model, train, val, cfg, y_scale, desc=name, progress=progress)
     vl = history[-1]["best_val"]
-    best = int(np.nanargmin(np.where(np.isfinite(vl), vl, np.inf)))
+    best = pick_member(vl, model)
     meta = {
         "name": name,
         "vehicle": {"name": vehicle.name, "rotor_count": vehicle.rotor_count, "mass_kg": vehicle.mass_kg,
