@@ -78,8 +78,9 @@ def generate_header(plan: QuantPlan, prefix: str) -> str:
           f"#define {P}_OUT_Q_HI {plan.out_q_hi}\n")
     if plan.kind == "nn":
         h += f"#define {P}_N_HIDDEN1 {plan.layers[0].W.shape[0]}\n#define {P}_O_FRAC {int(plan.alloc.frac_out[0])}\n"
-        h += (f"/* first-layer state accumulators per cycle: {'one set per motor (per-motor inputs folded into each motor' + chr(39) + 's state columns)' if plan.per_motor_state else 'one set shared by all motors'} */\n"
-              f"#define {P}_N_STATE {plan.n_state}\n")
+        sets = ("one set per motor (per-motor inputs folded into each motor's state columns)" if plan.per_motor_state
+                else "one set shared by all motors")
+        h += f"/* first-layer state accumulators per cycle: {sets} */\n#define {P}_N_STATE {plan.n_state}\n"
     h += "\n/* Input codes. Each physical input v (SI units below) enters as an int16 code\n"
     h += " *   q = saturate(floor((v - offset) * 2^frac + 0.5), code_lo, code_hi)\n"
     h += " * i.e. round half up, saturated at the calibrated range (see <prefix>_quant.h for a float helper).\n"
@@ -94,8 +95,9 @@ def generate_header(plan: QuantPlan, prefix: str) -> str:
     h += (f"\n/* One control cycle: all motors. x_q may be NULL when {P}_N_X is 0. No allocation, no libc, no float. */\n"
           f"void {p}_mix(const int16_t *u_q, const int16_t *x_q, int16_t *cmd_q);\n")
     if plan.kind == "nn":
+        where = f"motor i's at s_acc + i * {P}_N_HIDDEN1" if plan.per_motor_state else "shared by all motors"
         h += (f"/* The parts of {p}_mix, for tests and custom schedules: {p}_state_term fills {P}_N_STATE accumulators "
-              f"({'motor i' + chr(39) + 's at s_acc + i * ' + P + '_N_HIDDEN1' if plan.per_motor_state else 'shared by all motors'});\n"
+              f"({where});\n"
               f" * {p}_motor takes the {P}_N_HIDDEN1 accumulators of its motor. */\n"
               f"void {p}_state_term(const int16_t *x_q, int32_t *s_acc);\n"
               f"void {p}_motor_inputs(const int16_t *u_q, int16_t *o_q);\n"
