@@ -23,9 +23,14 @@ def register(sub) -> None:
 
     s = fs.add_parser("scan", help="one row per log in FLEET_DIR/logs.parquet (incremental by sha256)")
     s.add_argument("source", metavar="DIR|MANIFEST", help="folder of logs, or a CSV manifest (path, vehicle_id, "
-                   "start_utc, airframe: the last three override what the log says)")
+                   "start_utc, airframe, mapping: vehicle_id, start_utc and airframe override what the log says; "
+                   "mapping is that log's CSV column map)")
     s.add_argument("--db", required=True, metavar="FLEET_DIR")
     s.add_argument("--rescan", action="store_true", help="rescan unchanged files too")
+    s.add_argument("--mapping", default=None, metavar="TOML",
+                   help="column mapping for the CSV/text logs the manifest gives none: a TOML file or a bundled name "
+                   "(e.g. acsl); stored with each log, so fleet gap/fit/ident read it the same way (a changed "
+                   "mapping rescans)")
     _exec_args(s)
     s.set_defaults(func=run_scan)
 
@@ -108,7 +113,8 @@ def run_scan(args) -> int:
     from px4mix.fleet.scan import scan_fleet
 
     res = _with_progress("fleet scan", lambda upd: scan_fleet(args.source, args.db, exec_cfg=_exec_cfg(args),
-                                                              rescan=args.rescan, progress=upd))
+                                                              rescan=args.rescan, progress=upd,
+                                                              mapping=args.mapping))
     print(f"scanned       {res['scanned']} logs ({res['skipped_unchanged']} unchanged skipped, {res['duplicates']} "
           f"duplicates, {res['errors']} failed) in {res['wall_s']:.1f} s on {res['workers']} {res['backend']} workers")
     print(f"store         {res['db']}/logs.parquet ({res['rows']} rows)")

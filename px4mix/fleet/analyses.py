@@ -6,7 +6,8 @@ fit    per vehicle: px4mix.models.pipeline.fit_logs over all of one vehicle's fi
        curve is identified once across its flights -> FLEET_DIR/fit.parquet (THR_MDL_FAC with 95 % CI, ...)
 ident  per log: px4mix.fleet.ident (px4mix.ident.run.identify) -> FLEET_DIR/ident.parquet
 Every row carries the px4mix version and the parameters that produced it; a row is recomputed only when its
-inputs (sha256 of the log, or of the vehicle's set of logs) or the parameters change. Results of the other
+inputs (sha256 of the log, or of the vehicle's set of logs, and of the CSV mapping the scan stored for it) or
+the parameters change. Logs are read with the mapping the scan stored (px4mix.fleet.mapping). Results of the other
 analyses are read defensively (``.get``): their JSON is still evolving.
 """
 
@@ -56,6 +57,13 @@ def _key(*parts: str) -> str:
     return hashlib.sha256("\x1f".join(parts).encode()).hexdigest()[:32]
 
 
+def _mapping_parts(*rows: dict) -> list[str]:
+    """The mapping hashes that enter an analysis key ([] where no log has a mapping: keys of stores made before
+    mappings existed stay valid)."""
+    shas = [r.get("mapping_sha256") or "" for r in rows]
+    return ["mapping", *shas] if any(shas) else []
+
+
 def _json(x) -> str:
     from px4mix.gap.diagnose import sanitize
 
@@ -64,13 +72,13 @@ def _json(x) -> str:
 
 def gap_one(task: tuple) -> dict:
     """Task: diagnose_gap on one log -> a gap.parquet row."""
+    from px4mix.fleet.mapping import read_fleet_log
     from px4mix.gap.diagnose import diagnose_gap
-    from px4mix.logs import read_log
 
-    key, vid, path, sha, params_json = task
+    key, vid, path, sha, params_json, mapping = task
     p = GapParams(**json.loads(params_json))
     t0 = time.perf_counter()
-    res = diagnose_gap(read_log(path), n_boot=p.n_boot, seed=p.seed)
+    res = diagnose_gap(read_fleet_log(path, mapping), n_boot=p.n_boot, seed=p.seed)
     res.pop("runtime_s", None)  # timing stays out of the result, so reruns and backends compare bit for bit
     verdict = res.get("verdict") or {}
     shrink = res.get("shrink") or {}
@@ -85,12 +93,14 @@ def gap_one(task: tuple) -> dict:
 
 def fit_one(task: tuple) -> dict:
     """Task: fit_logs over one vehicle's logs -> a fit.parquet row."""
+    from px4mix.fleet.mapping import read_fleet_log
     from px4mix.models.pipeline import FitConfig, fit_logs
 
-    key, vid, paths, shas, params_json = task
+    key, vid, paths, shas, params_json, mappings = task
     p = FitParams(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(params_json).items()})
     t0 = time.perf_counter()
-    summary = fit_logs(list(paths), FitConfig(models=p.models, seed=p.seed, progress=False))
+    logs = [read_fleet_log(path, m) for path, m in zip(paths, mappings)] if any(mappings) else list(paths)
+    summary = fit_logs(logs, FitConfig(models=p.models, seed=p.seed, progress=False))
     fac = ((summary.get("px4_params") or {}).get("fit") or {}).get("thr_mdl_fac") or {}
     ci = fac.get("ci95") or [None, None]
     rec = summary.get("recommended")
@@ -145,7 +155,8 @@ def fleet_gap(db, *, vehicle: str | None = None, params: GapParams = GapParams()
     if limit is not None:
         rows = rows[:limit]
     pj = _params_json(params)
-    tasks = [(_key(r["sha256"], pj), r["vehicle_id"], r["path"], r["sha256"], pj) for r in rows]
+    tasks = [(_key(r["sha256"], pj, *_mapping_parts(r)), r["vehicle_id"], r["path"], r["sha256"], pj, r.get("mapping"))
+             for r in rows]
     return _run(fdir, "gap", GAP_COLUMNS, tasks, gap_one, exec_cfg, progress)
 
 
@@ -161,7 +172,8 @@ def fleet_fit(db, *, vehicle: str | None = None, params: FitParams = FitParams()
     for vid in sorted(by_v):
         vr = sorted(by_v[vid], key=lambda r: (r["start_utc"], r["path"]))[-params.max_logs:]
         shas = [r["sha256"] for r in vr]
-        tasks.append((_key(vid, *shas, pj), vid, tuple(r["path"] for r in vr), tuple(shas), pj))
+        tasks.append((_key(vid, *shas, pj, *_mapping_parts(*vr)), vid, tuple(r["path"] for r in vr), tuple(shas), pj,
+                      tuple(r.get("mapping") for r in vr)))
     if not tasks:
         raise InsufficientDataError(f"{fdir}: no scanned log supports fit")
     return _run(fdir, "fit", FIT_COLUMNS, tasks, fit_one, exec_cfg, progress)

@@ -81,13 +81,13 @@ def axis_columns(ax: str, res: dict) -> dict:
 def ident_one(task: tuple) -> dict:
     """Task: identify one log -> an ident.parquet row."""
     from px4mix.fleet.analyses import _json
+    from px4mix.fleet.mapping import read_fleet_log
     from px4mix.ident.run import IdentConfig, identify
-    from px4mix.logs import read_log
 
-    key, vid, path, sha, params_json = task
+    key, vid, path, sha, params_json, mapping = task
     p = IdentParams(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(params_json).items()})
     t0 = time.perf_counter()
-    res = identify([read_log(path)], IdentConfig(axes=p.axes, models=p.models, rate_hz=p.rate_hz,
+    res = identify([read_fleet_log(path, mapping)], IdentConfig(axes=p.axes, models=p.models, rate_hz=p.rate_hz,
                                                  intervals=p.intervals, seed=p.seed))
     res = {k: v for k, v in res.items() if k != "seconds"}  # timing stays out: reruns and backends compare exactly
     for a in (res.get("axes") or {}).values():
@@ -107,7 +107,7 @@ def ident_one(task: tuple) -> dict:
 def fleet_ident(db, *, vehicle: str | None = None, params: IdentParams = IdentParams(), exec_cfg=None,
                 limit: int | None = None, progress=None) -> dict:
     """Identify every scanned log (of ``vehicle``) that was in the air -> FLEET_DIR/ident.parquet."""
-    from px4mix.fleet.analyses import _key, _ok_rows, _params_json, _run
+    from px4mix.fleet.analyses import _key, _mapping_parts, _ok_rows, _params_json, _run
     from px4mix.fleet.execute import ExecConfig
     from px4mix.fleet.store import fleet_dir
 
@@ -118,7 +118,8 @@ def fleet_ident(db, *, vehicle: str | None = None, params: IdentParams = IdentPa
     if limit is not None:
         rows = rows[:limit]
     pj = _params_json(params)
-    tasks = [(_key(r["sha256"], pj, "ident"), r["vehicle_id"], r["path"], r["sha256"], pj) for r in rows]
+    tasks = [(_key(r["sha256"], pj, "ident", *_mapping_parts(r)), r["vehicle_id"], r["path"], r["sha256"], pj,
+              r.get("mapping")) for r in rows]
     return _run(fdir, "ident", IDENT_COLUMNS, tasks, ident_one, exec_cfg or ExecConfig(), progress)
 
 

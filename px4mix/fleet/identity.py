@@ -23,7 +23,7 @@ ULOG_MAGIC = b"ULog\x01\x12\x35"
 INFO_SCAN_BYTES = 4 << 20  # the definitions section (formats, info, parameters) sits at the start of a ULog
 _SCALARS = {"int8_t": "<b", "uint8_t": "<B", "int16_t": "<h", "uint16_t": "<H", "int32_t": "<i", "uint32_t": "<I",
             "int64_t": "<q", "uint64_t": "<Q", "float": "<f", "double": "<d", "bool": "<?"}
-MANIFEST_COLUMNS = ("path", "vehicle_id", "start_utc", "airframe")
+MANIFEST_COLUMNS = ("path", "vehicle_id", "start_utc", "airframe", "mapping")
 GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")  # preferred first
 GPS_SCAN_BYTES = 64 << 20  # a fix later than this far into a log is not looked for (the scan stays cheap)
 GPS_MIN_UTC_S = 946684800.0  # 2000-01-01: a smaller time_utc_usec is a receiver without a fix
@@ -78,7 +78,11 @@ def parse_utc(text: str, where: str) -> float:
 
 def read_manifest(path: str | Path) -> list[dict]:
     """A CSV manifest: a ``path`` column (relative to the manifest's folder or absolute) and optional
-    ``vehicle_id``, ``start_utc``, ``airframe`` overrides. Returns rows with absolute paths."""
+    ``vehicle_id``, ``start_utc``, ``airframe`` overrides and a ``mapping`` (CSV column map of that log: a TOML path
+    relative to the manifest's folder or absolute, or a bundled name; px4mix.fleet.mapping). Returns rows with
+    absolute paths (and the mapping resolved: ``mapping``, ``mapping_sha256``)."""
+    from px4mix.fleet.mapping import resolve_mapping
+
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -103,6 +107,11 @@ def read_manifest(path: str | Path) -> list[dict]:
                 o[k] = r[k].strip()
         if r.get("start_utc"):
             o["start_utc_s"] = parse_utc(r["start_utc"], f"{path} line {n}")
+        if r.get("mapping") and r["mapping"].strip():
+            try:
+                o["mapping"], o["mapping_sha256"] = resolve_mapping(r["mapping"], path.parent)
+            except InputFileError as e:
+                raise ConfigError(f"{path} line {n}: mapping {e}") from None
         out.append(o)
     return out
 

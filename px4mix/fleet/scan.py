@@ -34,27 +34,32 @@ class ScanTask:
     override: dict = field(default_factory=dict)
 
 
-def collect_inputs(source: str | Path) -> list[tuple[Path, dict]]:
+def collect_inputs(source: str | Path, mapping: str | Path | None = None) -> list[tuple[Path, dict]]:
     """A directory (recursively, log suffixes only; hidden entries and manifest*.csv skipped: a manifest is used
-    only when it is given) or a manifest CSV: [(path, override)]."""
+    only when it is given) or a manifest CSV: [(path, override)]. ``mapping``: the CSV column map for every log
+    that does not name its own in the manifest (px4mix.fleet.mapping)."""
     from px4mix.fleet.identity import read_manifest
+    from px4mix.fleet.mapping import resolve_mapping
 
     src = Path(source)
     if not src.exists():
         raise InputFileError(f"{src}: no such file or directory")
+    m = resolve_mapping(mapping)
+    default = {"mapping": m[0], "mapping_sha256": m[1]} if m else {}
     if src.is_dir():
         found = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in LOG_SUFFIXES
                        and not any(part.startswith(".") for part in p.relative_to(src).parts)
                        and not p.name.lower().startswith("manifest"))  # a manifest beside the logs is not a log
         if not found:
             raise InputFileError(f"{src}: directory holds no logs ({', '.join(LOG_SUFFIXES)})")
-        return [(p.resolve(), {}) for p in found]
-    return [(Path(r["path"]), {k: v for k, v in r.items() if k != "path"}) for r in read_manifest(src)]
+        return [(p.resolve(), dict(default)) for p in found]
+    return [(Path(r["path"]), {**default, **{k: v for k, v in r.items() if k != "path"}}) for r in read_manifest(src)]
 
 
 def _error_row(task: ScanTask, kind: str, message: str) -> dict:
     return {"path": task.path, "sha256": task.sha256, "size_bytes": task.size_bytes, "mtime_ns": task.mtime_ns,
-            "vehicle_id": task.override.get("vehicle_id"), "error": message, "error_kind": kind,
+            "vehicle_id": task.override.get("vehicle_id"), "mapping": task.override.get("mapping"),
+            "mapping_sha256": task.override.get("mapping_sha256"), "error": message, "error_kind": kind,
             "px4mix_version": __version__}
 
 
@@ -63,13 +68,13 @@ def scan_one(task: ScanTask) -> dict:
     from px4mix.errors import Px4mixError
     from px4mix.fleet.health import health_quantities
     from px4mix.fleet.identity import start_time, ulog_info, vehicle_identity
-    from px4mix.logs import read_log
+    from px4mix.fleet.mapping import read_fleet_log
     from px4mix.logs.inspect import inspect_log
 
     t0 = time.perf_counter()
     path = Path(task.path)
     try:
-        flog = read_log(path)
+        flog = read_fleet_log(path, task.override.get("mapping"))
         rep = inspect_log(flog)
     except Px4mixError as e:
         row = _error_row(task, type(e).__name__, str(e))
@@ -86,6 +91,7 @@ def scan_one(task: ScanTask) -> dict:
     row = {
         "path": task.path, "sha256": task.sha256, "size_bytes": task.size_bytes, "mtime_ns": task.mtime_ns,
         "vehicle_id": vid, "id_source": id_source, "airframe": airframe,
+        "mapping": task.override.get("mapping"), "mapping_sha256": task.override.get("mapping_sha256"),
         "sys_uuid": str(info["sys_uuid"]) if "sys_uuid" in info else None,
         "start_utc": datetime.fromtimestamp(start_s, tz=timezone.utc), "start_source": start_source,
         "format": rep["format"], "autopilot": rep["autopilot"], "autopilot_version": rep["autopilot_version"],
@@ -129,7 +135,8 @@ def _plan(inputs, known: dict[str, dict], by_path: dict[str, dict], rescan: bool
             continue
         seen.add(sha)
         prev = known.get(sha)
-        same_override = prev is not None and all(prev.get(k) == v for k, v in override.items() if k == "vehicle_id")
+        same_override = prev is not None and all(prev.get(k) == v for k, v in override.items() if k == "vehicle_id") \
+            and prev.get("mapping_sha256") == override.get("mapping_sha256")  # a new or edited mapping: rescan
         if prev is not None and not rescan and same_override and prev.get("error_kind") not in TRANSIENT_ERRORS:
             skipped += 1
             continue
@@ -138,9 +145,11 @@ def _plan(inputs, known: dict[str, dict], by_path: dict[str, dict], rescan: bool
 
 
 def scan_fleet(source: str | Path, db: str | Path, *, exec_cfg: ExecConfig = ExecConfig(), rescan: bool = False,
-               checkpoint_every: int = 50, progress=None) -> dict:
-    """Scan ``source`` (directory or manifest CSV) into ``db``/logs.parquet. Returns a summary dict."""
+               checkpoint_every: int = 50, progress=None, mapping: str | Path | None = None) -> dict:
+    """Scan ``source`` (directory or manifest CSV) into ``db``/logs.parquet. Returns a summary dict. ``mapping``:
+    CSV column map for the logs the manifest gives none (stored per row, so fleet gap/fit/ident use it too)."""
     t0 = time.perf_counter()
+    inputs = collect_inputs(source, mapping)  # bad input is refused before the store is touched
     fdir = fleet_dir(db, create=True)
     parts = PartWriter(fdir, "logs", logs_schema(), key="sha256", every=checkpoint_every)
     if parts.pending_parts():
@@ -148,7 +157,6 @@ def scan_fleet(source: str | Path, db: str | Path, *, exec_cfg: ExecConfig = Exe
     rows = parts.merge()
     known = {r["sha256"]: r for r in rows}
     by_path = {r["path"]: r for r in rows}
-    inputs = collect_inputs(source)
     tasks, skipped, dups = _plan(inputs, known, by_path, rescan)
     for d in dups:
         log.warning("fleet scan: %s has the same content (sha256) as another log: skipped", d)

@@ -42,7 +42,7 @@ def logs_schema():
     f64, i64, s, b = pa.float64(), pa.int64(), pa.string(), pa.bool_()
     return pa.schema([
         ("path", s), ("sha256", s), ("size_bytes", i64), ("mtime_ns", i64),
-        ("vehicle_id", s), ("id_source", s), ("airframe", s), ("sys_uuid", s),
+        ("vehicle_id", s), ("id_source", s), ("airframe", s), ("sys_uuid", s), ("mapping", s), ("mapping_sha256", s),
         ("start_utc", pa.timestamp("us", tz="UTC")), ("start_source", s),
         ("format", s), ("autopilot", s), ("autopilot_version", s), ("hardware", s), ("vehicle_type", s),
         ("rotor_count", i64), ("duration_s", f64), ("armed_s", f64), ("in_air_s", f64), ("n_takeoffs", i64),
