@@ -83,3 +83,28 @@ def test_without_mass_only_the_thrust_to_weight_ratio_is_reported():
     assert all(e.value is None and "SIH_MASS not stated" in e.reason for e in fit.t_max_n)
     # thrust-to-weight ratio: sum T_max / (m g) = 4 * 5 N / 9.807 N
     assert fit.thrust_to_weight.value == pytest.approx(20.0 / 9.80665, rel=0.03)
+
+
+def test_axial_inflow_is_modelled_not_absorbed_by_the_curvature():
+    """Thrust x (1 - 0.06 V_a) (a climb lowers it): the nominal model's inflow term identifies THR_MDL_FAC within
+    0.03 with an interval holding the truth; the static curve alone leaves it unidentified (the curvature would
+    have to absorb the speed dependence). On RotorPy's drag + translational-lift flights (BENCHMARKS.md, fitting
+    session 5) the same terms took 20 random vehicles from 75-85 % to 100 % coverage."""
+    ok, without = 0, 0
+    for i in (0, 2, 3):
+        veh, f, t_max = random_vehicle(i)
+        fl = synthetic_flight(veh, duration_s=20, seed=100 + i, thr_mdl_fac=f, t_max_n=t_max,
+                              effects=SyntheticEffects(noise_std=0.01, axial_inflow_per_mps=0.06),
+                              height_range_m=(0.8, 4.0))
+        ds = build_dataset([fl.log], veh)
+        fit = fit_thrust_curve(ds, veh, n_boot=100, seed=i)
+        assert fit.identified and abs(fit.thr_mdl_fac.value - f) <= 0.03, (i, f, fit.thr_mdl_fac)
+        assert fit.thr_mdl_fac.ci95[0] <= f <= fit.thr_mdl_fac.ci95[1]
+        inflow = fit.diagnostics["speed_terms"]["inflow"]
+        assert inflow["value"] > 3 * inflow["sd"]  # found, with the physical sign (a climb lowers the thrust)
+        ok += 1
+        static = fit_thrust_curve(ds, veh, n_boot=100, seed=i, aero_terms=())
+        without += static.identified
+        ci_static = static.thr_mdl_fac.ci95 or static.diagnostics["thr_mdl_fac_ci95_if_forced"]
+        assert np.diff(ci_static)[0] > 1.5 * np.diff(fit.thr_mdl_fac.ci95)[0]
+    assert ok == 3 and without == 0

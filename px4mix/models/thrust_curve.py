@@ -5,13 +5,23 @@ Model (per rotor i, ESC command x_i in [0, 1], PX4's THR_MDL_FAC form, REFERENCE
   motor lag        T_i = Lag_tau(T_i*), first order (SIH_T_TAU): the lag filters the command terms x^2 and x, so
                    the model stays linear in (alpha, beta); the kinematic wrench is used as the rotors produced it
   drag along z     F_z,kinematic = sum T_i up_i - k v_axial (k fitted unless SIH_KDV is stated and added back)
+  speed-dependent thrust (one model with the curve; each a coefficient fitted on the data):
+                   translational lift  + c_h |v_trans|^2 on F_z (thrust grows with in-plane airspeed)
+                   axial inflow        - c_z v_axial sum_i x_i on F_z (rotor speed x climb rate: a climb lowers
+                                       the thrust, a descent raises it; the lagged command stands for rotor speed)
+                   rotor damping       - c_p p sum_i x_i on M_x, - c_q q sum_i x_i on M_y (the same inflow at
+                                       each rotor's own axial speed, omega x r_i)
+                   (optional, off: quadratic airframe drag - |v| v_axial on F_z.) Without them the curve absorbs
+                   them: on RotorPy flights with drag + translational lift THR_MDL_FAC came out 0.03 low and
+                   15 % of the 95 % intervals missed (BENCHMARKS.md, fitting session 5). Ground speed stands for
+                   airspeed: wind is not modelled (wind shows up as spread across flights).
   battery          T_i* (1 + kappa dV), dV = V / mean(V) - 1: two shared terms x^2 dV, x dV (when V varies)
   wrench           u = B T (B = vehicle.wrench_matrix()), all four components weighted by their spread
 Per-rotor alpha_i, beta_i when the per-rotor design is well conditioned, else one curve shared by all rotors.
 
 Uncertainty, as a Gaussian on the parameters: block bootstrap over contiguous time (noise, time correlation) +
 spread across flights (or quarters of one flight) + spread across model assumptions (lag +-1 standard error, drag on/off,
-battery term on/off). Priors: the stated mass and CA_ROTORn_CT (else a stated SIH_T_MAX) give the mean T_max with a
+battery term on/off, each speed-dependent term on/off where the data do not demand it). Priors: the stated mass and CA_ROTORn_CT (else a stated SIH_T_MAX) give the mean T_max with a
 stated relative uncertainty (PRIOR_SD_*), combined with the data as a Gaussian update. Derived values come from
 draws of the posterior truncated to the physical range (0 <= f <= 1, T_max > 0, hover thrust < 1): no value outside
 it is ever reported. When the 95 % interval of THR_MDL_FAC is wider than IDENTIFIED_CI_WIDTH the values are null
@@ -20,7 +30,7 @@ with the reason (command span, condition number) and the manoeuvre that would se
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,6 +47,10 @@ MIN_PHYSICAL = 0.2  # below this fraction of physical posterior draws the static
 TAU_SPREAD = 0.2  # relative 1-sigma of a stated SIH_T_TAU (combined with the lag the data show)
 PER_ROTOR_MAX_COND = 1e4  # column-normalised condition number up to which per-rotor curves are fitted
 N_DRAWS = 4000
+AERO_TERMS = ("lift", "inflow", "quad", "damping")
+AERO_SLOTS = {"lift": ("lift",), "inflow": ("inflow",), "quad": ("quad",), "damping": ("damp_p", "damp_q")}
+NOMINAL_AERO = frozenset({"lift", "inflow", "damping"})  # speed-dependent thrust terms in the nominal model
+VARIANT_AERO = frozenset()  # ... and switched on as model-form alternatives
 SWEEP = ("fly a throttle sweep (climbs and descents across the throttle range, or PX4's system-identification "
          "flight) so the commands span >= 0.3")
 
@@ -90,6 +104,25 @@ class Variant:
     tau_s: float
     drag: bool
     battery: bool
+    lift: bool = False  # translational lift: + |v_trans|^2 on F_z
+    inflow: bool = False  # axial inflow: - v_axial * (sum of lagged commands) on F_z (rotor speed x climb rate)
+    quad: bool = False  # quadratic airframe drag along z: - |v| v_axial on F_z
+    damping: bool = False  # rotor damping: roll/pitch moments - p, - q times the summed command
+
+
+# the slots after the curve columns, in this order (the design always has all of them; ``use`` masks them)
+EXTRA = ("drag", "lift", "inflow", "quad", "damp_p", "damp_q", "bat_sq", "bat_lin")
+N_EXTRA = len(EXTRA)
+
+
+def _slot(p: int, name: str) -> int:
+    return p - N_EXTRA + EXTRA.index(name)
+
+
+def _variant_name(v: Variant) -> str:
+    on = lambda x: "on" if x else "off"  # noqa: E731
+    return (f"tau {v.tau_s * 1000:.0f} ms, drag {on(v.drag)}, battery {on(v.battery)}, lift {on(v.lift)}, "
+            f"inflow {on(v.inflow)}, quadratic drag {on(v.quad)}, rotor damping {on(v.damping)}")
 
 
 # --- regressors --------------------------------------------------------------------------------------------------
@@ -144,6 +177,8 @@ class _Data:
     x_lin: np.ndarray  # (N, n) smoothed command
     x_sq: np.ndarray  # (N, n) smoothed command^2
     v_axial: np.ndarray | None
+    v_trans: np.ndarray | None
+    rates: np.ndarray | None  # (N, 2) body p, q, rad/s
     dv: np.ndarray | None  # relative battery voltage deviation
     t_s: np.ndarray
     flight: np.ndarray
@@ -165,6 +200,9 @@ def _data(ds: MixerDataset, vehicle: VehicleDescription, tau_used_in_u: float) -
         x_lin, x_sq = ds.y, ds.y**2
     names = ds.feature_names
     v_ax = ds.x[:, names.index("v_axial_mps")] if "v_axial_mps" in names else None
+    v_tr = ds.x[:, names.index("v_trans_mps")] if "v_trans_mps" in names else None
+    pq = (ds.x[:, [names.index("p_radps"), names.index("q_radps")]] if {"p_radps", "q_radps"} <= set(names)
+          else None)
     dv = None
     if "battery_v" in names:
         v = ds.x[:, names.index("battery_v")]
@@ -172,7 +210,7 @@ def _data(ds: MixerDataset, vehicle: VehicleDescription, tau_used_in_u: float) -
             dv = v / v.mean() - 1.0
     w = 1.0 / np.maximum(Y.std(axis=0), 1e-6)  # each component in units of its own spread
     w[0] = max(w[0], 1.0 / max(abs(Y[:, 0].mean()) * 0.05, 1e-6))  # hover-dominated F_z still counts
-    return _Data(Y, x_lin, x_sq, v_ax, dv, ds.t_s, ds.flight, _runs(ds.t_s, ds.flight), w, vehicle.wrench_matrix(),
+    return _Data(Y, x_lin, x_sq, v_ax, v_tr, pq, dv, ds.t_s, ds.flight, _runs(ds.t_s, ds.flight), w, vehicle.wrench_matrix(),
                  vehicle.drag_stated("SIH_KDV"))
 
 
@@ -190,17 +228,31 @@ def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None
     else:
         curve = [(xs @ B.T)[:, :, None], (xl @ B.T)[:, :, None]]
     N = xl.shape[0]
-    extra = np.zeros((N, 4, 3))
-    use = np.ones(sum(c.shape[2] for c in curve) + 3, dtype=bool)
-    if v.drag and d.v_axial is not None:
-        extra[:, 0, 0] = -d.v_axial[rows]
-    else:
-        use[-3] = False
-    if v.battery and d.dv is not None:
-        extra[:, :, 1] = (xs @ B.T) * d.dv[rows, None]
-        extra[:, :, 2] = (xl @ B.T) * d.dv[rows, None]
-    else:
-        use[-2:] = False
+    extra = np.zeros((N, 4, N_EXTRA))
+    use = np.ones(sum(c.shape[2] for c in curve) + N_EXTRA, dtype=bool)
+    on = {"drag": v.drag and d.v_axial is not None, "lift": v.lift and d.v_trans is not None,
+          "inflow": v.inflow and d.v_axial is not None, "quad": v.quad and d.v_axial is not None,
+          "damp_p": v.damping and d.rates is not None, "damp_q": v.damping and d.rates is not None,
+          "bat_sq": v.battery and d.dv is not None, "bat_lin": v.battery and d.dv is not None}
+    k = {name: EXTRA.index(name) for name in EXTRA}
+    if on["drag"]:
+        extra[:, 0, k["drag"]] = -d.v_axial[rows]
+    if on["lift"]:
+        extra[:, 0, k["lift"]] = d.v_trans[rows] ** 2
+    if on["inflow"]:
+        extra[:, 0, k["inflow"]] = -d.v_axial[rows] * xl.sum(1)  # sqrt(x) instead: the same on RotorPy
+    if on["damp_p"]:
+        extra[:, 1, k["damp_p"]] = -d.rates[rows, 0] * xl.sum(1)
+        extra[:, 2, k["damp_q"]] = -d.rates[rows, 1] * xl.sum(1)
+    if on["quad"]:
+        va = d.v_axial[rows]
+        vt = d.v_trans[rows] if d.v_trans is not None else 0.0
+        extra[:, 0, k["quad"]] = -np.hypot(va, vt) * va
+    if on["bat_sq"]:
+        extra[:, :, k["bat_sq"]] = (xs @ B.T) * d.dv[rows, None]
+        extra[:, :, k["bat_lin"]] = (xl @ B.T) * d.dv[rows, None]
+    for name in EXTRA:
+        use[-N_EXTRA + k[name]] = on[name]
     return np.concatenate(curve + [extra], axis=2), use
 
 
@@ -331,13 +383,16 @@ def t_max_prior(vehicle: VehicleDescription) -> tuple[float, str] | None:
 
 def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: int = 200, block_s: float = 2.0,
                      seed: int = 0, tau_s: float | None = None, prior_sd_mass: float = PRIOR_SD_MASS,
-                     prior_sd_tmax: float = PRIOR_SD_TMAX, use_priors: bool = True) -> ThrustCurveFit:
+                     prior_sd_tmax: float = PRIOR_SD_TMAX, use_priors: bool = True,
+                     aero_terms=None, aero_variants=None) -> ThrustCurveFit:
     """Identify THR_MDL_FAC, per-rotor T_max and the hover thrust; see the module docstring.
 
     ``tau_s``: motor time constant; default the stated SIH_T_TAU, else the best of 0-80 ms on the data.
     ``n_boot`` = 0 gives the point estimate with model-form spread only (no bootstrap)."""
     from px4mix.models.dataset import motor_tau
 
+    aero_terms = NOMINAL_AERO if aero_terms is None else frozenset(aero_terms)
+    aero_variants = VARIANT_AERO if aero_variants is None else frozenset(aero_variants)
     n = vehicle.rotor_count
     if ds.n_motors != n:
         raise InsufficientDataError(f"dataset has {ds.n_motors} motors, vehicle '{vehicle.name}' has {n}")
@@ -357,9 +412,10 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
 
     # per-rotor curves only where the data separate the rotors (the condition number barely depends on the lag)
     tau_guess = float(vehicle.motor_tau_s) if vehicle.stated("SIH_T_TAU") else 0.04
-    Gs, hs, use_s, chunks_s, theta_s = point(Variant(tau_guess, drag_free, have_bat), False)
+    aero = {t: t in aero_terms for t in AERO_TERMS}
+    Gs, hs, use_s, chunks_s, theta_s = point(Variant(tau_guess, drag_free, have_bat, **aero), False)
     cond_shared = _cond(chunks_s, d.w, use_s, 2)
-    _, _, use_r, chunks_r, _ = point(Variant(tau_guess, drag_free, have_bat), True)
+    _, _, use_r, chunks_r, _ = point(Variant(tau_guess, drag_free, have_bat, **aero), True)
     cond_rotor = _cond(chunks_r, d.w, use_r, 2 * n)
     per_rotor = cond_rotor < PER_ROTOR_MAX_COND
     del chunks_s, chunks_r
@@ -371,6 +427,7 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
         # 1M-sample dataset cost more than the rest of the identification
         cut = int(min(len(ds), PROFILE_ROWS))
         dp = _Data(d.Y[:cut], d.x_lin[:cut], d.x_sq[:cut], None if d.v_axial is None else d.v_axial[:cut],
+                   None if d.v_trans is None else d.v_trans[:cut], None if d.rates is None else d.rates[:cut],
                    None if d.dv is None else d.dv[:cut], d.t_s[:cut], d.flight[:cut], _runs(d.t_s[:cut], d.flight[:cut]),
                    d.w, d.B, d.drag_stated)
         gp = groups[:cut]
@@ -378,7 +435,7 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
         rows_p = np.arange(cut)[:: max(1, -(-cut // MAX_ROWS))]
 
         def point_p(tau):
-            v = Variant(tau, drag_free, have_bat)
+            v = Variant(tau, drag_free, have_bat, **aero)
             Gp, hp, use_p, chunks_p = _normal_eq(dp, v, per_rotor, rows_p, gp, nbp)
             return Gp, hp, use_p, chunks_p, _solve(Gp.sum(0), hp.sum(0), use_p)
 
@@ -393,7 +450,7 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
             tau_src = f"profiled on the data: {tau_p * 1000:.0f} +- {sd_p * 1000:.0f} ms"
     else:
         tau_sd, tau_src = TAU_SPREAD * tau_s, "given"
-    nominal = Variant(float(tau_s), drag_free, have_bat)
+    nominal = Variant(float(tau_s), drag_free, have_bat, **aero)
     G, h, use, chunks, theta = point(nominal, per_rotor)
     n_curve = 2 * n if per_rotor else 2
     rr = tuple(float(v) for v in _resid_rms(d, chunks, theta))
@@ -421,10 +478,9 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     J = len(per_unit)
     cov_units = np.cov(np.array(per_unit).T) / J if J >= 2 else np.zeros((p, p))
     # 3. spread across model assumptions
-    alts = [Variant(max(nominal.tau_s - tau_sd, 0.0), nominal.drag, nominal.battery),
-            Variant(nominal.tau_s + tau_sd, nominal.drag, nominal.battery)]
+    alts = [replace(nominal, tau_s=max(nominal.tau_s - tau_sd, 0.0)), replace(nominal, tau_s=nominal.tau_s + tau_sd)]
     if tau_alt is not None and abs(tau_alt - nominal.tau_s) > tau_sd:
-        alts.append(Variant(tau_alt, nominal.drag, nominal.battery))
+        alts.append(replace(nominal, tau_s=tau_alt))
     # a structural term is toggled only where the data do not demand it (|coefficient| < 3 sd): dropping a term
     # the data clearly need is not a plausible alternative model, it is a worse one
     cov_data = cov_boot + cov_units
@@ -435,10 +491,17 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
         chi2 = float(theta[idx] @ np.linalg.lstsq(c + 1e-300 * np.eye(len(idx)), theta[idx], rcond=None)[0])
         return chi2 < {1: 9.0, 2: 11.8}[len(idx)]
 
-    if d.v_axial is not None and (d.drag_stated or weak([p - 3])):
-        alts.append(Variant(nominal.tau_s, not nominal.drag, nominal.battery))
-    if have_bat and weak([p - 2, p - 1]):
-        alts.append(Variant(nominal.tau_s, nominal.drag, False))
+    if d.v_axial is not None and (d.drag_stated or weak([_slot(p, "drag")])):
+        alts.append(replace(nominal, drag=not nominal.drag))
+    if have_bat and weak([_slot(p, "bat_sq"), _slot(p, "bat_lin")]):
+        alts.append(replace(nominal, battery=False))
+    for term in AERO_TERMS:  # the speed-dependent thrust terms: toggled where the data allow
+        idx = [_slot(p, t) for t in AERO_SLOTS[term]]
+        if getattr(nominal, term) and use[idx[0]] and weak(idx):
+            alts.append(replace(nominal, **{term: False}))
+    for term in aero_variants:  # terms off in the nominal model: switched on as a model-form alternative
+        if not getattr(nominal, term):
+            alts.append(replace(nominal, **{term: True}))
     dev = []
     for v in alts:
         Gv, hv, use_v, _, th_v = point(v, per_rotor)
@@ -490,14 +553,21 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     span = [float(np.percentile(cmd, 1)), float(np.percentile(cmd, 99))]
     diag = {"command_span": span, "condition_number": cond_shared, "condition_number_per_rotor": cond_rotor,
             "per_rotor": per_rotor, "tau_s": nominal.tau_s, "tau_sd_s": tau_sd, "tau_source": tau_src,
-            "drag": ({"fitted_n_per_mps": float(theta[-3])} if nominal.drag else
+            "drag": ({"fitted_n_per_mps": float(theta[_slot(p, "drag")])} if nominal.drag else
                      {"stated_n_per_mps": vehicle.drag_linear_n_per_mps} if d.drag_stated else None),
-            "battery_kappa": (float((theta[-2] + theta[-1]) / max(theta[:n_curve].sum() / (n if per_rotor else 1), 1e-9))
+            "speed_terms": {  # fitted coefficients (sd: noise + across flights), None where the term is off
+                name: ({"value": float(theta[_slot(p, slot)]), "sd": float(np.sqrt(max(cov_data[_slot(p, slot), _slot(p, slot)], 0))),
+                        "unit": unit} if use[_slot(p, slot)] else None)
+                for name, slot, unit in (("lift", "lift", "N per (m/s)^2 of transverse speed"),
+                                         ("inflow", "inflow", "N per m/s of axial speed per unit summed command"),
+                                         ("damping_roll", "damp_p", "N m per rad/s per unit summed command"),
+                                         ("damping_pitch", "damp_q", "N m per rad/s per unit summed command"),
+                                         ("quadratic_drag", "quad", "N per (m/s)^2"))},
+            "battery_kappa": (float((theta[_slot(p, "bat_sq")] + theta[_slot(p, "bat_lin")]) / max(theta[:n_curve].sum() / (n if per_rotor else 1), 1e-9))
                               if nominal.battery else None),
             "priors": priors, "physical_fraction": frac_phys, "thr_mdl_fac_sd_by_source": sd_f,
             "n_flights_or_parts": J, "unconstrained_thr_mdl_fac": float(f_pt),
-            "thr_mdl_fac_by_assumption": {f"tau {v.tau_s * 1000:.0f} ms, drag {'on' if v.drag else 'off'}, battery "
-                                          f"{'on' if v.battery else 'off'}": float(derived(theta + dv_)[0][0])
+            "thr_mdl_fac_by_assumption": {_variant_name(v): float(derived(theta + dv_)[0][0])
                                           for v, dv_ in zip([nominal] + alts, [np.zeros(p)] + list(dev))}}
 
     def est(samples: np.ndarray, value: float, lo_hi=None) -> Estimate:
@@ -528,10 +598,16 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
         main = max(sd_f, key=sd_f.get)
         head = (f"THR_MDL_FAC not identified: 95 % interval {f_est.ci95[0]:.2f}-{f_est.ci95[1]:.2f} is wider than "
                 f"{IDENTIFIED_CI_WIDTH:g}")
-        if main.startswith("across lag") and span[1] - span[0] >= 0.3:
+        wide_span = span[1] - span[0] >= 0.3
+        if main.startswith("across lag") and wide_span:
             why = (f"{head}, mostly from the model assumptions (sd {sd_f[main]:.3f} {main}): effects the curve "
-                   "does not model (ground effect, inflow, battery) shift it; fly away from the ground at steady "
+                   "does not model (ground effect, wind, battery) shift it; fly away from the ground at steady "
                    "battery, or fit a mixer with features instead")
+        elif main == "across flights" and wide_span:
+            why = (f"{head}, mostly because the flights disagree (sd {sd_f[main]:.3f} across {J} flights/parts; "
+                   f"commands span {span[0]:.2f}-{span[1]:.2f}, condition number {cond_shared:.0f}): with this few "
+                   "flights the spread between them is itself uncertain. To pin it down fly more flights of the same "
+                   "vehicle, each with a throttle sweep (climbs and descents), in calm air")
         else:
             why = (f"{head}. The commands span {span[0]:.2f}-{span[1]:.2f} (1st-99th percentile), where x^2 and x "
                    f"are nearly collinear (condition number {cond_shared:.0f}): the data trade T_max against the "
