@@ -4,7 +4,7 @@ gap's analysis and ident's per-axis fits multiply (N, 4) by (4, 6), batches of 6
 equations thousands of times. OpenBLAS splits each product above ~2.6e5 multiply-adds over all cores; for these
 shapes its threads cost more than they compute, and on a shared 2-core machine they spin against the other
 processes. Measured on the 3-minute gap flight (diagnose_gap in one warm process, alternated, load 5.6-5.7):
-7.0-8.4 CPU-s / 9.2-16.1 s wall with OpenBLAS's 2 threads, 3.3-3.5 CPU-s / 5.5-6.3 s with one
+5.9-8.4 CPU-s / 9.2-16.1 s wall with OpenBLAS's 2 threads, 3.3-3.5 CPU-s / 5.5-6.3 s with one
 (BENCHMARKS.md "CLI start-up (session 5)").
 
 The limit is scoped (threadpoolctl restores the host's setting on exit): a library does not change its host's
