@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from px4mix.errors import ConfigError
-from px4mix.features import FEATURE_SETS
+from px4mix.features import FEATURE_SETS, MOTOR_INPUT_NEEDS
 from px4mix.models.artifact import MixerArtifact, n_phi
 
 R_MIN = 1e-4  # smallest curvature parameter (a nearly linear thrust curve)
@@ -89,9 +89,12 @@ def default_spec(kind: ModelKind | str, battery: bool = False, hidden: tuple[int
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x1"]), feature_map or "quadratic")
     if kind is ModelKind.BASELINE_FEATURES:
         return ModelSpec(kind, tuple(features or FEATURE_SETS["x2"] + bat), feature_map or "linear")
-    mi = NN_DEFAULT_MOTOR_INPUTS if motor_inputs is None else tuple(motor_inputs)
-    return ModelSpec(kind, tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat), "none", tuple(hidden), mi,
-                     motor_inputs_auto=motor_inputs is None and bool(mi))
+    feats = tuple(features or FEATURE_SETS[NN_DEFAULT_FEATURES] + bat)
+    if motor_inputs is None:  # the defaults that the chosen state inputs can make (px4mix.features)
+        mi = tuple(m for m in NN_DEFAULT_MOTOR_INPUTS if set(MOTOR_INPUT_NEEDS[m]) <= set(feats))
+    else:
+        mi = tuple(motor_inputs)
+    return ModelSpec(kind, feats, "none", tuple(hidden), mi, motor_inputs_auto=motor_inputs is None and bool(mi))
 
 
 def phi_torch(x_n: torch.Tensor, kind: str) -> torch.Tensor:
