@@ -11,7 +11,7 @@ import pytest
 from px4mix.export import export_model, load_export
 from px4mix.export.examples import PER_MOTOR_FEATURES, per_motor_nn_artifact, sample_inputs
 from px4mix.export.intref import fixed_point_forward, int_forward, quantize_inputs
-from px4mix.export.quantize import QuantPlan, build_plan
+from px4mix.export.quantize import QuantPlan
 from px4mix.export.target import toolchain_available, verify_target
 from px4mix.export.verify import VerifyOptions, verify_host
 from px4mix.models.artifact import first_layer_per_motor, forward, load_artifact, normalise_inputs, save_artifact
