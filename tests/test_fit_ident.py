@@ -102,6 +102,9 @@ def test_axial_inflow_is_modelled_not_absorbed_by_the_curvature():
         assert fit.thr_mdl_fac.ci95[0] <= f <= fit.thr_mdl_fac.ci95[1]
         inflow = fit.diagnostics["speed_terms"]["inflow"]
         assert inflow["value"] > 3 * inflow["sd"]  # found, with the physical sign (a climb lowers the thrust)
+        # where the inflow acts (after the motor lag, as on a rotor; before it, as this simulator has it) is a
+        # model-form variant of the interval
+        assert any("inflow inside the lag" in k for k in fit.diagnostics["thr_mdl_fac_by_assumption"])
         ok += 1
         static = fit_thrust_curve(ds, veh, n_boot=100, seed=i, aero_terms=())
         without += static.identified

@@ -8,7 +8,10 @@ Model (per rotor i, ESC command x_i in [0, 1], PX4's THR_MDL_FAC form, REFERENCE
   speed-dependent thrust (one model with the curve; each a coefficient fitted on the data):
                    translational lift  + c_h |v_trans|^2 on F_z (thrust grows with in-plane airspeed)
                    axial inflow        - c_z v_axial sum_i x_i on F_z (rotor speed x climb rate: a climb lowers
-                                       the thrust, a descent raises it; the lagged command stands for rotor speed)
+                                       the thrust, a descent raises it; the lagged command stands for rotor speed).
+                                       Variant: the inflow inside the lag, - c_z Lag(v_axial sum_i x_i) (a gain on
+                                       the command, as px4mix's own simulator has it); they differ by ~ tau x the
+                                       vertical acceleration, which correlates with the thrust (up to 0.03 in f)
                    rotor damping       - c_p p sum_i x_i on M_x, - c_q q sum_i x_i on M_y (the same inflow at
                                        each rotor's own axial speed, omega x r_i)
                    (optional, off: quadratic airframe drag - |v| v_axial on F_z.) Without them the curve absorbs
@@ -21,7 +24,8 @@ Per-rotor alpha_i, beta_i when the per-rotor design is well conditioned, else on
 
 Uncertainty, as a Gaussian on the parameters: block bootstrap over contiguous time (noise, time correlation) +
 spread across flights (or quarters of one flight) + spread across model assumptions (lag +-1 standard error, drag on/off,
-battery term on/off, each speed-dependent term on/off where the data do not demand it). Priors: the stated mass and CA_ROTORn_CT (else a stated SIH_T_MAX) give the mean T_max with a
+battery term on/off, each speed-dependent term on/off where the data do not demand it, the inflow before or after
+the motor lag). Priors: the stated mass and CA_ROTORn_CT (else a stated SIH_T_MAX) give the mean T_max with a
 stated relative uncertainty (PRIOR_SD_*), combined with the data as a Gaussian update. Derived values come from
 draws of the posterior truncated to the physical range (0 <= f <= 1, T_max > 0, hover thrust < 1): no value outside
 it is ever reported. When the 95 % interval of THR_MDL_FAC is wider than IDENTIFIED_CI_WIDTH the values are null
@@ -108,10 +112,11 @@ class Variant:
     inflow: bool = False  # axial inflow: - v_axial * (sum of lagged commands) on F_z (rotor speed x climb rate)
     quad: bool = False  # quadratic airframe drag along z: - |v| v_axial on F_z
     damping: bool = False  # rotor damping: roll/pitch moments - p, - q times the summed command
+    inflow_lagged: bool = False  # the inflow inside the motor lag: - Lag(v_axial * sum x) (alternative form)
 
 
 # the slots after the curve columns, in this order (the design always has all of them; ``use`` masks them)
-EXTRA = ("drag", "lift", "inflow", "quad", "damp_p", "damp_q", "bat_sq", "bat_lin")
+EXTRA = ("drag", "lift", "inflow", "inflow_lag", "quad", "damp_p", "damp_q", "bat_sq", "bat_lin")
 N_EXTRA = len(EXTRA)
 
 
@@ -122,7 +127,8 @@ def _slot(p: int, name: str) -> int:
 def _variant_name(v: Variant) -> str:
     on = lambda x: "on" if x else "off"  # noqa: E731
     return (f"tau {v.tau_s * 1000:.0f} ms, drag {on(v.drag)}, battery {on(v.battery)}, lift {on(v.lift)}, "
-            f"inflow {on(v.inflow)}, quadratic drag {on(v.quad)}, rotor damping {on(v.damping)}")
+            f"inflow {'inside the lag' if v.inflow_lagged else on(v.inflow)}, quadratic drag {on(v.quad)}, "
+            f"rotor damping {on(v.damping)}")
 
 
 # --- regressors --------------------------------------------------------------------------------------------------
@@ -220,7 +226,7 @@ MAX_ROWS = 200_000  # normal equations from at most this many evenly spaced samp
 
 def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None) -> tuple[np.ndarray, np.ndarray]:
     """(len(rows), 4, p) design with every slot [curve..., drag, bat_sq, bat_lin] and the mask of slots in use."""
-    xl, xs = lagged if lagged is not None else _lagged(d, v.tau_s)
+    xl, xs, vx = lagged if lagged is not None else _lagged(d, v.tau_s)
     xl, xs = xl[rows], xs[rows]
     B = d.B
     if per_rotor:
@@ -229,11 +235,8 @@ def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None
         curve = [(xs @ B.T)[:, :, None], (xl @ B.T)[:, :, None]]
     N = xl.shape[0]
     extra = np.zeros((N, 4, N_EXTRA))
-    use = np.ones(sum(c.shape[2] for c in curve) + N_EXTRA, dtype=bool)
-    on = {"drag": v.drag and d.v_axial is not None, "lift": v.lift and d.v_trans is not None,
-          "inflow": v.inflow and d.v_axial is not None, "quad": v.quad and d.v_axial is not None,
-          "damp_p": v.damping and d.rates is not None, "damp_q": v.damping and d.rates is not None,
-          "bat_sq": v.battery and d.dv is not None, "bat_lin": v.battery and d.dv is not None}
+    use = _use(d, v, sum(c.shape[2] for c in curve))
+    on = dict(zip(EXTRA, use[-N_EXTRA:]))
     k = {name: EXTRA.index(name) for name in EXTRA}
     if on["drag"]:
         extra[:, 0, k["drag"]] = -d.v_axial[rows]
@@ -241,6 +244,8 @@ def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None
         extra[:, 0, k["lift"]] = d.v_trans[rows] ** 2
     if on["inflow"]:
         extra[:, 0, k["inflow"]] = -d.v_axial[rows] * xl.sum(1)  # sqrt(x) instead: the same on RotorPy
+    if on["inflow_lag"]:
+        extra[:, 0, k["inflow_lag"]] = -vx[rows]
     if on["damp_p"]:
         extra[:, 1, k["damp_p"]] = -d.rates[rows, 0] * xl.sum(1)
         extra[:, 2, k["damp_q"]] = -d.rates[rows, 1] * xl.sum(1)
@@ -251,13 +256,31 @@ def _design(d: _Data, v: Variant, per_rotor: bool, rows: np.ndarray, lagged=None
     if on["bat_sq"]:
         extra[:, :, k["bat_sq"]] = (xs @ B.T) * d.dv[rows, None]
         extra[:, :, k["bat_lin"]] = (xl @ B.T) * d.dv[rows, None]
-    for name in EXTRA:
-        use[-N_EXTRA + k[name]] = on[name]
     return np.concatenate(curve + [extra], axis=2), use
 
 
+def _use(d: _Data, v: Variant, n_curve: int) -> np.ndarray:
+    """Mask of the design's slots a variant uses: the curve, and each extra term it has on and the data allow."""
+    on = {"drag": v.drag and d.v_axial is not None, "lift": v.lift and d.v_trans is not None,
+          "inflow": v.inflow and d.v_axial is not None, "quad": v.quad and d.v_axial is not None,
+          "inflow_lag": v.inflow_lagged and d.v_axial is not None,
+          "damp_p": v.damping and d.rates is not None, "damp_q": v.damping and d.rates is not None,
+          "bat_sq": v.battery and d.dv is not None, "bat_lin": v.battery and d.dv is not None}
+    return np.r_[np.ones(n_curve, dtype=bool), np.array([on[name] for name in EXTRA], dtype=bool)]
+
+
+def _all_terms(tau_s: float) -> Variant:
+    """Every term on: one set of normal equations serves every variant of this lag (each solves its own slots)."""
+    return Variant(tau_s, True, True, lift=True, inflow=True, quad=True, damping=True, inflow_lagged=True)
+
+
 def _lagged(d: _Data, tau_s: float):
-    return lag(d.x_lin, d.t_s, d.runs, tau_s), lag(d.x_sq, d.t_s, d.runs, tau_s)
+    """Lagged command, command^2 and (where the axial speed is known) axial speed x summed command, through one
+    filter pass (its block loop is Python)."""
+    n = d.x_lin.shape[1]
+    cols = [d.x_lin, d.x_sq] + ([(d.v_axial * d.x_lin.sum(1))[:, None]] if d.v_axial is not None else [])
+    y = lag(np.hstack(cols), d.t_s, d.runs, tau_s)
+    return y[:, :n], y[:, n:2 * n], (y[:, 2 * n] if d.v_axial is not None else None)
 
 
 def _blocks(t_s, flight, block_s: float) -> np.ndarray:
@@ -406,19 +429,32 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     nb = int(groups.max()) + 1
     rows = np.arange(len(ds))[:: max(1, -(-len(ds) // MAX_ROWS))]
 
-    def point(v: Variant, per_rotor: bool):
-        G, h, use, chunks = _normal_eq(d, v, per_rotor, rows, groups, nb)
+    cache: dict = {}
+
+    def point(v: Variant, per_rotor: bool, keep: bool = False):
+        """Normal equations of all terms at this lag (cached: the variants that only switch terms share them),
+        solved for ``v``'s slots; ``keep`` also returns the design chunks (for the residuals)."""
+        key = (float(v.tau_s), per_rotor)
+        chunks = None
+        if keep or key not in cache:
+            G, h, _, chunks = _normal_eq(d, _all_terms(v.tau_s), per_rotor, rows, groups, nb)
+            cache[key] = (G, h)
+            chunks = chunks if keep else None
+        G, h = cache[key]
+        use = _use(d, v, 2 * n if per_rotor else 2)
         return G, h, use, chunks, _solve(G.sum(0), h.sum(0), use)
 
     # per-rotor curves only where the data separate the rotors (the condition number barely depends on the lag)
     tau_guess = float(vehicle.motor_tau_s) if vehicle.stated("SIH_T_TAU") else 0.04
     aero = {t: t in aero_terms for t in AERO_TERMS}
-    Gs, hs, use_s, chunks_s, theta_s = point(Variant(tau_guess, drag_free, have_bat, **aero), False)
-    cond_shared = _cond(chunks_s, d.w, use_s, 2)
-    _, _, use_r, chunks_r, _ = point(Variant(tau_guess, drag_free, have_bat, **aero), True)
-    cond_rotor = _cond(chunks_r, d.w, use_r, 2 * n)
+    v_guess = Variant(tau_guess, drag_free, have_bat, **aero)
+    lag_guess = _lagged(d, tau_guess)
+    cond_shared = _cond([(None, _design(d, v_guess, False, rows[:50_000], lag_guess)[0])], d.w,
+                        _use(d, v_guess, 2), 2)
+    cond_rotor = _cond([(None, _design(d, v_guess, True, rows[:50_000], lag_guess)[0])], d.w,
+                       _use(d, v_guess, 2 * n), 2 * n)
     per_rotor = cond_rotor < PER_ROTOR_MAX_COND
-    del chunks_s, chunks_r
+    del lag_guess
     # lag: profiled on the data (the wrench carries it; a wrong lag biases the curvature), combined with a stated
     # SIH_T_TAU (+-TAU_SPREAD); the lag variants below sit one standard error either side
     tau_alt = None  # a second lag the data or the description argue for: their disagreement is model-form error
@@ -451,7 +487,7 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
     else:
         tau_sd, tau_src = TAU_SPREAD * tau_s, "given"
     nominal = Variant(float(tau_s), drag_free, have_bat, **aero)
-    G, h, use, chunks, theta = point(nominal, per_rotor)
+    G, h, use, chunks, theta = point(nominal, per_rotor, keep=True)
     n_curve = 2 * n if per_rotor else 2
     rr = tuple(float(v) for v in _resid_rms(d, chunks, theta))
     del chunks
@@ -499,6 +535,11 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
         idx = [_slot(p, t) for t in AERO_SLOTS[term]]
         if getattr(nominal, term) and use[idx[0]] and weak(idx):
             alts.append(replace(nominal, **{term: False}))
+    if nominal.inflow and use[_slot(p, "inflow")]:
+        # where in the chain the inflow acts is itself uncertain: on the lagged rotor (RotorPy: rotor speed x climb
+        # rate) or before the lag, as a gain on the command (px4mix's own simulator); the two differ by about
+        # tau x the vertical acceleration, which correlates with the thrust and so with the curvature
+        alts.append(replace(nominal, inflow=False, inflow_lagged=True))
     for term in aero_variants:  # terms off in the nominal model: switched on as a model-form alternative
         if not getattr(nominal, term):
             alts.append(replace(nominal, **{term: True}))
@@ -563,7 +604,8 @@ def fit_thrust_curve(ds: MixerDataset, vehicle: VehicleDescription, *, n_boot: i
                                          ("damping_roll", "damp_p", "N m per rad/s per unit summed command"),
                                          ("damping_pitch", "damp_q", "N m per rad/s per unit summed command"),
                                          ("quadratic_drag", "quad", "N per (m/s)^2"))},
-            "battery_kappa": (float((theta[_slot(p, "bat_sq")] + theta[_slot(p, "bat_lin")]) / max(theta[:n_curve].sum() / (n if per_rotor else 1), 1e-9))
+            "battery_kappa": (float((theta[_slot(p, "bat_sq")] + theta[_slot(p, "bat_lin")])
+                                    / max(theta[:n_curve].sum() / (n if per_rotor else 1), 1e-9))
                               if nominal.battery else None),
             "priors": priors, "physical_fraction": frac_phys, "thr_mdl_fac_sd_by_source": sd_f,
             "n_flights_or_parts": J, "unconstrained_thr_mdl_fac": float(f_pt),
