@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from px4mix.blas import with_one_blas_thread
 from px4mix.errors import InsufficientDataError, Px4mixError
 from px4mix.flightlog import FlightLog
 from px4mix.gap.effects import EffectName, build_candidates
@@ -85,6 +86,7 @@ def nominal_model(flog: FlightLog, vehicle=None, *, rate_hz: float | None = None
     return model, missing, plan
 
 
+@with_one_blas_thread  # small and skinny products: BLAS threads cost more than they give (px4mix/blas.py)
 def identify_vehicle(flogs: list[FlightLog], vehicle=None, *, rate_hz: float | None = None) -> NominalModel:
     """One vehicle's nominal model identified once across its flights (the first log's parameters describe the
     vehicle). Raises InsufficientDataError when none of the logs can serve."""
@@ -162,6 +164,7 @@ def supports_gap(flog: FlightLog) -> dict:
     return out
 
 
+@with_one_blas_thread  # small and skinny products: BLAS threads cost more than they give (px4mix/blas.py)
 def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: float | None = None, seed: int = 0,
                  window_s: float = 1.0, rule: VerdictRule = VerdictRule(), keep: dict | None = None,
                  nominal: NominalModel | None = None, reference: FlightLog | None = None) -> dict:
@@ -300,7 +303,10 @@ def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None)
             other = SCALE_PAIR[1 - SCALE_PAIR.index(m["effect"])]
             m["ambiguous_with"] = [other]
             m["separating_manoeuvre"] = SEPARATING_MANOEUVRES[frozenset(SCALE_PAIR)]
+            ci = test["moment_over_force_ci95"]
             why = ("the moment channels are not in this log" if not test["moments_logged"] else
+                   f"moment/force scale CI {ci[0]:.2f}..{ci[1]:.2f} lies outside 0..1: the moments contradict both "
+                   f"readings" if not test.get("ratio_plausible", True) else
                    f"the moment channels keep {test['moment_rest_over_noise_power']:.0f} noise powers the set does "
                    f"not explain" if test["timing_member"] and test["moment_rest_over_noise_power"] > MOMENT_GATE else
                    f"moment/force scale CI {test['moment_over_force_ci95'][0]:.2f}..{test['moment_over_force_ci95'][1]:.2f}")
