@@ -84,15 +84,12 @@ def test_cli_refuses_a_negative_worker_count_in_one_line(chirp_log, capsys):
 
 
 @pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="needs fork")
-def test_logs_read_in_the_child_equal_the_direct_read_and_errors_come_back(chirp_log, tmp_path, monkeypatch):
-    import tempfile
-
+def test_logs_read_in_the_child_equal_the_direct_read_and_errors_come_back(chirp_log, tmp_path):
     from px4mix.errors import InputFileError
     from px4mix.ident.parallel import read_beside_imports
     from px4mix.logs import read_log
 
     path = chirp_log.meta.path
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the hand-over pickle goes
     (back,) = read_beside_imports(lambda: [read_log(path)], 2, 6)
     assert back is not chirp_log and back.meta.path == path
     assert list(back.signals) == list(chirp_log.signals) and len(back.signals) > 5
@@ -102,4 +99,3 @@ def test_logs_read_in_the_child_equal_the_direct_read_and_errors_come_back(chirp
     assert back.segments == chirp_log.segments
     with pytest.raises(InputFileError, match="missing.ulg"):
         read_beside_imports(lambda: [read_log(tmp_path / "missing.ulg")], 2, 6)
-    assert not list(tmp_path.glob("px4mix-ident-logs-*"))  # the hand-over file is gone either way

@@ -16,7 +16,7 @@ before it starts its own threads. Where fork is missing (Windows, macOS's defaul
 
 Before that, `px4mix ident` reads its logs in a forked child while this process does those imports
 (``read_beside_imports``): the two serial steps ahead of the pool overlap on the second core, and no work is
-done twice (the logs come back as one pickle: 15 MB, ~40 ms for a 3-minute 250 Hz log).
+done twice (the logs come back through a pipe: 15 MB, ~40 ms for a 3-minute 250 Hz log).
 """
 
 from __future__ import annotations
@@ -24,8 +24,6 @@ from __future__ import annotations
 import importlib
 import multiprocessing
 import os
-import pickle
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 
@@ -63,46 +61,43 @@ def preload() -> None:
         importlib.import_module(name)
 
 
+def _read_into(read: Callable[[], list], conn) -> None:
+    """The reading child: ``read()``'s logs, or the error it raised, sent back through ``conn``."""
+    try:
+        res = ("ok", read())
+    except BaseException as e:  # noqa: BLE001 - every outcome goes back to the parent
+        res = ("error", e)
+    try:
+        conn.send(res)
+    except Exception as e:  # noqa: BLE001 - an error that does not pickle
+        conn.send(("error", RuntimeError(f"reading the logs failed: {e!r}")))
+    finally:
+        conn.close()
+
+
 def read_beside_imports(read: Callable[[], list], workers: int, n_tasks: int) -> list:
     """``read()`` (the logs) in a forked child while this process runs ``preload``; where the run is serial
     (``worker_count`` is 1) just ``read()``. Whatever ``read`` raises is raised here (px4mix's errors carry their
     exit code; a traceback is not carried)."""
     if worker_count(workers, n_tasks) == 1:
         return read()
-    fd, path = tempfile.mkstemp(prefix="px4mix-ident-logs-", suffix=".pickle")
-    os.close(fd)
+    ctx = multiprocessing.get_context("fork")
+    receiver, sender = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_read_into, args=(read, sender), daemon=True)
+    child.start()
+    sender.close()  # the child's end: receiving then ends in EOFError if the child dies without sending
     try:
-        pid = os.fork()
-        if pid == 0:  # the child: read, hand the logs (or the error) back, exit without any cleanup of the parent's
-            code = 0
-            try:
-                try:
-                    res = ("ok", read())
-                except BaseException as e:  # noqa: BLE001 - every outcome goes back to the parent
-                    res = ("error", e)
-                with open(path, "wb") as f:
-                    try:
-                        pickle.dump(res, f, protocol=pickle.HIGHEST_PROTOCOL)
-                    except Exception as e:  # noqa: BLE001 - an error that does not pickle
-                        f.seek(0)
-                        f.truncate()
-                        pickle.dump(("error", RuntimeError(f"reading the logs failed: {e!r}")), f)
-            except BaseException:  # noqa: BLE001
-                code = 1
-            finally:
-                os._exit(code)
+        preload()
         try:
-            preload()
-        finally:  # the child is always waited for, and done with the file before it is removed
-            _, status = os.waitpid(pid, 0)
-        if os.waitstatus_to_exitcode(status) != 0 or os.path.getsize(path) == 0:
-            raise RuntimeError(f"the process reading the logs ended with status {os.waitstatus_to_exitcode(status)}")
-        with open(path, "rb") as f:
-            kind, value = pickle.load(f)
+            kind, value = receiver.recv()  # before join: the child blocks on a full pipe until this reads
+        except EOFError:
+            kind, value = "error", None
     finally:
-        os.unlink(path)
+        receiver.close()
+        child.join()
     if kind == "error":
-        raise value
+        raise value if value is not None else RuntimeError(
+            f"the process reading the logs ended with status {child.exitcode} without handing them back")
     return value
 
 
