@@ -72,29 +72,25 @@ def register(sub) -> None:
     e.set_defaults(func=run_evaluate)
 
 
-def _features(spec: str | None):
-    if spec is None:
-        return None
-    if spec in FEATURE_SETS:
-        return tuple(FEATURE_SETS[spec])
+def _names(spec: str, option: str, sets: dict, known, names_hint: str = "") -> tuple:
+    """A named set of ``sets`` or a comma-separated list of names from ``known``; ConfigError naming ``option``."""
+    if spec in sets:
+        return tuple(sets[spec])
     names = tuple(s.strip() for s in spec.split(",") if s.strip())
-    unknown = [n for n in names if n not in FEATURES]
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ConfigError(f"--features: unknown {unknown} (sets: {', '.join(FEATURE_SETS)})")
+        raise ConfigError(f"{option}: unknown {unknown} (sets: {', '.join(sets)}{names_hint})")
     return names
+
+
+def _features(spec: str | None):
+    return None if spec is None else _names(spec, "--features", FEATURE_SETS, FEATURES)
 
 
 def _motor_inputs(spec: str | None):
     if spec is None or spec == "auto":
         return None
-    if spec in MOTOR_INPUT_SETS:
-        return tuple(MOTOR_INPUT_SETS[spec])
-    names = tuple(s.strip() for s in spec.split(",") if s.strip())
-    unknown = [n for n in names if n not in MOTOR_INPUTS]
-    if unknown:
-        raise ConfigError(f"--motor-inputs: unknown {unknown} (sets: {', '.join(MOTOR_INPUT_SETS)}; names: "
-                          f"{', '.join(MOTOR_INPUTS)})")
-    return names
+    return _names(spec, "--motor-inputs", MOTOR_INPUT_SETS, MOTOR_INPUTS, f"; names: {', '.join(MOTOR_INPUTS)}")
 
 
 def _vehicle(spec):
