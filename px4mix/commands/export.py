@@ -21,7 +21,9 @@ def register(sub) -> None:
     p.add_argument("--calibration", help="calibration inputs: flight log(s) (.ulg/.bin/.tlog/.csv/.log or a directory) "
                    "or .npz with u (N,4) and x (N,n_features)", metavar="LOG_OR_NPZ")
     p.add_argument("--prefix", default="px4mix_mixer", help="C symbol prefix (a valid C identifier)")
-    p.add_argument("--margin", type=float, default=0.25, help="range margin, fraction of the calibrated span")
+    p.add_argument("--margin", type=float, default=0.25, help="range margin, fraction of the calibrated span (the wrench; and the state "
+                   "features of a model without a stored training range: a model fitted since session 6 saturates "
+                   "them at its model.json input_range, where the float model holds them)")
     p.add_argument("--vehicle", metavar="SPEC", help="vehicle (preset, .ulg, .params, .toml): setpoint -> wrench "
                    "matrix for the PX4 module")
     p.add_argument("--no-onnx", action="store_true", help="skip the ONNX export")
@@ -45,7 +47,7 @@ def register(sub) -> None:
 def run_export(args) -> int:
     from px4mix.export import QuantOptions, export_model
 
-    from px4mix.models.artifact import resolve_model_dir
+    from px4mix.models.artifact import load_artifact, resolve_model_dir
 
     if not 0 <= args.margin <= 10:
         raise ConfigError(f"--margin {args.margin}: must be in [0, 10]")
@@ -54,7 +56,6 @@ def run_export(args) -> int:
         print(f"export: {which}")
     calibration = args.calibration
     if calibration is not None and args.mapping is not None:
-        from px4mix.models.artifact import load_artifact
         from px4mix.models.pipeline import dataset_inputs
 
         calibration = dataset_inputs([calibration], load_artifact(model_dir), vehicle=args.vehicle, mapping=args.mapping)
@@ -64,6 +65,8 @@ def run_export(args) -> int:
     plan = info.plan
     print(f"exported {plan.kind} mixer ({plan.n_motors} motors, {plan.n_x} features) to {info.directory}")
     print(f"  C: {', '.join(info.files)}; output Q{15 - plan.out_frac}.{plan.out_frac} in [{plan.out_lo:g}, {plan.out_hi:g}]")
+    if plan.n_x and load_artifact(model_dir).meta.get("input_range"):
+        print("  state features saturate at the model's training range (model.json input_range), as the float model")
     return 0
 
 
@@ -112,10 +115,16 @@ def _print_human(rep: dict) -> None:
     h, a = rep["host"], rep["accuracy"]
     print(f"host:     {_mark(h.get('bit_exact') and h.get('sanitizers_clean'))}  bit-exact={h.get('bit_exact')} on "
           f"{h.get('n_vectors', 0):,} random + {h.get('n_corner_vectors', 0):,} corner + "
-          f"{h.get('n_motor_sweep', 0):,} sweep vectors; sanitizers clean={h.get('sanitizers_clean')}"
+          f"{h.get('n_motor_sweep', 0):,} sweep + {h.get('n_far_outside', 0):,} far-outside vectors; sanitizers clean={h.get('sanitizers_clean')}"
           + (f"; {h['error']}" if h.get("error") else ""))
     print(f"accuracy: {_mark(a['ok'])}  max {a['max_err']:.3g}, rms {a['rms_err']:.3g} {a['units']} "
           f"({a['max_err_percent_of_range']:.4f} % of range; budget {a['budget']:.3g}) on {a['n_samples']} held-out")
+    far = a.get("far_outside")
+    if far:
+        print(f"outside:  {_mark(far['ok'])}  {far['n']} inputs far outside the range answer as at the bound="
+              f"{far['same_as_at_bound']}; vs the float model (features "
+              f"{'held at the same range' if far['float_held'] else 'not held: model without an input range'}) "
+              f"max {far['max_err_vs_float']:.3g}")
     for name, t in rep["targets"].items():
         if not t.get("available"):
             print(f"{name}: skipped ({t.get('reason')})")

@@ -154,5 +154,11 @@ def run_evaluate(args) -> int:
         print(f"{res['kind']} on {res['n_samples']} samples: MSE {res['mse']['test']:.4g}, fit {res['fit_percent']:.1f} %")
         for i, pm in enumerate(res["per_motor"]):
             print(f"  motor {i}: error mean {pm['mean']:+.4f} std {pm['std']:.4f}")
+        rng = res.get("outside_training_range", {}).get("test")
+        if rng is not None:
+            print(f"outside the nn's training range: {100 * rng['fraction']:.1f} % of the samples "
+                  f"({100 * rng['fraction_held']:.1f} % beyond its {100 * rng['margin']:.0f} % margin, held at the bound)")
+        for note in res.get("notes", []):
+            print(f"note: {note}")
     sys.stdout.flush()
     return 0

@@ -38,14 +38,17 @@ def _harness_file(exp: ExportDir, dest: Path) -> Path:
     h1 = plan.layers[0].W.shape[0] if plan.kind == "nn" else 1
     path = dest / f"{exp.prefix}_harness.c"
     path.write_text(host_harness(exp.prefix, plan.n_x, plan.n_motors, plan.kind == "nn", h1,
-                                 plan.kind == "nn" and plan.per_motor_state))
+                                 plan.kind == "nn" and plan.per_motor_state,
+                                 quant=(exp.directory / f"{exp.prefix}_quant.h").is_file()))
     return path
 
 
 def _source_key(exp: ExportDir, flags: list[str]) -> str:
     h = hashlib.sha256(" ".join(flags).encode())
-    for f in exp.sources() + [exp.directory / f"{exp.prefix}.h"]:
-        h.update(f.read_bytes())
+    for f in exp.sources() + [exp.directory / f"{exp.prefix}.h", exp.directory / f"{exp.prefix}_quant.h"]:
+        if f.is_file():
+            h.update(f.read_bytes())
+    h.update(b"harness-quant-v1")  # the harness gained the float quantiser entry point
     return h.hexdigest()[:20]
 
 
@@ -113,6 +116,11 @@ class KernelLib:
         self._mix = getattr(self.lib, f"{p}_batch_mix")
         self._mix.argtypes = [i16p, ctypes.c_void_p, i16p, ctypes.c_int32]
         self._mix.restype = None
+        self._quant = getattr(self.lib, f"{p}_batch_quantize", None)
+        if self._quant is not None:
+            f32p = np.ctypeslib.ndpointer(np.float32, flags="C_CONTIGUOUS")
+            self._quant.argtypes = [f32p, ctypes.c_void_p, i16p, ctypes.c_void_p, ctypes.c_int32]
+            self._quant.restype = None
         self._motor = None
         if self.plan.kind == "nn":
             self._motor = getattr(self.lib, f"{p}_batch_motor")
@@ -129,6 +137,25 @@ class KernelLib:
         else:
             self._mix(u, None, out, n)
         return out
+
+    @property
+    def has_quantizer(self) -> bool:
+        return self._quant is not None
+
+    def quantize(self, u: np.ndarray, x: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Physical inputs (float32 as the PX4 module has them) -> codes through <prefix>_quant.h."""
+        if self._quant is None:
+            raise VerificationError("this export has no <prefix>_quant.h (exported before the float helper)")
+        uf = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, 4)
+        n = len(uf)
+        u_q = np.empty((n, 4), dtype=np.int16)
+        x_q = np.empty((n, self.plan.n_x), dtype=np.int16)
+        if self.plan.n_x:
+            xf = np.ascontiguousarray(x, dtype=np.float32).reshape(n, self.plan.n_x)
+            self._quant(uf, xf.ctypes.data, u_q, x_q.ctypes.data, n)
+        else:
+            self._quant(uf, None, u_q, None, n)
+        return u_q, x_q
 
     def mix_into(self, u_q: np.ndarray, x_q: np.ndarray, out: np.ndarray) -> None:
         """One vector, caller-owned int16 buffers (no allocation; the simulator's per-step path)."""

@@ -25,6 +25,20 @@ void @P@_batch_motor(const int16_t *x_q, const int16_t *o_q, int16_t *cmd_q, int
 }
 #endif
 
+#if @QUANT@
+#include "@P@_quant.h"
+/* physical float inputs -> codes through the exported float helper (<prefix>_quant.h), as the PX4 module feeds the
+   kernel: verify checks them against the Python quantiser, also far outside the saturation range */
+void @P@_batch_quantize(const float *u, const float *x, int16_t *u_q, int16_t *x_q, int32_t n)
+{
+    int32_t i;
+    for (i = 0; i < n; ++i) {
+        @P@_quantize_u(u + 4 * i, u_q + 4 * i);
+        if (@NX@) @P@_quantize_x(x + (int32_t)@NX@ * i, x_q + (int32_t)@NX@ * i);
+    }
+}
+#endif
+
 #ifdef HARNESS_MAIN
 #include <stdio.h>
 /* records on stdin: int16 u[4], x[NX]; stdout: int16 cmd[NM] per record */
@@ -86,8 +100,10 @@ void @P@_float_mix(const float *u, const float *x, float *cmd)
 """
 
 
-def host_harness(prefix: str, n_x: int, n_motors: int, nn: bool, h1: int, per_motor_state: bool = False) -> str:
+def host_harness(prefix: str, n_x: int, n_motors: int, nn: bool, h1: int, per_motor_state: bool = False,
+                 quant: bool = False) -> str:
+    """``quant``: also the float -> code entry point (needs <prefix>_quant.h in the include path)."""
     ns = max(h1, 1) * (n_motors if per_motor_state else 1)
-    return (HOST_HARNESS.replace("@P@", prefix).replace("@NX@", str(n_x)).replace("@NM@", str(n_motors))
+    return (HOST_HARNESS.replace("@QUANT@", "1" if quant else "0").replace("@P@", prefix).replace("@NX@", str(n_x)).replace("@NM@", str(n_motors))
             .replace("@NN@", "1" if nn else "0").replace("@H1@", str(max(h1, 1))).replace("@NS@", str(ns))
             .replace("@STRIDE@", str(max(h1, 1) if per_motor_state else 0)))

@@ -1,4 +1,5 @@
-"""The whole float mixer as ONNX: input normalisation, o = A u + b, network (or sqrt baseline), output scaling, clamp.
+"""The whole float mixer as ONNX: features held to the artifact's input range (Max/Min, when it has one), input
+normalisation, o = A u + b, network (or sqrt baseline), output scaling, clamp.
 
 Inputs ``u`` (N, 4) desired wrench [F_z N, M_x, M_y, M_z N m] and ``x`` (N, n_features) physical features (absent
 when the model has none); output ``cmd`` (N, n_motors) in the command range. The network is float32; the sqrt
@@ -17,7 +18,7 @@ from onnx import TensorProto, helper, numpy_helper
 from px4mix import __version__
 from px4mix.errors import ExportError
 from px4mix.io import atomic_write_bytes
-from px4mix.models.artifact import MixerArtifact, first_layer_per_motor, forward, mlp_layers
+from px4mix.models.artifact import MixerArtifact, feature_bounds, first_layer_per_motor, forward, mlp_layers
 
 OPSET = 17
 MAX_REL_ERR = 1e-5
@@ -52,6 +53,9 @@ def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
     u_n = g.op("Div", [g.op("Sub", [u_in, g.const("wrench_mean", nm["wrench_mean"])]),
                        g.const("wrench_std", nm["wrench_std"])])
     x_n = None
+    bounds = feature_bounds(art) if nx else None
+    if bounds is not None:  # features held to the training range before the network (artifact.feature_bounds)
+        x_in = g.op("Min", [g.op("Max", [x_in, g.const("feature_lo", bounds[0])]), g.const("feature_hi", bounds[1])])
     if nx:
         x_n = g.op("Div", [g.op("Sub", [x_in, g.const("feature_mean", nm["feature_mean"])]),
                            g.const("feature_std", nm["feature_std"])])

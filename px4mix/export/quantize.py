@@ -2,7 +2,9 @@
 
 Number format: a value v is stored as an integer q with v = q * 2**-frac (``frac`` fractional bits, may be < 0).
 Inputs enter as int16 offset-and-scaled physical values, q_j = sat(round_half_up((v_j - offset_j) * 2**frac_j)),
-saturated at the calibrated range [lo_j, hi_j]. Normalisation (mean, std) is folded into the first layer, so the
+saturated at the calibrated range [lo_j, hi_j]; a state feature of an artifact with an input range
+(``meta["input_range"]``) saturates at that range instead, so the C holds the features where the float model
+(``artifact.forward``, ONNX) holds them. Normalisation (mean, std) is folded into the first layer, so the
 kernel never divides.
 
 Every dense row is ``acc = bias + sum_j W[j] * in[j]`` with int16 weights and inputs in an int32 accumulator; the
@@ -22,8 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from px4mix.errors import ConfigError, ExportError
-from px4mix.models.artifact import (WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, first_layer_per_motor, mlp_layers,
-                                    normalise_inputs)
+from px4mix.models.artifact import (WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, feature_bounds, first_layer_per_motor,
+                                    mlp_layers, normalise_inputs)
 
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 INT32_MAX = (1 << 31) - 1
@@ -73,7 +75,7 @@ class InputSpec:
     units: str
     offset: float
     frac: int
-    lo: float  # calibrated range incl. margin, physical units
+    lo: float  # calibrated range incl. margin, or the artifact's input range (features), physical units
     hi: float
 
     @property
@@ -308,7 +310,8 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
     inputs_u = input_specs(WRENCH_INPUTS, WRENCH_UNITS, lo_u, hi_u)
     if nx:
         mu_x, sd_x = np.asarray(nm["feature_mean"], float), np.asarray(nm["feature_std"], float)
-        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin)
+        held = feature_bounds(art)  # the artifact's training range: float and fixed point saturate alike
+        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin) if held is None else held
         units = art.meta.get("feature_units") or ["?"] * nx
         inputs_x = input_specs(art.features, units, lo_x, hi_x)
     else:

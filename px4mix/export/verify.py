@@ -175,6 +175,39 @@ def random_vectors(plan: QuantPlan, n: int, seed: int) -> np.ndarray:
     return np.concatenate([a, b]).astype(np.int64)
 
 
+def far_outside_inputs(plan: QuantPlan, u: np.ndarray, x: np.ndarray, n: int = 512, seed: int = 3,
+                       wrench: bool = True) -> tuple:
+    """Physical inputs far outside the saturation range: held-out samples with each state feature (and, with
+    ``wrench``, in a quarter of the rows each wrench input) pushed 1x, 10x or 1000x its range's span beyond a bound,
+    at random sides; and rows with every feature (and wrench input) at +-1e6. Returns (u, x, x at the bound the
+    saturation should give)."""
+    rng = np.random.default_rng(seed)
+    m = len(u)
+    if m == 0:
+        return np.zeros((0, 4)), np.zeros((0, plan.n_x)), np.zeros((0, plan.n_x))
+    rows = rng.integers(0, m, n)
+    uo, xo = u[rows].copy(), x[rows].copy()
+
+    def push(specs, v, frac_rows):
+        lo, hi = np.array([s.lo for s in specs]), np.array([s.hi for s in specs])
+        span = np.maximum(hi - lo, 1e-6)
+        side = rng.random(v.shape) < 0.5
+        far = span * rng.choice([1.0, 10.0, 1000.0], size=v.shape)
+        pushed = np.where(side, lo - far, hi + far)
+        sel = rng.random(v.shape) < 0.7
+        sel &= (rng.random(len(v)) < frac_rows)[:, None]
+        v[sel] = pushed[sel]
+
+    if plan.n_x:
+        push(plan.inputs_x, xo, 1.0)
+    if wrench:
+        push(plan.inputs_u, uo, 0.25)
+    uo = np.concatenate([uo, np.full((2, 4), 1e6) * [[1], [-1]] if wrench else u[rows[:2]]])
+    xo = np.concatenate([xo, np.full((2, plan.n_x), 1e6) * [[1], [-1]]])
+    xb = np.clip(xo, [s.lo for s in plan.inputs_x], [s.hi for s in plan.inputs_x]) if plan.n_x else xo
+    return uo, xo, xb
+
+
 def _split(plan: QuantPlan, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v[:, :4], v[:, 4:]
 
@@ -242,6 +275,19 @@ def verify_host(exp: ExportDir, opts: VerifyOptions) -> dict:
             bad_corner = check_batch(lib, plan, corners)
             n_sweep, bad_sweep = exhaustive_motor_sweep(lib, plan, opts.seed)
             mism[label] = {"random": bad_rand, "corners": bad_corner, "motor_sweep": bad_sweep}
+            if lib.has_quantizer:  # far outside the range: the C float helper + kernel against the Python reference
+                uo, xo, _ = far_outside_inputs(plan, *exp.heldout())
+                uq_c, xq_c = lib.quantize(uo, xo)
+                uq_p, xq_p = quantize_inputs(plan, uo.astype(np.float32), xo.astype(np.float32))
+                specs = plan.inputs_u + plan.inputs_x
+                v = np.concatenate([uo, xo], axis=1)
+                out = (v < [s_.lo for s_ in specs]) | (v > [s_.hi for s_ in specs])  # saturated: codes must agree
+                # exactly (inside, float32 C and float64 Python may round a half-way value apart)
+                diff = np.concatenate([uq_c, xq_c], axis=1).astype(np.int64) != np.concatenate([uq_p, xq_p], axis=1)
+                bad_q = int(np.any(diff & out, axis=1).sum())
+                bad_far = int(np.any(lib.mix(uq_c, xq_c).astype(np.int64) != int_forward(plan, uq_c, xq_c), axis=1).sum())
+                mism[label].update({"far_outside_quantize": bad_q, "far_outside": bad_far})
+                res["n_far_outside"] = int(len(uo))
         res["mismatches"] = mism
         res["n_vectors"] = int(opts.n_vectors)
         res["n_corner_vectors"] = int(len(corners))
@@ -272,9 +318,23 @@ def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRAC
     err = got - ref
     span = plan.out_hi - plan.out_lo
     max_err = float(np.abs(err).max(initial=0.0))
+    # far outside the range: the C's saturation must answer as at the bound, and as the float model (which holds
+    # the features at the artifact's input range: the same place when the artifact has one)
+    # (features only: the float model does not hold the wrench, the C saturates it at its calibration range)
+    uo, xo, xb = far_outside_inputs(plan, u, x, wrench=False)
+    q_far = int_forward(plan, *quantize_inputs(plan, uo, xo))
+    q_bound = int_forward(plan, *quantize_inputs(plan, uo, xb))
+    far_err = np.abs(dequantize_outputs(plan, q_far) - forward(art, uo, xo if plan.n_x else None, clip=True))
+    held = bool(art.meta.get("input_range")) and plan.n_x > 0
+    far = {"n": int(len(uo)), "same_as_at_bound": bool(np.array_equal(q_far, q_bound)),
+           "float_held": held, "max_err_vs_float": float(far_err.max(initial=0.0))}
+    ok_far = far["same_as_at_bound"] and (not held or far["max_err_vs_float"] <= budget_fraction * span)
+    far["ok"] = ok_far
     return {"n_samples": int(len(u)), "max_err": max_err, "rms_err": float(np.sqrt(np.mean(err**2))) if len(u) else 0.0,
             "max_err_percent_of_range": 100 * max_err / span, "budget": budget_fraction * span,
-            "units": (exp.meta.get("output") if isinstance(exp.meta.get("output"), dict) else {}).get("units", "command"), "ok": bool(len(u)) and max_err <= budget_fraction * span}
+            "far_outside": far,
+            "units": (exp.meta.get("output") if isinstance(exp.meta.get("output"), dict) else {}).get("units", "command"),
+            "ok": bool(len(u)) and max_err <= budget_fraction * span and ok_far}
 
 
 def verify(export_dir: str | Path, opts: VerifyOptions = VerifyOptions(), progress=None) -> dict:

@@ -18,6 +18,13 @@ Math, with u_n = (u - wrench_mean) / wrench_std and x_n = (x - feature_mean) / f
                        (n, n_motor_inputs, n_features) fixed by the rotor geometry (not trained); W1's columns are
                        [o, x, d]. Without them d is empty and the artifact is format_version 1 as before.
   output               w = output_offset + output_scale * raw, motor command in ``meta["output"]["range"]``.
+Input range (nn, optional ``meta["input_range"]``; absent in artifacts before session 6, which behave as before):
+  each state feature's min / max over the training rows and the margin; every inference path (``forward``, the
+  ONNX graph, the fixed-point C's input saturation) holds x to [min - margin * span, max + margin * span] before
+  the network (``feature_bounds``), so outside the training flights the network answers as at the bound instead
+  of extrapolating its ReLU pieces. The per-motor inputs d_i = Cm[i] x are computed from the held x (the clip
+  acts on the shared inputs, before the linear map: the C folds the map into its first layer, so there is no d_i
+  to saturate). The wrench is not held (it is the demand; the C saturates it at its calibration range + 25 %).
 """
 
 from __future__ import annotations
@@ -42,6 +49,10 @@ KINDS = ("baseline", "baseline_subset", "baseline_features", "nn")
 FEATURE_MAPS = ("none", "linear", "quadratic")
 WRENCH_INPUTS = ("F_z", "M_x", "M_y", "M_z")
 WRENCH_UNITS = ("N", "N m", "N m", "N m")
+# margin of the nn's input range, a fraction of each feature's training span on each side (ReLU extrapolation
+# over 5 % of the span is mild; the full span's 25 % the C used for its calibration let the worn-motor flight's
+# rates through: BENCHMARKS.md "## fitting (session 6)")
+INPUT_RANGE_MARGIN = 0.05
 
 
 @dataclass
@@ -112,7 +123,41 @@ def n_phi(n_features: int, kind: str) -> int:
     return {"none": 0, "linear": n_features, "quadratic": n_features + n_features * (n_features + 1) // 2}[kind]
 
 
-def normalise_inputs(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def training_input_range(x_min: np.ndarray, x_max: np.ndarray, std: np.ndarray, margin: float = INPUT_RANGE_MARGIN,
+                         wrench_min=None, wrench_max=None) -> dict:
+    """``meta["input_range"]`` from the training rows' per-feature min / max (physical units)."""
+    d = {"feature_min": np.asarray(x_min, float).tolist(), "feature_max": np.asarray(x_max, float).tolist(),
+         "feature_std": np.asarray(std, float).tolist(), "margin": float(margin), "source": "training rows"}
+    if wrench_min is not None:
+        d["wrench_min"], d["wrench_max"] = np.asarray(wrench_min, float).tolist(), np.asarray(wrench_max, float).tolist()
+    return d
+
+
+def range_bounds(vmin, vmax, std, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """[min - margin * span, max + margin * span] per column; a constant column gets its std as span (as the
+    export's calibration, px4mix.export.quantize.calibrated_range)."""
+    vmin, vmax = np.asarray(vmin, float), np.asarray(vmax, float)
+    span = np.where(vmax - vmin > 1e-9 * np.maximum(1.0, np.abs(vmax)), vmax - vmin, np.asarray(std, float))
+    return vmin - margin * span, vmax + margin * span
+
+
+def feature_bounds(art: MixerArtifact) -> tuple[np.ndarray, np.ndarray] | None:
+    """The state features' held range (lo, hi) in physical units, or None (no range stored: inputs not held)."""
+    r = art.meta.get("input_range")
+    if not r or not art.features:
+        return None
+    return range_bounds(r["feature_min"], r["feature_max"], r["feature_std"], float(r["margin"]))
+
+
+def hold_features(art: MixerArtifact, x: np.ndarray) -> np.ndarray:
+    """x (N, n_features) held to the artifact's input range (unchanged without one); NaN stays NaN."""
+    b = feature_bounds(art)
+    return x if b is None else np.clip(x, b[0], b[1])
+
+
+def normalise_inputs(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None,
+                     hold: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised (u_n, x_n); with ``hold`` the features are first held to the artifact's input range."""
     nm = art.meta["normalisation"]
     u = np.atleast_2d(np.asarray(u, dtype=np.float64))
     u_n = (u - np.asarray(nm["wrench_mean"])) / np.asarray(nm["wrench_std"])
@@ -121,6 +166,8 @@ def normalise_inputs(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None) ->
         if x is None:
             raise ConfigError(f"model needs {nx} features ({', '.join(art.features)}), none given")
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        if hold:
+            x = hold_features(art, x)
         x_n = (x - np.asarray(nm["feature_mean"])) / np.asarray(nm["feature_std"])
     else:
         x_n = np.zeros((u.shape[0], 0))
@@ -166,9 +213,12 @@ def mlp_layers(art: MixerArtifact) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(art.weights[f"W{i}"], art.weights[f"b{i}"]) for i in range(1, art.n_layers + 1)]
 
 
-def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, clip: bool = False) -> np.ndarray:
-    """Float64 reference: motor commands (N, n_motors) for wrenches u (N, 4) and features x (N, n_features)."""
-    u_n, x_n = normalise_inputs(art, u, x)
+def forward(art: MixerArtifact, u: np.ndarray, x: np.ndarray | None = None, *, clip: bool = False,
+            hold: bool = True) -> np.ndarray:
+    """Float64 reference: motor commands (N, n_motors) for wrenches u (N, 4) and features x (N, n_features).
+    ``clip``: commands clamped to the output range. ``hold`` (default): features held to the artifact's input
+    range when it has one (``feature_bounds``); False only to measure what the hold changes."""
+    u_n, x_n = normalise_inputs(art, u, x, hold)
     w = art.weights
     if art.kind == "nn":
         o = u_n @ w["A"].T + w["b"]  # (N, n)
@@ -249,6 +299,25 @@ def _check_output(out, where: str) -> None:
         raise LogFormatError(f"{where}: model.json 'output' needs finite offset and scale and a range [lo, hi]")
 
 
+def _check_input_range(m: dict, nx: int, where: str) -> None:
+    r = m.get("input_range")
+    if r is None:
+        return
+    if not isinstance(r, dict):
+        raise LogFormatError(f"{where}: model.json 'input_range' must be an object")
+    try:
+        arrs = {k: np.asarray(r[k], dtype=float) for k in ("feature_min", "feature_max", "feature_std")}
+        margin = float(r["margin"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise LogFormatError(f"{where}: model.json 'input_range' needs feature_min, feature_max, feature_std and "
+                             f"margin ({type(e).__name__}: {e})") from None
+    for k, a in arrs.items():
+        if a.shape != (nx,) or not np.all(np.isfinite(a)):
+            raise LogFormatError(f"{where}: input_range.{k} must be {nx} finite numbers, got shape {a.shape}")
+    if np.any(arrs["feature_min"] > arrs["feature_max"]) or not (math.isfinite(margin) and margin >= 0):
+        raise LogFormatError(f"{where}: input_range needs feature_min <= feature_max and a margin >= 0")
+
+
 def validate(art: MixerArtifact, where: str = "model") -> None:
     m = art.meta
     if m.get("format") != FORMAT:
@@ -275,6 +344,7 @@ def validate(art: MixerArtifact, where: str = "model") -> None:
         raise LogFormatError(f"{where}: per-motor inputs are an nn feature, not of kind {m['kind']!r}")
     if mi and int(m.get("format_version", 1)) < 2:
         raise LogFormatError(f"{where}: per-motor inputs need format_version 2, the file says {m.get('format_version')}")
+    _check_input_range(m, nx, where)
     npm = len(mi)
     sizes = [("wrench_mean", 4), ("wrench_std", 4), ("feature_mean", nx), ("feature_std", nx)]
     if npm:

@@ -50,4 +50,9 @@ def evaluate(art: MixerArtifact, ds: MixerDataset, split: dict[str, np.ndarray],
     counts, edges = np.histogram(np.clip(e.ravel(), -r, r), bins=HIST_BINS, range=(-r, r))
     out["histogram"] = {"split": key, "edges": edges.tolist(), "counts": counts.tolist()}
     out["evaluated_on"] = key
+    if art.meta.get("input_range") and art.features:  # the nn's training range (px4mix.models.nn_range)
+        from px4mix.models.nn_range import outside_range
+
+        out["outside_training_range"] = {name: outside_range(art, ds.features_at(art.features, idx))
+                                         for name, idx in split.items() if len(idx)}
     return out

@@ -207,6 +207,12 @@ def fit_logs(inputs, cfg: FitConfig = FitConfig(), vehicle: VehicleDescription |
         raise InsufficientDataError("no model could be fitted: " + "; ".join(notes_pre))
     choice, notes = recommend(results, split_meta, n_train_flights)
     notes = notes_pre + notes
+    from px4mix.models.nn_range import warn_if_outside
+
+    for name, r in results.items():  # the nn's held-out flights against its training range
+        msg = warn_if_outside(r.get("outside_training_range", {}).get("test"), f"the {name}'s held-out test samples")
+        if msg:
+            notes.append(msg)
     logged = {k: logs[0].meta.params.get(k) for k in ("THR_MDL_FAC", "MPC_THR_HOVER", "MOT_THST_EXPO")
               if k in logs[0].meta.params}
     px4_params = {**param_values(curve_all, "px4"), "fit": curve_all.to_json(), "logged": logged}
@@ -297,7 +303,10 @@ def evaluate_model(model_dir, inputs, vehicle: VehicleDescription | None = None,
     ds = build_dataset(logs, vehicle, cfg)
     idx = {"test": np.arange(len(ds))}
     m = evaluate(art, ds, idx)
-    return {"model": str(model_dir), "kind": art.kind, "n_samples": len(ds), **m}
+    from px4mix.models.nn_range import warn_if_outside
+
+    msg = warn_if_outside(m.get("outside_training_range", {}).get("test"), "the evaluated samples")
+    return {"model": str(model_dir), "kind": art.kind, "n_samples": len(ds), **m, "notes": [msg] if msg else []}
 
 
 def dataset_inputs(inputs, art, vehicle=None, mapping=None) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from px4mix import __version__
 from px4mix.errors import ConfigError
-from px4mix.models.artifact import MixerArtifact
+from px4mix.models.artifact import INPUT_RANGE_MARGIN, MixerArtifact, range_bounds, training_input_range
 from px4mix.models.dataset import MixerDataset
 from px4mix.models.px4_params import ThrustCurveFit
 from px4mix.models.torch_models import EnsembleMixer, ModelKind, ModelSpec
@@ -113,6 +113,33 @@ def normalisation(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...]) 
               else (np.zeros(0), np.zeros(0)))
     return {"wrench_mean": wm.tolist(), "wrench_std": ws.tolist(), "feature_mean": fm.tolist(),
             "feature_std": fs.tolist()}
+
+
+def _min_max(get, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.full(width, np.inf), np.full(width, -np.inf)
+    for a in range(0, n, ROW_CHUNK):
+        v = get(slice(a, a + ROW_CHUNK))
+        if len(v):
+            lo, hi = np.minimum(lo, np.nanmin(v, axis=0)), np.maximum(hi, np.nanmax(v, axis=0))
+    return lo, hi
+
+
+def input_range(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...], norm: dict,
+                margin: float = INPUT_RANGE_MARGIN) -> dict:
+    """The nn's ``meta["input_range"]``: each feature's (and, for the out-of-range report, the wrench's) min / max
+    over the training rows ``idx``."""
+    idx = np.asarray(idx)
+    fmin, fmax = _min_max(lambda sl: ds.features_at(features, idx[sl]), len(idx), len(features))
+    wmin, wmax = _min_max(lambda sl: ds.u[idx[sl]], len(idx), 4)
+    return training_input_range(fmin, fmax, norm["feature_std"], margin, wmin, wmax)
+
+
+def hold_tensor(x_n: torch.Tensor, rng: dict, norm: dict) -> torch.Tensor:
+    """Normalised features held to the input range (as ``artifact.forward`` does at inference): the validation
+    split then scores the network as it will run."""
+    lo, hi = range_bounds(rng["feature_min"], rng["feature_max"], rng["feature_std"], rng["margin"])
+    mu, sd = np.asarray(norm["feature_mean"]), np.asarray(norm["feature_std"])
+    return torch.clamp(x_n, torch.as_tensor((lo - mu) / sd, dtype=x_n.dtype), torch.as_tensor((hi - mu) / sd, dtype=x_n.dtype))
 
 
 def motor_input_terms(spec: ModelSpec, vehicle: VehicleDescription, norm: dict,
@@ -414,6 +441,10 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     norm = normalisation(ds, split["train"], spec.features)
     train = _tensors(ds, split["train"], norm, spec.features)
     val = _tensors(ds, split["val"], norm, spec.features)
+    held_range = None
+    if spec.kind is ModelKind.NN and spec.features and len(split["train"]):
+        held_range = input_range(ds, split["train"], spec.features, norm)
+        val = (val[0], hold_tensor(val[1], held_range, norm), val[2])
     Cm, mE, mf = motor_input_terms(spec, vehicle, norm, train[1].numpy().astype(float))
     init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
                                     ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
@@ -464,6 +495,8 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
                  "flights": ds.flights},
         "versions": {"px4mix": __version__, "torch": torch.__version__, "numpy": np.__version__},
     }
+    if held_range is not None:
+        meta["input_range"] = held_range
     meta.update(meta_extra or {})
     art = model.to_artifact(best, norm, meta)
     params = {k: getattr(model, k)[best].detach().double().numpy().copy() for k in ("m", "g", "w0", "r")
