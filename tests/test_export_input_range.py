@@ -19,11 +19,12 @@ from px4mix.export.verify import VerifyOptions, verify_accuracy, verify_host
 from px4mix.models.artifact import (feature_bounds, forward, load_artifact, save_artifact, training_input_range)
 
 
-def _held(art, x_train, margin=0.05):
+def _held(art, x_train, margin=0.05, free=()):
     """A copy of ``art`` with the input range of the middle 60 % of x_train (narrower than the calibration data)."""
     a = copy.deepcopy(art)
     q = np.quantile(x_train, [0.2, 0.8], axis=0)
-    a.meta["input_range"] = training_input_range(q[0], q[1], a.meta["normalisation"]["feature_std"], margin)
+    a.meta["input_range"] = training_input_range(q[0], q[1], a.meta["normalisation"]["feature_std"], margin,
+                                                 free=free)
     return a
 
 
@@ -34,10 +35,10 @@ def arts():
     return base, _held(base, x)
 
 
-def _far(art, n=400, seed=11):
+def _far(art, n=400, seed=11, bounds=None):
     """Samples with every feature pushed 0.5 .. 50 spans beyond a random bound, and the bound they hold at."""
     u, x = sample_inputs(n, seed, PER_MOTOR_FEATURES)
-    lo, hi = feature_bounds(art)
+    lo, hi = feature_bounds(art) if bounds is None else bounds
     rng = np.random.default_rng(seed)
     span = hi - lo
     far = np.where(rng.random(x.shape) < 0.5, lo - span * rng.uniform(0.5, 50, x.shape),
@@ -165,3 +166,33 @@ def test_verify_fails_when_c_and_float_saturate_apart(exported, tmp_path):
     acc = verify_accuracy(load_export(d))
     assert acc["far_outside"]["same_as_at_bound"] and acc["far_outside"]["max_err_vs_float"] > 1e-3
     assert not acc["far_outside"]["ok"] and not acc["ok"]
+
+
+def test_a_free_feature_is_recorded_not_held_on_every_path(arts, tmp_path):
+    """battery_v (artifact.NOT_HELD_FEATURES) extrapolates in the float model; the C keeps its calibrated range."""
+    base, held = arts
+    _, x = sample_inputs(4000, 5, PER_MOTOR_FEATURES)
+    free = _held(base, x, free=("battery_v",))
+    j = PER_MOTOR_FEATURES.index("battery_v")
+    lo, hi = feature_bounds(free)
+    assert lo[j] == -np.inf and hi[j] == np.inf and np.isfinite(np.delete(lo, j)).all()
+    u, x_far, _ = _far(held)
+    x_bat = np.clip(x_far, *feature_bounds(held))
+    x_bat[:, j] = x_far[:, j]  # only the battery far out
+    x_bat_bound = x_bat.copy()
+    x_bat_bound[:, j] = np.clip(x_far[:, j], feature_bounds(held)[0][j], feature_bounds(held)[1][j])
+    assert np.abs(forward(free, u, x_bat) - forward(free, u, x_bat_bound)).max() > 1e-3  # extrapolated
+    np.testing.assert_array_equal(forward(free, u, x_bat), forward(base, u, x_bat))
+    pytest.importorskip("onnxruntime")
+    from px4mix.export.onnx_export import build_onnx, run_onnx
+
+    got = run_onnx(build_onnx(free).SerializeToString(), u, x_bat).astype(np.float64)
+    assert np.abs(got - forward(free, u, x_bat, clip=True)).max() < 2e-5
+    save_artifact(tmp_path / "m", copy.deepcopy(free))
+    cal = sample_inputs(6000, 1, PER_MOTOR_FEATURES)
+    exp = load_export(export_model(tmp_path / "m", tmp_path / "e", calibration=cal, onnx=True).directory)
+    spec = exp.plan.inputs_x[j]
+    assert spec.lo < cal[1][:, j].min() and spec.hi > cal[1][:, j].max()  # calibration + 25 %, not the range
+    assert exp.plan.inputs_x[0].lo == lo[0]
+    acc = verify_accuracy(exp)
+    assert acc["ok"] and acc["far_outside"]["float_held"] and acc["far_outside"]["same_as_at_bound"]

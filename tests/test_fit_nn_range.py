@@ -28,7 +28,7 @@ def fitted():
     ds = build_dataset(logs, VEH)
     F = ds.flight
     split = {"train": np.flatnonzero(F >= 2), "val": np.flatnonzero(F == 0), "test": np.flatnonzero(F == 1)}
-    spec = default_spec("nn")
+    spec = default_spec("nn", battery=True)
     fm = fit_model(ds, split, spec, VEH, default_train_config("nn", epochs=4, ensemble=2), progress=False)
     return ds, split, fm, logs
 
@@ -41,6 +41,7 @@ def test_range_is_the_training_rows_min_max(fitted):
     np.testing.assert_array_equal(r["feature_max"], x.max(axis=0))
     np.testing.assert_array_equal(r["wrench_min"], ds.u[split["train"]].min(axis=0))
     assert r["margin"] == INPUT_RANGE_MARGIN
+    assert r["free"] == ["battery_v"] and "battery_v" in fm.artifact.features  # recorded, not held
     # the training rows are inside by construction; the other flights are not all inside
     assert outside_range(fm.artifact, x)["fraction"] == 0.0
     xv = ds.features_at(fm.artifact.features, split["val"])

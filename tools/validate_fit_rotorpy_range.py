@@ -69,13 +69,38 @@ def fold_row(ds, veh, split, k: int, motor_inputs=None) -> dict:
     return row
 
 
-def run_group(paths: list[str], tag: str, n_folds: int = 3, motor_inputs=None) -> dict:
+def ownsim_logs(n: int = 5):
+    """px4mix's own simulator, ground effect: session 4/5's low hovers at a different place and heading per flight
+    (BENCHMARKS.md "## fitting (session 5)": /tmp/fit_s5/ownsim5.py), 250 Hz. Returns (logs, vehicle)."""
+    import px4mix.sim as sim
+    from px4mix.sim.scenario import scenario_from_dict
+
+    def mission(k):
+        rng = np.random.default_rng([k, 3])
+        m = [{"type": "takeoff", "height_m": 0.3, "duration_s": 3.0}]
+        for _ in range(3):
+            north, east = (float(v) for v in np.round(rng.uniform(-15, 15, 2), 1))
+            m += [{"type": "hover", "north_m": north, "east_m": east, "height_m": 1.5, "duration_s": 1.0},
+                  {"type": "hover", "height_m": round(float(rng.uniform(0.15, 0.3)), 2), "duration_s": 3.0},
+                  {"type": "doublet", "axis": "thrust", "amplitude": 0.05, "period_s": 0.8, "repeats": 1},
+                  {"type": "yaw_turn", "angle_deg": round(float(rng.uniform(-120, 120))), "rate_dps": 60.0},
+                  {"type": "hover", "height_m": round(float(rng.uniform(1.0, 3.0)), 1), "duration_s": 2.0}]
+        m.append({"type": "land"})
+        return {"name": f"ge{k}", "vehicle": "sih_quadx", "seed": 10 + k, "mission": m,
+                "effects": [{"name": "ground_effect"}]}
+
+    scs = [scenario_from_dict(mission(k)) for k in range(n)]
+    return [sim.simulate(sc).flightlog for sc in scs], scs[0].vehicle
+
+
+def run_group(paths, tag: str, n_folds: int = 3, motor_inputs=None, vehicle=None) -> dict:
+    """``paths``: flight logs (files or FlightLog objects)."""
     from tools.validate_fit_rotorpy_effects import fold_splits
     from px4mix.models.dataset import DatasetConfig, build_dataset
     from px4mix.models.pipeline import load_logs, vehicle_for
 
     logs = load_logs(paths)
-    veh, _ = vehicle_for(logs, None)
+    veh, _ = vehicle_for(logs, vehicle)
     ds = build_dataset(logs, veh, DatasetConfig(wrench_source="kinematic"))
     rows = []
     for k, split in enumerate(fold_splits(ds, n_folds)):
@@ -94,8 +119,10 @@ def run_group(paths: list[str], tag: str, n_folds: int = 3, motor_inputs=None) -
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--flights-dir", required=True, help="directory with e_<group>_<k>.ulg (+ .truth.json)")
-    ap.add_argument("--groups", default="weak,aero,lift", help="comma list of groups (weak, aero, lift, ground, battery)")
+    ap.add_argument("--flights-dir", default=None, help="directory with e_<group>_<k>.ulg (+ .truth.json)")
+    ap.add_argument("--groups", default="weak,aero,lift",
+                    help="comma list of groups (weak, aero, lift, ground, battery; ownsim: px4mix's own simulator, "
+                         "ground effect, simulated here)")
     ap.add_argument("--folds", type=int, default=3)
     ap.add_argument("--motor-inputs", default="auto", help="auto (default) or none")
     ap.add_argument("--json", default=None, help="write the results here")
@@ -103,13 +130,17 @@ def main(argv=None) -> int:
     mi = None if a.motor_inputs == "auto" else ()
     out = {}
     for g in a.groups.split(","):
-        paths = sorted(str(p) for p in Path(a.flights_dir).glob(f"e_{g}_*.ulg"))
-        if not paths:
-            print(f"{a.flights_dir}: no e_{g}_*.ulg", file=sys.stderr)
-            return 2
         c0, t0 = time.process_time(), time.time()
-        r = run_group(paths, g, a.folds, mi)
-        r.update({"flights": paths, "cpu_s": round(time.process_time() - c0, 1), "wall_s": round(time.time() - t0, 1),
+        veh = None
+        if g == "ownsim":
+            paths, veh = ownsim_logs()
+        else:
+            paths = sorted(str(p) for p in Path(a.flights_dir or ".").glob(f"e_{g}_*.ulg"))
+            if not paths:
+                print(f"{a.flights_dir}: no e_{g}_*.ulg", file=sys.stderr)
+                return 2
+        r = run_group(paths, g, a.folds, mi, veh)
+        r.update({"flights": [p if isinstance(p, str) else p.meta.path for p in paths], "cpu_s": round(time.process_time() - c0, 1), "wall_s": round(time.time() - t0, 1),
                   "load": os.getloadavg(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
         out[g] = r
         print(g, json.dumps({k: r[k] for k in ("pooled", "per_fold", "outside_fraction", "cpu_s", "load")}), flush=True)

@@ -54,7 +54,8 @@ def build_onnx(art: MixerArtifact) -> onnx.ModelProto:
                        g.const("wrench_std", nm["wrench_std"])])
     x_n = None
     bounds = feature_bounds(art) if nx else None
-    if bounds is not None:  # features held to the training range before the network (artifact.feature_bounds)
+    if bounds is not None and np.isfinite(bounds[0]).any():  # features held before the network (feature_bounds;
+        # a feature not held has -inf / inf)
         x_in = g.op("Min", [g.op("Max", [x_in, g.const("feature_lo", bounds[0])]), g.const("feature_hi", bounds[1])])
     if nx:
         x_n = g.op("Div", [g.op("Sub", [x_in, g.const("feature_mean", nm["feature_mean"])]),

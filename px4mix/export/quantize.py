@@ -311,7 +311,9 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
     if nx:
         mu_x, sd_x = np.asarray(nm["feature_mean"], float), np.asarray(nm["feature_std"], float)
         held = feature_bounds(art)  # the artifact's training range: float and fixed point saturate alike
-        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin) if held is None else held
+        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin)
+        if held is not None:  # a feature the model does not hold (input_range free) keeps the calibrated range
+            lo_x, hi_x = np.where(np.isfinite(held[0]), held[0], lo_x), np.where(np.isfinite(held[1]), held[1], hi_x)
         units = art.meta.get("feature_units") or ["?"] * nx
         inputs_x = input_specs(art.features, units, lo_x, hi_x)
     else:

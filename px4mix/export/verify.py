@@ -15,9 +15,10 @@ import numpy as np
 from px4mix.errors import LogFormatError, VerificationError
 from px4mix.export import build
 from px4mix.export.exporter import ExportDir, load_export
-from px4mix.export.intref import dequantize_outputs, int_forward, motor_term, quantize_inputs, state_term
+from px4mix.export.intref import (dequantize_outputs, fixed_point_forward, int_forward, motor_term, quantize_inputs,
+                                  state_term)
 from px4mix.export.quantize import EXPORTABLE_KINDS, INT16_MAX, INT16_MIN, QuantPlan
-from px4mix.models.artifact import forward
+from px4mix.models.artifact import feature_bounds, forward
 
 log = logging.getLogger(__name__)
 DEFAULT_VECTORS = 1_000_000
@@ -176,11 +177,11 @@ def random_vectors(plan: QuantPlan, n: int, seed: int) -> np.ndarray:
 
 
 def far_outside_inputs(plan: QuantPlan, u: np.ndarray, x: np.ndarray, n: int = 512, seed: int = 3,
-                       wrench: bool = True) -> tuple:
+                       wrench: bool = True, features: np.ndarray | None = None) -> tuple:
     """Physical inputs far outside the saturation range: held-out samples with each state feature (and, with
     ``wrench``, in a quarter of the rows each wrench input) pushed 1x, 10x or 1000x its range's span beyond a bound,
     at random sides; and rows with every feature (and wrench input) at +-1e6. Returns (u, x, x at the bound the
-    saturation should give)."""
+    saturation should give). ``features``: a mask of the features to push (default all)."""
     rng = np.random.default_rng(seed)
     m = len(u)
     if m == 0:
@@ -188,22 +189,24 @@ def far_outside_inputs(plan: QuantPlan, u: np.ndarray, x: np.ndarray, n: int = 5
     rows = rng.integers(0, m, n)
     uo, xo = u[rows].copy(), x[rows].copy()
 
-    def push(specs, v, frac_rows):
+    def push(specs, v, frac_rows, mask):
+        """Push entries of v (the rows' 70 %, in a frac_rows share of the rows; columns in mask) out; the last two
+        rows to +-1e6."""
         lo, hi = np.array([s.lo for s in specs]), np.array([s.hi for s in specs])
         span = np.maximum(hi - lo, 1e-6)
         side = rng.random(v.shape) < 0.5
         far = span * rng.choice([1.0, 10.0, 1000.0], size=v.shape)
         pushed = np.where(side, lo - far, hi + far)
-        sel = rng.random(v.shape) < 0.7
-        sel &= (rng.random(len(v)) < frac_rows)[:, None]
+        sel = (rng.random(v.shape) < 0.7) & (rng.random(len(v)) < frac_rows)[:, None] & mask[None, :]
         v[sel] = pushed[sel]
+        v[-2:, mask] = 1e6 * np.array([[1.0], [-1.0]])
 
+    uo = np.concatenate([uo, u[rows[:2]]])
+    xo = np.concatenate([xo, x[rows[:2]]])
     if plan.n_x:
-        push(plan.inputs_x, xo, 1.0)
+        push(plan.inputs_x, xo, 1.0, np.ones(plan.n_x, bool) if features is None else np.asarray(features, bool))
     if wrench:
-        push(plan.inputs_u, uo, 0.25)
-    uo = np.concatenate([uo, np.full((2, 4), 1e6) * [[1], [-1]] if wrench else u[rows[:2]]])
-    xo = np.concatenate([xo, np.full((2, plan.n_x), 1e6) * [[1], [-1]]])
+        push(plan.inputs_u, uo, 0.25, np.ones(4, bool))
     xb = np.clip(xo, [s.lo for s in plan.inputs_x], [s.hi for s in plan.inputs_x]) if plan.n_x else xo
     return uo, xo, xb
 
@@ -324,8 +327,13 @@ def verify_accuracy(exp: ExportDir, budget_fraction: float = DEFAULT_BUDGET_FRAC
     uo, xo, xb = far_outside_inputs(plan, u, x, wrench=False)
     q_far = int_forward(plan, *quantize_inputs(plan, uo, xo))
     q_bound = int_forward(plan, *quantize_inputs(plan, uo, xb))
-    far_err = np.abs(dequantize_outputs(plan, q_far) - forward(art, uo, xo if plan.n_x else None, clip=True))
-    held = bool(art.meta.get("input_range")) and plan.n_x > 0
+    bounds = feature_bounds(art) if plan.n_x else None
+    held = bounds is not None and bool(np.isfinite(bounds[0]).any())
+    if held:  # against the float model: only the features it holds pushed out (a free one it extrapolates)
+        uf, xf, _ = far_outside_inputs(plan, u, x, wrench=False, features=np.isfinite(bounds[0]))
+        far_err = np.abs(fixed_point_forward(plan, uf, xf) - forward(art, uf, xf, clip=True))
+    else:
+        far_err = np.abs(dequantize_outputs(plan, q_far) - forward(art, uo, xo if plan.n_x else None, clip=True))
     far = {"n": int(len(uo)), "same_as_at_bound": bool(np.array_equal(q_far, q_bound)),
            "float_held": held, "max_err_vs_float": float(far_err.max(initial=0.0))}
     ok_far = far["same_as_at_bound"] and (not held or far["max_err_vs_float"] <= budget_fraction * span)

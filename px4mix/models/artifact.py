@@ -24,7 +24,8 @@ Input range (nn, optional ``meta["input_range"]``; absent in artifacts before se
   the network (``feature_bounds``), so outside the training flights the network answers as at the bound instead
   of extrapolating its ReLU pieces. The per-motor inputs d_i = Cm[i] x are computed from the held x (the clip
   acts on the shared inputs, before the linear map: the C folds the map into its first layer, so there is no d_i
-  to saturate). The wrench is not held (it is the demand; the C saturates it at its calibration range + 25 %).
+  to saturate). Features listed in ``input_range["free"]`` (battery voltage, ``NOT_HELD_FEATURES``) are recorded,
+  not held. The wrench is not held (it is the demand; the C saturates it at its calibration range + 25 %).
 """
 
 from __future__ import annotations
@@ -53,6 +54,11 @@ WRENCH_UNITS = ("N", "N m", "N m", "N m")
 # over 5 % of the span is mild; the full span's 25 % the C used for its calibration let the worn-motor flight's
 # rates through: BENCHMARKS.md "## fitting (session 6)")
 INPUT_RANGE_MARGIN = 0.05
+# features the fit does not hold (``input_range["free"]``): battery voltage is the supply, not a flight state; its
+# effect on thrust per command is monotone and near-linear, and a new flight that runs the pack lower than any
+# training flight is the case the input exists for. Held, RotorPy battery-sag folds lost 0.016 -> 0.043 of the
+# baseline's MSE on the flight with the lowest voltage (BENCHMARKS.md "## fitting (session 6)")
+NOT_HELD_FEATURES = ("battery_v",)
 
 
 @dataclass
@@ -124,10 +130,12 @@ def n_phi(n_features: int, kind: str) -> int:
 
 
 def training_input_range(x_min: np.ndarray, x_max: np.ndarray, std: np.ndarray, margin: float = INPUT_RANGE_MARGIN,
-                         wrench_min=None, wrench_max=None) -> dict:
-    """``meta["input_range"]`` from the training rows' per-feature min / max (physical units)."""
+                         wrench_min=None, wrench_max=None, free: tuple[str, ...] = ()) -> dict:
+    """``meta["input_range"]`` from the training rows' per-feature min / max (physical units); ``free``: names of
+    features recorded but not held."""
     d = {"feature_min": np.asarray(x_min, float).tolist(), "feature_max": np.asarray(x_max, float).tolist(),
-         "feature_std": np.asarray(std, float).tolist(), "margin": float(margin), "source": "training rows"}
+         "feature_std": np.asarray(std, float).tolist(), "margin": float(margin), "source": "training rows",
+         "free": list(free)}
     if wrench_min is not None:
         d["wrench_min"], d["wrench_max"] = np.asarray(wrench_min, float).tolist(), np.asarray(wrench_max, float).tolist()
     return d
@@ -142,11 +150,14 @@ def range_bounds(vmin, vmax, std, margin: float) -> tuple[np.ndarray, np.ndarray
 
 
 def feature_bounds(art: MixerArtifact) -> tuple[np.ndarray, np.ndarray] | None:
-    """The state features' held range (lo, hi) in physical units, or None (no range stored: inputs not held)."""
+    """The state features' held range (lo, hi) in physical units, -inf / inf for a feature not held
+    (``input_range["free"]``), or None (no range stored: inputs not held)."""
     r = art.meta.get("input_range")
     if not r or not art.features:
         return None
-    return range_bounds(r["feature_min"], r["feature_max"], r["feature_std"], float(r["margin"]))
+    lo, hi = range_bounds(r["feature_min"], r["feature_max"], r["feature_std"], float(r["margin"]))
+    free = np.isin(art.features, r.get("free", []))
+    return np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
 
 
 def hold_features(art: MixerArtifact, x: np.ndarray) -> np.ndarray:
@@ -316,6 +327,9 @@ def _check_input_range(m: dict, nx: int, where: str) -> None:
             raise LogFormatError(f"{where}: input_range.{k} must be {nx} finite numbers, got shape {a.shape}")
     if np.any(arrs["feature_min"] > arrs["feature_max"]) or not (math.isfinite(margin) and margin >= 0):
         raise LogFormatError(f"{where}: input_range needs feature_min <= feature_max and a margin >= 0")
+    free = r.get("free", [])
+    if not isinstance(free, list) or not all(isinstance(f, str) and f in m.get("features", []) for f in free):
+        raise LogFormatError(f"{where}: input_range.free must list some of the model's features, got {free!r:.80}")
 
 
 def validate(art: MixerArtifact, where: str = "model") -> None:

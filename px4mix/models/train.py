@@ -16,7 +16,8 @@ from tqdm import tqdm
 
 from px4mix import __version__
 from px4mix.errors import ConfigError
-from px4mix.models.artifact import INPUT_RANGE_MARGIN, MixerArtifact, range_bounds, training_input_range
+from px4mix.models.artifact import (INPUT_RANGE_MARGIN, NOT_HELD_FEATURES, MixerArtifact, range_bounds,
+                                    training_input_range)
 from px4mix.models.dataset import MixerDataset
 from px4mix.models.px4_params import ThrustCurveFit
 from px4mix.models.torch_models import EnsembleMixer, ModelKind, ModelSpec
@@ -131,13 +132,16 @@ def input_range(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...], no
     idx = np.asarray(idx)
     fmin, fmax = _min_max(lambda sl: ds.features_at(features, idx[sl]), len(idx), len(features))
     wmin, wmax = _min_max(lambda sl: ds.u[idx[sl]], len(idx), 4)
-    return training_input_range(fmin, fmax, norm["feature_std"], margin, wmin, wmax)
+    return training_input_range(fmin, fmax, norm["feature_std"], margin, wmin, wmax,
+                                free=tuple(f for f in features if f in NOT_HELD_FEATURES))
 
 
-def hold_tensor(x_n: torch.Tensor, rng: dict, norm: dict) -> torch.Tensor:
+def hold_tensor(x_n: torch.Tensor, rng: dict, norm: dict, features: tuple[str, ...]) -> torch.Tensor:
     """Normalised features held to the input range (as ``artifact.forward`` does at inference): the validation
     split then scores the network as it will run."""
     lo, hi = range_bounds(rng["feature_min"], rng["feature_max"], rng["feature_std"], rng["margin"])
+    free = np.isin(list(features), rng.get("free", []))
+    lo, hi = np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
     mu, sd = np.asarray(norm["feature_mean"]), np.asarray(norm["feature_std"])
     return torch.clamp(x_n, torch.as_tensor((lo - mu) / sd, dtype=x_n.dtype), torch.as_tensor((hi - mu) / sd, dtype=x_n.dtype))
 
@@ -444,7 +448,7 @@ def fit_model(ds: MixerDataset, split: dict[str, np.ndarray], spec: ModelSpec, v
     held_range = None
     if spec.kind is ModelKind.NN and spec.features and len(split["train"]):
         held_range = input_range(ds, split["train"], spec.features, norm)
-        val = (val[0], hold_tensor(val[1], held_range, norm), val[2])
+        val = (val[0], hold_tensor(val[1], held_range, norm, spec.features), val[2])
     Cm, mE, mf = motor_input_terms(spec, vehicle, norm, train[1].numpy().astype(float))
     init, off, scale = physics_init(spec, cfg.ensemble, vehicle, norm, train[0].numpy().astype(float),
                                     ds.y[split["train"]], curve, cfg.init_spread, cfg.seed)
