@@ -196,3 +196,23 @@ def test_a_free_feature_is_recorded_not_held_on_every_path(arts, tmp_path):
     assert exp.plan.inputs_x[0].lo == lo[0]
     acc = verify_accuracy(exp)
     assert acc["ok"] and acc["far_outside"]["float_held"] and acc["far_outside"]["same_as_at_bound"]
+
+
+def test_narrow_calibration_still_covers_the_held_box_and_the_training_wrench(arts):
+    """Calibrated on one calm stretch (the export's data need not reach the training range): the hidden formats
+    still cover every state the C can saturate to (the held box's corners), and the wrench saturates no tighter
+    than the training wrench range + margin."""
+    _, held = arts
+    held = copy.deepcopy(held)
+    u, x = sample_inputs(6000, 1, PER_MOTOR_FEATURES)
+    v = np.hstack([u, x])
+    dist = np.abs((v - np.median(v, axis=0)) / v.std(axis=0)).max(axis=1)
+    calm = np.argsort(dist)[:300]  # the 300 samples nearest the median: a calm stretch
+    assert np.all(x[calm].max(axis=0) - x[calm].min(axis=0) < 0.6 * (x.max(axis=0) - x.min(axis=0)))
+    held.meta["input_range"]["wrench_min"] = u.min(axis=0).tolist()
+    held.meta["input_range"]["wrench_max"] = u.max(axis=0).tolist()
+    plan = build_plan(held, u[calm], x[calm])
+    assert all(s.lo < a and s.hi > b for s, a, b in zip(plan.inputs_u, u.min(axis=0), u.max(axis=0)))
+    uf, x_far, _ = _far(held)
+    assert np.abs(fixed_point_forward(plan, uf, x_far) - forward(held, uf, x_far, clip=True)).max() < 1e-3
+    assert np.abs(fixed_point_forward(plan, u, x) - forward(held, u, x, clip=True)).max() < 1e-3

@@ -41,7 +41,7 @@ def test_torch_matches_saved_artifact_forward_for_every_member(kind, data, tmp_p
     art = load_artifact(tmp_path / kind)
     idx = split["test"][:500]
     x = ds.features(spec.features)[idx] if spec.features else None
-    ref = forward(art, ds.u[idx], x)
+    ref = forward(art, ds.u[idx], x, hold=False)  # the torch model does not hold the inputs (input_range)
     # rebuild the ensemble's batched output for the same samples
     from px4mix.models.torch_models import EnsembleMixer  # noqa: F401
 

@@ -78,7 +78,7 @@ def test_torch_matches_the_saved_format2_artifact_for_every_member(data, tmp_pat
     model = kept["m"]
     with torch.no_grad():
         out = model(u_n, x_n).double().numpy()
-    np.testing.assert_allclose(out[fm.best_member], forward(art, u, x), atol=2e-6)
+    np.testing.assert_allclose(out[fm.best_member], forward(art, u, x, hold=False), atol=2e-6)  # torch: inputs not held
     for k in range(3):  # each member alone equals its slice of the batched pass
         a_k = model.to_artifact(k, art.meta["normalisation"], {})
         np.testing.assert_allclose(out[k], forward(a_k, u, x), atol=2e-6)

@@ -306,12 +306,20 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
             raise ConfigError(f"calibration {label} contain NaN or Inf (row {int(np.argmax(~np.isfinite(a).all(1)))})")
     nm = art.meta["normalisation"]
     mu_u, sd_u = np.asarray(nm["wrench_mean"], float), np.asarray(nm["wrench_std"], float)
-    lo_u, hi_u = calibrated_range(u_cal, sd_u, opts.margin)
+    rng = art.meta.get("input_range") or {}
+    u_span = u_cal
+    if "wrench_min" in rng:  # never saturate the wrench inside the training flights' range (the float model does not
+        # hold it): the calibration range joined with the training range, + margin
+        u_span = np.vstack([u_cal, np.asarray(rng["wrench_min"], float)[None], np.asarray(rng["wrench_max"], float)[None]])
+    lo_u, hi_u = calibrated_range(u_span, sd_u, opts.margin)
     inputs_u = input_specs(WRENCH_INPUTS, WRENCH_UNITS, lo_u, hi_u)
     if nx:
         mu_x, sd_x = np.asarray(nm["feature_mean"], float), np.asarray(nm["feature_std"], float)
         held = feature_bounds(art)  # the artifact's training range: float and fixed point saturate alike
-        lo_x, hi_x = calibrated_range(x_cal, sd_x, opts.margin)
+        x_span = x_cal
+        if held is not None:  # free features: the calibration range joined with the training range, as the wrench
+            x_span = np.vstack([x_cal, np.asarray(rng["feature_min"], float)[None], np.asarray(rng["feature_max"], float)[None]])
+        lo_x, hi_x = calibrated_range(x_span, sd_x, opts.margin)
         if held is not None:  # a feature the model does not hold (input_range free) keeps the calibrated range
             lo_x, hi_x = np.where(np.isfinite(held[0]), held[0], lo_x), np.where(np.isfinite(held[1]), held[1], hi_x)
         units = art.meta.get("feature_units") or ["?"] * nx
@@ -336,6 +344,9 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
         return build_sqrt_plan(art, inputs_u, inputs_x, u_cal, x_cal, A_raw, bias_extra, out_frac, out_lo, out_hi,
                                scale, offset, opts)
     # --- nn ---
+    if nx and held is not None:
+        wbox = (np.asarray(rng["wrench_min"], float), np.asarray(rng["wrench_max"], float)) if "wrench_min" in rng else None
+        u_cal, x_cal = with_box_corners(u_cal, x_cal, held, wbox)
     u_n, x_n = normalise_inputs(art, u_cal, x_cal)
     o_cal = u_n @ w["A"].T + w["b"]
     frac_o = frac_for_abs_max(float(np.max(np.abs(o_cal))) * (1 + opts.margin))
@@ -401,6 +412,26 @@ def build_plan(art: MixerArtifact, u_cal: np.ndarray, x_cal: np.ndarray | None,
         qlayers.append(ql)
     return QuantPlan("nn", n, inputs_u, inputs_x, alloc, tuple(qlayers), np.zeros(0, dtype=np.int64), out_frac,
                      out_lo, out_hi, art.weights_sha256(), layer1_motors=l1_motors)
+
+
+def with_box_corners(u_cal: np.ndarray, x_cal: np.ndarray, held: tuple[np.ndarray, np.ndarray],
+                     wrench_box: tuple[np.ndarray, np.ndarray] | None = None, n: int = 2048,
+                     seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Calibration rows plus ``n`` rows whose held features sit at random corners of the held box (free features
+    from random calibration rows; the wrench from them too, or in half the rows at random corners of
+    ``wrench_box``, the training wrench range): the C saturates any far-off state to that box, and a
+    pre-activation linear in x takes its extremes at the box's corners, so the hidden activations' formats must
+    cover them (else a flight outside the calibration data but inside the training range saturates a hidden unit)."""
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(0, len(u_cal), n)
+    lo, hi = held
+    corner = np.where(rng.random((n, len(lo))) < 0.5, lo, hi)
+    x_c = np.where(np.isfinite(corner), corner, x_cal[rows])
+    u_c = u_cal[rows].copy()
+    if wrench_box is not None:
+        half = np.arange(n) % 2 == 1
+        u_c[half] = np.where(rng.random((int(half.sum()), 4)) < 0.5, wrench_box[0], wrench_box[1])
+    return np.vstack([u_cal, u_c]), np.vstack([x_cal, x_c])
 
 
 def check_out_frac(layer: QDense, out_frac: int) -> None:

@@ -322,9 +322,14 @@ def _check_input_range(m: dict, nx: int, where: str) -> None:
     except (KeyError, TypeError, ValueError) as e:
         raise LogFormatError(f"{where}: model.json 'input_range' needs feature_min, feature_max, feature_std and "
                              f"margin ({type(e).__name__}: {e})") from None
+    try:
+        arrs.update({k: np.asarray(r[k], dtype=float) for k in ("wrench_min", "wrench_max") if k in r})
+    except (TypeError, ValueError) as e:
+        raise LogFormatError(f"{where}: input_range wrench_min/wrench_max: {e}") from None
     for k, a in arrs.items():
-        if a.shape != (nx,) or not np.all(np.isfinite(a)):
-            raise LogFormatError(f"{where}: input_range.{k} must be {nx} finite numbers, got shape {a.shape}")
+        size = 4 if k.startswith("wrench") else nx
+        if a.shape != (size,) or not np.all(np.isfinite(a)):
+            raise LogFormatError(f"{where}: input_range.{k} must be {size} finite numbers, got shape {a.shape}")
     if np.any(arrs["feature_min"] > arrs["feature_max"]) or not (math.isfinite(margin) and margin >= 0):
         raise LogFormatError(f"{where}: input_range needs feature_min <= feature_max and a margin >= 0")
     free = r.get("free", [])

@@ -43,7 +43,7 @@ def outside_range(art: MixerArtifact, x: np.ndarray) -> dict | None:
 
 def describe(info: dict, what: str) -> str:
     """One sentence: how much of ``what`` lies outside the training range, and in which features."""
-    worst = sorted(((v, k) for k, v in info["per_feature"].items() if v > 0), reverse=True)[:3]
+    worst = sorted(((v, k) for k, v in info["per_feature"].items() if v >= 0.005), reverse=True)[:3]
     feats = ", ".join(f"{k} {100 * v:.0f} %" for v, k in worst)
     return (f"{100 * info['fraction']:.1f} % of {what} lie outside the nn's training range ({feats}); there the "
             f"network's inputs are held at the range's bound ({100 * info['fraction_held']:.1f} % beyond the "
