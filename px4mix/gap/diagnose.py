@@ -13,7 +13,7 @@ import numpy as np
 from px4mix.blas import with_one_blas_thread
 from px4mix.errors import InsufficientDataError, Px4mixError
 from px4mix.flightlog import FlightLog
-from px4mix.gap.effects import EffectName, build_candidates
+from px4mix.gap.effects import EffectName, iter_candidates
 from px4mix.gap.nominal import IdentSet, NominalModel, PhysicsSource, classify_physics, identify_missing_multi, nominal_for
 from px4mix.gap.segments import GapMode, gap_plan
 from px4mix.gap.regimes import where as where_gap
@@ -188,8 +188,8 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
     exclude = {EffectName(k): why for k, why in data.not_testable.items() if k in EffectName._value2member_map_}
     if "thrust_to_weight" in missing:  # identified on this very flight (not on a reference flight or a fleet)
         exclude[EffectName.THRUST_SCALE] = "absorbed by the identified thrust-to-weight ratio (no SIH_MASS/SIH_T_MAX)"
-    cands, unavailable = build_candidates(data, model, exclude)
-    prep = prepare_stats(data, cands)
+    unavailable = dict(exclude)
+    prep = prepare_stats(data, iter_candidates(data, model, unavailable))  # one effect at a time: a lower peak
     scores, info = score_effects(prep, n_boot=n_boot, seed=seed)
     verdict = decide(scores, info, rule)
     verdict["supported"] = True

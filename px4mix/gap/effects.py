@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
 from px4mix.gap.nominal import NominalModel
-from px4mix.gap.residuals import GapData
+from px4mix.gap.residuals import GapData, shift_later
 
 
 class EffectName(str, enum.Enum):
@@ -43,21 +43,44 @@ class EffectName(str, enum.Enum):
 @dataclass
 class Candidate:
     effect: EffectName
-    X: np.ndarray  # (N, 6, k) raw (unfiltered) regressors
+    X: np.ndarray | None  # (N, 6, k) raw (unfiltered) regressors; None once released (see columns())
     names: tuple[str, ...]  # linear parameter names
     sign: tuple[int, ...]  # +1: theta >= 0, -1: theta <= 0, 0: free
     n_params: int  # linear + grid parameters, counted in BIC
     fixed: dict = field(default_factory=dict)  # grid parameters of this candidate
-    offset: np.ndarray | None = None  # (N, 6) raw fixed part (grid effects)
+    # (N, 6) raw fixed part of a grid effect, made on demand: kept for every grid point (37 on a 3-minute log) they
+    # were 2 MB each, and only the few the selected set uses are ever read again
+    offset_of: Callable[[], np.ndarray] | None = None
     physical: Callable[[np.ndarray], dict] | None = None  # theta -> physical parameters
     grid: str | None = None  # name of the 1-D grid parameter (refined by a parabola through the SSE profile)
     onset_s: float | None = None  # log time the columns switch on (None: the effect is there throughout)
     onset_ci: dict | None = None  # {"std", "ci95", "method"} of the onset from its change-point profile
+    # the offset as prepare_stats keeps it (low-passed, on GapData.scored_rows, noise-weighted), where the builder
+    # made it anyway to choose the variant; handed over once
+    scored_offset: np.ndarray | None = field(default=None, repr=False)
+    remake: Callable[[], Candidate] | None = field(default=None, repr=False)  # its builder run again
+
+    @property
+    def n_linear(self) -> int:
+        return len(self.names)
+
+    @property
+    def offset(self) -> np.ndarray | None:
+        return None if self.offset_of is None else self.offset_of()
+
+    def columns(self) -> np.ndarray:
+        """(N, 6, k) raw regressors. prepare_stats keeps only their low-passed copy (the raw ones were 57 MB on a
+        3-minute log, and only the selected set's few are read again): those are remade by the effect's builder,
+        which is deterministic in (data, model), and kept."""
+        if self.X is None:
+            self.X = self.remake().X
+        return self.X
 
     def predict(self, theta: np.ndarray) -> np.ndarray:
-        out = np.zeros(self.X.shape[:2]) if self.offset is None else self.offset.copy()
-        if self.X.shape[2]:
-            out += np.einsum("nck,k->nc", self.X, theta)
+        X = self.columns()
+        out = np.zeros(X.shape[:2]) if self.offset_of is None else self.offset
+        if self.n_linear:
+            out += np.einsum("nck,k->nc", X, theta)
         return out
 
 
@@ -336,18 +359,33 @@ def com_offset(data: GapData, model: NominalModel) -> tuple[list[Candidate], str
     return [Candidate(EffectName.COM_OFFSET, X, ("x_m", "y_m"), (0, 0), 2, physical=phys)], None
 
 
-def _thrust_terms(model: NominalModel, u: np.ndarray, dt: float, tau: float, lag_on_speed: bool = False) -> np.ndarray:
-    return model.rotor_thrust_n(u, dt, tau, lag_on_speed=lag_on_speed) @ model.thrust_jacobian.T
+def _timing_candidate(data: GapData, model: NominalModel, name: EffectName, key: str, value: float,
+                      variants: list[tuple[Callable[[], np.ndarray], float, bool]]) -> Candidate:
+    """A timing effect's candidate at one grid point: its offset is the thrust change T(commands, tau) - T_nom
+    through the thrust Jacobian. Of the variants (commands, tau, lag on speed; nuisances profiled out) the one
+    whose low-passed, noise-weighted offset fits the residual best is kept. The low-pass is linear and acts on
+    each column alike, so the per-motor thrust change is filtered before the Jacobian mixes it into 6 channels
+    (fewer columns on a quad)."""
+    J = model.thrust_jacobian
 
+    def raw_thrust_change(commands, tau, on_speed):
+        return model.rotor_thrust_n(commands(), data.dt_s, tau, lag_on_speed=on_speed) - data.thrust_nom_n
 
-def _best_offset(data: GapData, offs: list[np.ndarray]) -> np.ndarray:
-    """The offset (a timing effect's variant) whose low-passed, noise-weighted fit to the residual is best."""
-    if len(offs) == 1:
-        return offs[0]
+    def lowpassed(dT):
+        return data.lowpass(dT) @ J.T if J.shape[1] <= J.shape[0] else data.lowpass(dT @ J.T)
+
     w = 1.0 / data.noise_sigma
     z = data.resid[data.ok] * w
-    sse = [float(np.sum((z - data.lowpass(o)[data.ok] * w) ** 2)) for o in offs]
-    return offs[int(np.argmin(sse))]
+    best, best_sse = None, np.inf
+    for v in variants:
+        lp = lowpassed(raw_thrust_change(*v))
+        sse = float(np.sum((z - lp[data.ok] * w) ** 2)) if len(variants) > 1 else 0.0
+        if sse < best_sse:
+            best, best_sse = (v, lp[data.scored_rows] * w), sse
+    (commands, tau, on_speed), scored = best
+    return Candidate(name, np.zeros((data.n, 6, 0)), (), (), 1, fixed={key: value}, grid=key,
+                     offset_of=lambda: raw_thrust_change(commands, tau, on_speed) @ J.T, scored_offset=scored,
+                     physical=lambda th: {key: value})
 
 
 LAG_NEAR_NOMINAL = 0.3
@@ -364,17 +402,13 @@ def motor_lag(data: GapData, model: NominalModel) -> tuple[list[Candidate], str 
     the nominal's timing alignment (residuals.timing_alignment_s) may have taken: each tau is tried on the aligned
     and on the logged commands, with the lag on the thrust and on the rotor speed, and keeps the best fit (the
     alignment and the lag's form are nuisances profiled out)."""
-    base = data.thrust_nom_n @ model.thrust_jacobian.T
-    variants = [data.u] if data.u_unaligned is None else [data.u, data.u_unaligned]
+    commands = [lambda: data.u] if data.u_unaligned is None else [lambda: data.u, lambda: data.u_unaligned]
     cands = []
     for tau in LAG_GRID_S:
         if abs(tau - model.motor_tau_s) < LAG_NEAR_NOMINAL * max(model.motor_tau_s, 0.005):
             continue  # within 30 % of the nominal: the nominal's own tolerance (and a sample's timing), not an effect
-        off = _best_offset(data, [_thrust_terms(model, u, data.dt_s, tau, sp) - base
-                                  for u in variants for sp in (False, True)])
-        cands.append(Candidate(EffectName.MOTOR_LAG, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"tau_s": tau},
-                               grid="tau_s",
-                               offset=off, physical=(lambda tau: lambda th: {"tau_s": tau})(tau)))
+        cands.append(_timing_candidate(data, model, EffectName.MOTOR_LAG, "tau_s", tau,
+                                       [(u, tau, sp) for u in commands for sp in (False, True)]))
     return cands, None
 
 
@@ -384,21 +418,14 @@ def actuator_delay(data: GapData, model: NominalModel) -> tuple[list[Candidate],
     least a sample beyond the alignment are an effect. The nominal lag acts on the thrust or on the rotor speed,
     whichever fits (a delay makes the commands swing, and a lag on speed then loses mean thrust: on RotorPy, whose
     motors lag in speed, the thrust-lag form left that loss to a false 13-16 % mass_change beside every delay)."""
-    base = data.thrust_nom_n @ model.thrust_jacobian.T
     u = data.u if data.u_unaligned is None else data.u_unaligned
-    idx = np.arange(data.n, dtype=float)
     cands = []
     for d in DELAY_GRID_S:
         if d < MIN_DELAY_SAMPLES * data.dt_s or d < data.alignment_s + data.dt_s - 1e-9:
             continue  # below that: the logger's timing convention (fitted in the nominal), not an effect
-        shifted = np.empty_like(u)
-        for j in range(u.shape[1]):
-            shifted[:, j] = np.interp(idx - d / data.dt_s, idx, u[:, j])
-        off = _best_offset(data, [_thrust_terms(model, shifted, data.dt_s, model.motor_tau_s, sp) - base
-                                  for sp in (False, True)])
-        cands.append(Candidate(EffectName.ACTUATOR_DELAY, np.zeros((data.n, 6, 0)), (), (), 1, fixed={"delay_s": d},
-                               grid="delay_s",
-                               offset=off, physical=(lambda d: lambda th: {"delay_s": d})(d)))
+        shifted = (lambda d: lambda: shift_later(u, d / data.dt_s))(d)  # remade on demand, like the offset
+        cands.append(_timing_candidate(data, model, EffectName.ACTUATOR_DELAY, "delay_s", d,
+                                       [(shifted, model.motor_tau_s, sp) for sp in (False, True)]))
     return cands, None
 
 
@@ -422,7 +449,14 @@ LIBRARY: dict[EffectName, Callable] = {
 def build_candidates(data: GapData, model: NominalModel, exclude: dict[EffectName, str] | None = None
                      ) -> tuple[dict[EffectName, list[Candidate]], dict[EffectName, str]]:
     """Candidates for every effect the log can test, and the reason for each one it cannot."""
-    cands, unavailable = {}, dict(exclude or {})
+    unavailable = dict(exclude or {})
+    return dict(iter_candidates(data, model, unavailable)), unavailable
+
+
+def iter_candidates(data: GapData, model: NominalModel, unavailable: dict[EffectName, str]
+                    ) -> Iterator[tuple[EffectName, list[Candidate]]]:
+    """Each testable effect's candidates, one effect at a time (so a caller can reduce them before the next is
+    built); ``unavailable`` (the effects excluded) gains the reason for each effect the log cannot test."""
     for name, fn in LIBRARY.items():
         if name in unavailable:
             continue
@@ -430,5 +464,6 @@ def build_candidates(data: GapData, model: NominalModel, exclude: dict[EffectNam
         if why:
             unavailable[name] = why
         elif c:
-            cands[name] = c
-    return cands, unavailable
+            for i, cand in enumerate(c):
+                cand.remake = (lambda fn, i: lambda: fn(data, model)[0][i])(fn, i)
+            yield name, c

@@ -116,7 +116,7 @@ def _timing_offset(prep: Prepared, members: list[Member], raw: bool = False) -> 
 def _timed_column(prep: Prepared, m: Member, X: np.ndarray, timing: np.ndarray | None) -> np.ndarray:
     """A thrust-scaling member's column on the timed thrust (SCALES_THRUST); others unchanged."""
     c = prep.cands[m.name][m.cand]
-    if timing is None or m.name not in SCALES_THRUST or c.onset_s is not None or c.X.shape[2] != 1:
+    if timing is None or m.name not in SCALES_THRUST or c.onset_s is not None or c.n_linear != 1:
         return X
     X = X.copy()
     X[:, SCALES_THRUST[m.name], 0] += timing[:, SCALES_THRUST[m.name]]
@@ -142,7 +142,7 @@ def channel_fraction(prep: Prepared, members: list[Member], theta: np.ndarray, c
     k = 0
     for m in members:
         Xf, of = prep.filtered[m.name][m.cand]
-        nk = prep.cands[m.name][m.cand].X.shape[2]
+        nk = prep.cands[m.name][m.cand].n_linear
         if nk:
             pred += np.einsum("nck,k->nc", _timed_column(prep, m, Xf, timing), theta[k:k + nk])
             k += nk
@@ -161,7 +161,7 @@ def joint_stats(prep: Prepared, members: list[Member]) -> JointStats:
     for m in members:
         c = prep.cands[m.name][m.cand]
         Xf, of = prep.filtered[m.name][m.cand]
-        nk = c.X.shape[2]
+        nk = c.n_linear
         if nk:
             parts.append(_timed_column(prep, m, Xf, timing))
             cols.append(np.arange(k, k + nk))
@@ -226,13 +226,15 @@ class SetFit:
         mask = np.zeros(data.n, dtype=bool)
         blocks = np.unique(data.block[prep.rows])
         timing = _timing_offset(prep, self.members, raw=True)
+        parts = []  # each member's raw (timed) columns and fixed part, made once for all folds
+        for m in self.members:
+            c = prep.cands[m.name][m.cand]
+            parts.append((_timed_column(prep, m, c.columns(), timing), c.offset))
         for f, th in zip(folds(prep.n_blocks, len(self.fold_thetas)), self.fold_thetas):
             rows = np.isin(data.block, blocks[f])
             pred = np.zeros((data.n, 6))
-            for i, m in enumerate(self.members):
-                c = prep.cands[m.name][m.cand]
-                Xt = _timed_column(prep, m, c.X, timing)
-                pred += (c.offset if c.offset is not None else 0.0) + (
+            for i, (Xt, offset) in enumerate(parts):
+                pred += (offset if offset is not None else 0.0) + (
                     np.einsum("nck,k->nc", Xt, self.member_theta(i, th)) if Xt.shape[2] else 0.0)
             corr[rows] = pred[rows]
             mask |= rows

@@ -73,6 +73,11 @@ class GapData:
     def lowpass(self, x: np.ndarray) -> np.ndarray:
         return lowpass(x, self.fc_hz, 1.0 / self.dt_s)
 
+    @property
+    def scored_rows(self) -> np.ndarray:
+        """Indices of the rows every fit scores: usable and inside a block."""
+        return np.flatnonzero(self.ok & (self.block >= 0))
+
     def white_noise_floor(self) -> float:
         """RMS the weighted, low-passed residual would have from white sensor noise alone (no model error):
         the level no added effect can go below."""

@@ -12,6 +12,7 @@ import enum
 import itertools
 import logging
 from dataclasses import dataclass, field
+from typing import Iterable
 
 import numpy as np
 
@@ -126,21 +127,30 @@ def _block_sum(x: np.ndarray, starts: np.ndarray) -> np.ndarray:
     return np.add.reduceat(x, starts, axis=0)
 
 
-def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]]) -> Prepared:
-    rows = np.flatnonzero(data.ok & (data.block >= 0))
+def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]] | Iterable[tuple[EffectName, list[Candidate]]]
+                  ) -> Prepared:
+    """Block statistics of every candidate. ``cands`` may be an iterator (effects.iter_candidates): each effect is
+    then reduced before the next is built, and only the low-passed regressors are kept, which halves the peak
+    memory (the raw ones were remade on demand anyway, Candidate.columns)."""
+    rows = data.scored_rows
     blocks = data.block[rows]
     uniq, block_of_row = np.unique(blocks, return_inverse=True)
     starts = np.flatnonzero(np.r_[True, np.diff(block_of_row) != 0])
     w = 1.0 / data.noise_sigma
     y = data.resid[rows] * w
     s0 = _block_sum(np.sum(y * y, axis=1), starts)
-    prep = Prepared(data, rows, block_of_row, len(uniq), np.diff(np.r_[starts, len(rows)]), y, s0, cands)
-    for name, clist in cands.items():
+    prep = Prepared(data, rows, block_of_row, len(uniq), np.diff(np.r_[starts, len(rows)]), y, s0, {})
+    for name, clist in (cands.items() if isinstance(cands, dict) else cands):
         st, fl = [], []
         for c in clist:
-            k = c.X.shape[2]
+            k = c.n_linear
             Xf = data.lowpass(c.X.reshape(data.n, -1)).reshape(c.X.shape)[rows] * w[None, :, None] if k else None
-            of = data.lowpass(c.offset)[rows] * w if c.offset is not None else None
+            if k and c.remake is not None:
+                c.X = None  # only the low-passed copy is kept (Candidate.columns remakes the raw one on demand)
+            of = None
+            if c.offset_of is not None:
+                of = c.scored_offset if c.scored_offset is not None else data.lowpass(c.offset)[rows] * w
+                c.scored_offset = None  # handed over
             z = y - of if of is not None else y
             if k:
                 G = _block_sum(np.einsum("nci,ncj->nij", Xf, Xf), starts)
@@ -151,6 +161,7 @@ def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]]) -> Pr
             s = _block_sum(np.sum(z * z, axis=1), starts)
             st.append(BlockStats(G, h, s))
             fl.append((Xf, of))
+        prep.cands[name] = clist
         prep.stats[name] = st
         prep.filtered[name] = fl
     return prep
