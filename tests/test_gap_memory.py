@@ -1,6 +1,7 @@
 """gap keeps only what its selection reads again (issue 10: a cold `px4mix gap` paid ~0.3 s of page faults for
 ~220 MB of candidates): raw regressors are released once low-passed and remade on demand, timing offsets are made
-on demand, and candidates are reduced one effect at a time. The remade arrays must be the very ones released."""
+on demand and their low-passed copies kept only near the profile's best, and candidates are reduced one effect at
+a time. The remade arrays must be the very ones released."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from px4mix.gap.diagnose import fitted_nominal
 from px4mix.gap.effects import EffectName, build_candidates, iter_candidates
-from px4mix.gap.select import prepare_stats
+from px4mix.gap.select import KEEP_AROUND_BEST, GridOffsets, prepare_stats
 from px4mix.gap.synthetic import synthetic_flight
 
 
@@ -37,6 +38,8 @@ def test_released_regressors_are_remade_bit_identical(lagged):
 def test_timing_offsets_made_on_demand_match_the_thrust_they_stand_for(lagged):
     model, data = lagged
     prep = prepare_stats(data, iter_candidates(data, model, {}))
+    lag = prep.filtered[EffectName.MOTOR_LAG]
+    assert isinstance(lag, GridOffsets) and len(lag.stored()) <= 2 * KEEP_AROUND_BEST + 1 < len(lag)
     rows, w, J = prep.rows, 1.0 / data.noise_sigma, model.thrust_jacobian
     base = data.thrust_nom_n @ J.T
     commands = [data.u] if data.u_unaligned is None else [data.u, data.u_unaligned]
@@ -47,7 +50,7 @@ def test_timing_offsets_made_on_demand_match_the_thrust_they_stand_for(lagged):
         variants = [model.rotor_thrust_n(u, data.dt_s, tau, lag_on_speed=sp) @ J.T - base
                     for u in commands for sp in (False, True)]
         assert min(np.max(np.abs(raw - v)) for v in variants) < 1e-9 * np.max(np.abs(base))
-        of = prep.filtered[EffectName.MOTOR_LAG][i][1]  # stored: low-passed, usable rows, noise-weighted
+        of = lag[i][1]  # kept or remade: low-passed, usable rows, noise-weighted
         assert np.allclose(of, data.lowpass(raw)[rows] * w, rtol=1e-9, atol=1e-9 * np.max(np.abs(of)))
         assert c.scored_offset is None  # handed over, not kept twice
 
@@ -64,7 +67,7 @@ def test_one_effect_at_a_time_peaks_well_below_keeping_everything(lagged):
     finally:
         tracemalloc.stop()
     kept = sum((xf.nbytes if xf is not None else 0) + (of.nbytes if of is not None else 0)
-               for fl in prep.filtered.values() for xf, of in fl)
+               for fl in prep.filtered.values() for xf, of in (fl.stored() if isinstance(fl, GridOffsets) else fl))
     # before: every raw regressor and offset plus its low-passed copy were alive at once (peak >= everything + kept);
     # now what is kept plus one effect's raw arrays and the filter's temporaries
     assert peak < kept + 0.35 * everything

@@ -55,9 +55,10 @@ class Candidate:
     grid: str | None = None  # name of the 1-D grid parameter (refined by a parabola through the SSE profile)
     onset_s: float | None = None  # log time the columns switch on (None: the effect is there throughout)
     onset_ci: dict | None = None  # {"std", "ci95", "method"} of the onset from its change-point profile
-    # the offset as prepare_stats keeps it (low-passed, on GapData.scored_rows, noise-weighted), where the builder
-    # made it anyway to choose the variant; handed over once
+    # the offset as prepare_stats keeps it (low-passed, on GapData.scored_rows, noise-weighted): handed over once
+    # by the builder, which made it anyway to choose the variant, and remade by scored_offset_of where released
     scored_offset: np.ndarray | None = field(default=None, repr=False)
+    scored_offset_of: Callable[[], np.ndarray] | None = field(default=None, repr=False)
     remake: Callable[[], Candidate] | None = field(default=None, repr=False)  # its builder run again
 
     @property
@@ -385,6 +386,7 @@ def _timing_candidate(data: GapData, model: NominalModel, name: EffectName, key:
     (commands, tau, on_speed), scored = best
     return Candidate(name, np.zeros((data.n, 6, 0)), (), (), 1, fixed={key: value}, grid=key,
                      offset_of=lambda: raw_thrust_change(commands, tau, on_speed) @ J.T, scored_offset=scored,
+                     scored_offset_of=lambda: lowpassed(raw_thrust_change(commands, tau, on_speed))[data.scored_rows] * w,
                      physical=lambda th: {key: value})
 
 

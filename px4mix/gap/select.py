@@ -12,7 +12,7 @@ import enum
 import itertools
 import logging
 from dataclasses import dataclass, field
-from typing import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -106,6 +106,32 @@ def solve_signed(G: np.ndarray, h: np.ndarray, sign: tuple[int, ...]) -> np.ndar
     return best
 
 
+# A grid effect's low-passed offsets are kept at the best grid point of its profile and this many on each side
+# (the neighbourhood multi.GRID_NEIGHBOURS re-profiles, and one more); the others (~27 of 37 on a 3-minute log,
+# 2 MB each) are remade on first use, which set fits walking the grid rarely need.
+KEEP_AROUND_BEST = 3
+
+
+class GridOffsets(Sequence):
+    """An effect's (Xf, offset) per candidate, as Prepared.filtered holds them, with some offsets released and
+    remade (Candidate.scored_offset_of, the builder's own arithmetic) and kept once read."""
+
+    def __init__(self, items: list[tuple[None, np.ndarray | None]], cands: list[Candidate]):
+        self._items, self._cands = items, cands
+
+    def __getitem__(self, i):
+        if self._items[i][1] is None:
+            self._items[i] = (None, self._cands[i].scored_offset_of())
+        return self._items[i]
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def stored(self) -> list[tuple[None, np.ndarray]]:
+        """The items held now (kept near the best, or remade since)."""
+        return [item for item in self._items if item[1] is not None]
+
+
 @dataclass
 class Prepared:
     """Candidates reduced to block statistics of the filtered, weighted residual."""
@@ -119,7 +145,7 @@ class Prepared:
     s0: np.ndarray  # (nb,) nominal SSE per block
     cands: dict[EffectName, list[Candidate]]
     stats: dict[EffectName, list[BlockStats]] = field(default_factory=dict)
-    filtered: dict[EffectName, list[tuple[np.ndarray, np.ndarray | None]]] = field(default_factory=dict)
+    filtered: dict[EffectName, Sequence[tuple[np.ndarray | None, np.ndarray | None]]] = field(default_factory=dict)
     n_eff: float | None = None  # set by score_effects: candidates of one effect with more parameters pay BIC
 
 
@@ -161,10 +187,21 @@ def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]] | Iter
             s = _block_sum(np.sum(z * z, axis=1), starts)
             st.append(BlockStats(G, h, s))
             fl.append((Xf, of))
+        if clist and clist[0].grid is not None and all(c.scored_offset_of is not None for c in clist):
+            fl = _release_far_grid_points(clist, st, fl)
         prep.cands[name] = clist
         prep.stats[name] = st
         prep.filtered[name] = fl
     return prep
+
+
+def _release_far_grid_points(clist: list[Candidate], st: list[BlockStats], fl: list) -> GridOffsets:
+    key = clist[0].grid
+    order = np.argsort([c.fixed[key] for c in clist])
+    best = int(np.argmin([s.s.sum() for s in st]))  # the profile's best: all grid points have one parameter
+    j = int(np.flatnonzero(order == best)[0])
+    near = set(order[max(j - KEEP_AROUND_BEST, 0):j + KEEP_AROUND_BEST + 1].tolist())
+    return GridOffsets([item if i in near else (None, None) for i, item in enumerate(fl)], clist)
 
 
 def fit_effect(prep: Prepared, name: EffectName, weights: np.ndarray) -> tuple[int, np.ndarray, float]:
