@@ -5,7 +5,10 @@
 Cases: `px4mix --help`; `px4mix inspect LOG` of every real ULog in ../shared/logs; `px4mix gap LOG` on a
 3-minute simulated flight (generated once into a temp dir). The gap start-up overhead is the process wall time minus
 the analysis, where the analysis is read_log + diagnose_gap timed inside an already warm process of the same
-checkout (median of 3), so it excludes interpreter start, imports and the CLI itself.
+checkout, so it excludes interpreter start, imports and the CLI itself. Each gap process is paired with a warm
+probe run right after it (a probe process: one untimed analysis, then one timed), and the overhead is the median of
+the per-run differences: the VM's speed drifts within minutes, which a probe timed once at the end mistook for
+overhead (0.02-0.56 s for one checkout within ten minutes).
 
 Both checkouts are byte-compiled first (`compileall`), as an installed px4mix is: pip writes .pyc files on install,
 and `tools/run` compiles the editable checkout. Without them every process compiles px4mix's ~100 modules from
@@ -45,7 +48,7 @@ from px4mix.gap.diagnose import diagnose_gap
 log = sys.argv[1]
 diagnose_gap(read_log(log), None, n_boot=200, seed=0)  # warm-up: every lazy import is done after this
 times, cpus = [], []
-for _ in range(3):
+for _ in range(int(sys.argv[2])):
     t, c = time.perf_counter(), time.process_time()
     diagnose_gap(read_log(log), None, n_boot=200, seed=0)
     times.append(time.perf_counter() - t)
@@ -76,9 +79,9 @@ def wall_s(checkout: Path, argv: list[str]) -> tuple[float, float]:
     return elapsed, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
 
 
-def analysis_s(checkout: Path, log: Path) -> tuple[float, float]:
-    """(wall, CPU) seconds of read_log + diagnose_gap in a warm process, median of 3."""
-    out = subprocess.run([sys.executable, "-c", ANALYSIS_PROBE, str(log)], env=_env(checkout), cwd=checkout,
+def analysis_s(checkout: Path, log: Path, repeats: int = 1) -> tuple[float, float]:
+    """(wall, CPU) seconds of read_log + diagnose_gap in a warm process, median of ``repeats``."""
+    out = subprocess.run([sys.executable, "-c", ANALYSIS_PROBE, str(log), str(repeats)], env=_env(checkout), cwd=checkout,
                          capture_output=True, text=True, check=True)
     wall, cpu = out.stdout.strip().splitlines()[-1].split()
     return float(wall), float(cpu)
@@ -114,13 +117,15 @@ def main() -> int:
             gap_log = args.gap_log or make_gap_log(Path(tmp))
             cases += [("gap (3-min simulated flight)", ["gap", str(gap_log), "--json", str(Path(tmp) / "gap.json")])]
         samples = {(name, c): [] for name, _ in cases for c in checkouts}
+        analysis = {c: [] for c in checkouts} if "gap" in which else {}  # the warm probe paired with each gap run
         with tqdm(total=args.runs * len(cases) * len(checkouts), desc="px4mix processes", unit="run") as bar:
             for _ in range(args.runs):
                 for name, argv in cases:
                     for c, path in checkouts.items():  # alternate checkouts run by run: same load for both
                         samples[(name, c)].append(wall_s(path, argv))
+                        if argv[0] == "gap":
+                            analysis[c].append(analysis_s(path, gap_log))
                         bar.update()
-        analysis = {c: analysis_s(path, gap_log) for c, path in checkouts.items()} if "gap" in which else {}
     results = {"runs": args.runs, "load_avg_before": load_before, "load_avg": os.getloadavg(), "cases": {}}
     for name, _ in cases:
         row = {c: statistics.median(w for w, _ in samples[(name, c)]) for c in checkouts}
@@ -128,12 +133,12 @@ def main() -> int:
         results.setdefault("cases_cpu_s", {})[name] = {c: statistics.median(u for _, u in samples[(name, c)])
                                                        for c in checkouts}
     for c in analysis:
-        gap_wall = results["cases"]["gap (3-min simulated flight)"][c]
-        gap_cpu = results["cases_cpu_s"]["gap (3-min simulated flight)"][c]
-        results.setdefault("gap_overhead_s", {})[c] = gap_wall - analysis[c][0]
-        results.setdefault("gap_analysis_s", {})[c] = analysis[c][0]
-        results.setdefault("gap_overhead_cpu_s", {})[c] = gap_cpu - analysis[c][1]
-        results.setdefault("gap_analysis_cpu_s", {})[c] = analysis[c][1]
+        gap = samples[("gap (3-min simulated flight)", c)]
+        results.setdefault("gap_overhead_s", {})[c] = statistics.median(w - a for (w, _), (a, _) in zip(gap, analysis[c]))
+        results.setdefault("gap_analysis_s", {})[c] = statistics.median(a for a, _ in analysis[c])
+        results.setdefault("gap_overhead_cpu_s", {})[c] = statistics.median(u - b for (_, u), (_, b) in zip(gap, analysis[c]))
+        results.setdefault("gap_analysis_cpu_s", {})[c] = statistics.median(b for _, b in analysis[c])
+        results.setdefault("gap_overhead_runs_s", {})[c] = [w - a for (w, _), (a, _) in zip(gap, analysis[c])]
     print(f"median wall seconds of {args.runs} runs (load {load_before[0]:.1f} before, "
           f"{results['load_avg'][0]:.1f} after)")
     head = "".join(f"{c:>9}" for c in checkouts) + ("    old/new" if "old" in checkouts else "")
@@ -142,8 +147,9 @@ def main() -> int:
         ratio = f"{row['old'] / row['new']:>10.1f}x" if "old" in row else ""
         print(f"{name:<52}" + "".join(f"{row[c]:>9.2f}" for c in checkouts) + ratio)
     for c in analysis:
-        print(f"gap start-up overhead ({c}): {results['gap_overhead_s'][c]:.2f} s beyond "
-              f"{results['gap_analysis_s'][c]:.2f} s of analysis (read_log + diagnose_gap, warm process); CPU "
+        runs = " ".join(f"{x:.2f}" for x in results["gap_overhead_runs_s"][c])
+        print(f"gap start-up overhead ({c}): {results['gap_overhead_s'][c]:.2f} s (median of paired runs: {runs}) "
+              f"beyond {results['gap_analysis_s'][c]:.2f} s of analysis (read_log + diagnose_gap, warm process); CPU "
               f"{results['gap_overhead_cpu_s'][c]:.2f} s beyond {results['gap_analysis_cpu_s'][c]:.2f} CPU-s")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
