@@ -15,23 +15,11 @@ from typing import Mapping
 import numpy as np
 
 from px4mix.errors import ConfigError, InputFileError, LogFormatError
+from px4mix.sih import SIH_DEFAULTS, PhysicsSource, sih_describes, sih_physics
 
-# PX4 defaults (src/modules/simulation/simulator_sih/sih_params.c, battery and control allocation params).
+# PX4 defaults (SIH_*: px4mix.sih; battery and control allocation params).
 PX4_DEFAULTS: dict[str, float] = {
-    "SIH_MASS": 1.0,  # kg
-    "SIH_IXX": 0.025,  # kg m^2
-    "SIH_IYY": 0.025,
-    "SIH_IZZ": 0.030,
-    "SIH_IXY": 0.0,
-    "SIH_IXZ": 0.0,
-    "SIH_IYZ": 0.0,
-    "SIH_T_MAX": 5.0,  # N, max thrust per rotor
-    "SIH_Q_MAX": 0.1,  # N m, max reaction torque per rotor
-    "SIH_L_ROLL": 0.2,  # m, lateral arm
-    "SIH_L_PITCH": 0.2,  # m, longitudinal arm
-    "SIH_KDV": 0.1,  # N/(m/s), linear drag
-    "SIH_KDW": 0.025,  # N m/(rad/s), angular drag
-    "SIH_T_TAU": 0.05,  # s, motor time constant
+    **SIH_DEFAULTS,
     "THR_MDL_FAC": 0.0,
     "MPC_THR_HOVER": 0.5,
     "MC_AIRMODE": 0,
@@ -141,9 +129,10 @@ class VehicleDescription:
 
     def stated(self, key: str) -> bool:
         """True when parameter ``key`` is somebody's statement about this vehicle: given in a vehicle file
-        (.toml/.params), a chosen preset or an override, or logged with a value other than PX4's default (every PX4 log carries
-        the SIH_* parameters at their defaults whether or not anyone measured them; under SYS_HITL = 2, PX4's
-        SIH, they are the simulated physics)."""
+        (.toml/.params), a chosen preset or an override; for a log's SIH_* parameters, when the log's kind says they
+        are the physics (px4mix.sih, the rule gap's classify_physics also follows: every PX4 log carries them at
+        their defaults whether or not anyone measured them); any other logged parameter when its value is not
+        PX4's default."""
         src = str(self.sources.get(key, "PX4 default"))
         if src.startswith(("PX4 default", "assumed")):
             return False
@@ -152,18 +141,23 @@ class VehicleDescription:
             return default is None or float(self.params.get(key, default)) != float(default)
         if src.endswith((".toml", ".params")) or src.endswith("overridden") or " from preset " in src:
             return True
-        if key.startswith("SIH_") and float(self.params.get("SYS_HITL", 0)) == 2:
-            return True  # PX4 runs SIH: its SIH_* parameters are the simulated physics, default or not
+        if key.startswith("SIH_"):
+            return key in self.params and sih_describes(self.physics()[0], key)
         return default is None or key not in self.params or float(self.params[key]) != float(default)
 
     def drag_stated(self, key: str) -> bool:
-        """SIH_KDV / SIH_KDW describe real drag: given in a vehicle file or an override, or logged under SYS_HITL = 2
-        (PX4's SIH applies them). A preset's or an ordinary log's values describe nobody's airframe (px4mix's own
-        simulator has its own drag effects and ignores them)."""
+        """SIH_KDV / SIH_KDW describe real drag: given in a vehicle file or an override, or logged where PX4's SIH
+        applies them (px4mix.sih: SYS_HITL = 2, an SIH airframe, SIH_* changed on a PX4 parameter set). A preset's
+        values, px4mix.sim's (its plant has its own drag effects and ignores them) and an ordinary log's describe
+        nobody's airframe."""
         src = str(self.sources.get(key, "PX4 default"))
         if src.endswith((".toml", ".params")) or src.endswith("overridden"):
             return True
-        return float(self.params.get("SYS_HITL", 0)) == 2 and key in self.params
+        return key in self.params and self.physics()[0] == PhysicsSource.PX4_SIH
+
+    def physics(self) -> tuple[PhysicsSource, str]:
+        """What this description's logged SIH_* parameters are (px4mix.sih.sih_physics on its parameters)."""
+        return sih_physics(self.params)
 
     def with_params(self, **overrides: float) -> "VehicleDescription":
         """A copy with PX4 parameters overridden, e.g. ``with_params(THR_MDL_FAC=0.3)``."""

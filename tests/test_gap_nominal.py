@@ -77,7 +77,12 @@ def test_classify_physics_tells_sih_from_real_vehicles():
     assert kind == PhysicsSource.REAL_VEHICLE and "PX4 defaults" in why
     assert classify_physics({"SYS_HITL": 1, "SYS_AUTOSTART": 4001})[0] == PhysicsSource.REAL_VEHICLE
     assert classify_physics(sih, "SIM", "ulog", "v1.15.0 dev (px4mix-0.1.0)")[0] == PhysicsSource.PX4MIX_SIM
-    assert classify_physics(sih, "PX4_SITL", "ulog", "v1.15.0 dev (px4mix-0.1.0)")[0] == PhysicsSource.PX4_SIH
+    # tools/rotorpy_gen's logs: PX4_SITL with px4mix's version string, and SYS_HITL = 2 (they apply SIH_KDV/KDW)
+    rotorpy = {**sih, "SYS_HITL": 2}
+    assert classify_physics(rotorpy, "PX4_SITL", "ulog", "v1.15.0 dev (px4mix-0.1.0)")[0] == PhysicsSource.PX4_SIH
+    # SIH_* without SYS_AUTOSTART (no PX4 parameter set, e.g. px4mix.sim's tlog): the vehicle, but not SIH's drag
+    kind, why = classify_physics(sih, "PX4_SITL", "ulog", "v1.15.0 dev (px4mix-0.1.0)")
+    assert kind == PhysicsSource.PX4MIX_SIM and "SYS_AUTOSTART" in why
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,13 @@ Predicts body specific force (FRD, m/s^2) and angular acceleration (FRD, rad/s^2
   T_i   = T_max * lag_tau(rel_i)                    SIH_T_MAX per rotor (N), first-order lag SIH_T_TAU (s)
   f_frd = (sum_i T_i a_i + R^T(-K_dv v_ned)) / m    K_dv linear drag N/(m/s)
   w_dot = I^-1 (sum_i T_i (p_i x a_i - km_i a_i) - K_dw w - w x I w)   K_dw angular drag N m/(rad/s)
-Which parameters describe the physics depends on where the log comes from (``classify_physics``):
+Which parameters describe the physics depends on where the log comes from (``classify_physics``, px4mix.sih's
+rule, which fit follows too):
 - PX4 SIH / SIH-as-HITL (SIH airframe, SYS_HITL = 2, or SIH_* changed from PX4's defaults): every SIH_* value is
   the simulated vehicle, SIH_KDV/SIH_KDW included;
-- px4mix.sim (and px4mix.gap.synthetic): SIH_* as logged, but its nominal plant has no drag (rotor and frame drag
-  are effects there), so K_dv = K_dw = 0;
+- px4mix.sim (and px4mix.gap.synthetic, and any SIH_* without a flight controller's SYS_AUTOSTART, as px4mix.sim's
+  tlogs have them): SIH_* as logged, but its nominal plant has no drag (rotor and frame drag are effects there),
+  so K_dv = K_dw = 0;
 - a vehicle description given with --vehicle: as written; a drag at PX4's default counts as not given;
 - a real vehicle: SIH_* (absent, or PX4 defaults) describe nothing. Thrust-to-weight, inertia gains and a linear
   body drag (a nuisance term, always present on real vehicles: reported, never called an effect) are identified
@@ -20,7 +22,6 @@ Each identification is reported with its standard error and fit.
 
 from __future__ import annotations
 
-import enum
 import logging
 from dataclasses import dataclass, field, replace
 
@@ -28,57 +29,18 @@ import numpy as np
 
 from px4mix.filters import first_order_lag
 from px4mix.sim.motors import thrust_curve
+from px4mix.sih import (  # noqa: F401  (re-exported: gap callers import them from here)
+    PX4MIX_FORMATS, SIH_AIRFRAMES, SIH_KEYS, PhysicsSource, is_px4mix_sim, sih_physics)
 from px4mix.vehicle import PX4_DEFAULTS, VehicleDescription
 
 log = logging.getLogger(__name__)
 
 
-class PhysicsSource(str, enum.Enum):
-    PX4_SIH = "px4_sih"  # PX4's SIH simulator: SIH_* are the physics
-    PX4MIX_SIM = "px4mix_sim"  # px4mix's simulator: SIH_* are the physics, without drag
-    DESCRIPTION = "vehicle_description"  # a description the user gave
-    REAL_VEHICLE = "real_vehicle"  # SIH_* describe nothing
-
-    def __str__(self) -> str:
-        return self.value
-
-
-# PX4 airframes that run SIH: HITL 1100 quad X, 1101 plane, 1102 tailsitter, 1103 standard VTOL; SITL 10040-10043
-SIH_AIRFRAMES = frozenset({1100, 1101, 1102, 1103, 10040, 10041, 10042, 10043})
-SIH_KEYS = ("SIH_MASS", "SIH_IXX", "SIH_IYY", "SIH_IZZ", "SIH_T_MAX", "SIH_Q_MAX", "SIH_L_ROLL", "SIH_L_PITCH",
-            "SIH_KDV", "SIH_KDW", "SIH_T_TAU")
-PX4MIX_FORMATS = ("synthetic",)
-
-
-def is_px4mix_sim(hardware: str | None, version: str | None, source_format: str | None) -> bool:
-    """px4mix.sim's recorder: hardware 'px4mix.sim' in memory, ULog ver_hw 'SIM' with ver_sw 'px4mix-<version>'."""
-    hw = hardware or ""
-    return (hw == "px4mix.sim" or (hw == "SIM" and "px4mix" in (version or ""))
-            or (source_format or "") in PX4MIX_FORMATS)
-
-
 def classify_physics(params: dict, hardware: str | None = None, source_format: str | None = None,
                      version: str | None = None) -> tuple[PhysicsSource, str]:
-    """Whether the log's SIH_* parameters describe the vehicle that flew, and why."""
-    if is_px4mix_sim(hardware, version, source_format):
-        return PhysicsSource.PX4MIX_SIM, (f"px4mix simulator log ({hardware or source_format}, {version or ''}): SIH_* "
-                                          f"as logged; its nominal plant has no SIH_KDV/SIH_KDW drag")
-    hitl = int(params.get("SYS_HITL", 0) or 0)
-    autostart = int(params.get("SYS_AUTOSTART", 0) or 0)
-    if hitl == 2:
-        return PhysicsSource.PX4_SIH, "SYS_HITL = 2 (SIH): the SIH_* parameters are the simulated vehicle"
-    if autostart in SIH_AIRFRAMES:
-        return PhysicsSource.PX4_SIH, f"SIH airframe SYS_AUTOSTART = {autostart}: the SIH_* parameters are the vehicle"
-    changed = [k for k in SIH_KEYS if k in params and abs(float(params[k]) - PX4_DEFAULTS[k]) > 1e-6 * max(1.0, abs(PX4_DEFAULTS[k]))]
-    if changed:
-        return PhysicsSource.PX4_SIH, (f"SIH_* changed from PX4 defaults ({', '.join(changed[:4])}"
-                                       f"{'...' if len(changed) > 4 else ''}): they describe the simulated vehicle")
-    if any(k in params for k in SIH_KEYS) and "SYS_AUTOSTART" not in params:
-        return PhysicsSource.PX4_SIH, "SIH_* given without a flight controller's parameter set: a simulator's description"
-    why = "SIH_* at PX4 defaults" if any(k in params for k in SIH_KEYS) else "no SIH_* parameters"
-    tag = f"SYS_HITL = {hitl}" if hitl else "not SIH/HITL"
-    return PhysicsSource.REAL_VEHICLE, (f"real vehicle ({tag}, SYS_AUTOSTART = {autostart or '?'}, {why}): "
-                                        f"mass, thrust, inertia and drag are not in the log")
+    """Whether the log's SIH_* parameters describe the vehicle that flew, and why: px4mix.sih's rule, the one
+    VehicleDescription.stated / drag_stated (fit) follow too."""
+    return sih_physics(params, hardware, source_format, version)
 
 
 @dataclass(frozen=True)
