@@ -14,7 +14,8 @@ from typing import Mapping
 
 import numpy as np
 
-from px4mix.errors import ConfigError, InputFileError, LogFormatError
+from px4mix.errors import ConfigError
+from px4mix.params_file import read_qgc_params, read_text, write_qgc_params  # noqa: F401  (re-exported)
 from px4mix.sih import SIH_DEFAULTS, PhysicsSource, sih_describes, sih_physics
 
 # PX4 defaults (SIH_*: px4mix.sih; battery and control allocation params).
@@ -414,50 +415,6 @@ def preset(name: str) -> VehicleDescription:
 
 # --- files --------------------------------------------------------------------------------------------------
 
-def read_qgc_params(path: str | Path) -> dict[str, float]:
-    """QGroundControl .params: lines ``sysid compid NAME VALUE TYPE`` (tab separated), ``#`` comments."""
-    path = Path(path)
-    params: dict[str, float] = {}
-    for lineno, line in enumerate(_read_text(path).splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        parts = line.split()
-        if len(parts) < 4:
-            raise LogFormatError(f"{path}:{lineno}: expected 'sysid compid NAME VALUE TYPE', got '{line[:60]}'")
-        try:
-            params[parts[2]] = float(parts[3])
-        except ValueError:
-            raise LogFormatError(f"{path}:{lineno}: value of {parts[2]} is not a number: '{parts[3]}'") from None
-    if not params:
-        raise LogFormatError(f"{path}: no parameters found")
-    return params
-
-
-def write_qgc_params(path: str | Path, params: Mapping[str, float], comments: list[str] | None = None) -> None:
-    """Write a QGroundControl .params file (type 6 for integral values, 9 otherwise)."""
-    from px4mix.io import atomic_write_text
-
-    lines = [f"# {c}" for c in (comments or [])]
-    lines.append("# Vehicle-Id Component-Id Name Value Type")
-    for k in sorted(params):
-        v = float(params[k])
-        is_int = v.is_integer() and (k.startswith(("CA_ROTOR_COUNT", "MC_AIRMODE", "BAT1_N_CELLS")) or k.endswith("_EN"))
-        lines.append(f"1\t1\t{k}\t{int(v) if is_int else repr(v)}\t{6 if is_int else 9}")
-    atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def _read_text(path: Path) -> str:
-    if not path.exists():
-        raise InputFileError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputFileError(f"{path}: is a directory, expected a file")
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise LogFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
-
-
 def _check_vehicle_doc(path: Path, doc: dict) -> None:
     """Types of a vehicle TOML's entries (values are checked by validate_vehicle once the vehicle is built)."""
     for key, kind, what in (("name", str, "a string"), ("preset", str, "a preset name"),
@@ -491,7 +448,7 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
         return vehicle_from_params(read_qgc_params(path), name=path.stem, origin=str(path))
     if suffix == ".toml":
         try:
-            doc = tomllib.loads(_read_text(path))
+            doc = tomllib.loads(read_text(path))
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: invalid TOML: {e}") from None
         unknown = set(doc) - {"name", "preset", "params", "extra"}
