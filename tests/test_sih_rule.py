@@ -61,6 +61,21 @@ def test_px4mix_sim_ulog_and_tlog_get_the_same_answer_from_gap_and_fit(sim_logs)
     assert v.mass_kg == 1.0 and v.stated("SIH_MASS")  # PX4's default value, and still the simulated vehicle's
 
 
+def test_gaps_nominal_model_of_a_px4mix_sim_tlog_has_no_sih_drag(sim_logs):
+    """Before the shared rule gap put a px4mix.sim tlog's logged SIH_KDV (0.1 N/(m/s) for sih_quadx, 0.2 for quad500)
+    into its nominal model, though px4mix.sim applies none: on a 3-minute sih_quadx flight with rotor drag
+    c = 0.00015 (0.150 N/(m/s) at the hubs) gap found 0.114 on the tlog, 0.149 on the ULog; with the rule 0.149 on
+    both (session 6's report)."""
+    from px4mix.gap.diagnose import nominal_model
+
+    for name, metas in sim_logs.items():
+        for ext, meta in metas.items():
+            model, missing, _ = nominal_model(read_log(meta.path))
+            assert model.physics == PhysicsSource.PX4MIX_SIM, (name, ext)
+            assert model.drag_linear_n_per_mps == 0.0 and model.drag_angular_nm_per_radps == 0.0, (name, ext)
+            assert "drag" not in missing and model.mass_kg == {"quad500": 2.0, "sih_quadx": 1.0}[name]
+
+
 def test_a_real_vehicles_float32_sih_defaults_describe_nothing():
     """quadrotor_local.ulg (a PX4 v1.16 FMU-v6C, SYS_AUTOSTART 4001) with SIH_* as PX4 logs its defaults: float32
     0.05 is 0.0500000007, which the old exact comparison took for a stated SIH_T_TAU (and SIH_IXX, SIH_KDV...)."""
