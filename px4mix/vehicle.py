@@ -14,24 +14,13 @@ from typing import Mapping
 
 import numpy as np
 
-from px4mix.errors import ConfigError, InputFileError, LogFormatError
+from px4mix.errors import ConfigError
+from px4mix.params_file import read_qgc_params, read_text, write_qgc_params  # noqa: F401  (re-exported)
+from px4mix.sih import SIH_DEFAULTS, PhysicsSource, sih_describes, sih_physics
 
-# PX4 defaults (src/modules/simulation/simulator_sih/sih_params.c, battery and control allocation params).
+# PX4 defaults (SIH_*: px4mix.sih; battery and control allocation params).
 PX4_DEFAULTS: dict[str, float] = {
-    "SIH_MASS": 1.0,  # kg
-    "SIH_IXX": 0.025,  # kg m^2
-    "SIH_IYY": 0.025,
-    "SIH_IZZ": 0.030,
-    "SIH_IXY": 0.0,
-    "SIH_IXZ": 0.0,
-    "SIH_IYZ": 0.0,
-    "SIH_T_MAX": 5.0,  # N, max thrust per rotor
-    "SIH_Q_MAX": 0.1,  # N m, max reaction torque per rotor
-    "SIH_L_ROLL": 0.2,  # m, lateral arm
-    "SIH_L_PITCH": 0.2,  # m, longitudinal arm
-    "SIH_KDV": 0.1,  # N/(m/s), linear drag
-    "SIH_KDW": 0.025,  # N m/(rad/s), angular drag
-    "SIH_T_TAU": 0.05,  # s, motor time constant
+    **SIH_DEFAULTS,
     "THR_MDL_FAC": 0.0,
     "MPC_THR_HOVER": 0.5,
     "MC_AIRMODE": 0,
@@ -141,9 +130,10 @@ class VehicleDescription:
 
     def stated(self, key: str) -> bool:
         """True when parameter ``key`` is somebody's statement about this vehicle: given in a vehicle file
-        (.toml/.params), a chosen preset or an override, or logged with a value other than PX4's default (every PX4 log carries
-        the SIH_* parameters at their defaults whether or not anyone measured them; under SYS_HITL = 2, PX4's
-        SIH, they are the simulated physics)."""
+        (.toml/.params), a chosen preset or an override; for a log's SIH_* parameters, when the log's kind says they
+        are the physics (px4mix.sih, the rule gap's classify_physics also follows: every PX4 log carries them at
+        their defaults whether or not anyone measured them); any other logged parameter when its value is not
+        PX4's default."""
         src = str(self.sources.get(key, "PX4 default"))
         if src.startswith(("PX4 default", "assumed")):
             return False
@@ -152,18 +142,23 @@ class VehicleDescription:
             return default is None or float(self.params.get(key, default)) != float(default)
         if src.endswith((".toml", ".params")) or src.endswith("overridden") or " from preset " in src:
             return True
-        if key.startswith("SIH_") and float(self.params.get("SYS_HITL", 0)) == 2:
-            return True  # PX4 runs SIH: its SIH_* parameters are the simulated physics, default or not
+        if key.startswith("SIH_"):
+            return key in self.params and sih_describes(self.physics()[0], key)
         return default is None or key not in self.params or float(self.params[key]) != float(default)
 
     def drag_stated(self, key: str) -> bool:
-        """SIH_KDV / SIH_KDW describe real drag: given in a vehicle file or an override, or logged under SYS_HITL = 2
-        (PX4's SIH applies them). A preset's or an ordinary log's values describe nobody's airframe (px4mix's own
-        simulator has its own drag effects and ignores them)."""
+        """SIH_KDV / SIH_KDW describe real drag: given in a vehicle file or an override, or logged where PX4's SIH
+        applies them (px4mix.sih: SYS_HITL = 2, an SIH airframe, SIH_* changed on a PX4 parameter set). A preset's
+        values, px4mix.sim's (its plant has its own drag effects and ignores them) and an ordinary log's describe
+        nobody's airframe."""
         src = str(self.sources.get(key, "PX4 default"))
         if src.endswith((".toml", ".params")) or src.endswith("overridden"):
             return True
-        return float(self.params.get("SYS_HITL", 0)) == 2 and key in self.params
+        return key in self.params and self.physics()[0] == PhysicsSource.PX4_SIH
+
+    def physics(self) -> tuple[PhysicsSource, str]:
+        """What this description's logged SIH_* parameters are (px4mix.sih.sih_physics on its parameters)."""
+        return sih_physics(self.params)
 
     def with_params(self, **overrides: float) -> "VehicleDescription":
         """A copy with PX4 parameters overridden, e.g. ``with_params(THR_MDL_FAC=0.3)``."""
@@ -420,50 +415,6 @@ def preset(name: str) -> VehicleDescription:
 
 # --- files --------------------------------------------------------------------------------------------------
 
-def read_qgc_params(path: str | Path) -> dict[str, float]:
-    """QGroundControl .params: lines ``sysid compid NAME VALUE TYPE`` (tab separated), ``#`` comments."""
-    path = Path(path)
-    params: dict[str, float] = {}
-    for lineno, line in enumerate(_read_text(path).splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        parts = line.split()
-        if len(parts) < 4:
-            raise LogFormatError(f"{path}:{lineno}: expected 'sysid compid NAME VALUE TYPE', got '{line[:60]}'")
-        try:
-            params[parts[2]] = float(parts[3])
-        except ValueError:
-            raise LogFormatError(f"{path}:{lineno}: value of {parts[2]} is not a number: '{parts[3]}'") from None
-    if not params:
-        raise LogFormatError(f"{path}: no parameters found")
-    return params
-
-
-def write_qgc_params(path: str | Path, params: Mapping[str, float], comments: list[str] | None = None) -> None:
-    """Write a QGroundControl .params file (type 6 for integral values, 9 otherwise)."""
-    from px4mix.io import atomic_write_text
-
-    lines = [f"# {c}" for c in (comments or [])]
-    lines.append("# Vehicle-Id Component-Id Name Value Type")
-    for k in sorted(params):
-        v = float(params[k])
-        is_int = v.is_integer() and (k.startswith(("CA_ROTOR_COUNT", "MC_AIRMODE", "BAT1_N_CELLS")) or k.endswith("_EN"))
-        lines.append(f"1\t1\t{k}\t{int(v) if is_int else repr(v)}\t{6 if is_int else 9}")
-    atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def _read_text(path: Path) -> str:
-    if not path.exists():
-        raise InputFileError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputFileError(f"{path}: is a directory, expected a file")
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as e:
-        raise LogFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
-
-
 def _check_vehicle_doc(path: Path, doc: dict) -> None:
     """Types of a vehicle TOML's entries (values are checked by validate_vehicle once the vehicle is built)."""
     for key, kind, what in (("name", str, "a string"), ("preset", str, "a preset name"),
@@ -497,7 +448,7 @@ def load_vehicle(spec: str | Path) -> VehicleDescription:
         return vehicle_from_params(read_qgc_params(path), name=path.stem, origin=str(path))
     if suffix == ".toml":
         try:
-            doc = tomllib.loads(_read_text(path))
+            doc = tomllib.loads(read_text(path))
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: invalid TOML: {e}") from None
         unknown = set(doc) - {"name", "preset", "params", "extra"}
