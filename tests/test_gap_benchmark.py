@@ -128,3 +128,30 @@ def test_calibration_fit_on_one_suite_and_check_on_another(tmp_path):
     fitted = expected_calibration_error(gc.confidences(tr, coef), y)
     raw = expected_calibration_error(np.array([r["confidence_evidence"]["raw"] for r in tr]), y)
     assert fitted < 0.08 < raw
+
+
+def test_a_member_fitted_throughout_keeps_no_onset_and_secondaries_are_calibrated():
+    from tools.gap_scoring import secondaries
+
+    # the set's thrust scale is throughout (onset_s None); the effect's own single-effect entry has an onset
+    res = {"verdict": {"effect": "motor_lag", "motor": None, "onset_s": None, "confidence": 0.98,
+                       "also": [{"effect": "thrust_scale", "motor": None, "onset_s": None, "keep_freq": 1.0}]},
+           "effects": [{"name": "thrust_scale", "onset_s": 30.1}]}
+    p = parse_result(res)
+    assert p["reported"][1]["onset_s"] is None and p["reported"][1]["keep_freq"] == 1.0
+    lag_ts = [{"name": "motor_lag", "motor": None, "onset_s": None}, {"name": "thrust_scale", "motor": None,
+                                                                        "onset_s": None}]
+    assert score_flight(lag_ts, p)["found"] == [True, True]
+    wrong = {"verdict": {"effect": "com_offset", "confidence": 0.98, "onset_s": None,
+                         "also": [{"effect": "wind", "onset_s": None, "confidence": 0.6}]}}
+    onset = {"verdict": {"effect": "motor_lag", "confidence": 0.9, "onset_s": None,
+                         "also": [{"effect": "thrust_scale", "onset_s": 12.0}]}}  # right name, wrong form
+    fd = [{"name": "com_offset", "motor": None, "onset_s": None}, {"name": "frame_drag", "motor": None,
+                                                                    "onset_s": None}]
+    rows = [{"name": n, "truth": t, "parsed": parse_result(r)} for n, t, r in
+            (("a", lag_ts, res), ("b", fd, wrong), ("c", lag_ts, onset))]
+    s = secondaries(rows)
+    assert (s["n"], s["right"]) == (3, 1)
+    # bins: 0.9-1.0 holds a (0.98, right) and c (0.9 from the verdict, wrong); 0.6-0.7 holds b (wrong)
+    assert s["ece"] == pytest.approx(2 / 3 * abs(0.5 - 0.94) + 1 / 3 * 0.6)
+    assert [(w["name"], w["effect"]) for w in s["confident_wrong"]] == [("c", "thrust_scale")]

@@ -36,8 +36,11 @@ def parse_result(r: dict) -> dict:
             return None
 
     def onset_of(name, d: dict):
-        if d.get("onset_s") is not None:
-            return float(d["onset_s"])
+        if "onset_s" in d:  # the member's own form: None is "throughout", not "unknown"
+            return None if d["onset_s"] is None else float(d["onset_s"])
+        # the old shape (no onset_s on the verdict): the effect's own entry. Never for a member that has the key:
+        # a set member fitted throughout read the single-effect onset here, and three lag + thrust-scale pairs
+        # were scored "thrust scale from 15.6-30.1 s" that the diagnoser had reported throughout (session 5)
         for e in effects:
             if e.get("name") == name and e.get("onset_s") is not None:
                 return float(e["onset_s"])
@@ -54,7 +57,8 @@ def parse_result(r: dict) -> dict:
         if name not in NON_EFFECTS:
             reported.append({"effect": name, "motor": motor_of(a), "onset_s": onset_of(name, a),
                              "share": a.get("share"), "primary": False,
-                             "ambiguous_with": list(a.get("ambiguous_with") or [])})
+                             "ambiguous_with": list(a.get("ambiguous_with") or []),
+                             "keep_freq": a.get("keep_freq"), "confidence": a.get("confidence")})
     shrink = r.get("shrink") or {}
     return {"primary": primary if primary is not None else "none", "motor": motor_of(v),
             "confidence": float(v.get("confidence") or 0.0), "reported": reported,
@@ -108,6 +112,37 @@ def calibration(conf: list[float], correct: list[bool], n_bins: int = 10) -> tup
     return rows, float(ece)
 
 
+def secondary_confidence(item: dict, verdict_confidence: float) -> float:
+    """A secondary's own confidence (``also[].confidence``) where the diagnoser gives one; else the verdict's,
+    which is what a reader takes it at (session 5: a wrong secondary reported beside a 0.98 verdict)."""
+    c = item.get("confidence")
+    return float(verdict_confidence if c is None else c)
+
+
+def secondaries(rows: list[dict]) -> dict:
+    """Calibration of the secondaries (``also``), not only of the primary: each secondary of every flight with its
+    confidence and whether a true effect matches it; confident wrong ones (>= 0.9) listed."""
+    conf, right, keep, wrong = [], [], [], []
+    for r in rows:
+        truth = r["truth"]
+        for x in r["parsed"]["reported"]:
+            if x["primary"]:
+                continue
+            c = secondary_confidence(x, r["parsed"]["confidence"])
+            # right: a true effect of that name (and motor) with the same form, throughout or from an onset
+            ok = any(_match(t, x) and (t.get("onset_s") is None) == (x.get("onset_s") is None) for t in truth)
+            conf.append(c)
+            right.append(ok)
+            keep.append(x.get("keep_freq"))
+            if not ok and c >= 0.9:
+                wrong.append({"name": r.get("name"), "effect": x["effect"], "confidence": c})
+    table, ece = calibration(conf, right)
+    kf = [(k, ok) for k, ok in zip(keep, right) if k is not None]
+    _, ece_keep = calibration([k for k, _ in kf], [ok for _, ok in kf])
+    return {"n": len(conf), "right": int(sum(right)), "ece": ece, "calibration": table,
+            "ece_of_keep_freq": ece_keep, "confident_wrong": wrong}
+
+
 def summarise(rows: list[dict], library: set[str]) -> dict:
     """Benchmark metrics over flight rows (each: kind, truth, parsed, score, diagnose_s, log_s)."""
     def mean(xs):
@@ -149,7 +184,7 @@ def summarise(rows: list[dict], library: set[str]) -> dict:
         "onset_found": len([e for e in errs if e is not None]), "onset_total": len(errs),
         "onset_mean_abs_err_s": mean(errs), "onset_within_0p5": mean([e is not None and e <= 0.5 for e in errs]),
         "mean_heldout_shrink_correct": mean(shr),
-        "ece": ece, "calibration": table,
+        "ece": ece, "calibration": table, "secondaries": secondaries(rows),
         "diagnose_s_per_3min_mean": mean(per3), "diagnose_s_per_3min_max": max(per3) if per3 else None,
         "diagnose_cpu_s_per_3min_mean": mean(cpu3), "diagnose_cpu_s_per_3min_max": max(cpu3) if cpu3 else None,
         "unsupported": sum(1 for r in rows if r["parsed"]["supported"] is False),
@@ -213,6 +248,14 @@ def markdown(s: dict, generator: str, header: str = "") -> str:
     lines += ["", "Calibration (reliability bins):", "", "| confidence | n | mean confidence | accuracy |",
               "|---|---|---|---|"]
     lines += [f"| {b['bin']} | {b['n']} | {b['mean_confidence']:.2f} | {b['accuracy']:.2f} |" for b in s["calibration"]]
+    sec = s.get("secondaries")
+    if sec and sec["n"]:
+        lines += ["", f"Secondaries (`also`): {sec['right']}/{sec['n']} right, ECE {_f(sec['ece'])} (of keep_freq: "
+                      f"{_f(sec['ece_of_keep_freq'])}); confident (>= 0.9) wrong: "
+                      + (", ".join(f"{w['name']} {w['effect']} {w['confidence']:.2f}" for w in sec["confident_wrong"])
+                         or "none"), "", "| confidence | n | mean confidence | accuracy |", "|---|---|---|---|"]
+        lines += [f"| {b['bin']} | {b['n']} | {b['mean_confidence']:.2f} | {b['accuracy']:.2f} |"
+                  for b in sec["calibration"]]
     return "\n".join(lines) + "\n"
 
 
