@@ -159,7 +159,10 @@ def _drag_params(th: np.ndarray) -> dict:
 
 
 def _slow(data: GapData) -> str | None:
-    if np.percentile(np.linalg.norm(data.vel_ned_mps[data.ok], axis=1), 90) < 1.0:
+    # 95th percentile, not 90th: a px4mix flight at 0.99 m/s (90th percentile, 3.7 m/s at the 99th) measured a
+    # frame drag to 3 % (0.0397 vs 0.0408 N/(m/s)^2, 72 noise powers of held-out gain), and with the drags
+    # refused the wind's drag columns took it and it was named wind (px4mix pairs seed 7, session 5)
+    if np.percentile(np.linalg.norm(data.vel_ned_mps[data.ok], axis=1), 95) < 1.0:
         return "speed below 1 m/s: drag not observable"
     return None
 
@@ -267,6 +270,15 @@ def wind(data: GapData, model: NominalModel) -> tuple[list[Candidate], str | Non
     X[:, :3, 0] = data.R_frd2ned[:, 0, :]  # R^T e_N: north unit specific force in body axes
     X[:, :3, 1] = data.R_frd2ned[:, 1, :]
     X[:, :, 2:] = _drag_columns(data, model)
+    if _slow(data):
+        # the drag is not observable here (the drag effects are refused for it), so neither is the wind's: the
+        # world-frame force alone, else the wind's drag columns name any drag-like misfit wind, with nothing
+        # nested to earn its force against
+        def phys_slow(th):
+            return {"force_north_mps2": th[0], "force_east_mps2": th[1],
+                    "force_heading_deg": float(np.degrees(np.arctan2(th[1], th[0])) % 360)}
+
+        return [Candidate(EffectName.WIND, X[:, :, :2], ("a_n", "a_e"), (0, 0), 2, physical=phys_slow)], None
 
     def phys(th):
         out = {"force_north_mps2": th[0], "force_east_mps2": th[1],
