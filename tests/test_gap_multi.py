@@ -165,3 +165,60 @@ def test_a_secondary_next_to_a_dominant_primary_is_kept():
     step = next(h for h in r["selection"]["forward"] if h.get("candidate") == "frame_drag")
     assert step["accepted"] and step["gain_of_gap"] < 1e-4 < 0.15 < step["gain_of_rest"]
     assert v["also"][0]["params"]["c_quad_n_per_mps2"] == pytest.approx(0.004, rel=0.1)
+
+
+@pytest.mark.parametrize("drain_v, flagged", [((15.0, 14.8), True), ((16.0, 14.4), False)])
+def test_a_thrust_scale_the_voltage_cannot_tell_from_battery_sag_is_flagged(drain_v, flagged):
+    # a constant 8 % thrust error while the logged voltage drains (PX4 compensating it): over 1.3 % of the pack a
+    # one-parameter battery sag in its place fits within a noise power (px4mix pairs seed 8: 1.3, named thrust
+    # scale at 0.76); over 10 % it fits worse by far
+    r = diagnose_gap(synthetic_flight([("thrust_scale", {"eps": -0.08})], seed=2, duration_s=64.0, rate_hz=100.0,
+                                      logged_voltage_v=drain_v), n_boot=20, seed=3)
+    v = r["verdict"]
+    assert v["effect"] == "thrust_scale" and "battery_sag" not in r["verdict"]["not_testable"]
+    if flagged:
+        assert v["ambiguous_with"] == ["battery_sag"] and v["confidence"] <= 0.5
+        assert "voltage" in v["separating_manoeuvre"] and "thrust_scale or battery_sag" in v["reason"]
+    else:
+        assert v["ambiguous_with"] == [] and v["confidence"] > 0.9
+
+
+def test_a_battery_sag_over_a_draining_pack_is_not_flagged_and_secondaries_carry_a_confidence():
+    r = _diag([("battery_sag", {}), ("com_offset", {"x": 0.02})], seed=2)
+    v = r["verdict"]
+    assert [v["effect"]] + [a["effect"] for a in v["also"]] == ["com_offset", "battery_sag"]
+    sag = v["also"][0]
+    assert "ambiguous_with" not in sag and v["confidence"] > 0.9
+    assert sag["confidence"] == v["confidence"]
+
+
+def test_the_drags_are_refused_below_1_mps_at_the_95th_percentile_and_the_wind_then_has_no_drag_columns():
+    # px4mix pairs seed 7: a flight at 0.99 m/s (90th percentile) measured a frame drag to 3 %, but the 90th-
+    # percentile gate refused the drags and the wind's drag columns took it, named wind at 0.98
+    from dataclasses import replace
+
+    from px4mix.gap import effects as fx
+
+    flog = synthetic_flight("frame_drag", {"c": 0.03}, seed=1, duration_s=40.0, rate_hz=100.0)
+    data = prepare(flog, nominal_from_vehicle(preset("sih_quadx"), "synthetic"))
+    model = nominal_from_vehicle(preset("sih_quadx"), "synthetic")
+    n = data.n
+    fast = np.zeros(n, dtype=bool)
+    fast[::12] = True  # 8.3 % of the samples at 3 m/s, the rest at 0.5 m/s: 90th percentile 0.5, 95th 3
+    speed = np.where(fast, 3.0, 0.5)
+    v = data.vel_ned_mps / np.maximum(np.linalg.norm(data.vel_ned_mps, axis=1, keepdims=True), 1e-9)
+    some_fast = replace(data, vel_ned_mps=v * speed[:, None])
+    assert fx.frame_drag(some_fast, model)[0] and fx.wind(some_fast, model)[0][0].X.shape[2] == 4
+    slow = replace(data, vel_ned_mps=v * 0.5)
+    assert fx.frame_drag(slow, model) == ([], "speed below 1 m/s: drag not observable")
+    w = fx.wind(slow, model)[0][0]
+    assert w.X.shape[2] == 2 and w.n_params == 2 and set(w.physical(np.array([0.1, 0.0]))) >= {"force_north_mps2"}
+
+
+def test_a_secondary_another_effect_fits_as_well_is_at_most_a_coin():
+    from px4mix.gap.confidence import apply_secondary_confidence
+
+    v = {"confidence": 0.98, "also": [{"effect": "rotor_drag", "keep_freq": 0.0},
+                                      {"effect": "thrust_scale", "keep_freq": 1.0, "ambiguous_with": ["battery_sag"]}]}
+    apply_secondary_confidence(v)
+    assert [a["confidence"] for a in v["also"]] == [0.98, 0.5]

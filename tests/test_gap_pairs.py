@@ -63,6 +63,7 @@ def test_a_wind_beside_blade_flapping_is_found_in_the_force_channels(tmp_path_fa
     assert apart["candidate"] == "wind" and apart["accepted"]
     assert apart["judged_in_channels"] == [0, 1, 2] and apart["gain_of_rest_in_its_channels"] > 0.8
     wind = next(a for a in r["verdict"]["also"] if a["effect"] == "wind")
+    assert wind["keep_freq"] > 0.9  # kept on the channels it was judged in (on all six: 0 %, session 5)
     truth = dict(f["effects"])["wind"]
     heading = wind["params"]["force_heading_deg"]  # the drag pushes the vehicle along the wind
     assert min(abs(heading - truth["heading_deg"]) % 360, 360 - abs(heading - truth["heading_deg"]) % 360) < 25

@@ -82,7 +82,8 @@ def score_flight(truth: list[dict], parsed: dict) -> dict:
     found = [any(_match(t, x) for x in rep) for t in truth]
     # ... or named as the alternative of a member flagged ambiguous (thrust scale / mass change the log cannot
     # tell apart): reported beside the strict count, never instead of it
-    found_amb = [f or any(t["name"] in x.get("ambiguous_with", []) for x in rep) for f, t in zip(found, truth)]
+    found_amb = [f or any(t["name"] in x.get("ambiguous_with", []) for x in rep)
+                 or t["name"] in parsed.get("ambiguous_with", []) for f, t in zip(found, truth)]
     onset_err = []
     for t in truth:
         if t.get("onset_s") is None:

@@ -46,7 +46,8 @@ def _print_result(result: dict, header: str | None = None) -> None:
         print(f"  {v['effect']}: {v['summary']}")
     for a in v.get("also", []):
         alt = f" (or {' / '.join(a['ambiguous_with'])}: not separable on this log)" if a.get("ambiguous_with") else ""
-        print(f"  also {a['effect']}{alt}: {a['summary']}  (share of the gap {_pct(a['share'])}, "
+        conf = f"confidence {a['confidence']:.2f}, " if a.get("confidence") is not None else ""
+        print(f"  also {a['effect']}{alt}: {a['summary']}  ({conf}share of the gap {_pct(a['share'])}, "
               f"CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})")
     print(f"  {v.get('reason', '')}")
     if v.get("separating_manoeuvre"):

@@ -101,3 +101,21 @@ def apply_confidence(verdict: dict, shrink: dict | None, scores: list, info: dic
     notes = [k.replace("_", " ") for k in ("replay_worse", "grid_edge", "rival_within_noise") if f[k]]
     if notes and verdict["kind"] != "none":
         verdict["reason"] += "; confidence lowered: " + ", ".join(notes)
+
+
+# a secondary that another effect fits as well (``ambiguous_with``): at most a coin's worth, as such a primary
+AMBIGUOUS_SECONDARY_CONFIDENCE = 0.5
+
+
+def apply_secondary_confidence(verdict: dict) -> None:
+    """Each secondary (``also``) gets its own confidence: the verdict's (the set is selected on the same
+    evidence, by a stopping rule every secondary passed), at most 0.5 where another effect fits the log as well
+    (``ambiguous_with``). Not its keep frequency: that judges a member on all six channels, and a true wind
+    beside blade flapping, accepted on the force channels it acts in, is kept in 0 % of resamples (the flapping's
+    rest in roll/pitch drowns it; px4mix pairs seeds 7 and 8). Measured, not fitted (too few wrong secondaries
+    to fit on): tools/gap_benchmark.py's summary "secondaries"."""
+    for a in verdict.get("also", []):
+        c = float(verdict.get("confidence") or 0.0)
+        if a.get("ambiguous_with"):
+            c = min(c, AMBIGUOUS_SECONDARY_CONFIDENCE)
+        a["confidence"] = c

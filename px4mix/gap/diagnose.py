@@ -18,7 +18,7 @@ from px4mix.gap.nominal import IdentSet, NominalModel, PhysicsSource, classify_p
 from px4mix.gap.segments import GapMode, gap_plan
 from px4mix.gap.regimes import where as where_gap
 from px4mix.gap.residuals import CHANNELS, prepare
-from px4mix.gap.confidence import apply_confidence
+from px4mix.gap.confidence import apply_confidence, apply_secondary_confidence
 from px4mix.gap.multi import SelectionRule, SetFit, forward_select
 from px4mix.gap.select import (SEPARATING_MANOEUVRES, EffectScore, Prepared, VerdictRule, decide, prepare_stats,
                               residual_checks, score_effects)
@@ -217,9 +217,11 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
                     "note": "no effect added (verdict none)"}
         verdict.update({"also": [], "onset_s": None, "rotor_index": None, "share": None, "share_ci": None})
     apply_confidence(verdict, shrink_d, scores, info)
-    if verdict.get("kind") == "effect" and verdict["effect"] in SCALE_PAIR and any(
-            m["effect"] == verdict["effect"] and m.get("ambiguous_with") for m in verdict.get("members", [])):
+    lead = verdict.get("leading", verdict["effect"])
+    if verdict.get("kind") in ("effect", "ambiguous") and any(
+            m["effect"] == lead and m.get("ambiguous_with") for m in verdict.get("members", [])):
         verdict["confidence"] = min(verdict["confidence"], SCALE_AMBIGUOUS_CONFIDENCE)
+    apply_secondary_confidence(verdict)
     members = {m["effect"]: m for m in verdict.pop("members", [])}
     where_d = where_gap(data, model)
     effects = [effect_entry(prep, s, members.get(s.name.value)) for s in scores]
@@ -263,6 +265,7 @@ def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[Eff
                         "summary": describe_params(m.name, params, pci, onset)})
     members.sort(key=lambda d: -d["share"])
     _mark_scale_ambiguity(verdict, members, fit.scale_test)
+    _mark_alternatives(verdict, members, fit.alternatives)
     for h in fit.history:
         if h.get("replaces"):
             verdict["reason"] += f"; {h['candidate']} replaces {h['replaces']}: {h['reason']}"
@@ -277,6 +280,9 @@ def compose_verdict(verdict: dict, prep: Prepared, fit: SetFit, scores: list[Eff
         verdict[k] = p[k] if verdict["kind"] == "effect" else None
     if verdict["kind"] == "effect":
         verdict["summary"] = p["summary"]
+        if p.get("ambiguous_with"):  # the primary itself may as well be another effect: say which, and how to tell
+            verdict["ambiguous_with"] = list(p["ambiguous_with"])
+            verdict["separating_manoeuvre"] = p["separating_manoeuvre"]
     verdict["also"] = [{"effect": m["effect"], "motor": m["motor"], "rotor_index": m["rotor_index"],
                         "share": m["share"], "share_ci": m["share_ci"], "params": m["params"],
                         "onset_s": m["onset_s"], "keep_freq": m["keep_freq"], "summary": m["summary"]}
@@ -314,6 +320,21 @@ def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None)
                 f"; {m['effect']} or {other}: not separable on this log ({why}; moment/force scale "
                 f"{test['moment_over_force']:.2f}, 1 = thrust error, 0 = mass change); to separate: "
                 f"{m['separating_manoeuvre']}")
+
+
+def _mark_alternatives(verdict: dict, members: list[dict], alternatives: list[dict]) -> None:
+    """Flag a member another effect fits as well held out (multi.voltage_alternatives: a thrust scale or battery
+    sag where the voltage hardly varies): ``ambiguous_with`` the other, with the separating manoeuvre."""
+    for a in alternatives:
+        for m in members:
+            if m["effect"] != a["effect"]:
+                continue
+            m["ambiguous_with"] = sorted(set(m.get("ambiguous_with", [])) | {a["ambiguous_with"]})
+            man = SEPARATING_MANOEUVRES.get(frozenset({a["effect"], a["ambiguous_with"]}), "")
+            m["separating_manoeuvre"] = "; ".join(x for x in (m.get("separating_manoeuvre"), man) if x)
+            verdict["reason"] += (f"; {a['effect']} or {a['ambiguous_with']}: not separable on this log (the other "
+                                  f"in its place fits within {abs(a['alternative_worse_by_noise_powers']):.1f} noise "
+                                  f"powers held out); to separate: {man}")
 
 
 def _int(x):

@@ -210,6 +210,7 @@ class SetFit:
     param_ci: list[dict] = field(default_factory=list)
     history: list[dict] = field(default_factory=list)
     scale_test: dict | None = None  # scale_authority's measurement when a thrust scale or mass change is in
+    alternatives: list[dict] = field(default_factory=list)  # members the data cannot tell from another effect
 
     @property
     def members(self) -> list[Member]:
@@ -292,9 +293,10 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
     def n_params(ms):
         return sum(prep.cands[m.name][m.cand].n_params for m in ms)
 
-    def judge(trial, jt, t, base_members, base_js, base_cur, gain=None, extra=None, served_by=None):
+    def judge(trial, jt, t, base_members, base_js, base_cur, gain=None, extra=None, served_by=None, nested=False):
         """The stopping rule for ``trial`` (the base set plus one newcomer, last): (accepted, history entry).
-        ``served_by``: the members whose channels count as taken (default the base set's)."""
+        ``served_by``: the members whose channels count as taken (default the base set's). ``nested``: the
+        newcomer against the effect it nests (its extra columns on trial), where the share-of-excess arm is off."""
         gain = base_cur.sum() - t.sum() if gain is None else gain
         d = base_cur - t
         pos = float(np.mean([w @ d > 0 for w in boots]))
@@ -316,7 +318,7 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
         share_excess = gain / excess if excess > 0 else float("inf")
         ok = (gain >= rule.min_gain_of_gap * s0 and gain >= rule.min_gain_of_rest * rest_own
               and pos >= rule.min_boot_positive
-              and (over_noise >= rule.min_gain_over_noise or share_excess >= rule.min_share_of_excess)
+              and (over_noise >= rule.min_gain_over_noise or (share_excess >= rule.min_share_of_excess and not nested))
               and bic(jt, n_params(trial), trial, own) < bic(base_js, n_params(base_members), base_members, own))
         h = {"candidate": trial[-1].name.value, "gain_of_gap": gain / s0,
              "gain_of_rest": gain / max(base_cur.sum(), 1e-300),
@@ -399,8 +401,11 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
             if n_params(trials[pick][1]) <= n_params(trials[k][1]):
                 return pick  # no extra parameter to earn (battery sag's one-parameter form against a thrust scale)
             _, tr_in, jt_in, t_in, _, _ = trials[k]
+            # the nested effect already took the excess over the noise, so what is left of it says nothing of
+            # the extra columns: the noise-power test alone (tuning suites, session 5: every true wind gained
+            # 10.9-209 noise powers over the drag it nests, no false one more than 0.1)
             ok_in, h_in = judge(trials[pick][1], trials[pick][2], trials[pick][3], tr_in, jt_in, t_in,
-                                extra={"against_nested": k.value}, served_by=members)
+                                extra={"against_nested": k.value}, served_by=members, nested=True)
             history.append(h_in)
             return pick if ok_in else k
 
@@ -462,7 +467,11 @@ def forward_select(prep: Prepared, scores: list[EffectScore], primary: EffectSco
                 history.append({"candidate": right.value, "accepted": True, "replaces": wrong[0].name.value,
                                 "reason": f"the moment channels scale by {test['moment_over_force']:.2f} of the "
                                           f"force channels (1 = thrust error, 0 = mass change)"})
-    out = SetFit(js, js.fit(np.ones(nb)), cur_fits, cur, history=history, scale_test=test)
+    alternatives = []
+    if noise_floor:
+        members, js, cur, cur_fits, alternatives = voltage_alternatives(prep, members, js, cur, cur_fits, noise_floor,
+                                                                        rule, history)
+    out = SetFit(js, js.fit(np.ones(nb)), cur_fits, cur, history=history, scale_test=test, alternatives=alternatives)
     _shares(prep, out, boots)
     _member_params(prep, out, boots, n_eff, n)
     return out
@@ -502,18 +511,33 @@ def _member_params(prep: Prepared, fit: SetFit, boots: list[np.ndarray], n_eff: 
     samples = [dict() for _ in range(k)]
     keep = np.zeros(k)
     pen = [prep.cands[m.name][m.cand].n_params * math.log(n_eff) for m in fit.members]
+    # a member acting only in channels no other member serves is judged there, as the stopping rule judged it:
+    # on all six a true wind beside blade flapping (the force channels) was kept in 0 % of resamples, the
+    # flapping's rest in roll/pitch drowning its gain (px4mix pairs seeds 7 and 8)
+    own = [own_channels(prep, m) for m in fit.members]
+    apart = [k > 1 and not any((own[i] & own[j]).any() for j in range(k) if j != i) and not own[i].all()
+             for i in range(k)]
     for w in boots:
         th = js.fit(w)
+        sse_w = float(w @ js.sse_blocks(th))
         nw = float(w @ prep.rows_per_block) * prep.y.shape[1]
-        full = n_eff * math.log(max(float(w @ js.sse_blocks(th)), 1e-300) / nw)
+        full = n_eff * math.log(max(sse_w, 1e-300) / nw)
         for i, m in enumerate(fit.members):
             c = prep.cands[m.name][m.cand]
             for key, v in (c.physical(fit.member_theta(i, th)) if c.physical else {}).items():
                 samples[i].setdefault(key, []).append(float(v))
             if k > 1:
                 sub = tuple(j != i for j in range(k))
-                red = n_eff * math.log(max(float(w @ js.sse_blocks(js.fit(w, sub))), 1e-300) / nw)
-                keep[i] += red - full > pen[i]
+                th_sub = js.fit(w, sub)
+                sse_sub = float(w @ js.sse_blocks(th_sub))
+                if apart[i]:  # both on the member's channels (in-sample fractions of each fit's rest)
+                    sse_w_i = sse_w * channel_fraction(prep, fit.members, th, own[i])
+                    sse_sub_i = sse_sub * channel_fraction(prep, fit.members, th_sub, own[i])
+                    red = n_eff * math.log(max(sse_sub_i, 1e-300) / max(sse_w_i, 1e-300))
+                    keep[i] += red > pen[i]
+                else:
+                    red = n_eff * math.log(max(sse_sub, 1e-300) / nw)
+                    keep[i] += red - full > pen[i]
             else:
                 keep[i] += 1
     for i, m in enumerate(fit.members):
@@ -602,3 +626,42 @@ def scale_authority(prep: Prepared, members: list[Member], boots: list[np.ndarra
             "moment_signal_over_rest": signal_over_rest,
             "moments_logged": measurable, "timing_member": timed, "ratio_plausible": plausible,
             "separable": separable and says is not None, "says": says}
+
+
+# a constant thrust error and battery sag (thrust ~ the logged voltage) differ only by the voltage's variation over
+# the flight: where it is small, either fits the log
+VOLTAGE_ALTERNATIVE = {EffectName.THRUST_SCALE: EffectName.BATTERY_SAG, EffectName.BATTERY_SAG: EffectName.THRUST_SCALE}
+
+
+def voltage_alternatives(prep: Prepared, members: list[Member], js: JointStats, cur: np.ndarray, cur_fits: list,
+                         noise_floor: float, rule: SelectionRule, history: list[dict]):
+    """A thrust scale against battery sag (one parameter: the voltage's level and sag) in its place, and the
+    other way round, held out with the set's other members in. Better by at least ``min_gain_over_noise``
+    noise powers: the alternative replaces the member; within that: the member is kept and the alternative
+    reported (``ambiguous_with``). px4mix pairs seed 8: a 2 % voltage range (14.74-15.02 V) fits a 7.8 %
+    thrust error and a sag with exponent 0.93 to 1.3 noise powers of each other, and the verdict named the
+    thrust scale at 0.76; seed 7, 2.4 %, tells them apart by 12.8 (session 5). Returns (members, stats, cv per
+    block, fold fits, alternatives)."""
+    n = float(len(prep.rows) * prep.y.shape[1])
+    alternatives = []
+    for m in list(members):
+        other = VOLTAGE_ALTERNATIVE.get(m.name)
+        if (other is None or other not in prep.cands or prep.cands[m.name][m.cand].onset_s is not None
+                or any(x.name == other for x in members)):
+            continue
+        ci = min((i for i, c in enumerate(prep.cands[other]) if c.onset_s is None),
+                 key=lambda i: prep.cands[other][i].n_params, default=None)
+        if ci is None:
+            continue
+        trial = [Member(other, ci) if x is m else x for x in members]
+        jt = joint_stats(prep, trial)
+        t, fits = cv_sse(prep, jt)
+        worse = float(t.sum() - cur.sum()) / (n * noise_floor ** 2)
+        if worse <= -rule.min_gain_over_noise:
+            history.append({"candidate": other.value, "accepted": True, "replaces": m.name.value,
+                            "reason": f"{other.value} in its place fits {-worse:.1f} noise powers better held out"})
+            members, js, cur, cur_fits = trial, jt, t, fits
+        elif worse < rule.min_gain_over_noise:
+            alternatives.append({"effect": m.name.value, "ambiguous_with": other.value,
+                                 "alternative_worse_by_noise_powers": worse})
+    return members, js, cur, cur_fits, alternatives

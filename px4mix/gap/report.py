@@ -136,7 +136,9 @@ def _html(r: dict, plots: list[tuple[str, str]]) -> str:
         verdict += "<p>Also:</p><ul>" + "".join(
             f"<li>{e(a['effect'])}"
             + (f" (or {e(' / '.join(a['ambiguous_with']))}: not separable on this log)" if a.get("ambiguous_with") else "")
-            + f": {e(a.get('summary', ''))} &mdash; {_pct(a['share'])} of the gap "
+            + f": {e(a.get('summary', ''))} &mdash; "
+            + (f"confidence {a['confidence']:.2f}, " if a.get("confidence") is not None else "")
+            + f"{_pct(a['share'])} of the gap "
             f"(CI {_pct(a['share_ci'][0])}..{_pct(a['share_ci'][1])})</li>" for a in v["also"]) + "</ul>"
     if v.get("separating_manoeuvre"):
         verdict += f"<p>Separating manoeuvre: {e(v['separating_manoeuvre'])}</p>"

@@ -43,7 +43,10 @@ def _effect_list(effect, params) -> list[tuple[str, dict]]:
 
 def synthetic_flight(effect: str | list | None = None, params: dict | None = None, *, vehicle: VehicleDescription | None = None,
                      duration_s: float = 90.0, rate_hz: float = 200.0, seed: int = 0, accel_noise: float = 0.05,
-                     gyro_noise: float = 0.003, fast_excitation: bool = True) -> FlightLog:
+                     gyro_noise: float = 0.003, fast_excitation: bool = True,
+                     logged_voltage_v: tuple[float, float] | None = None) -> FlightLog:
+    """``logged_voltage_v`` (start, end): the logged battery voltage drains linearly between them while the
+    thrust does not follow it (PX4's voltage compensation at work); without battery_sag only."""
     v = vehicle or preset("sih_quadx")
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz
@@ -71,7 +74,7 @@ def synthetic_flight(effect: str | list | None = None, params: dict | None = Non
     fast = _smooth(rng, n, dt, 0.03, 0.03) if fast_excitation else 0.0
     u = np.clip(hover + _smooth(rng, n, dt, 0.3, 0.06) + fast + _smooth(rng, n, dt, 0.1, 0.006, v.rotor_count),
                 0.02, 1.0)
-    volt = np.full(n, v.battery.v_full_v)
+    volt = np.full(n, v.battery.v_full_v) if logged_voltage_v is None else np.linspace(*logged_voltage_v, n)
     effs = _effect_list(effect, params)
     names = [e for e, _ in effs]
     P = {e: dict(q) for e, q in effs}
