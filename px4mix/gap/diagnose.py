@@ -217,11 +217,13 @@ def diagnose_gap(flog: FlightLog, vehicle=None, *, n_boot: int = 200, rate_hz: f
                     "note": "no effect added (verdict none)"}
         verdict.update({"also": [], "onset_s": None, "rotor_index": None, "share": None, "share_ci": None})
     apply_confidence(verdict, shrink_d, scores, info)
+    # the secondaries from the set's evidence, before the primary's own ambiguity caps it: a rotor drag beside a
+    # battery sag the voltage cannot tell from a thrust scale is no less sure for it (tuning suites: 4/4 right)
+    apply_secondary_confidence(verdict)
     lead = verdict.get("leading", verdict["effect"])
     if verdict.get("kind") in ("effect", "ambiguous") and any(
             m["effect"] == lead and m.get("ambiguous_with") for m in verdict.get("members", [])):
         verdict["confidence"] = min(verdict["confidence"], SCALE_AMBIGUOUS_CONFIDENCE)
-    apply_secondary_confidence(verdict)
     members = {m["effect"]: m for m in verdict.pop("members", [])}
     where_d = where_gap(data, model)
     effects = [effect_entry(prep, s, members.get(s.name.value)) for s in scores]
