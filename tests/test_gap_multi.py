@@ -222,3 +222,34 @@ def test_a_secondary_another_effect_fits_as_well_is_at_most_a_coin():
                                       {"effect": "thrust_scale", "keep_freq": 1.0, "ambiguous_with": ["battery_sag"]}]}
     apply_secondary_confidence(v)
     assert [a["confidence"] for a in v["also"]] == [0.98, 0.5]
+
+
+def test_a_nested_newcomer_must_gain_the_noise_powers_the_share_of_excess_arm_cannot_stand_in():
+    # the stopping rule's "takes most of the excess over the noise" arm lets a small true secondary through near
+    # the noise floor; against the effect it nests (wind against a drag) the drag already took that excess, so
+    # only the noise-power arm counts. With that arm out of reach, the same gain passes un-nested, fails nested.
+    from px4mix.gap.effects import EffectName
+    from px4mix.gap.select import score_effects
+    from px4mix.gap.setfit import Member, cv_sse, joint_stats
+    from px4mix.gap.stopping import Judge, SelectionRule
+
+    keep = {}
+    flog = synthetic_flight([("com_offset", {"x": 0.02}), ("frame_drag", {"c": 0.03})], seed=1, duration_s=64.0,
+                            rate_hz=100.0)
+    diagnose_gap(flog, n_boot=10, keep=keep)
+    prep, nf = keep["prep"], keep["data"].white_noise_floor()
+    n_eff = score_effects(prep, n_boot=10, seed=0)[1]["n_eff"]
+    base = [Member(EffectName.COM_OFFSET, 0)]
+    trial = base + [Member(EffectName.FRAME_DRAG, 0)]
+    jb, jt = joint_stats(prep, base), joint_stats(prep, trial)
+    cb, ct = cv_sse(prep, jb)[0], cv_sse(prep, jt)[0]
+    rng = np.random.default_rng(0)
+    boots = [np.bincount(rng.integers(0, prep.n_blocks, prep.n_blocks), minlength=prep.n_blocks).astype(float)
+             for _ in range(30)]
+    history = []
+    judge = Judge(prep, boots, n_eff, nf, SelectionRule(min_gain_over_noise=1e12), history)
+    ok, h = judge(trial, jt, ct, base, jb, cb)
+    assert ok and h["share_of_excess_over_noise"] >= 0.5  # passed by the share arm alone
+    assert not judge(trial, jt, ct, base, jb, cb, nested=True)[0]
+    ok_rule, h_rule = Judge(prep, boots, n_eff, nf, SelectionRule(), [])(trial, jt, ct, base, jb, cb, nested=True)
+    assert ok_rule and h_rule["gain_over_noise_power"] > SelectionRule().min_gain_over_noise

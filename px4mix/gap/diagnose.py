@@ -301,7 +301,7 @@ SCALE_AMBIGUOUS_CONFIDENCE = 0.5  # a primary that may as well be the other scal
 
 
 def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None) -> None:
-    """Flag a thrust scale or mass change that the log's moments cannot tell from the other (multi.scale_authority):
+    """Flag a thrust scale or mass change that the log's moments cannot tell from the other (scale.scale_authority):
     the member names the better force-channel fit, ``ambiguous_with`` the other, with the separating manoeuvre."""
     verdict["scale_test"] = test
     if test is None or test["separable"]:
@@ -325,7 +325,7 @@ def _mark_scale_ambiguity(verdict: dict, members: list[dict], test: dict | None)
 
 
 def _mark_alternatives(verdict: dict, members: list[dict], alternatives: list[dict]) -> None:
-    """Flag a member another effect fits as well held out (multi.voltage_alternatives: a thrust scale or battery
+    """Flag a member another effect fits as well held out (scale.voltage_alternatives: a thrust scale or battery
     sag where the voltage hardly varies): ``ambiguous_with`` the other, with the separating manoeuvre."""
     for a in alternatives:
         for m in members:
