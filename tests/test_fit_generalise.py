@@ -157,20 +157,9 @@ def _ground_effect_flight(k: int):
     with climbs out of ground effect in between; ground effect on. Absolute position and yaw say which flight a
     sample is from, not how much ground effect it has."""
     import px4mix.sim as sim
-    from px4mix.sim.scenario import scenario_from_dict
+    from px4mix.sim.scenario import ground_effect_hops, scenario_from_dict
 
-    rng = np.random.default_rng([k, 3])
-    m = [{"type": "takeoff", "height_m": 0.3, "duration_s": 3.0}]
-    for _ in range(3):
-        n, e = (float(v) for v in np.round(rng.uniform(-15, 15, 2), 1))
-        m += [{"type": "hover", "north_m": n, "east_m": e, "height_m": 1.5, "duration_s": 1.0},
-              {"type": "hover", "height_m": round(float(rng.uniform(0.15, 0.3)), 2), "duration_s": 3.0},
-              {"type": "doublet", "axis": "thrust", "amplitude": 0.05, "period_s": 0.8, "repeats": 1},
-              {"type": "yaw_turn", "angle_deg": round(float(rng.uniform(-120, 120))), "rate_dps": 60.0},
-              {"type": "hover", "height_m": round(float(rng.uniform(1.0, 3.0)), 1), "duration_s": 2.0}]
-    m.append({"type": "land"})
-    sc = scenario_from_dict({"name": f"ge{k}", "vehicle": "sih_quadx", "seed": 10 + k, "mission": m,
-                             "effects": [{"name": "ground_effect"}]})
+    sc = scenario_from_dict(ground_effect_hops(k))
     return sim.simulate(sc).flightlog, sc.vehicle
 
 

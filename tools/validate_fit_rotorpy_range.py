@@ -73,23 +73,9 @@ def ownsim_logs(n: int = 5):
     """px4mix's own simulator, ground effect: session 4/5's low hovers at a different place and heading per flight
     (BENCHMARKS.md "## fitting (session 5)": /tmp/fit_s5/ownsim5.py), 250 Hz. Returns (logs, vehicle)."""
     import px4mix.sim as sim
-    from px4mix.sim.scenario import scenario_from_dict
+    from px4mix.sim.scenario import ground_effect_hops, scenario_from_dict
 
-    def mission(k):
-        rng = np.random.default_rng([k, 3])
-        m = [{"type": "takeoff", "height_m": 0.3, "duration_s": 3.0}]
-        for _ in range(3):
-            north, east = (float(v) for v in np.round(rng.uniform(-15, 15, 2), 1))
-            m += [{"type": "hover", "north_m": north, "east_m": east, "height_m": 1.5, "duration_s": 1.0},
-                  {"type": "hover", "height_m": round(float(rng.uniform(0.15, 0.3)), 2), "duration_s": 3.0},
-                  {"type": "doublet", "axis": "thrust", "amplitude": 0.05, "period_s": 0.8, "repeats": 1},
-                  {"type": "yaw_turn", "angle_deg": round(float(rng.uniform(-120, 120))), "rate_dps": 60.0},
-                  {"type": "hover", "height_m": round(float(rng.uniform(1.0, 3.0)), 1), "duration_s": 2.0}]
-        m.append({"type": "land"})
-        return {"name": f"ge{k}", "vehicle": "sih_quadx", "seed": 10 + k, "mission": m,
-                "effects": [{"name": "ground_effect"}]}
-
-    scs = [scenario_from_dict(mission(k)) for k in range(n)]
+    scs = [scenario_from_dict(ground_effect_hops(k)) for k in range(n)]
     return [sim.simulate(sc).flightlog for sc in scs], scs[0].vehicle
 
 

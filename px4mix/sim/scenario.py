@@ -134,6 +134,24 @@ def load_scenario(spec: str | Path) -> Scenario:
     return scenario_from_dict(doc, source=str(path), base_dir=path.parent)
 
 
+def ground_effect_hops(k: int) -> dict[str, Any]:
+    """Scenario ``k`` of a family for fitting a mixer on ground effect (sih_quadx, ground effect on): low hovers
+    (CoM 0.15-0.3 m) at a different place, heading and height on every flight, with climbs out of ground effect in
+    between, so absolute position and yaw say which flight a sample is from, not how much ground effect it has."""
+    rng = np.random.default_rng([k, 3])
+    m = [{"type": "takeoff", "height_m": 0.3, "duration_s": 3.0}]
+    for _ in range(3):
+        north, east = (float(v) for v in np.round(rng.uniform(-15, 15, 2), 1))
+        m += [{"type": "hover", "north_m": north, "east_m": east, "height_m": 1.5, "duration_s": 1.0},
+              {"type": "hover", "height_m": round(float(rng.uniform(0.15, 0.3)), 2), "duration_s": 3.0},
+              {"type": "doublet", "axis": "thrust", "amplitude": 0.05, "period_s": 0.8, "repeats": 1},
+              {"type": "yaw_turn", "angle_deg": round(float(rng.uniform(-120, 120))), "rate_dps": 60.0},
+              {"type": "hover", "height_m": round(float(rng.uniform(1.0, 3.0)), 1), "duration_s": 2.0}]
+    m.append({"type": "land"})
+    return {"name": f"ge{k}", "vehicle": "sih_quadx", "seed": 10 + k, "mission": m,
+            "effects": [{"name": "ground_effect"}]}
+
+
 def _exists(path: Path) -> bool:
     """Path.exists that says False for a name the OS refuses (too long, NUL byte) instead of raising."""
     try:
