@@ -11,8 +11,8 @@ from __future__ import annotations
 import enum
 import itertools
 import logging
-from dataclasses import dataclass, field
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -107,7 +107,7 @@ def solve_signed(G: np.ndarray, h: np.ndarray, sign: tuple[int, ...]) -> np.ndar
 
 
 # A grid effect's low-passed offsets are kept at the best grid point of its profile and this many on each side
-# (the neighbourhood multi.GRID_NEIGHBOURS re-profiles, and one more); the others (~27 of 37 on a 3-minute log,
+# (the neighbourhood setfit.GRID_NEIGHBOURS re-profiles, and one more); the others (~27 of 37 on a 3-minute log,
 # 2 MB each) are remade on first use, which set fits walking the grid rarely need.
 KEEP_AROUND_BEST = 3
 
