@@ -389,12 +389,13 @@ def _timing_candidate(data: GapData, model: NominalModel, name: EffectName, key:
 
     w = 1.0 / data.noise_sigma
     z = data.resid[data.ok] * w
+    rows = data.scored_rows  # not captured below: each closure would keep its own copy alive
     best, best_sse = None, np.inf
     for v in variants:
         lp = lowpassed(raw_thrust_change(*v))
         sse = float(np.sum((z - lp[data.ok] * w) ** 2)) if len(variants) > 1 else 0.0
         if sse < best_sse:
-            best, best_sse = (v, lp[data.scored_rows] * w), sse
+            best, best_sse = (v, lp[rows] * w), sse
     (commands, tau, on_speed), scored = best
     return Candidate(name, np.zeros((data.n, 6, 0)), (), (), 1, fixed={key: value}, grid=key,
                      offset_of=lambda: raw_thrust_change(commands, tau, on_speed) @ J.T, scored_offset=scored,

@@ -175,8 +175,8 @@ def prepare_stats(data: GapData, cands: dict[EffectName, list[Candidate]] | Iter
             if k and c.remake is not None:
                 c.X = None  # only the low-passed copy is kept (Candidate.columns remakes the raw one on demand)
             of = None
-            if c.offset_of is not None:
-                of = c.scored_offset if c.scored_offset is not None else data.lowpass(c.offset)[rows] * w
+            if c.offset_of is not None:  # the builder's hand-over, or its own arithmetic again
+                of = c.scored_offset if c.scored_offset is not None else c.scored_offset_of()
                 c.scored_offset = None  # handed over
             z = y - of if of is not None else y
             if k:
