@@ -25,7 +25,7 @@ import numpy as np
 
 from px4mix.errors import ConfigError, ExportError
 from px4mix.models.artifact import (WRENCH_INPUTS, WRENCH_UNITS, MixerArtifact, feature_bounds, first_layer_per_motor,
-                                    mlp_layers, normalise_inputs)
+                                    mlp_layers, normalise_inputs, range_bounds)
 
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 INT32_MAX = (1 << 31) - 1
@@ -162,10 +162,9 @@ class QuantPlan:
 # --- calibration -----------------------------------------------------------------------------------------------
 
 def calibrated_range(values: np.ndarray, std: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-column [min - margin*span, max + margin*span]; a constant column gets the normalisation std as span."""
-    lo, hi = values.min(axis=0), values.max(axis=0)
-    span = np.where(hi - lo > 1e-9 * np.maximum(1.0, np.abs(hi)), hi - lo, np.asarray(std, dtype=float))
-    return lo - margin * span, hi + margin * span
+    """Per-column [min - margin*span, max + margin*span] of calibration values; a constant column gets the
+    normalisation std as span (artifact.range_bounds, the nn's held input range, is the same rule)."""
+    return range_bounds(values.min(axis=0), values.max(axis=0), std, margin)
 
 
 def frac_for_abs_max(abs_max: float, limit: int = INT16_MAX) -> int:

@@ -142,22 +142,28 @@ def training_input_range(x_min: np.ndarray, x_max: np.ndarray, std: np.ndarray, 
 
 
 def range_bounds(vmin, vmax, std, margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """[min - margin * span, max + margin * span] per column; a constant column gets its std as span (as the
-    export's calibration, px4mix.export.quantize.calibrated_range)."""
+    """[min - margin * span, max + margin * span] per column; a constant column gets its std as span (the export's
+    calibration too, px4mix.export.quantize.calibrated_range)."""
     vmin, vmax = np.asarray(vmin, float), np.asarray(vmax, float)
     span = np.where(vmax - vmin > 1e-9 * np.maximum(1.0, np.abs(vmax)), vmax - vmin, np.asarray(std, float))
     return vmin - margin * span, vmax + margin * span
 
 
+def held_bounds(input_range: dict, features) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) per feature of a stored ``input_range`` in physical units: -inf / inf for a feature not held
+    (``input_range["free"]``)."""
+    r = input_range
+    lo, hi = range_bounds(r["feature_min"], r["feature_max"], r["feature_std"], float(r["margin"]))
+    free = np.isin(list(features), r.get("free", []))
+    return np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
+
+
 def feature_bounds(art: MixerArtifact) -> tuple[np.ndarray, np.ndarray] | None:
-    """The state features' held range (lo, hi) in physical units, -inf / inf for a feature not held
-    (``input_range["free"]``), or None (no range stored: inputs not held)."""
+    """The state features' held range (held_bounds) of an artifact, or None (no range stored: inputs not held)."""
     r = art.meta.get("input_range")
     if not r or not art.features:
         return None
-    lo, hi = range_bounds(r["feature_min"], r["feature_max"], r["feature_std"], float(r["margin"]))
-    free = np.isin(art.features, r.get("free", []))
-    return np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
+    return held_bounds(r, art.features)
 
 
 def hold_features(art: MixerArtifact, x: np.ndarray) -> np.ndarray:

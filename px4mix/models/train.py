@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from px4mix import __version__
 from px4mix.errors import ConfigError
-from px4mix.models.artifact import (INPUT_RANGE_MARGIN, NOT_HELD_FEATURES, MixerArtifact, range_bounds,
+from px4mix.models.artifact import (INPUT_RANGE_MARGIN, NOT_HELD_FEATURES, MixerArtifact, held_bounds,
                                     training_input_range)
 from px4mix.models.dataset import MixerDataset
 from px4mix.models.px4_params import ThrustCurveFit
@@ -139,9 +139,7 @@ def input_range(ds: MixerDataset, idx: np.ndarray, features: tuple[str, ...], no
 def hold_tensor(x_n: torch.Tensor, rng: dict, norm: dict, features: tuple[str, ...]) -> torch.Tensor:
     """Normalised features held to the input range (as ``artifact.forward`` does at inference): the validation
     split then scores the network as it will run."""
-    lo, hi = range_bounds(rng["feature_min"], rng["feature_max"], rng["feature_std"], rng["margin"])
-    free = np.isin(list(features), rng.get("free", []))
-    lo, hi = np.where(free, -np.inf, lo), np.where(free, np.inf, hi)
+    lo, hi = held_bounds(rng, features)
     mu, sd = np.asarray(norm["feature_mean"]), np.asarray(norm["feature_std"])
     return torch.clamp(x_n, torch.as_tensor((lo - mu) / sd, dtype=x_n.dtype), torch.as_tensor((hi - mu) / sd, dtype=x_n.dtype))
 
