@@ -96,7 +96,7 @@ def test_range_roundtrips_and_damage_is_refused(tmp_path, arts):
     np.testing.assert_array_equal(np.array(feature_bounds(back)), np.array(feature_bounds(held)))
     meta = json.loads((tmp_path / "m" / "model.json").read_text())
     for damage in ({"feature_min": [0.0]}, {"margin": -1}, {"feature_max": ["x"] * len(held.features)},
-                   {"feature_min": [1e9] * len(held.features)}):
+                   {"feature_min": [1e9] * len(held.features)}, {"free": ["no_such_feature"]}):
         bad = json.loads(json.dumps(meta))
         bad["input_range"].update(damage)
         (tmp_path / "m" / "model.json").write_text(json.dumps(bad))
